@@ -1,0 +1,249 @@
+"""Render derivations into ``generated/<model>/``: C kernel, Cython shim, model.json, equations.tex.
+
+All sympy work happens here in Python; the jinja2 templates (StrictUndefined)
+only loop over prepared strings. Output is deterministic: no timestamps, sorted
+and canonically ordered CSE, so a second run changes no byte.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import jinja2
+import sympy as sp
+from sympy.printing.c import C99CodePrinter
+
+from codegen import GENERATOR_VERSION, KERNEL_ABI
+from codegen.derive import Derivation, cse
+from codegen.spec import ModelSpec
+
+TEMPLATES = Path(__file__).parent / "templates"
+#: Kernel functions, in the order of the ``fws_kernel`` struct (fwsens/include/fwsens_kernel.h).
+KERNEL_FUNCTIONS = ("rhs", "jac", "f", "A", "B", "f_b")
+
+
+class _Printer(C99CodePrinter):
+    """C99 printer that writes small integer powers as products (exact and fast)."""
+
+    def _print_Pow(self, expr: sp.Pow) -> str:
+        base, exp = expr.as_base_exp()
+        if exp.is_Integer and 1 < abs(int(exp)) <= 4:
+            b = self.parenthesize(base, 100)
+            prod = "*".join([b] * abs(int(exp)))
+            return f"({prod})" if exp > 0 else f"(1.0/({prod}))"
+        return super()._print_Pow(expr)
+
+
+def ccode(expr: sp.Expr) -> str:
+    return _Printer().doprint(sp.sympify(expr))
+
+
+def source_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@dataclass(frozen=True)
+class _Arrays:
+    """Where each symbol lives in the C signature (y, b, c, u) and its local name."""
+
+    d: Derivation
+
+    def locals_for(self, used: set[sp.Symbol]) -> list[tuple[str, str]]:
+        d = self.d
+        out = []
+        for arr, syms in (("y", d.y), ("b", d.b), ("u", d.u), ("c", d.c)):
+            for k, s in enumerate(syms):
+                if s in used:
+                    out.append((self.c_name(s), f"{arr}[{k}]"))
+        return out
+
+    def c_name(self, s: sp.Symbol) -> str:
+        d = self.d
+        by_symbol = {q.symbol: q.name for q in d.spec.all_quantities()}
+        prefix = {**{x: "z_" for x in d.z}, **{x: "b_" for x in d.b}, **{x: "u_" for x in d.u}, **{x: "c_" for x in d.c}}
+        if s in by_symbol:
+            return prefix[s] + by_symbol[s]
+        return "y_" + str(s)  # sensitivity states are named like dbeta_dm already
+
+    def substitution(self) -> dict[sp.Symbol, sp.Symbol]:
+        d = self.d
+        syms = set(d.y) | set(d.b) | set(d.u) | set(d.c)
+        return {s: sp.Symbol(self.c_name(s), real=True) for s in syms}
+
+
+def _function(name: str, exprs: list[sp.Expr], arrays: _Arrays, zero_fill: bool) -> dict[str, object]:
+    sub = arrays.substitution()
+    back = {v: k for k, v in sub.items()}
+    exprs = [sp.sympify(e).xreplace(sub) for e in exprs]
+    nonzero = [(k, e) for k, e in enumerate(exprs) if e != 0]
+    reps, reduced = cse([e for _, e in nonzero])
+    used: set[sp.Symbol] = set()
+    for _, e in reps:
+        used |= e.free_symbols
+    for e in reduced:
+        used |= e.free_symbols
+    used_model = {back[s] for s in used if s in back}
+    return {
+        "name": name,
+        "size": len(exprs),
+        "zero_fill": zero_fill and len(nonzero) < len(exprs),
+        "locals": arrays.locals_for(used_model),
+        "temps": [(str(t), ccode(e)) for t, e in reps],
+        "outputs": [(k, ccode(e)) for (k, _), e in zip(nonzero, reduced)],
+        "zero_outputs": [] if zero_fill else [k for k, e in enumerate(exprs) if e == 0],
+    }
+
+
+def kernel_context(d: Derivation) -> dict[str, object]:
+    """Strings for one variant's six kernel functions."""
+    arrays = _Arrays(d)
+    rowmajor = lambda M: [M[i, j] for i in range(M.rows) for j in range(M.cols)]  # noqa: E731
+    exprs = {
+        "rhs": list(d.coupled),
+        "jac": rowmajor(d.coupled_jac),
+        "f": list(d.f),
+        "A": rowmajor(d.A),
+        "B": rowmajor(d.B),
+        "f_b": rowmajor(d.f_b),
+    }
+    return {
+        "variant": d.variant,
+        "suffix": d.spec.name + ("__" + d.variant if d.variant else ""),
+        "linear": int(d.coupled_linear),
+        "functions": [_function(n, exprs[n], arrays, zero_fill=True) for n in KERNEL_FUNCTIONS],
+    }
+
+
+def latex_context(d: Derivation) -> dict[str, object]:
+    spec = d.spec
+    sym = [q.symbol for q in spec.states + spec.inputs]
+    latex_names = {q.symbol: q.latex_name() for q in spec.all_quantities()}
+
+    def L(e: sp.Expr) -> str:
+        return sp.latex(e, symbol_names=latex_names)
+
+    def L_lin(e: sp.Expr) -> str:
+        e = sp.collect(sp.expand(e), sym, evaluate=False)
+        parts = [sp.factor(c) * k for k, c in e.items()]
+        return sp.latex(sp.Add(*parts), symbol_names=latex_names) if parts else "0"
+
+    def matrix(M: sp.Matrix) -> list[list[str]]:
+        return [[L(sp.factor(M[i, j])) for j in range(M.cols)] for i in range(M.rows)]
+
+    return {
+        "states": [latex_names[s] for s in d.z],
+        "design": [(q.name, latex_names[q.symbol], q.description) for q in spec.design_variables],
+        "f": [L_lin(e) for e in d.f],
+        "A": matrix(d.A),
+        "B": matrix(d.B),
+        "f_b": [
+            (q.name, latex_names[q.symbol], [L_lin(d.f_b[i, j]) for i in range(d.f_b.rows)])
+            for j, q in enumerate(spec.design_variables)
+        ],
+        "n_z": len(d.z),
+        "n_b": len(d.b),
+        "title": spec.title,
+    }
+
+
+def model_json(d: Derivation, source: Path, variants: list[str]) -> str:
+    spec: ModelSpec = d.spec
+
+    def q(x):  # noqa: ANN001, ANN202
+        out = {"name": x.name, "unit": x.unit, "description": x.description, "latex": x.latex_name()}
+        if x.nominal is not None:
+            out["nominal"] = x.nominal
+        if x.lower is not None:
+            out["lower"] = x.lower
+            out["lower_open"] = x.lower_open
+        if x.upper is not None:
+            out["upper"] = x.upper
+        return out
+
+    data = {
+        "name": spec.name,
+        "title": spec.title,
+        "description": spec.description,
+        "reference": spec.reference,
+        "generator_version": GENERATOR_VERSION,
+        "kernel_abi": KERNEL_ABI,
+        "source": f"codegen/models/{source.name}",
+        "source_sha256": source_sha256(source),
+        "linear": d.linear,
+        "coupled_linear": d.coupled_linear,
+        "states": [q(x) for x in spec.states],
+        "design_variables": [q(x) for x in spec.design_variables],
+        "inputs": [q(x) for x in spec.inputs],
+        "fixed": [q(x) for x in spec.fixed],
+        "coupled_state_names": list(d.y_names),
+        "variants": variants,
+    }
+    return json.dumps(data, indent=2) + "\n"
+
+
+def environment() -> jinja2.Environment:
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(TEMPLATES),
+        undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
+
+
+def render_model(
+    base: Derivation,
+    variants: list[Derivation],
+    source: Path,
+    variant_notes: dict[str, str],
+    extra_json: dict[str, object] | None = None,
+) -> dict[str, str]:
+    """All files of ``generated/<model>/`` as {filename: text}."""
+    env = environment()
+    spec = base.spec
+    sha = source_sha256(source)
+    common = {
+        "model": spec.name,
+        "title": spec.title,
+        "generator_version": GENERATOR_VERSION,
+        "kernel_abi": KERNEL_ABI,
+        "source": f"codegen/models/{source.name}",
+        "sha256": sha,
+        "n_z": len(base.z),
+        "n_b": len(base.b),
+        "n_u": len(base.u),
+        "n_c": len(base.c),
+        "n_y": base.n_y,
+        "functions": KERNEL_FUNCTIONS,
+        "kernels": [kernel_context(base)] + [kernel_context(v) for v in variants],
+        "variant_notes": variant_notes,
+    }
+    files = {
+        "kernel.h": env.get_template("kernel.h.j2").render(**common),
+        "kernel.c": env.get_template("kernel.c.j2").render(**common),
+        "_kernel.pyx": env.get_template("_kernel.pyx.j2").render(**common),
+        "__init__.py": env.get_template("__init__.py.j2").render(**common),
+        "equations.tex": env.get_template("equations.tex.j2").render(**(common | latex_context(base))),
+        "model.json": model_json(base, source, [v.variant for v in variants]),
+    }
+    if extra_json:
+        files.update({k: json.dumps(v, indent=2) + "\n" for k, v in extra_json.items()})
+    return files
+
+
+def write_if_changed(directory: Path, files: dict[str, str]) -> list[str]:
+    """Write files that differ; return the names written. Never touches identical files."""
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, text in sorted(files.items()):
+        path = directory / name
+        if path.exists() and path.read_text() == text:
+            continue
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+        written.append(name)
+    return written

@@ -1,0 +1,372 @@
+# cython: language_level=3, boundscheck=False, wraparound=False, initializedcheck=False, cdivision=True
+"""Compiled core shared by the backends: kernel capsules, input tables, exact propagator.
+
+* ``CompiledSystem``: the coupled RHS and Jacobian with the input evaluated in C,
+  for the scipy backends (one Python call per RHS evaluation, none inside it).
+* ``exact_propagate``: the exact solution of a linear coupled system for
+  piecewise-linear inputs, batched over vehicles (OpenMP), exploiting the block
+  structure of the DDM propagator (see ``_exact_one``).
+"""
+
+from cpython.pycapsule cimport PyCapsule_GetPointer, PyCapsule_IsValid
+from libc.math cimport fabs, ceil, log2, ldexp
+from libc.stdlib cimport malloc, free
+from libc.string cimport memset, memcpy
+from cython.parallel cimport prange, threadid
+
+import numpy as np
+
+cdef extern from "fwsens_kernel.h":
+    ctypedef void (*fws_fn)(double t, const double *y, const double *b, const double *c,
+                            const double *u, double *out) noexcept nogil
+    ctypedef struct fws_kernel:
+        int abi
+        const char *model
+        const char *variant
+        int n_z, n_b, n_u, n_c, n_y
+        int linear
+        fws_fn rhs, jac, f, A, B, f_b
+    int FWS_KERNEL_ABI
+
+cdef extern from "fwsens_input.h":
+    ctypedef struct fws_input:
+        const double *t
+        const double *v
+        int n
+        int n_u
+    void fws_input_eval(const fws_input *inp, double x, double *u) noexcept nogil
+
+KERNEL_ABI = FWS_KERNEL_ABI
+
+
+cdef const fws_kernel *kernel_from_capsule(object capsule) except NULL:
+    if not PyCapsule_IsValid(capsule, b"fwsens.kernel"):
+        raise TypeError("expected a 'fwsens.kernel' capsule from a generated model")
+    cdef const fws_kernel *k = <const fws_kernel *>PyCapsule_GetPointer(capsule, b"fwsens.kernel")
+    if k.abi != FWS_KERNEL_ABI:
+        raise RuntimeError(f"kernel ABI {k.abi} != runtime ABI {FWS_KERNEL_ABI}; rebuild (make build)")
+    return k
+
+
+def kernel_info(capsule):
+    """Sizes and flags of the kernel in ``capsule`` as a dict."""
+    cdef const fws_kernel *k = kernel_from_capsule(capsule)
+    return {
+        "model": k.model.decode(), "variant": k.variant.decode(),
+        "n_z": k.n_z, "n_b": k.n_b, "n_u": k.n_u, "n_c": k.n_c, "n_y": k.n_y,
+        "linear": bool(k.linear),
+    }
+
+
+cdef class CompiledSystem:
+    """Coupled RHS ``y' = F(t, y)`` of one vehicle with its input table, callable from Python.
+
+    The input is looked up in C at every call; ``rhs`` and ``jac`` return new arrays
+    (as scipy's integrators expect).
+    """
+
+    cdef const fws_kernel *k
+    cdef object _keep
+    cdef double[::1] b, c, t_in, v_in, ubuf
+    cdef fws_input inp
+    cdef public long n_rhs, n_jac
+
+    def __init__(self, capsule, b, c, input_times, input_values):
+        self.k = kernel_from_capsule(capsule)
+        self._keep = capsule
+        self.b = np.ascontiguousarray(b, dtype=np.float64)
+        self.c = np.ascontiguousarray(c, dtype=np.float64)
+        self.t_in = np.ascontiguousarray(input_times, dtype=np.float64)
+        self.v_in = np.ascontiguousarray(input_values, dtype=np.float64).reshape(-1)
+        if self.b.shape[0] != self.k.n_b or self.c.shape[0] != self.k.n_c:
+            raise ValueError("design variable / fixed parameter vector has the wrong length")
+        if self.v_in.shape[0] != self.t_in.shape[0] * self.k.n_u or self.t_in.shape[0] < 1:
+            raise ValueError("input table: values must have shape (len(times), n_u), len(times) >= 1")
+        self.ubuf = np.zeros(max(self.k.n_u, 1))
+        self.inp.t = &self.t_in[0]
+        self.inp.v = &self.v_in[0]
+        self.inp.n = self.t_in.shape[0]
+        self.inp.n_u = self.k.n_u
+        self.n_rhs = 0
+        self.n_jac = 0
+
+    def rhs(self, double t, y):
+        cdef const double[::1] yv = np.ascontiguousarray(y, dtype=np.float64)
+        out = np.empty(self.k.n_y)
+        cdef double[::1] ov = out
+        fws_input_eval(&self.inp, t, &self.ubuf[0])
+        self.k.rhs(t, &yv[0], &self.b[0], &self.c[0], &self.ubuf[0], &ov[0])
+        self.n_rhs += 1
+        return out
+
+    def jac(self, double t, y):
+        cdef const double[::1] yv = np.ascontiguousarray(y, dtype=np.float64)
+        out = np.empty((self.k.n_y, self.k.n_y))
+        cdef double[:, ::1] ov = out
+        fws_input_eval(&self.inp, t, &self.ubuf[0])
+        self.k.jac(t, &yv[0], &self.b[0], &self.c[0], &self.ubuf[0], &ov[0, 0])
+        self.n_jac += 1
+        return out
+
+
+# ---------------------------------------------------------------------------
+# Exact propagator for linear coupled systems.
+#
+# For a linear model the coupled DDM system splits, per design variable j, into
+#     z'   = A  z + B u
+#     s_j' = A' s_j + C_j z + D_j u        (A' = A unless a printed form replaces it)
+# With the input linear on a step, u = u_k + sigma_k (t - t_k), the augmented
+# state x = [z; u; sigma] obeys x' = Atil x, and one step of length h is
+#     x_{k+1} = E x_k,   s_j,{k+1} = P' s_j,k + L_j x_k
+# with [[E, 0], [L_j, P']] = expm(h [[Atil, 0], [G_j, A']]), G_j = [C_j D_j 0].
+# E, P', L_j are computed by scaling and squaring of the Taylor series on the
+# blocks (never the full n_y x n_y matrix), once per distinct step length.
+# ---------------------------------------------------------------------------
+
+cdef int _TAYLOR_MAX = 30
+
+
+cdef inline void _matmul(const double *a, const double *b, double *c, int n, int k, int m) noexcept nogil:
+    """c (n x m) = a (n x k) @ b (k x m), row-major."""
+    cdef int i, j, q
+    cdef double s
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for q in range(k):
+                s = s + a[i * k + q] * b[q * m + j]
+            c[i * m + j] = s
+
+
+cdef void _propagators(int nz, int nb, int m, const double *At, const double *Ap, const double *G,
+                       double h, double *E, double *P, double *L, double *work) noexcept nogil:
+    """E (m x m), P (nz x nz), L (nb x nz x m) for one step length h (see above)."""
+    cdef int i, j, q, s, kk
+    cdef double theta = 0.0, row, hs, f, mag, tot
+    # scaling: infinity norm of the block matrix, bounded crudely but safely
+    for i in range(m):
+        row = 0.0
+        for q in range(m):
+            row = row + fabs(At[i * m + q])
+        theta = max(theta, row)
+    for j in range(nb):
+        for i in range(nz):
+            row = 0.0
+            for q in range(m):
+                row = row + fabs(G[(j * nz + i) * m + q])
+            for q in range(nz):
+                row = row + fabs(Ap[i * nz + q])
+            theta = max(theta, row)
+    theta = theta * h
+    s = 0
+    if theta > 0.5:
+        s = <int>ceil(log2(theta / 0.5))
+    hs = ldexp(h, -s)
+    cdef double *tE = work
+    cdef double *tP = tE + m * m
+    cdef double *tL = tP + nz * nz
+    cdef double *nE = tL + nb * nz * m
+    cdef double *nP = nE + m * m
+    cdef double *nL = nP + nz * nz
+    cdef double *tmp = nL + nb * nz * m
+    memset(E, 0, m * m * sizeof(double))
+    memset(P, 0, nz * nz * sizeof(double))
+    memset(L, 0, nb * nz * m * sizeof(double))
+    memset(tE, 0, m * m * sizeof(double))
+    memset(tP, 0, nz * nz * sizeof(double))
+    memset(tL, 0, nb * nz * m * sizeof(double))
+    for i in range(m):
+        E[i * m + i] = 1.0
+        tE[i * m + i] = 1.0
+    for i in range(nz):
+        P[i * nz + i] = 1.0
+        tP[i * nz + i] = 1.0
+    for kk in range(1, _TAYLOR_MAX + 1):
+        f = hs / kk
+        # lower-left term: (hs/k) (G_j T^E + A' T^L_j), from the previous terms
+        for j in range(nb):
+            _matmul(G + j * nz * m, tE, nL + j * nz * m, nz, m, m)
+            _matmul(Ap, tL + j * nz * m, tmp, nz, nz, m)
+            for i in range(nz * m):
+                nL[j * nz * m + i] = f * (nL[j * nz * m + i] + tmp[i])
+        _matmul(tE, At, nE, m, m, m)
+        _matmul(Ap, tP, nP, nz, nz, nz)
+        mag = 0.0
+        tot = 0.0
+        for i in range(m * m):
+            tE[i] = f * nE[i]
+            E[i] = E[i] + tE[i]
+            mag = max(mag, fabs(tE[i]))
+            tot = max(tot, fabs(E[i]))
+        for i in range(nz * nz):
+            tP[i] = f * nP[i]
+            P[i] = P[i] + tP[i]
+            mag = max(mag, fabs(tP[i]))
+            tot = max(tot, fabs(P[i]))
+        for i in range(nb * nz * m):
+            tL[i] = nL[i]
+            L[i] = L[i] + tL[i]
+            mag = max(mag, fabs(tL[i]))
+            tot = max(tot, fabs(L[i]))
+        if mag <= 1e-18 * tot:
+            break
+    # squaring: [[E,0],[L,P]]^2 = [[E E, 0], [L E + P L, P P]]
+    for kk in range(s):
+        for j in range(nb):
+            _matmul(L + j * nz * m, E, nL, nz, m, m)
+            _matmul(P, L + j * nz * m, tmp, nz, nz, m)
+            for i in range(nz * m):
+                L[j * nz * m + i] = nL[i] + tmp[i]
+        _matmul(E, E, nE, m, m, m)
+        memcpy(E, nE, m * m * sizeof(double))
+        _matmul(P, P, nP, nz, nz, nz)
+        memcpy(P, nP, nz * nz * sizeof(double))
+
+
+cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
+                    int n_int, const double *hval, const int *hidx, int n_h,
+                    const double *u_start, const double *u_slope, const int *out_slot,
+                    const double *y0, double *out, double *scratch) noexcept nogil:
+    """Exact solution for one vehicle on the merged grid; writes out (n_out x n_y)."""
+    cdef int nz = k.n_z, nb = k.n_b, nu = k.n_u, ny = k.n_y
+    cdef int m = nz + 2 * nu
+    cdef int i, j, q, kk, p, slot
+    cdef double acc
+    cdef double *M = scratch                  # ny x ny
+    cdef double *Nu = M + ny * ny             # ny x nu (column-major by input)
+    cdef double *zero = Nu + ny * nu          # ny
+    cdef double *ue = zero + ny               # nu
+    cdef double *At = ue + nu                 # m x m
+    cdef double *Ap = At + m * m              # nz x nz
+    cdef double *G = Ap + nz * nz             # nb x nz x m
+    cdef double *E = G + nb * nz * m          # n_h x m x m
+    cdef double *P = E + n_h * m * m          # n_h x nz x nz
+    cdef double *L = P + n_h * nz * nz        # n_h x nb x nz x m
+    cdef double *x = L + n_h * nb * nz * m    # m
+    cdef double *xn = x + m                   # m
+    cdef double *sv = xn + m                  # nb x nz
+    cdef double *sn = sv + nb * nz            # nz
+    cdef double *work = sn + nz
+    memset(zero, 0, ny * sizeof(double))
+    memset(ue, 0, nu * sizeof(double))
+    k.jac(0.0, zero, b, c, ue, M)
+    for q in range(nu):
+        ue[q] = 1.0
+        k.rhs(0.0, zero, b, c, ue, work)
+        ue[q] = 0.0
+        for i in range(ny):
+            Nu[q * ny + i] = work[i]
+    memset(At, 0, m * m * sizeof(double))
+    for i in range(nz):
+        for q in range(nz):
+            At[i * m + q] = M[i * ny + q]
+        for q in range(nu):
+            At[i * m + nz + q] = Nu[q * ny + i]
+    for q in range(nu):
+        At[(nz + q) * m + nz + nu + q] = 1.0
+    for i in range(nz):
+        for q in range(nz):
+            Ap[i * nz + q] = M[(nz + i * nb) * ny + nz + q * nb]
+    memset(G, 0, nb * nz * m * sizeof(double))
+    for j in range(nb):
+        for i in range(nz):
+            for q in range(nz):
+                G[(j * nz + i) * m + q] = M[(nz + i * nb + j) * ny + q]
+            for q in range(nu):
+                G[(j * nz + i) * m + nz + q] = Nu[q * ny + nz + i * nb + j]
+    for p in range(n_h):
+        _propagators(nz, nb, m, At, Ap, G, hval[p], E + p * m * m, P + p * nz * nz,
+                     L + p * nb * nz * m, work)
+    # initial state
+    for i in range(nz):
+        x[i] = y0[i]
+    for j in range(nb):
+        for i in range(nz):
+            sv[j * nz + i] = y0[nz + i * nb + j]
+    if out_slot[0] >= 0:
+        memcpy(out + out_slot[0] * ny, y0, ny * sizeof(double))
+    cdef const double *Eh
+    cdef const double *Ph
+    cdef const double *Lh
+    for kk in range(n_int):
+        for q in range(nu):
+            x[nz + q] = u_start[kk * nu + q]
+            x[nz + nu + q] = u_slope[kk * nu + q]
+        p = hidx[kk]
+        Eh = E + p * m * m
+        Ph = P + p * nz * nz
+        Lh = L + p * nb * nz * m
+        for j in range(nb):
+            for i in range(nz):
+                acc = 0.0
+                for q in range(m):
+                    acc = acc + Lh[(j * nz + i) * m + q] * x[q]
+                for q in range(nz):
+                    acc = acc + Ph[i * nz + q] * sv[j * nz + q]
+                sn[i] = acc
+            for i in range(nz):
+                sv[j * nz + i] = sn[i]
+        for i in range(nz):
+            acc = 0.0
+            for q in range(m):
+                acc = acc + Eh[i * m + q] * x[q]
+            xn[i] = acc
+        for i in range(nz):
+            x[i] = xn[i]
+        slot = out_slot[kk + 1]
+        if slot >= 0:
+            for i in range(nz):
+                out[slot * ny + i] = x[i]
+            for i in range(nz):
+                for j in range(nb):
+                    out[slot * ny + nz + i * nb + j] = sv[j * nz + i]
+    return 0
+
+
+def exact_propagate(capsule, double[:, ::1] b, double[:, ::1] c, double[::1] hval, int[::1] hidx,
+                    double[:, ::1] u_start, double[:, ::1] u_slope, int[::1] out_slot,
+                    double[:, ::1] y0, double[:, :, ::1] out, int n_threads=0):
+    """Exact coupled solution for each row of ``b``/``c`` into ``out`` (N, n_out, n_y).
+
+    The merged grid has ``len(hidx)`` steps; step k has length ``hval[hidx[k]]``
+    and input ``u_start[k] + u_slope[k] (t - t_k)``; ``out_slot[k]`` is the output
+    row of grid point k, or -1.
+    """
+    cdef const fws_kernel *k = kernel_from_capsule(capsule)
+    if not k.linear:
+        raise ValueError(f"model {k.model.decode()}: the exact backend needs a linear model")
+    cdef int N = b.shape[0], n_int = hidx.shape[0], n_h = hval.shape[0]
+    cdef int nz = k.n_z, nb = k.n_b, nu = k.n_u, ny = k.n_y
+    cdef int m = nz + 2 * nu
+    if b.shape[1] != nb or c.shape[0] != N or c.shape[1] != k.n_c or y0.shape[0] != N \
+            or y0.shape[1] != ny or out.shape[0] != N or out.shape[2] != ny \
+            or out_slot.shape[0] != n_int + 1 or u_start.shape[0] != n_int or u_slope.shape[0] != n_int \
+            or (nu > 0 and (u_start.shape[1] != nu or u_slope.shape[1] != nu)):
+        raise ValueError("exact_propagate: inconsistent array shapes")
+    cdef Py_ssize_t nscratch = (ny * ny + ny * nu + ny + nu + m * m + nz * nz + nb * nz * m
+                                + n_h * (m * m + nz * nz + nb * nz * m) + 2 * m + nb * nz + nz
+                                + 2 * (m * m + nz * nz + nb * nz * m) + nz * m + ny + 16)
+    cdef int i
+    cdef int nthreads = max(1, min(n_threads, N)) if n_threads > 0 else 1
+    if N == 0:
+        return out
+    cdef const double *us = &u_start[0, 0] if n_int > 0 and nu > 0 else NULL
+    cdef const double *ul = &u_slope[0, 0] if n_int > 0 and nu > 0 else NULL
+    cdef const int *hi = &hidx[0] if n_int > 0 else NULL
+    cdef const double *hv = &hval[0] if n_h > 0 else NULL
+    cdef double *scratch = <double *>malloc(nthreads * nscratch * sizeof(double))
+    if scratch == NULL:
+        raise MemoryError()
+    try:
+        if nthreads == 1:
+            with nogil:
+                for i in range(N):
+                    _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, hi, n_h, us, ul, &out_slot[0],
+                               &y0[i, 0], &out[i, 0, 0], scratch)
+        else:
+            for i in prange(N, nogil=True, schedule="static", num_threads=nthreads):
+                _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, hi, n_h, us, ul, &out_slot[0],
+                           &y0[i, 0], &out[i, 0, 0], scratch + threadid() * nscratch)
+    finally:
+        free(scratch)
+    return out

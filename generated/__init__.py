@@ -1,0 +1,1 @@
+"""Generated models of fwsens (output of `make generate`; do not edit)."""

@@ -1,0 +1,72 @@
+"""Compiled extensions; all other packaging lives in pyproject.toml.
+
+* one extension per folder of generated/ (the model kernels, output of `make generate`);
+* fwsens._core: input evaluation, compiled RHS adaptor, exact propagator (OpenMP);
+* fwsens.solvers._cvodes: the SUNDIALS CVODES wrapper, built when CVODES headers exist
+  (Debian: libsundials-dev; elsewhere set SUNDIALS_DIR to the install prefix).
+"""
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+from Cython.Build import cythonize
+from setuptools import Extension, setup
+
+ROOT = Path(__file__).parent
+INCLUDE = "fwsens/include"
+CFLAGS = ["-O3", "-std=c99", "-Wno-unused-function"]
+
+
+def model_extensions():
+    for d in sorted((ROOT / "generated").iterdir()):
+        if (d / "_kernel.pyx").exists():
+            yield Extension(
+                f"fwsens.generated.{d.name}._kernel",
+                [f"generated/{d.name}/_kernel.pyx", f"generated/{d.name}/kernel.c"],
+                include_dirs=[f"generated/{d.name}", INCLUDE],
+                extra_compile_args=CFLAGS,
+            )
+
+
+def sundials_prefix():
+    for prefix in filter(None, [os.environ.get("SUNDIALS_DIR"), "/usr", "/usr/local"]):
+        if (Path(prefix) / "include" / "cvodes" / "cvodes.h").exists():
+            return Path(prefix)
+    return None
+
+
+extensions = list(model_extensions())
+extensions.append(
+    Extension(
+        "fwsens._core",
+        ["fwsens/_core.pyx"],
+        include_dirs=[INCLUDE, np.get_include()],
+        extra_compile_args=CFLAGS + ["-fopenmp"],
+        extra_link_args=["-fopenmp"],
+    )
+)
+prefix = sundials_prefix()
+if prefix is not None:
+    libdirs = [str(p) for p in (prefix / "lib", prefix / "lib64", prefix / "lib" / "x86_64-linux-gnu") if p.exists()]
+    extensions.append(
+        Extension(
+            "fwsens.solvers._cvodes",
+            ["fwsens/solvers/_cvodes.pyx"],
+            include_dirs=[INCLUDE, str(prefix / "include")],
+            library_dirs=libdirs,
+            runtime_library_dirs=libdirs,
+            libraries=["sundials_cvodes"],
+            extra_compile_args=CFLAGS,
+        )
+    )
+else:
+    print("fwsens: CVODES headers not found; the 'cvodes' backend is not built "
+          "(apt-get install libsundials-dev, or set SUNDIALS_DIR)", file=sys.stderr)
+
+setup(
+    packages=["fwsens", "fwsens.solvers", "fwsens.generated"]
+    + [f"fwsens.generated.{e.name.split('.')[2]}" for e in extensions if e.name.startswith("fwsens.generated.")],
+    ext_modules=cythonize(extensions, language_level=3, compiler_directives={"embedsignature": True}),
+)
