@@ -28,6 +28,10 @@ cdef extern from "fwsens_kernel.h":
         fws_fn rhs, jac, f, A, B, f_b
     int FWS_KERNEL_ABI
 
+cdef extern from "fwsens_exact.h":
+    void fws_exact_step(int nz, int nb, int m, const double *E, const double *P, const double *L,
+                        const double *x, const double *y, double *ynew) noexcept nogil
+
 cdef extern from "fwsens_input.h":
     ctypedef struct fws_input:
         const double *t
@@ -244,9 +248,9 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
     cdef double *L = P + n_h * nz * nz        # n_h x nb x nz x m
     cdef double *x = L + n_h * nb * nz * m    # m
     cdef double *xn = x + m                   # m
-    cdef double *sv = xn + m                  # nb x nz
-    cdef double *sn = sv + nb * nz            # nz
-    cdef double *work = sn + nz
+    cdef double *sv = xn + m                  # ny: current coupled state
+    cdef double *sn = sv + ny                 # ny: next coupled state
+    cdef double *work = sn + ny
     memset(zero, 0, ny * sizeof(double))
     memset(ue, 0, nu * sizeof(double))
     k.jac(0.0, zero, b, c, ue, M)
@@ -277,55 +281,30 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
     for p in range(n_h):
         _propagators(nz, nb, m, At, Ap, G, hval[p], E + p * m * m, P + p * nz * nz,
                      L + p * nb * nz * m, work)
-    # initial state
-    for i in range(nz):
-        x[i] = y0[i]
-    for j in range(nb):
-        for i in range(nz):
-            sv[j * nz + i] = y0[nz + i * nb + j]
+    memcpy(sv, y0, ny * sizeof(double))
     if out_slot[0] >= 0:
         memcpy(out + out_slot[0] * ny, y0, ny * sizeof(double))
-    cdef const double *Eh
-    cdef const double *Ph
-    cdef const double *Lh
+    cdef double *cur = sv
+    cdef double *nxt
     for kk in range(n_int):
+        for i in range(nz):
+            x[i] = cur[i]
         for q in range(nu):
             x[nz + q] = u_start[kk * nu + q]
             x[nz + nu + q] = u_slope[kk * nu + q]
         p = hidx[kk]
-        Eh = E + p * m * m
-        Ph = P + p * nz * nz
-        Lh = L + p * nb * nz * m
-        for j in range(nb):
-            for i in range(nz):
-                acc = 0.0
-                for q in range(m):
-                    acc = acc + Lh[(j * nz + i) * m + q] * x[q]
-                for q in range(nz):
-                    acc = acc + Ph[i * nz + q] * sv[j * nz + q]
-                sn[i] = acc
-            for i in range(nz):
-                sv[j * nz + i] = sn[i]
-        for i in range(nz):
-            acc = 0.0
-            for q in range(m):
-                acc = acc + Eh[i * m + q] * x[q]
-            xn[i] = acc
-        for i in range(nz):
-            x[i] = xn[i]
         slot = out_slot[kk + 1]
-        if slot >= 0:
-            for i in range(nz):
-                out[slot * ny + i] = x[i]
-            for i in range(nz):
-                for j in range(nb):
-                    out[slot * ny + nz + i * nb + j] = sv[j * nz + i]
+        # write straight into the output row when there is one (it becomes the current state)
+        nxt = out + slot * ny if slot >= 0 else (sn if cur != sn else sv)
+        fws_exact_step(nz, nb, m, E + p * m * m, P + p * nz * nz, L + p * nb * nz * m, x, cur, nxt)
+        cur = nxt
     return 0
 
 
-def exact_propagate(capsule, double[:, ::1] b, double[:, ::1] c, double[::1] hval, int[::1] hidx,
-                    double[:, ::1] u_start, double[:, ::1] u_slope, int[::1] out_slot,
-                    double[:, ::1] y0, double[:, :, ::1] out, int n_threads=0):
+def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, const double[::1] hval,
+                    const int[::1] hidx,
+                    const double[:, ::1] u_start, const double[:, ::1] u_slope, const int[::1] out_slot,
+                    const double[:, ::1] y0, double[:, :, ::1] out, int n_threads=0):
     """Exact coupled solution for each row of ``b``/``c`` into ``out`` (N, n_out, n_y).
 
     The merged grid has ``len(hidx)`` steps; step k has length ``hval[hidx[k]]``
@@ -344,7 +323,7 @@ def exact_propagate(capsule, double[:, ::1] b, double[:, ::1] c, double[::1] hva
             or (nu > 0 and (u_start.shape[1] != nu or u_slope.shape[1] != nu)):
         raise ValueError("exact_propagate: inconsistent array shapes")
     cdef Py_ssize_t nscratch = (ny * ny + ny * nu + ny + nu + m * m + nz * nz + nb * nz * m
-                                + n_h * (m * m + nz * nz + nb * nz * m) + 2 * m + nb * nz + nz
+                                + n_h * (m * m + nz * nz + nb * nz * m) + 2 * m + 2 * ny
                                 + 2 * (m * m + nz * nz + nb * nz * m) + nz * m + ny + 16)
     cdef int i
     cdef int nthreads = max(1, min(n_threads, N)) if n_threads > 0 else 1

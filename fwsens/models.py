@@ -1,0 +1,297 @@
+"""Load generated models and handle their parameters.
+
+A generated model is the folder ``generated/<name>/`` (installed as
+``fwsens.generated.<name>``): ``model.json`` with names, units and nominal
+values, and the compiled ``_kernel`` extension. Loading checks that the
+compiled kernel was built from the same model source as ``model.json``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+from fwsens.errors import ModelBuildError
+
+#: Version of the generated-code layout this runtime understands (codegen.GENERATOR_VERSION).
+GENERATOR_VERSION = "1.0"
+KERNEL_ABI = 1
+
+ParamsLike = Mapping[str, float] | Sequence[float] | np.ndarray | None
+
+
+def available_models() -> tuple[str, ...]:
+    """Names of the generated models shipped with this installation."""
+    root = resources.files("fwsens.generated")
+    return tuple(sorted(p.name for p in root.iterdir() if p.is_dir() and (p / "model.json").is_file()))
+
+
+@dataclass(frozen=True)
+class Quantity:
+    name: str
+    unit: str
+    description: str
+    latex: str
+    nominal: float | None = None
+    lower: float | None = None
+    lower_open: bool = True
+    upper: float | None = None
+
+    def accepted(self) -> str:
+        lo = "-inf" if self.lower is None else f"{self.lower:g}"
+        hi = "inf" if self.upper is None else f"{self.upper:g}"
+        return f"{'(' if self.lower is None or self.lower_open else '['}{lo}, {hi}{']' if self.upper is not None else ')'}"
+
+    def check(self, value: float, what: str) -> float:
+        """``value`` as float if finite and in range, else ValueError naming ``what``."""
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what}: {value!r} is not a number; accepted {self.accepted()} {self.unit}") from None
+        ok = math.isfinite(v)
+        if ok and self.lower is not None:
+            ok = v > self.lower if self.lower_open else v >= self.lower
+        if ok and self.upper is not None:
+            ok = v <= self.upper
+        if not ok:
+            raise ValueError(f"{what} = {value!r} is out of range; accepted {self.accepted()} {self.unit}")
+        return v
+
+
+@dataclass(frozen=True)
+class Model:
+    """A compiled model: metadata plus numpy-level access to its kernels.
+
+    Examples
+    --------
+    >>> import fwsens
+    >>> model = fwsens.load_model("bicycle_fws")
+    >>> model.parameter_names
+    ('m', 'I', 'Kf', 'Kr', 'lf', 'lr')
+    >>> model.A(model.nominal, 80 / 3.6).shape
+    (2, 2)
+    """
+
+    name: str
+    meta: dict[str, Any] = field(repr=False)
+    kernel: Any = field(repr=False)
+    variant: str = ""
+
+    # ---- metadata -------------------------------------------------------
+    @cached_property
+    def states(self) -> tuple[Quantity, ...]:
+        return tuple(Quantity(**q) for q in self.meta["states"])
+
+    @cached_property
+    def parameters(self) -> tuple[Quantity, ...]:
+        return tuple(Quantity(**q) for q in self.meta["design_variables"])
+
+    @cached_property
+    def inputs(self) -> tuple[Quantity, ...]:
+        return tuple(Quantity(**q) for q in self.meta["inputs"])
+
+    @cached_property
+    def fixed(self) -> tuple[Quantity, ...]:
+        return tuple(Quantity(**q) for q in self.meta["fixed"])
+
+    @property
+    def title(self) -> str:
+        return str(self.meta["title"])
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(q.name for q in self.states)
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return tuple(q.name for q in self.parameters)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(q.name for q in self.inputs)
+
+    @property
+    def fixed_names(self) -> tuple[str, ...]:
+        return tuple(q.name for q in self.fixed)
+
+    @property
+    def coupled_names(self) -> tuple[str, ...]:
+        return tuple(self.meta["coupled_state_names"])
+
+    @property
+    def nominal(self) -> dict[str, float]:
+        return {q.name: float(q.nominal) for q in self.parameters}
+
+    @property
+    def linear(self) -> bool:
+        """True if the coupled system is linear in (y, u): the exact backend applies."""
+        return bool(self.meta["coupled_linear"])
+
+    @property
+    def variants(self) -> tuple[str, ...]:
+        return tuple(self.kernel.VARIANTS)
+
+    @property
+    def n_z(self) -> int:
+        return len(self.states)
+
+    @property
+    def n_b(self) -> int:
+        return len(self.parameters)
+
+    @property
+    def n_y(self) -> int:
+        return self.n_z * (1 + self.n_b)
+
+    def with_variant(self, variant: str) -> Model:
+        """The same model with the kernels of ``variant`` (e.g. a printed-equation replay)."""
+        if variant not in self.variants:
+            raise ValueError(f"variant {variant!r} of model {self.name}: accepted {self.variants}")
+        return Model(self.name, self.meta, self.kernel, variant)
+
+    def capsule(self) -> Any:
+        """The ``fws_kernel`` capsule handed to the compiled solvers."""
+        return self.kernel.capsule(self.variant)
+
+    # ---- parameters -----------------------------------------------------
+    def params_vector(self, params: ParamsLike = None) -> np.ndarray:
+        """Design variables as a vector in :attr:`parameter_names` order, validated.
+
+        ``params`` is a mapping by name (missing names take the nominal value),
+        a sequence in model order, or None for the nominal vehicle.
+        """
+        if params is None:
+            params = {}
+        if isinstance(params, Mapping):
+            unknown = set(params) - set(self.parameter_names)
+            if unknown:
+                raise ValueError(
+                    f"params: unknown design variable(s) {sorted(unknown)}; accepted {list(self.parameter_names)}"
+                )
+            values = [params.get(q.name, q.nominal) for q in self.parameters]
+        else:
+            values = list(np.asarray(params, dtype=float).ravel())
+            if len(values) != self.n_b:
+                raise ValueError(
+                    f"params: {len(values)} values given; accepted {self.n_b} in the order "
+                    f"{list(self.parameter_names)}"
+                )
+        return np.array([q.check(v, f"params[{q.name!r}]") for q, v in zip(self.parameters, values)])
+
+    def fixed_vector(self, fixed: Mapping[str, float] | Sequence[float] | float) -> np.ndarray:
+        if isinstance(fixed, Mapping):
+            missing = set(self.fixed_names) - set(fixed)
+            if missing:
+                raise ValueError(f"fixed parameters missing {sorted(missing)}")
+            values = [fixed[n] for n in self.fixed_names]
+        else:
+            values = list(np.atleast_1d(np.asarray(fixed, dtype=float)))
+        if len(values) != len(self.fixed):
+            raise ValueError(f"fixed: expected {len(self.fixed)} value(s) for {list(self.fixed_names)}")
+        return np.array([q.check(v, q.name) for q, v in zip(self.fixed, values)])
+
+    def _u(self, u: float | Sequence[float]) -> np.ndarray:
+        v = np.atleast_1d(np.asarray(u, dtype=float))
+        if v.shape != (len(self.inputs),):
+            raise ValueError(f"inputs: expected {len(self.inputs)} value(s) for {list(self.input_names)}")
+        return v
+
+    def _z(self, y: Sequence[float], n: int) -> np.ndarray:
+        v = np.zeros(self.n_y)
+        y = np.asarray(y, dtype=float).ravel()
+        if y.shape[0] != n:
+            raise ValueError(f"state vector: expected length {n}, got {y.shape[0]}")
+        v[:n] = y
+        return v
+
+    # ---- kernels (numpy in, numpy out) ----------------------------------
+    def rhs(self, t: float, y: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+        """Coupled RHS, ``y = [z, vec(dz/db)]`` row-major (state, design variable)."""
+        return self.kernel.rhs(t, self._z(y, self.n_y), self.params_vector(p), self.fixed_vector(V),
+                               self._u(delta), self.variant)
+
+    def jac(self, t: float, y: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+        """Jacobian of the coupled RHS with respect to y, (n_y, n_y)."""
+        out = self.kernel.jac(t, self._z(y, self.n_y), self.params_vector(p), self.fixed_vector(V),
+                              self._u(delta), self.variant)
+        return out.reshape(self.n_y, self.n_y)
+
+    def f(self, z: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+        """State RHS ``f(z, b, u)``."""
+        return self.kernel.f(0.0, self._z(z, self.n_z), self.params_vector(p), self.fixed_vector(V),
+                             self._u(delta), self.variant)
+
+    def A(self, p: ParamsLike, V: Any, z: Sequence[float] | None = None, delta: Any = None) -> np.ndarray:
+        """System matrix ``df/dz`` (n_z, n_z)."""
+        z = np.zeros(self.n_z) if z is None else z
+        delta = np.zeros(len(self.inputs)) if delta is None else delta
+        out = self.kernel.A(0.0, self._z(z, self.n_z), self.params_vector(p), self.fixed_vector(V),
+                            self._u(delta), self.variant)
+        return out.reshape(self.n_z, self.n_z)
+
+    def B(self, p: ParamsLike, V: Any, z: Sequence[float] | None = None, delta: Any = None) -> np.ndarray:
+        """Input matrix ``df/du`` (n_z, n_u)."""
+        z = np.zeros(self.n_z) if z is None else z
+        delta = np.zeros(len(self.inputs)) if delta is None else delta
+        out = self.kernel.B(0.0, self._z(z, self.n_z), self.params_vector(p), self.fixed_vector(V),
+                            self._u(delta), self.variant)
+        return out.reshape(self.n_z, len(self.inputs))
+
+    def f_b(self, z: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+        """Parameter derivatives ``df/db`` (n_z, n_b)."""
+        out = self.kernel.f_b(0.0, self._z(z, self.n_z), self.params_vector(p), self.fixed_vector(V),
+                              self._u(delta), self.variant)
+        return out.reshape(self.n_z, self.n_b)
+
+
+def _read_meta(name: str, filename: str) -> dict[str, Any]:
+    path = resources.files("fwsens.generated").joinpath(name, filename)
+    return json.loads(path.read_text())
+
+
+def load_study_data(name: str = "bicycle_fws") -> dict[str, Any]:
+    """``study.json`` of a model: the errata table and the printed-equation replay variants."""
+    return _read_meta(name, "study.json")
+
+
+def load_model(name: str, variant: str = "") -> Model:
+    """Load the generated, compiled model ``name``.
+
+    Raises
+    ------
+    ValueError
+        ``name`` is not a generated model.
+    ModelBuildError
+        The compiled kernel is missing, was built by another generator version,
+        or from a different model source than ``model.json`` records.
+    """
+    models = available_models()
+    if name not in models:
+        raise ValueError(f"model {name!r} is unknown; accepted: {', '.join(models)}")
+    meta = _read_meta(name, "model.json")
+    if meta.get("generator_version") != GENERATOR_VERSION or meta.get("kernel_abi") != KERNEL_ABI:
+        raise ModelBuildError(
+            f"model {name}: generated by codegen {meta.get('generator_version')} (ABI {meta.get('kernel_abi')}), "
+            f"this runtime reads {GENERATOR_VERSION} (ABI {KERNEL_ABI}); run `make generate build`"
+        )
+    try:
+        kernel = importlib.import_module(f"fwsens.generated.{name}._kernel")
+    except ImportError as exc:
+        raise ModelBuildError(f"model {name} is generated but not compiled ({exc}); run `make build`") from exc
+    if kernel.SOURCE_SHA256 != meta["source_sha256"]:
+        raise ModelBuildError(
+            f"model {name}: the compiled kernel was built from model source sha256 {kernel.SOURCE_SHA256[:12]}..., "
+            f"but model.json records {meta['source_sha256'][:12]}...; rebuild with `make build`"
+        )
+    if kernel.GENERATOR_VERSION != GENERATOR_VERSION:
+        raise ModelBuildError(f"model {name}: compiled by codegen {kernel.GENERATOR_VERSION}; run `make build`")
+    model = Model(name, meta, kernel)
+    return model.with_variant(variant) if variant else model

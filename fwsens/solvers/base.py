@@ -1,0 +1,66 @@
+"""The contract every backend implements.
+
+1. A backend is a function ``solve(problem: Problem) -> Solution`` registered in
+   :data:`fwsens.solvers.METHODS` under its name.
+2. ``problem`` is already validated (by :func:`fwsens.simulate`): design
+   variables ``b`` (n_b,), fixed parameters ``c`` (n_c,), the input table
+   (``input_times`` (n_k,), ``input_values`` (n_k, n_u), front wheel angle in
+   rad), input breakpoints strictly inside the time span, output times ``t``
+   (strictly increasing; the initial condition ``y0`` holds at ``t[0]``), and
+   tolerances ``rtol``/``atol`` applied to states and sensitivities alike.
+3. The backend returns the coupled solution ``y`` (n_t, n_y) in the model's
+   layout ``[z; vec(dz/db)]`` row-major (state, design variable), and a stats
+   dict with at least ``method``; integrators add ``steps`` and ``rhs_evals``.
+4. Failure raises :class:`fwsens.errors.SolverError` with what the integrator
+   reported; a backend never returns non-finite values.
+5. A backend that cannot handle the model (``exact`` for a nonlinear model)
+   raises ValueError saying so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fwsens.errors import SolverError
+from fwsens.models import Model
+
+
+@dataclass(frozen=True)
+class Problem:
+    model: Model
+    b: np.ndarray
+    c: np.ndarray
+    input_times: np.ndarray
+    input_values: np.ndarray
+    breakpoints: np.ndarray
+    t: np.ndarray
+    y0: np.ndarray
+    rtol: float
+    atol: float
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Solution:
+    y: np.ndarray
+    stats: dict[str, Any]
+
+
+def check_finite(y: np.ndarray, method: str) -> np.ndarray:
+    if not np.all(np.isfinite(y)):
+        bad = np.argwhere(~np.isfinite(y))[0]
+        raise SolverError(f"{method}: non-finite solution at output {bad[0]} (component {bad[1]})")
+    return y
+
+
+def segments(t: np.ndarray, breakpoints: np.ndarray) -> list[tuple[float, float, np.ndarray]]:
+    """Split the span at breakpoints: (start, end, output times inside (start, end]) per segment."""
+    edges = np.concatenate([[t[0]], breakpoints, [t[-1]]])
+    out = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        mask = (t > a) & (t <= b)
+        out.append((float(a), float(b), t[mask]))
+    return out

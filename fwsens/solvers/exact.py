@@ -1,0 +1,92 @@
+"""``exact``: matrix-exponential solution of a linear coupled system (the reference).
+
+For a model whose coupled system is linear in (y, u), the solution over a step
+on which the input is linear is ``expm`` of the augmented block matrix (see
+``fwsens/_core.pyx``). Output times and input breakpoints are merged into one
+grid, so piecewise-constant and piecewise-linear inputs are integrated exactly;
+the only errors are rounding (about 1e-15 relative per step).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from fwsens import _core
+from fwsens.maneuvers import evaluate_table
+from fwsens.models import Model
+from fwsens.solvers.base import Problem, Solution, check_finite
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The merged grid shared by every vehicle of a batch."""
+
+    hval: np.ndarray  # distinct step lengths
+    hidx: np.ndarray  # step k has length hval[hidx[k]]
+    u_start: np.ndarray  # (n_steps, n_u) input at the start of each step
+    u_slope: np.ndarray  # (n_steps, n_u) input slope on each step
+    out_slot: np.ndarray  # output row of each grid point, -1 if none
+    n_out: int
+
+
+def _cluster_steps(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct step lengths; near-equal ones (a linspace's last-bit noise) share one propagator
+    when that moves no grid point by more than a few ulps."""
+    h = np.diff(grid)
+    order = np.argsort(h, kind="stable")
+    hs = h[order]
+    groups = np.concatenate([[0], np.cumsum(np.diff(hs) > 1e-9 * hs[1:])]) if len(hs) else np.array([], int)
+    reps = np.array([hs[groups == g].mean() for g in range(groups[-1] + 1)]) if len(hs) else np.array([])
+    idx = np.empty(len(h), dtype=np.intc)
+    idx[order] = groups
+    drift = np.abs(np.cumsum(reps[idx]) - (grid[1:] - grid[0])) if len(h) else np.zeros(0)
+    if len(h) and drift.max() > 64 * np.finfo(float).eps * max(1.0, np.abs(grid).max()):
+        uniq, inv = np.unique(h, return_inverse=True)
+        return uniq, inv.astype(np.intc)
+    return reps, idx
+
+
+def plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Plan:
+    t = np.asarray(t, dtype=float)
+    inner = input_times[(input_times > t[0]) & (input_times < t[-1])]
+    grid = np.union1d(t, inner)
+    hval, hidx = _cluster_steps(grid)
+    u_start = evaluate_table(input_times, input_values, grid[:-1], side="right")
+    u_end = evaluate_table(input_times, input_values, grid[1:], side="left")
+    h = np.diff(grid)[:, None]
+    slot = np.full(len(grid), -1, dtype=np.intc)
+    slot[np.searchsorted(grid, t)] = np.arange(len(t), dtype=np.intc)
+    return Plan(hval, hidx, np.ascontiguousarray(u_start), np.ascontiguousarray((u_end - u_start) / h),
+                slot, len(t))
+
+
+def default_threads() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarray,
+              out: np.ndarray | None = None, n_threads: int = 1) -> np.ndarray:
+    """Exact coupled solutions (N, n_out, n_y) for N vehicles (rows of ``b`` and ``c``)."""
+    if not model.linear:
+        raise ValueError(
+            f"method 'exact': model {model.name} is nonlinear; accepted only for linear models "
+            "(use cvodes, lsoda or vode-adams)"
+        )
+    b = np.ascontiguousarray(b, dtype=float)
+    c = np.ascontiguousarray(c, dtype=float)
+    y0 = np.ascontiguousarray(np.broadcast_to(y0, (b.shape[0], model.n_y)), dtype=float)
+    if out is None:
+        out = np.empty((b.shape[0], p.n_out, model.n_y))
+    _core.exact_propagate(model.capsule(), b, c, p.hval, p.hidx, p.u_start, p.u_slope, p.out_slot,
+                          y0, out, n_threads)
+    return out
+
+
+def solve(problem: Problem) -> Solution:
+    p = plan(problem.t, problem.input_times, problem.input_values)
+    y = propagate(problem.model, problem.b[None, :], problem.c[None, :], p, problem.y0[None, :])[0]
+    stats = {"method": "exact", "steps": int(len(p.hidx)), "propagators": int(len(p.hval))}
+    return Solution(check_finite(y, "exact"), stats)

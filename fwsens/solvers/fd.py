@@ -1,0 +1,42 @@
+"""``fd``: central finite differences of the state solution, for checking the DDM.
+
+States come from a base solve; each sensitivity column from two extra solves
+with ``b_j (1 +- eps)``. The base backend is ``exact`` for linear models and
+``cvodes`` otherwise (option ``fd_base``); ``fd_step`` is the relative step
+(default: cube root of the machine epsilon for exact, larger for integrators).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from fwsens.solvers.base import Problem, Solution
+
+
+def solve(problem: Problem) -> Solution:
+    from fwsens.solvers import METHODS  # circular at import time
+
+    model = problem.model
+    base = problem.options.get("fd_base", "exact" if model.linear else "cvodes")
+    if base == "fd" or base not in METHODS:
+        raise ValueError(f"fd_base = {base!r}: accepted {sorted(set(METHODS) - {'fd'})}")
+    step = float(problem.options.get("fd_step", np.cbrt(np.finfo(float).eps) if base == "exact" else 1e-4))
+    inner = {k: v for k, v in problem.options.items() if k not in ("fd_base", "fd_step")}
+
+    def states(b: np.ndarray) -> np.ndarray:
+        p = dataclasses.replace(problem, b=b, options=inner)
+        return METHODS[base](p).y[:, : model.n_z]
+
+    y = np.zeros((len(problem.t), model.n_y))
+    y[:, : model.n_z] = states(problem.b)
+    S = np.empty((len(problem.t), model.n_z, model.n_b))
+    for j in range(model.n_b):
+        h = step * abs(problem.b[j])
+        bp, bm = problem.b.copy(), problem.b.copy()
+        bp[j] += h
+        bm[j] -= h
+        S[:, :, j] = (states(bp) - states(bm)) / (bp[j] - bm[j])
+    y[:, model.n_z:] = S.reshape(len(problem.t), -1)
+    return Solution(y, {"method": "fd", "base": base, "relative_step": step, "solves": 1 + 2 * model.n_b})

@@ -1,0 +1,38 @@
+"""``lsoda``: scipy's ``solve_ivp(method="LSODA")`` on the compiled coupled RHS.
+
+LSODA switches between Adams (non-stiff) and BDF (stiff); the RHS and its
+Jacobian are the generated C kernels with the input evaluated in C, one Python
+call per evaluation. The span is split at input breakpoints.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from fwsens import _core
+from fwsens.errors import SolverError
+from fwsens.solvers.base import Problem, Solution, check_finite, segments
+
+
+def solve(problem: Problem) -> Solution:
+    sys = _core.CompiledSystem(problem.model.capsule(), problem.b, problem.c,
+                               problem.input_times, problem.input_values)
+    t = problem.t
+    y = np.empty((len(t), problem.model.n_y))
+    y[0] = problem.y0
+    state = problem.y0.copy()
+    row = 1
+    nfev = njev = 0
+    for a, b, t_eval in segments(t, problem.breakpoints):
+        sol = solve_ivp(sys.rhs, (a, b), state, method="LSODA", t_eval=t_eval if len(t_eval) else None,
+                        rtol=problem.rtol, atol=problem.atol, jac=sys.jac, dense_output=False)
+        if not sol.success:
+            raise SolverError(f"lsoda failed at t = {sol.t[-1] if len(sol.t) else a:g}: {sol.message}")
+        nfev += sol.nfev
+        njev += sol.njev
+        if len(t_eval):
+            y[row:row + len(t_eval)] = sol.y.T
+            row += len(t_eval)
+        state = sol.y[:, -1].copy()
+    return Solution(check_finite(y, "lsoda"), {"method": "lsoda", "rhs_evals": nfev, "jac_evals": njev})

@@ -1,0 +1,53 @@
+"""``vode-adams``: scipy's ``ode("vode", method="adams")`` on the compiled coupled RHS.
+
+VODE's variable-step, variable-order Adams-Moulton method (orders 1-12), the
+closest scipy relative of the study's Adams predictor-corrector; restarted at
+input breakpoints.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from scipy.integrate import ode
+
+from fwsens import _core
+from fwsens.errors import SolverError
+from fwsens.solvers.base import Problem, Solution, check_finite, segments
+
+_VODE_MESSAGES = {
+    -1: "excess work done (raise max_steps)",
+    -2: "excess accuracy requested (tolerances too small)",
+    -3: "illegal input",
+    -4: "repeated error test failures",
+    -5: "repeated convergence failures",
+    -6: "error weight became zero (a component vanished with atol = 0)",
+}
+
+
+def solve(problem: Problem) -> Solution:
+    sys = _core.CompiledSystem(problem.model.capsule(), problem.b, problem.c,
+                               problem.input_times, problem.input_values)
+    opts = problem.options
+    t = problem.t
+    y = np.empty((len(t), problem.model.n_y))
+    y[0] = problem.y0
+    row = 1
+    state = problem.y0.copy()
+    for a, _, t_out in segments(t, problem.breakpoints):
+        r = ode(sys.rhs).set_integrator(
+            "vode", method="adams", rtol=problem.rtol, atol=problem.atol,
+            nsteps=int(opts.get("max_steps", 100000)), order=int(opts.get("max_order", 12)),
+        )
+        r.set_initial_value(state, a)
+        for tk in t_out:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # failures are reported through the return code below
+                y[row] = r.integrate(tk)
+            if not r.successful():
+                code = r.get_return_code()
+                raise SolverError(f"vode-adams failed at t = {r.t:g}: {_VODE_MESSAGES.get(code, code)}")
+            row += 1
+        state = y[row - 1].copy()
+    return Solution(check_finite(y, "vode-adams"), {"method": "vode-adams", "rhs_evals": sys.n_rhs})

@@ -1,0 +1,95 @@
+"""The installed compiled kernels against independent computations.
+
+* RHS, Jacobian, f, A, B, f_b vs sympy-lambdified expressions (1e-12 relative);
+* the coupled Jacobian vs complex-step differentiation of the lambdified RHS;
+* f_b and A vs central finite differences of the compiled f.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from tests.conftest import random_vehicle
+
+N_POINTS = 50
+
+
+@pytest.fixture(scope="module")
+def lambdified(derivation):
+    d = derivation
+    args = list(d.y) + list(d.b) + list(d.u) + list(d.c)
+    return {
+        "rhs": sp.lambdify(args, list(d.coupled), "numpy"),
+        "jac": sp.lambdify(args, d.coupled_jac, "numpy"),
+        "f": sp.lambdify(args, list(d.f), "numpy"),
+        "A": sp.lambdify(args, d.A, "numpy"),
+        "B": sp.lambdify(args, d.B, "numpy"),
+        "f_b": sp.lambdify(args, d.f_b, "numpy"),
+    }
+
+
+def _points(nominal, seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(N_POINTS):
+        y = rng.normal(size=14) * np.r_[0.05, 0.3, rng.lognormal(0, 2, 12)]
+        yield y, random_vehicle(rng, nominal), rng.uniform(1, 60), rng.normal() * 0.1
+
+
+def _rel_close(got, want):
+    got, want = np.asarray(got, float), np.asarray(want, float)
+    scale = max(np.abs(want).max(), 1e-300)
+    assert np.abs(got - want).max() <= 1e-12 * scale, np.abs(got - want).max() / scale
+
+
+@pytest.mark.parametrize("name", ["rhs", "jac", "f", "A", "B", "f_b"])
+def test_compiled_matches_sympy(model, nominal, lambdified, name):
+    for y, b, V, delta in _points(nominal, seed=hash(name) % 1000):
+        want = np.array(lambdified[name](*y, *b, delta, V), dtype=float)
+        if name == "rhs":
+            got = model.rhs(0.0, y, b, V, delta)
+        elif name == "jac":
+            got = model.jac(0.0, y, b, V, delta)
+        elif name == "f":
+            got = model.f(y[:2], b, V, delta)
+        elif name == "A":
+            got = model.A(b, V)
+        elif name == "B":
+            got = model.B(b, V)
+        else:
+            got = model.f_b(y[:2], b, V, delta)
+        _rel_close(got, want.reshape(np.shape(got)))
+
+
+def test_jacobian_vs_complex_step(model, nominal, lambdified):
+    h = 1e-30
+    for y, b, V, delta in _points(nominal, seed=7):
+        J = model.jac(0.0, y, b, V, delta)
+        cs = np.empty((14, 14))
+        for k in range(14):
+            yc = y.astype(complex)
+            yc[k] += 1j * h
+            cs[:, k] = np.imag(np.array(lambdified["rhs"](*yc, *b, delta, V), dtype=complex)) / h
+        _rel_close(J, cs)
+
+
+def test_f_b_and_A_vs_finite_differences(model, nominal):
+    rng = np.random.default_rng(11)
+    for _ in range(N_POINTS):
+        b = random_vehicle(rng, nominal)
+        z = rng.normal(size=2) * [0.05, 0.3]
+        V, delta = rng.uniform(1, 60), rng.normal() * 0.1
+        fb = model.f_b(z, b, V, delta)
+        A = model.A(b, V)
+        for j in range(6):
+            e = np.zeros(6)
+            e[j] = 1e-6 * b[j]
+            fd = (model.f(z, b + e, V, delta) - model.f(z, b - e, V, delta)) / (2 * e[j])
+            # central differences: truncation O(eps_rel^2) ~ 1e-12, rounding ~ 1e-16/1e-6 = 1e-10
+            np.testing.assert_allclose(fb[:, j], fd, rtol=1e-7, atol=1e-9 * np.abs(model.f(z, b, V, delta)).max())
+        for k in range(2):
+            e = np.zeros(2)
+            e[k] = 1e-7
+            fd = (model.f(z + e, b, V, delta) - model.f(z - e, b, V, delta)) / 2e-7
+            np.testing.assert_allclose(A[:, k], fd, rtol=1e-6, atol=1e-8 * np.abs(A).max())
