@@ -42,13 +42,14 @@ def _solve(problem: Problem, mode: str, name: str) -> Solution:
     try:
         y, stats = _cvodes.solve(
             problem.model.capsule(), problem.b, problem.c, problem.input_times, problem.input_values,
-            problem.t, problem.y0, rtol=problem.rtol, atol=problem.atol, mode=mode, nonlinear=nonlinear,
+            problem.t, problem.y0, rtol=problem.local_rtol, atol=problem.local_atol, mode=mode, nonlinear=nonlinear,
             max_steps=int(opts.get("max_steps", 100000)), max_order=int(opts.get("max_order", 12)),
             breakpoints=problem.breakpoints, h_max=float(opts.get("h_max", 0.0)),
         )
     except _cvodes.CVodeError as exc:
         raise SolverError(str(exc)) from exc
-    stats = dict(stats, method=name, nonlinear=nonlinear, sundials=_cvodes.SUNDIALS_VERSION)
+    stats = dict(stats, method=name, nonlinear=nonlinear, sundials=_cvodes.SUNDIALS_VERSION,
+                 local_rtol=problem.local_rtol, local_atol=problem.local_atol)
     return Solution(check_finite(y, name), stats)
 
 

@@ -24,6 +24,9 @@ def solve(problem: Problem) -> Solution:
         raise ValueError(f"fd_base = {base!r}: accepted {sorted(set(METHODS) - {'fd'})}")
     step = float(problem.options.get("fd_step", np.cbrt(np.finfo(float).eps) if base == "exact" else 1e-4))
     inner = {k: v for k, v in problem.options.items() if k not in ("fd_base", "fd_step")}
+    if base != "exact":
+        # differences of two integrations amplify their errors by 1/step: integrate much tighter
+        inner.setdefault("local_safety", 1e-3)
 
     def states(b: np.ndarray) -> np.ndarray:
         p = dataclasses.replace(problem, b=b, options=inner)

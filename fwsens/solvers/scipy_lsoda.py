@@ -26,7 +26,7 @@ def solve(problem: Problem) -> Solution:
     nfev = njev = 0
     for a, b, t_eval in segments(t, problem.breakpoints):
         sol = solve_ivp(sys.rhs, (a, b), state, method="LSODA", t_eval=t_eval if len(t_eval) else None,
-                        rtol=problem.rtol, atol=problem.atol, jac=sys.jac, dense_output=False)
+                        rtol=problem.local_rtol, atol=problem.local_atol, jac=sys.jac, dense_output=False)
         if not sol.success:
             raise SolverError(f"lsoda failed at t = {sol.t[-1] if len(sol.t) else a:g}: {sol.message}")
         nfev += sol.nfev

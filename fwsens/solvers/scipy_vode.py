@@ -37,7 +37,7 @@ def solve(problem: Problem) -> Solution:
     state = problem.y0.copy()
     for a, _, t_out in segments(t, problem.breakpoints):
         r = ode(sys.rhs).set_integrator(
-            "vode", method="adams", rtol=problem.rtol, atol=problem.atol,
+            "vode", method="adams", rtol=problem.local_rtol, atol=problem.local_atol,
             nsteps=int(opts.get("max_steps", 100000)), order=int(opts.get("max_order", 12)),
         )
         r.set_initial_value(state, a)

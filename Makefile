@@ -1,0 +1,34 @@
+# Thin wrapper over the real commands (see README.md).
+PYTHON ?= python3
+OUT ?= study-out
+
+.PHONY: setup generate build test study bench latex check-generated clean
+
+setup:            ## system + Python dependencies, editable install with compiled kernels
+	bash scripts/install-system-deps.sh
+	$(PYTHON) -m pip install -q -e ".[test,codegen]"
+
+generate:         ## re-derive every model into generated/ (byte-identical when nothing changed)
+	$(PYTHON) -m codegen generate
+
+build:            ## recompile the kernels and solvers in place after `make generate`
+	$(PYTHON) setup.py -q build_ext --inplace
+
+test:
+	$(PYTHON) -m pytest -q
+
+study:            ## reproduce the study into $(OUT)/
+	$(PYTHON) -m fwsens study --out $(OUT) --force
+
+bench:
+	$(PYTHON) bench/bench_solvers.py
+
+latex:
+	$(PYTHON) -m codegen latex
+
+check-generated:  ## CI: regenerating must not change generated/
+	$(PYTHON) -m codegen generate
+	git diff --exit-code -- generated/
+
+clean:
+	rm -rf build *.egg-info fwsens/*.so fwsens/solvers/*.so generated/*/*.so fwsens/_core.c fwsens/solvers/_cvodes.c generated/*/_kernel.c
