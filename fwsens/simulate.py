@@ -239,7 +239,7 @@ def _check_params_array(model: Model, params: Any) -> np.ndarray:
             bad |= col > q.upper
         if bad.any():
             k = int(np.argmax(bad))
-            raise ValueError(f"params[{k}, {j}] ({q.name}) = {col[k]!r} is out of range; accepted {q.accepted()} {q.unit}")
+            raise ValueError(f"params[{k}, {j}] ({q.name}) = {float(col[k])!r} is out of range; accepted {q.accepted()} {q.unit}")
     return P
 
 
@@ -270,7 +270,7 @@ def iter_batch(
     speeds = np.broadcast_to(np.asarray(speeds_kmh, dtype=float), (P.shape[0],))
     for k, s in enumerate(speeds):
         try:
-            _check_speed(model, s)
+            _check_speed(model, float(s))
         except ValueError as exc:
             raise ValueError(f"speeds_kmh[{k}]: {exc}") from None
     steer = _check_steer(steer)

@@ -49,8 +49,24 @@ def _cluster_steps(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return reps, idx
 
 
+_PLANS: dict[tuple[bytes, bytes, bytes], Plan] = {}
+_PLAN_CACHE_SIZE = 32
+
+
 def plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Plan:
-    t = np.asarray(t, dtype=float)
+    """The merged grid for output times ``t`` and an input table (cached: sweeps reuse it)."""
+    t = np.ascontiguousarray(t, dtype=float)
+    key = (t.tobytes(), np.ascontiguousarray(input_times, dtype=float).tobytes(),
+           np.ascontiguousarray(input_values, dtype=float).tobytes())
+    cached = _PLANS.get(key)
+    if cached is None:
+        if len(_PLANS) >= _PLAN_CACHE_SIZE:
+            _PLANS.pop(next(iter(_PLANS)))
+        cached = _PLANS[key] = _make_plan(t, np.asarray(input_times, float), np.asarray(input_values, float))
+    return cached
+
+
+def _make_plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Plan:
     inner = input_times[(input_times > t[0]) & (input_times < t[-1])]
     grid = np.union1d(t, inner)
     hval, hidx = _cluster_steps(grid)
@@ -59,8 +75,10 @@ def plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Pl
     h = np.diff(grid)[:, None]
     slot = np.full(len(grid), -1, dtype=np.intc)
     slot[np.searchsorted(grid, t)] = np.arange(len(t), dtype=np.intc)
-    return Plan(hval, hidx, np.ascontiguousarray(u_start), np.ascontiguousarray((u_end - u_start) / h),
-                slot, len(t))
+    arrays = [hval, hidx, np.ascontiguousarray(u_start), np.ascontiguousarray((u_end - u_start) / h), slot]
+    for a in arrays:
+        a.setflags(write=False)  # shared through the cache
+    return Plan(*arrays, len(t))
 
 
 def default_threads() -> int:

@@ -1,0 +1,321 @@
+"""Write a study run to disk: figures, CSV tables, report.md and report.html.
+
+Every sentence with a number is built here from the run's arrays; nothing
+about the results is typed in.
+"""
+
+from __future__ import annotations
+
+import base64
+import re
+from collections.abc import Callable, Sequence
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+import fwsens
+from fwsens import analysis, plots
+from fwsens.models import load_study_data
+from fwsens.outputs import write_csv
+from fwsens.study import (
+    NORMALISED_FIGURES,
+    STEER,
+    StudyRun,
+    event_table,
+    figure_specs,
+    rank_changes,
+    ranking_table,
+    timeseries_rows,
+)
+from fwsens.units import DEG
+
+Progress = Callable[[str], None]
+
+
+def provenance(run: StudyRun) -> list[str]:
+    m = run.model
+    lines = [
+        f"fwsens {fwsens.__version__} study reproduction, {run.label}",
+        f"model {m.name} (source sha256 {m.meta['source_sha256'][:16]}, codegen {m.meta['generator_version']})"
+        + (f", kernel variant {m.variant}" if m.variant else ""),
+        f"method {run.method}, rtol {run.rtol:g}, atol {run.atol:g}; {STEER.describe()}",
+        "units: SI (rad, rad/s, kg, kg m^2, N/rad, m); sensitivities d<state>_d<parameter>",
+    ]
+    if run.replay:
+        lines.insert(1, f"WARNING: computed with the study's printed Eq. ({run.replay}) substituted "
+                        "for the derived one; see the errata table in report.md")
+    return lines
+
+
+def write_tables(run: StudyRun, out: Path) -> dict[str, list[dict]]:
+    header, rows = timeseries_rows(run)
+    comments = provenance(run)
+    write_csv(out / "timeseries.csv", header, rows, comments)
+    rankings = ranking_table(run)
+    cols = ["speed_kmh", "state", "criterion", "rank", "parameter", "value"]
+    write_csv(out / "rankings.csv", cols, ([r[c] for c in cols] for r in rankings),
+              comments + ["value: signed 0.01 * b_j * d state/d b_j; final = at the end of the run, "
+                          "peak = largest magnitude, rms = root mean square with the sign of the peak"])
+    events = event_table(run)
+    cols = ["speed_kmh", "quantity", "kind", "t", "value"]
+    write_csv(out / "events.csv", cols, ([e[c] for c in cols] for e in events),
+              comments + ["kinds: zero (sign change, t interpolated), peak (signed), overshoot (amount beyond "
+                          "the final value, at its largest), settling (2% band; value = final value used: "
+                          "the steady state of the linear system where it is stable)"])
+    return {"rankings": rankings, "events": events}
+
+
+def write_figures(run: StudyRun, out: Path, fmt: str, progress: Progress | None = None) -> list[str]:
+    figdir = out / "figures"
+    figdir.mkdir()
+    specs = figure_specs(run)
+    suptitle = provenance(run)[0] if run.replay else None
+    names = []
+    for spec in specs:
+        fig = plots.render(spec, suptitle)
+        name = f"{spec.filename}.{fmt}"
+        fig.savefig(figdir / name, metadata=_no_date(fmt))
+        names.append(name)
+        if progress:
+            progress(spec.filename)
+    sheet = plots.contact_sheet(specs, f"Figs. 2-19, {run.label}")
+    sheet.savefig(figdir / "contact_sheet.png", metadata=_no_date("png"))
+    return names
+
+
+def _no_date(fmt: str) -> dict:
+    """Deterministic files: no creation dates in figure metadata."""
+    return {"png": {"Software": None}, "svg": {"Date": None}, "pdf": {"CreationDate": None}}[fmt]
+
+
+# ---- the report --------------------------------------------------------------
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _g(x: float, digits: int = 4) -> str:
+    return "-" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{digits}g}"
+
+
+def _state_scale(run: StudyRun, i: int) -> tuple[str, float]:
+    return plots.edge_unit(run.model.states[i].unit)
+
+
+def _trend(speeds: Sequence[float], values: Sequence[float]) -> str:
+    d = np.diff(values)
+    if np.all(d > 0):
+        return "rises monotonically"
+    if np.all(d < 0):
+        return "falls monotonically"
+    k = int(np.argmax(np.abs(values)))
+    return f"is largest in magnitude at {speeds[k]:g} km/h"
+
+
+def observations(run: StudyRun, events: list[dict]) -> list[str]:
+    """Statements a reader of the study would check, from the computed numbers."""
+    m, speeds = run.model, run.speeds
+    out = []
+    for i, q in enumerate(m.states):
+        unit, k = _state_scale(run, i)
+        finals = [run.final(v, i) * k for v in speeds]
+        what = "steady-state" if run.steady else "final"
+        out.append(f"The {what} {q.description} ({q.name}) {_trend(speeds, finals)} with speed: "
+                   + ", ".join(f"{f:.4g} {unit} at {v:g} km/h" for v, f in zip(speeds, finals)) + ".")
+        sign = np.sign(finals)
+        for a in range(len(speeds) - 1):
+            if sign[a] != sign[a + 1] and sign[a] != 0:
+                (v0, v1), (f0, f1) = speeds[a:a + 2], finals[a:a + 2]
+                out.append(f"{q.name} changes sign between {v0:g} and {v1:g} km/h "
+                           f"(linear interpolation: {v0 - f0 * (v1 - v0) / (f1 - f0):.1f} km/h).")
+    ev = [e for e in events if e["quantity"] == "r"]
+    over = {e["speed_kmh"]: e["value"] for e in ev if e["kind"] == "overshoot"}
+    unit, k = _state_scale(run, 1)
+    parts = []
+    for v in speeds:
+        if v in over and run.final(v, 1) != 0:
+            parts.append(f"{100 * over[v] / run.final(v, 1):.3g}% at {v:g} km/h")
+        else:
+            parts.append(f"none at {v:g} km/h")
+    out.append("Yaw-rate overshoot beyond its final value: " + ", ".join(parts) + ".")
+    settle = {e["speed_kmh"]: e["t"] for e in ev if e["kind"] == "settling"}
+    out.append("Yaw-rate 2% settling time: " + ", ".join(f"{_g(settle.get(v))} s at {v:g} km/h" for v in speeds) + ".")
+    sens = m.coupled_names[m.n_z:]
+    zeros = {(e["speed_kmh"], e["quantity"]) for e in events if e["kind"] == "zero" and e["quantity"] in sens}
+    for v in speeds:
+        with_zero = [s for s in sens if (v, s) in zeros]
+        out.append(f"At {v:g} km/h, {len(with_zero)} of {len(sens)} sensitivities have zero points"
+                   + (f" ({', '.join(with_zero)})" if with_zero else "") + ".")
+    return out
+
+
+def _ranking_section(run: StudyRun, rankings: list[dict], speed: float) -> str:
+    m = run.model
+    blocks = []
+    for i, state in enumerate(m.state_names):
+        unit, k = _state_scale(run, i)
+        rows = []
+        for rank in range(1, m.n_b + 1):
+            row = [rank]
+            for crit in analysis.CRITERIA:
+                (r,) = [x for x in rankings if x["speed_kmh"] == speed and x["state"] == state
+                        and x["criterion"] == crit and x["rank"] == rank]
+                row.append(f"{r['parameter']} ({r['value'] * k:+.4g})")
+            rows.append(row)
+        fig = [n for n, (s, v) in NORMALISED_FIGURES.items() if s == state and v == speed]
+        title = f"**{state}** at {speed:g} km/h" + (f" (Fig. {fig[0]})" if fig else "")
+        blocks.append(f"{title}, value = 0.01 b_j d{state}/db_j in {unit}:\n\n"
+                      + _table(["rank", *analysis.CRITERIA], rows))
+    return "\n\n".join(blocks)
+
+
+def _order_changes(run: StudyRun, rankings: list[dict]) -> list[str]:
+    out = []
+    m = run.model
+    for state in m.state_names:
+        for crit in analysis.CRITERIA:
+            orders = {v: [r["parameter"] for r in sorted(
+                (x for x in rankings if x["speed_kmh"] == v and x["state"] == state and x["criterion"] == crit),
+                key=lambda r: r["rank"])] for v in run.speeds}
+            sp = run.speeds
+            diffs = [(a, b) for a, b in zip(sp[:-1], sp[1:]) if orders[a] != orders[b]]
+            if diffs:
+                out.append(f"{state}, {crit}: the order changes between "
+                           + "; ".join(f"{a:g} and {b:g} km/h ({' > '.join(orders[a])} to {' > '.join(orders[b])})"
+                                       for a, b in diffs))
+            else:
+                out.append(f"{state}, {crit}: the same order at every speed ({' > '.join(orders[sp[0]])})")
+    return out
+
+
+def _zero_table(run: StudyRun, events: list[dict]) -> str:
+    sens = run.model.coupled_names[run.model.n_z:]
+    rows = []
+    for s in sens:
+        row = [s]
+        for v in run.speeds:
+            ts = [e["t"] for e in events if e["speed_kmh"] == v and e["quantity"] == s and e["kind"] == "zero"]
+            row.append(", ".join(f"{t:.3f}" for t in ts) if ts else "-")
+        rows.append(row)
+    return _table(["sensitivity", *(f"{v:g} km/h" for v in run.speeds)], rows)
+
+
+def _errata_section() -> str:
+    data = load_study_data()
+    rows = [[f"({e['equation']})", f"row {e['row']}" + (f", col {e['col']}" if e["col"] else ""),
+             f"`{e['printed']}`", f"`{e['derived']}`", f"`{e['difference']}`"] for e in data["errata"]]
+    checked = len(data["checked"])
+    return (f"{checked} printed entries (Eq. 3, Eq. 8, A.1-A.6) were compared symbolically with the "
+            f"derivation from Eq. (3); {len(rows)} differ (`python -m codegen verify`):\n\n"
+            + _table(["equation", "entry", "printed", "derived", "printed - derived"], rows))
+
+
+def _equations() -> str:
+    tex = resources.files("fwsens.generated").joinpath("bicycle_fws", "equations.tex").read_text()
+    body = "\n".join(line for line in tex.splitlines() if not line.startswith("% Generated")
+                     and not line.startswith("% Do not edit"))
+    return "```latex\n" + body.strip() + "\n```"
+
+
+def report_markdown(run: StudyRun, tables: dict[str, list[dict]], figures: Sequence[str],
+                    replays: Sequence[tuple[str, str, StudyRun]] = ()) -> str:
+    m = run.model
+    rankings, events = tables["rankings"], tables["events"]
+    title = "fwsens: reproduction of the FWS state sensitivity study"
+    if run.replay:
+        title = f"AS PRINTED replay of Eq. ({run.replay}) - {title}"
+    lines = [f"# {title}", ""]
+    if run.replay:
+        variant = m.variant or "none (printed correctly)"
+        lines += [f"> **This is not the corrected analysis.** Eq. ({run.replay}) of the study is used exactly "
+                  f"as printed in the sensitivity equations (kernel variant: {variant}).", ""]
+    lines += ["## Set-up", "",
+              _table(["design variable", "value", "unit", "meaning"],
+                     [[p.name, f"{run.results[run.speeds[0]].params[p.name]:g}", p.unit, p.description]
+                      for p in m.parameters]), "",
+              f"Input: {STEER.describe()}. Speeds: {', '.join(f'{v:g}' for v in run.speeds)} km/h. "
+              f"Time 0-{run.t[-1]:g} s, {len(run.t)} outputs. Initial state at rest, sensitivities zero.", "",
+              "## Verification", ""]
+    stats_rows = []
+    for v, r in run.results.items():
+        s = r.stats
+        stats_rows.append([f"{v:g}", _g(run.reference_error.get(v), 3), s.get("steps", "-"), s.get("rhs_evals", "-"),
+                           s.get("max_order_used", "-")])
+    lines += [f"Backend `{run.method}` (rtol {run.rtol:g}, atol {run.atol:g}); error against the exact "
+              "matrix-exponential solution normalised by tolerance, max over all 14 components and 301 "
+              "outputs (below 1 means within tolerance):", "",
+              _table(["speed [km/h]", "max error / tolerance", "steps", "RHS evaluations", "max order"], stats_rows),
+              "", "## Errata of the study", "", _errata_section(), "",
+              "## Equations (derived; generated/bicycle_fws/equations.tex)", "", _equations(), "",
+              "## Observations", ""]
+    lines += [f"- {o}" for o in observations(run, events)]
+    lines += ["", "## Dominant design variables (1% normalisation)", ""]
+    for v in sorted({v for _, v in NORMALISED_FIGURES.values()}):
+        if v in run.results:
+            lines += [_ranking_section(run, rankings, v), ""]
+    lines += ["### Where the ranking changes", "", "At the study's speeds:", ""]
+    lines += [f"- {o}" for o in _order_changes(run, rankings)]
+    sweep, changes = rank_changes(run)
+    if len(sweep):
+        lines += ["", f"Fine sweep {sweep[0]:g}-{sweep[-1]:g} km/h in steps of {sweep[1] - sweep[0]:g} km/h "
+                  "(exact backend): speeds where two design variables swap places (interpolated):", ""]
+        lines += [f"- {c.state}, {c.criterion}: {c.faster} overtakes {c.slower} at {c.speed_kmh:.2f} km/h "
+                  f"(ranks {c.ranks[0]} and {c.ranks[1]} below that speed)" for c in changes] \
+            or ["- none: the ranking is the same at every speed"]
+        top = {(c.state, c.criterion) for c in changes if c.ranks[0] == 1}
+        lines += ["", "The dominant design variable (rank 1) " + (
+            "changes for " + ", ".join(f"{s} ({c})" for s, c in sorted(top)) if top
+            else "is the same over the whole sweep for both states and both criteria") + "."]
+    lines += ["", "## Zero points of the sensitivities (times in s)", "", _zero_table(run, events), ""]
+    if replays:
+        lines += ["## As-printed replays", "",
+                  "Each replay substitutes one printed equation; full outputs are in its own folder.", ""]
+        rows = []
+        for eq, folder, rp in replays:
+            dev = max(float(np.abs(rp.results[v].sensitivities - run.results[v].sensitivities).max()
+                            / max(np.abs(run.results[v].sensitivities).max(), 1e-300)) for v in run.speeds)
+            rows.append([f"({eq})", rp.model.variant or "(printed correctly)", f"[{folder}/report.md]({folder}/report.md)",
+                         f"{dev:.3g}"])
+        lines += [_table(["equation", "kernel variant", "outputs", "max sensitivity deviation, relative to the derived maximum"], rows), ""]
+    lines += ["## Figures", "", "![contact sheet of Figs. 2-19](figures/contact_sheet.png)", ""]
+    lines += [f"- [{f}](figures/{f})" for f in figures]
+    lines += ["", "---", *[f"{p}  " for p in provenance(run)], ""]
+    return "\n".join(lines)
+
+
+def report_html(markdown_text: str, out: Path) -> str:
+    import markdown
+
+    body = markdown.markdown(markdown_text, extensions=["tables", "fenced_code"])
+
+    def embed(match: re.Match) -> str:
+        path = out / match.group(1)
+        if path.suffix == ".png" and path.exists():
+            data = base64.b64encode(path.read_bytes()).decode()
+            return f'src="data:image/png;base64,{data}"'
+        return match.group(0)
+
+    body = re.sub(r'src="([^"]+)"', embed, body)
+    style = ("body{font-family:sans-serif;max-width:70em;margin:2em auto;line-height:1.4}"
+             "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
+             "img{max-width:100%}pre{background:#f6f6f6;padding:.5em;overflow-x:auto}")
+    return (f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>fwsens study</title>"
+            f"<style>{style}</style></head><body>\n{body}\n</body></html>\n")
+
+
+def write_run(run: StudyRun, out: Path, fmt: str, progress: Progress | None = None,
+              replays: Sequence[tuple[str, str, StudyRun]] = ()) -> None:
+    """Everything of one run into the (new, empty) directory ``out``."""
+    tables = write_tables(run, out)
+    figures = write_figures(run, out, fmt, progress)
+    md = report_markdown(run, tables, figures, replays)
+    (out / "report.md").write_text(md)
+    (out / "report.html").write_text(report_html(md, out))
+    if progress:
+        progress("report")
+
+
+__all__ = ["DEG", "write_run", "report_markdown", "observations"]
