@@ -63,7 +63,7 @@ class _Arrays:
     def c_name(self, s: sp.Symbol) -> str:
         d = self.d
         by_symbol = {q.symbol: q.name for q in d.spec.all_quantities()}
-        prefix = {**{x: "z_" for x in d.z}, **{x: "b_" for x in d.b}, **{x: "u_" for x in d.u}, **{x: "c_" for x in d.c}}
+        prefix = {x: p for p, xs in (("z_", d.z), ("b_", d.b), ("u_", d.u), ("c_", d.c)) for x in xs}
         if s in by_symbol:
             return prefix[s] + by_symbol[s]
         return "y_" + str(s)  # sensitivity states are named like dbeta_dm already

@@ -48,7 +48,9 @@ class Quantity:
     def accepted(self) -> str:
         lo = "-inf" if self.lower is None else f"{self.lower:g}"
         hi = "inf" if self.upper is None else f"{self.upper:g}"
-        return f"{'(' if self.lower is None or self.lower_open else '['}{lo}, {hi}{']' if self.upper is not None else ')'}"
+        left = "(" if self.lower is None or self.lower_open else "["
+        right = "]" if self.upper is not None else ")"
+        return f"{left}{lo}, {hi}{right}"
 
     def check(self, value: float, what: str) -> float:
         """``value`` as float if finite and in range, else ValueError naming ``what``."""

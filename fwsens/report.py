@@ -277,9 +277,10 @@ def report_markdown(run: StudyRun, tables: dict[str, list[dict]], figures: Seque
         for eq, folder, rp in replays:
             dev = max(float(np.abs(rp.results[v].sensitivities - run.results[v].sensitivities).max()
                             / max(np.abs(run.results[v].sensitivities).max(), 1e-300)) for v in run.speeds)
-            rows.append([f"({eq})", rp.model.variant or "(printed correctly)", f"[{folder}/report.md]({folder}/report.md)",
-                         f"{dev:.3g}"])
-        lines += [_table(["equation", "kernel variant", "outputs", "max sensitivity deviation, relative to the derived maximum"], rows), ""]
+            rows.append([f"({eq})", rp.model.variant or "(printed correctly)",
+                         f"[{folder}/report.md]({folder}/report.md)", f"{dev:.3g}"])
+        header = ["equation", "kernel variant", "outputs", "max sensitivity deviation, relative to the derived maximum"]
+        lines += [_table(header, rows), ""]
     lines += ["## Figures", "", "![contact sheet of Figs. 2-19](figures/contact_sheet.png)", ""]
     lines += [f"- [{f}](figures/{f})" for f in figures]
     lines += ["", "---", *[f"{p}  " for p in provenance(run)], ""]

@@ -239,7 +239,9 @@ def _check_params_array(model: Model, params: Any) -> np.ndarray:
             bad |= col > q.upper
         if bad.any():
             k = int(np.argmax(bad))
-            raise ValueError(f"params[{k}, {j}] ({q.name}) = {float(col[k])!r} is out of range; accepted {q.accepted()} {q.unit}")
+            raise ValueError(
+                f"params[{k}, {j}] ({q.name}) = {float(col[k])!r} is out of range; accepted {q.accepted()} {q.unit}"
+            )
     return P
 
 

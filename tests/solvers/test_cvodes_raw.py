@@ -36,7 +36,7 @@ def speed(kmh):
     return np.array([kmh / 3.6])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def reference(kmh, input_times=(0.0,), input_values=(DELTA,), breakpoints=()):
     """DOP853 solution at T_OUT for a scalar piecewise-linear input, restarted at breakpoints."""
     c = speed(kmh)
