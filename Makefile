@@ -5,7 +5,7 @@ OUT ?= study-out
 .PHONY: setup generate build test study bench latex check-generated clean
 
 setup:            ## system + Python dependencies, editable install with compiled kernels
-	bash scripts/install-system-deps.sh
+	PYTHON=$(PYTHON) bash scripts/install-system-deps.sh
 	$(PYTHON) -m pip install -q -e ".[test,codegen]"
 
 generate:         ## re-derive every model into generated/ (byte-identical when nothing changed)

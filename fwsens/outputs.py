@@ -26,6 +26,9 @@ def atomic_directory(target: str | Path, *, force: bool = False) -> Iterator[Pat
         raise FileExistsError(f"output path {str(target)!r} exists and is not a directory")
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the result is an ordinary directory
     try:
         yield tmp
         old = None

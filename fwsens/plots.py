@@ -70,11 +70,12 @@ def draw(ax: plt.Axes, spec: FigureSpec, *, small: bool = False) -> None:
     ax.set_title(f"Fig. {spec.number}: {spec.title}")
     ax.set_xlabel("time t [s]")
     ax.set_ylabel(spec.ylabel)
-    ax.legend(title=spec.legend_title, fontsize=8, title_fontsize=8, ncol=2 if len(spec.curves) > 4 else 1)
+    # outside the axes: curves of the study fill the whole plot area
+    ax.legend(title=spec.legend_title, fontsize=8, title_fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
 
 
 def render(spec: FigureSpec, suptitle: str | None = None) -> Figure:
-    fig = Figure(figsize=(7.0, 4.4), dpi=110, layout="constrained")
+    fig = Figure(figsize=(7.8, 4.4), dpi=110, layout="constrained")
     ax = fig.subplots()
     draw(ax, spec)
     if suptitle:

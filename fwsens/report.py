@@ -62,7 +62,9 @@ def write_tables(run: StudyRun, out: Path) -> dict[str, list[dict]]:
     write_csv(out / "events.csv", cols, ([e[c] for c in cols] for e in events),
               comments + ["kinds: zero (sign change, t interpolated), peak (signed), overshoot (amount beyond "
                           "the final value, at its largest), settling (2% band; value = final value used: "
-                          "the steady state of the linear system where it is stable)"])
+                          "the steady state of the linear system where it is stable; t = nan when the final "
+                          "value is zero within solver accuracy, so a relative band is undefined, or when the "
+                          "history has not settled by the end of the run)"])
     return {"rankings": rankings, "events": events}
 
 
@@ -147,7 +149,8 @@ def observations(run: StudyRun, events: list[dict]) -> list[str]:
     zeros = {(e["speed_kmh"], e["quantity"]) for e in events if e["kind"] == "zero" and e["quantity"] in sens}
     for v in speeds:
         with_zero = [s for s in sens if (v, s) in zeros]
-        out.append(f"At {v:g} km/h, {len(with_zero)} of {len(sens)} sensitivities have zero points"
+        verb = "has" if len(with_zero) == 1 else "have"
+        out.append(f"At {v:g} km/h, {len(with_zero)} of {len(sens)} sensitivities {verb} zero points"
                    + (f" ({', '.join(with_zero)})" if with_zero else "") + ".")
     return out
 
@@ -245,8 +248,9 @@ def report_markdown(run: StudyRun, tables: dict[str, list[dict]], figures: Seque
         stats_rows.append([f"{v:g}", _g(run.reference_error.get(v), 3), s.get("steps", "-"), s.get("rhs_evals", "-"),
                            s.get("max_order_used", "-")])
     lines += [f"Backend `{run.method}` (rtol {run.rtol:g}, atol {run.atol:g}); error against the exact "
-              "matrix-exponential solution normalised by tolerance, max over all 14 components and 301 "
-              "outputs (below 1 means within tolerance):", "",
+              "matrix-exponential solution in units of the tolerance, |y - y_exact| / (atol + rtol |y_exact|), "
+              "max over all 14 components and 301 outputs (1 = exactly the requested tolerance; the test "
+              "suite requires below 5 at every study speed):", "",
               _table(["speed [km/h]", "max error / tolerance", "steps", "RHS evaluations", "max order"], stats_rows),
               "", "## Errata of the study", "", _errata_section(), "",
               "## Equations (derived; generated/bicycle_fws/equations.tex)", "", _equations(), "",

@@ -112,9 +112,13 @@ def run_study(
 
 # ---- figures -----------------------------------------------------------------
 
+def _per(unit: str) -> str:
+    return f"({unit})" if (" " in unit or "/" in unit) else unit
+
+
 def _sens_unit(model: Model, i: int, j: int) -> str:
     unit, _ = plots.edge_unit(model.states[i].unit)
-    return f"{unit} / ({model.parameters[j].unit})"
+    return f"{_per(unit)}/{_per(model.parameters[j].unit)}"
 
 
 def figure_specs(run: StudyRun) -> list[plots.FigureSpec]:

@@ -1,15 +1,23 @@
 #!/usr/bin/env bash
-# SUNDIALS CVODES for the `cvodes` backend (Debian/Ubuntu: libsundials-dev). Idempotent.
+# System packages fwsens builds against (Debian/Ubuntu). Idempotent: installs only what is missing.
+#   libsundials-dev  SUNDIALS CVODES for the `cvodes` backend
+#   build-essential  C compiler (with OpenMP) for the generated kernels
+#   python3-dev      Python headers for the Cython extensions
 set -euo pipefail
-if [ -f /usr/include/cvodes/cvodes.h ] || [ -n "${SUNDIALS_DIR:-}" ]; then
-    exit 0
-fi
+need=()
+[ -f /usr/include/cvodes/cvodes.h ] || [ -n "${SUNDIALS_DIR:-}" ] || need+=(libsundials-dev)
+command -v cc >/dev/null || need+=(build-essential)
+command -v make >/dev/null || need+=(make)
+"${PYTHON:-python3}" -c 'import sysconfig, os, sys; sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' \
+    || need+=(python3-dev)
+[ ${#need[@]} -eq 0 ] && exit 0
 if ! command -v apt-get >/dev/null; then
-    echo "install SUNDIALS (CVODES) >= 6 with your package manager and set SUNDIALS_DIR to its prefix" >&2
+    echo "install with your package manager: ${need[*]} (SUNDIALS >= 6: set SUNDIALS_DIR to its prefix)" >&2
     exit 1
 fi
 SUDO=""
 [ "$(id -u)" -eq 0 ] || SUDO="sudo"
 export DEBIAN_FRONTEND=noninteractive
+echo "installing ${need[*]}" >&2
 $SUDO apt-get update -qq
-$SUDO apt-get install -y -qq --no-install-recommends libsundials-dev >/dev/null
+$SUDO apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
