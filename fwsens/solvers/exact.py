@@ -42,7 +42,8 @@ def _cluster_steps(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     reps = np.array([hs[groups == g].mean() for g in range(groups[-1] + 1)]) if len(hs) else np.array([])
     idx = np.empty(len(h), dtype=np.intc)
     idx[order] = groups
-    drift = np.abs(np.cumsum(reps[idx]) - (grid[1:] - grid[0])) if len(h) else np.zeros(0)
+    # displacement of each grid point when every step takes its group's length
+    drift = np.abs(np.cumsum(reps[idx] - h)) if len(h) else np.zeros(0)
     if len(h) and drift.max() > 64 * np.finfo(float).eps * max(1.0, np.abs(grid).max()):
         uniq, inv = np.unique(h, return_inverse=True)
         return uniq, inv.astype(np.intc)
@@ -67,6 +68,17 @@ def plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Pl
 
 
 def _make_plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Plan:
+    # an input time a few ulps from an output time (a sample lattice m*dt against linspace) is that
+    # output time; kept apart, they would add steps of 1e-17 s and a propagator for each. The table
+    # itself is moved (so a near-jump over one ulp becomes a jump at the output time), never just the grid.
+    input_times = input_times.copy()
+    tol = 64 * np.finfo(float).eps * max(1.0, float(np.abs(t).max()))
+    pos = np.searchsorted(t, input_times)
+    for side in (pos - 1, pos):
+        ok = (side >= 0) & (side < len(t))
+        near = ok.copy()
+        near[ok] = np.abs(t[side[ok]] - input_times[ok]) <= tol
+        input_times[near] = t[side[near]]
     inner = input_times[(input_times > t[0]) & (input_times < t[-1])]
     grid = np.union1d(t, inner)
     hval, hidx = _cluster_steps(grid)

@@ -24,15 +24,17 @@ def solve(problem: Problem) -> Solution:
     state = problem.y0.copy()
     row = 1
     nfev = njev = 0
-    for a, b, t_eval in segments(t, problem.breakpoints):
-        sol = solve_ivp(sys.rhs, (a, b), state, method="LSODA", t_eval=t_eval if len(t_eval) else None,
+    for a, b, t_out in segments(t, problem.breakpoints):
+        # always evaluate at the segment end: the next segment starts from the state there
+        t_eval = t_out if len(t_out) and t_out[-1] == b else np.append(t_out, b)
+        sol = solve_ivp(sys.rhs, (a, b), state, method="LSODA", t_eval=t_eval,
                         rtol=problem.local_rtol, atol=problem.local_atol, jac=sys.jac, dense_output=False)
         if not sol.success:
             raise SolverError(f"lsoda failed at t = {sol.t[-1] if len(sol.t) else a:g}: {sol.message}")
         nfev += sol.nfev
         njev += sol.njev
-        if len(t_eval):
-            y[row:row + len(t_eval)] = sol.y.T
-            row += len(t_eval)
+        if len(t_out):
+            y[row:row + len(t_out)] = sol.y.T[: len(t_out)]
+            row += len(t_out)
         state = sol.y[:, -1].copy()
     return Solution(check_finite(y, "lsoda"), {"method": "lsoda", "rhs_evals": nfev, "jac_evals": njev})

@@ -35,7 +35,7 @@ def solve(problem: Problem) -> Solution:
     y[0] = problem.y0
     row = 1
     state = problem.y0.copy()
-    for a, _, t_out in segments(t, problem.breakpoints):
+    for a, b, t_out in segments(t, problem.breakpoints):
         r = ode(sys.rhs).set_integrator(
             "vode", method="adams", rtol=problem.local_rtol, atol=problem.local_atol,
             nsteps=int(opts.get("max_steps", 100000)), order=int(opts.get("max_order", 12)),
@@ -49,5 +49,12 @@ def solve(problem: Problem) -> Solution:
                 code = r.get_return_code()
                 raise SolverError(f"vode-adams failed at t = {r.t:g}: {_VODE_MESSAGES.get(code, code)}")
             row += 1
-        state = y[row - 1].copy()
+        if not len(t_out) or t_out[-1] != b:
+            # the next segment starts from the state at the breakpoint, not at the last output
+            state = r.integrate(b)
+            if not r.successful():
+                raise SolverError(f"vode-adams failed at t = {r.t:g}: {_VODE_MESSAGES.get(r.get_return_code())}")
+        else:
+            state = y[row - 1]
+        state = np.array(state, copy=True)
     return Solution(check_finite(y, "vode-adams"), {"method": "vode-adams", "rhs_evals": sys.n_rhs})
