@@ -3,6 +3,8 @@
 Examples
 --------
     fwsens study --out study-out               # reproduce the study (Figs. 2-19, tables, report)
+    fwsens run my-car.toml                     # your vehicle, manoeuvre and speeds (see fwsens run --help)
+    fwsens presets                             # vehicle presets usable as [vehicle] preset = "..."
     fwsens study --out o --as-printed 8 A.5    # plus replays with the printed (misprinted) equations
     fwsens verify                              # the study's errata table
     fwsens latex                               # the model equations as LaTeX
@@ -63,6 +65,55 @@ def cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from fwsens.config import load_config
+    from fwsens.outputs import atomic_directory
+    from fwsens.run import SUMMARY_HEADER, execute, summary_rows, write_outputs
+
+    cfg = load_config(args.config)
+    out_dir = Path(args.out) if args.out else cfg.out_dir
+    if out_dir.exists() and not args.force:
+        return _fail(f"output directory {str(out_dir)!r} exists; pass --force to replace it")
+    t0 = time.perf_counter()
+    with tqdm(total=len(cfg.speeds_kmh), desc="fwsens run", unit="step", disable=args.quiet or None,
+              leave=False) as bar:
+        def progress(what: str) -> None:
+            bar.set_postfix_str(what, refresh=False)
+            bar.update()
+
+        with atomic_directory(out_dir, force=args.force) as tmp:
+            outcome = execute(cfg, progress)
+            bar.total = len(cfg.speeds_kmh) + 1000  # figures are counted as they are drawn
+            files = write_outputs(outcome, tmp, progress)
+    for w in outcome.warnings:
+        print(f"fwsens: warning: {w}", file=sys.stderr)
+    if not args.quiet:
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=f"{cfg.model}: {cfg.maneuver.describe()}", title_justify="left")
+        for h in SUMMARY_HEADER:
+            table.add_column(h)
+        for row in summary_rows(outcome):
+            table.add_row(*row, style="bold red" if row[1] == "UNSTABLE" else None)
+        Console().print(table)
+        print(f"fwsens run: wrote {len(files)} files to {out_dir}/ in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_presets(args: argparse.Namespace) -> int:
+    from fwsens.config import load_presets
+
+    for name, p in load_presets().items():
+        values = ", ".join(f"{k}={v:g}" for k, v in p.items() if isinstance(v, (int, float)))
+        print(f"{name}: {p['description']} ({values})\n    source: {p['source']}")
+    return 0
+
+
 def cmd_verify(args: argparse.Namespace) -> int:
     from fwsens.models import load_study_data
 
@@ -116,6 +167,15 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="replace an existing output directory")
     s.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     s.set_defaults(func=cmd_study)
+    r = sub.add_parser("run", help="run a configuration file (your vehicle, manoeuvre, speeds)",
+                       description=_run_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("config", help="TOML configuration file")
+    r.add_argument("--out", help="output directory (default: [output] dir of the file)")
+    r.add_argument("--force", action="store_true", help="replace an existing output directory")
+    r.add_argument("--quiet", action="store_true", help="no progress bar or summary table")
+    r.set_defaults(func=cmd_run)
+    pr = sub.add_parser("presets", help="list the vehicle presets")
+    pr.set_defaults(func=cmd_presets)
     v = sub.add_parser("verify", help="the study's printed equations against the derivation")
     v.add_argument("--json", action="store_true")
     v.add_argument("--all", action="store_true", help="every entry, not only the misprints")
@@ -128,11 +188,23 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _run_help() -> str:
+    from fwsens import config
+
+    return "Run a configuration file. Example:\n" + config.__doc__.split("Example ``run.toml``::")[1].split(
+        "Every problem")[0]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    from fwsens.errors import ModelBuildError, SolverError
+
     args = parser().parse_args(argv)
     try:
         return int(args.func(args))
     except (ValueError, FileExistsError) as exc:
         return _fail(str(exc))
+    except (SolverError, ModelBuildError) as exc:
+        print(f"fwsens: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return _fail("interrupted; no output was written")

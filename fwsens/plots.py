@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import matplotlib
 
 matplotlib.use("Agg")  # files only; never needs a display
+matplotlib.rcParams["svg.hashsalt"] = "fwsens"  # deterministic SVG ids: the same run gives the same files
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402

@@ -40,7 +40,7 @@ def test_bad_params(model, params, match):
 
 
 def test_unknown_model():
-    with pytest.raises(ValueError, match="model 'nope' is unknown; accepted: bicycle_fws"):
+    with pytest.raises(ValueError, match="model 'nope' is unknown; accepted: bicycle_4ws, .*bicycle_fws"):
         fwsens.load_model("nope")
 
 
