@@ -5,8 +5,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import pkgutil
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -70,8 +74,24 @@ def cmd_generate(args: argparse.Namespace) -> int:
         written = write_if_changed(GENERATED / name, files)
         dt = time.perf_counter() - t0
         what = ", ".join(written) if written else "unchanged"
-        print(f"generate {name}: {len(files)} files, {1 + len(variants)} kernel variant(s), {dt:.1f} s ({what})")
+        print(f"generate {name}: {len(files)} files, {1 + len(variants)} kernel variant(s), {dt:.1f} s ({what})"
+              + _compile_time(GENERATED / name), flush=True)
     return 0
+
+
+def _compile_time(directory: Path) -> str:
+    """Compile the C kernel alone (what `make build` will do for it) and report the time."""
+    cc = shutil.which(os.environ.get("CC", "cc"))
+    if cc is None:
+        return ""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        proc = subprocess.run([cc, "-O3", "-std=c99", "-c", str(directory / "kernel.c"), "-I", str(directory),
+                               "-I", str(ROOT / "fwsens" / "include"), "-o", str(Path(tmp) / "kernel.o")],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SystemExit(f"codegen: {directory}/kernel.c does not compile:\n{proc.stderr}")
+        return f"; kernel.c compiles in {time.perf_counter() - t0:.1f} s"
 
 
 def _table(rows: list[dict[str, object]]) -> str:

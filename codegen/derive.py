@@ -17,6 +17,7 @@ partly misprinted) forms are replayed.
 
 from __future__ import annotations
 
+import random
 from dataclasses import dataclass
 
 import sympy as sp
@@ -56,9 +57,28 @@ class Derivation:
         return len(self.y)
 
 
+def _numerically_nonzero(e: sp.Expr, rng: random.Random) -> bool:
+    """Cheap screen before simplify: a random evaluation that is clearly nonzero settles it."""
+    syms = sorted(e.free_symbols, key=str)
+    for _ in range(3):
+        try:
+            v = complex(e.subs({s: rng.uniform(0.3, 1.7) for s in syms}).evalf(30))
+        except (TypeError, ValueError, ZeroDivisionError):
+            return False
+        if abs(v) > 1e-12:
+            return True
+    return False
+
+
 def is_linear(exprs: sp.Matrix, variables: list[sp.Symbol]) -> bool:
     """True if every entry is homogeneous linear in ``variables`` (no constant term)."""
     zero = {v: 0 for v in variables}
+    rng = random.Random(0)
+    for e in exprs:
+        for v in variables:
+            d = sp.diff(e, v)
+            if any(_numerically_nonzero(sp.diff(d, w), rng) for w in variables):
+                return False
     for e in exprs:
         if sp.simplify(e.subs(zero)) != 0:
             return False

@@ -41,8 +41,17 @@ def ccode(expr: sp.Expr) -> str:
     return _Printer().doprint(sp.sympify(expr))
 
 
+def model_sources(path: Path) -> list[Path]:
+    """The model file and the shared private helpers beside it (``_*.py``) it may build on."""
+    return [path] + sorted(p for p in path.parent.glob("_*.py") if p.name != "__init__.py")
+
+
 def source_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    """sha256 over the model's sources: any change to them makes the compiled kernel stale."""
+    h = hashlib.sha256()
+    for p in model_sources(path):
+        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -126,12 +135,15 @@ def latex_context(d: Derivation) -> dict[str, object]:
         return sp.latex(e, symbol_names=latex_names)
 
     def L_lin(e: sp.Expr) -> str:
+        if not d.linear:  # expand/collect/factor of saturating tyre laws takes minutes and reads worse
+            return L(e)
         e = sp.collect(sp.expand(e), sym, evaluate=False)
         parts = [sp.factor(c) * k for k, c in e.items()]
         return sp.latex(sp.Add(*parts), symbol_names=latex_names) if parts else "0"
 
     def matrix(M: sp.Matrix) -> list[list[str]]:
-        return [[L(sp.factor(M[i, j])) for j in range(M.cols)] for i in range(M.rows)]
+        tidy = sp.factor if d.linear else (lambda e: e)  # noqa: E731
+        return [[L(tidy(M[i, j])) for j in range(M.cols)] for i in range(M.rows)]
 
     return {
         "states": [latex_names[s] for s in d.z],
