@@ -5,6 +5,7 @@ Examples
     fwsens study --out study-out               # reproduce the study (Figs. 2-19, tables, report)
     fwsens run my-car.toml                     # your vehicle, manoeuvre and speeds (see fwsens run --help)
     fwsens presets                             # vehicle presets usable as [vehicle] preset = "..."
+    fwsens freq --out freq-out --speeds 40 80  # Bode plots and frequency-domain sensitivities
     fwsens study --out o --as-printed 8 A.5    # plus replays with the printed (misprinted) equations
     fwsens verify                              # the study's errata table
     fwsens latex                               # the model equations as LaTeX
@@ -105,6 +106,31 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_freq(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from fwsens.config import preset_values
+    from fwsens.frequency import write_frequency
+    from fwsens.models import load_model
+    from fwsens.outputs import atomic_directory
+
+    model = load_model(args.model)
+    params = preset_values(args.preset, model.parameter_names) if args.preset else None
+    for v in args.speeds:
+        if not (np.isfinite(v) and 0 < v <= 540):
+            return _fail(f"--speeds {v:g}: accepted speeds in (0, 540] km/h")
+    if not (args.w_max > 0 and np.isfinite(args.w_max)):
+        return _fail(f"--w-max {args.w_max:g}: accepted (0, inf) rad/s")
+    omega = np.concatenate([[0.0], np.logspace(-1, np.log10(args.w_max), 200)])
+    with atomic_directory(Path(args.out), force=args.force) as tmp:
+        files = write_frequency(tmp, model, params, args.speeds, omega, args.format)
+    if not args.quiet:
+        print(f"fwsens freq: wrote {len(files)} files to {args.out}/")
+    return 0
+
+
 def cmd_presets(args: argparse.Namespace) -> int:
     from fwsens.config import load_presets
 
@@ -174,6 +200,16 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--force", action="store_true", help="replace an existing output directory")
     r.add_argument("--quiet", action="store_true", help="no progress bar or summary table")
     r.set_defaults(func=cmd_run)
+    fq = sub.add_parser("freq", help="frequency response and its sensitivities (linear models)")
+    fq.add_argument("--model", default="bicycle_fws")
+    fq.add_argument("--preset", help="vehicle preset (default: the model's nominal values)")
+    fq.add_argument("--speeds", nargs="+", type=float, default=[40.0, 80.0, 120.0], metavar="KMH")
+    fq.add_argument("--w-max", type=float, default=100.0, help="highest angular frequency [rad/s]")
+    fq.add_argument("--out", default="freq-out")
+    fq.add_argument("--format", default="png", choices=["png", "svg", "pdf"])
+    fq.add_argument("--force", action="store_true", help="replace an existing output directory")
+    fq.add_argument("--quiet", action="store_true")
+    fq.set_defaults(func=cmd_freq)
     pr = sub.add_parser("presets", help="list the vehicle presets")
     pr.set_defaults(func=cmd_presets)
     v = sub.add_parser("verify", help="the study's printed equations against the derivation")

@@ -1,0 +1,237 @@
+"""Frequency-domain sensitivity of linear models: transfer functions and their exact derivatives.
+
+For ``z' = A z + B u`` and outputs ``y = C z + D u`` (side slip, yaw rate and
+lateral acceleration ``a_y = V (beta' + r)``):
+
+    G(jw)     = C (jwI - A)^-1 B + D
+    dG/db_j   = dC/db_j X + C R (dA/db_j X + dB/db_j) + dD/db_j,   R = (jwI - A)^-1, X = R B
+
+with ``dA/db_j``, ``dB/db_j`` read off the generated ``f_b`` kernel (for a linear
+model ``f_b(z, u) = dA/db z + dB/db u``). Magnitude and phase sensitivities
+follow from ``d|G|/db = Re(conj(G) dG/db) / |G|`` and ``dphase/db = Im(dG/db / G)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from fwsens.models import Model, ParamsLike
+
+OUTPUTS = ("beta", "r", "a_y")
+OUTPUT_UNITS = {"beta": "rad/rad", "r": "1/s", "a_y": "m/s^2/rad"}
+
+
+@dataclass(frozen=True)
+class FrequencyResponse:
+    """``G`` (n_w, n_out) and ``dG`` (n_w, n_out, n_b), complex, per unit steer input."""
+
+    omega: np.ndarray
+    outputs: tuple[str, ...]
+    parameter_names: tuple[str, ...]
+    G: np.ndarray
+    dG: np.ndarray
+
+    @property
+    def magnitude(self) -> np.ndarray:
+        return np.abs(self.G)
+
+    @property
+    def phase(self) -> np.ndarray:
+        """Unwrapped along frequency [rad]."""
+        return np.unwrap(np.angle(self.G), axis=0)
+
+    @property
+    def d_magnitude(self) -> np.ndarray:
+        """d|G|/db (n_w, n_out, n_b)."""
+        G = self.G[..., None]
+        return np.real(np.conj(G) * self.dG) / np.abs(G)
+
+    @property
+    def d_phase(self) -> np.ndarray:
+        """d(phase)/db [rad per unit of b] (n_w, n_out, n_b)."""
+        return np.imag(self.dG / self.G[..., None])
+
+    def output(self, name: str) -> int:
+        if name not in self.outputs:
+            raise ValueError(f"output {name!r}: accepted {', '.join(self.outputs)}")
+        return self.outputs.index(name)
+
+
+def system_matrices(model: Model, params: ParamsLike, speed_kmh: float):  # noqa: ANN201
+    """A, B, C, D and their derivatives dA (n_b, n_z, n_z), dB, dC, dD for the outputs beta, r, a_y."""
+    if not model.linear:
+        raise ValueError(f"model {model.name} is nonlinear; the frequency response needs a linear model")
+    for s in ("beta", "r"):
+        if s not in model.state_names:
+            raise ValueError(f"model {model.name}: the frequency response needs states beta and r")
+    if len(model.inputs) != 1:
+        raise ValueError(f"model {model.name}: the frequency response needs a single steer input")
+    if not (np.isfinite(speed_kmh) and speed_kmh > 0):
+        raise ValueError(f"speed_kmh = {speed_kmh!r} is out of range; accepted (0, inf) km/h")
+    b = model.params_vector(params)
+    V = speed_kmh / 3.6
+    nz, nb = model.n_z, model.n_b
+    A = model.A(b, V)
+    B = model.B(b, V)
+    dA = np.empty((nb, nz, nz))
+    for k in range(nz):
+        e = np.zeros(nz)
+        e[k] = 1.0
+        dA[:, :, k] = model.f_b(e, b, V, 0.0).T
+    dB = model.f_b(np.zeros(nz), b, V, 1.0).T[:, :, None]  # (n_b, n_z, 1)
+    ib, ir = model.state_names.index("beta"), model.state_names.index("r")
+    # a_y = V (beta' + r) = V (A[beta] z + B[beta] u + r)
+    C = np.zeros((3, nz))
+    C[0, ib] = 1.0
+    C[1, ir] = 1.0
+    C[2] = V * A[ib]
+    C[2, ir] += V
+    D = np.zeros((3, 1))
+    D[2, 0] = V * B[ib, 0]
+    dC = np.zeros((nb, 3, nz))
+    dC[:, 2, :] = V * dA[:, ib, :]
+    dD = np.zeros((nb, 3, 1))
+    dD[:, 2, 0] = V * dB[:, ib, 0]
+    return A, B, C, D, dA, dB, dC, dD
+
+
+def frequency_response(model: Model, params: ParamsLike, speed_kmh: float, omega: Sequence[float]) -> FrequencyResponse:
+    """Transfer functions from front-wheel steer to beta, r, a_y and their exact parameter derivatives.
+
+    Examples
+    --------
+    >>> import numpy as np, fwsens
+    >>> from fwsens.frequency import frequency_response
+    >>> fr = frequency_response(fwsens.load_model("bicycle_fws"), None, 80, np.array([0.0, 1.0]))
+    >>> fr.dG.shape
+    (2, 3, 6)
+    """
+    w = np.asarray(omega, dtype=float).ravel()
+    if w.size == 0 or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("omega: accepted a non-empty array of finite frequencies >= 0 rad/s")
+    A, B, C, D, dA, dB, dC, dD = system_matrices(model, params, speed_kmh)
+    nz = A.shape[0]
+    eye = np.eye(nz)
+    G = np.empty((len(w), 3), dtype=complex)
+    dG = np.empty((len(w), 3, model.n_b), dtype=complex)
+    for k, wk in enumerate(w):
+        M = 1j * wk * eye - A
+        X = np.linalg.solve(M, B)  # (n_z, 1)
+        G[k] = (C @ X + D)[:, 0]
+        # R (dA X + dB) for every j at once, then C and the explicit output derivatives
+        rhs = np.einsum("jab,bc->jac", dA, X) + dB  # (n_b, n_z, 1)
+        RX = np.linalg.solve(M[None], rhs)  # (n_b, n_z, 1)
+        dG[k] = (np.einsum("oa,jac->joc", C, RX) + np.einsum("joa,ac->joc", dC, X) + dD)[:, :, 0].T
+    return FrequencyResponse(w, OUTPUTS, model.parameter_names, G, dG)
+
+
+@dataclass(frozen=True)
+class YawResonance:
+    """Yaw-rate resonance (peak of |G_r|) and -3 dB bandwidth, with their derivatives."""
+
+    peak_omega: float
+    peak_gain: float
+    bandwidth: float
+    d_peak_omega: np.ndarray
+    d_peak_gain: np.ndarray
+    d_bandwidth: np.ndarray
+
+
+def yaw_resonance(model: Model, params: ParamsLike, speed_kmh: float, *, w_max: float = 100.0) -> YawResonance:
+    """Peak of the yaw-rate gain and its -3 dB bandwidth (relative to the steady-state gain).
+
+    Located on a fine grid and refined by Newton steps on ``d|G|^2/dw = 0`` and on
+    ``|G(w)|^2 = |G(0)|^2 / 2``; derivatives by the implicit function theorem, the
+    w-derivatives of |G|^2 by central differences in w (their error enters only at
+    second order). NaN where there is no resonance (monotone gain) or no bandwidth
+    below ``w_max``.
+    """
+    b = model.params_vector(params)
+
+    def g2(w: float) -> tuple[float, np.ndarray]:
+        fr = frequency_response(model, b, speed_kmh, [w])
+        i = fr.output("r")
+        G = fr.G[0, i]
+        return float(abs(G) ** 2), 2 * np.real(np.conj(G) * fr.dG[0, i])  # |G|^2 and d|G|^2/db
+
+    grid = np.linspace(0, w_max, 4001)
+    mags = frequency_response(model, b, speed_kmh, grid).magnitude[:, 1] ** 2
+    h = 1e-4
+    k = int(np.argmax(mags))
+    nan = np.full(model.n_b, np.nan)
+    if 0 < k < len(grid) - 1:
+        w = grid[k]
+        for _ in range(8):  # Newton on the slope of |G|^2
+            s = (g2(w + h)[0] - g2(w - h)[0]) / (2 * h)
+            c = (g2(w + h)[0] - 2 * g2(w)[0] + g2(w - h)[0]) / h**2
+            w -= s / c
+        c = (g2(w + h)[0] - 2 * g2(w)[0] + g2(w - h)[0]) / h**2
+        dslope_db = (g2(w + h)[1] - g2(w - h)[1]) / (2 * h)
+        peak_w, d_peak_w = w, -dslope_db / c
+        val, dval = g2(w)
+        peak, d_peak = np.sqrt(val), dval / (2 * np.sqrt(val))  # envelope theorem: d|G|_peak/db = d|G|/db
+    else:
+        peak_w, d_peak_w, peak, d_peak = np.nan, nan, np.nan, nan
+    dc, d_dc = g2(0.0)
+    below = np.flatnonzero(mags < dc / 2)
+    if below.size:
+        w = grid[below[0]]
+        for _ in range(8):  # Newton on |G|^2 - |G(0)|^2 / 2
+            f = g2(w)[0] - dc / 2
+            w -= f / ((g2(w + h)[0] - g2(w - h)[0]) / (2 * h))
+        slope = (g2(w + h)[0] - g2(w - h)[0]) / (2 * h)
+        bw, d_bw = w, -(g2(w)[1] - d_dc / 2) / slope
+    else:
+        bw, d_bw = np.nan, nan
+    return YawResonance(float(peak_w), float(peak), float(bw), d_peak_w, d_peak, d_bw)
+
+
+def write_frequency(directory, model: Model, params: ParamsLike, speeds_kmh: Sequence[float],  # noqa: ANN001
+                    omega: np.ndarray, fmt: str = "png") -> list[str]:
+    """Tidy ``frequency.csv``, ``resonance.csv`` and one Bode figure per speed into ``directory``."""
+    from matplotlib.figure import Figure
+
+    from fwsens import plots
+    from fwsens.outputs import write_csv
+
+    b = model.params_vector(params)
+    rows, res_rows, files = [], [], []
+    for v in speeds_kmh:
+        fr = frequency_response(model, b, v, omega)
+        mag, ph, dmag, dph = fr.magnitude, fr.phase, fr.d_magnitude, fr.d_phase
+        for k, w in enumerate(fr.omega):
+            for i, out in enumerate(fr.outputs):
+                for j, p in enumerate(fr.parameter_names):
+                    rows.append([v, float(w), out, float(mag[k, i]), float(ph[k, i]), p, float(dmag[k, i, j]),
+                                 float(dph[k, i, j])])
+        yr = yaw_resonance(model, b, v)
+        for j, p in enumerate(model.parameter_names):
+            res_rows.append([v, yr.peak_omega, yr.peak_gain, yr.bandwidth, p, float(yr.d_peak_omega[j]),
+                             float(yr.d_peak_gain[j]), float(yr.d_bandwidth[j])])
+        fig = Figure(figsize=(8.0, 6.0), dpi=110, layout="constrained")
+        ax_m, ax_p = fig.subplots(2, 1, sharex=True)
+        for i, out in enumerate(fr.outputs):
+            ax_m.loglog(fr.omega[1:], mag[1:, i], color=plots.parameter_color(i), label=f"{out} [{OUTPUT_UNITS[out]}]")
+            ax_p.semilogx(fr.omega[1:], np.rad2deg(ph[1:, i]), color=plots.parameter_color(i), label=out)
+        ax_m.set_title(f"{model.name} at {v:g} km/h: steer -> output (per rad of front wheel angle)")
+        ax_m.set_ylabel("|G|")
+        ax_p.set_ylabel("phase [deg]")
+        ax_p.set_xlabel("angular frequency [rad/s]")
+        for ax in (ax_m, ax_p):
+            ax.grid(True, which="both", lw=0.4, alpha=0.5)
+        ax_m.legend(fontsize=8)
+        name = f"bode_{v:g}kmh.{fmt}"
+        fig.savefig(directory / name, metadata={"png": {"Software": None}, "svg": {"Date": None},
+                                                "pdf": {"CreationDate": None}}[fmt])
+        files.append(name)
+    comments = [f"fwsens frequency response of {model.name}: per rad of front wheel angle; SI units; "
+                "phase in rad; d_* are derivatives with respect to each design variable"]
+    write_csv(directory / "frequency.csv", ["speed_kmh", "omega", "output", "magnitude", "phase", "parameter",
+                                            "d_magnitude", "d_phase"], rows, comments)
+    write_csv(directory / "resonance.csv", ["speed_kmh", "peak_omega", "peak_gain", "bandwidth", "parameter",
+                                            "d_peak_omega", "d_peak_gain", "d_bandwidth"], res_rows,
+              comments + ["yaw-rate resonance (peak of |G_r|, nan if monotone) and -3 dB bandwidth [rad/s]"])
+    return files + ["frequency.csv", "resonance.csv"]
