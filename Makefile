@@ -29,6 +29,7 @@ latex:
 check-generated:  ## CI: regenerating must not change generated/
 	$(PYTHON) -m codegen generate
 	git diff --exit-code -- generated/
+	@test -z "$$(git status --porcelain -- generated/)" || { git status --porcelain -- generated/; echo "untracked files in generated/"; exit 1; }
 
 clean:
 	rm -rf build *.egg-info fwsens/*.so fwsens/solvers/*.so generated/*/*.so fwsens/_core.c fwsens/solvers/_cvodes.c generated/*/_kernel.c

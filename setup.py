@@ -7,6 +7,7 @@
 """
 
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -31,9 +32,15 @@ def model_extensions():
 
 
 def sundials_prefix():
+    """Prefix of a SUNDIALS 6 installation (the wrapper is written against the 6.x API), or None."""
     for prefix in filter(None, [os.environ.get("SUNDIALS_DIR"), "/usr", "/usr/local"]):
-        if (Path(prefix) / "include" / "cvodes" / "cvodes.h").exists():
-            return Path(prefix)
+        config = Path(prefix) / "include" / "sundials" / "sundials_config.h"
+        if (Path(prefix) / "include" / "cvodes" / "cvodes.h").exists() and config.exists():
+            major = re.search(r"#define SUNDIALS_VERSION_MAJOR (\d+)", config.read_text())
+            if major and major.group(1) == "6":
+                return Path(prefix)
+            print(f"fwsens: SUNDIALS at {prefix} is version {major.group(1) if major else '?'}, the wrapper needs 6.x",
+                  file=sys.stderr)
     return None
 
 
@@ -62,7 +69,7 @@ if prefix is not None:
         )
     )
 else:
-    print("fwsens: CVODES headers not found; the 'cvodes' backend is not built "
+    print("fwsens: no SUNDIALS 6 CVODES found; the 'cvodes' backends are not built "
           "(apt-get install libsundials-dev, or set SUNDIALS_DIR)", file=sys.stderr)
 
 setup(

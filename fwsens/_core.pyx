@@ -39,6 +39,7 @@ cdef extern from "fwsens_input.h":
         int n
         int n_u
     void fws_input_eval(const fws_input *inp, double x, double *u) noexcept nogil
+    void fws_input_eval_segment(const fws_input *inp, double x, double lo, double hi, double *u) noexcept nogil
 
 KERNEL_ABI = FWS_KERNEL_ABI
 
@@ -73,6 +74,7 @@ cdef class CompiledSystem:
     cdef object _keep
     cdef double[::1] b, c, t_in, v_in, ubuf
     cdef fws_input inp
+    cdef double lo, hi
     cdef public long n_rhs, n_jac
 
     def __init__(self, capsule, b, c, input_times, input_values):
@@ -93,21 +95,33 @@ cdef class CompiledSystem:
         self.inp.n_u = self.k.n_u
         self.n_rhs = 0
         self.n_jac = 0
+        self.lo = -np.inf
+        self.hi = np.inf
+
+    def set_segment(self, double lo, double hi):
+        """Integrate between breakpoints lo and hi: beyond them the input's end pieces are extended."""
+        self.lo, self.hi = lo, hi
+
+    cdef const double[::1] _y(self, y) except *:
+        cdef const double[::1] yv = np.ascontiguousarray(y, dtype=np.float64)
+        if yv.shape[0] != self.k.n_y:
+            raise ValueError(f"y: expected {self.k.n_y} values (the coupled state), got {yv.shape[0]}")
+        return yv
 
     def rhs(self, double t, y):
-        cdef const double[::1] yv = np.ascontiguousarray(y, dtype=np.float64)
+        cdef const double[::1] yv = self._y(y)
         out = np.empty(self.k.n_y)
         cdef double[::1] ov = out
-        fws_input_eval(&self.inp, t, &self.ubuf[0])
+        fws_input_eval_segment(&self.inp, t, self.lo, self.hi, &self.ubuf[0])
         self.k.rhs(t, &yv[0], &self.b[0], &self.c[0], &self.ubuf[0], &ov[0])
         self.n_rhs += 1
         return out
 
     def jac(self, double t, y):
-        cdef const double[::1] yv = np.ascontiguousarray(y, dtype=np.float64)
+        cdef const double[::1] yv = self._y(y)
         out = np.empty((self.k.n_y, self.k.n_y))
         cdef double[:, ::1] ov = out
-        fws_input_eval(&self.inp, t, &self.ubuf[0])
+        fws_input_eval_segment(&self.inp, t, self.lo, self.hi, &self.ubuf[0])
         self.k.jac(t, &yv[0], &self.b[0], &self.c[0], &self.ubuf[0], &ov[0, 0])
         self.n_jac += 1
         return out
@@ -322,6 +336,11 @@ def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, con
             or out_slot.shape[0] != n_int + 1 or u_start.shape[0] != n_int or u_slope.shape[0] != n_int \
             or (nu > 0 and (u_start.shape[1] != nu or u_slope.shape[1] != nu)):
         raise ValueError("exact_propagate: inconsistent array shapes")
+    # indices drive pointer arithmetic below: check them all before any write
+    if n_int > 0 and (np.min(hidx) < 0 or np.max(hidx) >= n_h):
+        raise ValueError("exact_propagate: hidx out of range of hval")
+    if np.max(out_slot) >= out.shape[1] or np.min(out_slot) < -1:
+        raise ValueError(f"exact_propagate: out_slot refers to row {np.max(out_slot)} of {out.shape[1]} outputs")
     cdef Py_ssize_t nscratch = (ny * ny + ny * nu + ny + nu + m * m + nz * nz + nb * nz * m
                                 + n_h * (m * m + nz * nz + nb * nz * m) + 2 * m + 2 * ny
                                 + 2 * (m * m + nz * nz + nb * nz * m) + nz * m + ny + 16)

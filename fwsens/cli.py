@@ -239,6 +239,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except (ValueError, FileExistsError) as exc:
         return _fail(str(exc))
+    except OSError as exc:  # unwritable output directory, full disk, ...
+        return _fail(f"{exc.strerror or exc}: {exc.filename}" if exc.filename else str(exc))
     except (SolverError, ModelBuildError) as exc:
         print(f"fwsens: error: {exc}", file=sys.stderr)
         return 1

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from fwsens.maneuvers import Maneuver
+from fwsens.units import ms_to_kmh
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -218,7 +219,10 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
         raise veh.fail("preset", preset, f"one of {', '.join(load_presets())}", ": wrong type")
     params = dict(model.nominal)
     if preset is not None:
-        params.update(preset_values(preset, names))
+        try:
+            params.update(preset_values(preset, names))
+        except ConfigError as exc:
+            raise ConfigError(f"{fname}: {exc}") from None
     for q in model.parameters:
         if q.name in veh.data:
             hi = q.upper if q.upper is not None else math.inf
@@ -230,14 +234,15 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
     run = _Section("[run]", data.get("run", {}), fname)
     run.check_keys(("speeds_kmh", "t_end", "n_out", "method", "design_variables", "rtol", "atol"))
     (V,) = [q for q in model.fixed if q.name == "V"]
-    speeds = _speeds(run, V.upper * 3.6)
+    speeds = _speeds(run, ms_to_kmh(V.upper))
     t_end = run.number("t_end", 3.0, 0.0, MAX_T_END, "s")
     n_out = run.integer("n_out", 301, 2, MAX_N_OUT)
     method = run.string("method", "cvodes", tuple(METHODS))
     if method == "exact" and not model.linear:
         raise run.fail("method", method, "an integrator (cvodes, lsoda, vode-adams) for the nonlinear model "
                        f"{model_name}", ": needs a linear model")
-    rtol = run.number("rtol", 1e-8, 0.0, 0.1)
+    # below 1e-14 the integrators cannot deliver (CVODES stops with "tolerances too small")
+    rtol = run.number("rtol", 1e-8, 1e-14, 0.1, lo_open=False)
     atol = run.number("atol", 1e-10, 0.0, 0.1)
     design = run.string_list("design_variables", names, names)
 

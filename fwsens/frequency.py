@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fwsens.models import Model, ParamsLike
+from fwsens.units import kmh_to_ms
 
 OUTPUTS = ("beta", "r", "a_y")
 OUTPUT_UNITS = {"beta": "rad/rad", "r": "1/s", "a_y": "m/s^2/rad"}
@@ -72,7 +73,7 @@ def system_matrices(model: Model, params: ParamsLike, speed_kmh: float):  # noqa
     if not (np.isfinite(speed_kmh) and speed_kmh > 0):
         raise ValueError(f"speed_kmh = {speed_kmh!r} is out of range; accepted (0, inf) km/h")
     b = model.params_vector(params)
-    V = speed_kmh / 3.6
+    V = kmh_to_ms(speed_kmh)
     nz, nb = model.n_z, model.n_b
     A = model.A(b, V)
     B = model.B(b, V)
@@ -224,8 +225,7 @@ def write_frequency(directory, model: Model, params: ParamsLike, speeds_kmh: Seq
             ax.grid(True, which="both", lw=0.4, alpha=0.5)
         ax_m.legend(fontsize=8)
         name = f"bode_{v:g}kmh.{fmt}"
-        fig.savefig(directory / name, metadata={"png": {"Software": None}, "svg": {"Date": None},
-                                                "pdf": {"CreationDate": None}}[fmt])
+        plots.save(fig, directory / name, fmt)
         files.append(name)
     comments = [f"fwsens frequency response of {model.name}: per rad of front wheel angle; SI units; "
                 "phase in rad; d_* are derivatives with respect to each design variable"]

@@ -269,21 +269,53 @@ def steady_state_metrics(model: Model, params: ParamsLike, speed_kmh: float) -> 
                                             "steady-state lateral acceleration V r per unit front wheel angle",
                                             names),
     }
-    a, c = 1.0 / (V * g), L / V**2
-    K = a - c
-    dK = -dg / (V * g**2) - dL / V**2
-    out["understeer_gradient"] = Metric("understeer_gradient", K, "rad/(m/s^2)", dK,
-                                        "understeer gradient K_us in delta = L/R + K_us a_y", names)
     desc_ch = "characteristic speed sqrt(L/K_us) (understeer, K_us > 0): the yaw-rate gain is largest there"
     desc_cr = "critical speed sqrt(-L/K_us) (oversteer, K_us < 0): the steady state is unstable beyond it"
     out["characteristic_speed"] = _nan_metric("characteristic_speed", "m/s", desc_ch, names)
     out["critical_speed"] = _nan_metric("critical_speed", "m/s", desc_cr, names)
+    desc_k = "understeer gradient K_us in delta = L/R + K_us a_y"
+    if model.input_names != ("delta_f",):
+        # delta = L/R + K_us a_y is defined for the front wheel angle; a rear-steered model has no K_us
+        out["understeer_gradient"] = _nan_metric("understeer_gradient", "rad/(m/s^2)", desc_k, names)
+        return _ordered(out)
+    a, c = 1.0 / (V * g), L / V**2
+    K = a - c
+    dK = -dg / (V * g**2) - dL / V**2
+    out["understeer_gradient"] = Metric("understeer_gradient", K, "rad/(m/s^2)", dK, desc_k, names)
+    if not _constant_understeer(model, b, speed_kmh, K, L, i_r):
+        # the speeds sqrt(L/|K_us|) assume K_us independent of speed (front steer, linear tyres);
+        # with rear steer proportional to the front it is not, and they would be meaningless
+        return _ordered(out)
     if abs(K) > NEUTRAL_RTOL * max(abs(a), c):
         name, desc = ("characteristic_speed", desc_ch) if K > 0 else ("critical_speed", desc_cr)
         v = math.sqrt(L / abs(K))
         # v^2 = L/|K|: dv/db = v/2 (dL/L - dK/K) for either sign of K
         out[name] = Metric(name, v, "m/s", 0.5 * v * (dL / L - dK / K), desc, names)
-    return out
+    return _ordered(out)
+
+
+STEADY_METRICS = ("yaw_rate_gain", "sideslip_gain", "lateral_acceleration_gain", "understeer_gradient",
+                  "characteristic_speed", "critical_speed")
+
+
+def _ordered(out: dict[str, Metric]) -> dict[str, Metric]:
+    return {k: out[k] for k in STEADY_METRICS}
+
+
+def _constant_understeer(model: Model, b: np.ndarray, speed_kmh: float, K: float, L: float, i_r: int) -> bool:
+    """True if K_us is the same at half and twice the speed (to rounding)."""
+    for f in (0.5, 2.0):
+        v = speed_kmh * f
+        try:
+            g = float(steady_state(model, b, v, 1.0).z[i_r])
+        except ValueError:  # singular exactly at the critical speed: another speed settles it
+            g = float(steady_state(model, b, v * 1.01, 1.0).z[i_r])
+            v *= 1.01
+        Vms = _speed_ms(model, v)
+        Kv = 1.0 / (Vms * g) - L / Vms**2
+        if abs(Kv - K) > 1e-9 * max(abs(K), L / Vms**2):
+            return False
+    return True
 
 
 # ---- transient metrics -----------------------------------------------------------------------------------

@@ -180,7 +180,11 @@ class Model:
                 )
             values = [params.get(q.name, q.nominal) for q in self.parameters]
         else:
-            values = list(np.asarray(params, dtype=float).ravel())
+            try:
+                values = list(np.asarray(params, dtype=float).ravel())
+            except (TypeError, ValueError):
+                raise ValueError(f"params: accepted a mapping by name or {self.n_b} numbers in the order "
+                                 f"{list(self.parameter_names)}") from None
             if len(values) != self.n_b:
                 raise ValueError(
                     f"params: {len(values)} values given; accepted {self.n_b} in the order "

@@ -10,6 +10,9 @@ import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
+#: Left in every output directory: --force replaces only directories that have it.
+MARKER = ".fwsens-output"
+
 
 @contextlib.contextmanager
 def atomic_directory(target: str | Path, *, force: bool = False) -> Iterator[Path]:
@@ -20,10 +23,17 @@ def atomic_directory(target: str | Path, *, force: bool = False) -> Iterator[Pat
     ``target`` is left as it was.
     """
     target = Path(target)
+    resolved = target.resolve()
+    if resolved == Path.cwd().resolve() or resolved in Path.cwd().resolve().parents or resolved.parent == resolved:
+        raise FileExistsError(f"output directory {str(target)!r} is the current directory or one of its parents; "
+                              "accepted a new or fwsens-written directory")
     if target.exists() and not force:
         raise FileExistsError(f"output directory {str(target)!r} exists; pass --force to replace it")
     if target.exists() and not target.is_dir():
         raise FileExistsError(f"output path {str(target)!r} exists and is not a directory")
+    if target.exists() and any(target.iterdir()) and not (target / MARKER).exists():
+        raise FileExistsError(f"output directory {str(target)!r} was not written by fwsens (no {MARKER}); "
+                              "--force replaces only fwsens output directories")
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
     umask = os.umask(0)
@@ -31,6 +41,7 @@ def atomic_directory(target: str | Path, *, force: bool = False) -> Iterator[Pat
     os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the result is an ordinary directory
     try:
         yield tmp
+        (tmp / MARKER).write_text("written by fwsens; `--force` may replace this directory\n")
         old = None
         if target.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))

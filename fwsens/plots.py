@@ -9,17 +9,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure  # Figure objects, never pyplot: no backend or global state is touched
 
-matplotlib.use("Agg")  # files only; never needs a display
-matplotlib.rcParams["svg.hashsalt"] = "fwsens"  # deterministic SVG ids: the same run gives the same files
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from fwsens.units import DEG  # noqa: E402
+from fwsens.units import DEG
 
 PARAMETER_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
                     "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
@@ -58,7 +55,17 @@ class FigureSpec:
         return f"fig{self.number:02d}_{self.slug}"
 
 
-def draw(ax: plt.Axes, spec: FigureSpec, *, small: bool = False) -> None:
+#: Metadata that would make files differ between identical runs.
+NO_DATE = {"png": {"Software": None}, "svg": {"Date": None}, "pdf": {"CreationDate": None}}
+
+
+def save(fig: Figure, path: Path, fmt: str) -> None:
+    """Write ``fig`` deterministically: no dates or software stamps, fixed SVG ids."""
+    with matplotlib.rc_context({"svg.hashsalt": "fwsens"}):
+        fig.savefig(path, format=fmt, metadata=NO_DATE[fmt])
+
+
+def draw(ax: Axes, spec: FigureSpec, *, small: bool = False) -> None:
     for label, (y, color) in spec.curves.items():
         ax.plot(spec.t, y, color=color, lw=1.0 if small else 1.6, label=label)
     ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)

@@ -77,18 +77,13 @@ def write_figures(run: StudyRun, out: Path, fmt: str, progress: Progress | None 
     for spec in specs:
         fig = plots.render(spec, suptitle)
         name = f"{spec.filename}.{fmt}"
-        fig.savefig(figdir / name, metadata=_no_date(fmt))
+        plots.save(fig, figdir / name, fmt)
         names.append(name)
         if progress:
             progress(spec.filename)
     sheet = plots.contact_sheet(specs, f"Figs. 2-19, {run.label}")
-    sheet.savefig(figdir / "contact_sheet.png", metadata=_no_date("png"))
+    plots.save(sheet, figdir / "contact_sheet.png", "png")
     return names
-
-
-def _no_date(fmt: str) -> dict:
-    """Deterministic files: no creation dates in figure metadata."""
-    return {"png": {"Software": None}, "svg": {"Date": None}, "pdf": {"CreationDate": None}}[fmt]
 
 
 # ---- the report --------------------------------------------------------------

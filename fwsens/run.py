@@ -21,6 +21,7 @@ from fwsens.maneuvers import StepSteer
 from fwsens.models import Model, load_model
 from fwsens.outputs import write_csv
 from fwsens.simulate import Result, simulate
+from fwsens.units import kmh_to_ms
 
 Progress = Callable[[str], None]
 
@@ -38,7 +39,7 @@ class RunOutcome:
 
 def stability(model: Model, params: dict[str, float], speed_kmh: float) -> float:
     """Largest real part of the eigenvalues of A at rest [1/s]; >= 0 means not asymptotically stable."""
-    return float(np.max(np.linalg.eigvals(model.A(params, speed_kmh / 3.6)).real))
+    return float(np.max(np.linalg.eigvals(model.A(params, kmh_to_ms(speed_kmh))).real))
 
 
 def _metric_rows(model: Model, res: Result, step: bool, warnings: list[str]) -> list[dict[str, Any]]:
@@ -206,17 +207,13 @@ def write_outputs(out: RunOutcome, directory: Path, progress: Progress | None = 
         for spec in _figures(out):
             fig = plots.render(spec, suptitle)
             for fmt in figure_formats:
-                fig.savefig(figdir / f"{spec.filename}.{fmt}", metadata=_no_date(fmt))
+                plots.save(fig, figdir / f"{spec.filename}.{fmt}", fmt)
                 written.append(f"figures/{spec.filename}.{fmt}")
             if progress:
                 progress(spec.filename)
     (directory / "run.toml").write_text(_config_text(cfg))
     (directory / "summary.txt").write_text("\n".join(comments + [""] + summary_lines(out)) + "\n")
     return written + ["run.toml", "summary.txt"]
-
-
-def _no_date(fmt: str) -> dict[str, Any]:
-    return {"png": {"Software": None}, "svg": {"Date": None}, "pdf": {"CreationDate": None}}[fmt]
 
 
 def _config_text(cfg: RunConfig) -> str:

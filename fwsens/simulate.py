@@ -86,11 +86,13 @@ def _index(names: Sequence[str], name: str, what: str) -> int:
 
 
 def _check_time(t: Any, n_out: int) -> np.ndarray:
+    if isinstance(t, (str, bytes)):
+        raise ValueError(f"t = {t!r}: accepted an end time in (0, inf) s or an increasing array of times")
     if np.ndim(t) == 0:
         t_end = float(t)
         if not (math.isfinite(t_end) and t_end > 0):
             raise ValueError(f"t = {t!r}: accepted an end time in (0, inf) s or an increasing array of times")
-        if n_out < 2:
+        if isinstance(n_out, bool) or not isinstance(n_out, (int, np.integer)) or n_out < 2:
             raise ValueError(f"n_out = {n_out!r}: accepted an integer >= 2")
         return np.linspace(0.0, t_end, n_out)
     arr = np.asarray(t, dtype=float)
@@ -134,10 +136,39 @@ def _resolve_model(model: Model | str, variant: str) -> Model:
     return model.with_variant(variant) if variant else model
 
 
+_CVODES_OPTIONS = ("nonlinear", "max_steps", "max_order", "h_max", "local_safety")
+#: Backend options each method reads (fd passes the rest on to its base backend).
+OPTIONS = {
+    "cvodes": _CVODES_OPTIONS,
+    "cvodes-sens": _CVODES_OPTIONS,
+    "lsoda": ("local_safety",),
+    "vode-adams": ("max_steps", "max_order", "local_safety"),
+    "exact": (),
+    "fd": ("fd_base", "fd_step") + _CVODES_OPTIONS,
+}
+
+
 def _check_method(method: str) -> str:
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: accepted {', '.join(METHODS)}")
     return method
+
+
+def _check_options(method: str, options: dict[str, Any]) -> dict[str, Any]:
+    accepted = OPTIONS.get(method, ())
+    for key, value in options.items():
+        if key not in accepted:
+            raise ValueError(f"option {key!r} is not used by method {method!r}; accepted: "
+                             f"{', '.join(accepted) if accepted else 'none'}")
+        if key == "max_steps" and not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise ValueError(f"max_steps = {value!r}: accepted an integer >= 1")
+        if key == "max_order":
+            hi = 12  # Adams-Moulton orders in CVODES and VODE
+            if not (isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= hi):
+                raise ValueError(f"max_order = {value!r}: accepted an integer in [1, {hi}]")
+        if key == "h_max" and not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            raise ValueError(f"h_max = {value!r}: accepted a step in [0, inf) s (0: no limit)")
+    return options
 
 
 def _check_steer(steer: Any) -> Maneuver:
@@ -151,6 +182,9 @@ def _check_steer(steer: Any) -> Maneuver:
 def _problem(model: Model, b: np.ndarray, c: np.ndarray, steer: Maneuver, t: np.ndarray, z0: Any,
              rtol: float, atol: float, options: dict[str, Any]) -> Problem:
     times, values = steer.table()
+    if np.abs(values).max() > np.pi / 2:
+        raise ValueError(f"steer: front wheel angle {np.rad2deg(np.abs(values).max()):.4g} deg; "
+                         "accepted |angle| <= 90 deg at the front wheels")
     y0 = np.zeros(model.n_y)
     if z0 is not None:
         z = np.asarray(z0, dtype=float).ravel()
@@ -228,14 +262,25 @@ def simulate(
     tt = _check_time(t, n_out)
     rtol, atol = _check_tolerances(rtol, atol)
     method = _check_method(method)
+    options = _check_options(method, options)
     problem = _problem(model, b, np.array([speed * KMH]), steer, tt, z0, rtol, atol, options)
     sol = METHODS[method](problem)
     return Result(tt, sol.y, model, dict(zip(model.parameter_names, b.tolist())), speed, method,
                   rtol, atol, sol.stats, steer)
 
 
+def _speeds_for(P: np.ndarray, speeds_kmh: Any) -> np.ndarray:
+    s = np.asarray(speeds_kmh, dtype=float)
+    if s.ndim > 1 or (s.ndim == 1 and s.shape[0] not in (1, P.shape[0])):
+        raise ValueError(f"speeds_kmh: accepted one speed or {P.shape[0]} (one per row of params), got shape {s.shape}")
+    return np.broadcast_to(s, (P.shape[0],)).copy()
+
+
 def _check_params_array(model: Model, params: Any) -> np.ndarray:
-    P = np.asarray(params, dtype=float)
+    try:
+        P = np.asarray(params, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"params: accepted an array of numbers of shape (N, {model.n_b})") from None
     if P.ndim != 2 or P.shape[1] != model.n_b or P.shape[0] < 1:
         raise ValueError(f"params: accepted an array of shape (N, {model.n_b}) in the order "
                          f"{list(model.parameter_names)}, got {P.shape}")
@@ -278,7 +323,7 @@ def iter_batch(
     """
     model = _resolve_model(model, variant)
     P = _check_params_array(model, params)
-    speeds = np.broadcast_to(np.asarray(speeds_kmh, dtype=float), (P.shape[0],))
+    speeds = _speeds_for(P, speeds_kmh)
     for k, s in enumerate(speeds):
         try:
             _check_speed(model, float(s))
@@ -288,6 +333,7 @@ def iter_batch(
     tt = _check_time(t, n_out)
     rtol, atol = _check_tolerances(rtol, atol)
     method = _check_method(method)
+    options = _check_options(method, options)
     if not (isinstance(chunk_size, int) and chunk_size >= 1):
         raise ValueError(f"chunk_size = {chunk_size!r}: accepted an integer >= 1")
     N = P.shape[0]
@@ -345,7 +391,7 @@ def simulate_batch(
         return [reduce(chunk) for _, chunk in iter_batch(model, params, speeds_kmh, steer, t, method=method, **kwargs)]
     model = _resolve_model(model, kwargs.pop("variant", ""))
     P = _check_params_array(model, params)
-    speeds = np.broadcast_to(np.asarray(speeds_kmh, dtype=float), (P.shape[0],)).copy()
+    speeds = _speeds_for(P, speeds_kmh)
     tt = _check_time(t, kwargs.pop("n_out", DEFAULT_N_OUT))
     out = np.empty((P.shape[0], len(tt), model.n_y))
     # exact: chunks are written straight into the final array (no copies)

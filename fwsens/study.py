@@ -17,7 +17,7 @@ from fwsens import analysis, plots
 from fwsens.maneuvers import StepSteer
 from fwsens.models import Model, load_model, load_study_data
 from fwsens.simulate import Result, simulate, simulate_batch
-from fwsens.units import DEG
+from fwsens.units import DEG, kmh_to_ms
 
 MODEL = "bicycle_fws"
 SPEEDS_KMH = (20.0, 40.0, 60.0, 80.0, 100.0, 120.0)
@@ -72,7 +72,7 @@ def _steady_state(model: Model, params: dict[str, float], speed_kmh: float) -> n
     """Equilibrium of the linear coupled system under the held step input, if it is stable."""
     if not model.linear:
         return None
-    V = speed_kmh / 3.6
+    V = kmh_to_ms(speed_kmh)
     zero = np.zeros(model.n_y)
     M = model.jac(0.0, zero, params, V, 0.0)
     if np.max(np.linalg.eigvals(M).real) >= 0:

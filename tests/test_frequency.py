@@ -101,8 +101,8 @@ def test_freq_cli_writes_tables_and_bode(tmp_path):
 
     out = tmp_path / "f"
     assert cli.main(["freq", "--out", str(out), "--speeds", "60", "120", "--quiet"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["bode_120kmh.png", "bode_60kmh.png", "frequency.csv",
-                                                     "resonance.csv"]
+    assert sorted(p.name for p in out.iterdir()) == [".fwsens-output", "bode_120kmh.png", "bode_60kmh.png",
+                                                     "frequency.csv", "resonance.csv"]
     lines = [x for x in (out / "frequency.csv").read_text().splitlines() if not x.startswith("#")]
     assert lines[0] == "speed_kmh,omega,output,magnitude,phase,parameter,d_magnitude,d_phase"
     assert len(lines) == 1 + 2 * 201 * 3 * 6

@@ -43,9 +43,12 @@ def _rel_close(got, want):
     assert np.abs(got - want).max() <= 1e-12 * scale, np.abs(got - want).max() / scale
 
 
-@pytest.mark.parametrize("name", ["rhs", "jac", "f", "A", "B", "f_b"])
+KERNELS = ["rhs", "jac", "f", "A", "B", "f_b"]
+
+
+@pytest.mark.parametrize("name", KERNELS)
 def test_compiled_matches_sympy(model, nominal, lambdified, name):
-    for y, b, V, delta in _points(nominal, seed=hash(name) % 1000):
+    for y, b, V, delta in _points(nominal, seed=KERNELS.index(name)):  # reproducible seeds
         want = np.array(lambdified[name](*y, *b, delta, V), dtype=float)
         if name == "rhs":
             got = model.rhs(0.0, y, b, V, delta)

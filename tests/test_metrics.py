@@ -296,3 +296,12 @@ def test_bad_arguments(model, nominal):
         metrics.steady_state_metrics(model, nominal, -5.0)
     with pytest.raises(ValueError, match="steady state of r is 0"):
         metrics.transient_metrics(exact_run(model, nominal, 80.0, t=1.0, steer=StepSteer(steering_wheel_deg=0.0)))
+
+
+@pytest.mark.parametrize("name, has_kus", [("bicycle_4ws", True), ("bicycle_4ws_speed", True), ("bicycle_rws", False)])
+def test_steering_other_than_front_has_no_characteristic_speed(name, has_kus):
+    """K_us depends on speed with rear steer: sqrt(L/|K_us|) would be meaningless, so it is NaN."""
+    m = fwsens.load_model(name)
+    out = metrics.steady_state_metrics(m, None, 80.0)
+    assert math.isnan(out["characteristic_speed"].value) and math.isnan(out["critical_speed"].value)
+    assert math.isfinite(out["understeer_gradient"].value) == has_kus

@@ -181,8 +181,23 @@ def test_existing_output_needs_force(tmp_path, capsys):
     assert cli.main(["run", str(cfg), "--quiet"]) == 2
     assert "pass --force" in capsys.readouterr().err
     assert (tmp_path / "out" / "mine.txt").read_text() == "keep"
-    assert cli.main(["run", str(cfg), "--quiet", "--force"]) == 0
-    assert not (tmp_path / "out" / "mine.txt").exists()
+    # --force replaces only directories fwsens wrote: this one is somebody's
+    assert cli.main(["run", str(cfg), "--quiet", "--force"]) == 2
+    assert "was not written by fwsens" in capsys.readouterr().err
+    assert (tmp_path / "out" / "mine.txt").read_text() == "keep"
+    (tmp_path / "out" / "mine.txt").unlink()
+    assert cli.main(["run", str(cfg), "--quiet", "--force"]) == 0  # empty: fine
+    (tmp_path / "out" / "stale.csv").write_text("old")
+    assert cli.main(["run", str(cfg), "--quiet", "--force"]) == 0  # fwsens-written: replaced
+    assert not (tmp_path / "out" / "stale.csv").exists() and (tmp_path / "out" / "states.csv").exists()
+
+
+def test_output_into_current_directory_is_refused(tmp_path, monkeypatch, capsys):
+    cfg = write(tmp_path, BASE.replace('["csv", "netcdf", "parquet", "png"]', '["csv"]'))
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["run", str(cfg), "--quiet", "--force", "--out", "."]) == 2
+    assert "is the current directory" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.toml"]
 
 
 def test_failed_run_leaves_no_directory(tmp_path, monkeypatch, capsys):

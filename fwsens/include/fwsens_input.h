@@ -51,4 +51,30 @@ static inline void fws_input_eval_left(const fws_input *in, double x, double *u)
     fws_input_interp(in, fws_input_find(in, x, 1), x, u);
 }
 
+/* The input as seen by an integrator restricted to the segment [lo, hi] between two
+ * breakpoints: outside it, the linear piece at the nearest end is extended. Integrators
+ * that cannot stop exactly at a breakpoint (VODE has no tcrit) step past it while the
+ * solution must still see a smooth input. */
+static inline void fws_input_eval_segment(const fws_input *in, double x, double lo, double hi, double *u)
+{
+    int i, k;
+    double ref;
+    if (x <= hi && x >= lo) {
+        fws_input_eval(in, x, u);
+        return;
+    }
+    ref = x > hi ? hi : lo;
+    i = x > hi ? fws_input_find(in, hi, 1) : fws_input_find(in, lo, 0);  /* the piece inside the segment */
+    if (i < 0 || i >= in->n - 1) {
+        fws_input_interp(in, i, ref, u); /* held end value: constant extension */
+        return;
+    }
+    for (k = 0; k < in->n_u; k++) {
+        double slope = (in->v[(i + 1) * in->n_u + k] - in->v[i * in->n_u + k]) / (in->t[i + 1] - in->t[i]);
+        double w = (ref - in->t[i]) / (in->t[i + 1] - in->t[i]);
+        double at = (1.0 - w) * in->v[i * in->n_u + k] + w * in->v[(i + 1) * in->n_u + k];
+        u[k] = at + slope * (x - ref);
+    }
+}
+
 #endif

@@ -13,6 +13,8 @@ or "newton" with the dense generated Jacobian), ``max_steps``, ``max_order``,
 
 from __future__ import annotations
 
+import numpy as np
+
 from fwsens.errors import SolverError
 from fwsens.solvers.base import Problem, Solution, check_finite
 
@@ -39,6 +41,11 @@ def _solve(problem: Problem, mode: str, name: str) -> Solution:
     nonlinear = opts.get("nonlinear", "fixedpoint")
     if nonlinear not in NONLINEAR:
         raise ValueError(f"nonlinear = {nonlinear!r}: accepted {NONLINEAR}")
+    if mode == "sens" and nonlinear == "newton" and _replaces_f_z(problem):
+        raise ValueError(
+            f"method 'cvodes-sens' with nonlinear='newton' takes df/dz as the sensitivity Jacobian, but kernel "
+            f"variant {problem.model.variant!r} replaces it; accepted: method 'cvodes', or nonlinear='fixedpoint'"
+        )
     try:
         y, stats = _cvodes.solve(
             problem.model.capsule(), problem.b, problem.c, problem.input_times, problem.input_values,
@@ -51,6 +58,16 @@ def _solve(problem: Problem, mode: str, name: str) -> Solution:
     stats = dict(stats, method=name, nonlinear=nonlinear, sundials=_cvodes.SUNDIALS_VERSION,
                  local_rtol=problem.local_rtol, local_atol=problem.local_atol)
     return Solution(check_finite(y, name), stats)
+
+
+def _replaces_f_z(problem: Problem) -> bool:
+    """True if the sensitivity equations use another matrix than df/dz (a printed-equation replay)."""
+    m = problem.model
+    y = np.zeros(m.n_y)
+    J = m.jac(0.0, y, problem.b, problem.c, np.zeros(len(m.inputs)))
+    A = m.A(problem.b, problem.c)
+    block = J[m.n_z:, m.n_z:][:: m.n_b, :: m.n_b]  # d(dz_i/db_0)'/d(dz_k/db_0)
+    return not np.allclose(block, A, rtol=1e-14, atol=0.0)
 
 
 def solve(problem: Problem) -> Solution:

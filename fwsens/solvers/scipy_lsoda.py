@@ -27,6 +27,7 @@ def solve(problem: Problem) -> Solution:
     for a, b, t_out in segments(t, problem.breakpoints):
         # always evaluate at the segment end: the next segment starts from the state there
         t_eval = t_out if len(t_out) and t_out[-1] == b else np.append(t_out, b)
+        sys.set_segment(a, b)
         sol = solve_ivp(sys.rhs, (a, b), state, method="LSODA", t_eval=t_eval,
                         rtol=problem.local_rtol, atol=problem.local_atol, jac=sys.jac, dense_output=False)
         if not sol.success:

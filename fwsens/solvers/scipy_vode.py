@@ -36,6 +36,7 @@ def solve(problem: Problem) -> Solution:
     row = 1
     state = problem.y0.copy()
     for a, b, t_out in segments(t, problem.breakpoints):
+        sys.set_segment(a, b)  # VODE steps past b (no tcrit): it must see the input of this segment
         r = ode(sys.rhs).set_integrator(
             "vode", method="adams", rtol=problem.local_rtol, atol=problem.local_atol,
             nsteps=int(opts.get("max_steps", 100000)), order=int(opts.get("max_order", 12)),

@@ -72,8 +72,52 @@ def test_exact_piecewise_linear_input(model, nominal):
         y = sol.sol(b)
     ref = np.vstack(rows)
     assert (np.abs(res.y - ref) / np.abs(ref).max(axis=0)).max() < 1e-10
-    lsoda = fwsens.simulate(model, speed_kmh=70, steer=man, t=t, method="cvodes")
-    assert normalized_error(lsoda.y, res.y).max() < 5
+    cvodes = fwsens.simulate(model, speed_kmh=70, steer=man, t=t, method="cvodes")
+    assert normalized_error(cvodes.y, res.y).max() < 5
+
+
+# Inputs with kinks and jumps inside the run: integrators restart at the hard breakpoints (and VODE,
+# which cannot stop at one, sees the segment's input extended past it). Pointwise relative error is
+# meaningless at the zero crossings these oscillating histories have, so the error is measured against
+# each component's largest magnitude: |y - y_exact| / (atol + rtol max_t |y_exact|) < 5.
+KINKED = [
+    StepSteer(60, 15, t0=0.5, rate_deg_s=400),
+    Tabulated([0.0, 0.4, 1.2, 1.2, 2.0], [0.0, 0.05, 0.05, -0.02, 0.0]),
+    fwsens.maneuvers.SineWithDwell(60, 15),
+]
+
+
+@pytest.mark.parametrize("speed", [20, 80, 120])
+@pytest.mark.parametrize("steer", KINKED, ids=["ramp-step", "table-jump", "sine-with-dwell"])
+@pytest.mark.parametrize("method", INTEGRATORS)
+def test_integrators_across_breakpoints(model, method, steer, speed):
+    t = np.linspace(0, 4, 401)
+    ref = fwsens.simulate(model, speed_kmh=speed, steer=steer, t=t, method="exact")
+    res = fwsens.simulate(model, speed_kmh=speed, steer=steer, t=t, method=method)
+    e = np.abs(res.y - ref.y) / (ATOL + RTOL * np.abs(ref.y).max(axis=0))
+    assert e.max() < 5, e.max()
+
+
+def test_fd_with_a_design_variable_at_zero():
+    """k_r = 0 is valid: a relative step would be 0 (0/0); fd then takes an absolute step."""
+    ws4 = fwsens.load_model("bicycle_4ws")
+    fd = fwsens.simulate(ws4, {"k_r": 0.0}, speed_kmh=80, steer=STUDY, method="fd")
+    ex = fwsens.simulate(ws4, {"k_r": 0.0}, speed_kmh=80, steer=STUDY, method="exact")
+    assert np.all(np.isfinite(fd.sensitivities))
+    np.testing.assert_allclose(fd.sensitivities[:, :, 6], ex.sensitivities[:, :, 6], rtol=1e-7,
+                               atol=1e-8 * np.abs(ex.sensitivities[:, :, 6]).max())
+    with pytest.raises(ValueError, match="fd_step = 0 is out of range"):
+        fwsens.simulate(ws4, speed_kmh=80, steer=STUDY, method="fd", fd_step=0)
+
+
+def test_sens_newton_refuses_a_replay_that_replaces_df_dz(model):
+    replay = model.with_variant("printed_8")
+    with pytest.raises(ValueError, match="variant 'printed_8' replaces it"):
+        fwsens.simulate(replay, speed_kmh=80, steer=STUDY, method="cvodes-sens", nonlinear="newton")
+    ref = fwsens.simulate(replay, speed_kmh=80, steer=STUDY, method="exact")
+    for method, opts in [("cvodes", {"nonlinear": "newton"}), ("cvodes-sens", {})]:
+        res = fwsens.simulate(replay, speed_kmh=80, steer=STUDY, method=method, **opts)
+        assert normalized_error(res.y, ref.y).max() < 5, method
 
 
 # ---- sensitivities against independent derivatives -------------------------
@@ -156,6 +200,15 @@ def test_batch_equals_single(model, nominal):
         ({"steer": 0.07}, "steer: accepted a manoeuvre"),
         ({"method": "cvodes", "nonlinear": "anderson"}, "nonlinear = 'anderson': accepted"),
         ({"method": "cvodes", "local_safety": 2}, r"local_safety = 2 is out of range; accepted \(0, 1\]"),
+        ({"method": "lsoda", "h_max": 0.1}, "option 'h_max' is not used by method 'lsoda'; accepted: local_safety"),
+        ({"method": "cvodes", "foo": 1}, "option 'foo' is not used by method 'cvodes'"),
+        ({"method": "vode-adams", "max_order": 13}, r"max_order = 13: accepted an integer in \[1, 12\]"),
+        ({"method": "cvodes", "max_steps": "many"}, "max_steps = 'many': accepted an integer >= 1"),
+        ({"t": "3"}, "t = '3': accepted an end time"),
+        ({"n_out": 10.5}, "n_out = 10.5: accepted an integer >= 2"),
+        ({"params": ["a"] * 6}, "params: accepted a mapping by name or 6 numbers"),
+        ({"steer": StepSteer(steering_wheel_deg=1e9)},
+         r"front wheel angle 6.667e\+07 deg; accepted \|angle\| <= 90 deg"),
     ],
 )
 def test_bad_input_raises_valueerror(model, kwargs, match):
@@ -170,7 +223,7 @@ def test_solver_failure_says_what_cvodes_reported(model):
         fwsens.simulate(model, speed_kmh=80, steer=STUDY, method="cvodes", max_steps=3)
 
 
-def test_exact_refuses_nonlinear(model, monkeypatch):
+def test_exact_refuses_nonlinear(model):
     meta = dict(model.meta, coupled_linear=False)
     nonlinear = fwsens.Model(model.name, meta, model.kernel)
     with pytest.raises(ValueError, match="model bicycle_fws is nonlinear"):
@@ -182,6 +235,7 @@ def test_exact_refuses_nonlinear(model, monkeypatch):
     ({"params": "nominal-neg"}, r"params\[1, 0\] \(m\) = -1.0 is out of range"),
     ({"speeds_kmh": [80, -1]}, r"speeds_kmh\[1\]: speed_kmh = -1.0 is out of range"),
     ({"chunk_size": 0}, "chunk_size = 0: accepted an integer >= 1"),
+    ({"speeds_kmh": [80, 80, 80]}, r"speeds_kmh: accepted one speed or 2 \(one per row of params\)"),
 ])
 def test_batch_bad_input(model, nominal, kwargs, match):
     P = np.tile(nominal, (2, 1))
