@@ -16,30 +16,18 @@ from cython.parallel cimport prange, threadid
 
 import numpy as np
 
-cdef extern from "fwsens_kernel.h":
-    ctypedef void (*fws_fn)(double t, const double *y, const double *b, const double *c,
-                            const double *u, double *out) noexcept nogil
-    ctypedef struct fws_kernel:
-        int abi
-        const char *model
-        const char *variant
-        int n_z, n_b, n_u, n_c, n_y
-        int linear
-        fws_fn rhs, jac, f, A, B, f_b
-    int FWS_KERNEL_ABI
+from fwsens.kernel_api cimport (
+    FWS_KERNEL_ABI,
+    fws_fn,
+    fws_input,
+    fws_input_eval,
+    fws_input_eval_segment,
+    fws_kernel,
+)
 
 cdef extern from "fwsens_exact.h":
     void fws_exact_step(int nz, int nb, int m, const double *E, const double *P, const double *L,
                         const double *x, const double *y, double *ynew) noexcept nogil
-
-cdef extern from "fwsens_input.h":
-    ctypedef struct fws_input:
-        const double *t
-        const double *v
-        int n
-        int n_u
-    void fws_input_eval(const fws_input *inp, double x, double *u) noexcept nogil
-    void fws_input_eval_segment(const fws_input *inp, double x, double lo, double hi, double *u) noexcept nogil
 
 KERNEL_ABI = FWS_KERNEL_ABI
 

@@ -183,7 +183,8 @@ class Maneuver:
     def breakpoints(self, t0: float, t1: float) -> np.ndarray:
         """Hard breakpoints strictly inside (t0, t1): where integrators stop and restart."""
         h = np.asarray(self.hard_breakpoints(), dtype=float)
-        return np.unique(h[(h > t0) & (h < t1)])
+        h = h[(h > t0) & (h < t1)]
+        return h if len(h) < 2 else np.unique(h)  # hard_breakpoints are sorted and unique already
 
     def describe(self) -> str:
         """One human-readable line (angles in degrees at the steering wheel)."""

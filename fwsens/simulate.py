@@ -192,14 +192,15 @@ def _problem(model: Model, b: np.ndarray, c: np.ndarray, steer: Maneuver, t: np.
             raise ValueError(f"z0: accepted {model.n_z} finite values for {list(model.state_names)}")
         y0[: model.n_z] = z
     bps = steer.breakpoints(t[0], t[-1])
-    # a breakpoint a few ulps from an output time is that output time: integrators cannot
-    # take a step that short (CVODES: CV_TOO_CLOSE)
-    bps = bps.copy()
-    for k, i in enumerate(np.searchsorted(t, bps)):
-        for j in (i - 1, i):
-            if 0 <= j < len(t) and abs(t[j] - bps[k]) <= 16 * np.spacing(max(abs(bps[k]), 1.0)):
-                bps[k] = t[j]
-    bps = np.unique(bps[(bps > t[0]) & (bps < t[-1])])
+    if len(bps):
+        # a breakpoint a few ulps from an output time is that output time: integrators cannot
+        # take a step that short (CVODES: CV_TOO_CLOSE)
+        bps = bps.copy()
+        for k, i in enumerate(np.searchsorted(t, bps)):
+            for j in (i - 1, i):
+                if 0 <= j < len(t) and abs(t[j] - bps[k]) <= 16 * np.spacing(max(abs(bps[k]), 1.0)):
+                    bps[k] = t[j]
+        bps = np.unique(bps[(bps > t[0]) & (bps < t[-1])])
     return Problem(model, b, c, times, values, bps, t, y0, rtol, atol, options)
 
 

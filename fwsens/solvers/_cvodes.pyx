@@ -29,26 +29,14 @@ from libc.stdlib cimport free
 
 import numpy as np
 
-cdef extern from "fwsens_kernel.h":
-    ctypedef void (*fws_fn)(double t, const double *y, const double *b, const double *c,
-                            const double *u, double *out) noexcept nogil
-    ctypedef struct fws_kernel:
-        int abi
-        const char *model
-        const char *variant
-        int n_z, n_b, n_u, n_c, n_y
-        int linear
-        fws_fn rhs, jac, f, A, B, f_b
-    int FWS_KERNEL_ABI
-
-cdef extern from "fwsens_input.h":
-    ctypedef struct fws_input:
-        const double *t
-        const double *v
-        int n
-        int n_u
-    void fws_input_eval(const fws_input *inp, double x, double *u) noexcept nogil
-    void fws_input_eval_left(const fws_input *inp, double x, double *u) noexcept nogil
+from fwsens.kernel_api cimport (
+    FWS_KERNEL_ABI,
+    fws_fn,
+    fws_input,
+    fws_input_eval,
+    fws_input_eval_left,
+    fws_kernel,
+)
 
 cdef extern from "sundials/sundials_config.h":
     const char *_SUNDIALS_VERSION "SUNDIALS_VERSION"
@@ -423,10 +411,10 @@ def solve(capsule, b, c, input_times, input_values, t_out, y0, *,
         bp = np.empty(0)
     else:
         bp = np.ascontiguousarray(breakpoints, dtype=np.float64).reshape(-1)
-        if np.any(np.diff(bp) <= 0) or np.any(bp <= tv[0]) or np.any(bp >= tv[-1]) \
+        if np.any(np.diff(bp) <= 0) or np.any(bp <= tv[0]) or np.any(bp >= tv[tv.shape[0] - 1]) \
                 or not np.all(np.isfinite(bp)):
             raise ValueError("breakpoints: must be strictly increasing and strictly inside "
-                             f"(t_out[0], t_out[-1]) = ({tv[0]:g}, {tv[-1]:g})")
+                             f"(t_out[0], t_out[-1]) = ({tv[0]:g}, {tv[tv.shape[0] - 1]:g})")
     cdef bint sens = mode == "sens"
     cdef bint newton = nonlinear == "newton"
     cdef int n_state = n_z if sens else n_y
@@ -467,7 +455,7 @@ def solve(capsule, b, c, input_times, input_values, t_out, y0, *,
     ud.t_nonfinite = 0.0
     ud.msg[0] = 0
 
-    ends = [float(x) for x in bp] + [float(tv[-1])]
+    ends = [float(x) for x in bp] + [float(tv[tv.shape[0] - 1])]
     cdef int n_seg = len(ends), seg = 0
     cdef SUNContext ctx = NULL
     cdef void *mem = NULL

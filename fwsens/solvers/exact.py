@@ -107,7 +107,9 @@ def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarra
         )
     b = np.ascontiguousarray(b, dtype=float)
     c = np.ascontiguousarray(c, dtype=float)
-    y0 = np.ascontiguousarray(np.broadcast_to(y0, (b.shape[0], model.n_y)), dtype=float)
+    if np.shape(y0) != (b.shape[0], model.n_y):
+        y0 = np.broadcast_to(y0, (b.shape[0], model.n_y))
+    y0 = np.ascontiguousarray(y0, dtype=float)
     if out is None:
         out = np.empty((b.shape[0], p.n_out, model.n_y))
     _core.exact_propagate(model.capsule(), b, c, p.hval, p.hidx, p.u_start, p.u_slope, p.out_slot,
