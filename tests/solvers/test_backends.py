@@ -160,8 +160,11 @@ def test_ddm_vs_complex_step_and_fd(model, nominal, complex_solution, scale, spe
         scale_j = np.abs(cs).max(axis=0) + 1e-300
         # exact DDM vs complex step: both exact up to rounding
         assert (np.abs(ddm.sensitivities[:, :, j] - cs) / scale_j).max() < 1e-9
-        # central FD with relative step eps^(1/3): truncation + rounding ~ 1e-10 relative
-        assert (np.abs(fd.sensitivities[:, :, j] - cs) / scale_j).max() < 1e-7
+        # central FD with relative step s = eps^(1/3): truncation ~ s^2 of the sensitivity, rounding
+        # ~ eps |z| / (s b_j) - which dominates for sensitivities much smaller than |z|/b_j (dr/dI)
+        s = np.cbrt(np.finfo(float).eps)
+        rounding = 10 * np.finfo(float).eps / s * np.abs(ddm.states).max(axis=0) / b[j]
+        assert np.all(np.abs(fd.sensitivities[:, :, j] - cs) <= 1e-7 * scale_j + rounding)
         # the integrator within its tolerance
         assert normalized_error(cvodes.sensitivities[:, :, j], cs).max() < 5
 
