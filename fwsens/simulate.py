@@ -389,7 +389,12 @@ def simulate_batch(
     (4, 301, 2, 6)
     """
     if reduce is not None:
-        return [reduce(chunk) for _, chunk in iter_batch(model, params, speeds_kmh, steer, t, method=method, **kwargs)]
+        out = []
+        for _, chunk in iter_batch(model, params, speeds_kmh, steer, t, method=method, **kwargs):
+            r = reduce(chunk)
+            # a view into the chunk buffer would be overwritten by the next chunk
+            out.append(r.copy() if isinstance(r, np.ndarray) and np.shares_memory(r, chunk.y) else r)
+        return out
     model = _resolve_model(model, kwargs.pop("variant", ""))
     P = _check_params_array(model, params)
     speeds = _speeds_for(P, speeds_kmh)

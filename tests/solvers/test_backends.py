@@ -248,3 +248,10 @@ def test_batch_bad_input(model, nominal, kwargs, match):
     args = {"params": P, "speeds_kmh": [80, 80]} | kwargs
     with pytest.raises(ValueError, match=match):
         fwsens.simulate_batch(model, args.pop("params"), args.pop("speeds_kmh"), STUDY, 3.0, **args)
+
+
+def test_batch_reduce_returning_a_view_is_safe(model, nominal):
+    P = np.tile(nominal, (5, 1)) * np.linspace(0.9, 1.1, 5)[:, None]
+    views = fwsens.simulate_batch(model, P, 80, STUDY, 3.0, chunk_size=2, reduce=lambda c: c.states[:, -1, 1])
+    full = fwsens.simulate_batch(model, P, 80, STUDY, 3.0)
+    np.testing.assert_array_equal(np.concatenate(views), full.states[:, -1, 1])

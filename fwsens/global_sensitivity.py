@@ -1,0 +1,134 @@
+"""Global sensitivity over parameter ranges and first-order uncertainty propagation.
+
+* :func:`sobol` and :func:`morris`: SALib's samplers and estimators (SALib problem
+  definition: names, bounds, optional distributions) driven by the batched
+  exact solver, for scalar quantities of the response (:data:`QUANTITIES`).
+* :func:`propagate`: the variance of every state from independent parameter
+  variances through the DDM sensitivities, ``var z_i(t) = sum_j (dz_i/db_j)^2 sigma_j^2``
+  (first order), checked against Monte Carlo in the tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fwsens.maneuvers import Maneuver
+from fwsens.models import Model, ParamsLike
+from fwsens.simulate import BatchResult, simulate, simulate_batch
+
+#: Scalar quantities of a response (N vehicles at once): name -> function of a BatchResult.
+#: Each returns a new array: the batch solver reuses its chunk buffer.
+QUANTITIES: dict[str, Callable[[BatchResult], np.ndarray]] = {
+    "r_final": lambda b: b.states[:, -1, 1].copy(),
+    "beta_final": lambda b: b.states[:, -1, 0].copy(),
+    "r_peak": lambda b: b.states[np.arange(len(b.y)), np.argmax(np.abs(b.states[:, :, 1]), axis=1), 1],
+    "r_rms": lambda b: np.sqrt(np.trapezoid(b.states[:, :, 1] ** 2, b.t, axis=1) / (b.t[-1] - b.t[0])),
+}
+
+
+def problem(model: Model, *, spread: float = 0.1, bounds: Mapping[str, tuple[float, float]] | None = None,
+            names: Sequence[str] | None = None) -> dict[str, Any]:
+    """A SALib problem: uniform ranges ``nominal (1 +- spread)`` unless ``bounds`` gives them.
+
+    ``names`` selects the design variables that vary (the others stay nominal).
+    """
+    names = list(names or model.parameter_names)
+    unknown = set(names) - set(model.parameter_names) | set(bounds or {}) - set(model.parameter_names)
+    if unknown:
+        raise ValueError(f"problem: unknown design variable(s) {sorted(unknown)}; "
+                         f"accepted {list(model.parameter_names)}")
+    if not (0 < spread < 1):
+        raise ValueError(f"spread = {spread!r} is out of range; accepted (0, 1)")
+    out = []
+    for n in names:
+        lo, hi = (bounds or {}).get(n, (model.nominal[n] * (1 - spread), model.nominal[n] * (1 + spread)))
+        if not (lo < hi):
+            raise ValueError(f"bounds[{n!r}] = ({lo}, {hi}): accepted lower < upper")
+        model.params_vector({n: lo})
+        model.params_vector({n: hi})  # both ends must be valid vehicles
+        out.append([float(lo), float(hi)])
+    return {"num_vars": len(names), "names": names, "bounds": out}
+
+
+def _evaluate(model: Model, prob: dict[str, Any], X: np.ndarray, speed_kmh: float, steer: Maneuver, t: Any,
+              quantity: str, base: ParamsLike) -> np.ndarray:
+    if quantity not in QUANTITIES:
+        raise ValueError(f"quantity = {quantity!r}: accepted {', '.join(QUANTITIES)}")
+    b0 = model.params_vector(base)
+    P = np.tile(b0, (len(X), 1))
+    for k, n in enumerate(prob["names"]):
+        P[:, model.parameter_names.index(n)] = X[:, k]
+    parts = simulate_batch(model, P, speed_kmh, steer, t, method="exact", reduce=QUANTITIES[quantity])
+    return np.concatenate(parts)
+
+
+@dataclass(frozen=True)
+class Indices:
+    names: tuple[str, ...]
+    values: dict[str, np.ndarray]  # e.g. S1, S1_conf, ST, ST_conf or mu_star, mu_star_conf, sigma
+    evaluations: int
+
+
+def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuver, t: Any = 3.0,
+          quantity: str = "r_final", n_base: int = 1024, seed: int = 0, base: ParamsLike = None) -> Indices:
+    """First-order and total Sobol indices (Saltelli sampling, n_base (2 d + 2) solves)."""
+    from SALib.analyze import sobol as analyze
+    from SALib.sample import sobol as sample
+
+    X = sample.sample(prob, n_base, calc_second_order=True, seed=seed)
+    Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base)
+    r = analyze.analyze(prob, Y, calc_second_order=True, seed=seed)
+    keys = ("S1", "S1_conf", "ST", "ST_conf")
+    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(Y))
+
+
+def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuver, t: Any = 3.0,
+           quantity: str = "r_final", trajectories: int = 200, levels: int = 4, seed: int = 0,
+           base: ParamsLike = None) -> Indices:
+    """Morris elementary effects: mu_star (importance) and sigma (interaction / nonlinearity)."""
+    from SALib.analyze import morris as analyze
+    from SALib.sample import morris as sample
+
+    X = sample.sample(prob, trajectories, num_levels=levels, seed=seed)
+    Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base)
+    r = analyze.analyze(prob, X, Y, num_levels=levels, seed=seed)
+    keys = ("mu", "mu_star", "sigma", "mu_star_conf")
+    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(Y))
+
+
+@dataclass(frozen=True)
+class Propagated:
+    t: np.ndarray
+    mean: np.ndarray  # (n_t, n_z): the nominal response (first order)
+    std: np.ndarray  # (n_t, n_z)
+    contributions: np.ndarray  # (n_t, n_z, n_b): (dz/db_j sigma_j)^2, sums to the variance
+
+
+def propagate(model: Model, params: ParamsLike, std: Mapping[str, float], *, speed_kmh: float, steer: Maneuver,
+              t: Any = 3.0, method: str = "exact") -> Propagated:
+    """First-order uncertainty of the states from independent design-variable standard deviations.
+
+    Examples
+    --------
+    >>> import fwsens
+    >>> from fwsens.global_sensitivity import propagate
+    >>> m = fwsens.load_model("bicycle_fws")
+    >>> p = propagate(m, None, {"m": 13.0, "Kf": 400.0}, speed_kmh=80, steer=fwsens.maneuvers.StepSteer())
+    >>> p.std.shape
+    (301, 2)
+    """
+    unknown = set(std) - set(model.parameter_names)
+    if unknown:
+        raise ValueError(f"std: unknown design variable(s) {sorted(unknown)}; accepted {list(model.parameter_names)}")
+    sig = np.zeros(model.n_b)
+    for n, s in std.items():
+        if not (np.isfinite(s) and s >= 0):
+            raise ValueError(f"std[{n!r}] = {s!r} is out of range; accepted [0, inf)")
+        sig[model.parameter_names.index(n)] = s
+    res = simulate(model, params, speed_kmh=speed_kmh, steer=steer, t=t, method=method)
+    contrib = (res.sensitivities * sig) ** 2
+    return Propagated(res.t, res.states, np.sqrt(contrib.sum(axis=2)), contrib)
