@@ -22,6 +22,7 @@ study:            ## reproduce the study into $(OUT)/
 
 bench:
 	$(PYTHON) bench/bench_solvers.py
+	$(PYTHON) bench/bench_sweeps.py
 
 latex:
 	$(PYTHON) -m codegen latex
