@@ -23,6 +23,7 @@ study:            ## reproduce the study into $(OUT)/
 bench:
 	$(PYTHON) bench/bench_solvers.py
 	$(PYTHON) bench/bench_sweeps.py
+	$(PYTHON) bench/bench_adjoint.py
 
 latex:
 	$(PYTHON) -m codegen latex

@@ -45,12 +45,15 @@ def _solve_chunk(model_name: str, variant: str, P: np.ndarray, speeds: np.ndarra
 
 def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 3.0, *,
           reduce: Callable[[BatchResult], Any], chunk_size: int = 4096, client: Any = None,
-          method: str = "exact", progress: bool = False, **kwargs: Any) -> Any:
+          method: str = "exact", progress: bool | None = None, **kwargs: Any) -> Any:
     """``reduce`` of every vehicle (rows of ``params``), computed in chunks on Dask workers.
 
     Results of the chunks are concatenated when they are arrays (else returned as a list),
     in row order. ``kwargs`` go to :func:`fwsens.simulate_batch` (``n_out``, ``rtol``, ...).
+    ``progress``: a bar over the chunks (default: when stderr is a terminal).
     """
+    from tqdm import tqdm
+
     P = np.asarray(params, dtype=float)
     if P.ndim != 2 or P.shape[1] != model.n_b or P.shape[0] < 1:
         raise ValueError(f"params: accepted an array of shape (N, {model.n_b}), got {P.shape}")
@@ -59,8 +62,13 @@ def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 
         raise ValueError(f"chunk_size = {chunk_size!r}: accepted an integer >= 1")
     chunks = [slice(s, min(s + chunk_size, P.shape[0])) for s in range(0, P.shape[0], chunk_size)]
     args = (model.name, model.variant)
+    bar = tqdm(total=len(chunks), desc="fwsens sweep", unit="chunk", disable=None if progress is None else not progress,
+               leave=False)
     if isinstance(client, str) and client == "inprocess":
-        parts = [_solve_chunk(*args, P[c], speeds[c], steer, t, reduce, method, kwargs) for c in chunks]
+        parts = []
+        for c in chunks:
+            parts.append(_solve_chunk(*args, P[c], speeds[c], steer, t, reduce, method, kwargs))
+            bar.update()
     else:
         from dask.distributed import Client, LocalCluster
 
@@ -74,17 +82,18 @@ def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 
         elif isinstance(client, str):
             client = Client(client)
         try:
+            from dask.distributed import as_completed
+
             futures = [client.submit(_solve_chunk, *args, P[c], speeds[c], steer, t, reduce, method, kwargs,
                                      pure=False) for c in chunks]
-            if progress:
-                from dask.distributed import progress as show
-
-                show(futures)
+            for _ in as_completed(futures):
+                bar.update()
             parts = client.gather(futures)
         finally:
             if own is not None:
                 client.close()
                 own.close()
+    bar.close()
     flat = [r for part in parts for r in part]
     if flat and all(isinstance(r, np.ndarray) for r in flat):
         return np.concatenate(flat)

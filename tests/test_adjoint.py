@@ -1,0 +1,63 @@
+"""Adjoint gradients against DDM (compiled exact backend and the numpy reference) and finite differences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import fwsens
+from fwsens import adjoint as ad
+from fwsens.maneuvers import StepSteer, Tabulated
+
+STEER = StepSteer()
+W_R = np.diag([0.0, 1.0])
+
+
+def test_integral_of_r_squared_against_compiled_ddm(model):
+    sys = ad.from_model(model, None, 80)
+    res = ad.adjoint_gradient(sys, ad.Objective(W_R, np.zeros(2)), STEER, 3.0, 300)
+    fine = fwsens.simulate(model, speed_kmh=80, steer=STEER, t=np.linspace(0, 3, 30001), method="exact")
+    r = fine.state("r")
+    want = np.trapezoid(2 * r[:, None] * fine.sensitivities[:, 1, :], fine.t, axis=0)
+    # trapezoid on 1e-4 s steps: relative error ~ (1e-4)^2 |d2/dt2| ~ 1e-7 of the largest entry
+    np.testing.assert_allclose(res.gradient, want, rtol=1e-6, atol=1e-7 * np.abs(want).max())
+    assert res.value == pytest.approx(np.trapezoid(r**2, fine.t), rel=1e-8)
+    assert res.checkpoints == 1 + 300 // 18
+
+
+def test_final_side_slip_against_compiled_ddm(model):
+    sys = ad.from_model(model, None, 60)
+    res = ad.adjoint_gradient(sys, ad.Objective(np.zeros((2, 2)), np.array([1.0, 0.0])), STEER, 3.0, 300)
+    ex = fwsens.simulate(model, speed_kmh=60, steer=STEER, method="exact")
+    np.testing.assert_allclose(res.gradient, ex.sensitivities[-1, 0, :], rtol=1e-10,
+                               atol=1e-12 * np.abs(ex.sensitivities[-1, 0]).max())
+    assert res.value == pytest.approx(ex.states[-1, 0], rel=1e-12)
+
+
+def test_tracking_error_against_finite_differences(model, nominal):
+    ref = (np.array([0.0, 0.5, 3.0]), np.array([[0.0, 0.0], [0.0, 0.3], [0.0, 0.3]]))  # reference yaw rate
+    obj = ad.Objective(W_R, np.zeros(2), ref)
+    steer = Tabulated([0.0, 0.5], [0.0, 0.06])
+    res = ad.adjoint_gradient(ad.from_model(model, nominal, 80), obj, steer, 3.0, 300)
+    for j in range(6):
+        h = 1e-5 * nominal[j]
+        bp, bm = nominal.copy(), nominal.copy()
+        bp[j] += h
+        bm[j] -= h
+        Jp = ad.adjoint_gradient(ad.from_model(model, bp, 80), obj, steer, 3.0, 300).value
+        Jm = ad.adjoint_gradient(ad.from_model(model, bm, 80), obj, steer, 3.0, 300).value
+        assert (Jp - Jm) / (2 * h) == pytest.approx(res.gradient[j], rel=1e-6, abs=1e-9 * abs(res.value) / nominal[j])
+
+
+@pytest.mark.parametrize("n_b", [6, 20, 100])
+def test_adjoint_equals_ddm_for_synthetic_systems(n_b):
+    sys = ad.synthetic(n_b, seed=n_b)
+    obj = ad.Objective(np.diag([1.0, 0.5]), np.array([0.3, -1.0]))
+    a = ad.adjoint_gradient(sys, obj, STEER, 2.0, 200).gradient
+    d = ad.ddm_gradient(sys, obj, STEER, 2.0, 200)
+    np.testing.assert_allclose(a, d, rtol=1e-9, atol=1e-12 * np.abs(d).max())
+
+
+def test_nonlinear_model_refused():
+    with pytest.raises(ValueError, match="needs a linear model"):
+        ad.from_model(fwsens.load_model("bicycle_nonlinear"), None, 80)
