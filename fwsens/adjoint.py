@@ -145,7 +145,7 @@ def adjoint_gradient(sys: LinearSystem, obj: Objective, steer: Maneuver, t_end: 
     J = 0.0
     for k in range(n_steps):
         # objective by the same quadrature as the gradient
-        for c, w, F in zip(_NODES, _WEIGHTS, fwd_nodes):
+        for w, F in zip(_WEIGHTS, fwd_nodes):
             x = F @ x_at(k, z, np.zeros(nz))
             e = x[:nz] - x[2 * nz + 2 * nu:3 * nz + 2 * nu]
             J += w * h * float(e @ obj.W @ e)
