@@ -10,6 +10,7 @@ the only errors are rounding (about 1e-15 relative per step).
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +53,7 @@ def _cluster_steps(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 _PLANS: dict[tuple[bytes, bytes, bytes], Plan] = {}
 _PLAN_CACHE_SIZE = 32
+_PLANS_LOCK = threading.Lock()  # simulate may be called from several Python threads
 
 
 def plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Plan:
@@ -59,11 +61,14 @@ def plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Pl
     t = np.ascontiguousarray(t, dtype=float)
     key = (t.tobytes(), np.ascontiguousarray(input_times, dtype=float).tobytes(),
            np.ascontiguousarray(input_values, dtype=float).tobytes())
-    cached = _PLANS.get(key)
+    with _PLANS_LOCK:
+        cached = _PLANS.get(key)
     if cached is None:
-        if len(_PLANS) >= _PLAN_CACHE_SIZE:
-            _PLANS.pop(next(iter(_PLANS)))
-        cached = _PLANS[key] = _make_plan(t, np.asarray(input_times, float), np.asarray(input_values, float))
+        cached = _make_plan(t, np.asarray(input_times, float), np.asarray(input_values, float))
+        with _PLANS_LOCK:
+            while len(_PLANS) >= _PLAN_CACHE_SIZE:
+                _PLANS.pop(next(iter(_PLANS)))
+            _PLANS[key] = cached
     return cached
 
 
