@@ -28,7 +28,6 @@ from fwsens.study import (
     ranking_table,
     timeseries_rows,
 )
-from fwsens.units import DEG
 
 Progress = Callable[[str], None]
 
@@ -318,4 +317,4 @@ def write_run(run: StudyRun, out: Path, fmt: str, progress: Progress | None = No
         progress("report")
 
 
-__all__ = ["DEG", "write_run", "report_markdown", "observations"]
+__all__ = ["write_run", "report_markdown", "observations"]

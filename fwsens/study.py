@@ -17,7 +17,7 @@ from fwsens import analysis, plots
 from fwsens.maneuvers import StepSteer
 from fwsens.models import Model, load_model, load_study_data
 from fwsens.simulate import Result, simulate, simulate_batch
-from fwsens.units import DEG, kmh_to_ms
+from fwsens.units import kmh_to_ms
 
 MODEL = "bicycle_fws"
 SPEEDS_KMH = (20.0, 40.0, 60.0, 80.0, 100.0, 120.0)
@@ -235,7 +235,3 @@ def rank_changes(run: StudyRun, step: float = SWEEP_STEP_KMH) -> tuple[np.ndarra
                             changes.append(RankChange(state, crit, cross[0] if cross else float(speeds[s + 1]),
                                                       names[jc], names[ja], (a + 1, c + 1)))
     return speeds, changes
-
-
-def deg(x: float) -> float:
-    return x / DEG

@@ -219,7 +219,6 @@ def test_presets_are_sourced_and_loadable(model):
         assert p["source"] and p["description"]
         b = model.params_vector({k: v for k, v in p.items() if k in model.parameter_names})
         assert np.all(b > 0), name
-    assert presets["study"] | {} == presets["study"]
     assert {k: presets["study"][k] for k in model.parameter_names} == model.nominal
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -83,4 +82,3 @@ def test_generated_module_reports_its_source(fresh):
     assert module.VARIANTS == ("", "printed_8", "printed_A5")
     with pytest.raises(ValueError, match="variant 'nope'"):
         module.rhs(0.0, np.zeros(14), np.ones(6), [1.0], [0.0], "nope")
-    assert sys.modules.get("_kernel") is None or True
