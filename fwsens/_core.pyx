@@ -8,7 +8,6 @@
   structure of the DDM propagator (see ``_exact_one``).
 """
 
-from cpython.pycapsule cimport PyCapsule_GetPointer, PyCapsule_IsValid
 from libc.math cimport fabs, ceil, log2, ldexp
 from libc.stdlib cimport malloc, free
 from libc.string cimport memset, memcpy
@@ -23,6 +22,7 @@ from fwsens.kernel_api cimport (
     fws_input_eval,
     fws_input_eval_segment,
     fws_kernel,
+    kernel_from_capsule,
 )
 
 cdef extern from "fwsens_exact.h":
@@ -30,15 +30,6 @@ cdef extern from "fwsens_exact.h":
                         const double *x, const double *y, double *ynew) noexcept nogil
 
 KERNEL_ABI = FWS_KERNEL_ABI
-
-
-cdef const fws_kernel *kernel_from_capsule(object capsule) except NULL:
-    if not PyCapsule_IsValid(capsule, b"fwsens.kernel"):
-        raise TypeError("expected a 'fwsens.kernel' capsule from a generated model")
-    cdef const fws_kernel *k = <const fws_kernel *>PyCapsule_GetPointer(capsule, b"fwsens.kernel")
-    if k.abi != FWS_KERNEL_ABI:
-        raise RuntimeError(f"kernel ABI {k.abi} != runtime ABI {FWS_KERNEL_ABI}; rebuild (make build)")
-    return k
 
 
 def kernel_info(capsule):

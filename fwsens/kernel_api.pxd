@@ -21,3 +21,15 @@ cdef extern from "fwsens_input.h":
     void fws_input_eval(const fws_input *inp, double x, double *u) noexcept nogil
     void fws_input_eval_left(const fws_input *inp, double x, double *u) noexcept nogil
     void fws_input_eval_segment(const fws_input *inp, double x, double lo, double hi, double *u) noexcept nogil
+
+from cpython.pycapsule cimport PyCapsule_GetPointer, PyCapsule_IsValid
+
+
+cdef inline const fws_kernel *kernel_from_capsule(object capsule) except NULL:
+    """The generated model's kernel struct; refuses other capsules and other ABI versions."""
+    if not PyCapsule_IsValid(capsule, b"fwsens.kernel"):
+        raise TypeError("capsule: expected a 'fwsens.kernel' capsule from a generated model")
+    cdef const fws_kernel *k = <const fws_kernel *>PyCapsule_GetPointer(capsule, b"fwsens.kernel")
+    if k.abi != FWS_KERNEL_ABI:
+        raise RuntimeError(f"kernel ABI {k.abi} != runtime ABI {FWS_KERNEL_ABI}; rebuild (make build)")
+    return k

@@ -21,7 +21,6 @@ which bundles the serial vector, dense matrix/linear solver and the Newton and
 fixed-point nonlinear solvers).
 """
 
-from cpython.pycapsule cimport PyCapsule_GetPointer, PyCapsule_IsValid
 from libc.math cimport isfinite
 from libc.stdint cimport int64_t
 from libc.stdio cimport snprintf
@@ -36,6 +35,7 @@ from fwsens.kernel_api cimport (
     fws_input_eval,
     fws_input_eval_left,
     fws_kernel,
+    kernel_from_capsule,
 )
 
 cdef extern from "sundials/sundials_config.h":
@@ -268,15 +268,6 @@ cdef void _err_handler(int error_code, const char *module, const char *function,
         snprintf(ud.msg, _MSG_LEN, "%s", msg)
 
 
-cdef const fws_kernel *_kernel_from_capsule(object capsule) except NULL:
-    if not PyCapsule_IsValid(capsule, b"fwsens.kernel"):
-        raise TypeError("capsule: expected a 'fwsens.kernel' capsule from a generated model")
-    cdef const fws_kernel *k = <const fws_kernel *>PyCapsule_GetPointer(capsule, b"fwsens.kernel")
-    if k.abi != FWS_KERNEL_ABI:
-        raise RuntimeError(f"kernel ABI {k.abi} != runtime ABI {FWS_KERNEL_ABI}; rebuild (make build)")
-    return k
-
-
 cdef str _flag_name(int flag):
     cdef char *name = CVodeGetReturnFlagName(flag)
     if name == NULL:
@@ -371,7 +362,7 @@ def solve(capsule, b, c, input_times, input_values, t_out, y0, *,
         A CVODES call failed (message: function, time, flag name and CVODES's
         own message), or the solution is not finite.
     """
-    cdef const fws_kernel *k = _kernel_from_capsule(capsule)
+    cdef const fws_kernel *k = kernel_from_capsule(capsule)
     cdef int n_z = k.n_z, n_b = k.n_b, n_y = k.n_y, n_u = k.n_u
 
     # ---- validation (before any SUNDIALS object exists) ----
