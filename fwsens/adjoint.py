@@ -27,44 +27,15 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from fwsens.linear import LinearSystem, from_model
 from fwsens.maneuvers import Maneuver, evaluate_table
-from fwsens.models import Model, ParamsLike
-from fwsens.units import kmh_to_ms
+
+# from_model is part of this module's API: build the system of a generated model here
+__all__ = ["AdjointResult", "LinearSystem", "Objective", "adjoint_gradient", "ddm_gradient", "from_model", "synthetic"]
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(4)
 _NODES = 0.5 * (_GAUSS_X + 1.0)  # in (0, 1)
 _WEIGHTS = 0.5 * _GAUSS_W
-
-
-@dataclass(frozen=True)
-class LinearSystem:
-    """``z' = A z + B u`` and the parameter derivatives ``dA`` (n_b, n_z, n_z), ``dB`` (n_b, n_z, n_u)."""
-
-    A: np.ndarray
-    B: np.ndarray
-    dA: np.ndarray
-    dB: np.ndarray
-    names: tuple[str, ...]
-
-
-def from_model(model: Model, params: ParamsLike, speed_kmh: float) -> LinearSystem:
-    """The linear system of a generated linear model; ``dA``, ``dB`` read off its ``f_b`` kernel."""
-    if not model.linear:
-        raise ValueError(f"model {model.name} is nonlinear; the adjoint here needs a linear model")
-    b = model.params_vector(params)
-    V = kmh_to_ms(speed_kmh)
-    nz, nu = model.n_z, len(model.inputs)
-    dA = np.empty((model.n_b, nz, nz))
-    for k in range(nz):
-        e = np.zeros(nz)
-        e[k] = 1.0
-        dA[:, :, k] = model.f_b(e, b, V, np.zeros(nu)).T
-    dB = np.empty((model.n_b, nz, nu))
-    for q in range(nu):
-        u = np.zeros(nu)
-        u[q] = 1.0
-        dB[:, :, q] = model.f_b(np.zeros(nz), b, V, u).T
-    return LinearSystem(model.A(b, V), model.B(b, V), dA, dB, model.parameter_names)
 
 
 def synthetic(n_b: int, seed: int = 0) -> LinearSystem:

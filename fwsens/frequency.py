@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fwsens.linear import from_model
 from fwsens.models import Model, ParamsLike
 from fwsens.units import kmh_to_ms
 
@@ -63,26 +64,15 @@ class FrequencyResponse:
 
 def system_matrices(model: Model, params: ParamsLike, speed_kmh: float):  # noqa: ANN201
     """A, B, C, D and their derivatives dA (n_b, n_z, n_z), dB, dC, dD for the outputs beta, r, a_y."""
-    if not model.linear:
-        raise ValueError(f"model {model.name} is nonlinear; the frequency response needs a linear model")
     for s in ("beta", "r"):
         if s not in model.state_names:
             raise ValueError(f"model {model.name}: the frequency response needs states beta and r")
     if len(model.inputs) != 1:
         raise ValueError(f"model {model.name}: the frequency response needs a single steer input")
-    if not (np.isfinite(speed_kmh) and speed_kmh > 0):
-        raise ValueError(f"speed_kmh = {speed_kmh!r} is out of range; accepted (0, inf) km/h")
-    b = model.params_vector(params)
+    sys = from_model(model, params, speed_kmh, "the frequency response")
+    A, B, dA, dB = sys.A, sys.B, sys.dA, sys.dB
     V = kmh_to_ms(speed_kmh)
     nz, nb = model.n_z, model.n_b
-    A = model.A(b, V)
-    B = model.B(b, V)
-    dA = np.empty((nb, nz, nz))
-    for k in range(nz):
-        e = np.zeros(nz)
-        e[k] = 1.0
-        dA[:, :, k] = model.f_b(e, b, V, 0.0).T
-    dB = model.f_b(np.zeros(nz), b, V, 1.0).T[:, :, None]  # (n_b, n_z, 1)
     ib, ir = model.state_names.index("beta"), model.state_names.index("r")
     # a_y = V (beta' + r) = V (A[beta] z + B[beta] u + r)
     C = np.zeros((3, nz))
