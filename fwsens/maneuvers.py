@@ -362,8 +362,36 @@ class RampSteer(Maneuver):
         return d
 
 
+class _SampledShape(Maneuver):
+    """A smooth shape sampled on a lattice: ``_sampled() -> (times, steering-wheel deg, hard times)``.
+
+    The samples are computed once per instance (a sine has ~10^5 of them, and a run asks for
+    the table and the breakpoints separately); they are a cache derived from the fields, so
+    equality and hashing of the frozen dataclass are unaffected.
+    """
+
+    ratio: float
+
+    def _sampled(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def _samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        cached = self.__dict__.get("_samples_cache")
+        if cached is None:
+            cached = self._sampled()
+            object.__setattr__(self, "_samples_cache", cached)
+        return cached
+
+    def table(self) -> tuple[np.ndarray, np.ndarray]:
+        times, deg, _ = self._samples()
+        return times.copy(), deg_to_rad(deg / self.ratio)[:, None]  # copies: callers own what they get
+
+    def hard_breakpoints(self) -> np.ndarray:
+        return self._samples()[2].copy()
+
+
 @dataclass(frozen=True)
-class SineSteer(Maneuver):
+class SineSteer(_SampledShape):
     """Sine steer: steering wheel ``amplitude_deg * sin(2 pi f (t - t0))`` for ``cycles`` cycles.
 
     Zero before ``t0`` and after the end ``t0 + cycles / frequency_hz``. A whole
@@ -444,13 +472,6 @@ class SineSteer(Maneuver):
             deg = np.insert(deg, k + 1, 0.0)
         return times, deg, hard
 
-    def table(self) -> tuple[np.ndarray, np.ndarray]:
-        times, deg, _ = self._sampled()
-        return times, deg_to_rad(deg / self.ratio)[:, None]
-
-    def hard_breakpoints(self) -> np.ndarray:
-        return self._sampled()[2]
-
     def describe(self) -> str:
         a, cycles = self.amplitude_deg, f"{self.cycles:g} cycle" + ("" if self.cycles == 1 else "s")
         return (f"sine steer {a:g} deg amplitude at the steering wheel (ratio {self.ratio:g}: {a / self.ratio:g} deg "
@@ -463,7 +484,7 @@ class SineSteer(Maneuver):
 
 
 @dataclass(frozen=True)
-class SineWithDwell(Maneuver):
+class SineWithDwell(_SampledShape):
     """Sine with dwell (FMVSS 126 style): 3/4 of a sine, a dwell at the negative peak, the last 1/4.
 
     The shape comes from FMVSS No. 126, the US Federal Motor Vehicle Safety
@@ -562,13 +583,6 @@ class SineWithDwell(Maneuver):
             return _sample([self.t0, self.end_time], [0.0, 0.0], self.sample_dt, shape)
         hard, hard_deg = [self.t0, ts, te, self.end_time], [0.0, -a, -a, 0.0]
         return _sample(hard, hard_deg, self.sample_dt, shape)
-
-    def table(self) -> tuple[np.ndarray, np.ndarray]:
-        times, deg, _ = self._sampled()
-        return times, deg_to_rad(deg / self.ratio)[:, None]
-
-    def hard_breakpoints(self) -> np.ndarray:
-        return self._sampled()[2]
 
     def describe(self) -> str:
         a = self.amplitude_deg
