@@ -73,14 +73,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     from fwsens.config import load_config
     from fwsens.outputs import atomic_directory
-    from fwsens.run import SUMMARY_HEADER, execute, summary_rows, write_outputs
+    from fwsens.run import SUMMARY_HEADER, execute, planned_steps, summary_rows, write_outputs
 
     cfg = load_config(args.config)
     out_dir = Path(args.out) if args.out else cfg.out_dir
-    if out_dir.exists() and not args.force:
-        return _fail(f"output directory {str(out_dir)!r} exists; pass --force to replace it")
     t0 = time.perf_counter()
-    with tqdm(total=len(cfg.speeds_kmh), desc="fwsens run", unit="step", disable=args.quiet or None,
+    with tqdm(total=planned_steps(cfg), desc="fwsens run", unit="step", disable=args.quiet or None,
               leave=False) as bar:
         def progress(what: str) -> None:
             bar.set_postfix_str(what, refresh=False)
@@ -88,7 +86,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         with atomic_directory(out_dir, force=args.force) as tmp:
             outcome = execute(cfg, progress)
-            bar.total = len(cfg.speeds_kmh) + 1000  # figures are counted as they are drawn
             files = write_outputs(outcome, tmp, progress)
     for w in outcome.warnings:
         print(f"fwsens: warning: {w}", file=sys.stderr)

@@ -136,6 +136,13 @@ def _tables(out: RunOutcome) -> dict[str, tuple[list[str], list[list[Any]]]]:
     }
 
 
+def planned_steps(cfg: RunConfig) -> int:
+    """Progress steps of a run: one per speed, one per figure (as :func:`_figures` draws them)."""
+    draws = any(f in cfg.formats for f in ("png", "svg", "pdf"))
+    n_z = load_model(cfg.model).n_z
+    return len(cfg.speeds_kmh) + (n_z * (1 + len(cfg.design_variables) + len(cfg.speeds_kmh)) if draws else 0)
+
+
 def _figures(out: RunOutcome) -> list[plots.FigureSpec]:
     m, res = out.model, out.results
     speeds = list(res)

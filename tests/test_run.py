@@ -252,3 +252,9 @@ def test_shipped_examples_run(tmp_path, example):
     assert cli.main(["run", str(example), "--quiet", "--out", str(tmp_path / "o")]) == 0
     assert (tmp_path / "o" / "summary.txt").read_text().count("km/h") >= 1
     assert len(list((tmp_path / "o" / "figures").glob("*.png"))) >= 2 + 2 * len(cfg.speeds_kmh)
+
+
+def test_progress_counts_every_step(tmp_path):
+    cfg = load_config(write(tmp_path, BASE))
+    outcome = run.execute(cfg)
+    assert run.planned_steps(cfg) == len(cfg.speeds_kmh) + len(run._figures(outcome))
