@@ -13,6 +13,7 @@ from fwsens.maneuvers import Maneuver
 from fwsens.models import Model, ParamsLike, load_model
 from fwsens.solvers import METHODS, Problem
 from fwsens.solvers import exact as _exact
+from fwsens.solvers.base import snap_to_outputs
 from fwsens.units import KMH
 
 DEFAULT_N_OUT = 301
@@ -193,13 +194,7 @@ def _problem(model: Model, b: np.ndarray, c: np.ndarray, steer: Maneuver, t: np.
         y0[: model.n_z] = z
     bps = steer.breakpoints(t[0], t[-1])
     if len(bps):
-        # a breakpoint a few ulps from an output time is that output time: integrators cannot
-        # take a step that short (CVODES: CV_TOO_CLOSE)
-        bps = bps.copy()
-        for k, i in enumerate(np.searchsorted(t, bps)):
-            for j in (i - 1, i):
-                if 0 <= j < len(t) and abs(t[j] - bps[k]) <= 16 * np.spacing(max(abs(bps[k]), 1.0)):
-                    bps[k] = t[j]
+        bps = snap_to_outputs(bps, t)
         bps = np.unique(bps[(bps > t[0]) & (bps < t[-1])])
     return Problem(model, b, c, times, values, bps, t, y0, rtol, atol, options)
 

@@ -79,6 +79,24 @@ def check_finite(y: np.ndarray, method: str) -> np.ndarray:
     return y
 
 
+def snap_to_outputs(x: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``x`` with every time a few ulps from an output time moved onto it (a copy).
+
+    An input time on a sample lattice ``m * dt`` and a linspace output time can differ by an
+    ulp: kept apart, integrators would be asked for a step of 1e-17 s (CVODES: CV_TOO_CLOSE) and
+    the exact backend would add a propagator for it.
+    """
+    x = np.array(x, dtype=float)
+    tol = 64 * np.finfo(float).eps * max(1.0, float(np.abs(t).max()))
+    pos = np.searchsorted(t, x)
+    for side in (pos - 1, pos):
+        ok = (side >= 0) & (side < len(t))
+        near = ok.copy()
+        near[ok] = np.abs(t[side[ok]] - x[ok]) <= tol
+        x[near] = t[side[near]]
+    return x
+
+
 def segments(t: np.ndarray, breakpoints: np.ndarray) -> list[tuple[float, float, np.ndarray]]:
     """Split the span at breakpoints: (start, end, output times inside (start, end]) per segment."""
     edges = np.concatenate([[t[0]], breakpoints, [t[-1]]])

@@ -18,7 +18,7 @@ import numpy as np
 from fwsens import _core
 from fwsens.maneuvers import evaluate_table
 from fwsens.models import Model
-from fwsens.solvers.base import Problem, Solution, check_finite
+from fwsens.solvers.base import Problem, Solution, check_finite, snap_to_outputs
 
 
 @dataclass(frozen=True)
@@ -73,17 +73,8 @@ def plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Pl
 
 
 def _make_plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Plan:
-    # an input time a few ulps from an output time (a sample lattice m*dt against linspace) is that
-    # output time; kept apart, they would add steps of 1e-17 s and a propagator for each. The table
-    # itself is moved (so a near-jump over one ulp becomes a jump at the output time), never just the grid.
-    input_times = input_times.copy()
-    tol = 64 * np.finfo(float).eps * max(1.0, float(np.abs(t).max()))
-    pos = np.searchsorted(t, input_times)
-    for side in (pos - 1, pos):
-        ok = (side >= 0) & (side < len(t))
-        near = ok.copy()
-        near[ok] = np.abs(t[side[ok]] - input_times[ok]) <= tol
-        input_times[near] = t[side[near]]
+    # the table itself is moved (a near-jump over one ulp becomes a jump at the output time), not only the grid
+    input_times = snap_to_outputs(input_times, t)
     inner = input_times[(input_times > t[0]) & (input_times < t[-1])]
     grid = np.union1d(t, inner)
     hval, hidx = _cluster_steps(grid)
