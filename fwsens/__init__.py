@@ -10,7 +10,7 @@
 from fwsens import maneuvers
 from fwsens.errors import ModelBuildError, SolverError
 from fwsens.models import Model, available_models, load_model
-from fwsens.simulate import BatchResult, Result, iter_batch, simulate, simulate_batch
+from fwsens.simulation import BatchResult, Result, iter_batch, simulate, simulate_batch
 
 __version__ = "0.1.0"
 

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from fwsens.simulate import Result
+from fwsens.simulation import Result
 
 
 def to_dataset(results: Sequence[Result], attrs: dict[str, Any] | None = None):  # noqa: ANN201

@@ -26,7 +26,7 @@ import numpy as np
 
 from fwsens.maneuvers import Maneuver
 from fwsens.models import Model
-from fwsens.simulate import BatchResult, simulate_batch
+from fwsens.simulation import BatchResult, simulate_batch
 
 
 def final_yaw_rate(chunk: BatchResult) -> np.ndarray:

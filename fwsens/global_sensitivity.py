@@ -18,7 +18,7 @@ import numpy as np
 
 from fwsens.maneuvers import Maneuver
 from fwsens.models import Model, ParamsLike
-from fwsens.simulate import BatchResult, simulate, simulate_batch
+from fwsens.simulation import BatchResult, simulate, simulate_batch
 
 #: Scalar quantities of a response (N vehicles at once): name -> function of a BatchResult.
 #: Each returns a new array: the batch solver reuses its chunk buffer.

@@ -4,7 +4,7 @@ Steady-state metrics (yaw-rate, side-slip and lateral-acceleration gains, the
 understeer gradient, characteristic and critical speed) come in closed form
 from the equilibrium of the state equations; transient metrics of a step steer
 (90 % response time, peak time, peak value, overshoot) come from a DDM
-:class:`~fwsens.simulate.Result`. Every :class:`Metric` carries its gradient
+:class:`~fwsens.Result`. Every :class:`Metric` carries its gradient
 ``d metric / d b`` in ``model.parameter_names`` order, obtained analytically
 (implicit function theorem, envelope theorem, chain rule) from the state
 sensitivities, never by finite differences.
@@ -33,7 +33,7 @@ from scipy.optimize import brentq
 from fwsens import analysis
 from fwsens.maneuvers import evaluate_table
 from fwsens.models import Model, ParamsLike
-from fwsens.simulate import Result
+from fwsens.simulation import Result
 from fwsens.units import KMH
 
 #: Above this condition number of A the steady state is not computed (A is singular to working precision:

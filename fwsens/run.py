@@ -20,7 +20,7 @@ from fwsens.config import RunConfig
 from fwsens.maneuvers import StepSteer
 from fwsens.models import Model, load_model
 from fwsens.outputs import write_csv
-from fwsens.simulate import Result, simulate
+from fwsens.simulation import Result, simulate
 from fwsens.units import kmh_to_ms
 
 Progress = Callable[[str], None]

@@ -16,7 +16,7 @@ import numpy as np
 from fwsens import analysis, plots
 from fwsens.maneuvers import StepSteer
 from fwsens.models import Model, load_model, load_study_data
-from fwsens.simulate import Result, simulate, simulate_batch
+from fwsens.simulation import Result, simulate, simulate_batch
 from fwsens.units import kmh_to_ms
 
 MODEL = "bicycle_fws"
