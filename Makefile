@@ -28,10 +28,12 @@ bench:
 latex:
 	$(PYTHON) -m codegen latex
 
-check-generated:  ## CI: regenerating must not change generated/
+GENERATED_PATHS = generated/ fwsens/include/fwsens_kernel.h fwsens/kernel_api.pxd
+
+check-generated:  ## CI: regenerating must not change generated/ or the seam rendered from the kernel table
 	$(PYTHON) -m codegen generate
-	git diff --exit-code -- generated/
-	@test -z "$$(git status --porcelain -- generated/)" || { git status --porcelain -- generated/; echo "untracked files in generated/"; exit 1; }
+	git diff --exit-code -- $(GENERATED_PATHS)
+	@test -z "$$(git status --porcelain -- $(GENERATED_PATHS))" || { git status --porcelain -- $(GENERATED_PATHS); echo "untracked or removed files in generated code"; exit 1; }
 
 clean:
-	rm -rf build *.egg-info fwsens/*.so fwsens/solvers/*.so generated/*/*.so fwsens/_core.c fwsens/solvers/_cvodes.c generated/*/_kernel.c
+	rm -rf build *.egg-info fwsens/*.so fwsens/solvers/*.so generated/*/*.so fwsens/_core.c fwsens/solvers/_cvodes.c

@@ -1,6 +1,7 @@
 """Compiled extensions; all other packaging lives in pyproject.toml.
 
-* one extension per folder of generated/ (the model kernels, output of `make generate`);
+* one plain C extension per folder of generated/ (the model kernels and a small module handing
+  them out as capsules, output of `make generate`; no Cython, so each compiles in about a second);
 * fwsens._core: input evaluation, compiled RHS adaptor, exact propagator (OpenMP);
 * fwsens.solvers._cvodes: the SUNDIALS CVODES wrapper, built when CVODES headers exist
   (Debian: libsundials-dev; elsewhere set SUNDIALS_DIR to the install prefix).
@@ -22,10 +23,10 @@ CFLAGS = ["-O3", "-std=c99", "-Wno-unused-function"]
 
 def model_extensions():
     for d in sorted((ROOT / "generated").iterdir()):
-        if (d / "_kernel.pyx").exists():
+        if (d / "module.c").exists():
             yield Extension(
                 f"fwsens.generated.{d.name}._kernel",
-                [f"generated/{d.name}/_kernel.pyx", f"generated/{d.name}/kernel.c"],
+                [f"generated/{d.name}/module.c", f"generated/{d.name}/kernel.c"],
                 include_dirs=[f"generated/{d.name}", INCLUDE],
                 extra_compile_args=CFLAGS,
             )
@@ -72,8 +73,10 @@ else:
     print("fwsens: no SUNDIALS 6 CVODES found; the 'cvodes' backends are not built "
           "(apt-get install libsundials-dev, or set SUNDIALS_DIR)", file=sys.stderr)
 
+cython_extensions = [e for e in extensions if any(s.endswith(".pyx") for s in e.sources)]
 setup(
     packages=["fwsens", "fwsens.solvers", "fwsens.generated"]
     + [f"fwsens.generated.{e.name.split('.')[2]}" for e in extensions if e.name.startswith("fwsens.generated.")],
-    ext_modules=cythonize(extensions, language_level=3, compiler_directives={"embedsignature": True}),
+    ext_modules=[e for e in extensions if e not in cython_extensions]
+    + cythonize(cython_extensions, language_level=3, compiler_directives={"embedsignature": True}),
 )

@@ -4,6 +4,6 @@ Never imported by the ``fwsens`` runtime.
 """
 
 #: Bumped whenever generated code changes shape; the runtime refuses other versions.
-GENERATOR_VERSION = "1.0"
-#: Must equal FWS_KERNEL_ABI in fwsens/include/fwsens_kernel.h.
-KERNEL_ABI = 1
+GENERATOR_VERSION = "2.0"
+#: Written into fwsens/include/fwsens_kernel.h (FWS_KERNEL_ABI) by `make generate`.
+KERNEL_ABI = 2

@@ -17,7 +17,7 @@ from pathlib import Path
 from codegen import models as models_pkg
 from codegen import study
 from codegen.derive import Derivation, derive
-from codegen.render import latex_context, render_model, write_if_changed
+from codegen.render import latex_context, remove_stale, render_model, render_seam, write_if_changed
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated"
@@ -66,12 +66,15 @@ PACKAGE_INIT = '''"""Generated models of fwsens (output of `make generate`; do n
 
 def cmd_generate(args: argparse.Namespace) -> int:
     write_if_changed(GENERATED, {"__init__.py": PACKAGE_INIT})
+    seam = write_if_changed(ROOT, render_seam())
+    print(f"generate seam: {', '.join(seam) if seam else 'unchanged'}", flush=True)
     for name in args.models or model_names():
         t0 = time.perf_counter()
         base, source = load(name)
         variants, notes, extra = study_outputs(base)
         files = render_model(base, variants, source, notes, extra)
         written = write_if_changed(GENERATED / name, files)
+        written += [f"removed {f}" for f in remove_stale(GENERATED / name, files)]
         dt = time.perf_counter() - t0
         what = ", ".join(written) if written else "unchanged"
         print(f"generate {name}: {len(files)} files, {1 + len(variants)} kernel variant(s), {dt:.1f} s ({what})"

@@ -51,6 +51,7 @@ class Derivation:
     coupled_jac: sp.Matrix
     linear: bool
     coupled_linear: bool
+    replaces: tuple[str, ...] = ()  # which of "f_z", "f_b" the variant overrides in the sensitivity equations
 
     @property
     def n_y(self) -> int:
@@ -155,6 +156,7 @@ def derive(
         coupled_jac=coupled_jac,
         linear=is_linear(f, list(z) + list(u)),
         coupled_linear=is_linear(coupled, list(y) + list(u)),
+        replaces=tuple(name for name, override in (("f_z", f_z), ("f_b", f_b)) if override is not None),
     )
 
 

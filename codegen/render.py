@@ -1,4 +1,8 @@
-"""Render derivations into ``generated/<model>/``: C kernel, Cython shim, model.json, equations.tex.
+"""Render derivations into ``generated/<model>/``: C kernel, module, model.json, equations.tex.
+
+It also renders the seam shared by every model (``fwsens/include/fwsens_kernel.h``,
+``fwsens/kernel_api.pxd``) from the one table of kernel functions
+(:mod:`codegen.kernel_table`).
 
 All sympy work happens here in Python; the jinja2 templates (StrictUndefined)
 only loop over prepared strings. Output is deterministic: no timestamps, sorted
@@ -18,11 +22,13 @@ from sympy.printing.c import C99CodePrinter
 
 from codegen import GENERATOR_VERSION, KERNEL_ABI
 from codegen.derive import Derivation, cse
+from codegen.kernel_table import KERNEL_FUNCTIONS
 from codegen.spec import ModelSpec
 
-TEMPLATES = Path(__file__).parent / "templates"
-#: Kernel functions, in the order of the ``fws_kernel`` struct (fwsens/include/fwsens_kernel.h).
-KERNEL_FUNCTIONS = ("rhs", "jac", "f", "A", "B", "f_b")
+CODEGEN = Path(__file__).parent
+TEMPLATES = CODEGEN / "templates"
+#: The shared seam, rendered from the kernel table: (template, path relative to the repository root).
+SEAM_FILES = (("fwsens_kernel.h.j2", "fwsens/include/fwsens_kernel.h"), ("kernel_api.pxd.j2", "fwsens/kernel_api.pxd"))
 
 
 class _Printer(C99CodePrinter):
@@ -46,12 +52,25 @@ def model_sources(path: Path) -> list[Path]:
     return [path] + sorted(p for p in path.parent.glob("_*.py") if p.name != "__init__.py")
 
 
-def source_sha256(path: Path) -> str:
-    """sha256 over the model's sources: any change to them makes the compiled kernel stale."""
+def generator_sources() -> list[Path]:
+    """The generator itself: its modules and templates (a change to any can change the generated code)."""
+    return sorted(CODEGEN.glob("*.py")) + sorted(TEMPLATES.glob("*.j2"))
+
+
+def _sha256(paths: list[Path]) -> str:
     h = hashlib.sha256()
-    for p in model_sources(path):
-        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    for p in paths:
+        h.update(p.relative_to(CODEGEN).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
     return h.hexdigest()
+
+
+def source_sha256(path: Path) -> str:
+    """sha256 over the model's sources and the generator: any change to them makes the compiled kernel stale."""
+    return _sha256(model_sources(path) + generator_sources())
+
+
+def generator_sha256() -> str:
+    return _sha256(generator_sources())
 
 
 @dataclass(frozen=True)
@@ -107,22 +126,19 @@ def _function(name: str, exprs: list[sp.Expr], arrays: _Arrays, zero_fill: bool)
 
 
 def kernel_context(d: Derivation) -> dict[str, object]:
-    """Strings for one variant's six kernel functions."""
+    """Strings for one variant's kernel functions (None for a linear-only function of a nonlinear model)."""
     arrays = _Arrays(d)
-    rowmajor = lambda M: [M[i, j] for i in range(M.rows) for j in range(M.cols)]  # noqa: E731
-    exprs = {
-        "rhs": list(d.coupled),
-        "jac": rowmajor(d.coupled_jac),
-        "f": list(d.f),
-        "A": rowmajor(d.A),
-        "B": rowmajor(d.B),
-        "f_b": rowmajor(d.f_b),
-    }
+    functions: list[dict[str, object] | None] = []
+    for fn in KERNEL_FUNCTIONS:
+        if fn.linear_only and not d.coupled_linear:
+            functions.append(None)
+        else:
+            functions.append(_function(fn.name, fn.exprs(d), arrays, zero_fill=True))
     return {
         "variant": d.variant,
         "suffix": d.spec.name + ("__" + d.variant if d.variant else ""),
         "linear": int(d.coupled_linear),
-        "functions": [_function(n, exprs[n], arrays, zero_fill=True) for n in KERNEL_FUNCTIONS],
+        "functions": functions,
     }
 
 
@@ -161,7 +177,7 @@ def latex_context(d: Derivation) -> dict[str, object]:
     }
 
 
-def model_json(d: Derivation, source: Path, variants: list[str]) -> str:
+def model_json(d: Derivation, source: Path, variants: list[Derivation], variant_notes: dict[str, str]) -> str:
     spec: ModelSpec = d.spec
 
     def q(x):  # noqa: ANN001, ANN202
@@ -191,7 +207,10 @@ def model_json(d: Derivation, source: Path, variants: list[str]) -> str:
         "inputs": [q(x) for x in spec.inputs],
         "fixed": [q(x) for x in spec.fixed],
         "coupled_state_names": list(d.y_names),
-        "variants": variants,
+        "kernel_functions": [fn.as_json() | {"generated": not fn.linear_only or d.coupled_linear}
+                             for fn in KERNEL_FUNCTIONS],
+        "variants": [{"name": v.variant, "replaces": list(v.replaces), "note": variant_notes[v.variant]}
+                     for v in variants],
     }
     return json.dumps(data, indent=2) + "\n"
 
@@ -232,18 +251,36 @@ def render_model(
         "functions": KERNEL_FUNCTIONS,
         "kernels": [kernel_context(base)] + [kernel_context(v) for v in variants],
         "variant_notes": variant_notes,
+        "variant_list": ", ".join(repr(v) for v in [""] + [v.variant for v in variants]),
     }
     files = {
         "kernel.h": env.get_template("kernel.h.j2").render(**common),
         "kernel.c": env.get_template("kernel.c.j2").render(**common),
-        "_kernel.pyx": env.get_template("_kernel.pyx.j2").render(**common),
+        "module.c": env.get_template("module.c.j2").render(**common),
         "__init__.py": env.get_template("__init__.py.j2").render(**common),
         "equations.tex": env.get_template("equations.tex.j2").render(**(common | latex_context(base))),
-        "model.json": model_json(base, source, [v.variant for v in variants]),
+        "model.json": model_json(base, source, variants, variant_notes),
     }
     if extra_json:
         files.update({k: json.dumps(v, indent=2) + "\n" for k, v in extra_json.items()})
     return files
+
+
+def render_seam() -> dict[str, str]:
+    """The model-independent seam files as {path relative to the repository root: text}."""
+    env = environment()
+    ctx = {"generator_version": GENERATOR_VERSION, "kernel_abi": KERNEL_ABI, "source": "codegen/kernel_table.py",
+           "sha256": generator_sha256(), "functions": KERNEL_FUNCTIONS}
+    return {path: env.get_template(template).render(**ctx) for template, path in SEAM_FILES}
+
+
+def remove_stale(directory: Path, files: dict[str, str]) -> list[str]:
+    """Delete files of an earlier generation that this one no longer writes (build outputs kept)."""
+    stale = [p for p in sorted(directory.iterdir())
+             if p.is_file() and p.name not in files and p.suffix not in (".so", ".pyd")]
+    for p in stale:
+        p.unlink()
+    return [p.name for p in stale]
 
 
 def write_if_changed(directory: Path, files: dict[str, str]) -> list[str]:

@@ -16,13 +16,24 @@ from cython.parallel cimport prange, threadid
 import numpy as np
 
 from fwsens.kernel_api cimport (
+    FWS_FN_A,
+    FWS_FN_B,
+    FWS_FN_F_BU,
+    FWS_FN_F_BZ,
+    FWS_FN_F_Z_SENS,
+    FWS_FN_JAC,
+    FWS_FN_RHS,
     FWS_KERNEL_ABI,
+    FWS_N_FN,
     fws_fn,
+    fws_fn_reads,
+    fws_fn_size,
     fws_input,
     fws_input_eval,
     fws_input_eval_segment,
     fws_kernel,
     kernel_from_capsule,
+    kernel_function_names,
 )
 
 cdef extern from "fwsens_exact.h":
@@ -30,6 +41,8 @@ cdef extern from "fwsens_exact.h":
                         const double *x, const double *y, double *ynew) noexcept nogil
 
 KERNEL_ABI = FWS_KERNEL_ABI
+#: Names of the kernel functions, in the order of the generated function table.
+KERNEL_FUNCTIONS = kernel_function_names()
 
 
 def kernel_info(capsule):
@@ -39,7 +52,39 @@ def kernel_info(capsule):
         "model": k.model.decode(), "variant": k.variant.decode(),
         "n_z": k.n_z, "n_b": k.n_b, "n_u": k.n_u, "n_c": k.n_c, "n_y": k.n_y,
         "linear": bool(k.linear),
+        "functions": tuple(n for i, n in enumerate(KERNEL_FUNCTIONS) if k.fn[i] != NULL),
     }
+
+
+def call_kernel(capsule, str name, double t, y, b, c, u):
+    """Evaluate kernel function ``name`` of the kernel in ``capsule``: a new flat array (row-major).
+
+    The one accessor for every generated model: sizes come from the generated
+    function table (``fws_fn_size``/``fws_fn_reads``), never from per-model code.
+    """
+    cdef const fws_kernel *k = kernel_from_capsule(capsule)
+    if name not in KERNEL_FUNCTIONS:
+        raise ValueError(f"kernel function {name!r}: accepted {', '.join(KERNEL_FUNCTIONS)}")
+    cdef int which = KERNEL_FUNCTIONS.index(name)
+    if k.fn[which] == NULL:
+        raise ValueError(f"kernel function {name!r} of model {k.model.decode()} is generated for linear models only")
+    cdef long reads = fws_fn_reads(k, which)
+    cdef const double[::1] yv = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
+    cdef const double[::1] bv = np.ascontiguousarray(b, dtype=np.float64).reshape(-1)
+    cdef const double[::1] cv = np.ascontiguousarray(c, dtype=np.float64).reshape(-1)
+    cdef const double[::1] uv = np.ascontiguousarray(u, dtype=np.float64).reshape(-1)
+    if yv.shape[0] < reads or bv.shape[0] != k.n_b or cv.shape[0] != k.n_c or uv.shape[0] != k.n_u:
+        raise ValueError(
+            f"{k.model.decode()}.{name}: expected y of length {reads}, b {k.n_b}, c {k.n_c}, u {k.n_u}; "
+            f"got {yv.shape[0]}, {bv.shape[0]}, {cv.shape[0]}, {uv.shape[0]}"
+        )
+    out = np.empty(fws_fn_size(k, which), dtype=np.float64)
+    cdef double[::1] ov = out
+    cdef double dummy = 0.0  # a valid address for zero-length arrays (n_u = 0, empty outputs)
+    k.fn[which](t, &yv[0] if yv.shape[0] else &dummy, &bv[0] if bv.shape[0] else &dummy,
+                &cv[0] if cv.shape[0] else &dummy, &uv[0] if uv.shape[0] else &dummy,
+                &ov[0] if ov.shape[0] else &dummy)
+    return out
 
 
 cdef class CompiledSystem:
@@ -92,7 +137,7 @@ cdef class CompiledSystem:
         out = np.empty(self.k.n_y)
         cdef double[::1] ov = out
         fws_input_eval_segment(&self.inp, t, self.lo, self.hi, &self.ubuf[0])
-        self.k.rhs(t, &yv[0], &self.b[0], &self.c[0], &self.ubuf[0], &ov[0])
+        self.k.fn[FWS_FN_RHS](t, &yv[0], &self.b[0], &self.c[0], &self.ubuf[0], &ov[0])
         self.n_rhs += 1
         return out
 
@@ -101,7 +146,7 @@ cdef class CompiledSystem:
         out = np.empty((self.k.n_y, self.k.n_y))
         cdef double[:, ::1] ov = out
         fws_input_eval_segment(&self.inp, t, self.lo, self.hi, &self.ubuf[0])
-        self.k.jac(t, &yv[0], &self.b[0], &self.c[0], &self.ubuf[0], &ov[0, 0])
+        self.k.fn[FWS_FN_JAC](t, &yv[0], &self.b[0], &self.c[0], &self.ubuf[0], &ov[0, 0])
         self.n_jac += 1
         return out
 
@@ -228,13 +273,14 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
     cdef int nz = k.n_z, nb = k.n_b, nu = k.n_u, ny = k.n_y
     cdef int m = nz + 2 * nu
     cdef int i, j, q, kk, p, slot
-    cdef double acc
-    cdef double *M = scratch                  # ny x ny
-    cdef double *Nu = M + ny * ny             # ny x nu (column-major by input)
-    cdef double *zero = Nu + ny * nu          # ny
+    cdef double *Am = scratch                 # nz x nz: df/dz
+    cdef double *Bm = Am + nz * nz            # nz x nu: df/du
+    cdef double *Fz = Bm + nz * nu            # nb x nz x nz: d f_b[:, j]/dz (C_j)
+    cdef double *Fu = Fz + nb * nz * nz       # nb x nz x nu: d f_b[:, j]/du (D_j)
+    cdef double *zero = Fu + nb * nz * nu     # ny
     cdef double *ue = zero + ny               # nu
     cdef double *At = ue + nu                 # m x m
-    cdef double *Ap = At + m * m              # nz x nz
+    cdef double *Ap = At + m * m              # nz x nz: f_z of the sensitivity equations (A')
     cdef double *G = Ap + nz * nz             # nb x nz x m
     cdef double *E = G + nb * nz * m          # n_h x m x m
     cdef double *P = E + n_h * m * m          # n_h x nz x nz
@@ -246,31 +292,27 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
     cdef double *work = sn + ny
     memset(zero, 0, ny * sizeof(double))
     memset(ue, 0, nu * sizeof(double))
-    k.jac(0.0, zero, b, c, ue, M)
-    for q in range(nu):
-        ue[q] = 1.0
-        k.rhs(0.0, zero, b, c, ue, work)
-        ue[q] = 0.0
-        for i in range(ny):
-            Nu[q * ny + i] = work[i]
+    # the blocks come from their generated kernels (constant for a linear model)
+    k.fn[FWS_FN_A](0.0, zero, b, c, ue, Am)
+    k.fn[FWS_FN_B](0.0, zero, b, c, ue, Bm)
+    k.fn[FWS_FN_F_Z_SENS](0.0, zero, b, c, ue, Ap)
+    k.fn[FWS_FN_F_BZ](0.0, zero, b, c, ue, Fz)
+    k.fn[FWS_FN_F_BU](0.0, zero, b, c, ue, Fu)
     memset(At, 0, m * m * sizeof(double))
     for i in range(nz):
         for q in range(nz):
-            At[i * m + q] = M[i * ny + q]
+            At[i * m + q] = Am[i * nz + q]
         for q in range(nu):
-            At[i * m + nz + q] = Nu[q * ny + i]
+            At[i * m + nz + q] = Bm[i * nu + q]
     for q in range(nu):
         At[(nz + q) * m + nz + nu + q] = 1.0
-    for i in range(nz):
-        for q in range(nz):
-            Ap[i * nz + q] = M[(nz + i * nb) * ny + nz + q * nb]
     memset(G, 0, nb * nz * m * sizeof(double))
     for j in range(nb):
         for i in range(nz):
             for q in range(nz):
-                G[(j * nz + i) * m + q] = M[(nz + i * nb + j) * ny + q]
+                G[(j * nz + i) * m + q] = Fz[(j * nz + i) * nz + q]
             for q in range(nu):
-                G[(j * nz + i) * m + nz + q] = Nu[q * ny + nz + i * nb + j]
+                G[(j * nz + i) * m + nz + q] = Fu[(j * nz + i) * nu + q]
     for p in range(n_h):
         _propagators(nz, nb, m, At, Ap, G, hval[p], E + p * m * m, P + p * nz * nz,
                      L + p * nb * nz * m, work)
@@ -305,7 +347,7 @@ def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, con
     row of grid point k, or -1.
     """
     cdef const fws_kernel *k = kernel_from_capsule(capsule)
-    if not k.linear:
+    if not k.linear or k.fn[FWS_FN_F_BZ] == NULL or k.fn[FWS_FN_F_BU] == NULL:
         raise ValueError(f"model {k.model.decode()}: the exact backend needs a linear model")
     cdef int N = b.shape[0], n_int = hidx.shape[0], n_h = hval.shape[0]
     cdef int nz = k.n_z, nb = k.n_b, nu = k.n_u, ny = k.n_y
@@ -320,7 +362,8 @@ def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, con
         raise ValueError("exact_propagate: hidx out of range of hval")
     if np.max(out_slot) >= out.shape[1] or np.min(out_slot) < -1:
         raise ValueError(f"exact_propagate: out_slot refers to row {np.max(out_slot)} of {out.shape[1]} outputs")
-    cdef Py_ssize_t nscratch = (ny * ny + ny * nu + ny + nu + m * m + nz * nz + nb * nz * m
+    cdef Py_ssize_t nscratch = (nz * nz + nz * nu + nb * nz * nz + nb * nz * nu + ny + nu + m * m + nz * nz
+                                + nb * nz * m
                                 + n_h * (m * m + nz * nz + nb * nz * m) + 2 * m + 2 * ny
                                 + 2 * (m * m + nz * nz + nb * nz * m) + nz * m + ny + 16)
     cdef int i

@@ -1,7 +1,8 @@
 """A linear model as matrices: ``z' = A z + B u`` and the parameter derivatives of A and B.
 
-Shared by the frequency-domain and adjoint analyses. For a linear generated model
-``f_b(z, u) = dA/db z + dB/db u``, so both derivatives are read off the ``f_b`` kernel.
+Shared by the frequency-domain and adjoint analyses. Every matrix is a generated
+kernel: ``A``, ``B`` and, for linear models, ``f_bz`` = dA/db and ``f_bu`` = dB/db
+(derived symbolically by codegen, not recovered numerically).
 """
 
 from __future__ import annotations
@@ -26,22 +27,14 @@ class LinearSystem:
 
 
 def from_model(model: Model, params: ParamsLike, speed_kmh: float, purpose: str = "this analysis") -> LinearSystem:
-    """The linear system of a generated linear model; ``dA``, ``dB`` read off its ``f_b`` kernel."""
+    """The linear system of a generated linear model with its generated parameter derivatives."""
     if not model.linear:
         raise ValueError(f"model {model.name} is nonlinear; {purpose} needs a linear model")
     if not (np.isfinite(speed_kmh) and speed_kmh > 0):
         raise ValueError(f"speed_kmh = {speed_kmh!r} is out of range; accepted (0, inf) km/h")
     b = model.params_vector(params)
     V = kmh_to_ms(speed_kmh)
-    nz, nu = model.n_z, len(model.inputs)
-    dA = np.empty((model.n_b, nz, nz))
-    for k in range(nz):
-        e = np.zeros(nz)
-        e[k] = 1.0
-        dA[:, :, k] = model.f_b(e, b, V, np.zeros(nu)).T
-    dB = np.empty((model.n_b, nz, nu))
-    for q in range(nu):
-        u = np.zeros(nu)
-        u[q] = 1.0
-        dB[:, :, q] = model.f_b(np.zeros(nz), b, V, u).T
+    derived = model.with_variant("") if model.variant else model  # dA/db of the model as derived
+    dA = derived.kernel_function("f_bz", 0.0, None, b, V)
+    dB = derived.kernel_function("f_bu", 0.0, None, b, V)
     return LinearSystem(model.A(b, V), model.B(b, V), dA, dB, model.parameter_names)

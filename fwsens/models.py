@@ -1,9 +1,11 @@
 """Load generated models and handle their parameters.
 
 A generated model is the folder ``generated/<name>/`` (installed as
-``fwsens.generated.<name>``): ``model.json`` with names, units and nominal
-values, and the compiled ``_kernel`` extension. Loading checks that the
-compiled kernel was built from the same model source as ``model.json``.
+``fwsens.generated.<name>``): ``model.json`` with names, units, nominal
+values and the table of its kernel functions, and the compiled ``_kernel``
+extension. The generated package itself refuses a compiled kernel built from
+other sources or by another generator (``load_kernel``); kernels are evaluated
+through one shared accessor, :func:`fwsens._core.call_kernel`.
 """
 
 from __future__ import annotations
@@ -19,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from fwsens import _core
 from fwsens.errors import ModelBuildError
 
 #: Version of the generated-code layout this runtime understands (codegen.GENERATOR_VERSION).
-GENERATOR_VERSION = "1.0"
-KERNEL_ABI = 1
+GENERATOR_VERSION = "2.0"
 
 ParamsLike = Mapping[str, float] | Sequence[float] | np.ndarray | None
 
@@ -139,7 +141,21 @@ class Model:
 
     @property
     def variants(self) -> tuple[str, ...]:
-        return tuple(self.kernel.VARIANTS)
+        """Kernel variants: ``""`` (the model as derived) and e.g. printed-equation replays."""
+        return ("",) + tuple(v["name"] for v in self.meta["variants"])
+
+    @property
+    def replaces(self) -> tuple[str, ...]:
+        """What this variant overrides in the sensitivity equations (``"f_z"``, ``"f_b"``); () as derived."""
+        for v in self.meta["variants"]:
+            if v["name"] == self.variant:
+                return tuple(v["replaces"])
+        return ()
+
+    @property
+    def kernel_functions(self) -> tuple[str, ...]:
+        """Names of the generated kernel functions this model has (see :meth:`kernel_function`)."""
+        return tuple(f["name"] for f in self.meta["kernel_functions"] if f["generated"])
 
     @property
     def n_z(self) -> int:
@@ -162,6 +178,10 @@ class Model:
     def capsule(self) -> Any:
         """The ``fws_kernel`` capsule handed to the compiled solvers."""
         return self.kernel.capsule(self.variant)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # a compiled module cannot be pickled: the model is loaded anew by name (and variant)
+        return (load_model, (self.name, self.variant))
 
     # ---- parameters -----------------------------------------------------
     def params_vector(self, params: ParamsLike = None) -> np.ndarray:
@@ -219,43 +239,48 @@ class Model:
         return v
 
     # ---- kernels (numpy in, numpy out) ----------------------------------
+    def kernel_function(self, name: str, t: float, y: Sequence[float] | None, p: ParamsLike, V: Any,
+                        delta: Any = None) -> np.ndarray:
+        """Evaluate generated kernel function ``name`` (see :attr:`kernel_functions`), shaped as generated.
+
+        ``y`` holds as many values as the function reads (the coupled state for
+        ``rhs``/``jac``, the states otherwise; None for zeros); ``delta`` the
+        inputs (None for zeros).
+        """
+        spec = next((f for f in self.meta["kernel_functions"] if f["name"] == name), None)
+        if spec is None:
+            raise ValueError(f"kernel function {name!r}: accepted {', '.join(self.kernel_functions)}")
+        n = self.n_y if spec["reads"] == "n_y" else self.n_z
+        sizes = {"n_z": self.n_z, "n_b": self.n_b, "n_u": len(self.inputs), "n_c": len(self.fixed), "n_y": self.n_y}
+        y = np.zeros(n) if y is None else y
+        delta = np.zeros(len(self.inputs)) if delta is None else delta
+        out = _core.call_kernel(self.capsule(), name, t, self._z(y, n), self.params_vector(p),
+                                self.fixed_vector(V), self._u(delta))
+        return out.reshape([sizes[s] for s in spec["shape"]])
+
     def rhs(self, t: float, y: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
         """Coupled RHS, ``y = [z, vec(dz/db)]`` row-major (state, design variable)."""
-        return self.kernel.rhs(t, self._z(y, self.n_y), self.params_vector(p), self.fixed_vector(V),
-                               self._u(delta), self.variant)
+        return self.kernel_function("rhs", t, y, p, V, delta)
 
     def jac(self, t: float, y: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
         """Jacobian of the coupled RHS with respect to y, (n_y, n_y)."""
-        out = self.kernel.jac(t, self._z(y, self.n_y), self.params_vector(p), self.fixed_vector(V),
-                              self._u(delta), self.variant)
-        return out.reshape(self.n_y, self.n_y)
+        return self.kernel_function("jac", t, y, p, V, delta)
 
     def f(self, z: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
         """State RHS ``f(z, b, u)``."""
-        return self.kernel.f(0.0, self._z(z, self.n_z), self.params_vector(p), self.fixed_vector(V),
-                             self._u(delta), self.variant)
+        return self.kernel_function("f", 0.0, z, p, V, delta)
 
     def A(self, p: ParamsLike, V: Any, z: Sequence[float] | None = None, delta: Any = None) -> np.ndarray:
         """System matrix ``df/dz`` (n_z, n_z)."""
-        z = np.zeros(self.n_z) if z is None else z
-        delta = np.zeros(len(self.inputs)) if delta is None else delta
-        out = self.kernel.A(0.0, self._z(z, self.n_z), self.params_vector(p), self.fixed_vector(V),
-                            self._u(delta), self.variant)
-        return out.reshape(self.n_z, self.n_z)
+        return self.kernel_function("A", 0.0, z, p, V, delta)
 
     def B(self, p: ParamsLike, V: Any, z: Sequence[float] | None = None, delta: Any = None) -> np.ndarray:
         """Input matrix ``df/du`` (n_z, n_u)."""
-        z = np.zeros(self.n_z) if z is None else z
-        delta = np.zeros(len(self.inputs)) if delta is None else delta
-        out = self.kernel.B(0.0, self._z(z, self.n_z), self.params_vector(p), self.fixed_vector(V),
-                            self._u(delta), self.variant)
-        return out.reshape(self.n_z, len(self.inputs))
+        return self.kernel_function("B", 0.0, z, p, V, delta)
 
     def f_b(self, z: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
         """Parameter derivatives ``df/db`` (n_z, n_b)."""
-        out = self.kernel.f_b(0.0, self._z(z, self.n_z), self.params_vector(p), self.fixed_vector(V),
-                              self._u(delta), self.variant)
-        return out.reshape(self.n_z, self.n_b)
+        return self.kernel_function("f_b", 0.0, z, p, V, delta)
 
 
 def _read_meta(name: str, filename: str) -> dict[str, Any]:
@@ -283,21 +308,17 @@ def load_model(name: str, variant: str = "") -> Model:
     if name not in models:
         raise ValueError(f"model {name!r} is unknown; accepted: {', '.join(models)}")
     meta = _read_meta(name, "model.json")
-    if meta.get("generator_version") != GENERATOR_VERSION or meta.get("kernel_abi") != KERNEL_ABI:
+    if meta.get("generator_version") != GENERATOR_VERSION:
         raise ModelBuildError(
-            f"model {name}: generated by codegen {meta.get('generator_version')} (ABI {meta.get('kernel_abi')}), "
-            f"this runtime reads {GENERATOR_VERSION} (ABI {KERNEL_ABI}); run `make generate build`"
+            f"model {name}: generated by codegen {meta.get('generator_version')}, this runtime reads "
+            f"{GENERATOR_VERSION}; run `make generate build`"
         )
-    try:
-        kernel = importlib.import_module(f"fwsens.generated.{name}._kernel")
-    except ImportError as exc:
-        raise ModelBuildError(f"model {name} is generated but not compiled ({exc}); run `make build`") from exc
-    if kernel.SOURCE_SHA256 != meta["source_sha256"]:
+    package = importlib.import_module(f"fwsens.generated.{name}")
+    if package.SOURCE_SHA256 != meta["source_sha256"]:
         raise ModelBuildError(
-            f"model {name}: the compiled kernel was built from model source sha256 {kernel.SOURCE_SHA256[:12]}..., "
-            f"but model.json records {meta['source_sha256'][:12]}...; rebuild with `make build`"
+            f"model {name}: model.json records sources sha256 {meta['source_sha256'][:12]}..., its package "
+            f"{package.SOURCE_SHA256[:12]}...; regenerate and rebuild with `make generate build`"
         )
-    if kernel.GENERATOR_VERSION != GENERATOR_VERSION:
-        raise ModelBuildError(f"model {name}: compiled by codegen {kernel.GENERATOR_VERSION}; run `make build`")
+    kernel = package.load_kernel()
     model = Model(name, meta, kernel)
     return model.with_variant(variant) if variant else model

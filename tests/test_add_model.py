@@ -75,7 +75,7 @@ print(json.dumps(out))
 def _copy_repo(dst: Path) -> None:
     tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     built = [p.relative_to(ROOT) for pat in ("fwsens/*.so", "fwsens/*.c", "fwsens/solvers/*.so", "fwsens/solvers/*.c",
-                                              "generated/*/*.so", "generated/*/_kernel.c") for p in ROOT.glob(pat)]
+                                              "generated/*/*.so") for p in ROOT.glob(pat)]
     for rel in [Path(x) for x in tracked.splitlines()] + built:
         src = ROOT / rel
         if src.is_file():

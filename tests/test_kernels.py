@@ -96,3 +96,47 @@ def test_f_b_and_A_vs_finite_differences(model, nominal):
             e[k] = 1e-7
             fd = (model.f(z + e, b, V, delta) - model.f(z - e, b, V, delta)) / 2e-7
             np.testing.assert_allclose(A[:, k], fd, rtol=1e-6, atol=1e-8 * np.abs(A).max())
+
+
+@pytest.mark.parametrize("variant", ["", "printed_8", "printed_A5"])
+def test_exact_blocks_vs_the_coupled_jacobian(model, nominal, variant):
+    """f_z_sens, f_bz, f_bu are the blocks of the coupled system: read them off jac and rhs independently."""
+    m = model.with_variant(variant)
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        b, V = random_vehicle(rng, nominal), rng.uniform(1, 60)
+        J = m.jac(0.0, np.zeros(14), b, V, 0.0)
+        sens_rows = 2 + np.arange(2)[:, None] * 6  # rows of d(dz_i/db_0)' for i = 0, 1
+        _rel_close(m.kernel_function("f_z_sens", 0.0, None, b, V), J[sens_rows[:, 0]][:, sens_rows[:, 0]])
+        fbz = m.kernel_function("f_bz", 0.0, None, b, V)
+        fbu = m.kernel_function("f_bu", 0.0, None, b, V)
+        rhs_u = m.rhs(0.0, np.zeros(14), b, V, 1.0)  # linear: d rhs/du = rhs at u = 1, y = 0
+        for j in range(6):
+            rows = 2 + np.arange(2) * 6 + j
+            _rel_close(fbz[j], J[rows][:, :2])
+            _rel_close(fbu[j][:, 0], rhs_u[rows])
+
+
+def test_f_bz_f_bu_vs_finite_differences_of_A_and_B(model, nominal):
+    """As derived, f_bz = dA/db and f_bu = dB/db: central differences of the A and B kernels."""
+    rng = np.random.default_rng(13)
+    for _ in range(10):
+        b, V = random_vehicle(rng, nominal), rng.uniform(1, 60)
+        fbz = model.kernel_function("f_bz", 0.0, None, b, V)
+        fbu = model.kernel_function("f_bu", 0.0, None, b, V)
+        for j in range(6):
+            e = np.zeros(6)
+            e[j] = 1e-6 * b[j]
+            dA = (model.A(b + e, V) - model.A(b - e, V)) / (2 * e[j])
+            dB = (model.B(b + e, V) - model.B(b - e, V)) / (2 * e[j])
+            np.testing.assert_allclose(fbz[j], dA, rtol=1e-6, atol=1e-9 * np.abs(dA).max())
+            np.testing.assert_allclose(fbu[j], dB, rtol=1e-6, atol=1e-9 * max(np.abs(dB).max(), 1e-300))
+
+
+def test_linear_only_functions_are_absent_from_nonlinear_models():
+    import fwsens
+
+    nl = fwsens.load_model("bicycle_nonlinear")
+    assert "f_bz" not in nl.kernel_functions and "rhs" in nl.kernel_functions
+    with pytest.raises(ValueError, match="generated for linear models only"):
+        nl.kernel_function("f_bz", 0.0, None, nl.nominal, 20.0)

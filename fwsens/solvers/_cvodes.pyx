@@ -29,6 +29,10 @@ from libc.stdlib cimport free
 import numpy as np
 
 from fwsens.kernel_api cimport (
+    FWS_FN_A,
+    FWS_FN_F,
+    FWS_FN_JAC,
+    FWS_FN_RHS,
     FWS_KERNEL_ABI,
     fws_fn,
     fws_input,
@@ -191,14 +195,14 @@ cdef inline int _finite_or_flag(_udata *ud, const double *x, int n, double t) no
 cdef int _rhs_coupled(sunrealtype t, N_Vector y, N_Vector ydot, void *user_data) noexcept nogil:
     cdef _udata *ud = <_udata *>user_data
     _input(ud, t)
-    ud.k.rhs(t, NV_DATA_S(y), ud.b, ud.c, ud.u, NV_DATA_S(ydot))
+    ud.k.fn[FWS_FN_RHS](t, NV_DATA_S(y), ud.b, ud.c, ud.u, NV_DATA_S(ydot))
     return _finite_or_flag(ud, NV_DATA_S(ydot), ud.k.n_y, t)
 
 
 cdef int _rhs_states(sunrealtype t, N_Vector y, N_Vector ydot, void *user_data) noexcept nogil:
     cdef _udata *ud = <_udata *>user_data
     _input(ud, t)
-    ud.k.f(t, NV_DATA_S(y), ud.b, ud.c, ud.u, NV_DATA_S(ydot))
+    ud.k.fn[FWS_FN_F](t, NV_DATA_S(y), ud.b, ud.c, ud.u, NV_DATA_S(ydot))
     return _finite_or_flag(ud, NV_DATA_S(ydot), ud.k.n_z, t)
 
 
@@ -219,7 +223,7 @@ cdef int _rhs_sens(int Ns, sunrealtype t, N_Vector y, N_Vector ydot, N_Vector *y
         for i in range(nz):
             ud.ybuf[nz + i * nb + j] = s[i]
     _input(ud, t)
-    ud.k.rhs(t, ud.ybuf, ud.b, ud.c, ud.u, ud.obuf)
+    ud.k.fn[FWS_FN_RHS](t, ud.ybuf, ud.b, ud.c, ud.u, ud.obuf)
     if _finite_or_flag(ud, ud.obuf + nz, nz * nb, t):
         return 1
     for j in range(nb):
@@ -244,7 +248,7 @@ cdef int _jac_coupled(sunrealtype t, N_Vector y, N_Vector fy, SUNMatrix J, void 
                       N_Vector tmp1, N_Vector tmp2, N_Vector tmp3) noexcept nogil:
     cdef _udata *ud = <_udata *>user_data
     _input(ud, t)
-    ud.k.jac(t, NV_DATA_S(y), ud.b, ud.c, ud.u, ud.jbuf)
+    ud.k.fn[FWS_FN_JAC](t, NV_DATA_S(y), ud.b, ud.c, ud.u, ud.jbuf)
     return _fill_dense(ud, J, ud.k.n_y, t)
 
 
@@ -254,7 +258,7 @@ cdef int _jac_states(sunrealtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *
     # (I - gamma A) for the sensitivity block, so only A is needed here.
     cdef _udata *ud = <_udata *>user_data
     _input(ud, t)
-    ud.k.A(t, NV_DATA_S(y), ud.b, ud.c, ud.u, ud.jbuf)
+    ud.k.fn[FWS_FN_A](t, NV_DATA_S(y), ud.b, ud.c, ud.u, ud.jbuf)
     return _fill_dense(ud, J, ud.k.n_z, t)
 
 

@@ -62,12 +62,7 @@ def _solve(problem: Problem, mode: str, name: str) -> Solution:
 
 def _replaces_f_z(problem: Problem) -> bool:
     """True if the sensitivity equations use another matrix than df/dz (a printed-equation replay)."""
-    m = problem.model
-    y = np.zeros(m.n_y)
-    J = m.jac(0.0, y, problem.b, problem.c, np.zeros(len(m.inputs)))
-    A = m.A(problem.b, problem.c)
-    block = J[m.n_z:, m.n_z:][:: m.n_b, :: m.n_b]  # d(dz_i/db_0)'/d(dz_k/db_0)
-    return not np.allclose(block, A, rtol=1e-14, atol=0.0)
+    return "f_z" in problem.model.replaces
 
 
 def solve(problem: Problem) -> Solution:

@@ -11,18 +11,17 @@ import sympy as sp
 
 from codegen.__main__ import GENERATED, load, study_outputs
 from codegen.render import render_model, write_if_changed
+from fwsens._core import call_kernel
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _compile(src: Path, build: Path):
-    from Cython.Build import cythonize
     from setuptools import Distribution, Extension
 
-    ext = Extension("_kernel", [str(src / "_kernel.pyx"), str(src / "kernel.c")],
+    ext = Extension("_kernel", [str(src / "module.c"), str(src / "kernel.c")],
                     include_dirs=[str(src), str(ROOT / "fwsens" / "include")], extra_compile_args=["-O1"])
-    dist = Distribution({"ext_modules": cythonize([ext], build_dir=str(build / "c"), quiet=True,
-                                                  language_level=3)})
+    dist = Distribution({"ext_modules": [ext]})
     cmd = dist.get_command_obj("build_ext")
     cmd.build_lib = str(build / "lib")
     cmd.build_temp = str(build / "tmp")
@@ -71,7 +70,7 @@ def test_compiled_fresh_render_matches_sympy(fresh, variant_index):
         b = np.array([1300, 2100, 4e4, 3e4, 1.01, 1.65]) * rng.uniform(0.7, 1.3, 6)
         u = rng.normal(size=1) * 0.1
         c = rng.uniform(3, 50, 1)
-        got = module.rhs(0.0, y, b, c, u, d.variant)
+        got = call_kernel(module.capsule(d.variant), "rhs", 0.0, y, b, c, u)
         want = np.array(rhs(*y, *b, *u, *c), dtype=float)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
 
@@ -80,5 +79,18 @@ def test_generated_module_reports_its_source(fresh):
     _, _, files, module = fresh
     assert module.SOURCE_SHA256 in files["kernel.c"]
     assert module.VARIANTS == ("", "printed_8", "printed_A5")
-    with pytest.raises(ValueError, match="variant 'nope'"):
-        module.rhs(0.0, np.zeros(14), np.ones(6), [1.0], [0.0], "nope")
+    with pytest.raises(ValueError, match="variant 'nope' of model bicycle_fws: accepted '', 'printed_8'"):
+        module.capsule("nope")
+
+
+def test_seam_rendered_from_the_kernel_table_equals_committed():
+    from codegen.kernel_table import KERNEL_FUNCTIONS
+    from codegen.render import render_seam
+
+    for path, text in render_seam().items():
+        assert (ROOT / path).read_text() == text, f"{path} is stale: run `make generate`"
+    header = (ROOT / "fwsens/include/fwsens_kernel.h").read_text()
+    for k, fn in enumerate(KERNEL_FUNCTIONS):
+        assert f"{fn.enum} = {k}," in header
+    # the compiled core was built against the same table
+    assert __import__("fwsens")._core.KERNEL_FUNCTIONS == tuple(fn.name for fn in KERNEL_FUNCTIONS)

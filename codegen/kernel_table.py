@@ -1,0 +1,82 @@
+"""The one table of generated kernel functions.
+
+Every row becomes a C function per model variant, an entry of the ``fn`` array
+of the ``fws_kernel`` struct (``fwsens/include/fwsens_kernel.h``, generated from
+this table), an index constant and size in the Cython declarations
+(``fwsens/kernel_api.pxd``, generated too), and an entry of ``model.json``'s
+``kernel_functions`` from which the runtime (``fwsens.Model.kernel_function``)
+reads the output shape. Adding a kernel function is one row here; nothing else
+is kept by hand.
+
+All functions share one C signature ``(t, y, b, c, u, out)``; ``reads`` says how
+much of ``y`` a function reads (the coupled state or only the states ``z``).
+Sizes are products of ``n_z, n_b, n_u, n_c, n_y``; every output is row-major.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import sympy as sp
+
+from codegen.derive import Derivation
+
+Exprs = Callable[[Derivation], list[sp.Expr]]
+
+
+def _rowmajor(M: sp.Matrix) -> list[sp.Expr]:
+    return [M[i, j] for i in range(M.rows) for j in range(M.cols)]
+
+
+def _stack(mats: list[sp.Matrix]) -> list[sp.Expr]:
+    return [e for M in mats for e in _rowmajor(M)]
+
+
+def _f_b_used_by(d: Derivation, wrt: tuple[sp.Symbol, ...]) -> list[sp.Expr]:
+    """``d f_b_used[:, j] / d wrt`` stacked over design variables j: (n_b, n_z, len(wrt))."""
+    if not wrt:
+        return []
+    return _stack([d.f_b_used[:, j].jacobian(wrt) for j in range(len(d.b))])
+
+
+@dataclass(frozen=True)
+class KernelFunction:
+    name: str
+    shape: tuple[str, ...]
+    reads: str  # "n_y" or "n_z": the part of y the function reads
+    doc: str
+    exprs: Exprs
+    linear_only: bool = False  # generated for linear coupled systems only (NULL otherwise)
+
+    @property
+    def enum(self) -> str:
+        return "FWS_FN_" + self.name.upper()
+
+    def c_size(self) -> str:
+        return " * ".join(f"k->{s}" for s in self.shape)
+
+    def as_json(self) -> dict[str, object]:
+        return {"name": self.name, "shape": list(self.shape), "reads": self.reads, "doc": self.doc,
+                "linear_only": self.linear_only}
+
+
+KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
+    KernelFunction("rhs", ("n_y",), "n_y", "coupled right-hand side [z'; vec(S')], S = dz/db",
+                   lambda d: list(d.coupled)),
+    KernelFunction("jac", ("n_y", "n_y"), "n_y", "Jacobian of rhs with respect to y",
+                   lambda d: _rowmajor(d.coupled_jac)),
+    KernelFunction("f", ("n_z",), "n_z", "state right-hand side f(z, b, u; c)", lambda d: list(d.f)),
+    KernelFunction("A", ("n_z", "n_z"), "n_z", "system matrix df/dz", lambda d: _rowmajor(d.A)),
+    KernelFunction("B", ("n_z", "n_u"), "n_z", "input matrix df/du", lambda d: _rowmajor(d.B)),
+    KernelFunction("f_b", ("n_z", "n_b"), "n_z", "parameter derivatives df/db", lambda d: _rowmajor(d.f_b)),
+    KernelFunction("f_z_sens", ("n_z", "n_z"), "n_z",
+                   "the df/dz of the sensitivity equations S' = f_z S + f_b (A unless the variant replaces it)",
+                   lambda d: _rowmajor(d.f_z_used)),
+    KernelFunction("f_bz", ("n_b", "n_z", "n_z"), "n_z",
+                   "d f_b[:, j]/dz of the sensitivity equations per design variable j (dA/db_j as derived)",
+                   lambda d: _f_b_used_by(d, d.z), linear_only=True),
+    KernelFunction("f_bu", ("n_b", "n_z", "n_u"), "n_z",
+                   "d f_b[:, j]/du of the sensitivity equations per design variable j (dB/db_j as derived)",
+                   lambda d: _f_b_used_by(d, d.u), linear_only=True),
+)
