@@ -20,8 +20,10 @@ from importlib import resources
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from fwsens import _core
+from fwsens._validation import Interval
 from fwsens.errors import ModelBuildError
 
 #: Version of the generated-code layout this runtime understands (codegen.GENERATOR_VERSION).
@@ -38,6 +40,12 @@ def available_models() -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class Quantity:
+    """A named quantity of a model (state, design variable, input, fixed parameter) with its range.
+
+    ``lower``/``upper`` are None where unbounded; a finite upper bound is
+    included, a finite lower bound excluded if ``lower_open``.
+    """
+
     name: str
     unit: str
     description: str
@@ -47,27 +55,21 @@ class Quantity:
     lower_open: bool = True
     upper: float | None = None
 
+    @property
+    def interval(self) -> Interval:
+        """The accepted values as an :class:`~fwsens._validation.Interval` (unit ``-`` shown as none)."""
+        return Interval(-math.inf if self.lower is None else self.lower,
+                        math.inf if self.upper is None else self.upper,
+                        lower_open=self.lower_open is not False, upper_open=False,
+                        unit="" if self.unit == "-" else self.unit)
+
     def accepted(self) -> str:
-        lo = "-inf" if self.lower is None else f"{self.lower:g}"
-        hi = "inf" if self.upper is None else f"{self.upper:g}"
-        left = "(" if self.lower is None or self.lower_open else "["
-        right = "]" if self.upper is not None else ")"
-        return f"{left}{lo}, {hi}{right}"
+        """The accepted range with its unit, e.g. ``(0, inf) kg``."""
+        return str(self.interval)
 
     def check(self, value: float, what: str) -> float:
-        """``value`` as float if finite and in range, else ValueError naming ``what``."""
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"{what}: {value!r} is not a number; accepted {self.accepted()} {self.unit}") from None
-        ok = math.isfinite(v)
-        if ok and self.lower is not None:
-            ok = v > self.lower if self.lower_open else v >= self.lower
-        if ok and self.upper is not None:
-            ok = v <= self.upper
-        if not ok:
-            raise ValueError(f"{what} = {value!r} is out of range; accepted {self.accepted()} {self.unit}")
-        return v
+        """``value`` as float if a finite number in range, else ValueError naming ``what``."""
+        return self.interval.check(value, what)
 
 
 @dataclass(frozen=True)
@@ -224,13 +226,13 @@ class Model:
             raise ValueError(f"fixed: expected {len(self.fixed)} value(s) for {list(self.fixed_names)}")
         return np.array([q.check(v, q.name) for q, v in zip(self.fixed, values)])
 
-    def _u(self, u: float | Sequence[float]) -> np.ndarray:
+    def _u(self, u: ArrayLike) -> np.ndarray:
         v = np.atleast_1d(np.asarray(u, dtype=float))
         if v.shape != (len(self.inputs),):
             raise ValueError(f"inputs: expected {len(self.inputs)} value(s) for {list(self.input_names)}")
         return v
 
-    def _z(self, y: Sequence[float], n: int) -> np.ndarray:
+    def _z(self, y: ArrayLike, n: int) -> np.ndarray:
         v = np.zeros(self.n_y)
         y = np.asarray(y, dtype=float).ravel()
         if y.shape[0] != n:
@@ -239,7 +241,7 @@ class Model:
         return v
 
     # ---- kernels (numpy in, numpy out) ----------------------------------
-    def kernel_function(self, name: str, t: float, y: Sequence[float] | None, p: ParamsLike, V: Any,
+    def kernel_function(self, name: str, t: float, y: ArrayLike | None, p: ParamsLike, V: Any,
                         delta: Any = None) -> np.ndarray:
         """Evaluate generated kernel function ``name`` (see :attr:`kernel_functions`), shaped as generated.
 
@@ -258,27 +260,27 @@ class Model:
                                 self.fixed_vector(V), self._u(delta))
         return out.reshape([sizes[s] for s in spec["shape"]])
 
-    def rhs(self, t: float, y: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+    def rhs(self, t: float, y: ArrayLike, p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
         """Coupled RHS, ``y = [z, vec(dz/db)]`` row-major (state, design variable)."""
         return self.kernel_function("rhs", t, y, p, V, delta)
 
-    def jac(self, t: float, y: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+    def jac(self, t: float, y: ArrayLike, p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
         """Jacobian of the coupled RHS with respect to y, (n_y, n_y)."""
         return self.kernel_function("jac", t, y, p, V, delta)
 
-    def f(self, z: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+    def f(self, z: ArrayLike, p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
         """State RHS ``f(z, b, u)``."""
         return self.kernel_function("f", 0.0, z, p, V, delta)
 
-    def A(self, p: ParamsLike, V: Any, z: Sequence[float] | None = None, delta: Any = None) -> np.ndarray:
+    def A(self, p: ParamsLike, V: Any, z: ArrayLike | None = None, delta: Any = None) -> np.ndarray:
         """System matrix ``df/dz`` (n_z, n_z)."""
         return self.kernel_function("A", 0.0, z, p, V, delta)
 
-    def B(self, p: ParamsLike, V: Any, z: Sequence[float] | None = None, delta: Any = None) -> np.ndarray:
+    def B(self, p: ParamsLike, V: Any, z: ArrayLike | None = None, delta: Any = None) -> np.ndarray:
         """Input matrix ``df/du`` (n_z, n_u)."""
         return self.kernel_function("B", 0.0, z, p, V, delta)
 
-    def f_b(self, z: Sequence[float], p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+    def f_b(self, z: ArrayLike, p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
         """Parameter derivatives ``df/db`` (n_z, n_b)."""
         return self.kernel_function("f_b", 0.0, z, p, V, delta)
 

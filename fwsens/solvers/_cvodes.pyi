@@ -1,0 +1,17 @@
+"""Type stub of the compiled CVODES wrapper (fwsens/solvers/_cvodes.pyx)."""
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+SUNDIALS_VERSION: str
+MODES: tuple[str, ...]
+NONLINEAR: tuple[str, ...]
+
+class CVodeError(RuntimeError): ...
+
+def solve(capsule: Any, b: ArrayLike, c: ArrayLike, input_times: ArrayLike, input_values: ArrayLike,
+          t_out: ArrayLike, y0: ArrayLike, *, rtol: float, atol: float, mode: str = "coupled",
+          nonlinear: str = "fixedpoint", max_steps: int = 100000, max_order: int = 12,
+          breakpoints: ArrayLike | None = None, h_max: float = 0.0) -> tuple[NDArray[np.float64], dict[str, Any]]: ...
