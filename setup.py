@@ -15,10 +15,39 @@ from pathlib import Path
 import numpy as np
 from Cython.Build import cythonize
 from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext as _build_ext
+
+try:
+    from setuptools.modified import newer_group
+except ImportError:  # setuptools < 69
+    from distutils.dep_util import newer_group
 
 ROOT = Path(__file__).parent
 INCLUDE = "fwsens/include"
 CFLAGS = ["-O3", "-std=c99", "-Wno-unused-function"]
+SEAM_HEADERS = sorted(str(p.relative_to(ROOT)) for p in (ROOT / INCLUDE).glob("*.h"))
+
+
+class build_ext(_build_ext):
+    """``--inplace`` compiles only the extensions whose in-place file is older than a source or header.
+
+    setuptools builds in build/ first and decides there, so a tree without build/ (a fresh clone
+    after ``pip install -e``, the add-a-model test's copy) recompiled every kernel for one new model.
+    """
+
+    def run(self) -> None:
+        if self.inplace and not self.force:
+            build_py = self.get_finalized_command("build_py")
+            stale = []
+            for ext in self.extensions:
+                fullname = self.get_ext_fullname(ext.name)
+                package = ".".join(fullname.split(".")[:-1])
+                target = os.path.join(build_py.get_package_dir(package),
+                                      os.path.basename(self.get_ext_filename(fullname)))
+                if not os.path.exists(target) or newer_group(list(ext.sources) + list(ext.depends), target):
+                    stale.append(ext)
+            self.extensions = stale
+        super().run()
 
 
 def model_extensions():
@@ -28,6 +57,7 @@ def model_extensions():
                 f"fwsens.generated.{d.name}._kernel",
                 [f"generated/{d.name}/module.c", f"generated/{d.name}/kernel.c"],
                 include_dirs=[f"generated/{d.name}", INCLUDE],
+                depends=[f"generated/{d.name}/kernel.h", *SEAM_HEADERS],
                 extra_compile_args=CFLAGS,
             )
 
@@ -51,6 +81,7 @@ extensions.append(
         "fwsens._core",
         ["fwsens/_core.pyx"],
         include_dirs=[INCLUDE, np.get_include()],
+        depends=[*SEAM_HEADERS, "fwsens/kernel_api.pxd"],
         extra_compile_args=CFLAGS + ["-fopenmp"],
         extra_link_args=["-fopenmp"],
     )
@@ -63,6 +94,7 @@ if prefix is not None:
             "fwsens.solvers._cvodes",
             ["fwsens/solvers/_cvodes.pyx"],
             include_dirs=[INCLUDE, str(prefix / "include")],
+            depends=[*SEAM_HEADERS, "fwsens/kernel_api.pxd"],
             library_dirs=libdirs,
             runtime_library_dirs=libdirs,
             libraries=["sundials_cvodes"],
@@ -79,4 +111,5 @@ setup(
     + [f"fwsens.generated.{e.name.split('.')[2]}" for e in extensions if e.name.startswith("fwsens.generated.")],
     ext_modules=[e for e in extensions if e not in cython_extensions]
     + cythonize(cython_extensions, language_level=3, compiler_directives={"embedsignature": True}),
+    cmdclass={"build_ext": build_ext},
 )
