@@ -1,0 +1,302 @@
+"""One validation layer for every edge: the API, config files, the CLI, manoeuvres and backend options.
+
+Every check raises a ValueError of one line that names the field, shows the
+value and says what is accepted, in one format::
+
+    speed_kmh = 0 is out of range; accepted (0, 540] km/h
+    ratio = '15' is not a number; accepted (0, inf)
+    max_order = 13 is out of range; accepted an integer in [1, 12]
+    nonlinear = 'anderson' is unknown; accepted 'fixedpoint', 'newton'
+    method 'lsoda': unknown option 'h_max'; accepted local_safety
+
+A range is an :class:`Interval` that knows its bounds, their openness and its
+unit and formats itself once; an infinite bound is always open, so "(0, inf]"
+cannot be written. :class:`Integer` and :class:`Choice` are the same idea for
+integers and for names. All three are *validators*: objects with
+``check(value, what)`` returning the normalised value, and a ``str()`` that is
+the accepted set (backend options declare their fields with one, see
+:func:`fwsens.solvers.base.option`).
+
+Modelled on scipy ``integrate/_ivp/common.py`` (``validate_tol``,
+``validate_max_step``): small functions that return the value they accept.
+
+Examples
+--------
+>>> from fwsens._validation import Interval
+>>> speed = Interval(0, 540, upper_open=False, unit="km/h")
+>>> str(speed)
+'(0, 540] km/h'
+>>> speed.check(80, "speed_kmh")
+80.0
+>>> speed.check(0, "speed_kmh")
+Traceback (most recent call last):
+...
+ValueError: speed_kmh = 0 is out of range; accepted (0, 540] km/h
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class Validator(Protocol):
+    """Anything with ``check(value, what) -> accepted value`` whose ``str()`` is the accepted set."""
+
+    def check(self, value: Any, what: str) -> Any: ...
+
+
+def show(value: Any) -> str:
+    """``repr`` of a value as the user wrote it (numpy scalars shown as Python numbers)."""
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value[()]
+    if isinstance(value, np.generic):
+        value = value.item()
+    return repr(value)
+
+
+def is_real(value: Any) -> bool:
+    """True for a real number (Python or numpy, int or float); False for bool, strings, arrays, None."""
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value[()]
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _bound(x: float) -> str:
+    return "inf" if x == math.inf else "-inf" if x == -math.inf else f"{x:g}"
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A range of real numbers with its openness and unit; every accepted value is finite.
+
+    Parameters
+    ----------
+    lower, upper
+        Bounds; ``-inf``/``inf`` for none (an infinite bound is always open).
+    lower_open, upper_open
+        Whether the finite bound itself is excluded.
+    unit
+        Unit shown after the range ("" for none).
+
+    Examples
+    --------
+    >>> from fwsens._validation import Interval
+    >>> str(Interval(1, 12, lower_open=False, upper_open=False))
+    '[1, 12]'
+    >>> str(Interval(0, unit="s"))
+    '(0, inf) s'
+    """
+
+    lower: float = -math.inf
+    upper: float = math.inf
+    lower_open: bool = True
+    upper_open: bool = True
+    unit: str = ""
+
+    def __post_init__(self) -> None:
+        lower, upper = float(self.lower), float(self.upper)
+        if math.isnan(lower) or math.isnan(upper) or lower > upper:
+            raise ValueError(f"Interval: lower = {self.lower!r}, upper = {self.upper!r}; accepted lower <= upper")
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+
+    def __str__(self) -> str:
+        left = "(" if self.lower_open or math.isinf(self.lower) else "["
+        right = ")" if self.upper_open or math.isinf(self.upper) else "]"
+        text = f"{left}{_bound(self.lower)}, {_bound(self.upper)}{right}"
+        return f"{text} {self.unit}" if self.unit else text
+
+    def contains(self, value: float) -> bool:
+        """True if ``value`` is finite and inside."""
+        return bool(~self.outside(np.asarray(float(value))))
+
+    def outside(self, values: np.ndarray) -> np.ndarray:
+        """Boolean mask of the entries of a float array that are not finite or not inside."""
+        v = np.asarray(values, dtype=float)
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(v)
+            bad |= (v <= self.lower) if self.lower_open else (v < self.lower)
+            bad |= (v >= self.upper) if self.upper_open else (v > self.upper)
+        return bad
+
+    def accepted(self, note: str = "") -> str:
+        """The accepted set as shown in messages, with an optional note in parentheses."""
+        return f"{self} ({note})" if note else str(self)
+
+    def out_of_range(self, what: str, value: Any, note: str = "") -> ValueError:
+        """The error for ``value`` of field ``what`` outside this interval."""
+        return ValueError(f"{what} = {show(value)} is out of range; accepted {self.accepted(note)}")
+
+    def check(self, value: Any, what: str, *, note: str = "") -> float:
+        """``value`` as a float if it is a real number inside, else a ValueError naming ``what``.
+
+        Examples
+        --------
+        >>> from fwsens._validation import Interval
+        >>> Interval(0, 1, upper_open=False).check(2, "local_safety")
+        Traceback (most recent call last):
+        ...
+        ValueError: local_safety = 2 is out of range; accepted (0, 1]
+        """
+        if not is_real(value):
+            raise ValueError(f"{what} = {show(value)} is not a number; accepted {self.accepted(note)}")
+        if not self.contains(value):
+            raise self.out_of_range(what, value, note)
+        return float(value)
+
+    def check_array(self, values: Any, what: str, *, label: Callable[[tuple[int, ...]], str] | None = None,
+                    note: str = "") -> np.ndarray:
+        """``values`` as a float array if every entry is inside; else a ValueError for the first bad entry.
+
+        The entry is named ``what[i, j]``, or ``label((i, j))`` when given.
+
+        Examples
+        --------
+        >>> from fwsens._validation import Interval
+        >>> Interval(0, unit="km/h").check_array([80, -1], "speeds_kmh")
+        Traceback (most recent call last):
+        ...
+        ValueError: speeds_kmh[1] = -1.0 is out of range; accepted (0, inf) km/h
+        """
+        try:
+            arr = np.asarray(values, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what}: accepted numbers in {self.accepted(note)}") from None
+        bad = self.outside(arr)
+        if bad.any():
+            k = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), arr.shape))
+            if label is not None:
+                name = label(k)
+            else:
+                name = f"{what}[{', '.join(map(str, k))}]" if k else what
+            raise self.out_of_range(name, float(arr[k]), note)
+        return arr
+
+
+@dataclass(frozen=True)
+class Integer:
+    """Integers in ``[lower, upper]`` (``upper`` may be ``inf``); bool and floats are refused.
+
+    Examples
+    --------
+    >>> from fwsens._validation import Integer
+    >>> str(Integer(2))
+    'an integer in [2, inf)'
+    >>> Integer(1, 12).check(13, "max_order")
+    Traceback (most recent call last):
+    ...
+    ValueError: max_order = 13 is out of range; accepted an integer in [1, 12]
+    """
+
+    lower: float = -math.inf
+    upper: float = math.inf
+
+    def __str__(self) -> str:
+        lo = "(-inf" if self.lower == -math.inf else f"[{int(self.lower)}"
+        hi = "inf)" if self.upper == math.inf else f"{int(self.upper)}]"
+        return f"an integer in {lo}, {hi}"
+
+    def check(self, value: Any, what: str) -> int:
+        """``value`` as an int if it is an integer inside, else a ValueError naming ``what``."""
+        if isinstance(value, np.ndarray) and value.ndim == 0:
+            value = value[()]
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+            raise ValueError(f"{what} = {show(value)} is not an integer; accepted {self}")
+        if not self.lower <= value <= self.upper:
+            raise ValueError(f"{what} = {show(value)} is out of range; accepted {self}")
+        return int(value)
+
+
+@dataclass(frozen=True)
+class Choice:
+    """One of a fixed set of values (names); shown quoted as a user would write them.
+
+    Examples
+    --------
+    >>> from fwsens._validation import Choice
+    >>> Choice(("fixedpoint", "newton")).check("anderson", "nonlinear")
+    Traceback (most recent call last):
+    ...
+    ValueError: nonlinear = 'anderson' is unknown; accepted 'fixedpoint', 'newton'
+    """
+
+    values: tuple[Any, ...]
+
+    def __init__(self, values: Iterable[Any]) -> None:
+        object.__setattr__(self, "values", tuple(values))
+
+    def __str__(self) -> str:
+        return ", ".join(repr(v) for v in self.values)
+
+    def check(self, value: Any, what: str) -> Any:
+        """``value`` if it is one of the values, else a ValueError naming ``what``."""
+        try:
+            ok = not isinstance(value, (bool, np.bool_)) and value in self.values
+        except (TypeError, ValueError):  # an array: no single truth value
+            ok = False
+        if not ok:
+            raise ValueError(f"{what} = {show(value)} is unknown; accepted {self}")
+        return value
+
+
+@dataclass(frozen=True)
+class OrNone:
+    """``None`` (a default decided later, e.g. from the model) or a value accepted by ``inner``.
+
+    Examples
+    --------
+    >>> from fwsens._validation import Interval, OrNone
+    >>> OrNone(Interval(0, 0.1)).check(0, "fd_step")
+    Traceback (most recent call last):
+    ...
+    ValueError: fd_step = 0 is out of range; accepted (0, 0.1) or None
+    """
+
+    inner: Validator
+
+    def __str__(self) -> str:
+        return f"{self.inner} or None"
+
+    def check(self, value: Any, what: str) -> Any:
+        """None, or ``inner.check(value, what)`` (its message ends in the accepted set: "or None" follows)."""
+        if value is None:
+            return None
+        try:
+            return self.inner.check(value, what)
+        except ValueError as exc:
+            raise ValueError(f"{exc} or None") from None
+
+
+@dataclass(frozen=True)
+class Text:
+    """Any string (a file or directory name)."""
+
+    def __str__(self) -> str:
+        return "a string"
+
+    def check(self, value: Any, what: str) -> str:
+        """``value`` if it is a string, else a ValueError naming ``what``."""
+        if not isinstance(value, str):
+            raise ValueError(f"{what} = {show(value)} is not a string; accepted {self}")
+        return value
+
+
+def check_bool(value: Any, what: str) -> bool:
+    """``value`` if it is True or False, else a ValueError naming ``what``."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{what} = {show(value)} is not a boolean; accepted True or False")
+    return bool(value)
+
+
+def check_keys(keys: Iterable[str], accepted: Sequence[str], *, where: str, noun: str = "key") -> None:
+    """ValueError for the first key not in ``accepted``: ``"{where} unknown {noun} 'k'; accepted a, b"``."""
+    for key in keys:
+        if key not in accepted:
+            names = ", ".join(accepted) if accepted else "none"
+            raise ValueError(f"{where} unknown {noun} {key!r}; accepted {names}".lstrip())
