@@ -148,14 +148,6 @@ def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, floor: flo
     return out
 
 
-def steady_state(jac: np.ndarray, n_rhs_u: np.ndarray, u: np.ndarray) -> np.ndarray | None:
-    """Equilibrium ``y_ss`` of a linear system ``y' = M y + N u`` for constant u; None if M is singular."""
-    try:
-        return np.linalg.solve(jac, -n_rhs_u @ np.atleast_1d(u))
-    except np.linalg.LinAlgError:
-        return None
-
-
 def crossing_speed(speeds: np.ndarray, a: np.ndarray, b: np.ndarray) -> list[float]:
     """Speeds where |a| and |b| (values over ``speeds``) swap order, linearly interpolated."""
     d = np.abs(a) - np.abs(b)

@@ -109,9 +109,9 @@ def cmd_freq(args: argparse.Namespace) -> int:
     import numpy as np
 
     from fwsens.config import preset_values
-    from fwsens.frequency import write_frequency
+    from fwsens.frequency import frequency_products
     from fwsens.models import load_model
-    from fwsens.outputs import atomic_directory
+    from fwsens.outputs import atomic_directory, write_frequency
 
     model = load_model(args.model)
     params = preset_values(args.preset, model.parameter_names) if args.preset else None
@@ -122,7 +122,7 @@ def cmd_freq(args: argparse.Namespace) -> int:
         return _fail(f"--w-max {args.w_max:g}: accepted (0, inf) rad/s")
     omega = np.concatenate([[0.0], np.logspace(-1, np.log10(args.w_max), 200)])
     with atomic_directory(Path(args.out), force=args.force) as tmp:
-        files = write_frequency(tmp, model, params, args.speeds, omega, args.format)
+        files = write_frequency(tmp, frequency_products(model, params, args.speeds, omega), args.format)
     if not args.quiet:
         print(f"fwsens freq: wrote {len(files)} files to {args.out}/")
     return 0

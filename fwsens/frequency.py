@@ -17,9 +17,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
 from fwsens.linear import from_model
 from fwsens.models import Model, ParamsLike
+from fwsens.products import Provenance
 from fwsens.units import kmh_to_ms
 
 OUTPUTS = ("beta", "r", "a_y")
@@ -180,48 +182,70 @@ def yaw_resonance(model: Model, params: ParamsLike, speed_kmh: float, *, w_max: 
     return YawResonance(float(peak_w), float(peak), float(bw), d_peak_w, d_peak, d_bw)
 
 
-def write_frequency(directory, model: Model, params: ParamsLike, speeds_kmh: Sequence[float],  # noqa: ANN001
-                    omega: np.ndarray, fmt: str = "png") -> list[str]:
-    """Tidy ``frequency.csv``, ``resonance.csv`` and one Bode figure per speed into ``directory``."""
-    from matplotlib.figure import Figure
+@dataclass(frozen=True, eq=False)
+class FrequencyProducts:
+    """Everything ``fwsens freq`` writes, computed once.
 
-    from fwsens import plots
-    from fwsens.outputs import write_csv
+    Attributes
+    ----------
+    model
+        Model name.
+    responses
+        Frequency response by speed [km/h].
+    table
+        Tidy ``speed_kmh, omega, output, magnitude, phase, parameter, d_magnitude, d_phase`` (SI,
+        phase in rad, per rad of front wheel angle).
+    resonance
+        Tidy ``speed_kmh, peak_omega, peak_gain, bandwidth, parameter, d_peak_omega, d_peak_gain,
+        d_bandwidth`` (:func:`yaw_resonance`).
+    provenance
+        The header of every file.
+    """
 
+    model: str
+    responses: dict[float, FrequencyResponse]
+    table: pd.DataFrame
+    resonance: pd.DataFrame
+    provenance: Provenance
+
+
+#: Header note of the resonance table.
+RESONANCE_NOTE = "yaw-rate resonance (peak of |G_r|, nan if monotone) and -3 dB bandwidth [rad/s]"
+
+
+def frequency_products(model: Model, params: ParamsLike, speeds_kmh: Sequence[float],
+                       omega: Sequence[float]) -> FrequencyProducts:
+    """Frequency responses, their sensitivities and the yaw resonance at every speed, as tidy tables.
+
+    Examples
+    --------
+    >>> import numpy as np, fwsens
+    >>> from fwsens.frequency import frequency_products
+    >>> fp = frequency_products(fwsens.load_model("bicycle_fws"), None, [80.0], np.array([0.0, 1.0]))
+    >>> len(fp.table), list(fp.resonance.columns[:4])
+    (36, ['speed_kmh', 'peak_omega', 'peak_gain', 'bandwidth'])
+    """
     b = model.params_vector(params)
-    rows, res_rows, files = [], [], []
+    responses, tables, res_rows = {}, [], []
     for v in speeds_kmh:
-        fr = frequency_response(model, b, v, omega)
-        mag, ph, dmag, dph = fr.magnitude, fr.phase, fr.d_magnitude, fr.d_phase
-        for k, w in enumerate(fr.omega):
-            for i, out in enumerate(fr.outputs):
-                for j, p in enumerate(fr.parameter_names):
-                    rows.append([v, float(w), out, float(mag[k, i]), float(ph[k, i]), p, float(dmag[k, i, j]),
-                                 float(dph[k, i, j])])
+        fr = responses[v] = frequency_response(model, b, v, omega)
+        n_w, n_out, n_b = fr.dG.shape
+        shape = (n_w, n_out, n_b)  # rows: frequency, then output, then design variable
+        tables.append(pd.DataFrame({
+            "speed_kmh": np.full(n_w * n_out * n_b, v),
+            "omega": np.broadcast_to(fr.omega[:, None, None], shape).ravel(),
+            "output": np.broadcast_to(np.array(fr.outputs, dtype=object)[None, :, None], shape).ravel(),
+            "magnitude": np.broadcast_to(fr.magnitude[:, :, None], shape).ravel(),
+            "phase": np.broadcast_to(fr.phase[:, :, None], shape).ravel(),
+            "parameter": np.broadcast_to(np.array(fr.parameter_names, dtype=object), shape).ravel(),
+            "d_magnitude": fr.d_magnitude.ravel(),
+            "d_phase": fr.d_phase.ravel(),
+        }))
         yr = yaw_resonance(model, b, v)
-        for j, p in enumerate(model.parameter_names):
-            res_rows.append([v, yr.peak_omega, yr.peak_gain, yr.bandwidth, p, float(yr.d_peak_omega[j]),
-                             float(yr.d_peak_gain[j]), float(yr.d_bandwidth[j])])
-        fig = Figure(figsize=(8.0, 6.0), dpi=110, layout="constrained")
-        ax_m, ax_p = fig.subplots(2, 1, sharex=True)
-        for i, out in enumerate(fr.outputs):
-            ax_m.loglog(fr.omega[1:], mag[1:, i], color=plots.parameter_color(i), label=f"{out} [{OUTPUT_UNITS[out]}]")
-            ax_p.semilogx(fr.omega[1:], np.rad2deg(ph[1:, i]), color=plots.parameter_color(i), label=out)
-        ax_m.set_title(f"{model.name} at {v:g} km/h: steer -> output (per rad of front wheel angle)")
-        ax_m.set_ylabel("|G|")
-        ax_p.set_ylabel("phase [deg]")
-        ax_p.set_xlabel("angular frequency [rad/s]")
-        for ax in (ax_m, ax_p):
-            ax.grid(True, which="both", lw=0.4, alpha=0.5)
-        ax_m.legend(fontsize=8)
-        name = f"bode_{v:g}kmh.{fmt}"
-        plots.save(fig, directory / name, fmt)
-        files.append(name)
-    comments = [f"fwsens frequency response of {model.name}: per rad of front wheel angle; SI units; "
-                "phase in rad; d_* are derivatives with respect to each design variable"]
-    write_csv(directory / "frequency.csv", ["speed_kmh", "omega", "output", "magnitude", "phase", "parameter",
-                                            "d_magnitude", "d_phase"], rows, comments)
-    write_csv(directory / "resonance.csv", ["speed_kmh", "peak_omega", "peak_gain", "bandwidth", "parameter",
-                                            "d_peak_omega", "d_peak_gain", "d_bandwidth"], res_rows,
-              comments + ["yaw-rate resonance (peak of |G_r|, nan if monotone) and -3 dB bandwidth [rad/s]"])
-    return files + ["frequency.csv", "resonance.csv"]
+        res_rows += [(v, yr.peak_omega, yr.peak_gain, yr.bandwidth, p, float(yr.d_peak_omega[j]),
+                      float(yr.d_peak_gain[j]), float(yr.d_bandwidth[j])) for j, p in enumerate(model.parameter_names)]
+    resonance = pd.DataFrame(res_rows, columns=["speed_kmh", "peak_omega", "peak_gain", "bandwidth", "parameter",
+                                                "d_peak_omega", "d_peak_gain", "d_bandwidth"])
+    provenance = Provenance(f"fwsens frequency response of {model.name}: per rad of front wheel angle; SI units; "
+                            "phase in rad; d_* are derivatives with respect to each design variable")
+    return FrequencyProducts(model.name, responses, pd.concat(tables, ignore_index=True), resonance, provenance)

@@ -34,7 +34,7 @@ from fwsens import analysis
 from fwsens.maneuvers import evaluate_table
 from fwsens.models import Model, ParamsLike
 from fwsens.simulation import Result
-from fwsens.units import KMH
+from fwsens.units import KMH, kmh_to_ms
 
 #: Above this condition number of A the steady state is not computed (A is singular to working precision:
 #: fewer than 3 correct digits would remain in the gains and their gradients).
@@ -202,6 +202,45 @@ def steady_state(model: Model, params: ParamsLike, speed_kmh: float, delta: floa
     for a in (z, dz_db, eig):
         a.setflags(write=False)
     return SteadyState(z, dz_db, bool(np.all(eig.real < 0)), eig)
+
+
+def coupled_steady_state(model: Model, params: ParamsLike, speed_kmh: float,
+                         delta: float | Sequence[float]) -> np.ndarray | None:
+    """Equilibrium of the integrated coupled system ``y = [z, vec(dz/db)]`` under a constant input.
+
+    Read off the coupled kernel (its Jacobian at rest and its input column) instead of ``A``
+    and ``f_b``: it is the equilibrium of exactly the system that was integrated. With a
+    model's own kernels it is ``[z_ss, dz_ss/db]`` of :func:`steady_state` (to rounding: one
+    solve of the coupled system instead of two of ``A``); with a kernel variant that replays a
+    printed equation in the sensitivity equations (:meth:`fwsens.Model.with_variant`) it is
+    not, and it may not exist.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        ``y_ss`` (n_y,) in ``model.coupled_names`` order; None if the model is not linear,
+        the coupled system is not asymptotically stable (no equilibrium is approached), or
+        its Jacobian is singular.
+
+    Examples
+    --------
+    >>> import fwsens
+    >>> from fwsens.metrics import coupled_steady_state
+    >>> coupled_steady_state(fwsens.load_model("bicycle_fws"), None, 80, 0.0698).shape
+    (14,)
+    """
+    if not model.linear:
+        return None
+    V = kmh_to_ms(speed_kmh)
+    zero = np.zeros(model.n_y)
+    M = model.jac(0.0, zero, params, V, 0.0)
+    if np.max(np.linalg.eigvals(M).real) >= 0:
+        return None
+    N = model.rhs(0.0, zero, params, V, 1.0)[:, None]  # linear: the RHS at rest under a unit input
+    try:
+        return np.linalg.solve(M, -N @ np.atleast_1d(delta))
+    except np.linalg.LinAlgError:
+        return None
 
 
 def steady_state_metrics(model: Model, params: ParamsLike, speed_kmh: float) -> dict[str, Metric]:

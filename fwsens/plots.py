@@ -7,9 +7,10 @@ colour means the same thing in every figure.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 import numpy as np
@@ -17,6 +18,9 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure  # Figure objects, never pyplot: no backend or global state is touched
 
 from fwsens.units import DEG
+
+if TYPE_CHECKING:
+    from fwsens.frequency import FrequencyResponse
 
 PARAMETER_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
                     "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
@@ -100,4 +104,37 @@ def contact_sheet(specs: Sequence[FigureSpec], title: str, columns: int = 6) -> 
     for ax in axes[len(specs):]:
         ax.set_visible(False)
     fig.suptitle(title, fontsize=9)
+    return fig
+
+
+def write_figures(specs: Sequence[FigureSpec], directory: Path, formats: Sequence[str], suptitle: str | None = None,
+                  progress: Callable[[str], None] | None = None) -> list[str]:
+    """Render every spec (:func:`render`) and save it in every format; returns the file names, in order."""
+    names = []
+    for spec in specs:
+        fig = render(spec, suptitle)
+        for fmt in formats:
+            name = f"{spec.filename}.{fmt}"
+            save(fig, directory / name, fmt)
+            names.append(name)
+        if progress:
+            progress(spec.filename)
+    return names
+
+
+def bode(response: FrequencyResponse, title: str, units: Mapping[str, str]) -> Figure:
+    """Bode diagram of every output of a frequency response (the first frequency, 0 rad/s, is left out)."""
+    fig = Figure(figsize=(8.0, 6.0), dpi=110, layout="constrained")
+    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
+    w, mag, ph = response.omega, response.magnitude, response.phase
+    for i, out in enumerate(response.outputs):
+        ax_m.loglog(w[1:], mag[1:, i], color=parameter_color(i), label=f"{out} [{units[out]}]")
+        ax_p.semilogx(w[1:], np.rad2deg(ph[1:, i]), color=parameter_color(i), label=out)
+    ax_m.set_title(title)
+    ax_m.set_ylabel("|G|")
+    ax_p.set_ylabel("phase [deg]")
+    ax_p.set_xlabel("angular frequency [rad/s]")
+    for ax in (ax_m, ax_p):
+        ax.grid(True, which="both", lw=0.4, alpha=0.5)
+    ax_m.legend(fontsize=8)
     return fig

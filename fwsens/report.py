@@ -1,7 +1,9 @@
-"""Write a study run to disk: figures, CSV tables, report.md and report.html.
+"""Format a finished study run: CSV tables, figures, report.md and report.html.
 
-Every sentence with a number is built here from the run's arrays; nothing
-about the results is typed in.
+Everything here reads a :class:`fwsens.study.StudyRun`, whose products were
+computed once by :func:`fwsens.study.run_study`; nothing is simulated or
+ranked here. Every sentence with a number is built from those products;
+nothing about the results is typed in.
 """
 
 from __future__ import annotations
@@ -11,87 +13,41 @@ import re
 from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-import fwsens
 from fwsens import analysis, plots
 from fwsens.models import load_study_data
-from fwsens.outputs import write_csv
-from fwsens.study import (
-    NORMALISED_FIGURES,
-    STEER,
-    StudyRun,
-    event_table,
-    figure_specs,
-    rank_changes,
-    ranking_table,
-    timeseries_rows,
-)
+from fwsens.outputs import markdown_table, write_table
+from fwsens.products import EVENTS_NOTE, RANKINGS_NOTE
+from fwsens.study import NORMALISED_FIGURES, STEER, StudyRun, replay_deviation
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 Progress = Callable[[str], None]
 
 
-def provenance(run: StudyRun) -> list[str]:
-    m = run.model
-    lines = [
-        f"fwsens {fwsens.__version__} study reproduction, {run.label}",
-        f"model {m.name} (source sha256 {m.meta['source_sha256'][:16]}, codegen {m.meta['generator_version']})"
-        + (f", kernel variant {m.variant}" if m.variant else ""),
-        f"method {run.method}, rtol {run.rtol:g}, atol {run.atol:g}; {STEER.describe()}",
-        "units: SI (rad, rad/s, kg, kg m^2, N/rad, m); sensitivities d<state>_d<parameter>",
-    ]
-    if run.replay:
-        lines.insert(1, f"WARNING: computed with the study's printed Eq. ({run.replay}) substituted "
-                        "for the derived one; see the errata table in report.md")
-    return lines
-
-
-def write_tables(run: StudyRun, out: Path) -> dict[str, list[dict]]:
-    header, rows = timeseries_rows(run)
-    comments = provenance(run)
-    write_csv(out / "timeseries.csv", header, rows, comments)
-    rankings = ranking_table(run)
-    cols = ["speed_kmh", "state", "criterion", "rank", "parameter", "value"]
-    write_csv(out / "rankings.csv", cols, ([r[c] for c in cols] for r in rankings),
-              comments + ["value: signed 0.01 * b_j * d state/d b_j; final = at the end of the run, "
-                          "peak = largest magnitude, rms = root mean square with the sign of the peak"])
-    events = event_table(run)
-    cols = ["speed_kmh", "quantity", "kind", "t", "value"]
-    write_csv(out / "events.csv", cols, ([e[c] for c in cols] for e in events),
-              comments + ["kinds: zero (sign change, t interpolated), peak (signed), overshoot (amount beyond "
-                          "the final value, at its largest), settling (2% band; value = final value used: "
-                          "the steady state of the linear system where it is stable; t = nan when the final "
-                          "value is zero within solver accuracy, so a relative band is undefined, or when the "
-                          "history has not settled by the end of the run)"])
-    return {"rankings": rankings, "events": events}
+def write_tables(run: StudyRun, out: Path) -> None:
+    """``timeseries.csv``, ``rankings.csv`` and ``events.csv``, each with the provenance first."""
+    write_table(out / "timeseries.csv", run.timeseries, run.provenance.lines())
+    write_table(out / "rankings.csv", run.rankings, run.provenance.lines(RANKINGS_NOTE))
+    write_table(out / "events.csv", run.events, run.provenance.lines(EVENTS_NOTE))
 
 
 def write_figures(run: StudyRun, out: Path, fmt: str, progress: Progress | None = None) -> list[str]:
+    """Figs. 2-19 into ``out/figures`` (a replay's carry its title) and a contact sheet; returns the names."""
     figdir = out / "figures"
     figdir.mkdir()
-    specs = figure_specs(run)
-    suptitle = provenance(run)[0] if run.replay else None
-    names = []
-    for spec in specs:
-        fig = plots.render(spec, suptitle)
-        name = f"{spec.filename}.{fmt}"
-        plots.save(fig, figdir / name, fmt)
-        names.append(name)
-        if progress:
-            progress(spec.filename)
-    sheet = plots.contact_sheet(specs, f"Figs. 2-19, {run.label}")
+    suptitle = run.provenance.title if run.replay else None
+    names = plots.write_figures(run.figures, figdir, [fmt], suptitle, progress)
+    sheet = plots.contact_sheet(run.figures, f"Figs. 2-19, {run.label}")
     plots.save(sheet, figdir / "contact_sheet.png", "png")
     return names
 
 
 # ---- the report --------------------------------------------------------------
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
-
 
 def _g(x: float, digits: int = 4) -> str:
     return "-" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{digits}g}"
@@ -111,9 +67,9 @@ def _trend(speeds: Sequence[float], values: Sequence[float]) -> str:
     return f"is largest in magnitude at {speeds[k]:g} km/h"
 
 
-def observations(run: StudyRun, events: list[dict]) -> list[str]:
+def observations(run: StudyRun) -> list[str]:
     """Statements a reader of the study would check, from the computed numbers."""
-    m, speeds = run.model, run.speeds
+    m, speeds, events = run.model, run.speeds, run.events
     out = []
     for i, q in enumerate(m.states):
         unit, k = _state_scale(run, i)
@@ -127,8 +83,8 @@ def observations(run: StudyRun, events: list[dict]) -> list[str]:
                 (v0, v1), (f0, f1) = speeds[a:a + 2], finals[a:a + 2]
                 out.append(f"{q.name} changes sign between {v0:g} and {v1:g} km/h "
                            f"(linear interpolation: {v0 - f0 * (v1 - v0) / (f1 - f0):.1f} km/h).")
-    ev = [e for e in events if e["quantity"] == "r"]
-    over = {e["speed_kmh"]: e["value"] for e in ev if e["kind"] == "overshoot"}
+    ev = events[events.quantity == "r"]
+    over = _by_speed(ev[ev.kind == "overshoot"], "value")
     unit, k = _state_scale(run, 1)
     parts = []
     for v in speeds:
@@ -137,10 +93,11 @@ def observations(run: StudyRun, events: list[dict]) -> list[str]:
         else:
             parts.append(f"none at {v:g} km/h")
     out.append("Yaw-rate overshoot beyond its final value: " + ", ".join(parts) + ".")
-    settle = {e["speed_kmh"]: e["t"] for e in ev if e["kind"] == "settling"}
+    settle = _by_speed(ev[ev.kind == "settling"], "t")
     out.append("Yaw-rate 2% settling time: " + ", ".join(f"{_g(settle.get(v))} s at {v:g} km/h" for v in speeds) + ".")
     sens = m.coupled_names[m.n_z:]
-    zeros = {(e["speed_kmh"], e["quantity"]) for e in events if e["kind"] == "zero" and e["quantity"] in sens}
+    zero = events[events.kind == "zero"]
+    zeros = set(zip(zero.speed_kmh.tolist(), zero.quantity.tolist()))
     for v in speeds:
         with_zero = [s for s in sens if (v, s) in zeros]
         verb = "has" if len(with_zero) == 1 else "have"
@@ -149,34 +106,38 @@ def observations(run: StudyRun, events: list[dict]) -> list[str]:
     return out
 
 
-def _ranking_section(run: StudyRun, rankings: list[dict], speed: float) -> str:
+def _by_speed(frame: pd.DataFrame, column: str) -> dict[float, float]:
+    return dict(zip(frame.speed_kmh.tolist(), frame[column].tolist()))
+
+
+def _order(run: StudyRun, speed: float, state: str, criterion: str) -> list[tuple[str, float]]:
+    """(design variable, value) of one ranking, rank 1 first."""
+    rk = run.rankings
+    sel = rk[(rk.speed_kmh == speed) & (rk.state == state) & (rk.criterion == criterion)].sort_values("rank")
+    return list(zip(sel.parameter.tolist(), sel.value.tolist()))
+
+
+def _ranking_section(run: StudyRun, speed: float) -> str:
     m = run.model
     blocks = []
     for i, state in enumerate(m.state_names):
         unit, k = _state_scale(run, i)
-        rows = []
-        for rank in range(1, m.n_b + 1):
-            row = [rank]
-            for crit in analysis.CRITERIA:
-                (r,) = [x for x in rankings if x["speed_kmh"] == speed and x["state"] == state
-                        and x["criterion"] == crit and x["rank"] == rank]
-                row.append(f"{r['parameter']} ({r['value'] * k:+.4g})")
-            rows.append(row)
+        orders = [_order(run, speed, state, crit) for crit in analysis.CRITERIA]
+        rows = [[rank, *(f"{p} ({v * k:+.4g})" for p, v in (o[rank - 1] for o in orders))]
+                for rank in range(1, m.n_b + 1)]
         fig = [n for n, (s, v) in NORMALISED_FIGURES.items() if s == state and v == speed]
         title = f"**{state}** at {speed:g} km/h" + (f" (Fig. {fig[0]})" if fig else "")
         blocks.append(f"{title}, value = 0.01 b_j d{state}/db_j in {unit}:\n\n"
-                      + _table(["rank", *analysis.CRITERIA], rows))
+                      + markdown_table(["rank", *analysis.CRITERIA], rows))
     return "\n\n".join(blocks)
 
 
-def _order_changes(run: StudyRun, rankings: list[dict]) -> list[str]:
+def _order_changes(run: StudyRun) -> list[str]:
     out = []
     m = run.model
     for state in m.state_names:
         for crit in analysis.CRITERIA:
-            orders = {v: [r["parameter"] for r in sorted(
-                (x for x in rankings if x["speed_kmh"] == v and x["state"] == state and x["criterion"] == crit),
-                key=lambda r: r["rank"])] for v in run.speeds}
+            orders = {v: [p for p, _ in _order(run, v, state, crit)] for v in run.speeds}
             sp = run.speeds
             diffs = [(a, b) for a, b in zip(sp[:-1], sp[1:]) if orders[a] != orders[b]]
             if diffs:
@@ -188,16 +149,17 @@ def _order_changes(run: StudyRun, rankings: list[dict]) -> list[str]:
     return out
 
 
-def _zero_table(run: StudyRun, events: list[dict]) -> str:
+def _zero_table(run: StudyRun) -> str:
     sens = run.model.coupled_names[run.model.n_z:]
+    zero = run.events[run.events.kind == "zero"]
     rows = []
     for s in sens:
         row = [s]
         for v in run.speeds:
-            ts = [e["t"] for e in events if e["speed_kmh"] == v and e["quantity"] == s and e["kind"] == "zero"]
+            ts = zero.t[(zero.speed_kmh == v) & (zero.quantity == s)].tolist()
             row.append(", ".join(f"{t:.3f}" for t in ts) if ts else "-")
         rows.append(row)
-    return _table(["sensitivity", *(f"{v:g} km/h" for v in run.speeds)], rows)
+    return markdown_table(["sensitivity", *(f"{v:g} km/h" for v in run.speeds)], rows)
 
 
 def _errata_section() -> str:
@@ -207,7 +169,7 @@ def _errata_section() -> str:
     checked = len(data["checked"])
     return (f"{checked} printed entries (Eq. 3, Eq. 8, A.1-A.6) were compared symbolically with the "
             f"derivation from Eq. (3); {len(rows)} differ (`python -m codegen verify`):\n\n"
-            + _table(["equation", "entry", "printed", "derived", "printed - derived"], rows))
+            + markdown_table(["equation", "entry", "printed", "derived", "printed - derived"], rows))
 
 
 def _equations() -> str:
@@ -217,10 +179,9 @@ def _equations() -> str:
     return "```latex\n" + body.strip() + "\n```"
 
 
-def report_markdown(run: StudyRun, tables: dict[str, list[dict]], figures: Sequence[str],
-                    replays: Sequence[tuple[str, str, StudyRun]] = ()) -> str:
+def report_markdown(run: StudyRun, figures: Sequence[str], replays: Sequence[tuple[str, str, StudyRun]] = ()) -> str:
+    """report.md of a finished run; ``replays`` are (equation, folder, run) of the as-printed replays."""
     m = run.model
-    rankings, events = tables["rankings"], tables["events"]
     title = "fwsens: reproduction of the FWS state sensitivity study"
     if run.replay:
         title = f"AS PRINTED replay of Eq. ({run.replay}) - {title}"
@@ -230,7 +191,7 @@ def report_markdown(run: StudyRun, tables: dict[str, list[dict]], figures: Seque
         lines += [f"> **This is not the corrected analysis.** Eq. ({run.replay}) of the study is used exactly "
                   f"as printed in the sensitivity equations (kernel variant: {variant}).", ""]
     lines += ["## Set-up", "",
-              _table(["design variable", "value", "unit", "meaning"],
+              markdown_table(["design variable", "value", "unit", "meaning"],
                      [[p.name, f"{run.results[run.speeds[0]].params[p.name]:g}", p.unit, p.description]
                       for p in m.parameters]), "",
               f"Input: {STEER.describe()}. Speeds: {', '.join(f'{v:g}' for v in run.speeds)} km/h. "
@@ -245,18 +206,19 @@ def report_markdown(run: StudyRun, tables: dict[str, list[dict]], figures: Seque
               "matrix-exponential solution in units of the tolerance, |y - y_exact| / (atol + rtol |y_exact|), "
               "max over all 14 components and 301 outputs (1 = exactly the requested tolerance; the test "
               "suite requires below 5 at every study speed):", "",
-              _table(["speed [km/h]", "max error / tolerance", "steps", "RHS evaluations", "max order"], stats_rows),
+              markdown_table(["speed [km/h]", "max error / tolerance", "steps", "RHS evaluations", "max order"],
+                             stats_rows),
               "", "## Errata of the study", "", _errata_section(), "",
               "## Equations (derived; generated/bicycle_fws/equations.tex)", "", _equations(), "",
               "## Observations", ""]
-    lines += [f"- {o}" for o in observations(run, events)]
+    lines += [f"- {o}" for o in observations(run)]
     lines += ["", "## Dominant design variables (1% normalisation)", ""]
     for v in sorted({v for _, v in NORMALISED_FIGURES.values()}):
         if v in run.results:
-            lines += [_ranking_section(run, rankings, v), ""]
+            lines += [_ranking_section(run, v), ""]
     lines += ["### Where the ranking changes", "", "At the study's speeds:", ""]
-    lines += [f"- {o}" for o in _order_changes(run, rankings)]
-    sweep, changes = rank_changes(run)
+    lines += [f"- {o}" for o in _order_changes(run)]
+    sweep, changes = run.sweep_speeds, run.rank_changes
     if len(sweep):
         lines += ["", f"Fine sweep {sweep[0]:g}-{sweep[-1]:g} km/h in steps of {sweep[1] - sweep[0]:g} km/h "
                   "(exact backend): speeds where two design variables swap places (interpolated):", ""]
@@ -267,21 +229,20 @@ def report_markdown(run: StudyRun, tables: dict[str, list[dict]], figures: Seque
         lines += ["", "The dominant design variable (rank 1) " + (
             "changes for " + ", ".join(f"{s} ({c})" for s, c in sorted(top)) if top
             else "is the same over the whole sweep for both states and both criteria") + "."]
-    lines += ["", "## Zero points of the sensitivities (times in s)", "", _zero_table(run, events), ""]
+    lines += ["", "## Zero points of the sensitivities (times in s)", "", _zero_table(run), ""]
     if replays:
         lines += ["## As-printed replays", "",
                   "Each replay substitutes one printed equation; full outputs are in its own folder.", ""]
         rows = []
         for eq, folder, rp in replays:
-            dev = max(float(np.abs(rp.results[v].sensitivities - run.results[v].sensitivities).max()
-                            / max(np.abs(run.results[v].sensitivities).max(), 1e-300)) for v in run.speeds)
+            dev = replay_deviation(run, rp)
             rows.append([f"({eq})", rp.model.variant or "(printed correctly)",
                          f"[{folder}/report.md]({folder}/report.md)", f"{dev:.3g}"])
         header = ["equation", "kernel variant", "outputs", "max sensitivity deviation, relative to the derived maximum"]
-        lines += [_table(header, rows), ""]
+        lines += [markdown_table(header, rows), ""]
     lines += ["## Figures", "", "![contact sheet of Figs. 2-19](figures/contact_sheet.png)", ""]
     lines += [f"- [{f}](figures/{f})" for f in figures]
-    lines += ["", "---", *[f"{p}  " for p in provenance(run)], ""]
+    lines += ["", "---", *[f"{p}  " for p in run.provenance.lines()], ""]
     return "\n".join(lines)
 
 
@@ -308,9 +269,9 @@ def report_html(markdown_text: str, out: Path) -> str:
 def write_run(run: StudyRun, out: Path, fmt: str, progress: Progress | None = None,
               replays: Sequence[tuple[str, str, StudyRun]] = ()) -> None:
     """Everything of one run into the (new, empty) directory ``out``."""
-    tables = write_tables(run, out)
+    write_tables(run, out)
     figures = write_figures(run, out, fmt, progress)
-    md = report_markdown(run, tables, figures, replays)
+    md = report_markdown(run, figures, replays)
     (out / "report.md").write_text(md)
     (out / "report.html").write_text(report_html(md, out))
     if progress:
