@@ -2,21 +2,26 @@
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Iterator, Sequence
+import dataclasses
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from fwsens._validation import Choice, Integer, Interval
 from fwsens.maneuvers import Maneuver
 from fwsens.models import Model, ParamsLike, load_model
-from fwsens.solvers import METHODS, Problem
+from fwsens.solvers import METHODS, Backend, Problem
 from fwsens.solvers import exact as _exact
-from fwsens.solvers.base import snap_to_outputs
-from fwsens.units import KMH
+from fwsens.solvers.base import check_finite, snap_to_outputs
+from fwsens.units import KMH, ms_to_kmh
 
 DEFAULT_N_OUT = 301
+#: rtol and atol, each; at least one of them positive.
+TOLERANCE = Interval(0, 1, lower_open=False)
+#: Largest front wheel angle of a manoeuvre [rad] (the models are written for |angle| < 90 deg).
+MAX_FRONT_WHEEL = np.pi / 2
 
 
 @dataclass(frozen=True)
@@ -81,52 +86,49 @@ class BatchResult:
 
 
 def _index(names: Sequence[str], name: str, what: str) -> int:
-    if name not in names:
-        raise ValueError(f"{what} {name!r}: accepted {list(names)}")
-    return list(names).index(name)
+    return list(names).index(Choice(names).check(name, what))
 
 
-def _check_time(t: Any, n_out: int) -> np.ndarray:
+def speed_range(model: Model) -> Interval:
+    """The speeds [km/h] ``model`` accepts: the range of its fixed quantity V, converted at the edge.
+
+    Examples
+    --------
+    >>> import fwsens
+    >>> from fwsens.simulation import speed_range
+    >>> str(speed_range(fwsens.load_model("bicycle_fws")))
+    '(0, 540] km/h'
+    """
+    v = next((q for q in model.fixed if q.name == "V"), None)
+    if v is None:
+        raise ValueError(f"model {model.name} has no speed parameter V (its fixed quantities: "
+                         f"{', '.join(model.fixed_names) or 'none'}), so speed_kmh does not apply")
+    iv = v.interval
+    return Interval(ms_to_kmh(iv.lower), ms_to_kmh(iv.upper), iv.lower_open, iv.upper_open, "km/h")
+
+
+def _check_time(t: Any, n_out: Any) -> np.ndarray:
     if isinstance(t, (str, bytes)):
-        raise ValueError(f"t = {t!r}: accepted an end time in (0, inf) s or an increasing array of times")
+        raise ValueError(f"t = {t!r}: accepted an end time in {Interval(0, unit='s')} or an increasing array of times")
     if np.ndim(t) == 0:
-        t_end = float(t)
-        if not (math.isfinite(t_end) and t_end > 0):
-            raise ValueError(f"t = {t!r}: accepted an end time in (0, inf) s or an increasing array of times")
-        if isinstance(n_out, bool) or not isinstance(n_out, (int, np.integer)) or n_out < 2:
-            raise ValueError(f"n_out = {n_out!r}: accepted an integer >= 2")
-        return np.linspace(0.0, t_end, n_out)
+        t_end = Interval(0, unit="s").check(t, "t", note="an end time, or an increasing array of times")
+        return np.linspace(0.0, t_end, Integer(2).check(n_out, "n_out"))
     arr = np.asarray(t, dtype=float)
     if arr.ndim != 1 or arr.size < 2:
         raise ValueError(f"t: accepted a 1-D array of at least 2 times, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("t: all times must be finite")
+    Interval(unit="s").check_array(arr, "t")
     if np.any(np.diff(arr) <= 0):
         k = int(np.argmax(np.diff(arr) <= 0))
         raise ValueError(f"t: times must be strictly increasing (t[{k}] = {arr[k]:g} >= t[{k + 1}] = {arr[k + 1]:g})")
     return arr
 
 
-def _check_tolerances(rtol: float, atol: float) -> tuple[float, float]:
-    for name, v in (("rtol", rtol), ("atol", atol)):
-        if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and 0 <= v < 1):
-            raise ValueError(f"{name} = {v!r} is out of range; accepted [0, 1)")
+def check_tolerances(rtol: Any, atol: Any) -> tuple[float, float]:
+    """``(rtol, atol)`` as floats, each in [0, 1) and not both 0 (simulate, simulate_batch, config files)."""
+    rtol, atol = TOLERANCE.check(rtol, "rtol"), TOLERANCE.check(atol, "atol")
     if rtol == 0 and atol == 0:
         raise ValueError("rtol and atol are both 0; accepted: at least one in (0, 1)")
-    return float(rtol), float(atol)
-
-
-def _check_speed(model: Model, speed_kmh: Any) -> float:
-    (v,) = [q for q in model.fixed if q.name == "V"] or [None]
-    if v is None:
-        raise ValueError(f"model {model.name} has no speed parameter V; pass fixed=... instead")
-    try:
-        s = float(speed_kmh)
-    except (TypeError, ValueError):
-        raise ValueError(f"speed_kmh = {speed_kmh!r} is not a number; accepted (0, {v.upper / KMH:g}] km/h") from None
-    if not (math.isfinite(s) and s > 0 and s * KMH <= v.upper):
-        raise ValueError(f"speed_kmh = {speed_kmh!r} is out of range; accepted (0, {v.upper / KMH:g}] km/h")
-    return s
+    return rtol, atol
 
 
 def _resolve_model(model: Model | str, variant: str) -> Model:
@@ -137,39 +139,9 @@ def _resolve_model(model: Model | str, variant: str) -> Model:
     return model.with_variant(variant) if variant else model
 
 
-_CVODES_OPTIONS = ("nonlinear", "max_steps", "max_order", "h_max", "local_safety")
-#: Backend options each method reads (fd passes the rest on to its base backend).
-OPTIONS = {
-    "cvodes": _CVODES_OPTIONS,
-    "cvodes-sens": _CVODES_OPTIONS,
-    "lsoda": ("local_safety",),
-    "vode-adams": ("max_steps", "max_order", "local_safety"),
-    "exact": (),
-    "fd": ("fd_base", "fd_step") + _CVODES_OPTIONS,
-}
-
-
-def _check_method(method: str) -> str:
-    if method not in METHODS:
-        raise ValueError(f"method = {method!r}: accepted {', '.join(METHODS)}")
-    return method
-
-
-def _check_options(method: str, options: dict[str, Any]) -> dict[str, Any]:
-    accepted = OPTIONS.get(method, ())
-    for key, value in options.items():
-        if key not in accepted:
-            raise ValueError(f"option {key!r} is not used by method {method!r}; accepted: "
-                             f"{', '.join(accepted) if accepted else 'none'}")
-        if key == "max_steps" and not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-            raise ValueError(f"max_steps = {value!r}: accepted an integer >= 1")
-        if key == "max_order":
-            hi = 12  # Adams-Moulton orders in CVODES and VODE
-            if not (isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= hi):
-                raise ValueError(f"max_order = {value!r}: accepted an integer in [1, {hi}]")
-        if key == "h_max" and not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-            raise ValueError(f"h_max = {value!r}: accepted a step in [0, inf) s (0: no limit)")
-    return options
+def _backend(method: Any) -> Backend:
+    """The backend record named ``method``, or a ValueError listing the accepted names."""
+    return METHODS[Choice(METHODS).check(method, "method")]
 
 
 def _check_steer(steer: Any) -> Maneuver:
@@ -177,26 +149,75 @@ def _check_steer(steer: Any) -> Maneuver:
         raise ValueError(
             f"steer: accepted a manoeuvre from fwsens.maneuvers (e.g. StepSteer()), got {type(steer).__name__}"
         )
+    _, values = steer.table()
+    if np.abs(values).max() > MAX_FRONT_WHEEL:
+        raise ValueError(f"steer: front wheel angle {np.rad2deg(np.abs(values).max()):.4g} deg; "
+                         f"accepted |angle| <= {np.rad2deg(MAX_FRONT_WHEEL):g} deg at the front wheels")
     return steer
 
 
-def _problem(model: Model, b: np.ndarray, c: np.ndarray, steer: Maneuver, t: np.ndarray, z0: Any,
-             rtol: float, atol: float, options: dict[str, Any]) -> Problem:
-    times, values = steer.table()
-    if np.abs(values).max() > np.pi / 2:
-        raise ValueError(f"steer: front wheel angle {np.rad2deg(np.abs(values).max()):.4g} deg; "
-                         "accepted |angle| <= 90 deg at the front wheels")
+def _check_params_array(model: Model, params: Any) -> np.ndarray:
+    try:
+        P = np.asarray(params, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"params: accepted an array of numbers of shape (N, {model.n_b})") from None
+    if P.ndim != 2 or P.shape[1] != model.n_b or P.shape[0] < 1:
+        raise ValueError(f"params: accepted an array of shape (N, {model.n_b}) in the order "
+                         f"{list(model.parameter_names)}, got {P.shape}")
+    for j, q in enumerate(model.parameters):
+        q.interval.check_array(P[:, j], "params", label=lambda k, j=j, q=q: f"params[{k[0]}, {j}] ({q.name})")
+    return P
+
+
+def _check_speeds(model: Model, P: np.ndarray, speeds_kmh: Any) -> np.ndarray:
+    s = speed_range(model).check_array(speeds_kmh, "speeds_kmh")
+    if s.ndim > 1 or (s.ndim == 1 and s.shape[0] not in (1, P.shape[0])):
+        raise ValueError(f"speeds_kmh: accepted one speed or {P.shape[0]} (one per row of params), got shape {s.shape}")
+    return np.broadcast_to(s, (P.shape[0],)).copy()
+
+
+@dataclass(frozen=True)
+class _Request:
+    """A validated run of N >= 1 vehicles: ``problem`` holds the first; the others differ in b and c."""
+
+    model: Model
+    backend: Backend
+    params: np.ndarray  # (N, n_b)
+    speeds_kmh: np.ndarray  # (N,)
+    fixed: np.ndarray  # (N, n_c)
+    problem: Problem
+
+
+def _validate(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: Any, *, n_out: Any, z0: Any,
+              rtol: Any, atol: Any, method: Any, options: Mapping[str, Any], variant: str,
+              batch: bool) -> _Request:
+    """The one validation of simulate and simulate_batch (``batch``: params (N, n_b), N speeds or one)."""
+    model = _resolve_model(model, variant)
+    if batch:
+        P = _check_params_array(model, params)
+        speeds = _check_speeds(model, P, speed_kmh)
+    else:
+        P = model.params_vector(params)[None, :]
+        speeds = np.array([speed_range(model).check(speed_kmh, "speed_kmh")])
+    steer = _check_steer(steer)
+    tt = _check_time(t, n_out)
+    rtol, atol = check_tolerances(rtol, atol)
+    chosen = _backend(method)
+    opts = chosen.parse_options(options)
     y0 = np.zeros(model.n_y)
     if z0 is not None:
         z = np.asarray(z0, dtype=float).ravel()
         if z.shape != (model.n_z,) or not np.all(np.isfinite(z)):
             raise ValueError(f"z0: accepted {model.n_z} finite values for {list(model.state_names)}")
         y0[: model.n_z] = z
-    bps = steer.breakpoints(t[0], t[-1])
+    times, values = steer.table()
+    bps = steer.breakpoints(tt[0], tt[-1])
     if len(bps):
-        bps = snap_to_outputs(bps, t)
-        bps = np.unique(bps[(bps > t[0]) & (bps < t[-1])])
-    return Problem(model, b, c, times, values, bps, t, y0, rtol, atol, options)
+        bps = snap_to_outputs(bps, tt)
+        bps = np.unique(bps[(bps > tt[0]) & (bps < tt[-1])])
+    C = (speeds * KMH)[:, None]
+    problem = Problem(model, P[0], C[0], times, values, bps, tt, y0, rtol, atol, opts)
+    return _Request(model, chosen, P, speeds, C, problem)
 
 
 def simulate(
@@ -224,7 +245,7 @@ def simulate(
         Design variables by name (missing ones nominal), a sequence in
         ``model.parameter_names`` order, or None for the nominal vehicle. SI units.
     speed_kmh
-        Forward speed [km/h].
+        Forward speed [km/h], in :func:`speed_range` of the model.
     steer
         Front-wheel steering input from :mod:`fwsens.maneuvers`.
     t
@@ -240,8 +261,10 @@ def simulate(
     variant
         Kernel variant, e.g. a printed-equation replay (``"printed_A5"``).
     **options
-        Backend options (``nonlinear``, ``max_steps``, ``max_order``, ``h_max``,
-        ``fd_base``, ``fd_step``).
+        Options of the backend, the fields of its options type
+        (``METHODS[method].options``): e.g. ``nonlinear``, ``max_steps``,
+        ``max_order``, ``h_max``, ``local_safety`` (cvodes), ``fd_base``,
+        ``fd_step`` (fd, which passes the others on to its base backend).
 
     Examples
     --------
@@ -251,48 +274,40 @@ def simulate(
     >>> res.sensitivities.shape
     (301, 2, 6)
     """
-    model = _resolve_model(model, variant)
-    b = model.params_vector(params)
-    speed = _check_speed(model, speed_kmh)
-    steer = _check_steer(steer)
-    tt = _check_time(t, n_out)
-    rtol, atol = _check_tolerances(rtol, atol)
-    method = _check_method(method)
-    options = _check_options(method, options)
-    problem = _problem(model, b, np.array([speed * KMH]), steer, tt, z0, rtol, atol, options)
-    sol = METHODS[method](problem)
-    return Result(tt, sol.y, model, dict(zip(model.parameter_names, b.tolist())), speed, method,
-                  rtol, atol, sol.stats, steer)
+    req = _validate(model, params, speed_kmh, steer, t, n_out=n_out, z0=z0, rtol=rtol, atol=atol, method=method,
+                    options=options, variant=variant, batch=False)
+    sol = req.backend.solve(req.problem)
+    p = req.problem
+    return Result(p.t, sol.y, req.model, dict(zip(req.model.parameter_names, p.b.tolist())),
+                  float(req.speeds_kmh[0]), req.backend.name, p.rtol, p.atol, sol.stats, steer)
 
 
-def _speeds_for(P: np.ndarray, speeds_kmh: Any) -> np.ndarray:
-    s = np.asarray(speeds_kmh, dtype=float)
-    if s.ndim > 1 or (s.ndim == 1 and s.shape[0] not in (1, P.shape[0])):
-        raise ValueError(f"speeds_kmh: accepted one speed or {P.shape[0]} (one per row of params), got shape {s.shape}")
-    return np.broadcast_to(s, (P.shape[0],)).copy()
+def _chunks(req: _Request, chunk_size: int, n_threads: int,
+            out: np.ndarray | None) -> Iterator[tuple[slice, BatchResult]]:
+    """Solve a validated batch chunk by chunk, into ``out`` when given, else into one reused chunk buffer."""
+    p, N = req.problem, req.params.shape[0]
+    buf = np.empty((min(chunk_size, N), len(p.t), req.model.n_y)) if out is None else None
+    for start in range(0, N, chunk_size):
+        rows = slice(start, min(start + chunk_size, N))
+        target = buf[: rows.stop - rows.start] if out is None else out[rows]
+        if req.backend.batch is not None:
+            y = req.backend.batch(p, req.params[rows], req.fixed[rows], out=target, n_threads=n_threads)
+        else:
+            for k, i in enumerate(range(rows.start, rows.stop)):
+                target[k] = req.backend.solve(dataclasses.replace(p, b=req.params[i], c=req.fixed[i])).y
+            y = target
+        check_finite(y, req.backend.name, first_row=rows.start)
+        yield rows, BatchResult(p.t, y, req.model, req.params[rows], req.speeds_kmh[rows])
 
 
-def _check_params_array(model: Model, params: Any) -> np.ndarray:
-    try:
-        P = np.asarray(params, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"params: accepted an array of numbers of shape (N, {model.n_b})") from None
-    if P.ndim != 2 or P.shape[1] != model.n_b or P.shape[0] < 1:
-        raise ValueError(f"params: accepted an array of shape (N, {model.n_b}) in the order "
-                         f"{list(model.parameter_names)}, got {P.shape}")
-    for j, q in enumerate(model.parameters):
-        col = P[:, j]
-        bad = ~np.isfinite(col)
-        if q.lower is not None:
-            bad |= (col <= q.lower) if q.lower_open else (col < q.lower)
-        if q.upper is not None:
-            bad |= col > q.upper
-        if bad.any():
-            k = int(np.argmax(bad))
-            raise ValueError(
-                f"params[{k}, {j}] ({q.name}) = {float(col[k])!r} is out of range; accepted {q.accepted()} {q.unit}"
-            )
-    return P
+def _validate_batch(model: Model | str, params: Any, speeds_kmh: Any, steer: Any, t: Any, method: Any,
+                    chunk_size: Any, n_threads: Any, rtol: Any, atol: Any, n_out: Any, variant: str,
+                    options: Mapping[str, Any]) -> tuple[_Request, int, int]:
+    req = _validate(model, params, speeds_kmh, steer, t, n_out=n_out, z0=None, rtol=rtol, atol=atol, method=method,
+                    options=options, variant=variant, batch=True)
+    chunk_size = Integer(1).check(chunk_size, "chunk_size")
+    threads = _exact.default_threads() if n_threads is None else Integer(1).check(n_threads, "n_threads")
+    return req, chunk_size, threads
 
 
 def iter_batch(
@@ -309,52 +324,29 @@ def iter_batch(
     atol: float = 1e-10,
     n_out: int = DEFAULT_N_OUT,
     variant: str = "",
-    _out: np.ndarray | None = None,
     **options: Any,
 ) -> Iterator[tuple[slice, BatchResult]]:
     """Solve N vehicles chunk by chunk; yields ``(rows, chunk result)``.
 
-    Memory is bounded by one chunk (``chunk_size * n_t * n_y`` doubles); the
-    chunk's arrays are reused, so copy what you keep.
+    Validated exactly like :func:`simulate` (one function for both). Memory is
+    bounded by one chunk (``chunk_size * n_t * n_y`` doubles); the chunk's
+    arrays are reused, so copy what you keep. A backend with a batch path
+    (``exact``) solves a chunk at once, OpenMP over ``n_threads``; the others
+    solve row by row. A non-finite solution raises :class:`fwsens.SolverError`
+    naming the row.
+
+    Examples
+    --------
+    >>> import numpy as np, fwsens
+    >>> from fwsens.maneuvers import StepSteer
+    >>> m = fwsens.load_model("bicycle_fws")
+    >>> P = np.tile([m.nominal[n] for n in m.parameter_names], (3, 1))
+    >>> [rows.stop for rows, _ in fwsens.iter_batch(m, P, 80, StepSteer(), chunk_size=2)]
+    [2, 3]
     """
-    model = _resolve_model(model, variant)
-    P = _check_params_array(model, params)
-    speeds = _speeds_for(P, speeds_kmh)
-    for k, s in enumerate(speeds):
-        try:
-            _check_speed(model, float(s))
-        except ValueError as exc:
-            raise ValueError(f"speeds_kmh[{k}]: {exc}") from None
-    steer = _check_steer(steer)
-    tt = _check_time(t, n_out)
-    rtol, atol = _check_tolerances(rtol, atol)
-    method = _check_method(method)
-    options = _check_options(method, options)
-    if not (isinstance(chunk_size, int) and chunk_size >= 1):
-        raise ValueError(f"chunk_size = {chunk_size!r}: accepted an integer >= 1")
-    N = P.shape[0]
-    C = (speeds * KMH)[:, None]
-    threads = _exact.default_threads() if n_threads is None else int(n_threads)
-    if threads < 1:
-        raise ValueError(f"n_threads = {n_threads!r}: accepted an integer >= 1")
-    if method == "exact":
-        times, values = steer.table()
-        plan = _exact.plan(tt, times, values)
-        buf = np.empty((min(chunk_size, N), len(tt), model.n_y)) if _out is None else None
-        for start in range(0, N, chunk_size):
-            rows = slice(start, min(start + chunk_size, N))
-            n = rows.stop - rows.start
-            target = buf[:n] if _out is None else _out[rows]
-            out = _exact.propagate(model, P[rows], C[rows], plan, np.zeros(model.n_y), target, threads)
-            yield rows, BatchResult(tt, out, model, P[rows], speeds[rows])
-        return
-    for start in range(0, N, chunk_size):
-        rows = slice(start, min(start + chunk_size, N))
-        ys = []
-        for i in range(rows.start, rows.stop):
-            problem = _problem(model, P[i], C[i], steer, tt, None, rtol, atol, options)
-            ys.append(METHODS[method](problem).y)
-        yield rows, BatchResult(tt, np.stack(ys), model, P[rows], speeds[rows])
+    req, chunk_size, threads = _validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, n_threads,
+                                               rtol, atol, n_out, variant, options)
+    return _chunks(req, chunk_size, threads, None)
 
 
 def simulate_batch(
@@ -366,13 +358,20 @@ def simulate_batch(
     *,
     method: str = "exact",
     reduce: Callable[[BatchResult], Any] | None = None,
-    **kwargs: Any,
+    chunk_size: int = 128,
+    n_threads: int | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    n_out: int = DEFAULT_N_OUT,
+    variant: str = "",
+    **options: Any,
 ) -> BatchResult | list[Any]:
     """Solve N vehicles (rows of ``params``, shape (N, n_b)) at ``speeds_kmh`` (N,) or one speed.
 
     Without ``reduce`` returns every solution as one :class:`BatchResult`
     (memory grows with N). With ``reduce`` calls it on each chunk and returns
-    the list of its results, so memory stays bounded by one chunk.
+    the list of its results, so memory stays bounded by one chunk. Arguments
+    as for :func:`iter_batch`.
 
     Examples
     --------
@@ -383,21 +382,16 @@ def simulate_batch(
     >>> fwsens.simulate_batch(m, P, [20, 40, 60, 80], StepSteer(), 3.0).sensitivities.shape
     (4, 301, 2, 6)
     """
+    req, chunk_size, threads = _validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, n_threads,
+                                               rtol, atol, n_out, variant, options)
     if reduce is not None:
-        out = []
-        for _, chunk in iter_batch(model, params, speeds_kmh, steer, t, method=method, **kwargs):
+        parts = []
+        for _, chunk in _chunks(req, chunk_size, threads, None):
             r = reduce(chunk)
             # a view into the chunk buffer would be overwritten by the next chunk
-            out.append(r.copy() if isinstance(r, np.ndarray) and np.shares_memory(r, chunk.y) else r)
-        return out
-    model = _resolve_model(model, kwargs.pop("variant", ""))
-    P = _check_params_array(model, params)
-    speeds = _speeds_for(P, speeds_kmh)
-    tt = _check_time(t, kwargs.pop("n_out", DEFAULT_N_OUT))
-    out = np.empty((P.shape[0], len(tt), model.n_y))
-    # exact: chunks are written straight into the final array (no copies)
-    direct = {"_out": out} if method == "exact" else {}
-    for rows, chunk in iter_batch(model, P, speeds, steer, tt, method=method, **direct, **kwargs):
-        if not direct:
-            out[rows] = chunk.y
-    return BatchResult(tt, out, model, P, speeds)
+            parts.append(r.copy() if isinstance(r, np.ndarray) and np.shares_memory(r, chunk.y) else r)
+        return parts
+    out = np.empty((req.params.shape[0], len(req.problem.t), req.model.n_y))
+    for _ in _chunks(req, chunk_size, threads, out):  # chunks are written straight into out (no copies)
+        pass
+    return BatchResult(req.problem.t, out, req.model, req.params, req.speeds_kmh)

@@ -1,39 +1,124 @@
 """The contract every backend implements.
 
-1. A backend is a function ``solve(problem: Problem) -> Solution`` registered in
-   :data:`fwsens.solvers.METHODS` under its name.
-2. ``problem`` is already validated (by :func:`fwsens.simulate`): design
-   variables ``b`` (n_b,), fixed parameters ``c`` (n_c,), the input table
+1. A backend is one :class:`Backend` record, declared once in its module and
+   listed in :data:`fwsens.solvers.METHODS` under its name: ``name``,
+   ``solve(problem: Problem) -> Solution``, its ``options`` type, whether it
+   ``integrates`` (its error is controlled by rtol/atol) and an optional
+   ``batch`` path for many vehicles at once.
+2. ``problem`` is already validated (by :func:`fwsens.simulate` and
+   :func:`fwsens.simulate_batch`, one function for both): design variables
+   ``b`` (n_b,), fixed parameters ``c`` (n_c,), the input table
    (``input_times`` (n_k,), ``input_values`` (n_k, n_u), front wheel angle in
    rad), input breakpoints strictly inside the time span, output times ``t``
-   (strictly increasing; the initial condition ``y0`` holds at ``t[0]``), and
-   tolerances ``rtol``/``atol`` applied to states and sensitivities alike.
+   (strictly increasing; the initial condition ``y0`` holds at ``t[0]``),
+   tolerances ``rtol``/``atol`` applied to states and sensitivities alike, and
+   ``options``, an instance of the backend's options type.
    ``rtol``/``atol`` are targets for the *delivered* (global) error. Local error
    control does not bound the global error - Adams-Moulton at 20 km/h delivers up
    to 28x its local tolerance - so integrators run their error test at
-   ``local_rtol``/``local_atol`` = target x ``local_safety`` (default 0.1, option
-   ``local_safety``), which keeps the delivered error within the targets.
-3. The backend returns the coupled solution ``y`` (n_t, n_y) in the model's
+   ``local_rtol``/``local_atol`` = target x ``local_safety`` (default 0.1, an
+   option of every integrating backend), which keeps the delivered error within
+   the targets.
+3. Options are a frozen dataclass (a subclass of :class:`Options`): each field
+   is declared with :func:`option`, its default and its validator, so adding an
+   option is one field in the backend's module. Constructing the options
+   validates every field; :meth:`Options.from_dict` also refuses unknown names.
+4. The backend returns the coupled solution ``y`` (n_t, n_y) in the model's
    layout ``[z; vec(dz/db)]`` row-major (state, design variable), and a stats
    dict with at least ``method``; integrators add ``steps`` and ``rhs_evals``.
-4. Failure raises :class:`fwsens.errors.SolverError` with what the integrator
+   ``batch(problem, b, c, out=None, n_threads=1)`` returns the solutions
+   (n, n_t, n_y) of the vehicles in the rows of ``b`` (n, n_b) and ``c``
+   (n, n_c), everything else as in ``problem``; the caller checks them with
+   :func:`check_finite` (which names the row).
+5. Failure raises :class:`fwsens.errors.SolverError` with what the integrator
    reported; a backend never returns non-finite values.
-5. A backend that cannot handle the model (``exact`` for a nonlinear model)
+6. A backend that cannot handle the model (``exact`` for a nonlinear model)
    raises ValueError saying so.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
+from fwsens._validation import Interval, Validator, check_keys
 from fwsens.errors import SolverError
 from fwsens.models import Model
 
 #: Integrators run their local error test this much tighter than the delivered-error targets.
 DEFAULT_LOCAL_SAFETY = 0.1
+
+_O = TypeVar("_O", bound="Options")
+
+
+def option(default: Any, validator: Validator, doc: str = "") -> Any:
+    """A field of a backend's options: its default, its validator (see :mod:`fwsens._validation`), a doc line.
+
+    Examples
+    --------
+    >>> from dataclasses import dataclass
+    >>> from fwsens._validation import Integer
+    >>> from fwsens.solvers.base import Options, option
+    >>> @dataclass(frozen=True)
+    ... class MyOptions(Options):
+    ...     max_steps: int = option(1000, Integer(1), "step budget")
+    >>> MyOptions(max_steps=0)
+    Traceback (most recent call last):
+    ...
+    ValueError: max_steps = 0 is out of range; accepted an integer in [1, inf)
+    """
+    return field(default=default, metadata={"validator": validator, "doc": doc})
+
+
+@dataclass(frozen=True)
+class Options:
+    """Base of every backend's options (a backend without options uses it as is).
+
+    Subclasses are frozen dataclasses whose fields are declared with
+    :func:`option`; construction validates (and normalises) every field.
+    """
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            validator = f.metadata.get("validator")
+            if validator is not None:
+                object.__setattr__(self, f.name, validator.check(getattr(self, f.name), f.name))
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The option names, in declaration order."""
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def from_dict(cls: type[_O], options: Mapping[str, Any], *, method: str) -> _O:
+        """Options from keyword arguments; unknown names are refused, listing the accepted ones.
+
+        Examples
+        --------
+        >>> from fwsens.solvers.base import IntegratorOptions
+        >>> IntegratorOptions.from_dict({"h_max": 0.1}, method="lsoda")
+        Traceback (most recent call last):
+        ...
+        ValueError: method 'lsoda': unknown option 'h_max'; accepted local_safety
+        """
+        check_keys(options, cls.names(), where=f"method {method!r}:", noun="option")
+        return cls(**options)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The options as keyword arguments (the inverse of :meth:`from_dict`)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+@dataclass(frozen=True)
+class IntegratorOptions(Options):
+    """Options every integrating backend takes."""
+
+    local_safety: float = option(DEFAULT_LOCAL_SAFETY, Interval(0, 1, upper_open=False),
+                                 "local error test = rtol/atol x local_safety")
 
 
 @dataclass(frozen=True)
@@ -48,22 +133,17 @@ class Problem:
     y0: np.ndarray
     rtol: float
     atol: float
-    options: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def local_safety(self) -> float:
-        k = self.options.get("local_safety", DEFAULT_LOCAL_SAFETY)
-        if not (isinstance(k, (int, float)) and 0 < k <= 1):
-            raise ValueError(f"local_safety = {k!r} is out of range; accepted (0, 1]")
-        return float(k)
+    options: Options = field(default_factory=Options)
 
     @property
     def local_rtol(self) -> float:
-        return self.rtol * self.local_safety
+        """Relative tolerance of an integrator's local error test (``options.local_safety`` x rtol)."""
+        return self.rtol * self.options.local_safety
 
     @property
     def local_atol(self) -> float:
-        return self.atol * self.local_safety
+        """Absolute tolerance of an integrator's local error test (``options.local_safety`` x atol)."""
+        return self.atol * self.options.local_safety
 
 
 @dataclass(frozen=True)
@@ -72,10 +152,45 @@ class Solution:
     stats: dict[str, Any]
 
 
-def check_finite(y: np.ndarray, method: str) -> np.ndarray:
+#: ``batch(problem, b (n, n_b), c (n, n_c), out=None, n_threads=1) -> y (n, n_t, n_y)``
+BatchSolve = Callable[..., np.ndarray]
+
+
+@dataclass(frozen=True)
+class Backend:
+    """One backend: its name, its solver, its options type, whether it integrates, its batch path.
+
+    Examples
+    --------
+    >>> from fwsens.solvers import METHODS
+    >>> backend = METHODS["vode-adams"]
+    >>> backend.integrates, backend.options.names()
+    (True, ('local_safety', 'max_steps', 'max_order'))
+    >>> backend.parse_options({"max_order": 5}).max_order
+    5
+    """
+
+    name: str
+    solve: Callable[[Problem], Solution]
+    options: type[Options] = Options
+    integrates: bool = False
+    batch: BatchSolve | None = None
+
+    def parse_options(self, options: Mapping[str, Any]) -> Options:
+        """This backend's options from keyword arguments, validated."""
+        return self.options.from_dict(options, method=self.name)
+
+
+def check_finite(y: np.ndarray, method: str, first_row: int = 0) -> np.ndarray:
+    """``y`` if every value is finite, else SolverError naming where.
+
+    ``y`` is one solution (n_t, n_y) or a batch (n, n_t, n_y) whose rows are
+    rows ``first_row ...`` of the caller's parameter array.
+    """
     if not np.all(np.isfinite(y)):
         bad = np.argwhere(~np.isfinite(y))[0]
-        raise SolverError(f"{method}: non-finite solution at output {bad[0]} (component {bad[1]})")
+        row = f" in row {first_row + bad[0]}" if y.ndim == 3 else ""
+        raise SolverError(f"{method}: non-finite solution{row} at output {bad[-2]} (component {bad[-1]})")
     return y
 
 

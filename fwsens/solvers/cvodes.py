@@ -5,18 +5,17 @@ ordinary states, all inside the error test). ``cvodes-sens`` integrates the
 states and hands the sensitivities to CVODES's forward sensitivity module
 (simultaneous corrector, sensitivities in the error test). Both drive the
 generated C kernels through the capsule; no Python runs inside a step.
-
-Options: ``nonlinear`` ("fixedpoint", the classic Adams functional iteration,
-or "newton" with the dense generated Jacobian), ``max_steps``, ``max_order``,
-``h_max``.
+Their options are :class:`CvodesOptions`.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import math
+from dataclasses import dataclass
 
+from fwsens._validation import Choice, Integer, Interval
 from fwsens.errors import SolverError
-from fwsens.solvers.base import Problem, Solution, check_finite
+from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, check_finite, option
 
 try:
     from fwsens.solvers import _cvodes
@@ -25,6 +24,17 @@ except ImportError as exc:  # built only where SUNDIALS headers were found
     _IMPORT_ERROR = str(exc)
 
 NONLINEAR = ("fixedpoint", "newton")
+
+
+@dataclass(frozen=True)
+class CvodesOptions(IntegratorOptions):
+    """Options of ``cvodes`` and ``cvodes-sens``."""
+
+    nonlinear: str = option("fixedpoint", Choice(NONLINEAR),
+                            "fixedpoint (the classic Adams functional iteration) or newton (dense generated Jacobian)")
+    max_steps: int = option(100000, Integer(1), "steps allowed between two output times")
+    max_order: int = option(12, Integer(1, 12), "highest Adams-Moulton order")
+    h_max: float = option(0.0, Interval(0, math.inf, lower_open=False, unit="s"), "largest step; 0: no limit")
 
 
 def available() -> bool:
@@ -38,10 +48,7 @@ def _solve(problem: Problem, mode: str, name: str) -> Solution:
             "(Debian: apt-get install libsundials-dev) and reinstall fwsens"
         )
     opts = problem.options
-    nonlinear = opts.get("nonlinear", "fixedpoint")
-    if nonlinear not in NONLINEAR:
-        raise ValueError(f"nonlinear = {nonlinear!r}: accepted {NONLINEAR}")
-    if mode == "sens" and nonlinear == "newton" and _replaces_f_z(problem):
+    if mode == "sens" and opts.nonlinear == "newton" and _replaces_f_z(problem):
         raise ValueError(
             f"method 'cvodes-sens' with nonlinear='newton' takes df/dz as the sensitivity Jacobian, but kernel "
             f"variant {problem.model.variant!r} replaces it; accepted: method 'cvodes', or nonlinear='fixedpoint'"
@@ -49,13 +56,13 @@ def _solve(problem: Problem, mode: str, name: str) -> Solution:
     try:
         y, stats = _cvodes.solve(
             problem.model.capsule(), problem.b, problem.c, problem.input_times, problem.input_values,
-            problem.t, problem.y0, rtol=problem.local_rtol, atol=problem.local_atol, mode=mode, nonlinear=nonlinear,
-            max_steps=int(opts.get("max_steps", 100000)), max_order=int(opts.get("max_order", 12)),
-            breakpoints=problem.breakpoints, h_max=float(opts.get("h_max", 0.0)),
+            problem.t, problem.y0, rtol=problem.local_rtol, atol=problem.local_atol, mode=mode,
+            nonlinear=opts.nonlinear, max_steps=opts.max_steps, max_order=opts.max_order,
+            breakpoints=problem.breakpoints, h_max=opts.h_max,
         )
     except _cvodes.CVodeError as exc:
         raise SolverError(str(exc)) from exc
-    stats = dict(stats, method=name, nonlinear=nonlinear, sundials=_cvodes.SUNDIALS_VERSION,
+    stats = dict(stats, method=name, nonlinear=opts.nonlinear, sundials=_cvodes.SUNDIALS_VERSION,
                  local_rtol=problem.local_rtol, local_atol=problem.local_atol)
     return Solution(check_finite(y, name), stats)
 
@@ -66,8 +73,14 @@ def _replaces_f_z(problem: Problem) -> bool:
 
 
 def solve(problem: Problem) -> Solution:
+    """``cvodes``: the coupled system as one ODE."""
     return _solve(problem, "coupled", "cvodes")
 
 
 def solve_sens(problem: Problem) -> Solution:
+    """``cvodes-sens``: the states, with CVODES's forward sensitivity module."""
     return _solve(problem, "sens", "cvodes-sens")
+
+
+CVODES = Backend("cvodes", solve, CvodesOptions, integrates=True)
+CVODES_SENS = Backend("cvodes-sens", solve_sens, CvodesOptions, integrates=True)

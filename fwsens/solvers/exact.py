@@ -18,7 +18,7 @@ import numpy as np
 from fwsens import _core
 from fwsens.maneuvers import evaluate_table
 from fwsens.models import Model
-from fwsens.solvers.base import Problem, Solution, check_finite, snap_to_outputs
+from fwsens.solvers.base import Backend, Options, Problem, Solution, check_finite, snap_to_outputs
 
 
 @dataclass(frozen=True)
@@ -114,7 +114,22 @@ def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarra
 
 
 def solve(problem: Problem) -> Solution:
+    """The exact solution of one vehicle."""
     p = plan(problem.t, problem.input_times, problem.input_values)
     y = propagate(problem.model, problem.b[None, :], problem.c[None, :], p, problem.y0[None, :])[0]
     stats = {"method": "exact", "steps": int(len(p.hidx)), "propagators": int(len(p.hval))}
     return Solution(check_finite(y, "exact"), stats)
+
+
+def batch(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray | None = None,
+          n_threads: int = 1) -> np.ndarray:
+    """Exact solutions (n, n_t, n_y) of the vehicles in the rows of ``b`` and ``c``, OpenMP over rows.
+
+    One plan (merged grid and propagator lengths) serves every row; ``out`` receives the result
+    when given (no copy).
+    """
+    p = plan(problem.t, problem.input_times, problem.input_values)
+    return propagate(problem.model, b, c, p, problem.y0, out, n_threads)
+
+
+EXACT = Backend("exact", solve, Options, integrates=False, batch=batch)

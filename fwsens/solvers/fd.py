@@ -1,39 +1,78 @@
 """``fd``: central finite differences of the state solution, for checking the DDM.
 
 States come from a base solve; each sensitivity column from two extra solves
-with ``b_j (1 +- eps)``. The base backend is ``exact`` for linear models and
-``cvodes`` otherwise (option ``fd_base``); ``fd_step`` is the relative step
-(default: cube root of the machine epsilon for exact, larger for integrators).
+with ``b_j (1 +- eps)``. Options (:class:`FdOptions`): the base backend
+``fd_base`` (default ``exact`` for linear models, ``cvodes`` otherwise),
+``fd_step``, the relative step (default: cube root of the machine epsilon for
+exact, larger for integrators), and any option of the base backend, passed on.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 
-from fwsens.solvers.base import Problem, Solution, check_finite
+from fwsens._validation import Choice, Interval, OrNone
+from fwsens.solvers import cvodes, exact, scipy_lsoda, scipy_vode
+from fwsens.solvers.base import Backend, Options, Problem, Solution, check_finite, option
+
+#: Backends fd can difference.
+BASES: dict[str, Backend] = {b.name: b for b in (cvodes.CVODES, cvodes.CVODES_SENS, scipy_lsoda.LSODA,
+                                                 scipy_vode.VODE_ADAMS, exact.EXACT)}
+#: Differences of two integrations amplify their errors by 1/step: integrators run this much tighter.
+INTEGRATOR_LOCAL_SAFETY = 1e-3
+
+
+@dataclass(frozen=True)
+class FdOptions(Options):
+    """Options of ``fd``; every other keyword is an option of the base backend (``base_options``)."""
+
+    fd_base: str | None = option(None, OrNone(Choice(BASES)),
+                                 "backend differenced; None: exact for linear models, cvodes otherwise")
+    fd_step: float | None = option(None, OrNone(Interval(0, 0.1)),
+                                   "relative step; None: eps**(1/3) for exact, 1e-4 for integrators")
+    base_options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "base_options", MappingProxyType(dict(self.base_options)))
+        # validated now against the named base (cvodes when it is decided by the model), again when solving
+        BASES[self.fd_base or cvodes.CVODES.name].parse_options(self.base_options)
+
+    @classmethod
+    def from_dict(cls, options: Mapping[str, Any], *, method: str) -> FdOptions:
+        """``fd_base`` and ``fd_step``; the other keywords go to the base backend."""
+        own = {k: v for k, v in options.items() if k in ("fd_base", "fd_step")}
+        return cls(**own, base_options={k: v for k, v in options.items() if k not in own})
+
+    def to_dict(self) -> dict[str, Any]:
+        """The keyword arguments :meth:`from_dict` takes: fd's own and the base backend's, side by side."""
+        return {"fd_base": self.fd_base, "fd_step": self.fd_step, **self.base_options}
 
 
 def solve(problem: Problem) -> Solution:
-    from fwsens.solvers import METHODS  # circular at import time
-
+    """Sensitivities by central differences of ``1 + 2 n_b`` solves of the base backend."""
     model = problem.model
-    base = problem.options.get("fd_base", "exact" if model.linear else "cvodes")
-    if base == "fd" or base not in METHODS:
-        raise ValueError(f"fd_base = {base!r}: accepted {sorted(set(METHODS) - {'fd'})}")
-    step = problem.options.get("fd_step", np.cbrt(np.finfo(float).eps) if base == "exact" else 1e-4)
-    if not (isinstance(step, (int, float)) and np.isfinite(step) and 0 < step < 0.1):
-        raise ValueError(f"fd_step = {step!r} is out of range; accepted (0, 0.1) (relative step)")
-    step = float(step)
-    inner = {k: v for k, v in problem.options.items() if k not in ("fd_base", "fd_step")}
-    if base != "exact":
-        # differences of two integrations amplify their errors by 1/step: integrate much tighter
-        inner.setdefault("local_safety", 1e-3)
+    opts = problem.options
+    base = BASES[opts.fd_base or ("exact" if model.linear else "cvodes")]
+    step = opts.fd_step
+    if step is None:
+        step = float(np.cbrt(np.finfo(float).eps)) if base.name == "exact" else 1e-4
+    raw = dict(opts.base_options)
+    if base.integrates:
+        raw.setdefault("local_safety", INTEGRATOR_LOCAL_SAFETY)
+    try:
+        inner = base.parse_options(raw)
+    except ValueError as exc:
+        raise ValueError(f"fd_base = {base.name!r} (the base of method 'fd'): {exc}") from None
 
     def states(b: np.ndarray) -> np.ndarray:
-        p = dataclasses.replace(problem, b=b, options=inner)
-        return METHODS[base](p).y[:, : model.n_z]
+        return base.solve(dataclasses.replace(problem, b=b, options=inner)).y[:, : model.n_z]
 
     y = np.zeros((len(problem.t), model.n_y))
     y[:, : model.n_z] = states(problem.b)
@@ -46,5 +85,8 @@ def solve(problem: Problem) -> Solution:
         bm[j] -= h
         S[:, :, j] = (states(bp) - states(bm)) / (bp[j] - bm[j])
     y[:, model.n_z:] = S.reshape(len(problem.t), -1)
-    return Solution(check_finite(y, "fd"), {"method": "fd", "base": base, "relative_step": step,
+    return Solution(check_finite(y, "fd"), {"method": "fd", "base": base.name, "relative_step": step,
                                             "solves": 1 + 2 * model.n_b})
+
+
+FD = Backend("fd", solve, FdOptions, integrates=False)

@@ -12,10 +12,11 @@ from scipy.integrate import solve_ivp
 
 from fwsens import _core
 from fwsens.errors import SolverError
-from fwsens.solvers.base import Problem, Solution, check_finite, segments
+from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, check_finite, segments
 
 
 def solve(problem: Problem) -> Solution:
+    """``lsoda`` on the compiled coupled RHS and Jacobian, restarted at input breakpoints."""
     sys = _core.CompiledSystem(problem.model.capsule(), problem.b, problem.c,
                                problem.input_times, problem.input_values)
     t = problem.t
@@ -39,3 +40,6 @@ def solve(problem: Problem) -> Solution:
             row += len(t_out)
         state = sol.y[:, -1].copy()
     return Solution(check_finite(y, "lsoda"), {"method": "lsoda", "rhs_evals": nfev, "jac_evals": njev})
+
+
+LSODA = Backend("lsoda", solve, IntegratorOptions, integrates=True)

@@ -8,13 +8,15 @@ input breakpoints.
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.integrate import ode
 
 from fwsens import _core
 from fwsens.errors import SolverError
-from fwsens.solvers.base import Problem, Solution, check_finite, segments
+from fwsens._validation import Integer
+from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, check_finite, option, segments
 
 _VODE_MESSAGES = {
     -1: "excess work done (raise max_steps)",
@@ -26,7 +28,16 @@ _VODE_MESSAGES = {
 }
 
 
+@dataclass(frozen=True)
+class VodeOptions(IntegratorOptions):
+    """Options of ``vode-adams``."""
+
+    max_steps: int = option(100000, Integer(1), "steps allowed between two output times (VODE nsteps)")
+    max_order: int = option(12, Integer(1, 12), "highest Adams-Moulton order")
+
+
 def solve(problem: Problem) -> Solution:
+    """``vode-adams`` on the compiled coupled RHS, restarted at input breakpoints."""
     sys = _core.CompiledSystem(problem.model.capsule(), problem.b, problem.c,
                                problem.input_times, problem.input_values)
     opts = problem.options
@@ -39,7 +50,7 @@ def solve(problem: Problem) -> Solution:
         sys.set_segment(a, b)  # VODE steps past b (no tcrit): it must see the input of this segment
         r = ode(sys.rhs).set_integrator(
             "vode", method="adams", rtol=problem.local_rtol, atol=problem.local_atol,
-            nsteps=int(opts.get("max_steps", 100000)), order=int(opts.get("max_order", 12)),
+            nsteps=opts.max_steps, order=opts.max_order,
         )
         r.set_initial_value(state, a)
         for tk in t_out:
@@ -59,3 +70,6 @@ def solve(problem: Problem) -> Solution:
             state = y[row - 1]
         state = np.array(state, copy=True)
     return Solution(check_finite(y, "vode-adams"), {"method": "vode-adams", "rhs_evals": sys.n_rhs})
+
+
+VODE_ADAMS = Backend("vode-adams", solve, VodeOptions, integrates=True)

@@ -114,10 +114,14 @@ def test_sens_newton_refuses_a_replay_that_replaces_df_dz(model):
     replay = model.with_variant("printed_8")
     with pytest.raises(ValueError, match="variant 'printed_8' replaces it"):
         fwsens.simulate(replay, speed_kmh=80, steer=STUDY, method="cvodes-sens", nonlinear="newton")
+
+
+@pytest.mark.parametrize("method, options", [("cvodes", {"nonlinear": "newton"}), ("cvodes-sens", {})])
+def test_replay_that_replaces_df_dz_with_the_other_integrators(model, method, options):
+    replay = model.with_variant("printed_8")
     ref = fwsens.simulate(replay, speed_kmh=80, steer=STUDY, method="exact")
-    for method, opts in [("cvodes", {"nonlinear": "newton"}), ("cvodes-sens", {})]:
-        res = fwsens.simulate(replay, speed_kmh=80, steer=STUDY, method=method, **opts)
-        assert normalized_error(res.y, ref.y).max() < 5, method
+    res = fwsens.simulate(replay, speed_kmh=80, steer=STUDY, method=method, **options)
+    assert normalized_error(res.y, ref.y).max() < 5
 
 
 # ---- sensitivities against independent derivatives -------------------------
@@ -198,17 +202,26 @@ def test_batch_equals_single(model, nominal):
         ({"rtol": 0, "atol": 0}, "both 0"),
         ({"t": []}, "t: accepted a 1-D array of at least 2 times"),
         ({"t": [0, 2, 1]}, r"t: times must be strictly increasing \(t\[1\] = 2"),
-        ({"t": -1.0}, "t = -1.0: accepted an end time"),
-        ({"method": "rk4"}, "method = 'rk4': accepted cvodes, cvodes-sens, lsoda"),
+        ({"t": -1.0}, r"t = -1.0 is out of range; accepted \(0, inf\) s \(an end time, or an increasing array"),
+        ({"method": "rk4"}, "method = 'rk4' is unknown; accepted 'cvodes', 'cvodes-sens', 'lsoda'"),
         ({"steer": 0.07}, "steer: accepted a manoeuvre"),
-        ({"method": "cvodes", "nonlinear": "anderson"}, "nonlinear = 'anderson': accepted"),
+        ({"method": "cvodes", "nonlinear": "anderson"},
+         "nonlinear = 'anderson' is unknown; accepted 'fixedpoint', 'newton'$"),
         ({"method": "cvodes", "local_safety": 2}, r"local_safety = 2 is out of range; accepted \(0, 1\]"),
-        ({"method": "lsoda", "h_max": 0.1}, "option 'h_max' is not used by method 'lsoda'; accepted: local_safety"),
-        ({"method": "cvodes", "foo": 1}, "option 'foo' is not used by method 'cvodes'"),
-        ({"method": "vode-adams", "max_order": 13}, r"max_order = 13: accepted an integer in \[1, 12\]"),
-        ({"method": "cvodes", "max_steps": "many"}, "max_steps = 'many': accepted an integer >= 1"),
+        ({"method": "lsoda", "h_max": 0.1}, "^method 'lsoda': unknown option 'h_max'; accepted local_safety$"),
+        ({"method": "exact", "max_steps": 10}, "^method 'exact': unknown option 'max_steps'; accepted none$"),
+        ({"method": "cvodes", "foo": 1},
+         "^method 'cvodes': unknown option 'foo'; accepted local_safety, nonlinear, max_steps, max_order, h_max$"),
+        ({"method": "cvodes", "h_max": -1}, r"^h_max = -1 is out of range; accepted \[0, inf\) s$"),
+        ({"method": "vode-adams", "max_order": 13},
+         r"^max_order = 13 is out of range; accepted an integer in \[1, 12\]$"),
+        ({"method": "cvodes", "max_steps": "many"},
+         r"^max_steps = 'many' is not an integer; accepted an integer in \[1, inf\)$"),
+        ({"method": "fd", "fd_base": "fd"},
+         "^fd_base = 'fd' is unknown; accepted 'cvodes', 'cvodes-sens', 'lsoda', 'vode-adams', 'exact' or None$"),
+        ({"method": "fd", "fd_base": "lsoda", "max_order": 3}, "^method 'lsoda': unknown option 'max_order'"),
         ({"t": "3"}, "t = '3': accepted an end time"),
-        ({"n_out": 10.5}, "n_out = 10.5: accepted an integer >= 2"),
+        ({"n_out": 10.5}, r"^n_out = 10.5 is not an integer; accepted an integer in \[2, inf\)$"),
         ({"params": ["a"] * 6}, "params: accepted a mapping by name or 6 numbers"),
         ({"steer": StepSteer(steering_wheel_deg=1e9)},
          r"front wheel angle 6.667e\+07 deg; accepted \|angle\| <= 90 deg"),
@@ -236,8 +249,8 @@ def test_exact_refuses_nonlinear(model):
 @pytest.mark.parametrize("kwargs, match", [
     ({"params": np.ones((2, 5))}, r"shape \(N, 6\)"),
     ({"params": "nominal-neg"}, r"params\[1, 0\] \(m\) = -1.0 is out of range"),
-    ({"speeds_kmh": [80, -1]}, r"speeds_kmh\[1\]: speed_kmh = -1.0 is out of range"),
-    ({"chunk_size": 0}, "chunk_size = 0: accepted an integer >= 1"),
+    ({"speeds_kmh": [80, -1]}, r"^speeds_kmh\[1\] = -1.0 is out of range; accepted \(0, 540\] km/h$"),
+    ({"chunk_size": 0}, r"^chunk_size = 0 is out of range; accepted an integer in \[1, inf\)$"),
     ({"speeds_kmh": [80, 80, 80]}, r"speeds_kmh: accepted one speed or 2 \(one per row of params\)"),
 ])
 def test_batch_bad_input(model, nominal, kwargs, match):
@@ -248,6 +261,32 @@ def test_batch_bad_input(model, nominal, kwargs, match):
     args = {"params": P, "speeds_kmh": [80, 80]} | kwargs
     with pytest.raises(ValueError, match=match):
         fwsens.simulate_batch(model, args.pop("params"), args.pop("speeds_kmh"), STUDY, 3.0, **args)
+
+
+@pytest.mark.parametrize("method", ["exact", "lsoda"])
+@pytest.mark.parametrize("kwargs", [
+    {"steer": StepSteer(steering_wheel_deg=1e9)},      # 6.7e7 deg at the front wheels
+    {"rtol": -1.0},
+    {"foo": 1},
+    {"local_safety": 2},
+], ids=["steer", "rtol", "unknown-option", "local_safety"])
+def test_batch_refuses_what_simulate_refuses(model, nominal, method, kwargs):
+    args = {"steer": STUDY, "method": method} | kwargs
+    with pytest.raises(ValueError) as single:
+        fwsens.simulate(model, nominal, speed_kmh=80, t=3.0, **args)
+    with pytest.raises(ValueError) as batch:
+        fwsens.simulate_batch(model, nominal[None, :], 80, t=3.0, **args)
+    assert str(batch.value) == str(single.value)
+
+
+@pytest.mark.parametrize("reduce", [None, lambda c: c.states[:, -1]], ids=["whole", "reduce"])
+def test_batch_non_finite_solution_raises_like_simulate(model, nominal, reduce):
+    P = np.tile(nominal, (3, 1))
+    P[1, 0] = 1e-300  # m: the exact propagator overflows
+    with pytest.raises(fwsens.SolverError, match="non-finite"):
+        fwsens.simulate(model, P[1], speed_kmh=80, steer=STUDY, method="exact")
+    with pytest.raises(fwsens.SolverError, match=r"^exact: non-finite solution in row 1 at output 1 "):
+        fwsens.simulate_batch(model, P, 80, STUDY, 3.0, chunk_size=2, reduce=reduce)
 
 
 def test_batch_reduce_returning_a_view_is_safe(model, nominal):
