@@ -36,7 +36,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     from fwsens.outputs import atomic_directory
     from fwsens.solvers import METHODS
 
-    if args.method not in METHODS:
+    if args.method not in METHODS:  # the CLI's flag style, as study.replay_variant words --as-printed
         return _fail(f"--method {args.method!r}: accepted {', '.join(METHODS)}")
     replay_ids = list(dict.fromkeys(args.as_printed or []))
     for eq in replay_ids:
@@ -108,18 +108,19 @@ def cmd_freq(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from fwsens._validation import Choice, Interval
     from fwsens.config import preset_values
-    from fwsens.frequency import frequency_products
-    from fwsens.models import load_model
-    from fwsens.outputs import atomic_directory, write_frequency
+    from fwsens.models import available_models, load_model
+    from fwsens.outputs import atomic_directory
+    from fwsens.simulation import speed_range
 
-    model = load_model(args.model)
-    params = preset_values(args.preset, model.parameter_names) if args.preset else None
-    for v in args.speeds:
-        if not (np.isfinite(v) and 0 < v <= 540):
-            return _fail(f"--speeds {v:g}: accepted speeds in (0, 540] km/h")
-    if not (args.w_max > 0 and np.isfinite(args.w_max)):
-        return _fail(f"--w-max {args.w_max:g}: accepted (0, inf) rad/s")
+    model = load_model(Choice(available_models()).check(args.model, "--model"))
+    params = preset_values(args.preset, model.parameter_names, "--preset") if args.preset else None
+    speed_range(model).check_array(args.speeds, "--speeds")
+    Interval(0, unit="rad/s").check(args.w_max, "--w-max")
+    from fwsens.frequency import frequency_products  # after the checks: bad input fails fast
+    from fwsens.outputs import write_frequency
+
     omega = np.concatenate([[0.0], np.logspace(-1, np.log10(args.w_max), 200)])
     with atomic_directory(Path(args.out), force=args.force) as tmp:
         files = write_frequency(tmp, frequency_products(model, params, args.speeds, omega), args.format)
@@ -155,10 +156,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_latex(args: argparse.Namespace) -> int:
+    from fwsens._validation import Choice
     from fwsens.models import available_models
 
-    if args.model not in available_models():
-        return _fail(f"model {args.model!r}: accepted {', '.join(available_models())}")
+    Choice(available_models()).check(args.model, "model")
     sys.stdout.write(resources.files("fwsens.generated").joinpath(args.model, "equations.tex").read_text())
     return 0
 

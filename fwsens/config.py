@@ -33,8 +33,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from fwsens._validation import Choice, Integer, Interval, Text, Validator, check_keys
 from fwsens.maneuvers import Maneuver
-from fwsens.units import ms_to_kmh
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -57,11 +57,17 @@ def load_presets() -> dict[str, dict[str, Any]]:
     return tomllib.loads(text)
 
 
-def preset_values(name: str, parameter_names: tuple[str, ...]) -> dict[str, float]:
-    """Design variables of preset ``name`` that the model has."""
+def preset_values(name: str, parameter_names: tuple[str, ...], what: str = "preset") -> dict[str, float]:
+    """Design variables of preset ``name`` that the model has (``what`` names the field in messages).
+
+    Examples
+    --------
+    >>> from fwsens.config import preset_values
+    >>> preset_values("study", ("m", "I"))
+    {'m': 1300.0, 'I': 2100.0}
+    """
     presets = load_presets()
-    if name not in presets:
-        raise ConfigError(f"[vehicle] preset = {name!r}: unknown; accepted {', '.join(presets)}")
+    name = Choice(presets).check(name, what)
     return {k: float(v) for k, v in presets[name].items() if k in parameter_names}
 
 
@@ -84,79 +90,64 @@ class RunConfig:
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
 
+_MISSING = object()
+
+
 class _Section:
-    """Typed access to one table of the file, recording which keys were used."""
+    """One table of the file; its values are checked by the validators of :mod:`fwsens._validation`."""
 
     def __init__(self, where: str, data: Any, fname: str):
         if not isinstance(data, dict):
             raise ConfigError(f"{fname}: {where} must be a table, got {type(data).__name__}")
         self.where, self.data, self.fname = where, data, fname
+        self.prefix = f"{fname}: {where}".rstrip()
+
+    def error(self, exc: ValueError) -> ConfigError:
+        """``exc`` (a message naming the key) as a ConfigError naming the file and the table."""
+        return ConfigError(f"{self.prefix} {exc}")
 
     def fail(self, key: str, value: Any, accepted: str, problem: str = "") -> ConfigError:
-        return ConfigError(f"{self.fname}: {self.where} {key} = {value!r}{problem}; accepted {accepted}")
+        return ConfigError(f"{self.prefix} {key} = {value!r}{problem}; accepted {accepted}")
 
     def check_keys(self, accepted: tuple[str, ...]) -> None:
-        for key in self.data:
-            if key not in accepted:
-                raise ConfigError(f"{self.fname}: {self.where} unknown key {key!r}; accepted {', '.join(accepted)}")
+        try:
+            check_keys(self.data, accepted, where=self.prefix)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
 
-    def number(self, key: str, default: float | None, lo: float, hi: float, unit: str = "",
-               lo_open: bool = True) -> float:
+    def value(self, key: str, validator: Validator, default: Any = _MISSING) -> Any:
+        """The value of ``key`` accepted by ``validator``, ``default`` when absent (required without one)."""
         if key not in self.data:
-            if default is None:
-                raise ConfigError(f"{self.fname}: {self.where} {key} is missing; accepted a number in "
-                                  f"{'(' if lo_open else '['}{lo:g}, {hi:g}] {unit}".rstrip())
+            if default is _MISSING:
+                raise ConfigError(f"{self.prefix} {key} is missing; accepted {validator}")
             return default
-        v = self.data[key]
-        acc = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}] {unit}".rstrip()
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.fail(key, v, acc, ": wrong type")
-        if not math.isfinite(v) or (v <= lo if lo_open else v < lo) or v > hi:
-            raise self.fail(key, v, acc, " is out of range")
-        return float(v)
-
-    def integer(self, key: str, default: int, lo: int, hi: int) -> int:
-        v = self.data.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.fail(key, v, f"an integer in [{lo}, {hi}]", ": wrong type")
-        if not lo <= v <= hi:
-            raise self.fail(key, v, f"an integer in [{lo}, {hi}]", " is out of range")
-        return v
-
-    def string(self, key: str, default: str | None, choices: tuple[str, ...] | None = None) -> str:
-        if key not in self.data and default is not None:
-            return default
-        if key not in self.data:
-            raise ConfigError(f"{self.fname}: {self.where} {key} is missing")
-        v = self.data[key]
-        if not isinstance(v, str):
-            raise self.fail(key, v, "a string" if not choices else ", ".join(choices), ": wrong type")
-        if choices is not None and v not in choices:
-            raise self.fail(key, v, ", ".join(choices), ": unknown")
-        return v
+        try:
+            return validator.check(self.data[key], key)
+        except ValueError as exc:
+            raise self.error(exc) from None
 
     def string_list(self, key: str, default: tuple[str, ...], choices: tuple[str, ...]) -> tuple[str, ...]:
         v = self.data.get(key, list(default))
-        if not isinstance(v, list) or not all(isinstance(x, str) for x in v) or not v:
-            raise self.fail(key, v, f"a non-empty list of {', '.join(choices)}", ": wrong type")
-        for x in v:
-            if x not in choices:
-                raise self.fail(key, x, ", ".join(choices), ": unknown entry")
-        if len(set(v)) != len(v):
+        if not isinstance(v, list) or not v:
+            raise self.fail(key, v, f"a non-empty list of {Choice(choices)}", ": wrong type")
+        try:
+            entries = tuple(Choice(choices).check(x, f"{key}[{k}]") for k, x in enumerate(v))
+        except ValueError as exc:
+            raise self.error(exc) from None
+        if len(set(entries)) != len(entries):
             raise self.fail(key, v, "each entry once", ": repeated entry")
-        return tuple(v)
+        return entries
 
 
-def _speeds(sec: _Section, upper_kmh: float) -> tuple[float, ...]:
+def _speeds(sec: _Section, speed: Interval) -> tuple[float, ...]:
     key = "speeds_kmh"
-    acc = f"a list of speeds in (0, {upper_kmh:g}] km/h or {{ start, stop, step }}"
     v = sec.data.get(key, [20, 40, 60, 80, 100, 120])
     if isinstance(v, dict):
         sub = _Section(f"{sec.where} speeds_kmh", v, sec.fname)
         sub.check_keys(("start", "stop", "step"))
-        start = sub.number("start", None, 0, upper_kmh, "km/h")
-        stop = sub.number("stop", None, 0, upper_kmh, "km/h")
-        step = sub.number("step", None, 0, upper_kmh, "km/h")
+        start = sub.value("start", speed)
+        stop = sub.value("stop", speed)
+        step = sub.value("step", Interval(0, speed.upper, upper_open=False, unit=speed.unit))
         if stop < start:
             raise sub.fail("stop", stop, f"a speed >= start = {start:g} km/h")
         n = int(math.floor((stop - start) / step + 1e-9)) + 1
@@ -164,14 +155,11 @@ def _speeds(sec: _Section, upper_kmh: float) -> tuple[float, ...]:
             raise sub.fail("step", step, f"at most {MAX_SPEEDS} speeds", f" gives {n} speeds")
         return tuple(round(start + k * step, 12) for k in range(n))
     if not isinstance(v, list) or not v:
-        raise sec.fail(key, v, acc, ": wrong type")
-    out = []
-    for k, s in enumerate(v):
-        if isinstance(s, bool) or not isinstance(s, (int, float)):
-            raise ConfigError(f"{sec.fname}: {sec.where} speeds_kmh[{k}] = {s!r}: wrong type; accepted {acc}")
-        if not (math.isfinite(s) and 0 < s <= upper_kmh):
-            raise ConfigError(f"{sec.fname}: {sec.where} speeds_kmh[{k}] = {s!r} is out of range; accepted {acc}")
-        out.append(float(s))
+        raise sec.fail(key, v, f"a list of speeds in {speed} or {{ start, stop, step }}", ": wrong type")
+    try:
+        out = [speed.check(s, f"{key}[{k}]") for k, s in enumerate(v)]
+    except ValueError as exc:
+        raise sec.error(exc) from None
     if len(set(out)) != len(out):
         raise sec.fail(key, v, "each speed once", ": repeated speed")
     return tuple(out)
@@ -198,57 +186,55 @@ def _maneuver(sec: _Section, base: Path) -> Maneuver:
 def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | None = None) -> RunConfig:
     """Validate a parsed TOML document (see the module docstring)."""
     from fwsens.models import available_models, load_model
-    from fwsens.solvers import METHODS
+    from fwsens.simulation import check_tolerances, speed_range
+    from fwsens.solvers import INTEGRATORS, METHODS
 
     base = base or Path.cwd()
     top = _Section("", data, fname)
     top.check_keys(("model", "vehicle", "maneuver", "run", "output"))
-    models = available_models()
-    model_name = top.string("model", "bicycle_fws", models)
+    model_name = top.value("model", Choice(available_models()), "bicycle_fws")
     model = load_model(model_name)
 
     veh = _Section("[vehicle]", data.get("vehicle", {}), fname)
     names = model.parameter_names
-    for key in veh.data:
-        if key == "V":
-            raise ConfigError(f"{fname}: [vehicle] V: the speed is set by [run] speeds_kmh")
-        if key not in names and key != "preset":
-            raise ConfigError(f"{fname}: [vehicle] unknown key {key!r}; accepted preset, {', '.join(names)}")
+    if "V" in veh.data:
+        raise ConfigError(f"{fname}: [vehicle] V: the speed is set by [run] speeds_kmh")
+    veh.check_keys(("preset",) + names)
     preset = veh.data.get("preset")
-    if preset is not None and not isinstance(preset, str):
-        raise veh.fail("preset", preset, f"one of {', '.join(load_presets())}", ": wrong type")
     params = dict(model.nominal)
     if preset is not None:
         try:
             params.update(preset_values(preset, names))
-        except ConfigError as exc:
-            raise ConfigError(f"{fname}: {exc}") from None
+        except ValueError as exc:
+            raise veh.error(exc) from None
     for q in model.parameters:
         if q.name in veh.data:
-            hi = q.upper if q.upper is not None else math.inf
-            lo = q.lower if q.lower is not None else -math.inf
-            params[q.name] = veh.number(q.name, None, lo, hi, q.unit, lo_open=q.lower_open)
+            params[q.name] = veh.value(q.name, q.interval)
 
     man = _maneuver(_Section("[maneuver]", data.get("maneuver", {}), fname), base)
 
     run = _Section("[run]", data.get("run", {}), fname)
     run.check_keys(("speeds_kmh", "t_end", "n_out", "method", "design_variables", "rtol", "atol"))
-    (V,) = [q for q in model.fixed if q.name == "V"]
-    speeds = _speeds(run, ms_to_kmh(V.upper))
-    t_end = run.number("t_end", 3.0, 0.0, MAX_T_END, "s")
-    n_out = run.integer("n_out", 301, 2, MAX_N_OUT)
-    method = run.string("method", "cvodes", tuple(METHODS))
+    try:
+        speed = speed_range(model)
+    except ValueError as exc:
+        raise run.error(exc) from None
+    speeds = _speeds(run, speed)
+    t_end = run.value("t_end", Interval(0, MAX_T_END, upper_open=False, unit="s"), 3.0)
+    n_out = run.value("n_out", Integer(2, MAX_N_OUT), 301)
+    method = run.value("method", Choice(METHODS), "cvodes")
     if method == "exact" and not model.linear:
-        raise run.fail("method", method, "an integrator (cvodes, lsoda, vode-adams) for the nonlinear model "
+        raise run.fail("method", method, f"an integrator ({', '.join(INTEGRATORS)}) for the nonlinear model "
                        f"{model_name}", ": needs a linear model")
-    # below 1e-14 the integrators cannot deliver (CVODES stops with "tolerances too small")
-    rtol = run.number("rtol", 1e-8, 1e-14, 0.1, lo_open=False)
-    atol = run.number("atol", 1e-10, 0.0, 0.1)
+    try:
+        rtol, atol = check_tolerances(run.data.get("rtol", 1e-8), run.data.get("atol", 1e-10))
+    except ValueError as exc:
+        raise run.error(exc) from None
     design = run.string_list("design_variables", names, names)
 
     out = _Section("[output]", data.get("output", {}), fname)
     out.check_keys(("dir", "formats"))
-    out_dir = Path(out.string("dir", "out"))
+    out_dir = Path(out.value("dir", Text(), "out"))
     if not out_dir.is_absolute():
         out_dir = base / out_dir
     formats = out.string_list("formats", ("csv", "png"), FORMATS)

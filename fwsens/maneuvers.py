@@ -56,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from fwsens._validation import Choice, Interval, check_bool, check_keys, show
 from fwsens.units import deg_to_rad
 
 #: Largest number of samples a sampled manoeuvre may put in its table (bounds memory).
@@ -90,22 +91,14 @@ def evaluate_table(times: np.ndarray, values: np.ndarray, x: np.ndarray, side: s
 
 # ---- validation -------------------------------------------------------------
 
-def _interval(lo: float, hi: float, lo_closed: bool, hi_closed: bool) -> str:
-    return f"{'[' if lo_closed else '('}{lo:g}, {hi:g}{']' if hi_closed else ')'}"
-
-
-def _number(name: str, value: Any, lo: float = -math.inf, hi: float = math.inf, *, lo_closed: bool = False,
-            hi_closed: bool = False, unit: str = "", note: str = "") -> float:
-    """``value`` as a float inside the interval, or a ValueError naming the field, value and range."""
-    accepted = f"{_interval(lo, hi, lo_closed, hi_closed)} {unit}".rstrip() + (f" ({note})" if note else "")
-    # bool is an int to Python, but True as a frequency is a config mistake
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} = {value!r} is not a number; accepted {accepted}")
-    v = float(value)
-    inside = (v >= lo if lo_closed else v > lo) and (v <= hi if hi_closed else v < hi)
-    if not (math.isfinite(v) and inside):
-        raise ValueError(f"{name} = {value!r} is out of range; accepted {accepted}")
-    return v
+# the ranges of the manoeuvre fields (fwsens._validation formats the messages)
+ANGLE = Interval(unit="deg")
+RATIO = Interval(0)
+START = Interval(0, lower_open=False, unit="s")
+RATE = Interval(0, unit="deg/s")
+FREQUENCY = Interval(0, unit="Hz")
+DURATION = Interval(0, lower_open=False, unit="s")
+CYCLES = Interval(0)
 
 
 def _set(obj: object, name: str, value: Any) -> None:
@@ -113,13 +106,19 @@ def _set(obj: object, name: str, value: Any) -> None:
     object.__setattr__(obj, name, value)
 
 
+def _check_field(obj: object, name: str, interval: Interval, note: str = "") -> float:
+    """Field ``name`` of ``obj`` checked against ``interval`` and stored back as a float."""
+    value = interval.check(getattr(obj, name), name, note=note)
+    _set(obj, name, value)
+    return value
+
+
 def _check_sampling(obj: Any, duration: float, frequency_hz: float) -> None:
     """sample_dt: at most a quarter period (the sine must be resolved) and at most MAX_SAMPLES samples."""
     quarter = 0.25 / frequency_hz
     finest = duration / (MAX_SAMPLES - 3)  # 3: the lattice points bracketing t0 and the end
     note = f"a quarter period at frequency_hz = {frequency_hz:g} at most, {MAX_SAMPLES} samples at most"
-    _set(obj, "sample_dt", _number("sample_dt", obj.sample_dt, finest, quarter, lo_closed=True, hi_closed=True,
-                                   unit="s", note=note))
+    _check_field(obj, "sample_dt", Interval(finest, quarter, lower_open=False, upper_open=False, unit="s"), note)
 
 
 # ---- sampling on the lattice ------------------------------------------------
@@ -231,11 +230,11 @@ class StepSteer(Maneuver):
     rate_deg_s: float | None = None
 
     def __post_init__(self) -> None:
-        _set(self, "steering_wheel_deg", _number("steering_wheel_deg", self.steering_wheel_deg, unit="deg"))
-        _set(self, "ratio", _number("ratio", self.ratio, 0.0))
-        _set(self, "t0", _number("t0", self.t0, 0.0, lo_closed=True, unit="s"))
+        _check_field(self, "steering_wheel_deg", ANGLE)
+        _check_field(self, "ratio", RATIO)
+        _check_field(self, "t0", START)
         if self.rate_deg_s is not None:
-            _set(self, "rate_deg_s", _number("rate_deg_s", self.rate_deg_s, 0.0, unit="deg/s"))
+            _check_field(self, "rate_deg_s", RATE)
 
     @property
     def front_wheel_rad(self) -> float:
@@ -310,21 +309,21 @@ class RampSteer(Maneuver):
     t_end: float | None = None
 
     def __post_init__(self) -> None:
-        rate = _number("rate_deg_s", self.rate_deg_s, unit="deg/s")
-        if rate == 0.0:
-            raise ValueError(f"rate_deg_s = {self.rate_deg_s!r} is out of range; accepted (-inf, 0) or (0, inf) deg/s")
-        _set(self, "rate_deg_s", rate)
-        _set(self, "ratio", _number("ratio", self.ratio, 0.0))
-        _set(self, "t0", _number("t0", self.t0, 0.0, lo_closed=True, unit="s"))
+        given = self.rate_deg_s
+        if _check_field(self, "rate_deg_s", Interval(unit="deg/s")) == 0.0:
+            raise ValueError(f"rate_deg_s = {show(given)} is out of range; accepted "
+                             f"{Interval(upper=0)} or {Interval(0, unit='deg/s')}")
+        rate = self.rate_deg_s
+        _check_field(self, "ratio", RATIO)
+        _check_field(self, "t0", START)
         if (self.max_steering_wheel_deg is None) == (self.t_end is None):
             raise ValueError(f"max_steering_wheel_deg = {self.max_steering_wheel_deg!r}, t_end = {self.t_end!r}: "
                              "accepted exactly one of them (where the ramp stops)")
         if self.max_steering_wheel_deg is not None:
-            lo, hi = (0.0, math.inf) if rate > 0 else (-math.inf, 0.0)
-            _set(self, "max_steering_wheel_deg", _number("max_steering_wheel_deg", self.max_steering_wheel_deg,
-                                                         lo, hi, unit="deg", note="the sign of rate_deg_s"))
+            same_sign = Interval(0, unit="deg") if rate > 0 else Interval(upper=0, unit="deg")
+            _check_field(self, "max_steering_wheel_deg", same_sign, "the sign of rate_deg_s")
         else:
-            _set(self, "t_end", _number("t_end", self.t_end, self.t0, unit="s", note="after t0"))
+            _check_field(self, "t_end", Interval(self.t0, unit="s"), "after t0")
 
     @property
     def end_time(self) -> float:
@@ -407,8 +406,8 @@ class SineSteer(_SampledShape):
 
         max |pwl - sine| <= amplitude_deg * (2 pi frequency_hz sample_dt)**2 / 8
 
-    (divide by ``ratio`` for the front wheels): 4.9e-6 of the amplitude at 1 Hz
-    with the default 1 ms. The hard breakpoints are the start and the end only,
+    (divide by ``ratio`` for the front wheels): 2.0e-9 of the amplitude at 1 Hz
+    with the default 2e-5 s. The hard breakpoints are the start and the end only,
     so integrators step across the samples without restarting; see the module
     notes on choosing ``sample_dt`` against the tolerances.
 
@@ -431,10 +430,10 @@ class SineSteer(_SampledShape):
     --------
     >>> from fwsens.maneuvers import SineSteer
     >>> m = SineSteer(amplitude_deg=30, frequency_hz=0.5, ratio=15)
-    >>> m.breakpoints(0.0, 5.0).tolist()     # only the end: no restart at the 2000 samples
+    >>> m.breakpoints(0.0, 5.0).tolist()     # only the end: no restart at the 100000 samples
     [2.0]
     >>> f"{m.error_bound_deg():.2g} deg"       # interpolation error bound at the steering wheel
-    '3.7e-05 deg'
+    '1.5e-08 deg'
     """
 
     amplitude_deg: float
@@ -445,11 +444,11 @@ class SineSteer(_SampledShape):
     sample_dt: float = 2e-5
 
     def __post_init__(self) -> None:
-        _set(self, "amplitude_deg", _number("amplitude_deg", self.amplitude_deg, unit="deg"))
-        _set(self, "frequency_hz", _number("frequency_hz", self.frequency_hz, 0.0, unit="Hz"))
-        _set(self, "ratio", _number("ratio", self.ratio, 0.0))
-        _set(self, "t0", _number("t0", self.t0, 0.0, lo_closed=True, unit="s"))
-        _set(self, "cycles", _number("cycles", self.cycles, 0.0))
+        _check_field(self, "amplitude_deg", ANGLE)
+        _check_field(self, "frequency_hz", FREQUENCY)
+        _check_field(self, "ratio", RATIO)
+        _check_field(self, "t0", START)
+        _check_field(self, "cycles", CYCLES)
         _check_sampling(self, self.cycles / self.frequency_hz, self.frequency_hz)
 
     @property
@@ -543,11 +542,11 @@ class SineWithDwell(_SampledShape):
     sample_dt: float = 2e-5
 
     def __post_init__(self) -> None:
-        _set(self, "amplitude_deg", _number("amplitude_deg", self.amplitude_deg, unit="deg"))
-        _set(self, "ratio", _number("ratio", self.ratio, 0.0))
-        _set(self, "frequency_hz", _number("frequency_hz", self.frequency_hz, 0.0, unit="Hz"))
-        _set(self, "dwell_s", _number("dwell_s", self.dwell_s, 0.0, lo_closed=True, unit="s"))
-        _set(self, "t0", _number("t0", self.t0, 0.0, lo_closed=True, unit="s"))
+        _check_field(self, "amplitude_deg", ANGLE)
+        _check_field(self, "ratio", RATIO)
+        _check_field(self, "frequency_hz", FREQUENCY)
+        _check_field(self, "dwell_s", DURATION)
+        _check_field(self, "t0", START)
         _check_sampling(self, 1.0 / self.frequency_hz + self.dwell_s, self.frequency_hz)
 
     # the hard times are table times: on the lattice if within rounding of it (see _snap)
@@ -658,11 +657,8 @@ class Tabulated(Maneuver):
         if t.size == 0 or t.shape != v.shape:
             raise ValueError(f"times has {t.size} values and front_wheel_rad {v.size}; "
                              "accepted equal lengths of at least 1")
-        for name, arr, unit in (("times", t, "s"), ("front_wheel_rad", v, "rad")):
-            bad = ~np.isfinite(arr)
-            if bad.any():
-                k = int(np.argmax(bad))
-                raise ValueError(f"{name}[{k}] = {arr[k]!r} is out of range; accepted finite values in {unit}")
+        Interval(unit="s").check_array(t, "times")
+        Interval(unit="rad").check_array(v, "front_wheel_rad")
         if np.any(np.diff(t) < 0):
             k = int(np.argmax(np.diff(t) < 0)) + 1
             raise ValueError(f"times[{k}] = {t[k]:g} < times[{k - 1}] = {t[k - 1]:g}; accepted non-decreasing "
@@ -697,9 +693,8 @@ class Tabulated(Maneuver):
         >>> os.unlink(f.name)
         """
         where = f"table file {str(path)!r}"
-        if not isinstance(degrees, bool):
-            raise ValueError(f"degrees = {degrees!r} is not a boolean; accepted True or False")
-        ratio = _number("ratio", ratio, 0.0)
+        degrees = check_bool(degrees, "degrees")
+        ratio = RATIO.check(ratio, "ratio")
         lines, rows = _csv_rows(path)
         if not rows:
             raise ValueError(f"{where}: no data rows; accepted two columns, time [s] and angle")
@@ -759,19 +754,14 @@ def from_dict(d: Mapping[str, Any]) -> Maneuver:
     >>> from fwsens.maneuvers import from_dict
     >>> m = from_dict({"kind": "sine", "amplitude_deg": 30, "frequency_hz": 0.5, "ratio": 15})
     >>> m.end_time, m.to_dict()["sample_dt"]
-    (2.0, 0.001)
+    (2.0, 2e-05)
     """
     if not isinstance(d, Mapping):
         raise ValueError(f"maneuver: accepted a dictionary with a 'kind' key, got {type(d).__name__}")
-    kind = d.get("kind")
-    if kind not in KINDS:
-        raise ValueError(f"maneuver kind = {kind!r}: unknown; accepted {', '.join(KINDS)}")
+    kind = Choice(KINDS).check(d.get("kind"), "maneuver kind")
     cls, required, optional = KINDS[kind]
     args = {k: v for k, v in d.items() if k != "kind"}
-    for key in args:
-        if key not in required + optional:
-            raise ValueError(f"maneuver kind {kind!r}: unknown key {key!r}; accepted kind, "
-                             f"{', '.join(required + optional)}")
+    check_keys(args, ("kind",) + required + optional, where=f"maneuver kind {kind!r}:")
     missing = [k for k in required if k not in args]
     if missing:
         raise ValueError(f"maneuver kind {kind!r}: missing key {missing[0]!r}; required {', '.join(required)}")

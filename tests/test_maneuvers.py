@@ -277,7 +277,7 @@ def test_from_dict_table_file(tmp_path):
 
 
 @pytest.mark.parametrize("d, words", [
-    ({"kind": "spiral"}, ["kind", "'spiral'", "step, ramp, sine, sine-with-dwell, table"]),
+    ({"kind": "spiral"}, ["kind", "'spiral'", "accepted 'step', 'ramp', 'sine', 'sine-with-dwell', 'table'"]),
     ({"amplitude_deg": 1}, ["kind", "None", "accepted"]),
     ({"kind": "sine", "amplitude_deg": 1, "frequency_hz": 1, "ratio": 15, "phase": 0}, ["'phase'", "sample_dt"]),
     ({"kind": "sine", "amplitude_deg": 1, "ratio": 15}, ["'frequency_hz'", "required"]),
