@@ -110,17 +110,15 @@ def cmd_freq(args: argparse.Namespace) -> int:
 
     from fwsens._validation import Choice, Interval
     from fwsens.config import preset_values
+    from fwsens.frequency import frequency_products
     from fwsens.models import available_models, load_model
-    from fwsens.outputs import atomic_directory
+    from fwsens.outputs import atomic_directory, write_frequency
     from fwsens.simulation import speed_range
 
     model = load_model(Choice(available_models()).check(args.model, "--model"))
     params = preset_values(args.preset, model.parameter_names, "--preset") if args.preset else None
     speed_range(model).check_array(args.speeds, "--speeds")
     Interval(0, unit="rad/s").check(args.w_max, "--w-max")
-    from fwsens.frequency import frequency_products  # after the checks: bad input fails fast
-    from fwsens.outputs import write_frequency
-
     omega = np.concatenate([[0.0], np.logspace(-1, np.log10(args.w_max), 200)])
     with atomic_directory(Path(args.out), force=args.force) as tmp:
         files = write_frequency(tmp, frequency_products(model, params, args.speeds, omega), args.format)

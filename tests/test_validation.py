@@ -229,3 +229,19 @@ def test_api_messages(field, value, message):
     with pytest.raises(ValueError) as info:
         fwsens.simulate(ws4, args.pop("params"), steer=StepSteer(), method="exact", **args)
     assert str(info.value) == message
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["freq", "--speeds", "40", "600"], "--speeds[1] = 600.0 is out of range; accepted (0, 540] km/h"),
+    (["freq", "--w-max", "0"], "--w-max = 0.0 is out of range; accepted (0, inf) rad/s"),
+    (["freq", "--preset", "tank"], "--preset = 'tank' is unknown; accepted 'study', "),
+    (["latex", "nope"], "model = 'nope' is unknown; accepted 'bicycle_4ws', "),
+], ids=["speed", "w-max", "preset", "latex-model"])
+def test_cli_bad_input_exits_2_naming_the_flag(tmp_path, capsys, argv, message):
+    from fwsens import cli
+
+    out = ["--out", str(tmp_path / "o")] if argv[0] == "freq" else []
+    assert cli.main(argv + out) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"fwsens: error: {message}") and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
