@@ -208,7 +208,7 @@ class Integer:
             value = value[()]
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
             raise ValueError(f"{what} = {show(value)} is not an integer; accepted {self}")
-        if not self.lower <= value <= self.upper:
+        if not self.lower <= int(value) <= self.upper:
             raise ValueError(f"{what} = {show(value)} is out of range; accepted {self}")
         return int(value)
 

@@ -330,6 +330,7 @@ class RampSteer(Maneuver):
         """Time [s] at which the ramp stops."""
         if self.t_end is not None:
             return self.t_end
+        assert self.max_steering_wheel_deg is not None  # exactly one of the two (__post_init__)
         return self.t0 + self.max_steering_wheel_deg / self.rate_deg_s
 
     @property
@@ -337,6 +338,7 @@ class RampSteer(Maneuver):
         """Steering-wheel angle [deg] held after the ramp."""
         if self.max_steering_wheel_deg is not None:
             return self.max_steering_wheel_deg
+        assert self.t_end is not None  # exactly one of the two (__post_init__)
         return self.rate_deg_s * (self.t_end - self.t0)
 
     def table(self) -> tuple[np.ndarray, np.ndarray]:

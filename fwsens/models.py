@@ -67,7 +67,7 @@ class Quantity:
         """The accepted range with its unit, e.g. ``(0, inf) kg``."""
         return str(self.interval)
 
-    def check(self, value: float, what: str) -> float:
+    def check(self, value: Any, what: str) -> float:
         """``value`` as float if a finite number in range, else ValueError naming ``what``."""
         return self.interval.check(value, what)
 

@@ -165,8 +165,12 @@ def _check_params_array(model: Model, params: Any) -> np.ndarray:
         raise ValueError(f"params: accepted an array of shape (N, {model.n_b}) in the order "
                          f"{list(model.parameter_names)}, got {P.shape}")
     for j, q in enumerate(model.parameters):
-        q.interval.check_array(P[:, j], "params", label=lambda k, j=j, q=q: f"params[{k[0]}, {j}] ({q.name})")
+        q.interval.check_array(P[:, j], "params", label=_column_label(j, q.name))
     return P
+
+
+def _column_label(j: int, name: str) -> Callable[[tuple[int, ...]], str]:
+    return lambda k: f"params[{k[0]}, {j}] ({name})"
 
 
 def _check_speeds(model: Model, P: np.ndarray, speeds_kmh: Any) -> np.ndarray:
@@ -286,10 +290,10 @@ def _chunks(req: _Request, chunk_size: int, n_threads: int,
             out: np.ndarray | None) -> Iterator[tuple[slice, BatchResult]]:
     """Solve a validated batch chunk by chunk, into ``out`` when given, else into one reused chunk buffer."""
     p, N = req.problem, req.params.shape[0]
-    buf = np.empty((min(chunk_size, N), len(p.t), req.model.n_y)) if out is None else None
+    buf = np.empty((min(chunk_size, N), len(p.t), req.model.n_y)) if out is None else out
     for start in range(0, N, chunk_size):
         rows = slice(start, min(start + chunk_size, N))
-        target = buf[: rows.stop - rows.start] if out is None else out[rows]
+        target = buf[: rows.stop - rows.start] if out is None else buf[rows]
         if req.backend.batch is not None:
             y = req.backend.batch(p, req.params[rows], req.fixed[rows], out=target, n_threads=n_threads)
         else:

@@ -135,15 +135,21 @@ class Problem:
     atol: float
     options: Options = field(default_factory=Options)
 
+    def options_as(self, cls: type[_O]) -> _O:
+        """``options``, checked to be the backend's options type ``cls`` (typed access for the backend)."""
+        if not isinstance(self.options, cls):
+            raise TypeError(f"problem.options is {type(self.options).__name__}; this backend reads {cls.__name__}")
+        return self.options
+
     @property
     def local_rtol(self) -> float:
         """Relative tolerance of an integrator's local error test (``options.local_safety`` x rtol)."""
-        return self.rtol * self.options.local_safety
+        return self.rtol * self.options_as(IntegratorOptions).local_safety
 
     @property
     def local_atol(self) -> float:
         """Absolute tolerance of an integrator's local error test (``options.local_safety`` x atol)."""
-        return self.atol * self.options.local_safety
+        return self.atol * self.options_as(IntegratorOptions).local_safety
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, c
 try:
     from fwsens.solvers import _cvodes
 except ImportError as exc:  # built only where SUNDIALS headers were found
-    _cvodes = None
+    _cvodes = None  # type: ignore[assignment]
     _IMPORT_ERROR = str(exc)
 
 NONLINEAR = ("fixedpoint", "newton")
@@ -47,7 +47,7 @@ def _solve(problem: Problem, mode: str, name: str) -> Solution:
             f"method {name!r} is not built in this installation ({_IMPORT_ERROR}); install SUNDIALS "
             "(Debian: apt-get install libsundials-dev) and reinstall fwsens"
         )
-    opts = problem.options
+    opts = problem.options_as(CvodesOptions)
     if mode == "sens" and opts.nonlinear == "newton" and _replaces_f_z(problem):
         raise ValueError(
             f"method 'cvodes-sens' with nonlinear='newton' takes df/dz as the sensitivity Jacobian, but kernel "
@@ -82,5 +82,5 @@ def solve_sens(problem: Problem) -> Solution:
     return _solve(problem, "sens", "cvodes-sens")
 
 
-CVODES = Backend("cvodes", solve, CvodesOptions, integrates=True)
-CVODES_SENS = Backend("cvodes-sens", solve_sens, CvodesOptions, integrates=True)
+CVODES: Backend = Backend("cvodes", solve, CvodesOptions, integrates=True)
+CVODES_SENS: Backend = Backend("cvodes-sens", solve_sens, CvodesOptions, integrates=True)

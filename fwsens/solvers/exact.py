@@ -83,10 +83,10 @@ def _make_plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray)
     h = np.diff(grid)[:, None]
     slot = np.full(len(grid), -1, dtype=np.intc)
     slot[np.searchsorted(grid, t)] = np.arange(len(t), dtype=np.intc)
-    arrays = [hval, hidx, np.ascontiguousarray(u_start), np.ascontiguousarray((u_end - u_start) / h), slot]
-    for a in arrays:
+    u_start, u_slope = np.ascontiguousarray(u_start), np.ascontiguousarray((u_end - u_start) / h)
+    for a in (hval, hidx, u_start, u_slope, slot):
         a.setflags(write=False)  # shared through the cache
-    return Plan(*arrays, len(t))
+    return Plan(hval, hidx, u_start, u_slope, slot, len(t))
 
 
 def default_threads() -> int:
@@ -132,4 +132,4 @@ def batch(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray | None
     return propagate(problem.model, b, c, p, problem.y0, out, n_threads)
 
 
-EXACT = Backend("exact", solve, Options, integrates=False, batch=batch)
+EXACT: Backend = Backend("exact", solve, Options, integrates=False, batch=batch)

@@ -58,7 +58,7 @@ class FdOptions(Options):
 def solve(problem: Problem) -> Solution:
     """Sensitivities by central differences of ``1 + 2 n_b`` solves of the base backend."""
     model = problem.model
-    opts = problem.options
+    opts = problem.options_as(FdOptions)
     base = BASES[opts.fd_base or ("exact" if model.linear else "cvodes")]
     step = opts.fd_step
     if step is None:
@@ -89,4 +89,4 @@ def solve(problem: Problem) -> Solution:
                                             "solves": 1 + 2 * model.n_b})
 
 
-FD = Backend("fd", solve, FdOptions, integrates=False)
+FD: Backend = Backend("fd", solve, FdOptions, integrates=False)

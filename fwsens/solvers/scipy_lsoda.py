@@ -42,4 +42,4 @@ def solve(problem: Problem) -> Solution:
     return Solution(check_finite(y, "lsoda"), {"method": "lsoda", "rhs_evals": nfev, "jac_evals": njev})
 
 
-LSODA = Backend("lsoda", solve, IntegratorOptions, integrates=True)
+LSODA: Backend = Backend("lsoda", solve, IntegratorOptions, integrates=True)

@@ -14,8 +14,8 @@ import numpy as np
 from scipy.integrate import ode
 
 from fwsens import _core
-from fwsens.errors import SolverError
 from fwsens._validation import Integer
+from fwsens.errors import SolverError
 from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, check_finite, option, segments
 
 _VODE_MESSAGES = {
@@ -40,7 +40,7 @@ def solve(problem: Problem) -> Solution:
     """``vode-adams`` on the compiled coupled RHS, restarted at input breakpoints."""
     sys = _core.CompiledSystem(problem.model.capsule(), problem.b, problem.c,
                                problem.input_times, problem.input_values)
-    opts = problem.options
+    opts = problem.options_as(VodeOptions)
     t = problem.t
     y = np.empty((len(t), problem.model.n_y))
     y[0] = problem.y0
@@ -72,4 +72,4 @@ def solve(problem: Problem) -> Solution:
     return Solution(check_finite(y, "vode-adams"), {"method": "vode-adams", "rhs_evals": sys.n_rhs})
 
 
-VODE_ADAMS = Backend("vode-adams", solve, VodeOptions, integrates=True)
+VODE_ADAMS: Backend = Backend("vode-adams", solve, VodeOptions, integrates=True)
