@@ -17,14 +17,18 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from fwsens._core import call_kernel
+
 K = pytest.importorskip("fwsens.generated.bicycle_fws._kernel")
 C = pytest.importorskip("fwsens.solvers._cvodes")
+
+N_Y = 14
 
 B = np.array([1300.0, 2100.0, 40000.0, 30000.0, 1.01, 1.65])
 DELTA = 0.0698  # 4 deg front steer step from t = 0 (the study)
 STEP_T, STEP_V = np.array([0.0]), np.array([[DELTA]])
 T_OUT = np.linspace(0.0, 3.0, 301)
-Y0 = np.zeros(K.N_Y)
+Y0 = np.zeros(N_Y)
 RTOL, ATOL = 1e-8, 1e-10
 LOCAL_SAFETY = 0.1  # fwsens.solvers.base.DEFAULT_LOCAL_SAFETY
 E_MAX = 5.0
@@ -43,7 +47,7 @@ def reference(kmh, input_times=(0.0,), input_values=(DELTA,), breakpoints=()):
     ti, vi = np.array(input_times), np.array(input_values)
 
     def rhs(t, y):
-        return K.rhs(t, y, B, c, [np.interp(t, ti, vi)])
+        return call_kernel(K.capsule(), "rhs", t, y, B, c, [np.interp(t, ti, vi)])
 
     edges = [T_OUT[0], *breakpoints, T_OUT[-1]]
     rows, y = [Y0[None, :]], Y0
@@ -78,7 +82,7 @@ def run(kmh, **kw):
 @pytest.mark.parametrize("kmh", [20, 60, 120])
 def test_step_matches_reference(kmh, mode, nonlinear):
     Y, stats = run(kmh, mode=mode, nonlinear=nonlinear)
-    assert Y.shape == (T_OUT.size, K.N_Y)
+    assert Y.shape == (T_OUT.size, N_Y)
     np.testing.assert_array_equal(Y[0], Y0)
     assert stats["segments"] == 1 and stats["steps"] > 0
     assert (stats["sens_rhs_evals"] > 0) == (mode == "sens")
