@@ -86,7 +86,7 @@ def test_work_within_budget_at_delivered_accuracy(reference, maneuver, method, n
 def test_exact_uses_one_propagator_per_distinct_step():
     steer, t = MANEUVERS["dwell"]
     res = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=steer, t=t, method="exact")
-    # the sine is sampled every 2e-5 s (about 10^5 steps over its 1.8 s) but the grid has only a handful of
+    # the sine is sampled every 2e-5 s (about 10^5 steps over its 1.9 s) but the grid has only a handful of
     # distinct step lengths (measured 7): one matrix exponential each, not one per step
     assert res.stats["propagators"] <= 8, res.stats
     assert res.stats["steps"] > 1000 * res.stats["propagators"], res.stats
