@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from fwsens.analysis import normalized
 from fwsens.simulation import Result
 
 
@@ -54,7 +55,7 @@ def to_dataset(results: Sequence[Result], attrs: dict[str, Any] | None = None): 
         "states": (("speed_kmh", "time", "state"), states, {"description": "state histories (SI)"}),
         "sensitivities": (("speed_kmh", "time", "state", "parameter"), sens,
                           {"description": "d state / d design variable (SI)"}),
-        "normalized": (("speed_kmh", "time", "state", "parameter"), 0.01 * sens * b,
+        "normalized": (("speed_kmh", "time", "state", "parameter"), normalized(sens, b),
                        {"description": "0.01 * b_j * d state / d b_j: state change per +1% of b_j"}),
     }
     if first.steer is not None:

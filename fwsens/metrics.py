@@ -2,7 +2,7 @@
 
 Steady-state metrics (yaw-rate, side-slip and lateral-acceleration gains, the
 understeer gradient, characteristic and critical speed) come in closed form
-from the equilibrium of the state equations; transient metrics of a step steer
+from the equilibrium of the state equations (:mod:`fwsens.equilibrium`); transient metrics of a step steer
 (90 % response time, peak time, peak value, overshoot) come from a DDM
 :class:`~fwsens.Result`. Every :class:`Metric` carries its gradient
 ``d metric / d b`` in ``model.parameter_names`` order, obtained analytically
@@ -31,14 +31,15 @@ import numpy as np
 from scipy.optimize import brentq
 
 from fwsens import analysis
+from fwsens.equilibrium import SINGULAR_COND, SteadyState, coupled_steady_state, speed_ms, steady_state
 from fwsens.maneuvers import evaluate_table
 from fwsens.models import Model, ParamsLike
 from fwsens.simulation import Result
-from fwsens.units import KMH, kmh_to_ms
 
-#: Above this condition number of A the steady state is not computed (A is singular to working precision:
-#: fewer than 3 correct digits would remain in the gains and their gradients).
-SINGULAR_COND = 1e-3 / np.finfo(float).eps
+#: The steady states live in :mod:`fwsens.equilibrium`; they are part of this module's interface too.
+__all__ = ["SINGULAR_COND", "NEUTRAL_RTOL", "PEAK_RTOL", "RESPONSE_FRACTION", "STEADY_METRICS", "Metric",
+           "SteadyState", "coupled_steady_state", "metrics_table", "steady_state", "steady_state_metrics",
+           "transient_metrics"]
 
 #: ``|K_us|`` below this fraction of ``L/V^2`` counts as neutral steer: a characteristic or critical speed
 #: beyond 1e6 times the evaluated speed is indistinguishable from infinite given the rounding in K_us.
@@ -54,29 +55,6 @@ RESPONSE_FRACTION = 0.9
 # brentq stops within 1e-14 s (+ 4 eps relative): far below the interpolation error, and small enough
 # that finite differences of the located times (relative steps 1e-5) are not dominated by it.
 _XTOL = 1e-14
-
-
-@dataclass(frozen=True, eq=False)
-class SteadyState:
-    """Equilibrium of the state equations under a constant input.
-
-    Attributes
-    ----------
-    z
-        Steady state (n_z,), in ``model.state_names`` order.
-    dz_db
-        Its derivatives with respect to the design variables (n_z, n_b).
-    stable
-        True if every eigenvalue of ``A`` has a negative real part (the
-        equilibrium is approached from any start).
-    eigenvalues
-        Eigenvalues of ``A`` (n_z,).
-    """
-
-    z: np.ndarray
-    dz_db: np.ndarray
-    stable: bool
-    eigenvalues: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,21 +91,6 @@ class Metric:
 
 
 # ---- helpers ---------------------------------------------------------------------------------------------
-def _speed_ms(model: Model, speed_kmh: float) -> float:
-    if model.fixed_names != ("V",):
-        raise ValueError(f"model {model.name}: metrics need the speed V as the only fixed parameter, "
-                         f"it has {list(model.fixed_names)}")
-    try:
-        s = float(speed_kmh)
-    except (TypeError, ValueError):
-        raise ValueError(f"speed_kmh = {speed_kmh!r} is not a number") from None
-    (q,) = model.fixed
-    upper = "inf" if q.upper is None else f"{q.upper / KMH:g}"
-    if not (math.isfinite(s) and s > 0 and (q.upper is None or s * KMH <= q.upper)):
-        raise ValueError(f"speed_kmh = {speed_kmh!r} is out of range; accepted (0, {upper}] km/h")
-    return s * KMH
-
-
 def _index(names: Sequence[str], name: str, what: str, model: Model) -> int:
     if name not in names:
         raise ValueError(f"model {model.name}: {what} {name!r} is needed; it has {list(names)}")
@@ -150,99 +113,6 @@ def _nan_metric(name: str, unit: str, description: str, names: tuple[str, ...]) 
 
 
 # ---- steady state ----------------------------------------------------------------------------------------
-def steady_state(model: Model, params: ParamsLike, speed_kmh: float, delta: float | Sequence[float]) -> SteadyState:
-    """Equilibrium ``z_ss`` under a constant input and its derivatives ``dz_ss/db``, in closed form.
-
-    ``z_ss = -A^{-1} B u`` and, differentiating ``f(z_ss(b), b, u) = 0``,
-    ``dz_ss/db = -A^{-1} f_b(z_ss, u)`` (``f_b`` at ``z_ss`` is ``dA/db z_ss + dB/db u``).
-
-    Parameters
-    ----------
-    model
-        A linear model (``model.linear``) with the speed V as its only fixed parameter.
-    params
-        Design variables by name (missing ones nominal), a sequence in model order, or None.
-    speed_kmh
-        Forward speed [km/h].
-    delta
-        Constant input: the front wheel angle [rad] (one value per model input).
-
-    Raises
-    ------
-    ValueError
-        The model is not linear, or ``A`` is singular to working precision
-        (condition number above :data:`SINGULAR_COND`, e.g. an oversteering
-        vehicle at its critical speed): no unique steady state.
-
-    Examples
-    --------
-    >>> import fwsens
-    >>> from fwsens.metrics import steady_state
-    >>> model = fwsens.load_model("bicycle_fws")
-    >>> ss = steady_state(model, None, 80, 0.0698)
-    >>> ss.z.shape, ss.dz_db.shape, ss.stable
-    ((2,), (2, 6), True)
-    """
-    if not model.linear:
-        raise ValueError(f"model {model.name} is not linear: the closed-form steady state z = -A^-1 B u "
-                         "does not apply")
-    V = _speed_ms(model, speed_kmh)
-    b = model.params_vector(params)
-    u = np.atleast_1d(np.asarray(delta, dtype=float)).ravel()
-    if u.shape != (len(model.inputs),) or not np.all(np.isfinite(u)):
-        raise ValueError(f"delta: accepted {len(model.inputs)} finite value(s) for {list(model.input_names)}")
-    A = model.A(b, V)
-    cond = np.linalg.cond(A)
-    if not (np.isfinite(cond) and cond <= SINGULAR_COND):
-        raise ValueError(f"model {model.name} at {speed_kmh:g} km/h: A is singular (condition number {cond:.3g}); "
-                         "no unique steady state (an oversteering vehicle at its critical speed?)")
-    z = -np.linalg.solve(A, model.B(b, V) @ u)
-    dz_db = -np.linalg.solve(A, model.f_b(z, b, V, u))
-    eig = np.linalg.eigvals(A)
-    for a in (z, dz_db, eig):
-        a.setflags(write=False)
-    return SteadyState(z, dz_db, bool(np.all(eig.real < 0)), eig)
-
-
-def coupled_steady_state(model: Model, params: ParamsLike, speed_kmh: float,
-                         delta: float | Sequence[float]) -> np.ndarray | None:
-    """Equilibrium of the integrated coupled system ``y = [z, vec(dz/db)]`` under a constant input.
-
-    Read off the coupled kernel (its Jacobian at rest and its input column) instead of ``A``
-    and ``f_b``: it is the equilibrium of exactly the system that was integrated. With a
-    model's own kernels it is ``[z_ss, dz_ss/db]`` of :func:`steady_state` (to rounding: one
-    solve of the coupled system instead of two of ``A``); with a kernel variant that replays a
-    printed equation in the sensitivity equations (:meth:`fwsens.Model.with_variant`) it is
-    not, and it may not exist.
-
-    Returns
-    -------
-    numpy.ndarray or None
-        ``y_ss`` (n_y,) in ``model.coupled_names`` order; None if the model is not linear,
-        the coupled system is not asymptotically stable (no equilibrium is approached), or
-        its Jacobian is singular.
-
-    Examples
-    --------
-    >>> import fwsens
-    >>> from fwsens.metrics import coupled_steady_state
-    >>> coupled_steady_state(fwsens.load_model("bicycle_fws"), None, 80, 0.0698).shape
-    (14,)
-    """
-    if not model.linear:
-        return None
-    V = kmh_to_ms(speed_kmh)
-    zero = np.zeros(model.n_y)
-    M = model.jac(0.0, zero, params, V, 0.0)
-    if np.max(np.linalg.eigvals(M).real) >= 0:
-        return None
-    N = model.rhs(0.0, zero, params, V, 1.0)[:, None]  # linear: the RHS at rest under a unit input
-    try:
-        return np.linalg.solve(M, -N @ np.atleast_1d(delta))
-    except np.linalg.LinAlgError:
-        return None
-
-
 def steady_state_metrics(model: Model, params: ParamsLike, speed_kmh: float) -> dict[str, Metric]:
     """Steady-state cornering metrics per unit front wheel angle, with gradients.
 
@@ -294,7 +164,7 @@ def steady_state_metrics(model: Model, params: ParamsLike, speed_kmh: float) -> 
                          f"it has {list(model.input_names)}")
     b = model.params_vector(params)
     L, dL = _wheelbase(model, b)
-    V = _speed_ms(model, speed_kmh)
+    V = speed_ms(model, speed_kmh)
     # linear model: the equilibrium under a unit angle is the gain itself
     ss = steady_state(model, b, speed_kmh, 1.0)
     g, dg = float(ss.z[i_r]), ss.dz_db[i_r]
@@ -350,7 +220,7 @@ def _constant_understeer(model: Model, b: np.ndarray, speed_kmh: float, K: float
         except ValueError:  # singular exactly at the critical speed: another speed settles it
             g = float(steady_state(model, b, v * 1.01, 1.0).z[i_r])
             v *= 1.01
-        Vms = _speed_ms(model, v)
+        Vms = speed_ms(model, v)
         Kv = 1.0 / (Vms * g) - L / Vms**2
         if abs(Kv - K) > 1e-9 * max(abs(K), L / Vms**2):
             return False
@@ -375,7 +245,7 @@ class _Trajectory:
             raise ValueError("result: transient metrics need the steering input (Result.steer is None)")
         self.model = result.model
         self.b = self.model.params_vector(result.params)
-        self.V = _speed_ms(self.model, result.speed_kmh)
+        self.V = speed_ms(self.model, result.speed_kmh)
         self.t = np.asarray(result.t, dtype=float)
         self.y = np.asarray(result.y, dtype=float)
         self.times, values = result.steer.table()

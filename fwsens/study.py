@@ -18,8 +18,8 @@ import pandas as pd
 
 import fwsens
 from fwsens import analysis, products
+from fwsens.equilibrium import coupled_steady_state
 from fwsens.maneuvers import StepSteer
-from fwsens.metrics import coupled_steady_state
 from fwsens.models import Model, load_model, load_study_data
 from fwsens.products import Provenance
 from fwsens.simulation import Result, simulate, simulate_batch

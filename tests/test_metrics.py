@@ -15,6 +15,7 @@ import pytest
 import fwsens
 from fwsens import metrics
 from fwsens.maneuvers import StepSteer
+from fwsens.study import replay_variant
 
 STEER = StepSteer(steering_wheel_deg=60, ratio=15)
 DELTA = STEER.front_wheel_rad
@@ -260,6 +261,27 @@ def test_side_slip_settling_on_the_negative_side(model, nominal):
     assert out["peak_value"].value == pytest.approx(beta.min(), rel=1e-5)
     assert out["overshoot"].value == pytest.approx(out["peak_value"].value / beta_ss - 1, rel=1e-12)
     assert out["overshoot"].value > 0
+
+
+# ---- steady state of the coupled system ------------------------------------------------------------------
+@pytest.mark.parametrize("speed", [20.0, 80.0, 120.0])
+def test_coupled_steady_state_is_the_model_steady_state(model, nominal, speed):
+    y_ss = metrics.coupled_steady_state(model, nominal, speed, DELTA)
+    ss = metrics.steady_state(model, nominal, speed, DELTA)
+    want = np.r_[ss.z, ss.dz_db.ravel()]
+    np.testing.assert_allclose(y_ss, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("equation, exists", [("8", False), ("A.5", True)])
+def test_coupled_steady_state_of_a_replay_is_that_of_the_integrated_system(model, equation, exists):
+    variant = model.with_variant(replay_variant(equation))
+    y_ss = metrics.coupled_steady_state(variant, None, 80.0, DELTA)
+    ss = metrics.steady_state(variant, None, 80.0, DELTA)  # the model's equations: unchanged
+    assert ss.stable and (y_ss is not None) == exists
+    if exists:
+        np.testing.assert_allclose(y_ss[:2], ss.z, rtol=1e-12)  # the state equations are not replayed
+        k = variant.coupled_names.index("dr_dlf")
+        assert abs(y_ss[k] - ss.dz_db[1, 4]) > 1e-3 * abs(ss.dz_db[1, 4])
 
 
 # ---- table and errors ------------------------------------------------------------------------------------
