@@ -134,7 +134,7 @@ class Model:
 
     @property
     def nominal(self) -> dict[str, float]:
-        return {q.name: float(q.nominal) for q in self.parameters}
+        return {q.name: float(q.nominal) for q in self.parameters if q.nominal is not None}
 
     @property
     def linear(self) -> bool:

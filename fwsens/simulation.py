@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 
@@ -351,6 +351,46 @@ def iter_batch(
     req, chunk_size, threads = _validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, n_threads,
                                                rtol, atol, n_out, variant, options)
     return _chunks(req, chunk_size, threads, None)
+
+
+@overload
+def simulate_batch(
+    model: Model | str,
+    params: Any,
+    speeds_kmh: Any,
+    steer: Maneuver,
+    t: Any = 3.0,
+    *,
+    method: str = "exact",
+    reduce: None = None,
+    chunk_size: int = 128,
+    n_threads: int | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    n_out: int = DEFAULT_N_OUT,
+    variant: str = "",
+    **options: Any,
+) -> BatchResult: ...
+
+
+@overload
+def simulate_batch(
+    model: Model | str,
+    params: Any,
+    speeds_kmh: Any,
+    steer: Maneuver,
+    t: Any = 3.0,
+    *,
+    method: str = "exact",
+    reduce: Callable[[BatchResult], Any],
+    chunk_size: int = 128,
+    n_threads: int | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    n_out: int = DEFAULT_N_OUT,
+    variant: str = "",
+    **options: Any,
+) -> list[Any]: ...
 
 
 def simulate_batch(
