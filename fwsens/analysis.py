@@ -10,12 +10,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 CRITERIA = ("final", "peak", "rms")
 SETTLING_BAND = 0.02
 
 
-def normalized(sensitivities: np.ndarray, params: Sequence[float], fraction: float = 0.01) -> np.ndarray:
+def normalized(sensitivities: ArrayLike, params: ArrayLike, fraction: float = 0.01) -> np.ndarray:
     """``fraction * b_j * dz_i/db_j``: the state change for a ``fraction`` change of b_j.
 
     ``sensitivities`` has the design variables on its last axis.

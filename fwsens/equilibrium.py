@@ -16,10 +16,10 @@ For a model's own kernels the two agree to rounding.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from fwsens.models import Model, ParamsLike
 from fwsens.units import KMH, kmh_to_ms
@@ -68,7 +68,7 @@ def speed_ms(model: Model, speed_kmh: float) -> float:
     return s * KMH
 
 
-def steady_state(model: Model, params: ParamsLike, speed_kmh: float, delta: float | Sequence[float]) -> SteadyState:
+def steady_state(model: Model, params: ParamsLike, speed_kmh: float, delta: ArrayLike) -> SteadyState:
     """Equilibrium ``z_ss`` under a constant input and its derivatives ``dz_ss/db``, in closed form.
 
     ``z_ss = -A^{-1} B u`` and, differentiating ``f(z_ss(b), b, u) = 0``,
@@ -122,8 +122,7 @@ def steady_state(model: Model, params: ParamsLike, speed_kmh: float, delta: floa
     return SteadyState(z, dz_db, bool(np.all(eig.real < 0)), eig)
 
 
-def coupled_steady_state(model: Model, params: ParamsLike, speed_kmh: float,
-                         delta: float | Sequence[float]) -> np.ndarray | None:
+def coupled_steady_state(model: Model, params: ParamsLike, speed_kmh: float, delta: ArrayLike) -> np.ndarray | None:
     """Equilibrium of the integrated coupled system ``y = [z, vec(dz/db)]`` under a constant input.
 
     Read off the coupled kernel (its Jacobian at rest and its input column) instead of ``A``

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
 
 from fwsens.linear import from_model
 from fwsens.models import Model, ParamsLike
@@ -91,7 +92,7 @@ def system_matrices(model: Model, params: ParamsLike, speed_kmh: float):  # noqa
     return A, B, C, D, dA, dB, dC, dD
 
 
-def frequency_response(model: Model, params: ParamsLike, speed_kmh: float, omega: Sequence[float]) -> FrequencyResponse:
+def frequency_response(model: Model, params: ParamsLike, speed_kmh: float, omega: ArrayLike) -> FrequencyResponse:
     """Transfer functions from front-wheel steer to beta, r, a_y and their exact parameter derivatives.
 
     Examples
@@ -214,7 +215,7 @@ RESONANCE_NOTE = "yaw-rate resonance (peak of |G_r|, nan if monotone) and -3 dB 
 
 
 def frequency_products(model: Model, params: ParamsLike, speeds_kmh: Sequence[float],
-                       omega: Sequence[float]) -> FrequencyProducts:
+                       omega: ArrayLike) -> FrequencyProducts:
     """Frequency responses, their sensitivities and the yaw resonance at every speed, as tidy tables.
 
     Examples

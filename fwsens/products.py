@@ -315,7 +315,8 @@ def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] |
 
     for i, q in enumerate(model.states):
         unit, k = plots.edge_unit(q.unit)
-        curves = {f"{v:g} km/h": (r.states[:, i] * k, plots.speed_color(v, lo, hi)) for v, r in results.items()}
+        curves: dict[str, tuple[np.ndarray, object]] = {
+            f"{v:g} km/h": (r.states[:, i] * k, plots.speed_color(v, lo, hi)) for v, r in results.items()}
         specs.append(plots.FigureSpec(number(), q.name, f"{q.description} ({q.name})", f"{q.name} [{unit}]", t,
                                       curves, "speed", labels.state_short.format(state=q.name, unit=unit)))
     for name in names:

@@ -49,7 +49,7 @@ def write_figures(run: StudyRun, out: Path, fmt: str, progress: Progress | None 
 
 # ---- the report --------------------------------------------------------------
 
-def _g(x: float, digits: int = 4) -> str:
+def _g(x: float | None, digits: int = 4) -> str:
     return "-" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{digits}g}"
 
 

@@ -154,9 +154,8 @@ def run_study(
         if progress:
             progress(f"{v:g} km/h")
     params = next(iter(results.values())).params
-    if sweep_step_kmh is None:
-        sweep, changes = np.array([]), []
-    else:
+    sweep, changes = np.array([]), list[RankChange]()
+    if sweep_step_kmh is not None:
         sweep, changes = rank_changes(model, params, min(results), max(results), sweep_step_kmh)
     return StudyRun(model, method, rtol, atol, results, as_printed, errors, steady,
                     timeseries=products.timeseries_table(results),
@@ -203,7 +202,7 @@ def rank_changes(model: Model, params: Mapping[str, float], lo_kmh: float, hi_km
     batch = simulate_batch(model, np.tile(b, (len(speeds), 1)), speeds, STEER, T_END, n_out=N_OUT)
     norm = analysis.normalized(batch.sensitivities, b)  # (n_speed, n_t, n_z, n_b)
     t = batch.t
-    changes = []
+    changes: list[RankChange] = []
     names = model.parameter_names
     for i, state in enumerate(model.state_names):
         for crit in ("final", "peak"):
