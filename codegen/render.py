@@ -253,9 +253,12 @@ def render_model(
         "variant_notes": variant_notes,
         "variant_list": ", ".join(repr(v) for v in [""] + [v.variant for v in variants]),
     }
+    kernel_c = env.get_template("kernel.c.j2").render(**common)
+    # the compiled module and the package record the C they were generated with (hand edits are refused)
+    common["kernel_c_sha256"] = hashlib.sha256(kernel_c.encode()).hexdigest()
     files = {
         "kernel.h": env.get_template("kernel.h.j2").render(**common),
-        "kernel.c": env.get_template("kernel.c.j2").render(**common),
+        "kernel.c": kernel_c,
         "module.c": env.get_template("module.c.j2").render(**common),
         "__init__.py": env.get_template("__init__.py.j2").render(**common),
         "equations.tex": env.get_template("equations.tex.j2").render(**(common | latex_context(base))),

@@ -33,9 +33,9 @@ ParamsLike = Mapping[str, float] | Sequence[float] | np.ndarray | None
 
 
 def available_models() -> tuple[str, ...]:
-    """Names of the generated models shipped with this installation."""
+    """Names of the generated models shipped with this installation (a folder with a package in it)."""
     root = resources.files("fwsens.generated")
-    return tuple(sorted(p.name for p in root.iterdir() if p.is_dir() and (p / "model.json").is_file()))
+    return tuple(sorted(p.name for p in root.iterdir() if p.is_dir() and (p / "__init__.py").is_file()))
 
 
 @dataclass(frozen=True)
@@ -287,7 +287,15 @@ class Model:
 
 def _read_meta(name: str, filename: str) -> dict[str, Any]:
     path = resources.files("fwsens.generated").joinpath(name, filename)
-    return json.loads(path.read_text())
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ModelBuildError(f"model {name}: {path} is missing; run `make generate`") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ModelBuildError(f"model {name}: {path} is not valid JSON ({exc}); run `make generate`") from None
+    if not isinstance(data, dict):
+        raise ModelBuildError(f"model {name}: {path} is not a JSON object; run `make generate`")
+    return data
 
 
 def load_study_data(name: str = "bicycle_fws") -> dict[str, Any]:
