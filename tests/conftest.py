@@ -29,3 +29,16 @@ def nominal(model) -> np.ndarray:
 def random_vehicle(rng: np.random.Generator, nominal: np.ndarray, spread: float = 0.3) -> np.ndarray:
     """A plausible vehicle: every design variable within +-spread of the study car."""
     return nominal * rng.uniform(1 - spread, 1 + spread, size=nominal.shape)
+
+
+def pytest_terminal_summary(terminalreporter) -> None:  # noqa: ANN001
+    """The fuzz tests' outcome counts (cases tried, outcomes by kind), for the record."""
+    import sys
+
+    fuzz = sys.modules.get("tests.test_fuzz")
+    if fuzz is None:
+        return
+    for target, counts in fuzz.OUTCOMES.items():
+        if counts:
+            parts = ", ".join(f"{k}: {v}" for k, v in sorted(counts.items()))
+            terminalreporter.write_line(f"fuzz {target}: {sum(counts.values())} cases ({parts})")
