@@ -24,7 +24,7 @@ except ImportError:  # setuptools < 69
 
 ROOT = Path(__file__).parent
 INCLUDE = "fwsens/include"
-CFLAGS = ["-O3", "-std=c99", "-Wno-unused-function"]
+CFLAGS = ["-O3", "-g0", "-std=c99", "-Wno-unused-function"]  # -g0: no debug info in the wheel
 SEAM_HEADERS = sorted(str(p.relative_to(ROOT)) for p in (ROOT / INCLUDE).glob("*.h"))
 
 
