@@ -37,3 +37,7 @@ check-generated:  ## CI: regenerating must not change generated/ or the seam ren
 
 clean:
 	rm -rf build *.egg-info fwsens/*.so fwsens/solvers/*.so generated/*/*.so fwsens/_core.c fwsens/solvers/_cvodes.c
+
+.PHONY: docs
+docs:             ## build the documentation into docs/_build/html (warnings are errors)
+	$(PYTHON) -m sphinx -W --keep-going -b html docs docs/_build/html
