@@ -20,8 +20,14 @@ Example ``run.toml``::
     dir = "out"
     formats = ["csv", "netcdf", "png"]
 
-Every problem raises :class:`ConfigError` (a ValueError) naming the file, the
-field, the value and what is accepted.
+Every problem raises :class:`ConfigError` (a ValueError) of one line naming the
+file, the field, the value and what is accepted (long values shortened,
+:func:`shorten`).
+
+Limits: the file is UTF-8 text (a byte-order mark is allowed), a regular file of
+at most :data:`MAX_CONFIG_BYTES` bytes (FIFOs and devices are refused unread);
+``n_out`` x the number of speeds is at most :data:`MAX_SAMPLES`; manoeuvre times
+(``t0``, a ramp's ``t_end``, ``dwell_s``) are at most :data:`MAX_T_END` s.
 """
 
 from __future__ import annotations
@@ -33,8 +39,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from fwsens._validation import Choice, Integer, Interval, Text, Validator, check_keys
-from fwsens.maneuvers import Maneuver
+import numpy as np
+
+from fwsens._validation import Choice, Integer, Interval, Text, Validator, check_keys, show
+from fwsens.maneuvers import Maneuver, read_text_file
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -45,10 +53,38 @@ FORMATS = ("csv", "netcdf", "parquet", "png", "svg", "pdf")
 MAX_SPEEDS = 10_000
 MAX_T_END = 3600.0
 MAX_N_OUT = 1_000_000
+#: Largest n_out x number of speeds: every sample is 14 rows of the tidy tables (about 1 kB of memory).
+MAX_SAMPLES = 2_000_000
+#: Largest configuration file [bytes].
+MAX_CONFIG_BYTES = 4 << 20
+#: Longest message; longer ones keep their start (file, field, value) and end (what is accepted).
+MAX_MESSAGE = 600
+
+# manoeuvre times a config may give (the run is at most MAX_T_END long)
+_MANEUVER_TIME = Interval(0, MAX_T_END, lower_open=False, upper_open=False, unit="s")
+
+
+def shorten(text: str, limit: int = MAX_MESSAGE) -> str:
+    """``text`` if at most ``limit`` characters, else its start and end around a note of what was left out.
+
+    Examples
+    --------
+    >>> from fwsens.config import shorten
+    >>> shorten("preset = '" + "a" * 1000 + "' is unknown; accepted 'study'", limit=100)
+    "preset = 'aaaaaaaaaaaaaaaaa ... [980 characters left out] ... aaa' is unknown; accepted 'study'"
+    """
+    if len(text) <= limit:
+        return text
+    tail = min(limit // 3, 300)
+    head = max(limit - tail - 40, 10)  # 40: the note
+    return f"{text[:head]} ... [{len(text) - head - tail} characters left out] ... {text[-tail:]}"
 
 
 class ConfigError(ValueError):
-    """A bad configuration; the message is one line naming the field."""
+    """A bad configuration; the message is one line naming the field (shortened to :data:`MAX_MESSAGE`)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(shorten(message))
 
 
 def load_presets() -> dict[str, dict[str, Any]]:
@@ -107,7 +143,7 @@ class _Section:
         return ConfigError(f"{self.prefix} {exc}")
 
     def fail(self, key: str, value: Any, accepted: str, problem: str = "") -> ConfigError:
-        return ConfigError(f"{self.prefix} {key} = {value!r}{problem}; accepted {accepted}")
+        return ConfigError(f"{self.prefix} {key} = {show(value)}{problem}; accepted {accepted}")
 
     def check_keys(self, accepted: tuple[str, ...]) -> None:
         try:
@@ -153,7 +189,12 @@ def _speeds(sec: _Section, speed: Interval) -> tuple[float, ...]:
         n = int(math.floor((stop - start) / step + 1e-9)) + 1
         if n > MAX_SPEEDS:
             raise sub.fail("step", step, f"at most {MAX_SPEEDS} speeds", f" gives {n} speeds")
-        return tuple(round(start + k * step, 12) for k in range(n))
+        speeds = tuple(round(start + k * step, 12) for k in range(n))
+        repeated = next((a for a, b in zip(speeds, speeds[1:]) if a == b), None)
+        if repeated is not None:  # a step below the 12 decimals the speeds are rounded to
+            raise sub.fail("step", step, "a step that gives distinct speeds at 12 decimals",
+                           f" gives repeated speeds ({repeated!r} km/h)")
+        return speeds
     if not isinstance(v, list) or not v:
         raise sec.fail(key, v, f"a list of speeds in {speed} or {{ start, stop, step }}", ": wrong type")
     try:
@@ -173,14 +214,19 @@ def _maneuver(sec: _Section, base: Path) -> Maneuver:
     # a config names the amplitude of a sine like the angle of a step
     if kind in ("sine", "sine-with-dwell") and "steering_wheel_deg" in d and "amplitude_deg" not in d:
         d["amplitude_deg"] = d.pop("steering_wheel_deg")
-    if kind == "table" and "file" in d:
-        path = Path(d["file"]) if isinstance(d["file"], str) else d["file"]
-        d["file"] = str(path if Path(path).is_absolute() else base / path)
-    d.setdefault("kind", kind)
     try:
-        return maneuvers.from_dict(d)
-    except (ValueError, TypeError) as exc:
+        if kind == "table" and "file" in d:
+            path = Path(Text().check(d["file"], "file"))
+            d["file"] = str(path if path.is_absolute() else base / path)
+        for key in ("t0", "t_end", "dwell_s"):
+            if key in d:
+                _MANEUVER_TIME.check(d[key], key)
+        d.setdefault("kind", kind)
+        man = maneuvers.from_dict(d)
+        man.table()  # sampled shapes: any problem of the table now, as a config error
+    except (ValueError, TypeError, OverflowError) as exc:
         raise ConfigError(f"{sec.fname}: [maneuver] {exc}") from None
+    return man
 
 
 def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | None = None) -> RunConfig:
@@ -207,6 +253,7 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
             params.update(preset_values(preset, names))
         except ValueError as exc:
             raise veh.error(exc) from None
+    base_params = dict(params)
     for q in model.parameters:
         if q.name in veh.data:
             params[q.name] = veh.value(q.name, q.interval)
@@ -222,6 +269,10 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
     speeds = _speeds(run, speed)
     t_end = run.value("t_end", Interval(0, MAX_T_END, upper_open=False, unit="s"), 3.0)
     n_out = run.value("n_out", Integer(2, MAX_N_OUT), 301)
+    if n_out * len(speeds) > MAX_SAMPLES:
+        raise run.fail("n_out", n_out, f"at most {MAX_SAMPLES} samples (n_out x number of speeds)",
+                       f" x {len(speeds)} speeds = {n_out * len(speeds)} samples")
+    _check_finite_vehicle(veh, model, params, base_params, speeds)
     method = run.value("method", Choice(METHODS), "cvodes")
     if method == "exact" and not model.linear:
         raise run.fail("method", method, f"an integrator ({', '.join(INTEGRATORS)}) for the nonlinear model "
@@ -234,7 +285,10 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
 
     out = _Section("[output]", data.get("output", {}), fname)
     out.check_keys(("dir", "formats"))
-    out_dir = Path(out.value("dir", Text(), "out"))
+    out_name = out.value("dir", Text(), "out")
+    if not out_name:
+        raise out.fail("dir", out_name, "a directory name", " is empty")
+    out_dir = Path(out_name)
     if not out_dir.is_absolute():
         out_dir = base / out_dir
     formats = out.string_list("formats", ("csv", "png"), FORMATS)
@@ -242,15 +296,46 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
                      out_dir, formats, fname, data)
 
 
+def _check_finite_vehicle(veh: _Section, model: Any, params: dict[str, float], base: dict[str, float],
+                          speeds: tuple[float, ...]) -> None:
+    """The vehicle's matrices are finite at every speed; else the design variable that makes them overflow."""
+    from fwsens.units import kmh_to_ms
+
+    def finite(p: dict[str, float]) -> float | None:
+        for v in speeds:
+            with np.errstate(all="ignore"):
+                if not (np.isfinite(model.A(p, kmh_to_ms(v))).all() and np.isfinite(model.B(p, kmh_to_ms(v))).all()):
+                    return v
+        return None
+
+    at = finite(params)
+    if at is None:
+        return
+    given = [q for q in model.parameter_names if q in veh.data]
+    culprits = [q for q in given if finite(base | {q: params[q]}) is not None] or given
+    fields = ", ".join(f"{q} = {show(params[q])}" for q in culprits)
+    raise ConfigError(f"{veh.prefix} {fields}: the equations of motion are not finite at {at:g} km/h; "
+                      "accepted values for which they are (a design variable too large or too small)")
+
+
 def load_config(path: str | Path) -> RunConfig:
-    """Read and validate a run configuration file; relative paths are relative to the file."""
+    """Read and validate a run configuration file; relative paths are relative to the file.
+
+    The file must be a regular file of at most :data:`MAX_CONFIG_BYTES` bytes of UTF-8 text.
+    """
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+        text = read_text_file(path, limit=MAX_CONFIG_BYTES, where=str(path))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    text = text.replace("\r\n", "\n").replace("\r", "\n")  # as text mode reads it
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return parse_config(data, fname=str(path), base=path.parent)
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML (nested too deeply)") from None
+    try:
+        return parse_config(data, fname=str(path), base=path.parent)
+    except RecursionError:
+        raise ConfigError(f"{path}: a value nested too deeply") from None

@@ -48,7 +48,10 @@ True
 
 from __future__ import annotations
 
+import csv
 import math
+import os
+import stat
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,6 +64,8 @@ from fwsens.units import deg_to_rad
 
 #: Largest number of samples a sampled manoeuvre may put in its table (bounds memory).
 MAX_SAMPLES = 1_000_000
+#: Largest steering-table file :meth:`Tabulated.from_csv` reads [bytes] (64 MiB: millions of rows).
+MAX_TABLE_BYTES = 64 << 20
 
 # A hard time closer than this (relative to sample_dt) to a lattice point differs
 # from it only by rounding (0.3 + 2.0 vs 2300 * 1e-3); it is moved onto the
@@ -597,21 +602,62 @@ class SineWithDwell(_SampledShape):
                 "sample_dt": self.sample_dt}
 
 
+_FILE_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+               (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def read_text_file(path: str | Path, *, limit: int, where: str) -> str:
+    """The text of an input file (a steering table, a configuration): UTF-8, an initial BOM dropped.
+
+    Only a regular file of at most ``limit`` bytes is read: a FIFO, a device (``/dev/zero``)
+    or a directory is refused without reading (a FIFO is opened non-blocking), and so is a
+    larger file. Every problem is a one-line ValueError starting with ``where``.
+
+    Examples
+    --------
+    >>> from fwsens.maneuvers import read_text_file
+    >>> read_text_file("/dev/zero", limit=100, where="table file '/dev/zero'")
+    Traceback (most recent call last):
+    ...
+    ValueError: table file '/dev/zero': cannot be read (a character device); accepted a regular file
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise ValueError(f"{where}: cannot be read ({exc.strerror or exc})") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        kind = next((k for test, k in _FILE_KINDS if test(st.st_mode)), "not a regular file")
+        raise ValueError(f"{where}: cannot be read ({kind}); accepted a regular file")
+    with os.fdopen(fd, "rb") as fh:
+        if st.st_size > limit:
+            raise ValueError(f"{where}: {st.st_size} bytes; accepted at most {limit} bytes")
+        try:
+            data = fh.read(limit + 1)  # never more, even if the file grows meanwhile
+        except OSError as exc:
+            raise ValueError(f"{where}: cannot be read ({exc.strerror or exc})") from None
+    if len(data) > limit:
+        raise ValueError(f"{where}: more than {limit} bytes; accepted at most {limit} bytes")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{where}: cannot be read (not a text file: byte 0x{data[exc.start]:02x} at offset "
+                         f"{exc.start} is not UTF-8)") from None
+
+
 def _csv_rows(path: str | Path) -> tuple[list[int], list[list[str]]]:
     """Data rows (line numbers, cells) of a CSV file: ``#`` comments, blank lines and a header dropped."""
     where = f"table file {str(path)!r}"
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise ValueError(f"{where}: cannot be read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"{where}: cannot be read (not a text file)") from None
+    text = read_text_file(path, limit=MAX_TABLE_BYTES, where=where)
     lines, rows = [], []
     for k, line in enumerate(text.splitlines(), start=1):
         body = line.split("#", 1)[0].strip()
         if body:
             lines.append(k)
-            rows.append([c.strip() for c in body.split(",")])
+            # quoted cells ("0.5") through the csv module, one line at a time (a stray quote stays on its line)
+            cells = next(csv.reader([body], skipinitialspace=True)) if '"' in body else body.split(",")
+            rows.append([c.strip() for c in cells])
     if rows and not any(_is_number(c) for c in rows[0]):  # a header: no cell of the first row is a number
         lines, rows = lines[1:], rows[1:]
     return lines, rows
@@ -678,7 +724,9 @@ class Tabulated(Maneuver):
         """Read a table from a CSV file: time [s] in the first column, angle in the second.
 
         A first line with no number in it is a header; ``#`` starts a comment;
-        blank lines are skipped; further columns are ignored. The angle is the
+        blank lines are skipped; cells may be quoted; further columns are ignored.
+        The file is UTF-8 text (a byte-order mark is allowed), a regular file of at
+        most :data:`MAX_TABLE_BYTES` bytes (FIFOs and devices are refused). The angle is the
         front wheel angle in rad, or with ``degrees=True`` an angle in degrees;
         either is divided by ``ratio`` (give the steering ratio for a
         steering-wheel angle). Every problem is a one-line ValueError naming the
@@ -697,7 +745,7 @@ class Tabulated(Maneuver):
         where = f"table file {str(path)!r}"
         degrees = check_bool(degrees, "degrees")
         ratio = RATIO.check(ratio, "ratio")
-        lines, rows = _csv_rows(path)
+        lines, rows = _csv_rows(path)  # bounded: MAX_TABLE_BYTES
         if not rows:
             raise ValueError(f"{where}: no data rows; accepted two columns, time [s] and angle")
         data = np.empty((len(rows), 2))

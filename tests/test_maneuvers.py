@@ -4,6 +4,7 @@ CVODES against exact end to end, dictionaries and CSV files."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -404,3 +405,49 @@ def test_from_csv_unreadable_files(tmp_path):
         Tabulated.from_csv(ok, ratio=0)
     with pytest.raises(ValueError, match="^degrees = 'yes'"):
         Tabulated.from_csv(ok, degrees="yes")
+
+
+@pytest.mark.parametrize("text", [
+    "\ufefftime_s,front_wheel_rad\n0,0\n1,0.01\n",           # a UTF-8 BOM before the header
+    "\ufeff0,0\n1,0.01\n",                                    # ... or before the first number
+    '"time_s","front_wheel_rad"\n"0","0"\n"1", "0.01"\n',     # quoted cells
+], ids=["bom-header", "bom-data", "quoted"])
+def test_from_csv_accepts_bom_and_quoted_cells(tmp_path, text):
+    p = tmp_path / "steer.csv"
+    p.write_bytes(text.encode("utf-8"))
+    assert Tabulated.from_csv(p) == Tabulated([0, 1], [0.0, 0.01])
+
+
+@pytest.mark.parametrize("special", ["fifo", "/dev/zero"])
+def test_from_csv_refuses_non_regular_files_without_reading(tmp_path, special):
+    import os
+    import resource
+    import subprocess
+    import sys
+
+    path = tmp_path / "pipe.csv" if special == "fifo" else Path(special)
+    if special == "fifo":
+        os.mkfifo(path)
+
+    def limit() -> None:  # a reader that reads /dev/zero without end fails instead of exhausting the machine
+        resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
+
+    code = ("import sys\nfrom fwsens.maneuvers import Tabulated\ntry:\n    Tabulated.from_csv(sys.argv[1])\n"
+            "except ValueError as exc:\n    print(exc)\n    sys.exit(3)")
+    try:
+        proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=30,
+                              preexec_fn=limit)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f"reading {special} blocked") from None
+    assert proc.returncode == 3, (proc.returncode, proc.stderr[-500:])
+    assert proc.stdout.startswith(f"table file {str(path)!r}: cannot be read (") and "regular file" in proc.stdout
+
+
+def test_from_csv_size_limit(tmp_path, monkeypatch):
+    from fwsens import maneuvers
+
+    p = tmp_path / "long.csv"
+    p.write_text("0,0\n" * 100)
+    monkeypatch.setattr(maneuvers, "MAX_TABLE_BYTES", 64)
+    with pytest.raises(ValueError, match=r"^table file '.*long\.csv': 400 bytes; accepted at most 64 bytes"):
+        Tabulated.from_csv(p)
