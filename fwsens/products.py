@@ -84,19 +84,29 @@ def _first(results: Mapping[float, Result]) -> Result:
 
 
 # ---- tidy tables ---------------------------------------------------------------------------------------
+def _names(names: Sequence[str], codes: np.ndarray) -> pd.api.extensions.ExtensionArray:
+    """``names[codes]`` as the string column pandas would make of it, built by one take (not one object per row)."""
+    return pd.Series(list(names)).array.take(codes)
+
+
+def _long(results: Mapping[float, Result], n_series: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speed, time and series index of a long table: per speed, ``n_series`` histories one after another."""
+    speed = np.concatenate([np.full(len(r.t) * n_series, v, dtype=float) for v, r in results.items()])
+    t = np.concatenate([np.tile(np.asarray(r.t, dtype=float), n_series) for r in results.values()])
+    series = np.concatenate([np.repeat(np.arange(n_series), len(r.t)) for r in results.values()])
+    return speed, t, series
+
+
 def states_table(results: Mapping[float, Result]) -> pd.DataFrame:
     """Long table ``speed_kmh, t, state, value`` (SI), speed by speed, state by state."""
     model = _first(results).model
-    parts = []
-    for v, r in results.items():
-        n = len(r.t)
-        parts.append(pd.DataFrame({
-            "speed_kmh": np.full(n * model.n_z, v),
-            "t": np.tile(r.t, model.n_z),
-            "state": np.repeat(np.array(model.state_names, dtype=object), n),
-            "value": r.states.T.ravel(),
-        }))
-    return pd.concat(parts, ignore_index=True)
+    speed, t, series = _long(results, model.n_z)
+    return pd.DataFrame({
+        "speed_kmh": speed,
+        "t": t,
+        "state": _names(model.state_names, series),
+        "value": np.concatenate([r.states.T.ravel() for r in results.values()]),
+    })
 
 
 def sensitivities_table(results: Mapping[float, Result], fraction: float = 0.01) -> pd.DataFrame:
@@ -106,20 +116,17 @@ def sensitivities_table(results: Mapping[float, Result], fraction: float = 0.01)
     change of b_j.
     """
     model = _first(results).model
-    pairs = [(s, p) for s in model.state_names for p in model.parameter_names]
-    parts = []
-    for v, r in results.items():
-        n = len(r.t)
-        parts.append(pd.DataFrame({
-            "speed_kmh": np.full(n * len(pairs), v),
-            "t": np.tile(r.t, len(pairs)),
-            "state": np.repeat(np.array([s for s, _ in pairs], dtype=object), n),
-            "parameter": np.repeat(np.array([p for _, p in pairs], dtype=object), n),
-            # (n_t, n_z, n_b) -> state-major, then parameter, then time
-            "sensitivity": r.sensitivities.transpose(1, 2, 0).ravel(),
-            "normalized": r.normalized(fraction).transpose(1, 2, 0).ravel(),
-        }))
-    return pd.concat(parts, ignore_index=True)
+    n_b = model.n_b
+    speed, t, series = _long(results, model.n_z * n_b)
+    # (n_t, n_z, n_b) -> state-major, then parameter, then time
+    return pd.DataFrame({
+        "speed_kmh": speed,
+        "t": t,
+        "state": _names(model.state_names, series // n_b),
+        "parameter": _names(model.parameter_names, series % n_b),
+        "sensitivity": np.concatenate([r.sensitivities.transpose(1, 2, 0).ravel() for r in results.values()]),
+        "normalized": np.concatenate([r.normalized(fraction).transpose(1, 2, 0).ravel() for r in results.values()]),
+    })
 
 
 def timeseries_table(results: Mapping[float, Result]) -> pd.DataFrame:
@@ -242,7 +249,7 @@ class FigureLabels:
 
     Fields: ``state``, ``unit`` (display unit of the state), ``unit_p`` (the same, parenthesised
     if compound), ``parameter``, ``parameter_unit``, ``parameter_unit_p``, ``description`` (of
-    the parameter), ``speed`` [km/h].
+    the parameter), ``speed`` (the speed in km/h as :func:`speed_labels` writes it).
     """
 
     state_short: str
@@ -258,7 +265,7 @@ RUN_LABELS = FigureLabels(
     sensitivity_title="sensitivity d{state}/d{parameter}",
     sensitivity_ylabel="d{state}/d{parameter} [{unit} / ({parameter_unit})]",
     normalised_legend="design variable",
-    normalised_short="norm. {state}, {speed:g} km/h",
+    normalised_short="norm. {state}, {speed} km/h",
 )
 #: The labels of the study's Figs. 2-19.
 STUDY_LABELS = FigureLabels(
@@ -266,8 +273,27 @@ STUDY_LABELS = FigureLabels(
     sensitivity_title="sensitivity d{state}/d{parameter} ({description})",
     sensitivity_ylabel="d{state}/d{parameter} [{unit_p}/{parameter_unit_p}]",
     normalised_legend="design variable b_j",
-    normalised_short="0.01 b dz/db, {state}, {speed:g} km/h",
+    normalised_short="0.01 b dz/db, {state}, {speed} km/h",
 )
+
+
+def speed_labels(speeds: Iterable[float]) -> dict[float, str]:
+    """Each speed [km/h] as figures and file names write it: ``%g``, or with as many digits as tell them apart.
+
+    Examples
+    --------
+    >>> from fwsens.products import speed_labels
+    >>> speed_labels([40.0, 80.0])
+    {40.0: '40', 80.0: '80'}
+    >>> speed_labels([40.0, 40.0000001])
+    {40.0: '40', 40.0000001: '40.0000001'}
+    """
+    values = list(dict.fromkeys(float(v) for v in speeds))
+    for digits in range(6, 18):  # 6: %g; 17 digits tell any two doubles apart
+        labels = {v: f"{v:.{digits}g}" for v in values}
+        if len(set(labels.values())) == len(values):
+            return labels
+    return {v: repr(v) for v in values}
 
 
 def _compound(unit: str) -> str:
@@ -308,6 +334,7 @@ def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] |
     model, t = r0.model, r0.t
     names = list(model.parameter_names if parameters is None else parameters)
     lo, hi = speed_range or (min(results), max(results))
+    label = speed_labels(results)
     specs: list[FigureSpec] = []
 
     def number() -> int:
@@ -316,7 +343,7 @@ def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] |
     for i, q in enumerate(model.states):
         unit, k = plots.edge_unit(q.unit)
         curves: dict[str, tuple[np.ndarray, object]] = {
-            f"{v:g} km/h": (r.states[:, i] * k, plots.speed_color(v, lo, hi)) for v, r in results.items()}
+            f"{label[v]} km/h": (r.states[:, i] * k, plots.speed_color(v, lo, hi)) for v, r in results.items()}
         specs.append(plots.FigureSpec(number(), q.name, f"{q.description} ({q.name})", f"{q.name} [{unit}]", t,
                                       curves, "speed", labels.state_short.format(state=q.name, unit=unit)))
     for name in names:
@@ -326,7 +353,7 @@ def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] |
             unit, k = plots.edge_unit(q.unit)
             fields = {"state": q.name, "unit": unit, "unit_p": _compound(unit), "parameter": name,
                       "parameter_unit": p.unit, "parameter_unit_p": _compound(p.unit), "description": p.description}
-            curves = {f"{v:g} km/h": (r.sensitivities[:, i, j] * k, plots.speed_color(v, lo, hi))
+            curves = {f"{label[v]} km/h": (r.sensitivities[:, i, j] * k, plots.speed_color(v, lo, hi))
                       for v, r in results.items()}
             specs.append(plots.FigureSpec(number(), f"d{q.name}_d{name}", labels.sensitivity_title.format(**fields),
                                           labels.sensitivity_ylabel.format(**fields), t, curves, "speed",
@@ -340,9 +367,10 @@ def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] |
         norm = results[speed].normalized(0.01)
         index = {p: model.parameter_names.index(p) for p in names}
         curves = {p: (norm[:, i, j] * k, plots.parameter_color(j)) for p, j in index.items()}
-        specs.append(plots.FigureSpec(n, f"normalized_{state}_{speed:g}kmh",
-                                      f"0.01 b_j d{state}/db_j at {speed:g} km/h",
+        speed_text = label[float(speed)]
+        specs.append(plots.FigureSpec(n, f"normalized_{state}_{speed_text}kmh",
+                                      f"0.01 b_j d{state}/db_j at {speed_text} km/h",
                                       f"change of {state} per +1% of b_j [{unit}]", t, curves,
                                       labels.normalised_legend,
-                                      labels.normalised_short.format(state=state, speed=speed)))
+                                      labels.normalised_short.format(state=state, speed=speed_text)))
     return specs

@@ -159,11 +159,12 @@ def summary_rows(out: RunOutcome) -> list[list[str]]:
     dominant = {(v, s): p for v, s, p in zip(top.speed_kmh.tolist(), top.state.tolist(), top.parameter.tolist())}
     metric = {(v, m): x for v, m, x in zip(mt.speed_kmh.tolist(), mt.metric.tolist(), mt.value.tolist())}
     rows = []
+    label = products.speed_labels(out.results)
     for v in out.results:
         tops = [f"{state}: {dominant[v, state]}" for state in out.model.state_names]
         gain = metric.get((v, "yaw_rate_gain"))
         kus = metric.get((v, "understeer_gradient"))
-        rows.append([f"{v:g}", "UNSTABLE" if v in out.unstable else "stable",
+        rows.append([label[v], "UNSTABLE" if v in out.unstable else "stable",
                      "-" if gain is None else f"{gain:.4g}", "-" if kus is None else f"{kus * 1e3:.4g}",
                      ", ".join(tops)])
     return rows
