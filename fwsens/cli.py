@@ -15,18 +15,74 @@ Examples
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
+import threading
 import time
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 from importlib import resources
+from pathlib import Path
+from typing import NoReturn
+
+from fwsens import outputs
+from fwsens.errors import ModelBuildError, SolverError
 
 EXIT_USAGE = 2
+#: An interrupted run exits with 128 + the signal number (130 for SIGINT, 143 for SIGTERM, 129 for SIGHUP).
+EXIT_SIGNAL_BASE = 128
+#: Signals handled like SIGINT: the partial output is removed and the run exits with one line.
+SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+def _one_line(text: str) -> str:
+    from fwsens.config import shorten
+
+    return shorten(text.replace("\r", "\\r").replace("\n", "\\n"))
+
+
+def _message(exc: BaseException) -> str:
+    """The text of ``exc`` with its notes (e.g. a partial directory that could not be removed)."""
+    notes = getattr(exc, "__notes__", None) or []
+    return "; ".join([str(exc), *notes])
 
 
 def _fail(msg: str) -> int:
-    print(f"fwsens: error: {msg}", file=sys.stderr)
+    print(f"fwsens: error: {_one_line(msg)}", file=sys.stderr)
     return EXIT_USAGE
+
+
+def _out(value: str) -> Path:
+    """An --out value: a non-empty path."""
+    if value == "":
+        raise ValueError("--out '' is empty; accepted a directory name")
+    return Path(value)
+
+
+@contextlib.contextmanager
+def _reported_warnings(method: str) -> Iterator[None]:
+    """Warnings of a run (scipy's, numpy's) as one line each saying what they mean, once the run succeeded."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        yield
+    for line in dict.fromkeys(_meaning(w, method) for w in caught):
+        print(f"fwsens: warning: {_one_line(line)}", file=sys.stderr)
+
+
+def _meaning(w: warnings.WarningMessage, method: str) -> str:
+    import re
+
+    text = str(w.message).strip().split("\n")[0]
+    floor = re.search(r"`(rtol|atol)` is too small\. Setting `\w+ = np\.maximum\(\w+, ([-+0-9.eE]+)\)`", text)
+    if floor:
+        name, value = floor.group(1), float(floor.group(2))
+        return (f"{method}: the integrator's local {name} ({name} x local_safety) is below scipy's smallest; "
+                f"scipy used {name} = {value:.3g}, so the results are less accurate than requested")
+    parts = Path(w.filename).parts
+    origin = parts[parts.index("site-packages") + 1] if "site-packages" in parts[:-1] else Path(w.filename).stem
+    return f"{method}: {origin} warned ({w.category.__name__}): {text}; the run finished, check its results"
 
 
 def cmd_study(args: argparse.Namespace) -> int:
@@ -38,6 +94,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
     if args.method not in METHODS:  # the CLI's flag style, as study.replay_variant words --as-printed
         return _fail(f"--method {args.method!r}: accepted {', '.join(METHODS)}")
+    out = _out(args.out)
     replay_ids = list(dict.fromkeys(args.as_printed or []))
     for eq in replay_ids:
         study.replay_variant(eq)  # validates the ID before any work
@@ -50,7 +107,9 @@ def cmd_study(args: argparse.Namespace) -> int:
             bar.set_postfix_str(what, refresh=False)
             bar.update()
 
-        with atomic_directory(args.out, force=args.force) as tmp:
+        what = "fwsens study" + "".join(f" --as-printed {eq}" for eq in replay_ids)
+        # warnings printed only once the output is published: a failure is one line
+        with _reported_warnings(args.method), atomic_directory(out, force=args.force, run=what) as tmp:
             run = study.run_study(method=args.method, progress=progress)
             replays = []
             for eq in replay_ids:
@@ -67,16 +126,15 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from tqdm import tqdm
 
     from fwsens.config import load_config
     from fwsens.outputs import atomic_directory
     from fwsens.run import SUMMARY_HEADER, execute, planned_steps, summary_rows, write_outputs
 
+    out_dir = None if args.out is None else _out(args.out)
     cfg = load_config(args.config)
-    out_dir = Path(args.out) if args.out else cfg.out_dir
+    out_dir = cfg.out_dir if out_dir is None else out_dir
     t0 = time.perf_counter()
     with tqdm(total=planned_steps(cfg), desc="fwsens run", unit="step", disable=args.quiet or None,
               leave=False) as bar:
@@ -84,7 +142,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(what, refresh=False)
             bar.update()
 
-        with atomic_directory(out_dir, force=args.force) as tmp:
+        with (_reported_warnings(cfg.method),
+              atomic_directory(out_dir, force=args.force, run=f"fwsens run {Path(args.config).name}") as tmp):
             outcome = execute(cfg, progress)
             files = write_outputs(outcome, tmp, progress)
     for w in outcome.warnings:
@@ -104,8 +163,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_freq(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     import numpy as np
 
     from fwsens._validation import Choice, Interval
@@ -118,9 +175,13 @@ def cmd_freq(args: argparse.Namespace) -> int:
     model = load_model(Choice(available_models()).check(args.model, "--model"))
     params = preset_values(args.preset, model.parameter_names, "--preset") if args.preset else None
     speed_range(model).check_array(args.speeds, "--speeds")
+    repeated = [v for k, v in enumerate(args.speeds) if v in args.speeds[:k]]
+    if repeated:
+        raise ValueError(f"--speeds {repeated[0]:g} is repeated; accepted each speed once")
     Interval(0, unit="rad/s").check(args.w_max, "--w-max")
     omega = np.concatenate([[0.0], np.logspace(-1, np.log10(args.w_max), 200)])
-    with atomic_directory(Path(args.out), force=args.force) as tmp:
+    out = _out(args.out)
+    with _reported_warnings("freq"), atomic_directory(out, force=args.force, run="fwsens freq") as tmp:
         files = write_frequency(tmp, frequency_products(model, params, args.speeds, omega), args.format)
     if not args.quiet:
         print(f"fwsens freq: wrote {len(files)} files to {args.out}/")
@@ -173,10 +234,21 @@ def cmd_models(args: argparse.Namespace) -> int:
     return 0
 
 
+class _UsageError(Exception):
+    """A command line argparse refuses (its message is one line)."""
+
+
+class _ArgumentParser(argparse.ArgumentParser):
+    """argparse with usage errors as one line (``fwsens: error: ...``) instead of usage text and exit."""
+
+    def error(self, message: str) -> NoReturn:
+        raise _UsageError(f"{self.prog}: {message}; see {self.prog} --help")
+
+
 def parser() -> argparse.ArgumentParser:
     from fwsens.study import FORMATS
 
-    p = argparse.ArgumentParser(prog="fwsens", description=__doc__.split("\n\n")[0],
+    p = _ArgumentParser(prog="fwsens", description=__doc__.split("\n\n")[0],
                                 epilog=__doc__.split("Examples\n--------\n")[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -227,18 +299,64 @@ def _run_help() -> str:
         "Every problem")[0]
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    from fwsens.errors import ModelBuildError, SolverError
+_interrupted = threading.Event()
 
-    args = parser().parse_args(argv)
+
+def _on_signal(signum: int, frame: object) -> None:
+    if _interrupted.is_set():
+        return  # already stopping: let the clean-up finish
+    if outputs.in_critical_section():
+        outputs.defer(signum)  # publishing: acted on once the output directory is consistent
+        return
+    _interrupted.set()
+    raise outputs.Interrupted(signum)
+
+
+@contextlib.contextmanager
+def _signals_handled() -> Iterator[None]:
+    """SIGINT, SIGTERM and SIGHUP raise :class:`fwsens.outputs.Interrupted` (main thread only), restored after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, _on_signal) for s in SIGNALS}
+    _interrupted.clear()
     try:
-        return int(args.func(args))
-    except (ValueError, FileExistsError) as exc:
-        return _fail(str(exc))
-    except OSError as exc:  # unwritable output directory, full disk, ...
-        return _fail(f"{exc.strerror or exc}: {exc.filename}" if exc.filename else str(exc))
-    except (SolverError, ModelBuildError) as exc:
-        print(f"fwsens: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return _fail("interrupted; no output was written")
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        _interrupted.clear()
+
+
+def _interrupt(exc: KeyboardInterrupt) -> int:
+    signum = getattr(exc, "signum", signal.SIGINT)
+    published = getattr(exc, "published", None)
+    done = (f"the output in {published} was complete before it" if published else "no output was written")
+    print(f"fwsens: interrupted by {signal.Signals(signum).name}; {done}", file=sys.stderr)
+    return EXIT_SIGNAL_BASE + int(signum)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The ``fwsens`` command; returns the exit code.
+
+    0 on success; 2 for bad input or a refused output directory, with one line on stderr
+    naming the file, field and value; 1 for a solver failure; 128 + the signal number when
+    interrupted (130 for Ctrl-C), with the partial output removed.
+    """
+    try:
+        with _signals_handled():
+            try:
+                args = parser().parse_args(argv)
+                return int(args.func(args))
+            except _UsageError as exc:
+                return _fail(str(exc))
+            except (ValueError, FileExistsError) as exc:
+                return _fail(_message(exc))
+            except OSError as exc:  # unwritable output directory, full disk, ...
+                text = f"{exc.strerror or exc}: {exc.filename}" if exc.filename else str(exc)
+                return _fail("; ".join([text, *(getattr(exc, "__notes__", None) or [])]))
+            except (SolverError, ModelBuildError) as exc:
+                print(f"fwsens: error: {_one_line(_message(exc))}", file=sys.stderr)
+                return 1
+    except KeyboardInterrupt as exc:
+        return _interrupt(exc)

@@ -150,6 +150,6 @@ def test_interrupted_run_leaves_nothing(tmp_path, monkeypatch, capsys):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(report, "write_figures", boom)
-    assert cli.main(["study", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert cli.main(["study", "--out", str(tmp_path / "o"), "--quiet"]) == 130  # 128 + SIGINT, not the bad-input 2
     assert list(tmp_path.iterdir()) == []
-    assert "no output was written" in capsys.readouterr().err
+    assert capsys.readouterr().err == "fwsens: interrupted by SIGINT; no output was written\n"
