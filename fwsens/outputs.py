@@ -485,7 +485,10 @@ def atomic_directory(target: str | Path, *, force: bool = False, run: str = "") 
         parent = parent.parent
     dest.parent.mkdir(parents=True, exist_ok=True)
     _clean_stale(dest)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}{_PARTIAL}", dir=dest.parent))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}{_PARTIAL}", dir=dest.parent))
+    except OSError as exc:  # named by the directory, not the random name tried in it
+        raise OSError(exc.errno, exc.strerror, str(dest.parent)) from None
     ours = os.lstat(tmp)
     published = False
     try:
