@@ -242,7 +242,8 @@ class _ArgumentParser(argparse.ArgumentParser):
     """argparse with usage errors as one line (``fwsens: error: ...``) instead of usage text and exit."""
 
     def error(self, message: str) -> NoReturn:
-        raise _UsageError(f"{self.prog}: {message}; see {self.prog} --help")
+        where = "" if self.prog == "fwsens" else f"{self.prog}: "  # a subcommand: "fwsens run: ..."
+        raise _UsageError(f"{where}{message}; see {self.prog} --help")
 
 
 def parser() -> argparse.ArgumentParser:
