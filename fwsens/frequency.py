@@ -124,7 +124,7 @@ def frequency_response(model: Model, params: ParamsLike, speed_kmh: float, omega
 
 @dataclass(frozen=True)
 class YawResonance:
-    """Yaw-rate resonance (peak of |G_r|) and -3 dB bandwidth, with their derivatives."""
+    """Yaw-rate resonance (peak of ``|G_r|``) and -3 dB bandwidth, with their derivatives."""
 
     peak_omega: float
     peak_gain: float
@@ -139,7 +139,7 @@ def yaw_resonance(model: Model, params: ParamsLike, speed_kmh: float, *, w_max: 
 
     Located on a fine grid and refined by Newton steps on ``d|G|^2/dw = 0`` and on
     ``|G(w)|^2 = |G(0)|^2 / 2``; derivatives by the implicit function theorem, the
-    w-derivatives of |G|^2 by central differences in w (their error enters only at
+    w-derivatives of ``|G|^2`` by central differences in w (their error enters only at
     second order). NaN where there is no resonance (monotone gain) or no bandwidth
     below ``w_max``.
     """

@@ -118,16 +118,16 @@ def steady_state_metrics(model: Model, params: ParamsLike, speed_kmh: float) -> 
 
     With ``g = r_ss/delta`` (yaw-rate gain) and ``L = lf + lr``:
 
-    ============================  ===============================  ==============
-    metric                        value                            unit
-    ============================  ===============================  ==============
-    ``yaw_rate_gain``             ``r_ss / delta``                 1/s
-    ``sideslip_gain``             ``beta_ss / delta``              - (rad/rad)
-    ``lateral_acceleration_gain`` ``V r_ss / delta``               m/s^2/rad
-    ``understeer_gradient``       ``K_us = 1/(V g) - L/V^2``       rad/(m/s^2)
-    ``characteristic_speed``      ``sqrt(L/K_us)`` if K_us > 0     m/s
-    ``critical_speed``            ``sqrt(-L/K_us)`` if K_us < 0    m/s
-    ============================  ===============================  ==============
+    ===============================  ===============================  ==============
+    metric                           value                            unit
+    ===============================  ===============================  ==============
+    ``yaw_rate_gain``                ``r_ss / delta``                 1/s
+    ``sideslip_gain``                ``beta_ss / delta``              - (rad/rad)
+    ``lateral_acceleration_gain``    ``V r_ss / delta``               m/s^2/rad
+    ``understeer_gradient``          ``K_us = 1/(V g) - L/V^2``       rad/(m/s^2)
+    ``characteristic_speed``         ``sqrt(L/K_us)`` if K_us > 0     m/s
+    ``critical_speed``               ``sqrt(-L/K_us)`` if K_us < 0    m/s
+    ===============================  ===============================  ==============
 
     ``K_us`` follows from ``delta = L/R + K_us a_y`` with ``R = V/r`` and
     ``a_y = V r``. The speed that does not apply is NaN with a NaN gradient; a
