@@ -65,7 +65,9 @@ NO_DATE = {"png": {"Software": None}, "svg": {"Date": None}, "pdf": {"CreationDa
 
 def save(fig: Figure, path: Path, fmt: str) -> None:
     """Write ``fig`` deterministically: no dates or software stamps, fixed SVG ids."""
-    with matplotlib.rc_context({"svg.hashsalt": "fwsens"}):
+    from fwsens.outputs import naming
+
+    with naming(path), matplotlib.rc_context({"svg.hashsalt": "fwsens"}):
         fig.savefig(path, format=fmt, metadata=NO_DATE[fmt])
 
 

@@ -20,7 +20,7 @@ from fwsens import plots, products
 from fwsens.config import RunConfig
 from fwsens.maneuvers import StepSteer
 from fwsens.models import Model, load_model
-from fwsens.outputs import text_table, write_parquet, write_table
+from fwsens.outputs import naming, text_table, write_parquet, write_table
 from fwsens.products import Provenance
 from fwsens.simulation import Result, simulate
 from fwsens.units import kmh_to_ms
@@ -133,7 +133,8 @@ def write_outputs(out: RunOutcome, directory: Path, progress: Progress | None = 
         from fwsens.datasets import to_dataset
 
         ds = to_dataset(list(out.results.values()), {"provenance": out.provenance.text()})
-        ds.to_netcdf(directory / "results.nc", engine="scipy")
+        with naming(directory / "results.nc"):
+            ds.to_netcdf(directory / "results.nc", engine="scipy")
         written.append("results.nc")
     figure_formats = [f for f in cfg.formats if f in ("png", "svg", "pdf")]
     if figure_formats:
@@ -142,8 +143,10 @@ def write_outputs(out: RunOutcome, directory: Path, progress: Progress | None = 
         suptitle = "WARNING: " + "; ".join(out.warnings) if out.warnings else None
         names = plots.write_figures(out.figures, figdir, figure_formats, suptitle, progress)
         written += [f"figures/{n}" for n in names]
-    (directory / "run.toml").write_text(_config_text(cfg))
-    (directory / "summary.txt").write_text("\n".join(comments + [""] + summary_lines(out)) + "\n")
+    with naming(directory / "run.toml"):
+        (directory / "run.toml").write_text(_config_text(cfg))
+    with naming(directory / "summary.txt"):
+        (directory / "summary.txt").write_text("\n".join(comments + [""] + summary_lines(out)) + "\n")
     return written + ["run.toml", "summary.txt"]
 
 

@@ -85,20 +85,22 @@ def test_failed_run_removes_the_parents_it_created(tmp_path, monkeypatch, capsys
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.toml"]
 
 
-def test_full_disk_names_the_file(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("formats, name", [('"csv"', "states.csv"), ('"csv", "parquet"', "rankings.parquet"),
+                                           ('"netcdf"', "results.nc"), ('"csv"', "summary.txt")])
+def test_full_disk_names_the_file(tmp_path, monkeypatch, capsys, formats, name):
     if not os.path.exists("/dev/full"):
         pytest.skip("needs /dev/full")
-    cfg = config(tmp_path)
+    cfg = config(tmp_path, CONFIG.replace('formats = ["csv"]', f"formats = [{formats}]"))
     real = run.write_outputs
 
     def on_full_disk(outcome, directory, progress=None):
-        (directory / "states.csv").symlink_to("/dev/full")  # writing it fails with ENOSPC on flush
+        (directory / name).symlink_to("/dev/full")  # writing it fails with ENOSPC, often only on close
         return real(outcome, directory, progress)
 
     monkeypatch.setattr(run, "write_outputs", on_full_disk)
     assert cli.main(["run", str(cfg), "--quiet"]) == 2
     err = one_error(capsys)
-    assert "No space left on device" in err and f"{tmp_path / 'out' / 'states.csv'}" in err, err
+    assert "No space left on device" in err and f"{tmp_path / 'out' / name}" in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.toml"]
 
 
