@@ -66,6 +66,8 @@ def _reported_warnings(method: str) -> Iterator[None]:
     """Warnings of a run (scipy's, numpy's) as one line each saying what they mean, once the run succeeded."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
+        for quiet in (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning):
+            warnings.simplefilter("ignore", quiet)  # as Python's default filters: for developers, not users
         yield
     for line in dict.fromkeys(_meaning(w, method) for w in caught):
         print(f"fwsens: warning: {_one_line(line)}", file=sys.stderr)

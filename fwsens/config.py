@@ -32,6 +32,7 @@ at most :data:`MAX_CONFIG_BYTES` bytes (FIFOs and devices are refused unread);
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field
@@ -124,6 +125,8 @@ class RunConfig:
     formats: tuple[str, ...]
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
+    #: The text that was validated (``fwsens run`` copies it into the output); "" when not read from a file.
+    text: str = field(default="", repr=False)
 
 
 _MISSING = object()
@@ -336,6 +339,6 @@ def load_config(path: str | Path) -> RunConfig:
     except RecursionError:
         raise ConfigError(f"{path}: not valid TOML (nested too deeply)") from None
     try:
-        return parse_config(data, fname=str(path), base=path.parent)
+        return dataclasses.replace(parse_config(data, fname=str(path), base=path.parent), text=text)
     except RecursionError:
         raise ConfigError(f"{path}: a value nested too deeply") from None

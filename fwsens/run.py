@@ -151,8 +151,8 @@ def write_outputs(out: RunOutcome, directory: Path, progress: Progress | None = 
 
 
 def _config_text(cfg: RunConfig) -> str:
-    src = Path(cfg.source)
-    return src.read_text() if src.is_file() else ""
+    """The configuration as it was validated (not the file re-read: it may have changed since)."""
+    return cfg.text
 
 
 def summary_rows(out: RunOutcome) -> list[list[str]]:

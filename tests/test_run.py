@@ -271,3 +271,17 @@ def test_progress_counts_every_step(tmp_path):
     cfg = load_config(write(tmp_path, BASE))
     outcome = run.execute(cfg)
     assert run.planned_steps(cfg) == len(cfg.speeds_kmh) + len(run._figures(outcome))
+
+
+def test_copied_config_is_the_one_that_ran(tmp_path, monkeypatch):
+    cfg = write(tmp_path, BASE.replace('["csv", "netcdf", "parquet", "png"]', '["csv"]'))
+    original = cfg.read_text()
+    real = run.write_outputs
+
+    def edited_meanwhile(outcome, directory, progress=None):
+        cfg.write_text(original.replace("m = 1650", "m = 1800"))
+        return real(outcome, directory, progress)
+
+    monkeypatch.setattr(run, "write_outputs", edited_meanwhile)
+    assert cli.main(["run", str(cfg), "--quiet"]) == 0
+    assert (tmp_path / "out" / "run.toml").read_text() == original
