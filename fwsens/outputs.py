@@ -309,8 +309,8 @@ def resolve_target(target: str | Path) -> Path:
     return dest
 
 
-def _refusal(dest: Path, shown: str) -> str | None:
-    """Why ``dest`` (a directory) may not be replaced with --force; None if it may."""
+def _refusal(dest: Path) -> str | None:
+    """Why ``dest`` (a directory) may not be replaced with --force (e.g. "no .fwsens-output"); None if it may."""
     state = _marker_state(dest)
     if state == "fwsens":
         return None
@@ -318,8 +318,8 @@ def _refusal(dest: Path, shown: str) -> str | None:
         with os.scandir(dest) as entries:
             if not any(entries):
                 return None
-        return f"output directory {shown!r} was not written by fwsens (no {MARKER})"
-    return f"output directory {shown!r} was not written by fwsens (its {MARKER} is {state})"
+        return f"no {MARKER}"
+    return f"its {MARKER} is {state}"
 
 
 def _check_at_start(dest: Path, shown: str, force: bool) -> tuple[int, int] | None:
@@ -332,9 +332,10 @@ def _check_at_start(dest: Path, shown: str, force: bool) -> tuple[int, int] | No
         raise FileExistsError(f"output path {shown!r} exists and is not a directory")
     if not force:
         raise FileExistsError(f"output directory {shown!r} exists; pass --force to replace it")
-    reason = _refusal(dest, shown)
+    reason = _refusal(dest)
     if reason:
-        raise FileExistsError(f"{reason}; --force replaces only fwsens output directories")
+        raise FileExistsError(f"output directory {shown!r} was not written by fwsens ({reason}); "
+                              "--force replaces only fwsens output directories")
     return st.st_dev, st.st_ino
 
 
@@ -344,8 +345,10 @@ def _why_not_now(dest: Path, st: os.stat_result, before: tuple[int, int] | None,
         return f"output directory {shown!r} appeared during the run"
     if not stat.S_ISDIR(st.st_mode) or (st.st_dev, st.st_ino) != before:
         return f"output directory {shown!r} was replaced during the run"
-    reason = _refusal(dest, shown)
-    return f"{reason} when the run ended" if reason else None
+    reason = _refusal(dest)
+    if reason:
+        return f"output directory {shown!r} changed during the run and is not fwsens's any more ({reason})"
+    return None
 
 
 def _keep(tmp: Path, dest: Path, reason: str) -> OutputConflict:
