@@ -38,11 +38,15 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Callable, Iterable, Sequence
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+
+#: Longest value shown back in a message (a 100 kB value is not echoed whole).
+SHOW_MAX = 80
 
 
 class Validator(Protocol):
@@ -52,12 +56,25 @@ class Validator(Protocol):
 
 
 def show(value: Any) -> str:
-    """``repr`` of a value as the user wrote it (numpy scalars shown as Python numbers)."""
+    """``repr`` of a value as the user wrote it (numpy scalars shown as Python numbers), at most SHOW_MAX characters.
+
+    Examples
+    --------
+    >>> from fwsens._validation import SHOW_MAX, show
+    >>> show(1.5), show("x" * 100).endswith("... (102 characters)"), len(show("x" * 100)) <= SHOW_MAX
+    ('1.5', True, True)
+    """
     if isinstance(value, np.ndarray) and value.ndim == 0:
         value = value[()]
     if isinstance(value, np.generic):
         value = value.item()
-    return repr(value)
+    try:
+        text = repr(value)
+    except Exception:  # a user object whose repr fails: the message must still be written
+        text = f"<{type(value).__name__}>"
+    if len(text) > SHOW_MAX:
+        text = f"{text[: SHOW_MAX - 20]}... ({len(text)} characters)"
+    return text
 
 
 def is_real(value: Any) -> bool:
@@ -65,6 +82,77 @@ def is_real(value: Any) -> bool:
     if isinstance(value, np.ndarray) and value.ndim == 0:
         value = value[()]
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _entry_name(what: str, k: tuple[int, ...], label: Callable[[tuple[int, ...]], str] | None) -> str:
+    if label is not None:
+        return label(k)
+    return f"{what}[{', '.join(map(str, k))}]" if k else what
+
+
+def real_array(values: Any, what: str, *, accepted: str, shape: str | None = None,
+               label: Callable[[tuple[int, ...]], str] | None = None,
+               accepted_at: Callable[[tuple[int, ...]], str] | None = None) -> np.ndarray:
+    """``values`` as a float array if every entry is a real number; else a ValueError naming the first bad one.
+
+    Booleans, complex numbers, strings, None and mappings are refused, never converted (numpy would turn
+    True into 1.0 and drop an imaginary part). An entry is named ``what[i, j]`` (or ``label((i, j))``) and
+    its message ends in ``accepted`` (or ``accepted_at((i, j))``); values that do not form an array (ragged
+    lists) give ``"{what}: accepted {shape}"`` (default: numbers in ``accepted``). Range checks are the
+    caller's (:meth:`Interval.check_array`).
+
+    Examples
+    --------
+    >>> from fwsens._validation import real_array
+    >>> real_array([1, 2.5], "t", accepted="times in s").tolist()
+    [1.0, 2.5]
+    >>> real_array([80, True], "speeds_kmh", accepted="(0, 540] km/h")
+    Traceback (most recent call last):
+    ...
+    ValueError: speeds_kmh[1] = True is not a number; accepted (0, 540] km/h
+    >>> real_array([[1, 2], [3]], "params", accepted="(0, inf)", shape="an array of shape (N, 2)")
+    Traceback (most recent call last):
+    ...
+    ValueError: params: accepted an array of shape (N, 2)
+    """
+    at = accepted_at or (lambda k: accepted)
+
+    def bad(k: tuple[int, ...], value: Any) -> ValueError:
+        return ValueError(f"{_entry_name(what, k, label)} = {show(value)} is not a number; accepted {at(k)}")
+
+    if values is None or isinstance(values, (str, bytes, Mapping, set, frozenset)):
+        raise ValueError(f"{what} = {show(values)} is not a number; accepted {at(())}")
+    try:
+        arr = np.asarray(values)
+    except (TypeError, ValueError, OverflowError):  # ragged, or not array-like
+        raise ValueError(f"{what}: accepted {shape or f'numbers in {accepted}'}") from None
+    if arr.dtype.kind in "iuf" and not isinstance(values, np.ndarray):
+        # numpy turns [80, True] into [80, 1]: look at the objects themselves (cheap: their types)
+        objects = np.asarray(values, dtype=object)
+        if objects.shape == arr.shape and any(t in (bool, np.bool_) for t in set(map(type, objects.flat))):
+            arr = objects
+    if arr.dtype.kind in "iuf":
+        return arr.astype(float)
+    if arr.dtype.kind != "O":  # bool, complex, strings, dates: every entry is refused, the first is named
+        if arr.size == 0:
+            return arr.astype(float) if arr.dtype.kind == "b" else np.zeros(arr.shape)
+        first = 0
+        if arr.dtype.kind == "c":  # name an entry with an imaginary part, if there is one
+            first = int(np.argmax(arr.imag.ravel() != 0))
+        k = tuple(int(i) for i in np.unravel_index(first, arr.shape))
+        raise bad(k, arr[k])
+    out = np.empty(arr.shape)
+    for k in np.ndindex(arr.shape):
+        v = arr[k]
+        if not is_real(v):
+            if arr.ndim == 0:
+                raise ValueError(f"{what} = {show(v)} is not a number; accepted {at(())}")
+            raise bad(k, v)
+        try:
+            out[k] = float(v)
+        except OverflowError:  # an integer beyond the float range: out of any finite range
+            out[k] = math.inf if v > 0 else -math.inf
+    return out
 
 
 def _bound(x: float) -> str:
@@ -114,7 +202,15 @@ class Interval:
 
     def contains(self, value: float) -> bool:
         """True if ``value`` is finite and inside."""
-        return bool(~self.outside(np.asarray(float(value))))
+        try:
+            v = float(value)
+        except OverflowError:  # an integer beyond the float range
+            return False
+        if not math.isfinite(v):
+            return False
+        above = v > self.lower if self.lower_open else v >= self.lower
+        below = v < self.upper if self.upper_open else v <= self.upper
+        return above and below  # the same tests as outside(), without an array for one number
 
     def outside(self, values: np.ndarray) -> np.ndarray:
         """Boolean mask of the entries of a float array that are not finite or not inside."""
@@ -154,7 +250,8 @@ class Interval:
                     note: str = "") -> np.ndarray:
         """``values`` as a float array if every entry is inside; else a ValueError for the first bad entry.
 
-        The entry is named ``what[i, j]``, or ``label((i, j))`` when given.
+        The entry is named ``what[i, j]``, or ``label((i, j))`` when given; entries that are not real
+        numbers (bool, complex, strings) are refused as in :func:`real_array`.
 
         Examples
         --------
@@ -164,18 +261,11 @@ class Interval:
         ...
         ValueError: speeds_kmh[1] = -1.0 is out of range; accepted (0, inf) km/h
         """
-        try:
-            arr = np.asarray(values, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{what}: accepted numbers in {self.accepted(note)}") from None
+        arr = real_array(values, what, accepted=self.accepted(note), label=label)
         bad = self.outside(arr)
         if bad.any():
             k = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), arr.shape))
-            if label is not None:
-                name = label(k)
-            else:
-                name = f"{what}[{', '.join(map(str, k))}]" if k else what
-            raise self.out_of_range(name, float(arr[k]), note)
+            raise self.out_of_range(_entry_name(what, k, label), float(arr[k]), note)
         return arr
 
 
@@ -300,3 +390,74 @@ def check_keys(keys: Iterable[str], accepted: Sequence[str], *, where: str, noun
         if key not in accepted:
             names = ", ".join(accepted) if accepted else "none"
             raise ValueError(f"{where} unknown {noun} {key!r}; accepted {names}".lstrip())
+
+
+# ---- memory -----------------------------------------------------------------------------------------
+
+#: Allocations below this many bytes are not checked against the available memory (reading it costs time).
+MEMORY_CHECK_FROM = 64 * 2 ** 20
+
+
+def _cgroup_headroom() -> int | None:
+    """Bytes the cgroup (v2) of this process may still allocate, None without a limit."""
+    try:
+        with open("/sys/fs/cgroup/memory.max") as f:
+            limit = f.read().strip()
+        if limit == "max":
+            return None
+        with open("/sys/fs/cgroup/memory.current") as f:
+            return max(0, int(limit) - int(f.read().strip()))
+    except (OSError, ValueError):
+        return None
+
+
+def available_memory() -> int | None:
+    """Bytes of memory a new allocation can use without swapping, None where unknown.
+
+    ``MemAvailable`` of ``/proc/meminfo`` (else the free physical pages from ``os.sysconf``), and at most
+    the headroom of the process's cgroup.
+    """
+    avail: int | None = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            avail = None
+    headroom = _cgroup_headroom()
+    if headroom is not None:
+        avail = headroom if avail is None else min(avail, headroom)
+    return avail
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes in decimal units, 3 significant digits.
+
+    Examples
+    --------
+    >>> from fwsens._validation import format_bytes
+    >>> format_bytes(6742400), format_bytes(1.2e13)
+    ('6.74 MB', '12 TB')
+    """
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if n >= size or unit == "MB":
+            return f"{n / size:.3g} {unit}"
+    raise AssertionError("unreachable")
+
+
+def check_memory(nbytes: int, what: str, hint: str) -> None:
+    """ValueError if ``nbytes`` exceed the available memory: ``"{what} needs X, more than the Y of memory
+    available; {hint}"``. Small sizes (below MEMORY_CHECK_FROM) and an unknown availability pass."""
+    if nbytes < MEMORY_CHECK_FROM:
+        return
+    avail = available_memory()
+    if avail is not None and nbytes > avail:
+        raise ValueError(f"{what} needs {format_bytes(nbytes)}, more than the {format_bytes(avail)} of memory "
+                         f"available; {hint}")

@@ -202,11 +202,8 @@ class Model:
                 )
             values = [params.get(q.name, q.nominal) for q in self.parameters]
         else:
-            try:
-                values = list(np.asarray(params, dtype=float).ravel())
-            except (TypeError, ValueError):
-                raise ValueError(f"params: accepted a mapping by name or {self.n_b} numbers in the order "
-                                 f"{list(self.parameter_names)}") from None
+            values = _entries(params, f"params: accepted a mapping by name or {self.n_b} numbers in the order "
+                                      f"{list(self.parameter_names)}")
             if len(values) != self.n_b:
                 raise ValueError(
                     f"params: {len(values)} values given; accepted {self.n_b} in the order "
@@ -215,15 +212,20 @@ class Model:
         return np.array([q.check(v, f"params[{q.name!r}]") for q, v in zip(self.parameters, values)])
 
     def fixed_vector(self, fixed: Mapping[str, float] | Sequence[float] | float) -> np.ndarray:
+        """Fixed parameters (the speed V [m/s]) as a vector in :attr:`fixed_names` order, validated.
+
+        ``fixed`` is a mapping by name, a sequence in that order, or one number for a single fixed parameter.
+        """
+        accepted = f"fixed: accepted {len(self.fixed)} number(s) for {list(self.fixed_names)}"
         if isinstance(fixed, Mapping):
             missing = set(self.fixed_names) - set(fixed)
             if missing:
                 raise ValueError(f"fixed parameters missing {sorted(missing)}")
             values = [fixed[n] for n in self.fixed_names]
         else:
-            values = list(np.atleast_1d(np.asarray(fixed, dtype=float)))
+            values = _entries(fixed, accepted)
         if len(values) != len(self.fixed):
-            raise ValueError(f"fixed: expected {len(self.fixed)} value(s) for {list(self.fixed_names)}")
+            raise ValueError(accepted)
         return np.array([q.check(v, q.name) for q, v in zip(self.fixed, values)])
 
     def _u(self, u: ArrayLike) -> np.ndarray:
@@ -283,6 +285,17 @@ class Model:
     def f_b(self, z: ArrayLike, p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
         """Parameter derivatives ``df/db`` (n_z, n_b)."""
         return self.kernel_function("f_b", 0.0, z, p, V, delta)
+
+
+def _entries(values: Any, message: str) -> list[Any]:
+    """The entries of a number or a (nested) sequence as the objects given, for checking one by one: no
+    conversion to float first, which would accept True as 1.0 and drop imaginary parts."""
+    if isinstance(values, (str, bytes)):
+        raise ValueError(message)
+    try:
+        return list(np.asarray(values, dtype=object).ravel())
+    except (TypeError, ValueError):
+        raise ValueError(message) from None
 
 
 def _read_meta(name: str, filename: str) -> dict[str, Any]:
