@@ -8,10 +8,11 @@
   structure of the DDM propagator (see ``_exact_one``).
 """
 
-from libc.math cimport fabs, ceil, log2, ldexp
+from libc.math cimport fabs, ceil, log2, ldexp, isfinite
 from libc.stdlib cimport malloc, free
 from libc.string cimport memset, memcpy
 from cython.parallel cimport prange, threadid
+cimport openmp
 
 import numpy as np
 
@@ -162,10 +163,38 @@ cdef class CompiledSystem:
 #     x_{k+1} = E x_k,   s_j,{k+1} = P' s_j,k + L_j x_k
 # with [[E, 0], [L_j, P']] = expm(h [[Atil, 0], [G_j, A']]), G_j = [C_j D_j 0].
 # E, P', L_j are computed by scaling and squaring of the Taylor series on the
-# blocks (never the full n_y x n_y matrix), once per distinct step length.
+# blocks (never the full n_y x n_y matrix), once per stored step length (the
+# caller bounds their number by memory), and when needed for a step whose length
+# is not stored. Sizes and offsets that grow with the grid are Py_ssize_t: a C
+# int wrapped at ~51 M propagators.
 # ---------------------------------------------------------------------------
 
 cdef int _TAYLOR_MAX = 30
+# beyond this many squarings (h ||A|| > 2^1100) every entry has overflowed anyway
+cdef int _SQUARINGS_MAX = 1100
+
+
+cdef inline Py_ssize_t _prop_doubles(Py_ssize_t nz, Py_ssize_t nb, Py_ssize_t m) noexcept nogil:
+    """Doubles of one stored propagator (E, P', L)."""
+    return m * m + nz * nz + nb * nz * m
+
+
+cdef Py_ssize_t _scratch_doubles(Py_ssize_t nz, Py_ssize_t nb, Py_ssize_t nu, Py_ssize_t ny,
+                                 Py_ssize_t n_store) noexcept nogil:
+    """Doubles of one thread's scratch for n_store stored propagators (see _exact_one's layout)."""
+    cdef Py_ssize_t m = nz + 2 * nu
+    cdef Py_ssize_t prop = _prop_doubles(nz, nb, m)
+    return (nz * nz + nz * nu + nb * nz * nz + nb * nz * nu + ny + nu + m * m + nz * nz + nb * nz * m
+            + (n_store + 1) * prop            # the stored ones, and one computed when needed
+            + 2 * m + 2 * ny + 2 * prop + nz * m + ny + 16)
+
+
+def exact_scratch_size(capsule, Py_ssize_t n_store):
+    """Doubles of scratch one thread of :func:`exact_propagate` uses with ``n_store`` stored propagators."""
+    cdef const fws_kernel *k = kernel_from_capsule(capsule)
+    if n_store < 0:
+        raise ValueError(f"n_store = {n_store}: accepted a count >= 0")
+    return _scratch_doubles(k.n_z, k.n_b, k.n_u, k.n_y, n_store)
 
 
 cdef inline void _matmul(const double *a, const double *b, double *c, int n, int k, int m) noexcept nogil:
@@ -201,7 +230,9 @@ cdef void _propagators(int nz, int nb, int m, const double *At, const double *Ap
             theta = max(theta, row)
     theta = theta * h
     s = 0
-    if theta > 0.5:
+    if not isfinite(theta) or theta > ldexp(0.5, _SQUARINGS_MAX):
+        s = _SQUARINGS_MAX  # (a cast of inf to int is undefined); the result is non-finite, reported upstream
+    elif theta > 0.5:
         s = <int>ceil(log2(theta / 0.5))
     hs = ldexp(h, -s)
     cdef double *tE = work
@@ -266,13 +297,16 @@ cdef void _propagators(int nz, int nb, int m, const double *At, const double *Ap
 
 
 cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
-                    int n_int, const double *hval, const int *hidx, int n_h,
-                    const double *u_start, const double *u_slope, const int *out_slot,
+                    Py_ssize_t n_int, const double *hval, const Py_ssize_t *stored, Py_ssize_t n_store,
+                    const Py_ssize_t *sidx,
+                    const double *u_start, const double *u_slope, const Py_ssize_t *out_slot,
                     const double *y0, double *out, double *scratch) noexcept nogil:
     """Exact solution for one vehicle on the merged grid; writes out (n_out x n_y)."""
     cdef int nz = k.n_z, nb = k.n_b, nu = k.n_u, ny = k.n_y
     cdef int m = nz + 2 * nu
-    cdef int i, j, q, kk, p, slot
+    cdef int i, j, q
+    cdef Py_ssize_t ps, slot
+    cdef Py_ssize_t sE = <Py_ssize_t>m * m, sP = <Py_ssize_t>nz * nz, sL = <Py_ssize_t>nb * nz * m
     cdef double *Am = scratch                 # nz x nz: df/dz
     cdef double *Bm = Am + nz * nz            # nz x nu: df/du
     cdef double *Fz = Bm + nz * nu            # nb x nz x nz: d f_b[:, j]/dz (C_j)
@@ -282,10 +316,10 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
     cdef double *At = ue + nu                 # m x m
     cdef double *Ap = At + m * m              # nz x nz: f_z of the sensitivity equations (A')
     cdef double *G = Ap + nz * nz             # nb x nz x m
-    cdef double *E = G + nb * nz * m          # n_h x m x m
-    cdef double *P = E + n_h * m * m          # n_h x nz x nz
-    cdef double *L = P + n_h * nz * nz        # n_h x nb x nz x m
-    cdef double *x = L + n_h * nb * nz * m    # m
+    cdef double *E = G + nb * nz * m          # (n_store + 1) x m x m; the last: a step computed when needed
+    cdef double *P = E + (n_store + 1) * sE   # (n_store + 1) x nz x nz
+    cdef double *L = P + (n_store + 1) * sP   # (n_store + 1) x nb x nz x m
+    cdef double *x = L + (n_store + 1) * sL   # m
     cdef double *xn = x + m                   # m
     cdef double *sv = xn + m                  # ny: current coupled state
     cdef double *sn = sv + ny                 # ny: next coupled state
@@ -313,79 +347,116 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
                 G[(j * nz + i) * m + q] = Fz[(j * nz + i) * nz + q]
             for q in range(nu):
                 G[(j * nz + i) * m + nz + q] = Fu[(j * nz + i) * nu + q]
-    for p in range(n_h):
-        _propagators(nz, nb, m, At, Ap, G, hval[p], E + p * m * m, P + p * nz * nz,
-                     L + p * nb * nz * m, work)
+    for ps in range(n_store):
+        _propagators(nz, nb, m, At, Ap, G, hval[stored[ps]], E + ps * sE, P + ps * sP, L + ps * sL, work)
     memcpy(sv, y0, ny * sizeof(double))
     if out_slot[0] >= 0:
         memcpy(out + out_slot[0] * ny, y0, ny * sizeof(double))
     cdef double *cur = sv
     cdef double *nxt
-    for kk in range(n_int):
+    # the grid is walked with pointers: 64-bit step indices in the offsets cost 15% of this loop
+    cdef const double *us = u_start
+    cdef const double *ul = u_slope
+    cdef const Py_ssize_t *si = sidx
+    cdef const Py_ssize_t *os = out_slot + 1
+    cdef const Py_ssize_t *end = sidx + n_int
+    while si < end:
         for i in range(nz):
             x[i] = cur[i]
         for q in range(nu):
-            x[nz + q] = u_start[kk * nu + q]
-            x[nz + nu + q] = u_slope[kk * nu + q]
-        p = hidx[kk]
-        slot = out_slot[kk + 1]
+            x[nz + q] = us[q]
+            x[nz + nu + q] = ul[q]
+        us += nu
+        ul += nu
+        ps = si[0]
+        si += 1
+        if ps < 0:  # a length without a stored propagator (hval[-1 - ps]): computed now, into the spare slot
+            _propagators(nz, nb, m, At, Ap, G, hval[-1 - ps], E + n_store * sE, P + n_store * sP,
+                         L + n_store * sL, work)
+            ps = n_store
+        slot = os[0]
+        os += 1
         # write straight into the output row when there is one (it becomes the current state)
         nxt = out + slot * ny if slot >= 0 else (sn if cur != sn else sv)
-        fws_exact_step(nz, nb, m, E + p * m * m, P + p * nz * nz, L + p * nb * nz * m, x, cur, nxt)
+        fws_exact_step(nz, nb, m, E + ps * sE, P + ps * sP, L + ps * sL, x, cur, nxt)
         cur = nxt
     return 0
 
 
 def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, const double[::1] hval,
-                    const int[::1] hidx,
-                    const double[:, ::1] u_start, const double[:, ::1] u_slope, const int[::1] out_slot,
+                    const Py_ssize_t[::1] stored, const Py_ssize_t[::1] sidx,
+                    const double[:, ::1] u_start, const double[:, ::1] u_slope, const Py_ssize_t[::1] out_slot,
                     const double[:, ::1] y0, double[:, :, ::1] out, int n_threads=0):
     """Exact coupled solution for each row of ``b``/``c`` into ``out`` (N, n_out, n_y).
 
-    The merged grid has ``len(hidx)`` steps; step k has length ``hval[hidx[k]]``
-    and input ``u_start[k] + u_slope[k] (t - t_k)``; ``out_slot[k]`` is the output
-    row of grid point k, or -1.
+    ``hval`` are the distinct step lengths of the merged grid; the propagators of
+    ``hval[stored[s]]`` are stored (slot s), the others computed at every step that
+    needs them: one thread's scratch is :func:`exact_scratch_size` ``(len(stored))``
+    doubles. The grid has ``len(sidx)`` steps; step k uses slot ``sidx[k]`` if
+    ``sidx[k] >= 0``, else length ``hval[-1 - sidx[k]]``, and input
+    ``u_start[k] + u_slope[k] (t - t_k)``; ``out_slot[k]`` is the output row of
+    grid point k, or -1, and every output row is some grid point's. At most
+    ``n_threads`` OpenMP threads run, and never more than the processors.
     """
     cdef const fws_kernel *k = kernel_from_capsule(capsule)
     if not k.linear or k.fn[FWS_FN_F_BZ] == NULL or k.fn[FWS_FN_F_BU] == NULL:
         raise ValueError(f"model {k.model.decode()}: the exact backend needs a linear model")
-    cdef int N = b.shape[0], n_int = hidx.shape[0], n_h = hval.shape[0]
+    cdef Py_ssize_t N = b.shape[0], n_int = sidx.shape[0], n_h = hval.shape[0], n_out = out.shape[1]
+    cdef Py_ssize_t n_store = stored.shape[0]
     cdef int nz = k.n_z, nb = k.n_b, nu = k.n_u, ny = k.n_y
-    cdef int m = nz + 2 * nu
     if b.shape[1] != nb or c.shape[0] != N or c.shape[1] != k.n_c or y0.shape[0] != N \
             or y0.shape[1] != ny or out.shape[0] != N or out.shape[2] != ny \
             or out_slot.shape[0] != n_int + 1 or u_start.shape[0] != n_int or u_slope.shape[0] != n_int \
             or (nu > 0 and (u_start.shape[1] != nu or u_slope.shape[1] != nu)):
         raise ValueError("exact_propagate: inconsistent array shapes")
-    # indices drive pointer arithmetic below: check them all before any write
-    if n_int > 0 and (np.min(hidx) < 0 or np.max(hidx) >= n_h):
-        raise ValueError("exact_propagate: hidx out of range of hval")
-    if np.max(out_slot) >= out.shape[1] or np.min(out_slot) < -1:
-        raise ValueError(f"exact_propagate: out_slot refers to row {np.max(out_slot)} of {out.shape[1]} outputs")
-    cdef Py_ssize_t nscratch = (nz * nz + nz * nu + nb * nz * nz + nb * nz * nu + ny + nu + m * m + nz * nz
-                                + nb * nz * m
-                                + n_h * (m * m + nz * nz + nb * nz * m) + 2 * m + 2 * ny
-                                + 2 * (m * m + nz * nz + nb * nz * m) + nz * m + ny + 16)
-    cdef int i
-    cdef int nthreads = max(1, min(n_threads, N)) if n_threads > 0 else 1
+    # indices drive pointer arithmetic below: check them all before any write (C loops: this runs per chunk)
+    cdef Py_ssize_t j, r
+    for j in range(n_store):
+        if stored[j] < 0 or stored[j] >= n_h:
+            raise ValueError(f"exact_propagate: stored[{j}] = {stored[j]} is not an index of hval ({n_h} lengths)")
+    for j in range(n_int):
+        if sidx[j] >= n_store or sidx[j] < -n_h:
+            raise ValueError(f"exact_propagate: sidx[{j}] = {sidx[j]} is neither a slot of the {n_store} stored "
+                             f"propagators nor -1 - an index of hval ({n_h} lengths)")
+    written = np.zeros(n_out, dtype=np.intp)
+    cdef Py_ssize_t[::1] wv = written
+    for j in range(n_int + 1):
+        r = out_slot[j]
+        if r >= n_out or r < -1:
+            raise ValueError(f"exact_propagate: out_slot[{j}] = {r} is not a row of the {n_out} outputs")
+        if r >= 0:
+            wv[r] += 1
+    for r in range(n_out):
+        if wv[r] != 1:  # a row never written would be returned uninitialised
+            if wv[r] == 0:
+                raise ValueError(f"exact_propagate: output row {r} is not written (no grid point has it)")
+            raise ValueError(f"exact_propagate: output row {r} is written {wv[r]} times")
+    cdef Py_ssize_t nscratch = _scratch_doubles(nz, nb, nu, ny, n_store)
+    cdef Py_ssize_t i
+    cdef int nthreads = 1
+    if n_threads > 1 and N > 1:
+        nthreads = <int>min(n_threads, N, max(1, openmp.omp_get_num_procs()))
     if N == 0:
         return out
-    cdef const double *us = &u_start[0, 0] if n_int > 0 and nu > 0 else NULL
-    cdef const double *ul = &u_slope[0, 0] if n_int > 0 and nu > 0 else NULL
-    cdef const int *hi = &hidx[0] if n_int > 0 else NULL
+    cdef double no_input = 0.0  # a valid address for the input pointers when there is no input (walked by += 0)
+    cdef const double *us = &u_start[0, 0] if n_int > 0 and nu > 0 else &no_input
+    cdef const double *ul = &u_slope[0, 0] if n_int > 0 and nu > 0 else &no_input
+    cdef const Py_ssize_t *si = &sidx[0] if n_int > 0 else NULL
     cdef const double *hv = &hval[0] if n_h > 0 else NULL
-    cdef double *scratch = <double *>malloc(nthreads * nscratch * sizeof(double))
+    cdef const Py_ssize_t *st = &stored[0] if n_store > 0 else NULL
+    cdef double *scratch = <double *>malloc(<size_t>nthreads * <size_t>nscratch * sizeof(double))
     if scratch == NULL:
-        raise MemoryError()
+        raise MemoryError(f"exact: cannot allocate {nthreads * nscratch * 8 / 1e6:.3g} MB of propagator scratch "
+                          f"({nthreads} thread(s), {n_store} stored propagators)")
     try:
         if nthreads == 1:
             with nogil:
                 for i in range(N):
-                    _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, hi, n_h, us, ul, &out_slot[0],
+                    _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
                                &y0[i, 0], &out[i, 0, 0], scratch)
         else:
             for i in prange(N, nogil=True, schedule="static", num_threads=nthreads):
-                _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, hi, n_h, us, ul, &out_slot[0],
+                _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
                            &y0[i, 0], &out[i, 0, 0], scratch + threadid() * nscratch)
     finally:
         free(scratch)

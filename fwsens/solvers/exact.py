@@ -5,13 +5,19 @@ on which the input is linear is ``expm`` of the augmented block matrix (see
 ``fwsens/_core.pyx``). Output times and input breakpoints are merged into one
 grid, so piecewise-constant and piecewise-linear inputs are integrated exactly;
 the only errors are rounding (about 1e-15 relative per step).
+
+Memory is bounded whatever the input: propagators are stored for at most
+:data:`PROPAGATOR_MEMORY` bytes per thread (the most frequent step lengths,
+e.g. a sampled sine's lattice step); a step whose length has none (a logged
+steering trace with timestamp jitter has a distinct length per row) gets its
+propagator computed when it is taken - the same numbers, more time.
 """
 
 from __future__ import annotations
 
 import os
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,6 +25,9 @@ from fwsens import _core
 from fwsens.maneuvers import evaluate_table
 from fwsens.models import Model
 from fwsens.solvers.base import Backend, Options, Problem, Solution, check_finite, snap_to_outputs
+
+#: Bytes of stored propagators per thread; above it, propagators are computed when a step needs them.
+PROPAGATOR_MEMORY = 32 * 2 ** 20
 
 
 @dataclass(frozen=True)
@@ -31,23 +40,34 @@ class Plan:
     u_slope: np.ndarray  # (n_steps, n_u) input slope on each step
     out_slot: np.ndarray  # output row of each grid point, -1 if none
     n_out: int
+    # the stored lengths and each step's slot, by the number stored (computed on first use: propagator_slots)
+    slots: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, compare=False, repr=False)
 
 
 def _cluster_steps(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distinct step lengths; near-equal ones (a linspace's last-bit noise) share one propagator
-    when that moves no grid point by more than a few ulps."""
+    when that moves no grid point by more than a few ulps. O(n log n): one sort; a group's length is
+    the ``mean`` of its members (numpy's pairwise sum, which the grid's last bits depend on), taken
+    only for groups of more than one (a logged trace with jitter has mostly single ones)."""
     h = np.diff(grid)
+    if not len(h):
+        return np.array([]), np.array([], dtype=np.intp)
     order = np.argsort(h, kind="stable")
     hs = h[order]
-    groups = np.concatenate([[0], np.cumsum(np.diff(hs) > 1e-9 * hs[1:])]) if len(hs) else np.array([], int)
-    reps = np.array([hs[groups == g].mean() for g in range(groups[-1] + 1)]) if len(hs) else np.array([])
-    idx = np.empty(len(h), dtype=np.intc)
+    new_group = np.diff(hs) > 1e-9 * hs[1:]
+    groups = np.concatenate([[0], np.cumsum(new_group)])
+    starts = np.flatnonzero(np.concatenate([[True], new_group]))
+    counts = np.diff(np.append(starts, len(hs)))
+    reps = hs[starts].copy()
+    for g in np.flatnonzero(counts > 1):
+        reps[g] = hs[starts[g]: starts[g] + counts[g]].mean()
+    idx = np.empty(len(h), dtype=np.intp)
     idx[order] = groups
     # displacement of each grid point when every step takes its group's length
-    drift = np.abs(np.cumsum(reps[idx] - h)) if len(h) else np.zeros(0)
-    if len(h) and drift.max() > 64 * np.finfo(float).eps * max(1.0, np.abs(grid).max()):
+    drift = np.abs(np.cumsum(reps[idx] - h))
+    if drift.max() > 64 * np.finfo(float).eps * max(1.0, np.abs(grid).max()):
         uniq, inv = np.unique(h, return_inverse=True)
-        return uniq, inv.astype(np.intc)
+        return uniq, inv.astype(np.intp)
     return reps, idx
 
 
@@ -81,8 +101,8 @@ def _make_plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray)
     u_start = evaluate_table(input_times, input_values, grid[:-1], side="right")
     u_end = evaluate_table(input_times, input_values, grid[1:], side="left")
     h = np.diff(grid)[:, None]
-    slot = np.full(len(grid), -1, dtype=np.intc)
-    slot[np.searchsorted(grid, t)] = np.arange(len(t), dtype=np.intc)
+    slot = np.full(len(grid), -1, dtype=np.intp)
+    slot[np.searchsorted(grid, t)] = np.arange(len(t), dtype=np.intp)
     u_start, u_slope = np.ascontiguousarray(u_start), np.ascontiguousarray((u_end - u_start) / h)
     for a in (hval, hidx, u_start, u_slope, slot):
         a.setflags(write=False)  # shared through the cache
@@ -90,7 +110,42 @@ def _make_plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray)
 
 
 def default_threads() -> int:
+    """The CPUs this process may run on (its affinity mask), at least 1."""
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def stored_propagators(model: Model, p: Plan) -> int:
+    """How many propagators of ``p`` one thread stores for ``model``: all, up to PROPAGATOR_MEMORY bytes."""
+    capsule = model.capsule()
+    per = 8 * (_core.exact_scratch_size(capsule, 1) - _core.exact_scratch_size(capsule, 0))
+    return min(len(p.hval), max(1, PROPAGATOR_MEMORY // per))
+
+
+def propagator_slots(p: Plan, n_store: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(stored, sidx)`` for ``n_store`` stored propagators (see :func:`fwsens._core.exact_propagate`).
+
+    ``stored``: the indices into ``p.hval`` of the stored lengths, all of them when they fit, else the
+    ``n_store`` most frequent (ties: the shorter); ``sidx``: each step's slot, or ``-1 - hidx`` for a
+    step whose propagator is computed when it is taken.
+    """
+    cached = p.slots.get(n_store)
+    if cached is not None:
+        return cached
+    n_h = len(p.hval)
+    if n_store >= n_h:
+        stored = np.arange(n_h, dtype=np.intp)
+        sidx = p.hidx
+    else:
+        counts = np.bincount(p.hidx, minlength=n_h)
+        stored = np.sort(np.argsort(-counts, kind="stable")[:n_store]).astype(np.intp)
+        slot = np.full(n_h, -1, dtype=np.intp)
+        slot[stored] = np.arange(n_store, dtype=np.intp)
+        sidx = slot[p.hidx]
+        sidx[sidx < 0] = -1 - p.hidx[sidx < 0]
+    for a in (stored, sidx):
+        a.setflags(write=False)
+    p.slots[n_store] = (stored, sidx)
+    return stored, sidx
 
 
 def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarray,
@@ -108,7 +163,8 @@ def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarra
     y0 = np.ascontiguousarray(y0, dtype=float)
     if out is None:
         out = np.empty((b.shape[0], p.n_out, model.n_y))
-    _core.exact_propagate(model.capsule(), b, c, p.hval, p.hidx, p.u_start, p.u_slope, p.out_slot,
+    stored, sidx = propagator_slots(p, stored_propagators(model, p))
+    _core.exact_propagate(model.capsule(), b, c, p.hval, stored, sidx, p.u_start, p.u_slope, p.out_slot,
                           y0, out, n_threads)
     return out
 
@@ -117,7 +173,8 @@ def solve(problem: Problem) -> Solution:
     """The exact solution of one vehicle."""
     p = plan(problem.t, problem.input_times, problem.input_values)
     y = propagate(problem.model, problem.b[None, :], problem.c[None, :], p, problem.y0[None, :])[0]
-    stats = {"method": "exact", "steps": int(len(p.hidx)), "propagators": int(len(p.hval))}
+    stats = {"method": "exact", "steps": int(len(p.hidx)), "propagators": int(len(p.hval)),
+             "stored_propagators": stored_propagators(problem.model, p)}
     return Solution(check_finite(y, "exact"), stats)
 
 
