@@ -11,7 +11,7 @@ import pytest
 
 import fwsens
 from fwsens import _validation
-from fwsens._validation import Choice, Integer, Interval, OrNone, Text, check_bool, check_keys
+from fwsens._validation import Choice, Integer, Interval, OrNone, Text, check_bool, check_keys, real_array
 from fwsens.maneuvers import StepSteer
 from fwsens.solvers import INTEGRATORS, METHODS, base, exact
 from fwsens.solvers.base import Backend, IntegratorOptions, Options, option
@@ -73,12 +73,61 @@ def test_interval_check_shows_numpy_values_as_python_numbers_and_the_note():
     ([1.0, 2.0, -1.0, -2.0], "v[2] = -1.0 is out of range; accepted (0, inf) m"),
     ([[1.0, 2.0], [np.nan, 1.0]], "v[1, 0] = nan is out of range; accepted (0, inf) m"),
     (-3.0, "v = -3.0 is out of range; accepted (0, inf) m"),
-    (["a"], "v: accepted numbers in (0, inf) m"),
+    (["a"], "v[0] = 'a' is not a number; accepted (0, inf) m"),
+    ([1.0, True], "v[1] = True is not a number; accepted (0, inf) m"),
+    ([1.0, 2j], "v[1] = 2j is not a number; accepted (0, inf) m"),
+    ([[1.0], [1.0, 2.0]], "v: accepted numbers in (0, inf) m"),
+    ({"a": 1.0}, "v = {'a': 1.0} is not a number; accepted (0, inf) m"),
 ])
 def test_check_array_reports_the_first_bad_entry(values, message):
     with pytest.raises(ValueError) as info:
         Interval(0, unit="m").check_array(values, "v")
     assert str(info.value) == message
+
+
+@pytest.mark.parametrize("values", [np.array([1, 2], dtype=object), [np.float32(1), np.int64(2)], (1, 2.0),
+                                    np.array([1, 2], dtype=np.uint8)])
+def test_real_array_accepts_real_numbers_of_any_kind(values):
+    arr = real_array(values, "v", accepted="numbers")
+    assert arr.dtype == float and arr.tolist() == [1.0, 2.0]
+
+
+@pytest.mark.parametrize("values, message", [
+    (np.array([True, False]), "v[0] = True is not a number; accepted (0, 1)"),
+    ([[1.0, 2.0], [3.0, np.bool_(False)]], "v[1, 1] = False is not a number; accepted (0, 1)"),
+    (np.array(["1.0"]), "v[0] = '1.0' is not a number; accepted (0, 1)"),
+    ([1.0, None], "v[1] = None is not a number; accepted (0, 1)"),
+    (None, "v = None is not a number; accepted (0, 1)"),
+    ("12", "v = '12' is not a number; accepted (0, 1)"),
+    ([10 ** 400], None),
+])
+def test_real_array_refuses_what_numpy_would_convert(values, message):
+    if message is None:  # an integer beyond the float range is a number: out of any finite range
+        assert real_array(values, "v", accepted="(0, 1)").tolist() == [math.inf]
+        return
+    with pytest.raises(ValueError) as info:
+        real_array(values, "v", accepted="(0, 1)")
+    assert str(info.value) == message
+
+
+def test_long_values_are_shown_truncated():
+    with pytest.raises(ValueError) as info:
+        Interval(0).check("x" * 100_000, "m")
+    assert len(str(info.value)) < 200 and "100002 characters" in str(info.value)
+
+
+def test_interval_check_refuses_integers_beyond_the_float_range():
+    with pytest.raises(ValueError, match=r"^v = 1000000.* is out of range; accepted \(0, inf\)$"):
+        Interval(0).check(10 ** 400, "v")
+
+
+def test_check_memory(monkeypatch):
+    monkeypatch.setattr(_validation, "available_memory", lambda: 10 ** 9)
+    _validation.check_memory(10 ** 9, "x", "hint")
+    with pytest.raises(ValueError, match=r"^x needs 2.5 GB, more than the 1 GB of memory available; hint$"):
+        _validation.check_memory(25 * 10 ** 8, "x", "hint")
+    monkeypatch.setattr(_validation, "available_memory", lambda: None)
+    _validation.check_memory(10 ** 15, "x", "hint")  # unknown: not refused
 
 
 def test_check_array_label_and_result():
@@ -139,9 +188,9 @@ def test_methods_are_built_from_the_records():
 
 
 @pytest.mark.parametrize("method, names", [
-    ("cvodes", ("local_safety", "nonlinear", "max_steps", "max_order", "h_max")),
-    ("cvodes-sens", ("local_safety", "nonlinear", "max_steps", "max_order", "h_max")),
-    ("lsoda", ("local_safety",)),
+    ("cvodes", ("local_safety", "max_steps", "nonlinear", "max_order", "h_max")),
+    ("cvodes-sens", ("local_safety", "max_steps", "nonlinear", "max_order", "h_max")),
+    ("lsoda", ("local_safety", "max_steps")),
     ("vode-adams", ("local_safety", "max_steps", "max_order")),
     ("exact", ()),
     ("fd", ("fd_base", "fd_step", "base_options")),

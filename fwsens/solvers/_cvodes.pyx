@@ -96,7 +96,7 @@ cdef extern from "sunnonlinsol/sunnonlinsol_fixedpoint.h":
 
 cdef extern from "cvodes/cvodes.h":
     int CV_ADAMS, CV_NORMAL, CV_SIMULTANEOUS
-    int CV_TSTOP_RETURN
+    int CV_TSTOP_RETURN, CV_TOO_MUCH_WORK
     ctypedef int (*CVRhsFn)(sunrealtype t, N_Vector y, N_Vector ydot, void *ud) noexcept nogil
     ctypedef int (*CVSensRhsFn)(int Ns, sunrealtype t, N_Vector y, N_Vector ydot,
                                 N_Vector *yS, N_Vector *ySdot, void *ud,
@@ -336,7 +336,9 @@ def solve(capsule, b, c, input_times, input_values, t_out, y0, *,
         and the kernel's analytic Jacobian (``jac`` in coupled mode, ``A`` in
         sens mode).
     max_steps : int, optional
-        Maximum number of steps per output interval (``CVodeSetMaxNumSteps``).
+        Step budget of the whole run, every output interval and segment together
+        (before each ``CVode`` call ``CVodeSetMaxNumSteps`` gets what is left of it).
+        Exhausting it raises CVodeError naming max_steps (and CV_TOO_MUCH_WORK).
     max_order : int, optional
         Maximum Adams order, 1..12.
     breakpoints : array_like, optional
@@ -465,7 +467,7 @@ def solve(capsule, b, c, input_times, input_values, t_out, y0, *,
     cdef double tret = tv[0], target, tout, h_last = 0.0
     cdef int flag = 0, q = 0, i, j, jj
     cdef Py_ssize_t m
-    cdef long n
+    cdef long n, seg_steps = 0, left
     cdef bint at_break
 
     try:
@@ -488,7 +490,6 @@ def solve(capsule, b, c, input_times, input_values, t_out, y0, *,
         _check(CVodeInit(mem, _rhs_states if sens else _rhs_coupled, tv[0], y), "CVodeInit", &ud)
         _check(CVodeSStolerances(mem, rtol, atol), "CVodeSStolerances", &ud)
         _check(CVodeSetUserData(mem, &ud), "CVodeSetUserData", &ud)
-        _check(CVodeSetMaxNumSteps(mem, max_steps), "CVodeSetMaxNumSteps", &ud)
         _check(CVodeSetMaxOrd(mem, max_order), "CVodeSetMaxOrd", &ud)
         if h_max > 0.0:
             _check(CVodeSetMaxStep(mem, h_max), "CVodeSetMaxStep", &ud)
@@ -534,8 +535,19 @@ def solve(capsule, b, c, input_times, input_values, t_out, y0, *,
             while True:
                 target = tout if tout < ends[seg] else ends[seg]
                 ud.nonfinite = 0
+                # the budget is the whole run's: this call may take what is left of it (at least 1,
+                # since 0 would mean CVODES's default; a step beyond the budget is caught below)
+                CVodeGetNumSteps(mem, &seg_steps)
+                left = max_steps - stats["steps"] - seg_steps
+                _check(CVodeSetMaxNumSteps(mem, left if left > 0 else 1), "CVodeSetMaxNumSteps", &ud)
                 with nogil:
                     flag = CVode(mem, target, y, &tret, CV_NORMAL)
+                CVodeGetNumSteps(mem, &seg_steps)
+                if flag == CV_TOO_MUCH_WORK or stats["steps"] + seg_steps > max_steps:
+                    raise CVodeError(
+                        f"CVODES: max_steps = {max_steps} (the step budget of the whole run) used up at "
+                        f"t={tret:g} of {tv[n_out - 1]:g} ({_flag_name(CV_TOO_MUCH_WORK)}: "
+                        f"{ud.msg.decode(errors='replace') or 'stopped at the budget'})")
                 _check(flag, "CVode", &ud, tret)
                 if sens:
                     _check(CVodeGetSens(mem, &tret, yS), "CVodeGetSens", &ud, tret)

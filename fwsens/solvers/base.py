@@ -18,7 +18,10 @@
    to 28x its local tolerance - so integrators run their error test at
    ``local_rtol``/``local_atol`` = target x ``local_safety`` (default 0.1, an
    option of every integrating backend), which keeps the delivered error within
-   the targets.
+   the targets. ``max_steps``, also an option of every integrating backend, is
+   the step budget of the *whole run* (all output intervals and input segments
+   together, not per output): :attr:`Problem.step_budget`; a run that needs
+   more raises SolverError naming it (:func:`budget_exhausted`).
 3. Options are a frozen dataclass (a subclass of :class:`Options`): each field
    is declared with :func:`option`, its default and its validator, so adding an
    option is one field in the backend's module. Constructing the options
@@ -45,12 +48,19 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from fwsens._validation import Interval, Validator, check_keys
+from fwsens._validation import Integer, Interval, OrNone, Validator, check_keys
 from fwsens.errors import SolverError
 from fwsens.models import Model
 
 #: Integrators run their local error test this much tighter than the delivered-error targets.
 DEFAULT_LOCAL_SAFETY = 0.1
+#: Largest max_steps (every integrator's step counter holds it: VODE's is a 32-bit integer).
+MAX_STEPS_LIMIT = 2 ** 31 - 1
+#: Default step budget of a run (``max_steps=None``): this many steps ...
+DEFAULT_MAX_STEPS = 100_000
+#: ... plus this many for each input breakpoint, where integrators restart at order 1 with a small
+#: step (measured: about 5 steps per restart for cvodes with a logged table of 1 ms rows).
+STEPS_PER_RESTART = 20
 
 _O = TypeVar("_O", bound="Options")
 
@@ -103,7 +113,7 @@ class Options:
         >>> IntegratorOptions.from_dict({"h_max": 0.1}, method="lsoda")
         Traceback (most recent call last):
         ...
-        ValueError: method 'lsoda': unknown option 'h_max'; accepted local_safety
+        ValueError: method 'lsoda': unknown option 'h_max'; accepted local_safety, max_steps
         """
         check_keys(options, cls.names(), where=f"method {method!r}:", noun="option")
         return cls(**options)
@@ -115,10 +125,24 @@ class Options:
 
 @dataclass(frozen=True)
 class IntegratorOptions(Options):
-    """Options every integrating backend takes."""
+    """Options every integrating backend takes.
+
+    ``max_steps`` is the step budget of the whole run (every output interval and input segment
+    together); None: :data:`DEFAULT_MAX_STEPS` plus :data:`STEPS_PER_RESTART` per input breakpoint.
+
+    Examples
+    --------
+    >>> from fwsens.solvers.base import IntegratorOptions
+    >>> IntegratorOptions(max_steps=2 ** 63)
+    Traceback (most recent call last):
+    ...
+    ValueError: max_steps = 9223372036854775808 is out of range; accepted an integer in [1, 2147483647] or None
+    """
 
     local_safety: float = option(DEFAULT_LOCAL_SAFETY, Interval(0, 1, upper_open=False),
                                  "local error test = rtol/atol x local_safety")
+    max_steps: int | None = option(None, OrNone(Integer(1, MAX_STEPS_LIMIT)),
+                                   "steps allowed over the whole run; None: 100000 + 20 per input breakpoint")
 
 
 @dataclass(frozen=True)
@@ -150,6 +174,15 @@ class Problem:
     def local_atol(self) -> float:
         """Absolute tolerance of an integrator's local error test (``options.local_safety`` x atol)."""
         return self.atol * self.options_as(IntegratorOptions).local_safety
+
+    @property
+    def step_budget(self) -> int:
+        """Steps an integrator may take over the whole run: ``options.max_steps``, or the default for
+        this input (:data:`DEFAULT_MAX_STEPS` + :data:`STEPS_PER_RESTART` per breakpoint)."""
+        max_steps = self.options_as(IntegratorOptions).max_steps
+        if max_steps is not None:
+            return max_steps
+        return min(MAX_STEPS_LIMIT, DEFAULT_MAX_STEPS + STEPS_PER_RESTART * len(self.breakpoints))
 
 
 @dataclass(frozen=True)
@@ -198,6 +231,14 @@ def check_finite(y: np.ndarray, method: str, first_row: int = 0) -> np.ndarray:
         row = f" in row {first_row + bad[0]}" if y.ndim == 3 else ""
         raise SolverError(f"{method}: non-finite solution{row} at output {bad[-2]} (component {bad[-1]})")
     return y
+
+
+def budget_exhausted(method: str, budget: int, t: float, t_end: float, detail: str = "") -> SolverError:
+    """The SolverError of an integrator that used up its step budget (``max_steps``) at ``t``."""
+    extra = f" ({detail})" if detail else ""
+    return SolverError(f"{method}: max_steps = {budget} (the step budget of the whole run) used up at t = {t:g} "
+                       f"of {t_end:g} s{extra}; raise max_steps, or check the vehicle and its inputs (a stiff "
+                       "vehicle needs far more steps with Adams methods)")
 
 
 def snap_to_outputs(x: np.ndarray, t: np.ndarray) -> np.ndarray:

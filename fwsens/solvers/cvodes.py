@@ -32,7 +32,6 @@ class CvodesOptions(IntegratorOptions):
 
     nonlinear: str = option("fixedpoint", Choice(NONLINEAR),
                             "fixedpoint (the classic Adams functional iteration) or newton (dense generated Jacobian)")
-    max_steps: int = option(100000, Integer(1), "steps allowed between two output times")
     max_order: int = option(12, Integer(1, 12), "highest Adams-Moulton order")
     h_max: float = option(0.0, Interval(0, math.inf, lower_open=False, unit="s"), "largest step; 0: no limit")
 
@@ -57,13 +56,13 @@ def _solve(problem: Problem, mode: str, name: str) -> Solution:
         y, stats = _cvodes.solve(
             problem.model.capsule(), problem.b, problem.c, problem.input_times, problem.input_values,
             problem.t, problem.y0, rtol=problem.local_rtol, atol=problem.local_atol, mode=mode,
-            nonlinear=opts.nonlinear, max_steps=opts.max_steps, max_order=opts.max_order,
+            nonlinear=opts.nonlinear, max_steps=problem.step_budget, max_order=opts.max_order,
             breakpoints=problem.breakpoints, h_max=opts.h_max,
         )
     except _cvodes.CVodeError as exc:
         raise SolverError(str(exc)) from exc
     stats = dict(stats, method=name, nonlinear=opts.nonlinear, sundials=_cvodes.SUNDIALS_VERSION,
-                 local_rtol=problem.local_rtol, local_atol=problem.local_atol)
+                 local_rtol=problem.local_rtol, local_atol=problem.local_atol, max_steps=problem.step_budget)
     return Solution(check_finite(y, name), stats)
 
 
