@@ -24,9 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from fwsens._validation import check_bool, show
 from fwsens.maneuvers import Maneuver
 from fwsens.models import Model
-from fwsens.simulation import BatchResult, simulate_batch
+from fwsens.simulation import DEFAULT_N_OUT, BatchResult, _reduced, _validate_batch
 
 
 def final_yaw_rate(chunk: BatchResult) -> np.ndarray:
@@ -35,12 +36,27 @@ def final_yaw_rate(chunk: BatchResult) -> np.ndarray:
 
 
 def _solve_chunk(model_name: str, variant: str, P: np.ndarray, speeds: np.ndarray, steer: Maneuver, t: Any,
-                 reduce: Callable[[BatchResult], Any], method: str, kwargs: dict[str, Any]) -> list[Any]:
-    # runs on a worker: models are loaded there (the compiled kernel is not picklable)
+                 reduce: Callable[[BatchResult], Any], method: str, kwargs: dict[str, Any],
+                 first_row: int = 0) -> list[Any]:
+    # runs on a worker: models are loaded there (the compiled kernel is not picklable); rows are named
+    # in errors as rows of the whole sweep (first_row on)
     from fwsens.models import load_model
 
     model = load_model(model_name, variant)
-    return simulate_batch(model, P, speeds, steer, t, method=method, reduce=reduce, n_threads=1, **kwargs)
+    req, chunk_size, threads = _validate_batch(model, P, speeds, steer, t, method, len(P), 1, variant="",
+                                               **kwargs)
+    return _reduced(req, chunk_size, threads, reduce, first_row)
+
+
+def _batch_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``kwargs`` of sweep as _validate_batch takes them: rtol, atol, n_out and the backend's options."""
+    for name in ("n_threads", "chunk_size", "variant", "reduce", "method"):
+        if name in kwargs:
+            raise ValueError(f"{name}: not an option of sweep's kwargs (chunks run one thread each on the workers; "
+                             "the variant is the model's); accepted rtol, atol, n_out and backend options")
+    rest = dict(kwargs)
+    return {"rtol": rest.pop("rtol", 1e-8), "atol": rest.pop("atol", 1e-10), "n_out": rest.pop("n_out", DEFAULT_N_OUT),
+            "options": rest}
 
 
 def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 3.0, *,
@@ -48,26 +64,31 @@ def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 
           method: str = "exact", progress: bool | None = None, **kwargs: Any) -> Any:
     """``reduce`` of every vehicle (rows of ``params``), computed in chunks on Dask workers.
 
+    Everything is validated here first, as :func:`fwsens.simulate_batch` validates it (one
+    function for both); ``kwargs`` are its ``rtol``, ``atol``, ``n_out`` and the backend's
+    options. A non-finite solution raises :class:`fwsens.SolverError` naming the row of
+    ``params``; results are protected from the chunk buffer's reuse as in simulate_batch.
     Results of the chunks are concatenated when they are arrays (else returned as a list),
-    in row order. ``kwargs`` go to :func:`fwsens.simulate_batch` (``n_out``, ``rtol``, ...).
-    ``progress``: a bar over the chunks (default: when stderr is a terminal).
+    in row order. ``progress``: a bar over the chunks (default: when stderr is a terminal).
     """
     from tqdm import tqdm
 
-    P = np.asarray(params, dtype=float)
-    if P.ndim != 2 or P.shape[1] != model.n_b or P.shape[0] < 1:
-        raise ValueError(f"params: accepted an array of shape (N, {model.n_b}), got {P.shape}")
-    speeds = np.broadcast_to(np.asarray(speeds_kmh, dtype=float), (P.shape[0],))
-    if not (isinstance(chunk_size, int) and chunk_size >= 1):
-        raise ValueError(f"chunk_size = {chunk_size!r}: accepted an integer >= 1")
+    batch_kwargs = _batch_kwargs(kwargs)
+    req, chunk_size, _ = _validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, 1,
+                                         variant="", **batch_kwargs)
+    if not callable(reduce):
+        raise ValueError(f"reduce = {show(reduce)} is not callable; accepted a function of a BatchResult")
+    if progress is not None:
+        progress = check_bool(progress, "progress")
+    P, speeds = req.params, req.speeds_kmh
     chunks = [slice(s, min(s + chunk_size, P.shape[0])) for s in range(0, P.shape[0], chunk_size)]
-    args = (model.name, model.variant)
+    args = (req.model.name, req.model.variant)
     bar = tqdm(total=len(chunks), desc="fwsens sweep", unit="chunk", disable=None if progress is None else not progress,
                leave=False)
     if isinstance(client, str) and client == "inprocess":
         parts = []
         for c in chunks:
-            parts.append(_solve_chunk(*args, P[c], speeds[c], steer, t, reduce, method, kwargs))
+            parts.append(_solve_chunk(*args, P[c], speeds[c], steer, t, reduce, method, batch_kwargs, c.start))
             bar.update()
     else:
         from dask.distributed import Client, LocalCluster
@@ -84,8 +105,8 @@ def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 
         try:
             from dask.distributed import as_completed
 
-            futures = [client.submit(_solve_chunk, *args, P[c], speeds[c], steer, t, reduce, method, kwargs,
-                                     pure=False) for c in chunks]
+            futures = [client.submit(_solve_chunk, *args, P[c], speeds[c], steer, t, reduce, method, batch_kwargs,
+                                     c.start, pure=False) for c in chunks]
             for _ in as_completed(futures):
                 bar.update()
             parts = client.gather(futures)

@@ -16,9 +16,13 @@ from typing import Any
 
 import numpy as np
 
+from fwsens._validation import Choice, Integer, Interval, check_keys, show
 from fwsens.maneuvers import Maneuver
 from fwsens.models import Model, ParamsLike
 from fwsens.simulation import BatchResult, simulate, simulate_batch
+
+SPREAD = Interval(0, 1)
+STD = Interval(0, lower_open=False)
 
 #: Scalar quantities of a response (N vehicles at once): name -> function of a BatchResult.
 #: Each returns a new array: the batch solver reuses its chunk buffer.
@@ -36,16 +40,20 @@ def problem(model: Model, *, spread: float = 0.1, bounds: Mapping[str, tuple[flo
 
     ``names`` selects the design variables that vary (the others stay nominal).
     """
-    names = list(names or model.parameter_names)
-    unknown = set(names) - set(model.parameter_names) | set(bounds or {}) - set(model.parameter_names)
+    names = list(model.parameter_names if names is None else names)
+    unknown = sorted(set(map(str, names)) - set(model.parameter_names)
+                     | set(map(str, bounds or {})) - set(model.parameter_names))
     if unknown:
-        raise ValueError(f"problem: unknown design variable(s) {sorted(unknown)}; "
+        raise ValueError(f"problem: unknown design variable(s) {unknown}; "
                          f"accepted {list(model.parameter_names)}")
-    if not (0 < spread < 1):
-        raise ValueError(f"spread = {spread!r} is out of range; accepted (0, 1)")
+    spread = SPREAD.check(spread, "spread")
     out = []
     for n in names:
-        lo, hi = (bounds or {}).get(n, (model.nominal[n] * (1 - spread), model.nominal[n] * (1 + spread)))
+        pair = (bounds or {}).get(n, (model.nominal[n] * (1 - spread), model.nominal[n] * (1 + spread)))
+        if not isinstance(pair, (tuple, list)) or len(pair) != 2:
+            raise ValueError(f"bounds[{n!r}] = {show(pair)}: accepted a pair (lower, upper)")
+        lo = Interval().check(pair[0], f"bounds[{n!r}][0]")
+        hi = Interval().check(pair[1], f"bounds[{n!r}][1]")
         if not (lo < hi):
             raise ValueError(f"bounds[{n!r}] = ({lo}, {hi}): accepted lower < upper")
         model.params_vector({n: lo})
@@ -56,8 +64,7 @@ def problem(model: Model, *, spread: float = 0.1, bounds: Mapping[str, tuple[flo
 
 def _evaluate(model: Model, prob: dict[str, Any], X: np.ndarray, speed_kmh: float, steer: Maneuver, t: Any,
               quantity: str, base: ParamsLike) -> np.ndarray:
-    if quantity not in QUANTITIES:
-        raise ValueError(f"quantity = {quantity!r}: accepted {', '.join(QUANTITIES)}")
+    Choice(QUANTITIES).check(quantity, "quantity")
     b0 = model.params_vector(base)
     P = np.tile(b0, (len(X), 1))
     for k, n in enumerate(prob["names"]):
@@ -79,6 +86,8 @@ def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuv
     from SALib.analyze import sobol as analyze
     from SALib.sample import sobol as sample
 
+    n_base = Integer(1).check(n_base, "n_base")
+    seed = Integer(0).check(seed, "seed")
     X = sample.sample(prob, n_base, calc_second_order=True, seed=seed)
     Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base)
     r = analyze.analyze(prob, Y, calc_second_order=True, seed=seed)
@@ -93,6 +102,9 @@ def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneu
     from SALib.analyze import morris as analyze
     from SALib.sample import morris as sample
 
+    trajectories = Integer(2).check(trajectories, "trajectories")
+    levels = Integer(2).check(levels, "levels")
+    seed = Integer(0).check(seed, "seed")
     X = sample.sample(prob, trajectories, num_levels=levels, seed=seed)
     Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base)
     r = analyze.analyze(prob, X, Y, num_levels=levels, seed=seed)
@@ -121,14 +133,12 @@ def propagate(model: Model, params: ParamsLike, std: Mapping[str, float], *, spe
     >>> p.std.shape
     (301, 2)
     """
-    unknown = set(std) - set(model.parameter_names)
-    if unknown:
-        raise ValueError(f"std: unknown design variable(s) {sorted(unknown)}; accepted {list(model.parameter_names)}")
+    if not isinstance(std, Mapping):
+        raise ValueError(f"std = {show(std)}: accepted a mapping of design variable names to standard deviations")
+    check_keys(std, model.parameter_names, where="std:", noun="design variable")
     sig = np.zeros(model.n_b)
     for n, s in std.items():
-        if not (np.isfinite(s) and s >= 0):
-            raise ValueError(f"std[{n!r}] = {s!r} is out of range; accepted [0, inf)")
-        sig[model.parameter_names.index(n)] = s
+        sig[model.parameter_names.index(n)] = STD.check(s, f"std[{n!r}]")
     res = simulate(model, params, speed_kmh=speed_kmh, steer=steer, t=t, method=method)
     contrib = (res.sensitivities * sig) ** 2
     return Propagated(res.t, res.states, np.sqrt(contrib.sum(axis=2)), contrib)

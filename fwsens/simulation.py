@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, overload
 
 import numpy as np
 
-from fwsens._validation import Choice, Integer, Interval
+from fwsens import _validation
+from fwsens._validation import Choice, Integer, Interval, real_array, show
+from fwsens.errors import SolverError
 from fwsens.maneuvers import Maneuver
 from fwsens.models import Model, ParamsLike, load_model
 from fwsens.solvers import METHODS, Backend, Problem
@@ -18,8 +22,13 @@ from fwsens.solvers.base import check_finite, snap_to_outputs
 from fwsens.units import KMH, ms_to_kmh
 
 DEFAULT_N_OUT = 301
-#: rtol and atol, each; at least one of them positive.
+#: rtol [0, 1); atol (0, 1): the sensitivities start at 0, where a purely relative error test is undefined.
 TOLERANCE = Interval(0, 1, lower_open=False)
+ATOL = Interval(0, 1)
+ATOL_NOTE = "the sensitivities start at 0, where a purely relative error test is undefined"
+#: Largest ``n_threads`` accepted; at most the usable CPUs are used (:func:`threads_used`).
+MAX_THREADS = 1024
+END_TIME = Interval(0, unit="s")
 #: Largest front wheel angle of a manoeuvre [rad] (the models are written for |angle| < 90 deg).
 MAX_FRONT_WHEEL = np.pi / 2
 
@@ -107,28 +116,57 @@ def speed_range(model: Model) -> Interval:
     return Interval(ms_to_kmh(iv.lower), ms_to_kmh(iv.upper), iv.lower_open, iv.upper_open, "km/h")
 
 
-def _check_time(t: Any, n_out: Any) -> np.ndarray:
+def _check_output_memory(n_t: int, n_y: int, what: str, hint: str) -> None:
+    _validation.check_memory(8 * n_t * n_y, f"{what}: the output of {n_t} times x {n_y} values", hint)
+
+
+def _check_time(t: Any, n_out: Any, n_y: int) -> np.ndarray:
+    """The output times: ``t`` itself (strictly increasing), or ``n_out`` equally spaced from 0 to ``t``.
+
+    The generated grid is checked like a given one: an end time whose steps underflow (``t = 5e-324``)
+    gives equal times, which no backend can write.
+    """
     if isinstance(t, (str, bytes)):
-        raise ValueError(f"t = {t!r}: accepted an end time in {Interval(0, unit='s')} or an increasing array of times")
-    if np.ndim(t) == 0:
-        t_end = Interval(0, unit="s").check(t, "t", note="an end time, or an increasing array of times")
-        return np.linspace(0.0, t_end, Integer(2).check(n_out, "n_out"))
-    arr = np.asarray(t, dtype=float)
+        raise ValueError(f"t = {show(t)}: accepted an end time in {END_TIME} or an increasing array of times")
+    if not isinstance(t, (list, tuple, np.ndarray)) or (isinstance(t, np.ndarray) and t.ndim == 0):
+        t_end = END_TIME.check(t, "t", note="an end time, or an increasing array of times")
+        n = Integer(2).check(n_out, "n_out")
+        _check_output_memory(n, n_y, f"n_out = {n}", "lower n_out")
+        grid = np.linspace(0.0, t_end, n)
+        if np.any(np.diff(grid) <= 0):
+            raise ValueError(f"t = {show(t)} with n_out = {n}: the output times are not distinct (steps of "
+                             f"{t_end / (n - 1):.3g} s underflow); accepted a longer end time or fewer outputs")
+        return grid
+    arr = real_array(t, "t", accepted=f"times in {Interval(unit='s')}",
+                     shape="a 1-D array of at least 2 increasing times")
     if arr.ndim != 1 or arr.size < 2:
         raise ValueError(f"t: accepted a 1-D array of at least 2 times, got shape {arr.shape}")
     Interval(unit="s").check_array(arr, "t")
     if np.any(np.diff(arr) <= 0):
         k = int(np.argmax(np.diff(arr) <= 0))
         raise ValueError(f"t: times must be strictly increasing (t[{k}] = {arr[k]:g} >= t[{k + 1}] = {arr[k + 1]:g})")
+    _check_output_memory(arr.size, n_y, f"t of {arr.size} times", "fewer output times")
     return arr
 
 
 def check_tolerances(rtol: Any, atol: Any) -> tuple[float, float]:
-    """``(rtol, atol)`` as floats, each in [0, 1) and not both 0 (simulate, simulate_batch, config files)."""
-    rtol, atol = TOLERANCE.check(rtol, "rtol"), TOLERANCE.check(atol, "atol")
-    if rtol == 0 and atol == 0:
+    """``(rtol, atol)`` as floats: rtol in [0, 1), atol in (0, 1) (simulate, simulate_batch, config files).
+
+    atol = 0 would always fail: the sensitivities (and a run from rest, the states) start at 0, where a
+    purely relative error test has no scale (CVODES: "ewt has component(s) equal to zero").
+
+    Examples
+    --------
+    >>> from fwsens.simulation import check_tolerances
+    >>> check_tolerances(1e-6, 0)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: atol = 0 is out of range; accepted (0, 1) (the sensitivities start at 0, where ... is undefined)
+    """
+    r, a = TOLERANCE.check(rtol, "rtol"), TOLERANCE.check(atol, "atol")
+    if r == 0 and a == 0:
         raise ValueError("rtol and atol are both 0; accepted: at least one in (0, 1)")
-    return rtol, atol
+    return r, ATOL.check(atol, "atol", note=ATOL_NOTE)
 
 
 def _resolve_model(model: Model | str, variant: str) -> Model:
@@ -157,10 +195,15 @@ def _check_steer(steer: Any) -> Maneuver:
 
 
 def _check_params_array(model: Model, params: Any) -> np.ndarray:
-    try:
-        P = np.asarray(params, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"params: accepted an array of numbers of shape (N, {model.n_b})") from None
+    shape = f"an array of numbers of shape (N, {model.n_b})"
+    ranges = [q.accepted() for q in model.parameters]
+
+    def label(k: tuple[int, ...]) -> str:
+        name = f" ({model.parameter_names[k[1]]})" if len(k) == 2 and k[1] < model.n_b else ""
+        return f"params[{', '.join(map(str, k))}]{name}"
+
+    P = real_array(params, "params", accepted=shape, shape=shape, label=label,
+                   accepted_at=lambda k: ranges[k[1]] if len(k) == 2 and k[1] < model.n_b else shape)
     if P.ndim != 2 or P.shape[1] != model.n_b or P.shape[0] < 1:
         raise ValueError(f"params: accepted an array of shape (N, {model.n_b}) in the order "
                          f"{list(model.parameter_names)}, got {P.shape}")
@@ -204,15 +247,16 @@ def _validate(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: An
         P = model.params_vector(params)[None, :]
         speeds = np.array([speed_range(model).check(speed_kmh, "speed_kmh")])
     steer = _check_steer(steer)
-    tt = _check_time(t, n_out)
+    tt = _check_time(t, n_out, model.n_y)
     rtol, atol = check_tolerances(rtol, atol)
     chosen = _backend(method)
     opts = chosen.parse_options(options)
     y0 = np.zeros(model.n_y)
     if z0 is not None:
-        z = np.asarray(z0, dtype=float).ravel()
+        accepted = f"{model.n_z} finite values for {list(model.state_names)}"
+        z = real_array(z0, "z0", accepted=accepted).ravel()
         if z.shape != (model.n_z,) or not np.all(np.isfinite(z)):
-            raise ValueError(f"z0: accepted {model.n_z} finite values for {list(model.state_names)}")
+            raise ValueError(f"z0 = {show(z0)}: accepted {accepted}")
         y0[: model.n_z] = z
     times, values = steer.table()
     bps = steer.breakpoints(tt[0], tt[-1])
@@ -286,31 +330,108 @@ def simulate(
                   float(req.speeds_kmh[0]), req.backend.name, p.rtol, p.atol, sol.stats, steer)
 
 
-def _chunks(req: _Request, chunk_size: int, n_threads: int,
-            out: np.ndarray | None) -> Iterator[tuple[slice, BatchResult]]:
-    """Solve a validated batch chunk by chunk, into ``out`` when given, else into one reused chunk buffer."""
-    p, N = req.problem, req.params.shape[0]
-    buf = np.empty((min(chunk_size, N), len(p.t), req.model.n_y)) if out is None else out
-    for start in range(0, N, chunk_size):
-        rows = slice(start, min(start + chunk_size, N))
-        target = buf[: rows.stop - rows.start] if out is None else buf[rows]
-        if req.backend.batch is not None:
-            y = req.backend.batch(p, req.params[rows], req.fixed[rows], out=target, n_threads=n_threads)
-        else:
-            for k, i in enumerate(range(rows.start, rows.stop)):
+def _solve_rows(req: _Request, rows: slice, target: np.ndarray, n_threads: int, first_row: int) -> BatchResult:
+    """Rows ``rows`` of a validated batch solved into ``target``, checked finite (SolverError naming the row)."""
+    p = req.problem
+    if req.backend.batch is not None:
+        y = req.backend.batch(p, req.params[rows], req.fixed[rows], out=target, n_threads=n_threads)
+    else:
+        for k, i in enumerate(range(rows.start, rows.stop)):
+            try:
                 target[k] = req.backend.solve(dataclasses.replace(p, b=req.params[i], c=req.fixed[i])).y
-            y = target
-        check_finite(y, req.backend.name, first_row=rows.start)
-        yield rows, BatchResult(p.t, y, req.model, req.params[rows], req.speeds_kmh[rows])
+            except SolverError as exc:
+                raise SolverError(f"{exc} (row {first_row + i} of params)") from exc
+        y = target
+    check_finite(y, req.backend.name, first_row=first_row + rows.start)
+    return BatchResult(p.t, y, req.model, req.params[rows], req.speeds_kmh[rows])
+
+
+def _row_slices(n: int, chunk_size: int) -> Iterator[slice]:
+    for start in range(0, n, chunk_size):
+        yield slice(start, min(start + chunk_size, n))
+
+
+def _chunks(req: _Request, chunk_size: int, n_threads: int) -> Iterator[tuple[slice, BatchResult]]:
+    """Solve a validated batch chunk by chunk into one reused chunk buffer."""
+    n = req.params.shape[0]
+    buf = np.empty((min(chunk_size, n), len(req.problem.t), req.model.n_y))
+    for rows in _row_slices(n, chunk_size):
+        yield rows, _solve_rows(req, rows, buf[: rows.stop - rows.start], n_threads, 0)
+
+
+def _detach(obj: Any, buf: np.ndarray) -> Any:
+    """``obj`` with every ndarray that may share memory with ``buf`` copied, through dicts, lists, tuples
+    (named or not) and dataclasses (a BatchResult); other objects are returned as they are."""
+    if isinstance(obj, np.ndarray):
+        return obj.copy() if np.may_share_memory(obj, buf) else obj
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = {f.name: _detach(getattr(obj, f.name), buf) for f in dataclasses.fields(obj) if f.init}
+        return dataclasses.replace(obj, **fields)
+    if isinstance(obj, (dict, list)):
+        new = copy.copy(obj)  # keeps the type (OrderedDict, defaultdict, a list subclass)
+        for key in (new.keys() if isinstance(new, dict) else range(len(new))):
+            new[key] = _detach(new[key], buf)
+        return new
+    if isinstance(obj, tuple):
+        items = [_detach(x, buf) for x in obj]
+        return type(obj)(*items) if hasattr(obj, "_fields") else type(obj)(items)
+    return obj
+
+
+def _still_referenced(buf: np.ndarray) -> bool:
+    """True if anything but the caller's one name holds ``buf`` (a view kept by a reduction, in any object)."""
+    if not hasattr(sys, "getrefcount"):  # not CPython: assume it is
+        return True
+    return sys.getrefcount(buf) > 3  # the caller's name, this function's argument, getrefcount's argument
+
+
+def _reduced(req: _Request, chunk_size: int, n_threads: int, reduce: Callable[[BatchResult], Any],
+             first_row: int = 0) -> list[Any]:
+    """``reduce`` of each chunk of a validated batch; rows are named from ``first_row`` in errors.
+
+    Results never change when later chunks are solved: arrays that may share memory with the chunk
+    buffer are copied (inside dicts, lists, tuples and dataclasses too), and when a result holds the
+    buffer in any other way (a user object around a view) the next chunk gets a new buffer.
+    """
+    n = req.params.shape[0]
+    parts = []
+    buf = None
+    for rows in _row_slices(n, chunk_size):
+        if buf is None:
+            buf = np.empty((min(chunk_size, n), len(req.problem.t), req.model.n_y))
+        chunk = _solve_rows(req, rows, buf[: rows.stop - rows.start], n_threads, first_row)
+        result = _detach(reduce(chunk), buf)
+        del chunk
+        if _still_referenced(buf):
+            buf = None
+        parts.append(result)
+    return parts
+
+
+def threads_used(n_threads: int) -> int:
+    """The OpenMP threads a batch runs on: ``n_threads``, at most the CPUs this process may use."""
+    return max(1, min(n_threads, _exact.default_threads()))
 
 
 def _validate_batch(model: Model | str, params: Any, speeds_kmh: Any, steer: Any, t: Any, method: Any,
                     chunk_size: Any, n_threads: Any, rtol: Any, atol: Any, n_out: Any, variant: str,
-                    options: Mapping[str, Any]) -> tuple[_Request, int, int]:
+                    options: Mapping[str, Any], *, whole: bool = False) -> tuple[_Request, int, int]:
+    """The validated batch, chunk size and threads; ``whole``: the whole output is allocated (memory checked)."""
     req = _validate(model, params, speeds_kmh, steer, t, n_out=n_out, z0=None, rtol=rtol, atol=atol, method=method,
                     options=options, variant=variant, batch=True)
     chunk_size = Integer(1).check(chunk_size, "chunk_size")
-    threads = _exact.default_threads() if n_threads is None else Integer(1).check(n_threads, "n_threads")
+    if n_threads is None:
+        threads = _exact.default_threads()
+    else:
+        threads = threads_used(Integer(1, MAX_THREADS).check(n_threads, "n_threads"))
+    n, n_t, n_y = req.params.shape[0], len(req.problem.t), req.model.n_y
+    if whole:
+        _validation.check_memory(8 * n * n_t * n_y, f"simulate_batch: the output of {n} vehicles x {n_t} times x "
+                                 f"{n_y} values", "pass reduce= (memory bounded by one chunk) or use iter_batch")
+    else:
+        rows = min(chunk_size, n)
+        _validation.check_memory(8 * rows * n_t * n_y, f"chunk_size = {chunk_size}: one chunk of {rows} vehicles x "
+                                 f"{n_t} times x {n_y} values", "lower chunk_size")
     return req, chunk_size, threads
 
 
@@ -333,11 +454,13 @@ def iter_batch(
     """Solve N vehicles chunk by chunk; yields ``(rows, chunk result)``.
 
     Validated exactly like :func:`simulate` (one function for both). Memory is
-    bounded by one chunk (``chunk_size * n_t * n_y`` doubles); the chunk's
-    arrays are reused, so copy what you keep. A backend with a batch path
-    (``exact``) solves a chunk at once, OpenMP over ``n_threads``; the others
-    solve row by row. A non-finite solution raises :class:`fwsens.SolverError`
-    naming the row.
+    bounded by one chunk (``chunk_size * n_t * n_y`` doubles, checked against
+    the available memory); the chunk's arrays are reused, so copy what you
+    keep. A backend with a batch path (``exact``) solves a chunk at once,
+    OpenMP over ``n_threads`` (an integer in [1, :data:`MAX_THREADS`]; at most
+    the CPUs this process may use run, see :func:`threads_used`; default all
+    of them); the others solve row by row. A non-finite solution raises
+    :class:`fwsens.SolverError` naming the row of ``params``.
 
     Examples
     --------
@@ -350,7 +473,7 @@ def iter_batch(
     """
     req, chunk_size, threads = _validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, n_threads,
                                                rtol, atol, n_out, variant, options)
-    return _chunks(req, chunk_size, threads, None)
+    return _chunks(req, chunk_size, threads)
 
 
 @overload
@@ -413,9 +536,14 @@ def simulate_batch(
     """Solve N vehicles (rows of ``params``, shape (N, n_b)) at ``speeds_kmh`` (N,) or one speed.
 
     Without ``reduce`` returns every solution as one :class:`BatchResult`
-    (memory grows with N). With ``reduce`` calls it on each chunk and returns
-    the list of its results, so memory stays bounded by one chunk. Arguments
-    as for :func:`iter_batch`.
+    (memory grows with N: ``N * n_t * n_y`` doubles, refused with a ValueError
+    when that exceeds the available memory). With ``reduce`` calls it on each
+    chunk and returns the list of its results, so memory stays bounded by one
+    chunk. A result is never changed by later chunks: arrays that share memory
+    with the chunk are copied, inside dicts, lists, tuples and dataclasses
+    too, and a result that keeps the chunk's buffer in any other way (an
+    object around a view) makes the next chunk use a new buffer. Arguments as
+    for :func:`iter_batch`.
 
     Examples
     --------
@@ -427,15 +555,12 @@ def simulate_batch(
     (4, 301, 2, 6)
     """
     req, chunk_size, threads = _validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, n_threads,
-                                               rtol, atol, n_out, variant, options)
+                                               rtol, atol, n_out, variant, options, whole=reduce is None)
     if reduce is not None:
-        parts = []
-        for _, chunk in _chunks(req, chunk_size, threads, None):
-            r = reduce(chunk)
-            # a view into the chunk buffer would be overwritten by the next chunk
-            parts.append(r.copy() if isinstance(r, np.ndarray) and np.shares_memory(r, chunk.y) else r)
-        return parts
+        if not callable(reduce):
+            raise ValueError(f"reduce = {show(reduce)} is not callable; accepted a function of a BatchResult or None")
+        return _reduced(req, chunk_size, threads, reduce)
     out = np.empty((req.params.shape[0], len(req.problem.t), req.model.n_y))
-    for _ in _chunks(req, chunk_size, threads, out):  # chunks are written straight into out (no copies)
-        pass
+    for rows in _row_slices(req.params.shape[0], chunk_size):  # chunks are written straight into out (no copies)
+        _solve_rows(req, rows, out[rows], threads, 0)
     return BatchResult(req.problem.t, out, req.model, req.params, req.speeds_kmh)
