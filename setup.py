@@ -107,7 +107,7 @@ else:
 
 cython_extensions = [e for e in extensions if any(s.endswith(".pyx") for s in e.sources)]
 setup(
-    packages=["fwsens", "fwsens.solvers", "fwsens.generated"]
+    packages=["fwsens", "fwsens.solvers", "fwsens.generated", "fwsens.codegen", "fwsens.codegen.models"]
     + [f"fwsens.generated.{e.name.split('.')[2]}" for e in extensions if e.name.startswith("fwsens.generated.")],
     ext_modules=[e for e in extensions if e not in cython_extensions]
     + cythonize(cython_extensions, language_level=3, compiler_directives={"embedsignature": True}),

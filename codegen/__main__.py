@@ -14,10 +14,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from codegen import models as models_pkg
-from codegen import study
-from codegen.derive import Derivation, derive
-from codegen.render import latex_context, remove_stale, render_model, render_seam, write_if_changed
+from . import models as models_pkg
+from . import study
+from .derive import Derivation, derive
+from .render import latex_context, remove_stale, render_model, render_seam, write_if_changed
 
 ROOT = Path(__file__).resolve().parent.parent
 GENERATED = ROOT / "generated"
@@ -30,7 +30,7 @@ def model_names() -> list[str]:
 def load(name: str) -> tuple[Derivation, Path]:
     if name not in model_names():
         raise SystemExit(f"codegen: unknown model {name!r}; accepted: {', '.join(model_names())}")
-    module = importlib.import_module(f"codegen.models.{name}")
+    module = importlib.import_module(f"{models_pkg.__name__}.{name}")
     spec = module.build()
     if spec.name != name:
         raise SystemExit(f"codegen: codegen/models/{name}.py builds a model named {spec.name!r}")
@@ -65,6 +65,9 @@ PACKAGE_INIT = '''"""Generated models of fwsens (output of `make generate`; do n
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
+    if not (ROOT / "setup.py").is_file() or not GENERATED.is_dir():
+        raise SystemExit(f"codegen: generate writes a checkout's generated/ (none at {ROOT}); "
+                         "to build your own model file use `fwsens build FILE`")
     write_if_changed(GENERATED, {"__init__.py": PACKAGE_INIT})
     seam = write_if_changed(ROOT, render_seam())
     print(f"generate seam: {', '.join(seam) if seam else 'unchanged'}", flush=True)
@@ -120,7 +123,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def latex_document(base: Derivation) -> str:
-    from codegen.render import environment
+    from .render import environment
 
     ctx = latex_context(base)
     return environment().get_template("equations.tex.j2").render(

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from codegen.spec import ModelSpec
+from .spec import ModelSpec
 
 
 def sensitivity_name(state: str, parameter: str) -> str:

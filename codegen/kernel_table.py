@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from codegen.derive import Derivation
+from .derive import Derivation
 
 Exprs = Callable[[Derivation], list[sp.Expr]]
 
@@ -79,4 +79,6 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
     KernelFunction("f_bu", ("n_b", "n_z", "n_u"), "n_z",
                    "d f_b[:, j]/du of the sensitivity equations per design variable j (dB/db_j as derived)",
                    lambda d: _f_b_used_by(d, d.u), linear_only=True),
+    KernelFunction("rhs_u", ("n_y", "n_u"), "n_y", "input matrix d rhs/du of the coupled system",
+                   lambda d: _rowmajor(d.coupled.jacobian(d.u)) if d.u else [], linear_only=True),
 )

@@ -20,13 +20,12 @@ import jinja2
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
-from codegen import GENERATOR_VERSION, KERNEL_ABI
-from codegen.derive import Derivation, cse
-from codegen.kernel_table import KERNEL_FUNCTIONS
-from codegen.spec import ModelSpec
+from . import GENERATOR_VERSION, KERNEL_ABI
+from .derive import Derivation, cse
+from .hashing import CODEGEN, TEMPLATES, generator_sha256, source_sha256
+from .kernel_table import KERNEL_FUNCTIONS
+from .spec import ModelSpec
 
-CODEGEN = Path(__file__).parent
-TEMPLATES = CODEGEN / "templates"
 #: The shared seam, rendered from the kernel table: (template, path relative to the repository root).
 SEAM_FILES = (("fwsens_kernel.h.j2", "fwsens/include/fwsens_kernel.h"), ("kernel_api.pxd.j2", "fwsens/kernel_api.pxd"))
 
@@ -45,32 +44,6 @@ class _Printer(C99CodePrinter):
 
 def ccode(expr: sp.Expr) -> str:
     return _Printer().doprint(sp.sympify(expr))
-
-
-def model_sources(path: Path) -> list[Path]:
-    """The model file and the shared private helpers beside it (``_*.py``) it may build on."""
-    return [path] + sorted(p for p in path.parent.glob("_*.py") if p.name != "__init__.py")
-
-
-def generator_sources() -> list[Path]:
-    """The generator itself: its modules and templates (a change to any can change the generated code)."""
-    return sorted(CODEGEN.glob("*.py")) + sorted(TEMPLATES.glob("*.j2"))
-
-
-def _sha256(paths: list[Path]) -> str:
-    h = hashlib.sha256()
-    for p in paths:
-        h.update(p.relative_to(CODEGEN).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
-    return h.hexdigest()
-
-
-def source_sha256(path: Path) -> str:
-    """sha256 over the model's sources and the generator: any change to them makes the compiled kernel stale."""
-    return _sha256(model_sources(path) + generator_sources())
-
-
-def generator_sha256() -> str:
-    return _sha256(generator_sources())
 
 
 @dataclass(frozen=True)
@@ -198,7 +171,7 @@ def model_json(d: Derivation, source: Path, variants: list[Derivation], variant_
         "reference": spec.reference,
         "generator_version": GENERATOR_VERSION,
         "kernel_abi": KERNEL_ABI,
-        "source": f"codegen/models/{source.name}",
+        "source": source_label(source),
         "source_sha256": source_sha256(source),
         "linear": d.linear,
         "coupled_linear": d.coupled_linear,
@@ -241,7 +214,7 @@ def render_model(
         "title": spec.title,
         "generator_version": GENERATOR_VERSION,
         "kernel_abi": KERNEL_ABI,
-        "source": f"codegen/models/{source.name}",
+        "source": source_label(source),
         "sha256": sha,
         "n_z": len(base.z),
         "n_b": len(base.b),
@@ -267,6 +240,12 @@ def render_model(
     if extra_json:
         files.update({k: json.dumps(v, indent=2) + "\n" for k, v in extra_json.items()})
     return files
+
+
+def source_label(source: Path) -> str:
+    """How files name their model source: ``codegen/models/<file>`` for shipped models, else the path."""
+    source = Path(source).resolve()
+    return f"codegen/models/{source.name}" if source.parent == CODEGEN / "models" else str(source)
 
 
 def render_seam() -> dict[str, str]:

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from codegen.derive import Derivation
-from codegen.spec import ModelSpec
+from .derive import Derivation
+from .spec import ModelSpec
 
 MODEL = "bicycle_fws"
 

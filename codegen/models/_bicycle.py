@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from codegen.spec import Quantity
+from ..spec import Quantity
 
 POSITIVE = {"lower": 0.0, "lower_open": True}
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import sympy as sp
 
-from codegen.models import _bicycle
-from codegen.spec import ModelSpec, Quantity
+from . import _bicycle
+from ..spec import ModelSpec, Quantity
 
 
 def build() -> ModelSpec:

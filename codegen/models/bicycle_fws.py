@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import sympy as sp
 
-from codegen.models import _bicycle
-from codegen.spec import ModelSpec, Quantity
+from . import _bicycle
+from ..spec import ModelSpec, Quantity
 
 TITLE = "Linear bicycle model, front-wheel steering"
 
