@@ -125,7 +125,7 @@ def steady_state(model: Model, params: ParamsLike, speed_kmh: float, delta: Arra
 def coupled_steady_state(model: Model, params: ParamsLike, speed_kmh: float, delta: ArrayLike) -> np.ndarray | None:
     """Equilibrium of the integrated coupled system ``y = [z, vec(dz/db)]`` under a constant input.
 
-    Read off the coupled kernel (its Jacobian at rest and its input column) instead of ``A``
+    Read off the coupled kernels (the Jacobian and the input matrix ``rhs_u``) instead of ``A``
     and ``f_b``: it is the equilibrium of exactly the system that was integrated. With a
     model's own kernels it is ``[z_ss, dz_ss/db]`` of :func:`steady_state` (to rounding: one
     solve of the coupled system instead of two of ``A``); with a kernel variant that replays a
@@ -153,7 +153,7 @@ def coupled_steady_state(model: Model, params: ParamsLike, speed_kmh: float, del
     M = model.jac(0.0, zero, params, V, 0.0)
     if np.max(np.linalg.eigvals(M).real) >= 0:
         return None
-    N = model.rhs(0.0, zero, params, V, 1.0)[:, None]  # linear: the RHS at rest under a unit input
+    N = model.kernel_function("rhs_u", 0.0, None, params, V)  # d rhs/du, generated
     try:
         return np.linalg.solve(M, -N @ np.atleast_1d(delta))
     except np.linalg.LinAlgError:

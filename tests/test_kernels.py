@@ -140,3 +140,16 @@ def test_linear_only_functions_are_absent_from_nonlinear_models():
     assert "f_bz" not in nl.kernel_functions and "rhs" in nl.kernel_functions
     with pytest.raises(ValueError, match="generated for linear models only"):
         nl.kernel_function("f_bz", 0.0, None, nl.nominal, 20.0)
+
+
+@pytest.mark.parametrize("variant", ["", "printed_8"])
+def test_rhs_u_vs_central_differences_in_the_input(model, nominal, variant):
+    m = model.with_variant(variant)
+    rng = np.random.default_rng(17)
+    for _ in range(10):
+        b, V = random_vehicle(rng, nominal), rng.uniform(1, 60)
+        y = rng.normal(size=14) * 0.1
+        h = 1e-3
+        fd = (m.rhs(0.0, y, b, V, 0.02 + h) - m.rhs(0.0, y, b, V, 0.02 - h)) / (2 * h)
+        np.testing.assert_allclose(m.kernel_function("rhs_u", 0.0, None, b, V)[:, 0], fd, rtol=1e-8,
+                                   atol=1e-10 * np.abs(fd).max())
