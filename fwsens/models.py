@@ -13,10 +13,12 @@ from __future__ import annotations
 import importlib
 import json
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -90,6 +92,7 @@ class Model:
     meta: dict[str, Any] = field(repr=False)
     kernel: Any = field(repr=False)
     variant: str = ""
+    source: str = ""  # the model file of a user model built by fwsens.modelbuild ("" for shipped models)
 
     # ---- metadata -------------------------------------------------------
     @cached_property
@@ -175,7 +178,7 @@ class Model:
         """The same model with the kernels of ``variant`` (e.g. a printed-equation replay)."""
         if variant not in self.variants:
             raise ValueError(f"variant {variant!r} of model {self.name}: accepted {self.variants}")
-        return Model(self.name, self.meta, self.kernel, variant)
+        return Model(self.name, self.meta, self.kernel, variant, self.source)
 
     def capsule(self) -> Any:
         """The ``fws_kernel`` capsule handed to the compiled solvers."""
@@ -183,7 +186,7 @@ class Model:
 
     def __reduce__(self) -> tuple[Any, ...]:
         # a compiled module cannot be pickled: the model is loaded anew by name (and variant)
-        return (load_model, (self.name, self.variant))
+        return (load_model, (self.source or self.name, self.variant))
 
     # ---- parameters -----------------------------------------------------
     def params_vector(self, params: ParamsLike = None) -> np.ndarray:
@@ -287,6 +290,18 @@ class Model:
         return self.kernel_function("f_b", 0.0, z, p, V, delta)
 
 
+def _read_json(path: Any, name: str) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ModelBuildError(f"model {name}: {path} is missing; run `make generate`") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ModelBuildError(f"model {name}: {path} is not valid JSON ({exc}); run `make generate`") from None
+    if not isinstance(data, dict):
+        raise ModelBuildError(f"model {name}: {path} is not a JSON object; run `make generate`")
+    return data
+
+
 def _entries(values: Any, message: str) -> list[Any]:
     """The entries of a number or a (nested) sequence as the objects given, for checking one by one: no
     conversion to float first, which would accept True as 1.0 and drop imaginary parts."""
@@ -299,16 +314,7 @@ def _entries(values: Any, message: str) -> list[Any]:
 
 
 def _read_meta(name: str, filename: str) -> dict[str, Any]:
-    path = resources.files("fwsens.generated").joinpath(name, filename)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ModelBuildError(f"model {name}: {path} is missing; run `make generate`") from None
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ModelBuildError(f"model {name}: {path} is not valid JSON ({exc}); run `make generate`") from None
-    if not isinstance(data, dict):
-        raise ModelBuildError(f"model {name}: {path} is not a JSON object; run `make generate`")
-    return data
+    return _read_json(resources.files("fwsens.generated").joinpath(name, filename), name)
 
 
 def load_study_data(name: str = "bicycle_fws") -> dict[str, Any]:
@@ -316,32 +322,74 @@ def load_study_data(name: str = "bicycle_fws") -> dict[str, Any]:
     return _read_meta(name, "study.json")
 
 
-def load_model(name: str, variant: str = "") -> Model:
-    """Load the generated, compiled model ``name``.
+def model_dirs() -> tuple[Path, ...]:
+    """Folders searched for user model files ``<name>.py``: ``$FWSENS_MODELS`` (``os.pathsep``-separated)."""
+    return tuple(Path(d).expanduser() for d in os.environ.get("FWSENS_MODELS", "").split(os.pathsep) if d)
+
+
+def user_models() -> dict[str, Path]:
+    """User model files found in :func:`model_dirs`, by name (shipped names take precedence)."""
+    found: dict[str, Path] = {}
+    for d in model_dirs():
+        for p in sorted(d.glob("*.py")) if d.is_dir() else []:
+            if p.stem.isidentifier() and not p.stem.startswith("_"):
+                found.setdefault(p.stem, p)
+    return found
+
+
+def _is_path(name: str | os.PathLike[str]) -> bool:
+    return isinstance(name, os.PathLike) or str(name).endswith(".py") or os.sep in str(name)
+
+
+def load_model(name: str | os.PathLike[str], variant: str = "") -> Model:
+    """Load a compiled model: a shipped one by name, or your own model file (built on first use).
+
+    Parameters
+    ----------
+    name
+        A shipped model (:func:`available_models`), the name of a model file in a folder of
+        ``$FWSENS_MODELS``, or a path to a model file ``my_model.py`` written like
+        ``codegen/models/bicycle_fws.py``: it is derived, generated and compiled into the
+        per-user cache by :func:`fwsens.modelbuild.build_model` unless an up-to-date build is
+        there already.
+    variant
+        Kernel variant (e.g. a printed-equation replay of the study model).
 
     Raises
     ------
     ValueError
-        ``name`` is not a generated model.
+        ``name`` is neither a shipped model nor a usable model file.
     ModelBuildError
-        The compiled kernel is missing, was built by another generator version,
-        or from a different model source than ``model.json`` records.
+        The compiled kernel is missing or stale (built from other sources, another generator
+        version or ABI), or building a model file failed.
     """
+    if not _is_path(name) and str(name) not in available_models() and str(name) in user_models():
+        name = user_models()[str(name)]
+    if _is_path(name):
+        from fwsens.modelbuild import build_model, import_package, model_file
+
+        path = model_file(name)
+        folder = build_model(path)
+        meta = _read_json(folder / "model.json", path.stem)
+        return _checked(path.stem, meta, import_package(folder), variant, str(path))
     models = available_models()
     if name not in models:
-        raise ValueError(f"model {name!r} is unknown; accepted: {', '.join(models)}")
-    meta = _read_meta(name, "model.json")
+        extra = f"; or a model file (.py) or a name in $FWSENS_MODELS ({', '.join(user_models()) or 'none'})"
+        raise ValueError(f"model {name!r} is unknown; accepted: {', '.join(models)}{extra}")
+    meta = _read_meta(str(name), "model.json")
+    return _checked(str(name), meta, importlib.import_module(f"fwsens.generated.{name}"), variant, "")
+
+
+def _checked(name: str, meta: dict[str, Any], package: Any, variant: str, source: str) -> Model:
     if meta.get("generator_version") != GENERATOR_VERSION:
         raise ModelBuildError(
             f"model {name}: generated by codegen {meta.get('generator_version')}, this runtime reads "
             f"{GENERATOR_VERSION}; run `make generate build`"
         )
-    package = importlib.import_module(f"fwsens.generated.{name}")
     if package.SOURCE_SHA256 != meta["source_sha256"]:
         raise ModelBuildError(
             f"model {name}: model.json records sources sha256 {meta['source_sha256'][:12]}..., its package "
             f"{package.SOURCE_SHA256[:12]}...; regenerate and rebuild with `make generate build`"
         )
-    kernel = package.load_kernel()
-    model = Model(name, meta, kernel)
+    model = Model(name, meta, package.load_kernel(), "", source)
     return model.with_variant(variant) if variant else model

@@ -1,0 +1,137 @@
+"""Your own model without a fork: a model file anywhere, built into a per-user cache and loaded by path."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fwsens
+from fwsens import modelbuild
+from fwsens.maneuvers import StepSteer
+
+pytest.importorskip("sympy")
+pytest.importorskip("jinja2")
+
+MODEL = '''
+"""First-order yaw-rate lag: r' = (V delta / L - r) / tau."""
+
+import sympy as sp
+
+from fwsens.codegen.spec import ModelSpec, Quantity
+
+
+def build() -> ModelSpec:
+    r, delta, V = sp.Symbol("r", real=True), sp.Symbol("delta_f", real=True), sp.Symbol("V", positive=True)
+    L, tau = sp.symbols("L tau", positive=True)
+    return ModelSpec(
+        name="{name}",
+        title="Yaw-rate first-order lag",
+        description="Kinematic yaw rate V delta / L reached with time constant tau.",
+        states=(Quantity(r, "r", "rad/s", "yaw rate"),),
+        design_variables=(
+            Quantity(L, "L", "m", "wheelbase", 2.66, lower=0.0),
+            Quantity(tau, "tau", "s", "yaw-rate time constant", {tau}, lower=0.0),
+        ),
+        inputs=(Quantity(delta, "delta_f", "rad", "front wheel steer angle"),),
+        fixed=(Quantity(V, "V", "m/s", "forward speed", 20.0, lower=0.0, upper=150.0),),
+        rhs=((V * delta / L - r) / tau,),
+    )
+'''
+
+
+def write_model(folder: Path, name: str = "yaw_lag", tau: float = 0.15) -> Path:
+    path = folder / f"{name}.py"
+    path.write_text(textwrap.dedent(MODEL).format(name=name, tau=tau))
+    return path
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("FWSENS_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache"
+
+
+def analytic(t: np.ndarray, tau: float) -> np.ndarray:
+    V, delta, L = 20.0, np.deg2rad(4.0), 2.66
+    r_ss = V * delta / L
+    return np.stack([-r_ss / L * (1 - np.exp(-t / tau)), -r_ss * t / tau**2 * np.exp(-t / tau)], axis=1)
+
+
+@pytest.mark.parametrize("method", ["exact", "cvodes", "lsoda"])
+def test_model_file_builds_and_runs_with_every_backend(tmp_path, cache, method):
+    path = write_model(tmp_path)
+    model = fwsens.load_model(path)
+    assert model.name == "yaw_lag" and model.linear and model.source == str(path.resolve())
+    t = np.linspace(0, 1, 101)
+    res = fwsens.simulate(model, speed_kmh=72, steer=StepSteer(steering_wheel_deg=60, ratio=15), t=t, method=method)
+    want = analytic(t, 0.15)
+    e = np.abs(res.sensitivities[:, 0, :] - want) / (1e-10 + 1e-8 * np.abs(want))
+    assert e.max() < 5, e.max()
+
+
+def test_second_load_uses_the_cache_and_a_changed_source_builds_anew(tmp_path, cache, monkeypatch):
+    path = write_model(tmp_path)
+    first = modelbuild.build_model(path)
+    calls = []
+    monkeypatch.setattr(modelbuild, "_compile", lambda *a: calls.append(a))
+    assert modelbuild.build_model(path) == first and calls == []  # up to date: nothing compiled
+    monkeypatch.undo()
+    monkeypatch.setenv("FWSENS_CACHE", str(cache))
+    write_model(tmp_path, tau=0.3)  # edited source: a new key, never the stale entry
+    second = modelbuild.build_model(path)
+    assert second != first
+    res = fwsens.simulate(fwsens.load_model(path), speed_kmh=72, steer=StepSteer(steering_wheel_deg=60, ratio=15),
+                          t=np.linspace(0, 1, 11), method="exact")
+    np.testing.assert_allclose(res.sensitivities[:, 0, :], analytic(res.t, 0.3), rtol=1e-10, atol=1e-14)
+
+
+def test_concurrent_builds_of_one_model_do_not_corrupt_the_cache(tmp_path, cache):
+    path = write_model(tmp_path)
+    code = f"import fwsens; print(fwsens.load_model({str(path)!r}).kernel_function('A', 0, None, None, 20.0))"
+    env = dict(os.environ, FWSENS_CACHE=str(cache))
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(3)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1][-1000:] for o in outs]
+    assert len({o[0] for o in outs}) == 1
+    entries = list((cache / "models").iterdir())
+    assert [e.name for e in entries if not e.name.startswith(".")] == [modelbuild.entry_dir(path).name]
+    assert not [e for e in entries if ".partial-" in e.name]
+
+
+def test_user_model_pickles_and_loads_by_name_from_fwsens_models(tmp_path, cache, monkeypatch):
+    path = write_model(tmp_path, name="lag_two")
+    model = fwsens.load_model(path)
+    again = pickle.loads(pickle.dumps(model))
+    assert again.source == model.source and again.name == "lag_two"
+    monkeypatch.setenv("FWSENS_MODELS", str(tmp_path))
+    assert fwsens.load_model("lag_two").source == str(path.resolve())
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("x = 1\n", "defines no build"),
+    ("def build():\n    raise RuntimeError('boom')\n", "build\\(\\) failed: RuntimeError: boom"),
+    ("import nonexistent_module_xyz\n", "importing it failed: ModuleNotFoundError"),
+])
+def test_bad_model_files_give_one_line(tmp_path, cache, text, match):
+    path = tmp_path / "bad_model.py"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        fwsens.load_model(path)
+
+
+@pytest.mark.parametrize(("name", "create", "match"), [("nope.py", False, "does not exist"),
+                                                       ("notes.txt", True, "accepted a path to a .py"),
+                                                       ("_private.py", True, "must be a Python identifier")])
+def test_bad_model_paths(tmp_path, cache, name, create, match):
+    if create:
+        (tmp_path / name).write_text("x = 1\n")
+    with pytest.raises(ValueError, match=match):
+        modelbuild.model_file(tmp_path / name)
