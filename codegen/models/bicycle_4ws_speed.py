@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import sympy as sp
 
-from . import _bicycle
 from ..spec import ModelSpec, Quantity
+from . import _bicycle
 
 
 def build() -> ModelSpec:

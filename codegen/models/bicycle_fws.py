@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import sympy as sp
 
-from . import _bicycle
 from ..spec import ModelSpec, Quantity
+from . import _bicycle
 
 TITLE = "Linear bicycle model, front-wheel steering"
 

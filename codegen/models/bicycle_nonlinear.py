@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import sympy as sp
 
-from . import _bicycle
 from ..spec import ModelSpec, Quantity
+from . import _bicycle
 
 G = sp.Rational(981, 100)  # gravity [m/s^2]
 
