@@ -123,7 +123,12 @@ def _check_sampling(obj: Any, duration: float, frequency_hz: float) -> None:
     quarter = 0.25 / frequency_hz
     finest = duration / (MAX_SAMPLES - 3)  # 3: the lattice points bracketing t0 and the end
     note = f"a quarter period at frequency_hz = {frequency_hz:g} at most, {MAX_SAMPLES} samples at most"
-    _check_field(obj, "sample_dt", Interval(finest, quarter, lower_open=False, upper_open=False, unit="s"), note)
+    dt = _check_field(obj, "sample_dt", Interval(finest, quarter, lower_open=False, upper_open=False, unit="s"), note)
+    # the lattice m * sample_dt must be representable where the input ends: its times one ulp apart
+    # at most a thousandth of a sample (t0 = 1e15 made the lattice index overflow int64)
+    latest = 1e-3 * dt / np.finfo(float).eps - duration
+    _check_field(obj, "t0", Interval(0, latest, lower_open=False, upper_open=False, unit="s"),
+                 f"the sample lattice of sample_dt = {dt:g} s is exact only up to {latest + duration:.3g} s")
 
 
 # ---- sampling on the lattice ------------------------------------------------
@@ -464,7 +469,7 @@ class SineSteer(_SampledShape):
         return _snap(self.t0 + self.cycles / self.frequency_hz, self.sample_dt)
 
     def error_bound_deg(self) -> float:
-        """Bound on max |table - ideal sine| at the steering wheel [deg]."""
+        """Bound on ``max |table - ideal sine|`` at the steering wheel [deg]."""
         return abs(self.amplitude_deg) * (2.0 * math.pi * self.frequency_hz * self.sample_dt) ** 2 / 8.0
 
     def _sampled(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -573,7 +578,7 @@ class SineWithDwell(_SampledShape):
         return _snap(self.t0 + 1.0 / self.frequency_hz + self.dwell_s, self.sample_dt)
 
     def error_bound_deg(self) -> float:
-        """Bound on max |table - ideal input| at the steering wheel [deg]."""
+        """Bound on ``max |table - ideal input|`` at the steering wheel [deg]."""
         return abs(self.amplitude_deg) * (2.0 * math.pi * self.frequency_hz * self.sample_dt) ** 2 / 8.0
 
     def _sampled(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

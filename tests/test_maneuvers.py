@@ -451,3 +451,12 @@ def test_from_csv_size_limit(tmp_path, monkeypatch):
     monkeypatch.setattr(maneuvers, "MAX_TABLE_BYTES", 64)
     with pytest.raises(ValueError, match=r"^table file '.*long\.csv': 400 bytes; accepted at most 64 bytes"):
         Tabulated.from_csv(p)
+
+
+@pytest.mark.parametrize("make", [lambda t0: SineSteer(amplitude_deg=30, frequency_hz=1.0, ratio=16, t0=t0),
+                                  lambda t0: SineWithDwell(amplitude_deg=30, ratio=16, t0=t0)])
+def test_sampled_inputs_refuse_a_start_their_lattice_cannot_represent(make):
+    """t0 = 1e15 made the lattice index overflow int64 (TypeError from an object array)."""
+    with pytest.raises(ValueError, match=r"t0 = 1000000000000000.0 is out of range; accepted \[0, "):
+        make(1e15)
+    assert make(3600.0).table()[0][0] == 3600.0
