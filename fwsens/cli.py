@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import signal
 import sys
 import threading
@@ -25,7 +26,7 @@ import warnings
 from collections.abc import Iterator, Sequence
 from importlib import resources
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from fwsens import outputs
 from fwsens.errors import ModelBuildError, SolverError
@@ -218,21 +219,46 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 def cmd_latex(args: argparse.Namespace) -> int:
     from fwsens._validation import Choice
-    from fwsens.models import available_models
+    from fwsens.models import available_models, user_models
 
+    if str(args.model).endswith(".py") or str(args.model) in user_models():
+        from fwsens import modelbuild
+
+        path = user_models().get(args.model) or args.model
+        sys.stdout.write((modelbuild.build_model(path) / "equations.tex").read_text())
+        return 0
     Choice(available_models()).check(args.model, "model")
     sys.stdout.write(resources.files("fwsens.generated").joinpath(args.model, "equations.tex").read_text())
     return 0
 
 
+def _describe(name: str, m: Any) -> str:
+    kind = "linear" if m.linear else "nonlinear"
+    return (f"{name}: {m.title} ({kind}; states {', '.join(m.state_names)}; "
+            f"design variables {', '.join(m.parameter_names)})")
+
+
 def cmd_models(args: argparse.Namespace) -> int:
-    from fwsens.models import available_models, load_model
+    from fwsens.models import available_models, load_model, user_models
 
     for name in available_models():
-        m = load_model(name)
-        kind = "linear" if m.linear else "nonlinear"
-        print(f"{name}: {m.title} ({kind}; states {', '.join(m.state_names)}; "
-              f"design variables {', '.join(m.parameter_names)})")
+        print(_describe(name, load_model(name)))
+    for name, path in user_models().items():
+        if name not in available_models():
+            print(f"{name}: model file {path} (fwsens build {path} compiles it; built on first use)")
+    return 0
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from fwsens import modelbuild
+    from fwsens.models import load_model
+
+    t0 = time.perf_counter()
+    folder = modelbuild.build_model(args.file, force=args.force, quiet=args.quiet)
+    model = load_model(args.file)
+    print(_describe(model.name, model))
+    print(f"built in {folder} ({time.perf_counter() - t0:.1f} s); use it as load_model({str(args.file)!r}) "
+          f"or model = {str(args.file)!r} in a run configuration")
     return 0
 
 
@@ -248,12 +274,24 @@ class _ArgumentParser(argparse.ArgumentParser):
         raise _UsageError(f"{where}{message}; see {self.prog} --help")
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("fwsens")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def parser() -> argparse.ArgumentParser:
     from fwsens.study import FORMATS
 
     p = _ArgumentParser(prog="fwsens", description=__doc__.split("\n\n")[0],
                                 epilog=__doc__.split("Examples\n--------\n")[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"fwsens {_version()}")
+    p.add_argument("--models", metavar="DIR", action="append", default=[],
+                   help="a folder of your model files <name>.py, usable by name (as $FWSENS_MODELS; repeatable)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     s = sub.add_parser("study", help="reproduce the reference study end to end")
     s.add_argument("--out", default="study-out", help="output directory (default: study-out)")
@@ -290,8 +328,13 @@ def parser() -> argparse.ArgumentParser:
     latex = sub.add_parser("latex", help="print the model equations as LaTeX")
     latex.add_argument("model", nargs="?", default="bicycle_fws")
     latex.set_defaults(func=cmd_latex)
-    m = sub.add_parser("models", help="list generated models")
+    m = sub.add_parser("models", help="list generated models (and model files in --models / $FWSENS_MODELS)")
     m.set_defaults(func=cmd_models)
+    b = sub.add_parser("build", help="derive, generate and compile your own model file into the per-user cache")
+    b.add_argument("file", help="a model file my_model.py defining build() -> fwsens.codegen.spec.ModelSpec")
+    b.add_argument("--force", action="store_true", help="build again even if an up-to-date build is cached")
+    b.add_argument("--quiet", action="store_true", help="do not say what is being built")
+    b.set_defaults(func=cmd_build)
     return p
 
 
@@ -350,6 +393,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         with _signals_handled():
             try:
                 args = parser().parse_args(argv)
+                if args.models:  # folders of model files, searched before $FWSENS_MODELS
+                    os.environ["FWSENS_MODELS"] = os.pathsep.join(
+                        [str(Path(d).resolve()) for d in args.models] + [os.environ.get("FWSENS_MODELS", "")])
                 return int(args.func(args))
             except _UsageError as exc:
                 return _fail(str(exc))

@@ -234,15 +234,24 @@ def _maneuver(sec: _Section, base: Path) -> Maneuver:
 
 def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | None = None) -> RunConfig:
     """Validate a parsed TOML document (see the module docstring)."""
-    from fwsens.models import available_models, load_model
+    from fwsens.models import available_models, load_model, user_models
     from fwsens.simulation import check_tolerances, speed_range
     from fwsens.solvers import INTEGRATORS, METHODS
 
     base = base or Path.cwd()
     top = _Section("", data, fname)
     top.check_keys(("model", "vehicle", "maneuver", "run", "output"))
-    model_name = top.value("model", Choice(available_models()), "bicycle_fws")
-    model = load_model(model_name)
+    raw_model = data.get("model", "bicycle_fws")
+    if isinstance(raw_model, str) and raw_model.endswith(".py"):  # your own model file, beside the config
+        path = Path(raw_model).expanduser()
+        model_name = str(path if path.is_absolute() else (base / path).resolve())
+        try:
+            model = load_model(model_name)
+        except ValueError as exc:
+            raise top.error(exc) from None
+    else:
+        model_name = top.value("model", Choice((*available_models(), *user_models())), "bicycle_fws")
+        model = load_model(model_name)
 
     veh = _Section("[vehicle]", data.get("vehicle", {}), fname)
     names = model.parameter_names

@@ -135,3 +135,47 @@ def test_bad_model_paths(tmp_path, cache, name, create, match):
         (tmp_path / name).write_text("x = 1\n")
     with pytest.raises(ValueError, match=match):
         modelbuild.model_file(tmp_path / name)
+
+
+def _cli(*argv: str) -> tuple[int, str, str]:
+    proc = subprocess.run([sys.executable, "-m", "fwsens", *argv], capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ))
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def test_cli_build_then_run_a_config_naming_the_model_file(tmp_path, cache):
+    write_model(tmp_path)
+    rc, out, err = _cli("build", str(tmp_path / "yaw_lag.py"))
+    assert rc == 0, err
+    assert "yaw_lag: Yaw-rate first-order lag (linear; states r; design variables L, tau)" in out
+    (tmp_path / "run.toml").write_text(textwrap.dedent("""\
+        model = "yaw_lag.py"
+        [maneuver]
+        kind = "step"
+        steering_wheel_deg = 60
+        ratio = 15
+        [run]
+        speeds_kmh = [72]
+        t_end = 1.0
+        n_out = 11
+        method = "exact"
+        [output]
+        formats = ["csv"]
+        """))
+    rc, _, err = _cli("run", str(tmp_path / "run.toml"), "--out", str(tmp_path / "out"), "--quiet")
+    assert rc == 0, err
+    import pandas as pd
+
+    table = pd.read_csv(tmp_path / "out" / "sensitivities.csv", comment="#")
+    got = {(t, p): v for t, p, v in zip(table.t, table.parameter, table.sensitivity)}
+    want = analytic(np.array([1.0]), 0.15)[0]
+    assert got[1.0, "L"] == pytest.approx(want[0], rel=1e-10)
+    assert got[1.0, "tau"] == pytest.approx(want[1], rel=1e-10)
+
+
+def test_cli_lists_model_files_and_says_its_version(tmp_path, cache):
+    write_model(tmp_path, name="lag_three")
+    rc, out, _ = _cli("--models", str(tmp_path), "models")
+    assert rc == 0 and f"lag_three: model file {tmp_path / 'lag_three.py'}" in out
+    rc, out, _ = _cli("--version")
+    assert rc == 0 and out.strip() == f"fwsens {fwsens.__version__}"
