@@ -20,13 +20,18 @@ import sys, zipfile
 bad = [n for n in zipfile.ZipFile(sys.argv[1]).namelist() if n.endswith((".pyx", "/_core.c", "/_cvodes.c"))]
 sys.exit(f"smoke-install: the wheel ships Cython sources {bad}" if bad else 0)
 PY
-"$VPY" -m pip install -q "$WHEEL"
+"$VPY" -m pip install -q "$WHEEL[codegen]"   # codegen: to build your own model file below
 mkdir -p "$WORK/elsewhere"
+cp "$ROOT/docs/guide/models/bicycle_relax.py" "$WORK/elsewhere/"
 cd "$WORK/elsewhere"
+export FWSENS_CACHE="$WORK/cache"
 "$VPY" - <<'PY'
 import sys
 import fwsens
 from fwsens.maneuvers import StepSteer
+
+heavy = sorted(m for m in ("sympy", "jinja2", "matplotlib", "Cython", "codegen") if m in sys.modules)
+assert not heavy, f"import fwsens imported {heavy}"
 
 assert "/elsewhere" not in fwsens.__file__ and "site-packages" in fwsens.__file__, fwsens.__file__
 res = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), method="exact")
@@ -38,3 +43,24 @@ PY
 "$WORK/venv/bin/fwsens" study --out study-out --quiet
 test -f study-out/report.md && test -f study-out/rankings.csv
 echo "smoke-install: fwsens study wrote $(ls study-out/figures | wc -l) figures" >&2
+# your own model, no checkout: build the docs' model file, then run a configuration naming it
+"$WORK/venv/bin/fwsens" build bicycle_relax.py --quiet
+cat > relax.toml <<'TOML'
+model = "bicycle_relax.py"
+[vehicle]
+sigma_f = 0.3
+[maneuver]
+kind = "step"
+steering_wheel_deg = 60
+ratio = 15
+[run]
+speeds_kmh = [40, 80]
+t_end = 2.0
+n_out = 21
+method = "exact"
+[output]
+formats = ["csv"]
+TOML
+"$WORK/venv/bin/fwsens" run relax.toml --out relax-out --quiet
+test -f relax-out/sensitivities.csv
+echo "smoke-install: fwsens build + fwsens run of a model file outside the checkout" >&2

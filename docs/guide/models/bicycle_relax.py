@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from codegen.spec import ModelSpec, Quantity
+from fwsens.codegen.spec import ModelSpec, Quantity
 
 POSITIVE = {"lower": 0.0}  # open lower bound 0: every value must be > 0
 
