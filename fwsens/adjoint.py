@@ -87,6 +87,33 @@ class AdjointResult:
     names: tuple[str, ...]
     checkpoints: int
 
+    def __repr__(self) -> str:
+        """One line: objective value, number of design variables and checkpoints.
+
+        Returns
+        -------
+        str
+            The summary (no gradient array).
+        """
+        from fwsens import _display
+
+        return (f"<fwsens AdjointResult: J = {_display.num(self.value)}, gradient over {len(self.gradient)} "
+                f"design variables ({_display.names(self.names, 4)}), {self.checkpoints} checkpoints>")
+
+    def _repr_html_(self) -> str:
+        """A small HTML table: J, then dJ/db_j of the first 20 design variables.
+
+        Returns
+        -------
+        str
+            HTML (escaped).
+        """
+        from fwsens import _display
+
+        body = [(n, _display.num(g)) for n, g in list(zip(self.names, self.gradient, strict=False))[:20]]
+        return _display.table("AdjointResult", [("J", _display.num(self.value)), ("checkpoints", self.checkpoints),
+                                                ("design variables", len(self.gradient))], ("b_j", "dJ/db_j"), body)
+
 
 def adjoint_gradient(sys: LinearSystem, obj: Objective, steer: Maneuver, t_end: float, n_steps: int) -> AdjointResult:
     """J and dJ/db by the adjoint method on a uniform grid of ``n_steps`` steps (input breakpoints must lie on it)."""

@@ -59,6 +59,36 @@ class FrequencyResponse:
         """d(phase)/db [rad per unit of b] (n_w, n_out, n_b)."""
         return np.imag(self.dG / self.G[..., None])
 
+    def __repr__(self) -> str:
+        """One line: number of frequencies, their range, outputs and design variables.
+
+        Returns
+        -------
+        str
+            The summary (no arrays).
+        """
+        from fwsens import _display
+
+        return (f"<fwsens FrequencyResponse: {len(self.omega)} frequencies in {_display.span(self.omega, 'rad/s')}, "
+                f"outputs ({_display.names(self.outputs)}), design variables ({_display.names(self.parameter_names)})>")
+
+    def _repr_html_(self) -> str:
+        """A small HTML table: the frequency grid, then each output's gain at the lowest and highest frequency.
+
+        Returns
+        -------
+        str
+            HTML (escaped).
+        """
+        from fwsens import _display
+
+        rows = [("frequencies", f"{len(self.omega)} in {_display.span(self.omega, 'rad/s')}"),
+                ("design variables", _display.names(self.parameter_names))]
+        mag = self.magnitude
+        body = [(o, OUTPUT_UNITS.get(o, ""), _display.num(mag[0, k]) if len(mag) else "",
+                 _display.num(mag[-1, k]) if len(mag) else "") for k, o in enumerate(self.outputs)]
+        return _display.table("FrequencyResponse", rows, ("output", "unit", "|G| first", "|G| last"), body)
+
     def output(self, name: str) -> int:
         if name not in self.outputs:
             raise ValueError(f"output {name!r}: accepted {', '.join(self.outputs)}")
@@ -132,6 +162,37 @@ class YawResonance:
     d_peak_omega: np.ndarray
     d_peak_gain: np.ndarray
     d_bandwidth: np.ndarray
+
+    def __repr__(self) -> str:
+        """One line: peak frequency, peak gain and bandwidth (the derivatives are attributes).
+
+        Returns
+        -------
+        str
+            The summary (no arrays).
+        """
+        from fwsens import _display
+
+        return (f"<fwsens YawResonance: peak {_display.num(self.peak_gain)} 1/s at {_display.num(self.peak_omega)} "
+                f"rad/s, bandwidth {_display.num(self.bandwidth)} rad/s, derivatives over {len(self.d_peak_omega)} "
+                "design variables>")
+
+    def _repr_html_(self) -> str:
+        """A small HTML table of the three values and their derivatives.
+
+        Returns
+        -------
+        str
+            HTML (escaped).
+        """
+        from fwsens import _display
+
+        body = [(j, _display.num(a), _display.num(b), _display.num(c))
+                for j, (a, b, c) in enumerate(zip(self.d_peak_omega, self.d_peak_gain, self.d_bandwidth, strict=True))]
+        return _display.table("YawResonance", [("peak omega", f"{_display.num(self.peak_omega)} rad/s"),
+                                               ("peak gain", f"{_display.num(self.peak_gain)} 1/s"),
+                                               ("bandwidth", f"{_display.num(self.bandwidth)} rad/s")],
+                              ("design variable #", "d peak_omega", "d peak_gain", "d bandwidth"), body)
 
 
 def yaw_resonance(model: Model, params: ParamsLike, speed_kmh: float, *, w_max: float = 100.0) -> YawResonance:
@@ -208,6 +269,34 @@ class FrequencyProducts:
     table: pd.DataFrame
     resonance: pd.DataFrame
     provenance: Provenance
+
+    def __repr__(self) -> str:
+        """One line: model, speeds and the sizes of the two tables.
+
+        Returns
+        -------
+        str
+            The summary (no tables).
+        """
+        from fwsens import _display
+
+        return (f"<fwsens FrequencyProducts {self.model}: speeds ({_display.names(map(_display.num, self.responses))}) "
+                f"km/h, table {len(self.table)} rows, resonance {len(self.resonance)} rows>")
+
+    def _repr_html_(self) -> str:
+        """A small HTML table of the contents.
+
+        Returns
+        -------
+        str
+            HTML (escaped).
+        """
+        from fwsens import _display
+
+        return _display.table(f"FrequencyProducts {self.model}",
+                              [("speeds", _display.names(map(_display.num, self.responses)) + " km/h"),
+                               ("table", f"{len(self.table)} rows: {', '.join(map(str, self.table.columns))}"),
+                               ("resonance", f"{len(self.resonance)} rows")])
 
 
 #: Header note of the resonance table.

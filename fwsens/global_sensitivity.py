@@ -11,7 +11,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -75,14 +75,127 @@ def _evaluate(model: Model, prob: dict[str, Any], X: np.ndarray, speed_kmh: floa
 
 @dataclass(frozen=True)
 class Indices:
+    """Global sensitivity indices of one scalar quantity, with SALib's own result kept.
+
+    Attributes
+    ----------
+    names
+        The design variables that vary (the problem's ``names``).
+    values
+        Index arrays by name: ``S1``, ``S1_conf``, ``ST``, ``ST_conf`` (Sobol) or ``mu``,
+        ``mu_star``, ``sigma``, ``mu_star_conf`` (Morris).
+    evaluations
+        Number of model solves.
+    method
+        ``"sobol"`` or ``"morris"``.
+    quantity
+        The response quantity (a key of :data:`QUANTITIES`).
+    salib
+        SALib's ``ResultDict`` as its analyser returned it (all its keys, e.g. ``S2`` of Sobol);
+        see :meth:`to_salib`.
+    """
+
     names: tuple[str, ...]
     values: dict[str, np.ndarray]  # e.g. S1, S1_conf, ST, ST_conf or mu_star, mu_star_conf, sigma
     evaluations: int
+    method: str = ""
+    quantity: str = ""
+    salib: Any = field(default=None, repr=False, compare=False)
+
+    def to_salib(self) -> Any:
+        """SALib's own ``SALib.util.results.ResultDict`` (a dict with ``to_df()`` and ``plot()``).
+
+        Returns
+        -------
+        SALib.util.results.ResultDict
+            The analyser's result; for Indices built by hand, one made from :attr:`values` and :attr:`names`.
+
+        Raises
+        ------
+        ImportError
+            If SALib is not installed (the ``[global]`` extra).
+        """
+        if self.salib is not None:
+            return self.salib
+        from SALib.util.results import ResultDict
+
+        out = ResultDict({k: np.asarray(v) for k, v in self.values.items()})
+        out["names"] = list(self.names)
+        return out
+
+    def to_df(self) -> Any:
+        """SALib's tables of the indices (``to_salib().to_df()``).
+
+        Returns
+        -------
+        pandas.DataFrame or list of pandas.DataFrame
+            One frame indexed by design variable (Morris), or SALib's list of frames (Sobol:
+            total, first and second order).
+        """
+        return self.to_salib().to_df()
+
+    def plot(self, ax: Any = None) -> Any:
+        """SALib's bar chart of the indices (``to_salib().plot(ax)``).
+
+        Parameters
+        ----------
+        ax
+            A matplotlib Axes (or SALib's list of them for Sobol); None: a new figure.
+
+        Returns
+        -------
+        matplotlib.axes.Axes or list
+            What SALib's ``ResultDict.plot`` returns.
+        """
+        return self.to_salib().plot(ax=ax)
+
+    def __repr__(self) -> str:
+        """One line: method, quantity, solves and the main index per design variable.
+
+        Returns
+        -------
+        str
+            E.g. ``<fwsens Indices sobol of r_final, 28672 solves: S1 m=0.05, I=0.001, ...>``.
+        """
+        key = next((k for k in ("S1", "mu_star") if k in self.values), None)
+        main = "" if key is None else ": " + key + " " + ", ".join(
+            f"{n}={float(v):.3g}" for n, v in list(zip(self.names, self.values[key], strict=False))[:8])
+        what = " ".join(filter(None, (self.method, f"of {self.quantity}" if self.quantity else "")))
+        return f"<fwsens Indices {what + ', ' if what else ''}{self.evaluations} solves{main}>"
+
+    def _repr_html_(self) -> str:
+        """A small HTML table: one row per design variable, one column per index.
+
+        Returns
+        -------
+        str
+            HTML (escaped).
+        """
+        from fwsens import _display
+
+        keys = [k for k, v in self.values.items() if np.ndim(v) == 1 and len(v) == len(self.names)]
+        body = [(n, *(_display.num(self.values[k][j]) for k in keys)) for j, n in enumerate(self.names)]
+        return _display.table(f"Indices ({self.method or 'global'})",
+                              [("quantity", self.quantity), ("solves", self.evaluations)], ("name", *keys), body)
 
 
 def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuver, t: Any = 3.0,
           quantity: str = "r_final", n_base: int = 1024, seed: int = 0, base: ParamsLike = None) -> Indices:
-    """First-order and total Sobol indices (Saltelli sampling, n_base (2 d + 2) solves)."""
+    """First-order and total Sobol indices (Saltelli sampling, n_base (2 d + 2) solves).
+
+    Returns
+    -------
+    Indices
+        ``values`` S1, S1_conf, ST, ST_conf; SALib's own ``ResultDict`` (with S2) via
+        :meth:`Indices.to_salib` (``to_df()``, ``plot()``).
+
+    Raises
+    ------
+    ValueError
+        If a count, the seed or ``quantity`` is invalid.
+    ImportError
+        If SALib is not installed (the ``[global]`` extra).
+    """
     from SALib.analyze import sobol as analyze
     from SALib.sample import sobol as sample
 
@@ -92,13 +205,27 @@ def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuv
     Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base)
     r = analyze.analyze(prob, Y, calc_second_order=True, seed=seed)
     keys = ("S1", "S1_conf", "ST", "ST_conf")
-    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(Y))
+    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(Y), "sobol", quantity, r)
 
 
 def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuver, t: Any = 3.0,
            quantity: str = "r_final", trajectories: int = 200, levels: int = 4, seed: int = 0,
            base: ParamsLike = None) -> Indices:
-    """Morris elementary effects: mu_star (importance) and sigma (interaction / nonlinearity)."""
+    """Morris elementary effects: mu_star (importance) and sigma (interaction / nonlinearity).
+
+    Returns
+    -------
+    Indices
+        ``values`` mu, mu_star, sigma, mu_star_conf; SALib's own ``ResultDict`` via
+        :meth:`Indices.to_salib` (``to_df()``, ``plot()``).
+
+    Raises
+    ------
+    ValueError
+        If a count, the seed or ``quantity`` is invalid.
+    ImportError
+        If SALib is not installed (the ``[global]`` extra).
+    """
     from SALib.analyze import morris as analyze
     from SALib.sample import morris as sample
 
@@ -109,7 +236,7 @@ def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneu
     Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base)
     r = analyze.analyze(prob, X, Y, num_levels=levels, seed=seed)
     keys = ("mu", "mu_star", "sigma", "mu_star_conf")
-    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(Y))
+    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(Y), "morris", quantity, r)
 
 
 @dataclass(frozen=True)
@@ -118,6 +245,34 @@ class Propagated:
     mean: np.ndarray  # (n_t, n_z): the nominal response (first order)
     std: np.ndarray  # (n_t, n_z)
     contributions: np.ndarray  # (n_t, n_z, n_b): (dz/db_j sigma_j)^2, sums to the variance
+
+    def __repr__(self) -> str:
+        """One line: grid and array shapes.
+
+        Returns
+        -------
+        str
+            The summary (no arrays).
+        """
+        from fwsens import _display
+
+        n_t, n_z, n_b = self.contributions.shape
+        return (f"<fwsens Propagated: n_t {n_t}, t {_display.span(self.t)}, {n_z} states, "
+                f"{n_b} design variables; mean, std (n_t, n_z), contributions (n_t, n_z, n_b)>")
+
+    def _repr_html_(self) -> str:
+        """A small HTML table: the largest standard deviation of each state.
+
+        Returns
+        -------
+        str
+            HTML (escaped).
+        """
+        from fwsens import _display
+
+        body = [(i, _display.num(np.max(self.std[:, i])) if len(self.t) else "") for i in range(self.std.shape[1])]
+        return _display.table("Propagated", [("time", f"{_display.span(self.t)}, {len(self.t)} points")],
+                              ("state #", "max std"), body)
 
 
 def propagate(model: Model, params: ParamsLike, std: Mapping[str, float], *, speed_kmh: float, steer: Maneuver,

@@ -83,6 +83,34 @@ class Metric:
         object.__setattr__(self, "value", float(self.value))
         object.__setattr__(self, "parameter_names", tuple(self.parameter_names))
 
+    def __repr__(self) -> str:
+        """One line: name, value with unit and the design variables of the gradient.
+
+        Returns
+        -------
+        str
+            E.g. ``<fwsens Metric r_gain = 5.29 1/s, gradient d/d(m, I, Kf, Kr, lf, lr)>``.
+        """
+        from fwsens import _display
+
+        return (f"<fwsens Metric {self.name} = {_display.num(self.value)} {self.unit}, "
+                f"gradient d/d({_display.names(self.parameter_names)})>")
+
+    def _repr_html_(self) -> str:
+        """A small HTML table: the value, then ``d value / d b_j`` per design variable.
+
+        Returns
+        -------
+        str
+            HTML (escaped).
+        """
+        from fwsens import _display
+
+        return _display.table(f"Metric {self.name}", [("value", f"{_display.num(self.value)} {self.unit}"),
+                                                      ("description", self.description)],
+                              ("design variable", "d value / d b_j"),
+                              [(n, _display.num(g)) for n, g in zip(self.parameter_names, self.gradient, strict=True)])
+
     def derivative(self, parameter: str) -> float:
         """``d value / d parameter``."""
         if parameter not in self.parameter_names:

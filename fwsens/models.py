@@ -188,6 +188,48 @@ class Model:
         # a compiled module cannot be pickled: the model is loaded anew by name (and variant)
         return (load_model, (self.source or self.name, self.variant))
 
+    def __repr__(self) -> str:
+        """One line: name, variant, linearity, states and design variables (no kernel, no metadata dump).
+
+        Returns
+        -------
+        str
+            E.g. ``<fwsens.Model bicycle_fws: linear, states (beta, r), design variables (m, ...)>``.
+
+        Examples
+        --------
+        >>> import fwsens
+        >>> fwsens.load_model("bicycle_fws")
+        <fwsens.Model bicycle_fws: linear, states (beta, r), design variables (m, I, Kf, Kr, lf, lr)>
+        """
+        from fwsens import _display
+
+        variant = f" (variant {self.variant})" if self.variant else ""
+        source = f" from {self.source}" if self.source else ""
+        return (f"<fwsens.Model {self.name}{variant}{source}: {'linear' if self.linear else 'nonlinear'}, "
+                f"states ({_display.names(self.state_names)}), "
+                f"design variables ({_display.names(self.parameter_names)})>")
+
+    def _repr_html_(self) -> str:
+        """A small HTML table for notebooks: the model, then every quantity with unit, nominal and description.
+
+        Returns
+        -------
+        str
+            HTML (escaped).
+        """
+        from fwsens import _display
+
+        rows = [("model", self.name), ("title", self.title), ("variant", self.variant or "(as derived)"),
+                ("linear", self.linear)]
+        if self.source:
+            rows.append(("source", self.source))
+        body = [(kind, q.name, q.unit, "" if q.nominal is None else _display.num(q.nominal), q.description)
+                for kind, qs in (("state", self.states), ("design variable", self.parameters),
+                                 ("input", self.inputs), ("fixed", self.fixed)) for q in qs]
+        return _display.table(f"fwsens.Model {self.name}", rows, ("kind", "name", "unit", "nominal", "description"),
+                              body)
+
     # ---- parameters -----------------------------------------------------
     def params_vector(self, params: ParamsLike = None) -> np.ndarray:
         """Design variables as a vector in :attr:`parameter_names` order, validated.

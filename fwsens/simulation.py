@@ -74,6 +74,211 @@ class Result:
         b = np.array([self.params[n] for n in self.model.parameter_names])
         return fraction * self.sensitivities * b[None, None, :]
 
+    # ---- notebooks ------------------------------------------------------
+    def __repr__(self) -> str:
+        """One short line: model, variant, speed, method, grid, states, design variables, tolerances.
+
+        Returns
+        -------
+        str
+            The summary (no arrays).
+
+        Examples
+        --------
+        >>> import fwsens
+        >>> from fwsens.maneuvers import StepSteer
+        >>> fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), method="exact")  # doctest: +ELLIPSIS
+        <fwsens.Result bicycle_fws at 80 km/h, method exact, n_t 301, t [0, 3] s, states (beta, r), design ...>
+        """
+        from fwsens import _display
+
+        variant = f" (variant {self.model.variant})" if self.model.variant else ""
+        return (f"<fwsens.Result {self.model.name}{variant} at {_display.num(self.speed_kmh)} km/h, "
+                f"method {self.method}, n_t {len(self.t)}, t {_display.span(self.t)}, "
+                f"states ({_display.names(self.model.state_names)}), "
+                f"design variables ({_display.names(self.model.parameter_names)}), "
+                f"rtol {self.rtol:g}, atol {self.atol:g}>")
+
+    def _repr_html_(self) -> str:
+        """A small HTML table for notebooks (the fields of :meth:`__repr__`, the input and the design variables).
+
+        Returns
+        -------
+        str
+            HTML (escaped).
+        """
+        from fwsens import _display
+
+        m = self.model
+        rows = [("model", m.name + (f" (variant {m.variant})" if m.variant else "")),
+                ("speed", f"{_display.num(self.speed_kmh)} km/h"), ("method", self.method),
+                ("time", f"{_display.span(self.t)}, {len(self.t)} points"),
+                ("states", ", ".join(f"{q.name} [{q.unit}]" for q in m.states)),
+                ("tolerances", f"rtol {self.rtol:g}, atol {self.atol:g}")]
+        if self.steer is not None:
+            rows.append(("input", self.steer.describe()))
+        body = [(q.name, _display.num(self.params[q.name]), q.unit, q.description) for q in m.parameters]
+        return _display.table("fwsens.Result", rows, ("design variable", "value", "unit", "description"), body)
+
+    def to_xarray(self):  # noqa: ANN201 (xarray is imported lazily)
+        """This run as a labelled ``xarray.Dataset``: dims (time, state, parameter), scalar ``speed_kmh``.
+
+        The Dataset of :func:`fwsens.datasets.to_dataset` for this one run, with CF ``units`` and
+        ``long_name`` attributes from the model metadata.
+
+        Returns
+        -------
+        xarray.Dataset
+            Variables ``states``, ``sensitivities``, ``normalized``, one per state, and ``steer``.
+
+        Examples
+        --------
+        >>> import fwsens
+        >>> from fwsens.maneuvers import StepSteer
+        >>> ds = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), method="exact").to_xarray()
+        >>> dict(ds.sensitivities.sizes), ds.r.attrs["units"]
+        ({'time': 301, 'state': 2, 'parameter': 6}, 'rad/s')
+        """
+        from fwsens.datasets import to_dataset
+
+        return to_dataset([self]).isel(speed_kmh=0)
+
+    def to_dataframe(self, fraction: float = 0.01):  # noqa: ANN201 (pandas is imported lazily)
+        """The sensitivities as a tidy table: one row per (time, state, parameter).
+
+        Columns ``time`` [s], ``state``, ``parameter``, ``value`` (``d state / d parameter``, SI)
+        and ``normalized`` (``fraction * b_j * d state / d b_j``, in the state's unit). The
+        units of each column are in ``frame.attrs["units"]``.
+
+        Parameters
+        ----------
+        fraction
+            Relative change of the design variable for ``normalized`` (0.01: +1 %).
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``n_t * n_z * n_b`` rows, time varying slowest, then state, then parameter.
+
+        Raises
+        ------
+        ValueError
+            If ``fraction`` is not a finite number.
+
+        Examples
+        --------
+        >>> import fwsens
+        >>> from fwsens.maneuvers import StepSteer
+        >>> res = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), method="exact")
+        >>> df = res.to_dataframe()
+        >>> list(df.columns), len(df)
+        (['time', 'state', 'parameter', 'value', 'normalized'], 3612)
+        >>> row = df[(df.state == "r") & (df.parameter == "Kf")].iloc[-1]
+        >>> bool(row.value == res.sensitivity("r", "Kf")[-1])
+        True
+        """
+        import pandas as pd
+
+        fraction = Interval().check(fraction, "fraction")
+        m = self.model
+        n_t, n_z, n_b = len(self.t), m.n_z, m.n_b
+        shape = (n_t, n_z, n_b)
+        frame = pd.DataFrame({
+            "time": np.broadcast_to(self.t[:, None, None], shape).ravel(),
+            "state": np.broadcast_to(np.array(m.state_names, dtype=object)[None, :, None], shape).ravel(),
+            "parameter": np.broadcast_to(np.array(m.parameter_names, dtype=object)[None, None, :], shape).ravel(),
+            "value": self.sensitivities.ravel(),
+            "normalized": self.normalized(fraction).ravel(),
+        })
+        frame.attrs["units"] = {"time": "s", "value": "state unit / parameter unit", "normalized": "state unit"} | {
+            f"d{s.name}/d{p.name}": f"{s.unit} / {_paren(p.unit)}" for s in m.states for p in m.parameters}
+        frame.attrs |= {"model": m.name, "speed_kmh": self.speed_kmh, "method": self.method}
+        return frame
+
+    def plot(self, ax: Any = None, kind: str = "states", states: Sequence[str] | str | None = None,
+             parameters: Sequence[str] | str | None = None, fraction: float = 0.01) -> Any:
+        """Plot states, sensitivities or normalized sensitivities against time, one panel per state.
+
+        Axis labels and legends carry the units of the model metadata. matplotlib is imported
+        here, not when fwsens is imported.
+
+        Parameters
+        ----------
+        ax
+            A matplotlib Axes (one panel) or a sequence of Axes (one per state); None: a new figure.
+        kind
+            ``"states"``, ``"sensitivities"`` (``d state / d b_j``, SI) or ``"normalized"``
+            (``fraction * b_j * d state / d b_j``, in the state's unit).
+        states, parameters
+            Names to show (default all); one name or a sequence.
+        fraction
+            Relative change for ``kind="normalized"``.
+
+        Returns
+        -------
+        matplotlib.axes.Axes or numpy.ndarray
+            The Axes for one state, else an array of Axes (one per state).
+
+        Raises
+        ------
+        ValueError
+            If ``kind`` or a name is unknown, or ``ax`` does not give one Axes per state.
+
+        Examples
+        --------
+        >>> import matplotlib
+        >>> matplotlib.use("Agg")
+        >>> import fwsens
+        >>> from fwsens.maneuvers import StepSteer
+        >>> res = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), method="exact")
+        >>> res.plot(kind="normalized", states="r").get_ylabel()
+        'r (yaw rate) per +1 % [rad/s]'
+        """
+        kind = Choice(("states", "sensitivities", "normalized")).check(kind, "kind")
+        m = self.model
+        sel_s = [m.state_names[_index(m.state_names, s, "states")] for s in _names(states, m.state_names)]
+        sel_p = [m.parameter_names[_index(m.parameter_names, p, "parameters")]
+                 for p in _names(parameters, m.parameter_names)]
+        if kind == "normalized":
+            fraction = Interval().check(fraction, "fraction")
+        import matplotlib.pyplot as plt
+
+        n = len(sel_s)
+        if ax is None:
+            fig, axes = plt.subplots(n, 1, sharex=True, squeeze=False, figsize=(6.4, 1.2 + 2.2 * n),
+                                     layout="constrained")
+            axes = axes[:, 0]
+        else:
+            axes = np.atleast_1d(np.asarray(ax, dtype=object)).ravel()
+            if len(axes) != n:
+                raise ValueError(f"ax: {len(axes)} Axes given for {n} state(s) ({', '.join(sel_s)}); "
+                                 "accepted one Axes per state")
+        qs = {q.name: q for q in m.states}
+        qp = {q.name: q for q in m.parameters}
+        norm = self.normalized(fraction) if kind == "normalized" else None
+        pct = f"{_num(100 * fraction)} %"
+        for a, s in zip(axes, sel_s, strict=True):
+            i, q = m.state_names.index(s), qs[s]
+            if kind == "states":
+                a.plot(self.t, self.states[:, i], label=f"{s} [{q.unit}]")
+                a.set_ylabel(f"{s} ({q.description}) [{q.unit}]")
+            else:
+                for p in sel_p:
+                    j = m.parameter_names.index(p)
+                    if norm is not None:
+                        a.plot(self.t, norm[:, i, j], label=f"{p} ({qp[p].description})")
+                    else:
+                        a.plot(self.t, self.sensitivities[:, i, j],
+                               label=f"d{s}/d{p} [{q.unit} / {_paren(qp[p].unit)}]")
+                if norm is not None:
+                    a.set_ylabel(f"{s} ({q.description}) per +{pct} [{q.unit}]")
+                else:
+                    a.set_ylabel(f"d{s}/d b_j [{q.unit} / unit of b_j]")
+                a.legend(fontsize="small", title="b_j: +" + pct if norm is not None else None)
+            a.set_xlabel("time [s]")
+            a.set_title(f"{m.name} at {_num(self.speed_kmh)} km/h ({self.method})", fontsize="medium")
+        return axes[0] if n == 1 else axes
+
 
 @dataclass(frozen=True)
 class BatchResult:
@@ -92,6 +297,88 @@ class BatchResult:
     @property
     def sensitivities(self) -> np.ndarray:
         return self.y[..., self.model.n_z:].reshape(*self.y.shape[:2], self.model.n_z, self.model.n_b)
+
+    def __repr__(self) -> str:
+        """One short line: model, number of vehicles, speed range, grid, states and design variables.
+
+        Returns
+        -------
+        str
+            The summary (no arrays).
+        """
+        from fwsens import _display
+
+        m = self.model
+        variant = f" (variant {m.variant})" if m.variant else ""
+        return (f"<fwsens.BatchResult {m.name}{variant}: {len(self.y)} vehicles, speed "
+                f"{_display.span(np.asarray(self.speeds_kmh), 'km/h')}, n_t {len(self.t)}, t {_display.span(self.t)}, "
+                f"states ({_display.names(m.state_names)}), design variables ({_display.names(m.parameter_names)})>")
+
+    def _repr_html_(self) -> str:
+        """A small HTML table for notebooks: the fields of :meth:`__repr__` and the range of each design variable.
+
+        Returns
+        -------
+        str
+            HTML (escaped).
+        """
+        from fwsens import _display
+
+        m = self.model
+        P = np.asarray(self.params, dtype=float).reshape(-1, m.n_b)
+        rows = [("model", m.name + (f" (variant {m.variant})" if m.variant else "")), ("vehicles", len(self.y)),
+                ("speed", _display.span(np.asarray(self.speeds_kmh), "km/h")),
+                ("time", f"{_display.span(self.t)}, {len(self.t)} points"),
+                ("states", ", ".join(f"{q.name} [{q.unit}]" for q in m.states))]
+        body = [(q.name, _display.num(P[:, j].min()) if len(P) else "", _display.num(P[:, j].max()) if len(P) else "",
+                 q.unit) for j, q in enumerate(m.parameters)]
+        return _display.table("fwsens.BatchResult", rows, ("design variable", "min", "max", "unit"), body)
+
+    def to_dataset(self, attrs: dict[str, Any] | None = None):  # noqa: ANN201 (xarray is imported lazily)
+        """The batch as a labelled ``xarray.Dataset``: dims (sample, time, state, parameter).
+
+        The speed (``speed_kmh``) and every design variable (``m``, ``I``, ...) are coordinates
+        along ``sample``; CF ``units`` / ``long_name`` attributes as in :func:`fwsens.datasets.to_dataset`.
+
+        Parameters
+        ----------
+        attrs
+            Extra global attributes.
+
+        Returns
+        -------
+        xarray.Dataset
+            Variables ``states``, ``sensitivities``, ``normalized`` and one per state.
+
+        Examples
+        --------
+        >>> import numpy as np, fwsens
+        >>> from fwsens.maneuvers import StepSteer
+        >>> m = fwsens.load_model("bicycle_fws")
+        >>> P = np.tile(m.params_vector(), (3, 1)) * [[1.0], [1.1], [1.2]]
+        >>> ds = fwsens.simulate_batch(m, P, 80.0, StepSteer(), 3.0).to_dataset()
+        >>> ds.sensitivities.dims, ds.m.dims
+        (('sample', 'time', 'state', 'parameter'), ('sample',))
+        """
+        from fwsens.datasets import to_dataset
+
+        return to_dataset(self, attrs)
+
+
+def _names(names: Sequence[str] | str | None, default: Sequence[str]) -> list[str]:
+    if names is None:
+        return list(default)
+    if isinstance(names, str):
+        return [names]
+    return list(names)
+
+
+def _num(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def _paren(unit: str) -> str:
+    return f"({unit})" if " " in unit or "/" in unit else unit
 
 
 def _index(names: Sequence[str], name: str, what: str) -> int:
