@@ -5,8 +5,13 @@ OUT ?= study-out
 .PHONY: setup generate build test study bench latex check-generated clean
 
 setup:            ## system + Python dependencies, editable install with compiled kernels
+	@echo "make setup [1/3]: system packages (libsundials-dev, a C compiler, the Python headers) if missing"
 	PYTHON=$(PYTHON) bash scripts/install-system-deps.sh
-	$(PYTHON) -m pip install -q -e ".[test,codegen]"
+	@echo "make setup [2/3]: pip install -e '.[test,codegen]': downloads the Python dependencies, then compiles"
+	@echo "                  the kernels and the CVODES wrapper (about 2 min; pip shows each step)"
+	$(PYTHON) -m pip install --progress-bar on -e ".[test,codegen]"
+	@echo "make setup [3/3]: what was built"
+	$(PYTHON) -m fwsens info
 
 generate:         ## re-derive every model into generated/ (byte-identical when nothing changed)
 	$(PYTHON) -m codegen generate

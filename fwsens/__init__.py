@@ -5,14 +5,37 @@
 >>> res = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), method="exact")
 >>> res.sensitivity("r", "Kf").shape
 (301,)
+
+The names below are imported on first use (PEP 562), so ``import fwsens`` and the
+``fwsens`` command line start without numpy's heavier neighbours (scipy, matplotlib).
 """
 
-from fwsens import maneuvers
-from fwsens.errors import ModelBuildError, SolverError
-from fwsens.models import Model, available_models, load_model
-from fwsens.simulation import BatchResult, Result, iter_batch, simulate, simulate_batch
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from fwsens import maneuvers
+    from fwsens.errors import ModelBuildError, SolverError
+    from fwsens.models import Model, available_models, load_model
+    from fwsens.simulation import BatchResult, Result, iter_batch, simulate, simulate_batch
 
 __version__ = "0.1.0"
+
+#: Public name -> the module that defines it.
+_LAZY = {
+    "BatchResult": "fwsens.simulation",
+    "Model": "fwsens.models",
+    "ModelBuildError": "fwsens.errors",
+    "Result": "fwsens.simulation",
+    "SolverError": "fwsens.errors",
+    "available_models": "fwsens.models",
+    "iter_batch": "fwsens.simulation",
+    "load_model": "fwsens.models",
+    "simulate": "fwsens.simulation",
+    "simulate_batch": "fwsens.simulation",
+}
 
 __all__ = [
     "BatchResult",
@@ -27,3 +50,18 @@ __all__ = [
     "simulate",
     "simulate_batch",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+    elif name == "maneuvers":
+        value = importlib.import_module("fwsens.maneuvers")
+    else:
+        raise AttributeError(f"module 'fwsens' has no attribute {name!r}")
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -10,6 +10,7 @@ Examples
     fwsens verify                              # the study's errata table
     fwsens latex                               # the model equations as LaTeX
     fwsens models                              # generated models
+    fwsens info                                # versions, built backends (and why not), the model cache
 """
 
 from __future__ import annotations
@@ -32,6 +33,10 @@ from fwsens import outputs
 from fwsens.errors import ModelBuildError, SolverError
 
 EXIT_USAGE = 2
+#: Figure formats of ``study`` and ``freq`` (as :data:`fwsens.study.FORMATS`, not imported: ``--help`` stays fast).
+FIGURE_FORMATS = ("png", "svg", "pdf")
+#: ``--method`` of ``study`` (as :func:`fwsens.solvers.method_choices`, not imported for the same reason).
+METHOD_CHOICES = ("cvodes", "cvodes-sens", "lsoda", "vode-adams", "exact", "fd", "auto")
 #: An interrupted run exits with 128 + the signal number (130 for SIGINT, 143 for SIGTERM, 129 for SIGHUP).
 EXIT_SIGNAL_BASE = 128
 #: Signals handled like SIGINT: the partial output is removed and the run exits with one line.
@@ -93,10 +98,12 @@ def cmd_study(args: argparse.Namespace) -> int:
 
     from fwsens import report, study
     from fwsens.outputs import atomic_directory
-    from fwsens.solvers import METHODS
+    from fwsens.solvers import method_choices
 
-    if args.method not in METHODS:  # the CLI's flag style, as study.replay_variant words --as-printed
-        return _fail(f"--method {args.method!r}: accepted {', '.join(METHODS)}")
+    choices = method_choices()
+    if args.method not in choices:  # the CLI's flag style, as study.replay_variant words --as-printed
+        return _fail(f"--method {args.method!r}: accepted {', '.join(choices)}")
+    method = study.study_method(args.method)  # auto: the study's cvodes, or the same method in scipy
     out = _out(args.out)
     replay_ids = list(dict.fromkeys(args.as_printed or []))
     for eq in replay_ids:
@@ -112,7 +119,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
         what = "fwsens study" + "".join(f" --as-printed {eq}" for eq in replay_ids)
         # warnings printed only once the output is published: a failure is one line
-        with _reported_warnings(args.method), atomic_directory(out, force=args.force, run=what) as tmp:
+        with _reported_warnings(method), atomic_directory(out, force=args.force, run=what) as tmp:
             run = study.run_study(method=args.method, progress=progress)
             replays = []
             for eq in replay_ids:
@@ -123,8 +130,9 @@ def cmd_study(args: argparse.Namespace) -> int:
                 replays.append((eq, folder, rp))
             report.write_run(run, tmp, args.format, progress, replays)
     if not args.quiet:
+        fell_back = study.FALLBACK_NOTE if args.method == "auto" and method != study.STUDY_METHOD else ""
         print(f"fwsens study: wrote {args.out}/ (report.md, report.html, timeseries.csv, rankings.csv, "
-              f"events.csv, figures/) in {time.perf_counter() - t0:.1f} s")
+              f"events.csv, figures/) in {time.perf_counter() - t0:.1f} s with method {method}{fell_back}")
     return 0
 
 
@@ -153,16 +161,23 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"fwsens: warning: {w}", file=sys.stderr)
     if not args.quiet:
         from rich.console import Console
-        from rich.table import Table
 
-        table = Table(title=f"{cfg.model}: {cfg.maneuver.describe()}", title_justify="left")
-        for h in SUMMARY_HEADER:
-            table.add_column(h)
-        for row in summary_rows(outcome):
-            table.add_row(*row, style="bold red" if row[1] == "UNSTABLE" else None)
-        Console().print(table)
+        Console().print(summary_table(cfg, SUMMARY_HEADER, summary_rows(outcome)))
         print(f"fwsens run: wrote {len(files)} files to {out_dir}/ in {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+def summary_table(cfg: Any, header: Sequence[str], rows: Sequence[Sequence[str]]) -> Any:
+    """The rich table of ``fwsens run``; every text is escaped (``[km/h]`` is a unit, not rich markup)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    table = Table(title=escape(f"{cfg.model}: {cfg.maneuver.describe()} (method {cfg.method})"), title_justify="left")
+    for h in header:
+        table.add_column(escape(h))
+    for row in rows:
+        table.add_row(*(escape(c) for c in row), style="bold red" if row[1] == "UNSTABLE" else None)
+    return table
 
 
 def cmd_freq(args: argparse.Namespace) -> int:
@@ -262,6 +277,44 @@ def cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def info_lines() -> list[str]:
+    """What ``fwsens info`` prints: versions, every backend (built or why not), ``auto``, the model cache."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    import fwsens
+    from fwsens import modelbuild
+    from fwsens.models import available_models
+    from fwsens.solvers import FALLBACK, METHODS, cvodes, status
+
+    def dist(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
+
+    sundials = cvodes.version()
+    lines = [f"fwsens {_version()} ({Path(fwsens.__file__).parent})",
+             f"python {platform.python_version()} ({sys.executable})",
+             f"numpy {dist('numpy')}, scipy {dist('scipy')}",
+             f"SUNDIALS {sundials} (CVODES)" if sundials
+             else f"SUNDIALS: not available: {cvodes.unavailable_reason()}; to get it: {cvodes.FIX}",
+             "backends:"]
+    width = max(map(len, METHODS))
+    for name, why in status().items():
+        lines.append(f"  {name:<{width}}  " + ("built" if not why else "NOT BUILT (no SUNDIALS, see above)"))
+    nonlinear = "cvodes" if cvodes.available() else f"{FALLBACK} (cvodes is not built)"
+    lines += [f"  {'auto':<{width}}  exact for linear models, {nonlinear} for nonlinear ones",
+              f"models: {', '.join(available_models())}",
+              f"model cache: {modelbuild.cache_root()} (your built models; $FWSENS_CACHE moves it)"]
+    return lines
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    print("\n".join(info_lines()))
+    return 0
+
+
 class _UsageError(Exception):
     """A command line argparse refuses (its message is one line)."""
 
@@ -272,6 +325,12 @@ class _ArgumentParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         where = "" if self.prog == "fwsens" else f"{self.prog}: "  # a subcommand: "fwsens run: ..."
         raise _UsageError(f"{where}{message}; see {self.prog} --help")
+
+    def _check_value(self, action: argparse.Action, value: Any) -> None:
+        """A value outside ``choices`` as the other messages word it: ``--format 'gif': accepted png, svg, pdf``."""
+        if action.choices is not None and value not in action.choices:
+            flag = action.option_strings[-1] if action.option_strings else (action.metavar or action.dest)
+            raise argparse.ArgumentError(None, f"{flag} {value!r}: accepted {', '.join(map(str, action.choices))}")
 
 
 def _version() -> str:
@@ -284,57 +343,83 @@ def _version() -> str:
 
 
 def parser() -> argparse.ArgumentParser:
-    from fwsens.study import FORMATS
+    """The argument parser (imports neither scipy nor matplotlib: ``fwsens --help`` is fast)."""
+    from fwsens.models import available_models, load_study_data
 
     p = _ArgumentParser(prog="fwsens", description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("Examples\n--------\n")[1],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--version", action="version", version=f"fwsens {_version()}")
+                        epilog=__doc__.split("Examples\n--------\n")[1],
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"fwsens {_version()}",
+                   help="print the version of fwsens and exit")
     p.add_argument("--models", metavar="DIR", action="append", default=[],
-                   help="a folder of your model files <name>.py, usable by name (as $FWSENS_MODELS; repeatable)")
+                   help="a folder of your model files <name>.py, usable by name (as $FWSENS_MODELS; repeatable; "
+                        "default: none)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    s = sub.add_parser("study", help="reproduce the reference study end to end")
-    s.add_argument("--out", default="study-out", help="output directory (default: study-out)")
-    s.add_argument("--method", default="cvodes", help="backend (default: cvodes, the study's Adams method)")
-    s.add_argument("--as-printed", nargs="+", metavar="ID",
-                   help="also replay with printed equation ID substituted (8, A.1 ... A.6), one folder each")
-    s.add_argument("--format", default="png", choices=FORMATS, help="figure format (default: png)")
-    s.add_argument("--force", action="store_true", help="replace an existing output directory")
-    s.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    s = sub.add_parser("study", help="reproduce the reference study end to end",
+                       description="Reproduce the reference study: Figs. 2-19, tables, report.md and report.html.")
+    s.add_argument("--out", default="study-out", metavar="DIR", help="output directory (default: %(default)s)")
+    s.add_argument("--method", default="auto", choices=METHOD_CHOICES,
+                   help="backend; auto: cvodes (the study's Adams-Moulton method) when it is built, else "
+                        "vode-adams, the same method in scipy (default: %(default)s)")
+    s.add_argument("--as-printed", nargs="+", metavar="ID", choices=tuple(load_study_data()["replay_variants"]),
+                   help="also replay with printed equation ID substituted, one folder each; ID one of "
+                        "%(choices)s (default: none)")
+    s.add_argument("--format", default="png", choices=FIGURE_FORMATS, help="figure format (default: %(default)s)")
+    s.add_argument("--force", action="store_true",
+                   help="replace an existing output directory written by fwsens (default: refuse)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar or summary (default: both)")
     s.set_defaults(func=cmd_study)
     r = sub.add_parser("run", help="run a configuration file (your vehicle, manoeuvre, speeds)",
                        description=_run_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
-    r.add_argument("config", help="TOML configuration file")
-    r.add_argument("--out", help="output directory (default: [output] dir of the file)")
-    r.add_argument("--force", action="store_true", help="replace an existing output directory")
-    r.add_argument("--quiet", action="store_true", help="no progress bar or summary table")
+    r.add_argument("config", help="TOML configuration file (the example above)")
+    r.add_argument("--out", metavar="DIR", help="output directory (default: [output] dir of the file)")
+    r.add_argument("--force", action="store_true",
+                   help="replace an existing output directory written by fwsens (default: refuse)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar or summary table (default: both)")
     r.set_defaults(func=cmd_run)
-    fq = sub.add_parser("freq", help="frequency response and its sensitivities (linear models)")
-    fq.add_argument("--model", default="bicycle_fws")
-    fq.add_argument("--preset", help="vehicle preset (default: the model's nominal values)")
-    fq.add_argument("--speeds", nargs="+", type=float, default=[40.0, 80.0, 120.0], metavar="KMH")
-    fq.add_argument("--w-max", type=float, default=100.0, help="highest angular frequency [rad/s]")
-    fq.add_argument("--out", default="freq-out")
-    fq.add_argument("--format", default="png", choices=["png", "svg", "pdf"])
-    fq.add_argument("--force", action="store_true", help="replace an existing output directory")
-    fq.add_argument("--quiet", action="store_true")
+    fq = sub.add_parser("freq", help="frequency response and its sensitivities (linear models)",
+                        description="Bode figures, frequency.csv and resonance.csv of a linear model.")
+    fq.add_argument("--model", default="bicycle_fws", choices=available_models(),
+                    help="a shipped model, one of %(choices)s (default: %(default)s)")
+    fq.add_argument("--preset", help="vehicle preset, see fwsens presets (default: the model's nominal values)")
+    fq.add_argument("--speeds", nargs="+", type=float, default=[40.0, 80.0, 120.0], metavar="KMH",
+                    help="forward speeds [km/h], one figure each (default: 40 80 120)")
+    fq.add_argument("--w-max", type=float, default=100.0, metavar="RAD_S",
+                    help="highest angular frequency [rad/s] (default: %(default)s)")
+    fq.add_argument("--out", default="freq-out", metavar="DIR", help="output directory (default: %(default)s)")
+    fq.add_argument("--format", default="png", choices=FIGURE_FORMATS, help="figure format (default: %(default)s)")
+    fq.add_argument("--force", action="store_true",
+                    help="replace an existing output directory written by fwsens (default: refuse)")
+    fq.add_argument("--quiet", action="store_true", help="no summary line (default: print it)")
     fq.set_defaults(func=cmd_freq)
-    pr = sub.add_parser("presets", help="list the vehicle presets")
+    pr = sub.add_parser("presets", help="list the vehicle presets", description="The vehicle presets and sources.")
     pr.set_defaults(func=cmd_presets)
-    v = sub.add_parser("verify", help="the study's printed equations against the derivation")
-    v.add_argument("--json", action="store_true")
-    v.add_argument("--all", action="store_true", help="every entry, not only the misprints")
+    v = sub.add_parser("verify", help="the study's printed equations against the derivation",
+                       description="The study's printed equations against the derivation (the errata table).")
+    v.add_argument("--json", action="store_true", help="print JSON instead of text (default: text)")
+    v.add_argument("--all", action="store_true", help="every entry, not only the misprints (default: misprints)")
     v.set_defaults(func=cmd_verify)
-    latex = sub.add_parser("latex", help="print the model equations as LaTeX")
-    latex.add_argument("model", nargs="?", default="bicycle_fws")
+    latex = sub.add_parser("latex", help="print the model equations as LaTeX",
+                           description="Eq. (3), A, every f_b column and the sensitivity equations as LaTeX.")
+    latex.add_argument("model", nargs="?", default="bicycle_fws",
+                       help="a shipped model (fwsens models lists them), a model file my_model.py or the name of "
+                            "one in --models / $FWSENS_MODELS (default: %(default)s)")
     latex.set_defaults(func=cmd_latex)
-    m = sub.add_parser("models", help="list generated models (and model files in --models / $FWSENS_MODELS)")
+    m = sub.add_parser("models", help="list generated models (and model files in --models / $FWSENS_MODELS)",
+                       description="The shipped models and the model files in --models / $FWSENS_MODELS.")
     m.set_defaults(func=cmd_models)
-    b = sub.add_parser("build", help="derive, generate and compile your own model file into the per-user cache")
+    b = sub.add_parser("build", help="derive, generate and compile your own model file into the per-user cache",
+                       description="Derive, generate and compile a model file into the per-user cache.")
     b.add_argument("file", help="a model file my_model.py defining build() -> fwsens.codegen.spec.ModelSpec")
-    b.add_argument("--force", action="store_true", help="build again even if an up-to-date build is cached")
-    b.add_argument("--quiet", action="store_true", help="do not say what is being built")
+    b.add_argument("--force", action="store_true",
+                   help="build again even if an up-to-date build is cached (default: reuse it)")
+    b.add_argument("--quiet", action="store_true", help="do not say what is being built (default: say it)")
     b.set_defaults(func=cmd_build)
+    i = sub.add_parser("info", help="versions, which backends are built (and why not), the model cache",
+                       description="Versions of fwsens, Python, numpy, scipy and SUNDIALS; every backend and "
+                                   "whether it is built here (if not, why and how to get it); what method "
+                                   "'auto' picks; the cache folder of your built models.")
+    i.set_defaults(func=cmd_info)
     return p
 
 

@@ -14,7 +14,7 @@ Example ``run.toml``::
     speeds_kmh = [40, 80, 120]      # or { start = 20, stop = 140, step = 10 }
     t_end = 5.0
     n_out = 501
-    method = "cvodes"
+    method = "auto"                 # exact (linear model) or cvodes; or a backend's name
     design_variables = ["m", "Kf", "Kr"]
     [output]
     dir = "out"
@@ -236,7 +236,7 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
     """Validate a parsed TOML document (see the module docstring)."""
     from fwsens.models import available_models, load_model, user_models
     from fwsens.simulation import check_tolerances, speed_range
-    from fwsens.solvers import INTEGRATORS, METHODS
+    from fwsens.solvers import AUTO, INTEGRATORS, method_choices, resolve_method
 
     base = base or Path.cwd()
     top = _Section("", data, fname)
@@ -285,7 +285,9 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
         raise run.fail("n_out", n_out, f"at most {MAX_SAMPLES} samples (n_out x number of speeds)",
                        f" x {len(speeds)} speeds = {n_out * len(speeds)} samples")
     _check_finite_vehicle(veh, model, params, base_params, speeds)
-    method = run.value("method", Choice(METHODS), "cvodes")
+    # auto (the default): exact for a linear model, cvodes (lsoda without CVODES) otherwise; the resolved name
+    # is what the run uses and every output header records
+    method = resolve_method(run.value("method", Choice(method_choices()), AUTO), model)
     if method == "exact" and not model.linear:
         raise run.fail("method", method, f"an integrator ({', '.join(INTEGRATORS)}) for the nonlinear model "
                        f"{model_name}", ": needs a linear model")

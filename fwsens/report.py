@@ -246,10 +246,26 @@ def report_markdown(run: StudyRun, figures: Sequence[str], replays: Sequence[tup
     return "\n".join(lines)
 
 
-def report_html(markdown_text: str, out: Path) -> str:
+def markdown_to_html(markdown_text: str) -> str:
+    """The HTML of report.md's text. Raw HTML is not passed through: ``d<state>_d<parameter>`` is text, so every
+    ``<`` and ``&`` outside the Markdown syntax is escaped (Markdown's own entities such as ``&amp;`` stay).
+
+    Examples
+    --------
+    >>> from fwsens.report import markdown_to_html
+    >>> markdown_to_html("sensitivities d<state>_d<parameter>")
+    '<p>sensitivities d&lt;state&gt;_d&lt;parameter&gt;</p>'
+    """
     import markdown
 
-    body = markdown.markdown(markdown_text, extensions=["tables", "fenced_code"])
+    md = markdown.Markdown(extensions=["tables", "fenced_code"])
+    md.preprocessors.deregister("html_block")  # raw HTML blocks
+    md.inlinePatterns.deregister("html")  # inline tags
+    return str(md.convert(markdown_text))
+
+
+def report_html(markdown_text: str, out: Path) -> str:
+    body = markdown_to_html(markdown_text)
 
     def embed(match: re.Match) -> str:
         path = out / match.group(1)

@@ -23,6 +23,7 @@ from fwsens.models import Model, load_model
 from fwsens.outputs import naming, text_table, write_parquet, write_table
 from fwsens.products import Provenance
 from fwsens.simulation import Result, simulate
+from fwsens.solvers import AUTO
 from fwsens.units import kmh_to_ms
 
 Progress = Callable[[str], None]
@@ -92,13 +93,20 @@ def execute(cfg: RunConfig, progress: Progress | None = None) -> RunOutcome:
 def provenance(cfg: RunConfig, warnings: Sequence[str] = ()) -> Provenance:
     """Header of a run's files: version, configuration file, model, method, vehicle, manoeuvre, warnings."""
     return Provenance(
-        f"fwsens {fwsens.__version__} run of {Path(cfg.source).name}: model {cfg.model}, method {cfg.method}, "
+        f"fwsens {fwsens.__version__} run of {Path(cfg.source).name}: model {cfg.model}, method {_method(cfg)}, "
         f"rtol {cfg.rtol:g}, atol {cfg.atol:g}",
         ("vehicle: " + ", ".join(f"{k}={v:g}" for k, v in cfg.params.items())
          + (f" (preset {cfg.preset})" if cfg.preset else ""),
          f"manoeuvre: {cfg.maneuver.describe()}",
          "units: SI (rad, rad/s, kg, kg m^2, N/rad, m, s)"),
         tuple(warnings))
+
+
+def _method(cfg: RunConfig) -> str:
+    """The backend of a run, and "(auto)" when ``[run] method`` left the choice to fwsens."""
+    run = cfg.raw.get("run")
+    asked = run.get("method", AUTO) if isinstance(run, dict) else AUTO
+    return f"{cfg.method} (auto)" if cfg.raw and asked == AUTO else cfg.method
 
 
 def _figure_specs(results: dict[float, Result], design_variables: Sequence[str]) -> list[plots.FigureSpec]:

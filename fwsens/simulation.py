@@ -16,7 +16,7 @@ from fwsens._validation import Choice, Integer, Interval, real_array, show
 from fwsens.errors import SolverError
 from fwsens.maneuvers import Maneuver
 from fwsens.models import Model, ParamsLike, load_model
-from fwsens.solvers import METHODS, Backend, Problem
+from fwsens.solvers import METHODS, Backend, Problem, method_choices, resolve_method
 from fwsens.solvers import exact as _exact
 from fwsens.solvers.base import check_finite, snap_to_outputs
 from fwsens.units import KMH, ms_to_kmh
@@ -464,9 +464,10 @@ def _resolve_model(model: Model | str, variant: str) -> Model:
     return model.with_variant(variant) if variant else model
 
 
-def _backend(method: Any) -> Backend:
-    """The backend record named ``method``, or a ValueError listing the accepted names."""
-    return METHODS[Choice(METHODS).check(method, "method")]
+def _backend(method: Any, model: Model) -> Backend:
+    """The backend record ``method`` names (``auto`` resolved for ``model``), or a ValueError listing the
+    accepted names."""
+    return METHODS[resolve_method(Choice(method_choices()).check(method, "method"), model)]
 
 
 def _check_steer(steer: Any) -> Maneuver:
@@ -536,7 +537,7 @@ def _validate(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: An
     steer = _check_steer(steer)
     tt = _check_time(t, n_out, model.n_y)
     rtol, atol = check_tolerances(rtol, atol)
-    chosen = _backend(method)
+    chosen = _backend(method, model)
     opts = chosen.parse_options(options)
     y0 = np.zeros(model.n_y)
     if z0 is not None:
@@ -562,7 +563,7 @@ def simulate(
     speed_kmh: float,
     steer: Maneuver,
     t: Any = 3.0,
-    method: str = "cvodes",
+    method: str = "auto",
     rtol: float = 1e-8,
     atol: float = 1e-10,
     n_out: int = DEFAULT_N_OUT,
@@ -587,8 +588,11 @@ def simulate(
         Output times [s] (strictly increasing), or an end time for ``n_out``
         equally spaced outputs from 0.
     method
-        A name in :data:`fwsens.solvers.METHODS`: ``cvodes``, ``cvodes-sens``,
-        ``lsoda``, ``vode-adams``, ``exact`` (linear models) or ``fd``.
+        ``auto`` (the default: ``exact`` for a linear model, ``cvodes`` for a nonlinear one,
+        or ``lsoda`` when CVODES is not built; :func:`fwsens.solvers.resolve_method`) or a
+        name in :data:`fwsens.solvers.METHODS`: ``cvodes``, ``cvodes-sens``, ``lsoda``,
+        ``vode-adams``, ``exact`` (linear models) or ``fd``. The backend used is
+        ``Result.method`` and ``Result.stats["method"]``.
     rtol, atol
         Tolerances of the integrating backends, for states and sensitivities alike.
     z0
@@ -740,7 +744,8 @@ def iter_batch(
 ) -> Iterator[tuple[slice, BatchResult]]:
     """Solve N vehicles chunk by chunk; yields ``(rows, chunk result)``.
 
-    Validated exactly like :func:`simulate` (one function for both). Memory is
+    Validated exactly like :func:`simulate` (one function for both); ``method``
+    as there (``auto`` accepted), default ``exact``. Memory is
     bounded by one chunk (``chunk_size * n_t * n_y`` doubles, checked against
     the available memory); the chunk's arrays are reused, so copy what you
     keep. A backend with a batch path (``exact``) solves a chunk at once,

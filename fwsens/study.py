@@ -37,6 +37,12 @@ NORMALISED_FIGURES = {16: ("beta", 40.0), 17: ("r", 40.0), 18: ("beta", 80.0), 1
 COLOR_RANGE_KMH = (20.0, 120.0)
 FORMATS = ("png", "svg", "pdf")
 SWEEP_STEP_KMH = 0.5
+#: The study's integrator (Adams-Moulton, variable step and order), used when it is built ...
+STUDY_METHOD = "cvodes"
+#: ... else the same Adams-Moulton method in scipy (VODE, from which CVODE descends: the same steps here).
+STUDY_FALLBACK = "vode-adams"
+#: After the method in the header of a study that fell back.
+FALLBACK_NOTE = f" (in place of the study's {STUDY_METHOD}, not built here)"
 
 Progress = Callable[[str], None]
 
@@ -122,9 +128,29 @@ def replay_variant(equation: str, model_name: str = MODEL) -> str:
     return replay[equation]
 
 
+def study_method(method: str = "auto") -> str:
+    """The backend of a study run: ``auto`` is :data:`STUDY_METHOD` when it is built, else
+    :data:`STUDY_FALLBACK` (said once on stderr, with the fix); another name is returned as it is.
+
+    Examples
+    --------
+    >>> from fwsens.study import study_method
+    >>> study_method("exact")
+    'exact'
+    """
+    from fwsens.solvers import AUTO, cvodes
+
+    if method != AUTO:
+        return method
+    if cvodes.available():
+        return STUDY_METHOD
+    cvodes.notice(f"{STUDY_FALLBACK} for the study (the same Adams-Moulton method in scipy)")
+    return STUDY_FALLBACK
+
+
 def run_study(
     *,
-    method: str = "cvodes",
+    method: str = "auto",
     as_printed: str | None = None,
     speeds: Sequence[float] = SPEEDS_KMH,
     rtol: float = 1e-8,
@@ -134,9 +160,12 @@ def run_study(
 ) -> StudyRun:
     """Simulate the study vehicle at every speed (checked against the exact solution) and compute its products.
 
+    ``method``: a backend, or ``auto`` (:func:`study_method`: the study's cvodes when it is built).
     ``sweep_step_kmh``: speed step of the rank-change sweep between the lowest and highest
     speed (:func:`rank_changes`); None for no sweep.
     """
+    chosen = study_method(method)
+    fell_back, method = method == "auto" and chosen != STUDY_METHOD, chosen
     model = load_model(MODEL)
     if as_printed is not None:
         variant = replay_variant(as_printed)
@@ -163,15 +192,17 @@ def run_study(
                     events=products.events(results, steady),
                     sweep_speeds=sweep, rank_changes=tuple(changes),
                     figures=tuple(figure_specs(results)),
-                    provenance=provenance(model, method, rtol, atol, as_printed))
+                    provenance=provenance(model, method, rtol, atol, as_printed, fell_back=fell_back))
 
 
-def provenance(model: Model, method: str, rtol: float, atol: float, replay: str | None = None) -> Provenance:
-    """Header of the study's files: version, model source, kernel variant, method and input."""
+def provenance(model: Model, method: str, rtol: float, atol: float, replay: str | None = None, *,
+               fell_back: bool = False) -> Provenance:
+    """Header of the study's files: version, model source, kernel variant, method and input; ``fell_back``:
+    ``method`` replaces the study's cvodes, which is not built here."""
     variant = f", kernel variant {model.variant}" if model.variant else ""
     facts = [f"model {model.name} (source sha256 {model.meta['source_sha256'][:16]}, "
              f"codegen {model.meta['generator_version']}){variant}",
-             f"method {method}, rtol {rtol:g}, atol {atol:g}; {STEER.describe()}",
+             f"method {method}{FALLBACK_NOTE if fell_back else ''}, rtol {rtol:g}, atol {atol:g}; {STEER.describe()}",
              "units: SI (rad, rad/s, kg, kg m^2, N/rad, m); sensitivities d<state>_d<parameter>"]
     if replay:
         # not a warning about one speed: the whole output is not the corrected analysis, so it comes first

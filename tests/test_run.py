@@ -237,7 +237,8 @@ def test_presets_are_sourced_and_loadable(model):
 
 def test_load_config_defaults(tmp_path):
     cfg = load_config(write(tmp_path, 'model = "bicycle_fws"\n'))
-    assert cfg.speeds_kmh == (20.0, 40.0, 60.0, 80.0, 100.0, 120.0) and cfg.method == "cvodes"
+    # [run] method defaults to auto, which resolves to exact for the linear model
+    assert cfg.speeds_kmh == (20.0, 40.0, 60.0, 80.0, 100.0, 120.0) and cfg.method == "exact"
     assert cfg.params == fwsens.load_model("bicycle_fws").nominal
     assert cfg.out_dir == tmp_path / "out"
     with pytest.raises(ConfigError):

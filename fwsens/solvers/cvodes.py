@@ -11,17 +11,24 @@ Their options are :class:`CvodesOptions`.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 
 from fwsens._validation import Choice, Integer, Interval
 from fwsens.errors import SolverError
 from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, check_finite, option
 
+_IMPORT_ERROR = ""
 try:
     from fwsens.solvers import _cvodes
 except ImportError as exc:  # built only where SUNDIALS headers were found
     _cvodes = None  # type: ignore[assignment]
     _IMPORT_ERROR = str(exc)
+
+#: How to get the cvodes backends (the one line every "not built" message ends with).
+FIX = ("install SUNDIALS 6 (Debian/Ubuntu: apt-get install libsundials-dev; elsewhere set SUNDIALS_DIR "
+       "to its prefix), then reinstall fwsens (in a checkout: make setup)")
+_noticed = False
 
 NONLINEAR = ("fixedpoint", "newton")
 
@@ -37,15 +44,44 @@ class CvodesOptions(IntegratorOptions):
 
 
 def available() -> bool:
+    """True if the SUNDIALS CVODES wrapper ``fwsens.solvers._cvodes`` is built and loads."""
     return _cvodes is not None
+
+
+def version() -> str | None:
+    """The SUNDIALS version the wrapper was built against, or None when it is not built."""
+    return None if _cvodes is None else str(_cvodes.SUNDIALS_VERSION)
+
+
+def unavailable_reason() -> str:
+    """Why the cvodes backends cannot run ("" when they can)."""
+    if _cvodes is not None:
+        return ""
+    import importlib.util
+
+    try:
+        compiled = importlib.util.find_spec("fwsens.solvers._cvodes") is not None
+    except (ImportError, ValueError):
+        compiled = False
+    if not compiled or not _IMPORT_ERROR:  # never compiled (or hidden, as the tests do)
+        return "the SUNDIALS CVODES wrapper was not built: no SUNDIALS 6 headers were found when fwsens was installed"
+    return f"the SUNDIALS CVODES wrapper was built but does not load: {_IMPORT_ERROR}"
+
+
+def notice(using: str) -> None:
+    """Say once per process, in one line on stderr, that CVODES is missing, what is used instead and the fix."""
+    global _noticed
+    if _noticed:
+        return
+    _noticed = True
+    print(f"fwsens: note: cvodes is not available: {unavailable_reason()}; using {using}; to get cvodes: {FIX}",
+          file=sys.stderr)
 
 
 def _solve(problem: Problem, mode: str, name: str) -> Solution:
     if _cvodes is None:
-        raise SolverError(
-            f"method {name!r} is not built in this installation ({_IMPORT_ERROR}); install SUNDIALS "
-            "(Debian: apt-get install libsundials-dev) and reinstall fwsens"
-        )
+        raise SolverError(f"method {name!r} is not available: {unavailable_reason()}; {FIX}; or use "
+                          "method='auto' (exact for linear models, lsoda otherwise)")
     opts = problem.options_as(CvodesOptions)
     if mode == "sens" and opts.nonlinear == "newton" and _replaces_f_z(problem):
         raise ValueError(
