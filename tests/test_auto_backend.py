@@ -249,3 +249,15 @@ def test_reason_of_a_wrapper_that_does_not_load(monkeypatch):
     if importlib.util.find_spec("fwsens.solvers._cvodes") is None:
         pytest.skip("needs the compiled wrapper present")
     assert "built but does not load: libsundials_cvodes.so.6" in cvodes.unavailable_reason()
+
+
+def test_fd_differences_what_auto_picks_when_cvodes_is_not_built(monkeypatch):
+    import fwsens
+    from fwsens.maneuvers import StepSteer
+    from fwsens.solvers import cvodes
+
+    monkeypatch.setattr(cvodes, "available", lambda: False)
+    monkeypatch.setattr(cvodes, "_cvodes", None, raising=False)
+    res = fwsens.simulate("bicycle_nonlinear", speed_kmh=60, steer=StepSteer(steering_wheel_deg=10, ratio=15),
+                          t=0.5, n_out=6, method="fd")
+    assert res.stats["base"] == "lsoda" and np.all(np.isfinite(res.y))

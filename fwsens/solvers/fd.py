@@ -2,7 +2,8 @@
 
 States come from a base solve; each sensitivity column from two extra solves
 with ``b_j (1 +- eps)``. Options (:class:`FdOptions`): the base backend
-``fd_base`` (default ``exact`` for linear models, ``cvodes`` otherwise),
+``fd_base`` (default: what ``method="auto"`` picks - ``exact`` for linear models, ``cvodes``
+otherwise, ``lsoda`` where CVODES is not built),
 ``fd_step``, the relative step (default: cube root of the machine epsilon for
 exact, larger for integrators), and any option of the base backend, passed on.
 """
@@ -33,7 +34,7 @@ class FdOptions(Options):
     """Options of ``fd``; every other keyword is an option of the base backend (``base_options``)."""
 
     fd_base: str | None = option(None, OrNone(Choice(BASES)),
-                                 "backend differenced; None: exact for linear models, cvodes otherwise")
+                                 "backend differenced; None: what method='auto' picks for the model")
     fd_step: float | None = option(None, OrNone(Interval(0, 0.1)),
                                    "relative step; None: eps**(1/3) for exact, 1e-4 for integrators")
     base_options: Mapping[str, Any] = field(default_factory=dict)
@@ -59,7 +60,9 @@ def solve(problem: Problem) -> Solution:
     """Sensitivities by central differences of ``1 + 2 n_b`` solves of the base backend."""
     model = problem.model
     opts = problem.options_as(FdOptions)
-    base = BASES[opts.fd_base or ("exact" if model.linear else "cvodes")]
+    from fwsens.solvers import resolve_method  # the package imports this module
+
+    base = BASES[opts.fd_base or resolve_method("auto", model)]
     step = opts.fd_step
     if step is None:
         step = float(np.cbrt(np.finfo(float).eps)) if base.name == "exact" else 1e-4
