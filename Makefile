@@ -7,9 +7,9 @@ OUT ?= study-out
 setup:            ## system + Python dependencies, editable install with compiled kernels
 	@echo "make setup [1/3]: system packages (libsundials-dev, a C compiler, the Python headers) if missing"
 	PYTHON=$(PYTHON) bash scripts/install-system-deps.sh
-	@echo "make setup [2/3]: pip install -e '.[test,codegen]': downloads the Python dependencies, then compiles"
+	@echo "make setup [2/3]: pip install -e '.[test,codegen,docs]': downloads the Python dependencies, then compiles"
 	@echo "                  the kernels and the CVODES wrapper (about 2 min; pip shows each step)"
-	$(PYTHON) -m pip install --progress-bar on -e ".[test,codegen]"
+	$(PYTHON) -m pip install --progress-bar on -e ".[test,codegen,docs]"
 	@echo "make setup [3/3]: what was built"
 	$(PYTHON) -m fwsens info
 
