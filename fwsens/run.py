@@ -98,8 +98,15 @@ def provenance(cfg: RunConfig, warnings: Sequence[str] = ()) -> Provenance:
         ("vehicle: " + ", ".join(f"{k}={v:g}" for k, v in cfg.params.items())
          + (f" (preset {cfg.preset})" if cfg.preset else ""),
          f"manoeuvre: {cfg.maneuver.describe()}",
-         "units: SI (rad, rad/s, kg, kg m^2, N/rad, m, s)"),
+         f"units: SI ({', '.join(_units(cfg.model))})"),
         tuple(warnings))
+
+
+def _units(model_name: str) -> list[str]:
+    """The model's units of states and design variables in order of appearance (dimensionless left out), and s."""
+    m = load_model(model_name)
+    units = [q.unit for q in m.states + m.parameters if q.unit not in ("", "-")] + ["s"]
+    return list(dict.fromkeys(units))
 
 
 def _method(cfg: RunConfig) -> str:

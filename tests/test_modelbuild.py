@@ -179,3 +179,11 @@ def test_cli_lists_model_files_and_says_its_version(tmp_path, cache):
     assert rc == 0 and f"lag_three: model file {tmp_path / 'lag_three.py'}" in out
     rc, out, _ = _cli("--version")
     assert rc == 0 and out.strip() == f"fwsens {fwsens.__version__}"
+
+
+def test_run_headers_name_the_user_models_own_units(tmp_path, cache):
+    from fwsens import run
+
+    write_model(tmp_path)
+    assert run._units(str(tmp_path / "yaw_lag.py")) == ["rad/s", "m", "s"]
+    assert run._units("bicycle_fws") == ["rad", "rad/s", "kg", "kg m^2", "N/rad", "m", "s"]
