@@ -313,12 +313,11 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
 def _check_finite_vehicle(veh: _Section, model: Any, params: dict[str, float], base: dict[str, float],
                           speeds: tuple[float, ...]) -> None:
     """The vehicle's matrices are finite at every speed; else the design variable that makes them overflow."""
-    from fwsens.units import kmh_to_ms
 
     def finite(p: dict[str, float]) -> float | None:
         for v in speeds:
             with np.errstate(all="ignore"):
-                if not (np.isfinite(model.A(p, kmh_to_ms(v))).all() and np.isfinite(model.B(p, kmh_to_ms(v))).all()):
+                if not (np.isfinite(model.A(p, speed_kmh=v)).all() and np.isfinite(model.B(p, speed_kmh=v)).all()):
                     return v
         return None
 

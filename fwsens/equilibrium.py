@@ -109,13 +109,13 @@ def steady_state(model: Model, params: ParamsLike, speed_kmh: float, delta: Arra
     u = np.atleast_1d(np.asarray(delta, dtype=float)).ravel()
     if u.shape != (len(model.inputs),) or not np.all(np.isfinite(u)):
         raise ValueError(f"delta: accepted {len(model.inputs)} finite value(s) for {list(model.input_names)}")
-    A = model.A(b, V)
+    A = model.A(b, V_mps=V)
     cond = np.linalg.cond(A)
     if not (np.isfinite(cond) and cond <= SINGULAR_COND):
         raise ValueError(f"model {model.name} at {speed_kmh:g} km/h: A is singular (condition number {cond:.3g}); "
                          "no unique steady state (an oversteering vehicle at its critical speed?)")
-    z = -np.linalg.solve(A, model.B(b, V) @ u)
-    dz_db = -np.linalg.solve(A, model.f_b(z, b, V, u))
+    z = -np.linalg.solve(A, model.B(b, V_mps=V) @ u)
+    dz_db = -np.linalg.solve(A, model.f_b(z, b, V_mps=V, delta=u))
     eig = np.linalg.eigvals(A)
     for a in (z, dz_db, eig):
         a.setflags(write=False)
@@ -150,10 +150,10 @@ def coupled_steady_state(model: Model, params: ParamsLike, speed_kmh: float, del
         return None
     V = kmh_to_ms(speed_kmh)
     zero = np.zeros(model.n_y)
-    M = model.jac(0.0, zero, params, V, 0.0)
+    M = model.jac(0.0, zero, params, V_mps=V, delta=0.0)
     if np.max(np.linalg.eigvals(M).real) >= 0:
         return None
-    N = model.kernel_function("rhs_u", 0.0, None, params, V)  # d rhs/du, generated
+    N = model.kernel_function("rhs_u", 0.0, None, params, V_mps=V)  # d rhs/du, generated
     try:
         return np.linalg.solve(M, -N @ np.atleast_1d(delta))
     except np.linalg.LinAlgError:

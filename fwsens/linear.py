@@ -35,6 +35,6 @@ def from_model(model: Model, params: ParamsLike, speed_kmh: float, purpose: str 
     b = model.params_vector(params)
     V = kmh_to_ms(speed_kmh)
     derived = model.with_variant("") if model.variant else model  # dA/db of the model as derived
-    dA = derived.kernel_function("f_bz", 0.0, None, b, V)
-    dB = derived.kernel_function("f_bu", 0.0, None, b, V)
-    return LinearSystem(model.A(b, V), model.B(b, V), dA, dB, model.parameter_names)
+    dA = derived.kernel_function("f_bz", 0.0, None, b, V_mps=V)
+    dB = derived.kernel_function("f_bu", 0.0, None, b, V_mps=V)
+    return LinearSystem(model.A(b, V_mps=V), model.B(b, V_mps=V), dA, dB, model.parameter_names)

@@ -291,7 +291,7 @@ class _Trajectory:
         return np.zeros(self.values.shape[1])
 
     def rhs(self, t: float, y: np.ndarray, side: str = "right") -> np.ndarray:
-        return self.model.rhs(t, y, self.b, self.V, self.u(t, side))
+        return self.model.rhs(t, y, self.b, V_mps=self.V, delta=self.u(t, side))
 
     def slope(self, k: int, side: str) -> np.ndarray:
         key = (k, side)
@@ -309,14 +309,14 @@ class _Trajectory:
                 + h01 * self.y[k + 1] + h11 * h * self.slope(k + 1, "left"))
 
     def f(self, tq: float, y: np.ndarray) -> np.ndarray:
-        return self.model.f(y[: self.model.n_z], self.b, self.V, self.u(tq))
+        return self.model.f(y[: self.model.n_z], self.b, V_mps=self.V, delta=self.u(tq))
 
     def fdot(self, tq: float, y: np.ndarray) -> np.ndarray:
         """Time derivative of f along the trajectory: ``A f + B du/dt``."""
         z, u = y[: self.model.n_z], self.u(tq)
-        A = self.model.A(self.b, self.V, z, u)
-        B = self.model.B(self.b, self.V, z, u)
-        return A @ self.model.f(z, self.b, self.V, u) + B @ self.u_rate(tq)
+        A = self.model.A(self.b, V_mps=self.V, z=z, delta=u)
+        B = self.model.B(self.b, V_mps=self.V, z=z, delta=u)
+        return A @ self.model.f(z, self.b, V_mps=self.V, delta=u) + B @ self.u_rate(tq)
 
     def sensitivity(self, y: np.ndarray) -> np.ndarray:
         return y[self.model.n_z:].reshape(self.model.n_z, self.model.n_b)

@@ -84,7 +84,7 @@ class Model:
     >>> model = fwsens.load_model("bicycle_fws")
     >>> model.parameter_names
     ('m', 'I', 'Kf', 'Kr', 'lf', 'lr')
-    >>> model.A(model.nominal, 80 / 3.6).shape
+    >>> model.A(model.nominal, speed_kmh=80).shape
     (2, 2)
     """
 
@@ -288,13 +288,21 @@ class Model:
         return v
 
     # ---- kernels (numpy in, numpy out) ----------------------------------
-    def kernel_function(self, name: str, t: float, y: ArrayLike | None, p: ParamsLike, V: Any,
+    def kernel_function(self, name: str, t: float = 0.0, y: ArrayLike | None = None, p: ParamsLike = None, *,
+                        speed_kmh: float | None = None, V_mps: float | None = None, fixed: Any = None,
                         delta: Any = None) -> np.ndarray:
         """Evaluate generated kernel function ``name`` (see :attr:`kernel_functions`), shaped as generated.
 
         ``y`` holds as many values as the function reads (the coupled state for
-        ``rhs``/``jac``, the states otherwise; None for zeros); ``delta`` the
-        inputs (None for zeros).
+        ``rhs``/``jac``, the states otherwise; None for zeros); ``p`` the design variables
+        (None: nominal); the speed exactly one of ``speed_kmh`` [km/h] or ``V_mps`` [m/s]
+        (or ``fixed``, every fixed parameter, for a model whose fixed parameters are not
+        just the speed ``V``); ``delta`` the inputs (None for zeros).
+
+        Raises
+        ------
+        ValueError
+            An unknown function, a value out of range, or not exactly one speed given.
         """
         spec = next((f for f in self.meta["kernel_functions"] if f["name"] == name), None)
         if spec is None:
@@ -304,32 +312,64 @@ class Model:
         y = np.zeros(n) if y is None else y
         delta = np.zeros(len(self.inputs)) if delta is None else delta
         out = _core.call_kernel(self.capsule(), name, t, self._z(y, n), self.params_vector(p),
-                                self.fixed_vector(V), self._u(delta))
+                                self._fixed(speed_kmh, V_mps, fixed), self._u(delta))
         return out.reshape([sizes[s] for s in spec["shape"]])
 
-    def rhs(self, t: float, y: ArrayLike, p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
-        """Coupled RHS, ``y = [z, vec(dz/db)]`` row-major (state, design variable)."""
-        return self.kernel_function("rhs", t, y, p, V, delta)
+    def _fixed(self, speed_kmh: Any, V_mps: Any, fixed: Any) -> np.ndarray:
+        """The fixed-parameter vector from exactly one of ``speed_kmh``, ``V_mps`` or ``fixed``."""
+        given = [k for k, v in (("speed_kmh", speed_kmh), ("V_mps", V_mps), ("fixed", fixed)) if v is not None]
+        if len(given) != 1:
+            raise ValueError(f"model {self.name}: give the speed once, as speed_kmh= (km/h) or V_mps= (m/s); "
+                             f"got {', '.join(given) or 'neither'}")
+        if fixed is not None:
+            return self.fixed_vector(fixed)
+        if speed_kmh is not None:
+            from fwsens.simulation import speed_range  # the one speed check (simulation imports this module)
+            from fwsens.units import kmh_to_ms
 
-    def jac(self, t: float, y: ArrayLike, p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+            return self.fixed_vector({"V": kmh_to_ms(speed_range(self).check(speed_kmh, "speed_kmh"))})
+        if "V" not in self.fixed_names:
+            raise ValueError(f"model {self.name} has no speed parameter V (fixed: {', '.join(self.fixed_names)}); "
+                             "pass fixed=")
+        return self.fixed_vector({"V": V_mps})
+
+    def rhs(self, t: float, y: ArrayLike, p: ParamsLike = None, *, speed_kmh: float | None = None,
+            V_mps: float | None = None, fixed: Any = None, delta: Any = None) -> np.ndarray:
+        """Coupled RHS, ``y = [z, vec(dz/db)]`` row-major; speed as in :meth:`kernel_function`."""
+        return self.kernel_function("rhs", t, y, p, speed_kmh=speed_kmh, V_mps=V_mps, fixed=fixed, delta=delta)
+
+    def jac(self, t: float, y: ArrayLike, p: ParamsLike = None, *, speed_kmh: float | None = None,
+            V_mps: float | None = None, fixed: Any = None, delta: Any = None) -> np.ndarray:
         """Jacobian of the coupled RHS with respect to y, (n_y, n_y)."""
-        return self.kernel_function("jac", t, y, p, V, delta)
+        return self.kernel_function("jac", t, y, p, speed_kmh=speed_kmh, V_mps=V_mps, fixed=fixed, delta=delta)
 
-    def f(self, z: ArrayLike, p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+    def f(self, z: ArrayLike, p: ParamsLike = None, *, speed_kmh: float | None = None, V_mps: float | None = None,
+          fixed: Any = None, delta: Any = None) -> np.ndarray:
         """State RHS ``f(z, b, u)``."""
-        return self.kernel_function("f", 0.0, z, p, V, delta)
+        return self.kernel_function("f", 0.0, z, p, speed_kmh=speed_kmh, V_mps=V_mps, fixed=fixed, delta=delta)
 
-    def A(self, p: ParamsLike, V: Any, z: ArrayLike | None = None, delta: Any = None) -> np.ndarray:
-        """System matrix ``df/dz`` (n_z, n_z)."""
-        return self.kernel_function("A", 0.0, z, p, V, delta)
+    def A(self, p: ParamsLike = None, *, speed_kmh: float | None = None, V_mps: float | None = None,
+          fixed: Any = None, z: ArrayLike | None = None, delta: Any = None) -> np.ndarray:
+        """System matrix ``df/dz`` (n_z, n_z) at ``z`` (default at rest).
 
-    def B(self, p: ParamsLike, V: Any, z: ArrayLike | None = None, delta: Any = None) -> np.ndarray:
+        Examples
+        --------
+        >>> import fwsens
+        >>> model = fwsens.load_model("bicycle_fws")
+        >>> model.A(speed_kmh=80).shape
+        (2, 2)
+        """
+        return self.kernel_function("A", 0.0, z, p, speed_kmh=speed_kmh, V_mps=V_mps, fixed=fixed, delta=delta)
+
+    def B(self, p: ParamsLike = None, *, speed_kmh: float | None = None, V_mps: float | None = None,
+          fixed: Any = None, z: ArrayLike | None = None, delta: Any = None) -> np.ndarray:
         """Input matrix ``df/du`` (n_z, n_u)."""
-        return self.kernel_function("B", 0.0, z, p, V, delta)
+        return self.kernel_function("B", 0.0, z, p, speed_kmh=speed_kmh, V_mps=V_mps, fixed=fixed, delta=delta)
 
-    def f_b(self, z: ArrayLike, p: ParamsLike, V: Any, delta: Any) -> np.ndarray:
+    def f_b(self, z: ArrayLike, p: ParamsLike = None, *, speed_kmh: float | None = None,
+            V_mps: float | None = None, fixed: Any = None, delta: Any = None) -> np.ndarray:
         """Parameter derivatives ``df/db`` (n_z, n_b)."""
-        return self.kernel_function("f_b", 0.0, z, p, V, delta)
+        return self.kernel_function("f_b", 0.0, z, p, speed_kmh=speed_kmh, V_mps=V_mps, fixed=fixed, delta=delta)
 
 
 def _read_json(path: Any, name: str) -> dict[str, Any]:

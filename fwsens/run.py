@@ -24,7 +24,6 @@ from fwsens.outputs import naming, text_table, write_parquet, write_table
 from fwsens.products import Provenance
 from fwsens.simulation import Result, simulate
 from fwsens.solvers import AUTO
-from fwsens.units import kmh_to_ms
 
 Progress = Callable[[str], None]
 
@@ -60,7 +59,7 @@ class RunOutcome:
 
 def stability(model: Model, params: dict[str, float], speed_kmh: float) -> float:
     """Largest real part of the eigenvalues of A at rest [1/s]; >= 0 means not asymptotically stable."""
-    return float(np.max(np.linalg.eigvals(model.A(params, kmh_to_ms(speed_kmh))).real))
+    return float(np.max(np.linalg.eigvals(model.A(params, speed_kmh=speed_kmh)).real))
 
 
 def execute(cfg: RunConfig, progress: Progress | None = None) -> RunOutcome:

@@ -46,7 +46,7 @@ def test_transfer_function_is_the_fft_of_the_impulse_response(model, nominal):
     """h(t) = C e^{At} B from the exact backend (initial state B, no input); G = its Fourier transform."""
     speed = 80
     V = speed / 3.6
-    B = model.B(nominal, V)[:, 0]
+    B = model.B(nominal, V_mps=V)[:, 0]
     dt, T = 1e-3, 16.384
     t = np.arange(0, T, dt)
     res = fwsens.simulate(model, nominal, speed_kmh=speed, steer=Tabulated([0.0], [0.0]), t=t, method="exact", z0=B)

@@ -51,24 +51,24 @@ def test_compiled_matches_sympy(model, nominal, lambdified, name):
     for y, b, V, delta in _points(nominal, seed=KERNELS.index(name)):  # reproducible seeds
         want = np.array(lambdified[name](*y, *b, delta, V), dtype=float)
         if name == "rhs":
-            got = model.rhs(0.0, y, b, V, delta)
+            got = model.rhs(0.0, y, b, V_mps=V, delta=delta)
         elif name == "jac":
-            got = model.jac(0.0, y, b, V, delta)
+            got = model.jac(0.0, y, b, V_mps=V, delta=delta)
         elif name == "f":
-            got = model.f(y[:2], b, V, delta)
+            got = model.f(y[:2], b, V_mps=V, delta=delta)
         elif name == "A":
-            got = model.A(b, V)
+            got = model.A(b, V_mps=V)
         elif name == "B":
-            got = model.B(b, V)
+            got = model.B(b, V_mps=V)
         else:
-            got = model.f_b(y[:2], b, V, delta)
+            got = model.f_b(y[:2], b, V_mps=V, delta=delta)
         _rel_close(got, want.reshape(np.shape(got)))
 
 
 def test_jacobian_vs_complex_step(model, nominal, lambdified):
     h = 1e-30
     for y, b, V, delta in _points(nominal, seed=7):
-        J = model.jac(0.0, y, b, V, delta)
+        J = model.jac(0.0, y, b, V_mps=V, delta=delta)
         cs = np.empty((14, 14))
         for k in range(14):
             yc = y.astype(complex)
@@ -83,18 +83,19 @@ def test_f_b_and_A_vs_finite_differences(model, nominal):
         b = random_vehicle(rng, nominal)
         z = rng.normal(size=2) * [0.05, 0.3]
         V, delta = rng.uniform(1, 60), rng.normal() * 0.1
-        fb = model.f_b(z, b, V, delta)
-        A = model.A(b, V)
+        fb = model.f_b(z, b, V_mps=V, delta=delta)
+        A = model.A(b, V_mps=V)
         for j in range(6):
             e = np.zeros(6)
             e[j] = 1e-6 * b[j]
-            fd = (model.f(z, b + e, V, delta) - model.f(z, b - e, V, delta)) / (2 * e[j])
+            fd = (model.f(z, b + e, V_mps=V, delta=delta) - model.f(z, b - e, V_mps=V, delta=delta)) / (2 * e[j])
             # central differences: truncation O(eps_rel^2) ~ 1e-12, rounding ~ 1e-16/1e-6 = 1e-10
-            np.testing.assert_allclose(fb[:, j], fd, rtol=1e-7, atol=1e-9 * np.abs(model.f(z, b, V, delta)).max())
+            f0 = model.f(z, b, V_mps=V, delta=delta)
+            np.testing.assert_allclose(fb[:, j], fd, rtol=1e-7, atol=1e-9 * np.abs(f0).max())
         for k in range(2):
             e = np.zeros(2)
             e[k] = 1e-7
-            fd = (model.f(z + e, b, V, delta) - model.f(z - e, b, V, delta)) / 2e-7
+            fd = (model.f(z + e, b, V_mps=V, delta=delta) - model.f(z - e, b, V_mps=V, delta=delta)) / 2e-7
             np.testing.assert_allclose(A[:, k], fd, rtol=1e-6, atol=1e-8 * np.abs(A).max())
 
 
@@ -105,12 +106,12 @@ def test_exact_blocks_vs_the_coupled_jacobian(model, nominal, variant):
     rng = np.random.default_rng(5)
     for _ in range(10):
         b, V = random_vehicle(rng, nominal), rng.uniform(1, 60)
-        J = m.jac(0.0, np.zeros(14), b, V, 0.0)
+        J = m.jac(0.0, np.zeros(14), b, V_mps=V, delta=0.0)
         sens_rows = 2 + np.arange(2)[:, None] * 6  # rows of d(dz_i/db_0)' for i = 0, 1
-        _rel_close(m.kernel_function("f_z_sens", 0.0, None, b, V), J[sens_rows[:, 0]][:, sens_rows[:, 0]])
-        fbz = m.kernel_function("f_bz", 0.0, None, b, V)
-        fbu = m.kernel_function("f_bu", 0.0, None, b, V)
-        rhs_u = m.rhs(0.0, np.zeros(14), b, V, 1.0)  # linear: d rhs/du = rhs at u = 1, y = 0
+        _rel_close(m.kernel_function("f_z_sens", 0.0, None, b, V_mps=V), J[sens_rows[:, 0]][:, sens_rows[:, 0]])
+        fbz = m.kernel_function("f_bz", 0.0, None, b, V_mps=V)
+        fbu = m.kernel_function("f_bu", 0.0, None, b, V_mps=V)
+        rhs_u = m.rhs(0.0, np.zeros(14), b, V_mps=V, delta=1.0)  # linear: d rhs/du = rhs at u = 1, y = 0
         for j in range(6):
             rows = 2 + np.arange(2) * 6 + j
             _rel_close(fbz[j], J[rows][:, :2])
@@ -122,13 +123,13 @@ def test_f_bz_f_bu_vs_finite_differences_of_A_and_B(model, nominal):
     rng = np.random.default_rng(13)
     for _ in range(10):
         b, V = random_vehicle(rng, nominal), rng.uniform(1, 60)
-        fbz = model.kernel_function("f_bz", 0.0, None, b, V)
-        fbu = model.kernel_function("f_bu", 0.0, None, b, V)
+        fbz = model.kernel_function("f_bz", 0.0, None, b, V_mps=V)
+        fbu = model.kernel_function("f_bu", 0.0, None, b, V_mps=V)
         for j in range(6):
             e = np.zeros(6)
             e[j] = 1e-6 * b[j]
-            dA = (model.A(b + e, V) - model.A(b - e, V)) / (2 * e[j])
-            dB = (model.B(b + e, V) - model.B(b - e, V)) / (2 * e[j])
+            dA = (model.A(b + e, V_mps=V) - model.A(b - e, V_mps=V)) / (2 * e[j])
+            dB = (model.B(b + e, V_mps=V) - model.B(b - e, V_mps=V)) / (2 * e[j])
             np.testing.assert_allclose(fbz[j], dA, rtol=1e-6, atol=1e-9 * np.abs(dA).max())
             np.testing.assert_allclose(fbu[j], dB, rtol=1e-6, atol=1e-9 * max(np.abs(dB).max(), 1e-300))
 
@@ -139,7 +140,7 @@ def test_linear_only_functions_are_absent_from_nonlinear_models():
     nl = fwsens.load_model("bicycle_nonlinear")
     assert "f_bz" not in nl.kernel_functions and "rhs" in nl.kernel_functions
     with pytest.raises(ValueError, match="generated for linear models only"):
-        nl.kernel_function("f_bz", 0.0, None, nl.nominal, 20.0)
+        nl.kernel_function("f_bz", 0.0, None, nl.nominal, V_mps=20.0)
 
 
 @pytest.mark.parametrize("variant", ["", "printed_8"])
@@ -150,6 +151,6 @@ def test_rhs_u_vs_central_differences_in_the_input(model, nominal, variant):
         b, V = random_vehicle(rng, nominal), rng.uniform(1, 60)
         y = rng.normal(size=14) * 0.1
         h = 1e-3
-        fd = (m.rhs(0.0, y, b, V, 0.02 + h) - m.rhs(0.0, y, b, V, 0.02 - h)) / (2 * h)
-        np.testing.assert_allclose(m.kernel_function("rhs_u", 0.0, None, b, V)[:, 0], fd, rtol=1e-8,
+        fd = (m.rhs(0.0, y, b, V_mps=V, delta=0.02 + h) - m.rhs(0.0, y, b, V_mps=V, delta=0.02 - h)) / (2 * h)
+        np.testing.assert_allclose(m.kernel_function("rhs_u", 0.0, None, b, V_mps=V)[:, 0], fd, rtol=1e-8,
                                    atol=1e-10 * np.abs(fd).max())

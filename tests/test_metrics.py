@@ -199,7 +199,7 @@ def test_transient_times_match_a_dense_exact_run(model, nominal, speed):
     assert coarse["peak_response_time"].value == pytest.approx(tp, abs=1e-6)
     # Hermite interpolation of the 10 ms samples errs by <= (h |lambda|)^4/384 of the transient (< r_ss);
     # the dense parabola's vertex value by ~h^3 |r'''| ~ 1e-12
-    tol = (0.01 * np.abs(np.linalg.eigvals(model.A(nominal, speed / 3.6))).max()) ** 4 / 384 * abs(r_ss)
+    tol = (0.01 * np.abs(np.linalg.eigvals(model.A(nominal, V_mps=speed / 3.6))).max()) ** 4 / 384 * abs(r_ss)
     assert coarse["peak_value"].value == pytest.approx(peak, abs=tol)
     assert coarse["overshoot"].value == pytest.approx(peak / r_ss - 1, abs=tol / abs(r_ss))
 
@@ -216,7 +216,7 @@ def test_transient_metrics_independent_of_sampling(model, nominal, speed):
 def test_monotone_response_has_no_peak(model):
     # at 10 km/h with a light yaw inertia both modes are real and the yaw rate rises monotonically
     b = params_of(model, {"I": 1000.0})
-    assert np.all(np.isreal(np.linalg.eigvals(model.A(b, 10 / 3.6))))
+    assert np.all(np.isreal(np.linalg.eigvals(model.A(b, V_mps=10 / 3.6))))
     out = metrics.transient_metrics(exact_run(model, b, 10.0))
     assert 0 < out["response_time"].value < 0.1 and np.isfinite(out["response_time"].gradient).all()
     for name in ("peak_response_time", "peak_value"):

@@ -94,7 +94,7 @@ def test_second_load_uses_the_cache_and_a_changed_source_builds_anew(tmp_path, c
 
 def test_concurrent_builds_of_one_model_do_not_corrupt_the_cache(tmp_path, cache):
     path = write_model(tmp_path)
-    code = f"import fwsens; print(fwsens.load_model({str(path)!r}).kernel_function('A', 0, None, None, 20.0))"
+    code = f"import fwsens; print(fwsens.load_model({str(path)!r}).kernel_function('A', 0, None, None, V_mps=20.0))"
     env = dict(os.environ, FWSENS_CACHE=str(cache))
     procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for _ in range(3)]

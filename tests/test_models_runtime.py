@@ -18,9 +18,9 @@ def test_public_contract(model):
     assert model.nominal == {"m": 1300.0, "I": 2100.0, "Kf": 40000.0, "Kr": 30000.0, "lf": 1.01, "lr": 1.65}
     assert model.linear
     assert "bicycle_fws" in fwsens.available_models()
-    assert model.rhs(0.0, np.zeros(14), model.nominal, 20.0, 0.0).shape == (14,)
-    assert model.jac(0.0, np.zeros(14), model.nominal, 20.0, 0.0).shape == (14, 14)
-    assert model.f_b(np.zeros(2), model.nominal, 20.0, 0.1).shape == (2, 6)
+    assert model.rhs(0.0, np.zeros(14), model.nominal, V_mps=20.0, delta=0.0).shape == (14,)
+    assert model.jac(0.0, np.zeros(14), model.nominal, V_mps=20.0, delta=0.0).shape == (14, 14)
+    assert model.f_b(np.zeros(2), model.nominal, V_mps=20.0, delta=0.1).shape == (2, 6)
 
 
 def test_params_mapping_fills_nominal(model):
@@ -130,10 +130,23 @@ def test_other_generator_version_is_refused(monkeypatch):
 
 def test_variants(model):
     v = model.with_variant("printed_8")
-    A = model.A(model.nominal, 20.0)
-    J = v.jac(0.0, np.zeros(14), model.nominal, 20.0, 0.0)
+    A = model.A(model.nominal, V_mps=20.0)
+    J = v.jac(0.0, np.zeros(14), model.nominal, V_mps=20.0, delta=0.0)
     # states untouched, sensitivity block uses the printed (sign-flipped) A22
     np.testing.assert_allclose(J[:2, :2], A, rtol=1e-14)
     assert J[2 + 6 + 0, 2 + 6 + 0] == pytest.approx(-A[1, 1])
     with pytest.raises(ValueError, match="accepted"):
         model.with_variant("printed_A1")
+
+
+def test_one_speed_convention_for_the_kernels(model):
+    """A bare positional speed is refused: it meant m/s here and km/h in simulate (m.A(p, 80) was 288 km/h)."""
+    np.testing.assert_array_equal(model.A(speed_kmh=72), model.A(V_mps=20.0))
+    with pytest.raises(TypeError):
+        model.A(model.nominal, 80)  # type: ignore[misc]
+    with pytest.raises(ValueError, match="give the speed once, as speed_kmh= \\(km/h\\) or V_mps= \\(m/s\\)"):
+        model.A(speed_kmh=72, V_mps=20.0)
+    with pytest.raises(ValueError, match="got neither"):
+        model.rhs(0.0, np.zeros(14))
+    with pytest.raises(ValueError, match=r"speed_kmh = 600 is out of range; accepted \(0, 540\] km/h"):
+        model.B(speed_kmh=600)

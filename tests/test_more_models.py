@@ -79,8 +79,8 @@ def test_4ws_with_zero_rear_steer_is_fws():
         # and the same coupled RHS at random points (not only along one trajectory)
         y = np.random.default_rng(speed).normal(size=fws.n_y)
         y4 = np.concatenate([y[:2], np.insert(y[2:].reshape(2, 6), 6, 0.0, axis=1).ravel()])
-        got = ws4.rhs(0.0, y4, {"k_r": 0.0}, speed / 3.6, 0.05).reshape(-1)
-        want = fws.rhs(0.0, y, None, speed / 3.6, 0.05)
+        got = ws4.rhs(0.0, y4, {"k_r": 0.0}, V_mps=speed / 3.6, delta=0.05).reshape(-1)
+        want = fws.rhs(0.0, y, None, V_mps=speed / 3.6, delta=0.05)
         np.testing.assert_allclose(got[:2], want[:2], rtol=1e-14)
         np.testing.assert_allclose(got[2:].reshape(2, 7)[:, :6].ravel(), want[2:], rtol=1e-13, atol=1e-12)
 

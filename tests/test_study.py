@@ -90,7 +90,7 @@ def test_zero_point_recomputed_on_a_fine_grid(out, model):
 
 def test_settling_and_steady_state_recomputed(out, model, nominal):
     V = 80 / 3.6
-    z_ss = -np.linalg.solve(model.A(nominal, V), model.B(nominal, V)[:, 0] * STUDY.front_wheel_rad)
+    z_ss = -np.linalg.solve(model.A(nominal, V_mps=V), model.B(nominal, V_mps=V)[:, 0] * STUDY.front_wheel_rad)
     (row,) = [r for r in read_csv(out / "events.csv")
               if float(r["speed_kmh"]) == 80.0 and r["quantity"] == "r" and r["kind"] == "settling"]
     assert float(row["value"]) == pytest.approx(z_ss[1], rel=1e-10)
