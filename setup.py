@@ -86,7 +86,9 @@ extensions.append(
         extra_link_args=["-fopenmp"],
     )
 )
-prefix = sundials_prefix()
+# FWSENS_WITHOUT_CVODES=1 builds without the wrapper even where SUNDIALS is installed (how CI checks that
+# every documented command works with the backends that remain)
+prefix = None if os.environ.get("FWSENS_WITHOUT_CVODES") == "1" else sundials_prefix()
 if prefix is not None:
     libdirs = [str(p) for p in (prefix / "lib", prefix / "lib64", prefix / "lib" / "x86_64-linux-gnu") if p.exists()]
     extensions.append(

@@ -64,3 +64,30 @@ TOML
 "$WORK/venv/bin/fwsens" run relax.toml --out relax-out --quiet
 test -f relax-out/sensitivities.csv
 echo "smoke-install: fwsens build + fwsens run of a model file outside the checkout" >&2
+
+# without SUNDIALS: the same sdist built with the CVODES wrapper left out, in a second venv
+"$PY" -m venv "$WORK/venv-nocvodes"
+NPY="$WORK/venv-nocvodes/bin/python"
+"$NPY" -m pip install -q --upgrade pip
+FWSENS_WITHOUT_CVODES=1 "$NPY" -m pip wheel -q --no-deps -w "$WORK/wheel-nocvodes" "$SDIST" >"$WORK/wheel-nocvodes.log" 2>&1 \
+    || { tail -20 "$WORK/wheel-nocvodes.log"; exit 1; }
+"$NPY" -m pip install -q "$(ls "$WORK"/wheel-nocvodes/fwsens-*.whl)[codegen]"
+"$WORK/venv-nocvodes/bin/fwsens" info | grep -q "NOT BUILT" || { echo "smoke-install: fwsens info does not say cvodes is missing" >&2; exit 1; }
+"$WORK/venv-nocvodes/bin/fwsens" study --out study-nocvodes --quiet 2>study-nocvodes.err
+test -f study-nocvodes/report.md
+test "$(grep -c 'cvodes is not available' study-nocvodes.err)" = 1 || { cat study-nocvodes.err; exit 1; }
+"$WORK/venv-nocvodes/bin/fwsens" run relax.toml --out relax-nocvodes --quiet
+"$NPY" - <<'PY'
+import contextlib, io
+import fwsens
+from fwsens.maneuvers import StepSteer
+
+err = io.StringIO()
+with contextlib.redirect_stderr(err):
+    for _ in range(2):
+        res = fwsens.simulate("bicycle_nonlinear", speed_kmh=60, steer=StepSteer(steering_wheel_deg=20, ratio=15))
+assert res.method == "lsoda", res.method
+assert err.getvalue().count("cvodes is not available") == 1, err.getvalue()
+print("smoke-install: without CVODES: auto picks", res.method, "and says so once")
+PY
+echo "smoke-install: without CVODES, fwsens info, study, run and simulate work" >&2
