@@ -15,40 +15,21 @@ import pytest
 import fwsens
 from fwsens import modelbuild
 from fwsens.maneuvers import StepSteer
+from tests.test_add_model import MODEL as CHECKOUT_MODEL
 
 pytest.importorskip("sympy")
 pytest.importorskip("jinja2")
 
-MODEL = '''
-"""First-order yaw-rate lag: r' = (V delta / L - r) / tau."""
-
-import sympy as sp
-
-from fwsens.codegen.spec import ModelSpec, Quantity
-
-
-def build() -> ModelSpec:
-    r, delta, V = sp.Symbol("r", real=True), sp.Symbol("delta_f", real=True), sp.Symbol("V", positive=True)
-    L, tau = sp.symbols("L tau", positive=True)
-    return ModelSpec(
-        name="{name}",
-        title="Yaw-rate first-order lag",
-        description="Kinematic yaw rate V delta / L reached with time constant tau.",
-        states=(Quantity(r, "r", "rad/s", "yaw rate"),),
-        design_variables=(
-            Quantity(L, "L", "m", "wheelbase", 2.66, lower=0.0),
-            Quantity(tau, "tau", "s", "yaw-rate time constant", {tau}, lower=0.0),
-        ),
-        inputs=(Quantity(delta, "delta_f", "rad", "front wheel steer angle"),),
-        fixed=(Quantity(V, "V", "m/s", "forward speed", 20.0, lower=0.0, upper=150.0),),
-        rhs=((V * delta / L - r) / tau,),
-    )
-'''
+# the add-a-model guide's model, as a file outside any checkout: the spec types from the installed package
+MODEL = (CHECKOUT_MODEL.replace("from codegen.spec import", "from fwsens.codegen.spec import")
+         .replace('name="yaw_lag"', 'name="{name}"').replace("0.15, lower=0.0", "{tau}, lower=0.0"))
 
 
 def write_model(folder: Path, name: str = "yaw_lag", tau: float = 0.15) -> Path:
     path = folder / f"{name}.py"
-    path.write_text(textwrap.dedent(MODEL).format(name=name, tau=tau))
+    text = textwrap.dedent(MODEL).format(name=name, tau=tau)
+    assert f'name="{name}"' in text and "fwsens.codegen.spec" in text  # the substitutions took
+    path.write_text(text)
     return path
 
 
