@@ -6,13 +6,16 @@ numbers in reports are recomputable from the CSV files by anyone.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.optimize import brentq
 
-CRITERIA = ("final", "peak", "rms")
+#: Ranking criteria: the settled value (steady state; linear stable models), the value at the end of the run,
+#: the peak (largest magnitude) and the rms over the run (signed like the peak).
+CRITERIA = ("settled", "end", "peak", "rms")
 SETTLING_BAND = 0.02
 
 
@@ -35,9 +38,16 @@ def rms(t: np.ndarray, x: np.ndarray) -> float:
     return float(np.sqrt(np.trapezoid(np.asarray(x) ** 2, t) / (t[-1] - t[0])))
 
 
-def criterion_value(t: np.ndarray, x: np.ndarray, criterion: str) -> float:
-    """Signed size of a history: ``final`` value, ``peak`` value, or ``rms`` with the sign of the peak."""
-    if criterion == "final":
+def criterion_value(t: np.ndarray, x: np.ndarray, criterion: str, settled: float | None = None) -> float:
+    """Signed size of a history under one of :data:`CRITERIA`.
+
+    ``settled``: the history's steady-state value, required by the ``settled`` criterion.
+    """
+    if criterion == "settled":
+        if settled is None:
+            raise ValueError("criterion 'settled' needs the steady state (a linear, stable model)")
+        return float(settled)
+    if criterion == "end":
         return float(x[-1])
     if criterion == "peak":
         return peak(t, x)[1]
@@ -53,33 +63,86 @@ class Ranked:
     value: float
 
 
-def rank(t: np.ndarray, normalized_histories: np.ndarray, names: Sequence[str], criterion: str) -> list[Ranked]:
+def rank(t: np.ndarray, normalized_histories: np.ndarray, names: Sequence[str], criterion: str,
+         settled: ArrayLike | None = None) -> list[Ranked]:
     """Rank design variables by the magnitude of their normalised sensitivity (rank 1 dominant).
 
-    ``normalized_histories`` is (n_t, n_b). Ties keep the model order.
+    ``normalized_histories`` is (n_t, n_b); ``settled`` (n_b,) their steady-state values (for the
+    ``settled`` criterion). Ties keep the model order.
     """
-    values = [criterion_value(t, normalized_histories[:, j], criterion) for j in range(len(names))]
+    s = None if settled is None else np.asarray(settled, dtype=float)
+    values = [criterion_value(t, normalized_histories[:, j], criterion, None if s is None else float(s[j]))
+              for j in range(len(names))]
     order = sorted(range(len(names)), key=lambda j: (-abs(values[j]), j))
     return [Ranked(r + 1, names[j], values[j]) for r, j in enumerate(order)]
 
 
-def zero_points(t: np.ndarray, x: np.ndarray, *, floor: float = 0.0) -> list[float]:
-    """Times of sign changes, linearly interpolated between samples.
+#: Smallest swing of a zero point that the study's counts include, relative to the signal's own peak:
+#: with complex eigenvalues a sensitivity that settles at zero crosses it indefinitely, ever smaller.
+COUNT_SWING = 1e-3
+#: A settled value below this fraction of the signal's own peak is zero (rounding of the steady-state
+#: solve is ~1e-15 of it here; a genuine settled value is not 1e9 times smaller than its transient).
+ZERO_FINAL = 1e-9
+#: An extremum beyond the final value by more than this fraction of it is a hump, not an overshoot:
+#: a damped oscillation about the final value (positive damping) overshoots by less than 100%.
+HUMP_EXCESS = 1.0
 
-    Samples with ``|x| <= floor`` count as zero and are skipped: pass the
-    accuracy of the history (see :func:`noise_floor`) so that the start from
-    rest and solver noise around a steady zero are not zero points.
+Dense = Callable[[float], float]
+
+
+def _brent(f: Dense, a: float, b: float, guess: Dense | None = None) -> float:
+    """A root of ``f`` in ``[a, b]``; ``guess`` (a cheap approximation of ``f``) narrows the bracket first."""
+    if guess is not None:
+        g = _brent(guess, a, b)
+        lo, hi = max(a, g - 1e-7), min(b, g + 1e-7)
+        flo, fhi = (f(lo), f(hi)) if lo < hi else (0.0, 0.0)
+        if flo * fhi < 0:  # confirmed on f within 2e-7 s: one secant step is exact to ~1e-14 s there
+            return float(lo - flo * (hi - lo) / (fhi - flo))
+    fa, fb = f(a), f(b)
+    if fa == 0.0:
+        return a
+    if fb == 0.0 or fa * fb > 0:  # the bracket does not hold (a sample exactly at zero): keep its end
+        return b
+    return float(brentq(f, a, b, xtol=1e-13, rtol=4 * np.finfo(float).eps))
+
+
+def zero_points(t: np.ndarray, x: np.ndarray, *, accuracy: float = 0.0, dense: Dense | None = None,
+                guess: Dense | None = None) -> list[tuple[float, float]]:
+    """Sign changes of a history: ``(time, swing)`` of each.
+
+    A sign change counts between two samples of opposite sign whose magnitudes exceed ``accuracy``
+    (the error bound of the history), across any samples within it. Its time is the root of
+    ``dense`` (the continuous solution, :mod:`fwsens.dense`) in that bracket, else the linear
+    interpolation of the bracketing samples (``guess``, a cheap approximation of ``dense``, narrows the
+    search). ``swing`` is the smaller of the largest magnitudes
+    on either side (up to the neighbouring zero points or the ends of the run), relative to the
+    largest magnitude of the whole history: a scale-free measure of how much the zero point matters.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fwsens.analysis import zero_points
+    >>> t = np.linspace(0, 3, 31)
+    >>> def x(u):
+    ...     return np.sin(2 * u) * np.exp(-u)
+    >>> [(round(tz, 9), round(s, 3)) for tz, s in zero_points(t, x(t), dense=x)]   # the root: pi/2
+    [(1.570796327, 0.209)]
     """
     x = np.asarray(x, dtype=float)
-    idx = np.flatnonzero(np.abs(x) > floor)
+    big = np.flatnonzero(np.abs(x) > accuracy)
+    brackets = [(a, b) for a, b in zip(big[:-1], big[1:]) if np.sign(x[a]) != np.sign(x[b])]
+    peak_abs = float(np.abs(x).max()) if x.size else 0.0
     out = []
-    for a, b in zip(idx[:-1], idx[1:]):
-        if np.sign(x[a]) != np.sign(x[b]):
-            # a zero lies between samples a and b (possibly across skipped near-zero samples)
-            if b == a + 1:
-                out.append(float(t[a] - x[a] * (t[b] - t[a]) / (x[b] - x[a])))
-            else:
-                out.append(float(0.5 * (t[a + 1] + t[b - 1])))
+    edges = [0, *(b for _, b in brackets), len(x)]
+    lobes = [float(np.abs(x[lo:hi]).max()) if hi > lo else 0.0 for lo, hi in zip(edges[:-1], edges[1:])]
+    for n, (a, b) in enumerate(brackets):
+        if dense is not None:
+            tz = _brent(dense, float(t[a]), float(t[b]), guess)
+        elif b == a + 1:
+            tz = float(t[a] - x[a] * (t[b] - t[a]) / (x[b] - x[a]))
+        else:  # samples within the accuracy between: the zero is somewhere among them
+            tz = float(0.5 * (t[a] + t[b]))
+        out.append((tz, min(lobes[n], lobes[n + 1]) / peak_abs))
     return out
 
 
@@ -92,14 +155,18 @@ def overshoot(t: np.ndarray, x: np.ndarray, final: float) -> tuple[float, float]
     return (float(t[k]), float(beyond[k] * np.sign(final))) if beyond[k] > 0 else None
 
 
-def settling_time(t: np.ndarray, x: np.ndarray, final: float, band: float = SETTLING_BAND) -> float | None:
-    """First time after which ``|x - final| <= band * |final|`` holds to the end of the run.
+def settling_time(t: np.ndarray, x: np.ndarray, final: float, band: float = SETTLING_BAND, *,
+                  scale: float | None = None, dense: Dense | None = None, guess: Dense | None = None
+                  ) -> float | None:
+    """First time after which ``|x - final| <= band * scale`` holds to the end of the run.
 
-    Interpolated linearly at the last crossing of the band. None if the history
-    is outside the band at the end of the run (not settled) or ``final`` is 0.
+    ``scale`` is ``|final|`` by default (pass the peak magnitude for a history that settles at
+    zero). The time is the root of ``|dense - final| - band * scale`` at the last exit from the
+    band, else interpolated linearly. None if the history is outside the band at the end of the
+    run (not settled) or the band is empty.
     """
     x = np.asarray(x, dtype=float)
-    tol = band * abs(final)
+    tol = band * (abs(final) if scale is None else scale)
     if tol == 0:
         return None
     dev = np.abs(x - final) - tol
@@ -109,6 +176,9 @@ def settling_time(t: np.ndarray, x: np.ndarray, final: float, band: float = SETT
     if outside.size == 0:
         return float(t[0])
     k = int(outside[-1])
+    if dense is not None:
+        g = None if guess is None else (lambda u: abs(guess(u) - final) - tol)
+        return _brent(lambda u: abs(dense(u) - final) - tol, float(t[k]), float(t[k + 1]), g)
     return float(t[k] + dev[k] * (t[k + 1] - t[k]) / (dev[k] - dev[k + 1]))
 
 
@@ -124,28 +194,97 @@ def noise_floor(x: np.ndarray, rtol: float, atol: float, factor: float = 5.0) ->
 
 @dataclass(frozen=True)
 class Event:
+    """One event of a history.
+
+    ``value`` is the history's value at ``t`` (0 for a zero point; the final value for
+    ``settling``); ``relative`` is scale-free: the swing of a zero point (:func:`zero_points`),
+    ``value / final - 1`` of an overshoot, ``value / final`` of a hump or peak (NaN if the final
+    value is zero), the band of a settling time.
+    """
+
     quantity: str
-    kind: str  # zero | peak | overshoot | settling
+    kind: str  # zero | peak | hump | overshoot | settling
     t: float
     value: float
+    relative: float = float("nan")
 
 
-def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, floor: float = 0.0) -> list[Event]:
-    """Zero points, peak, overshoot beyond ``final`` and the 2% settling time of one history.
+def _extrema(t: np.ndarray, x: np.ndarray, accuracy: float) -> list[int]:
+    """Sample indices of the interior local extrema of ``x`` (strict turns of the sampled slope) above ``accuracy``."""
+    d = np.diff(x)
+    k = np.flatnonzero(d[:-1] * d[1:] < 0) + 1
+    return [int(j) for j in k if abs(x[j]) > accuracy]
 
-    ``floor``: accuracy of the history (:func:`noise_floor`); sign changes and a
-    final value below it do not count.
+
+def _refine_extremum(t: np.ndarray, k: int, slope: Dense | None, guess: Dense | None) -> float:
+    if slope is None:
+        return float(t[k])
+    return _brent(slope, float(t[k - 1]), float(t[k + 1]), guess)
+
+
+def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, *, accuracy: float = 0.0,
+           dense: Dense | None = None, slope: Dense | None = None,
+           guesses: tuple[Dense, Dense] | None = None) -> list[Event]:
+    """Zero points, the peak, a hump or an overshoot, and the 2% settling time of one history.
+
+    Every threshold is relative to the history's own scale (its largest magnitude) or to its
+    ``accuracy`` (absolute error bound, :func:`noise_floor`); times are roots of ``dense`` (the
+    history as a function of time) and ``slope`` (its derivative) where given; ``guesses``, cheap
+    approximations of the two (an interpolant), narrow each search first.
+
+    - ``zero``: every sign change (:func:`zero_points`), ``relative`` = its swing.
+    - ``peak``: the largest magnitude when it is an interior extremum; a monotone history has none.
+    - ``hump`` / ``overshoot``: the peak, when it lies beyond the final value on the final value's
+      side: an overshoot if by at most :data:`HUMP_EXCESS` of the final value, else a hump (an early
+      extremum that dominates the response); the largest extremum of the opposite sign to the final
+      value (an excursion the wrong way, before a zero point) is a hump too.
+    - ``settling``: the 2% band about the final value (about zero, 2% of the peak, when the final
+      value is zero); NaN when not settled by the end of the run.
+
+    A final value below :data:`ZERO_FINAL` of the peak is zero.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fwsens.analysis import events
+    >>> t = np.linspace(0, 3, 301)
+    >>> [e.kind for e in events(t, 1 - np.exp(-3 * t), "x", 1.0)]      # monotone: no peak
+    ['settling']
+    >>> [(e.kind, round(e.relative, 2)) for e in events(t, 1 - np.exp(-3 * t) + 30 * t * np.exp(-8 * t), "x", 1.0)]
+    [('peak', 1.72), ('overshoot', 0.72), ('settling', 0.02)]
+    >>> [(e.kind, round(e.relative, 2)) for e in events(t, 1 - np.exp(-3 * t) + 100 * t * np.exp(-8 * t), "x", 1.0)]
+    [('peak', 4.92), ('hump', 4.92), ('settling', 0.02)]
     """
-    if abs(final) <= floor:
+    x = np.asarray(x, dtype=float)
+    scale = float(np.abs(x).max()) if x.size else 0.0
+    if scale <= accuracy:  # zero within the accuracy of the history
+        return [Event(quantity, "settling", float(t[0]), 0.0, SETTLING_BAND)]
+    if abs(final) <= max(accuracy, ZERO_FINAL * scale):
         final = 0.0
-    out = [Event(quantity, "zero", tz, 0.0) for tz in zero_points(t, x, floor=floor)]
-    tp, vp = peak(t, x)
-    out.append(Event(quantity, "peak", tp, vp))
-    ov = overshoot(t, x, final)
-    if ov is not None and abs(ov[1]) > floor:
-        out.append(Event(quantity, "overshoot", ov[0], ov[1]))
-    ts = settling_time(t, x, final)
-    out.append(Event(quantity, "settling", float("nan") if ts is None else ts, final))
+    gx, gs = guesses if guesses is not None else (None, None)
+    out = [Event(quantity, "zero", tz, 0.0, swing)
+           for tz, swing in zero_points(t, x, accuracy=accuracy, dense=dense, guess=gx)]
+    extrema = _extrema(t, x, accuracy)
+    k = int(np.argmax(np.abs(x)))
+    if k in extrema:
+        tp = _refine_extremum(t, k, slope, gs)
+        vp = float(dense(tp)) if dense is not None else float(x[k])
+        out.append(Event(quantity, "peak", tp, vp, vp / final if final else float("nan")))
+        if final and np.sign(vp) == np.sign(final) and abs(vp) > abs(final):
+            excess = vp / final - 1
+            kind = "hump" if excess > HUMP_EXCESS else "overshoot"
+            out.append(Event(quantity, kind, tp, vp, vp / final if kind == "hump" else excess))
+    opposite = [j for j in extrema if final and np.sign(x[j]) != np.sign(final)]
+    if opposite:  # an early excursion the wrong way (before a zero point)
+        j = max(opposite, key=lambda j: abs(x[j]))
+        th = _refine_extremum(t, j, slope, gs)
+        vh = float(dense(th)) if dense is not None else float(x[j])
+        out.append(Event(quantity, "hump", th, vh, vh / final))
+    if final == 0.0:
+        ts = settling_time(t, x, 0.0, scale=scale, dense=dense, guess=gx)
+    else:
+        ts = settling_time(t, x, final, dense=dense, guess=gx)
+    out.append(Event(quantity, "settling", float("nan") if ts is None else ts, final, SETTLING_BAND))
     return out
 
 

@@ -9,14 +9,68 @@ from fwsens import analysis
 def test_zero_points_interpolated():
     t = np.linspace(0, 2 * np.pi, 2001)
     z = analysis.zero_points(t, np.sin(t + 0.3))
-    assert z == pytest.approx([np.pi - 0.3, 2 * np.pi - 0.3], abs=1e-6)
+    assert [tz for tz, _ in z] == pytest.approx([np.pi - 0.3, 2 * np.pi - 0.3], abs=1e-6)
 
 
-def test_zero_points_ignore_noise_below_floor():
+def test_zero_points_found_by_root_finding_not_interpolation():
+    t = np.linspace(0, 3, 31)  # coarse: linear interpolation would be off by ~1e-3
+
+    def x(u):
+        return np.sin(2 * u) * np.exp(-u)
+
+    (tz, swing), = analysis.zero_points(t, x(t), dense=x)
+    assert tz == pytest.approx(np.pi / 2, abs=1e-12)
+    lin = analysis.zero_points(t, x(t))[0][0]
+    assert abs(lin - np.pi / 2) > 1e-4
+    assert swing == pytest.approx(np.abs(x(t[t > np.pi / 2])).max() / np.abs(x(t)).max())
+
+
+def test_zero_points_ignore_noise_below_the_accuracy():
     t = np.linspace(0, 1, 101)
     x = np.r_[np.linspace(0, 1, 51), 1e-14 * np.cos(np.arange(50) * 3.0)]
-    assert analysis.zero_points(t, x, floor=1e-12) == []
+    assert analysis.zero_points(t, x, accuracy=1e-12) == []
     assert len(analysis.zero_points(t, x)) > 0
+
+
+def _damped(t):
+    return np.exp(-2 * t) * np.sin(5 * t) + 0.3 * (1 - np.exp(-4 * t))
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1.0, 1e6])
+def test_events_do_not_depend_on_units(scale):
+    """The same signal in other units (x 1e6, x 1e-6) gives the same event times and relative sizes."""
+    t = np.linspace(0, 3, 301)
+    ref = analysis.events(t, _damped(t), "x", 0.3, accuracy=1e-12, dense=_damped)
+    got = analysis.events(t, scale * _damped(t), "x", scale * 0.3, accuracy=scale * 1e-12,
+                          dense=lambda u: scale * _damped(u))
+    assert [e.kind for e in got] == [e.kind for e in ref]
+    assert [e.t for e in got] == pytest.approx([e.t for e in ref], abs=1e-12)
+    assert [e.relative for e in got] == pytest.approx([e.relative for e in ref], rel=1e-12, nan_ok=True)
+    assert [e.value for e in got] == pytest.approx([scale * e.value for e in ref], rel=1e-12)
+
+
+def test_monotone_history_has_no_peak_and_a_hump_is_not_an_overshoot():
+    t = np.linspace(0, 3, 301)
+    assert [e.kind for e in analysis.events(t, 1 - np.exp(-3 * t), "x", 1.0)] == ["settling"]
+    hump = 1 - np.exp(-3 * t) + 100 * t * np.exp(-8 * t)  # peak ~5x the final value
+    kinds = {e.kind: e for e in analysis.events(t, hump, "x", 1.0)}
+    assert "hump" in kinds and "overshoot" not in kinds
+    over = 1 - np.exp(-3 * t) + 30 * t * np.exp(-8 * t)  # 72% beyond
+    kinds = {e.kind: e for e in analysis.events(t, over, "x", 1.0)}
+    assert "overshoot" in kinds and "hump" not in kinds
+    assert kinds["overshoot"].relative == pytest.approx(over.max() - 1, rel=1e-12)
+    wrong_way = -5 * t * np.exp(-20 * t) + 1 - np.exp(-t)  # dips below zero first
+    kinds = [e.kind for e in analysis.events(t, wrong_way, "x", 1.0)]
+    assert "hump" in kinds and "zero" in kinds
+
+
+def test_settling_about_zero_uses_the_peak():
+    t = np.linspace(0, 3, 3001)
+    x = np.exp(-2 * t) * np.sin(5 * t)
+    (s,) = [e for e in analysis.events(t, x, "x", 0.0) if e.kind == "settling"]
+    outside = np.abs(x) > 0.02 * np.abs(x).max()
+    assert s.t == pytest.approx(t[np.flatnonzero(outside)[-1]], abs=2e-3)
+    assert s.value == 0.0
 
 
 def test_settling_overshoot_peak_of_second_order_response():
@@ -37,13 +91,17 @@ def test_settling_overshoot_peak_of_second_order_response():
 def test_rank_by_magnitude_signed_values():
     t = np.linspace(0, 1, 11)
     h = np.stack([0.1 * t, -0.5 * t, 0.2 * np.ones_like(t)], axis=1)
-    r = analysis.rank(t, h, ["a", "b", "c"], "final")
+    r = analysis.rank(t, h, ["a", "b", "c"], "end")
     assert [(x.rank, x.parameter) for x in r] == [(1, "b"), (2, "c"), (3, "a")]
     assert r[0].value == pytest.approx(-0.5)
     r = analysis.rank(t, h, ["a", "b", "c"], "rms")
     assert r[0].parameter == "b" and r[0].value == pytest.approx(-0.5 / np.sqrt(3), rel=1e-2)
-    with pytest.raises(ValueError, match="criterion = 'max': accepted final, peak, rms"):
+    with pytest.raises(ValueError, match="criterion = 'max': accepted settled, end, peak, rms"):
         analysis.rank(t, h, ["a", "b", "c"], "max")
+    with pytest.raises(ValueError, match="needs the steady state"):
+        analysis.rank(t, h, ["a", "b", "c"], "settled")
+    r = analysis.rank(t, h, ["a", "b", "c"], "settled", settled=[0.0, 0.1, -0.3])
+    assert [x.parameter for x in r] == ["c", "b", "a"]
 
 
 def test_crossing_speed():

@@ -1,0 +1,885 @@
+"""The study's findings as predicates over computed results, and its rankings side by side with ours.
+
+Each finding P1-P51 of the study (``fwsens/data/study_findings.toml``, paraphrased
+from the paper) has a predicate here, registered under its ID, that reads a
+finished :class:`fwsens.study.StudyRun` and returns a :class:`Verdict`: reproduced,
+partly, not, or not tested, with the computed value and why. Nothing is typed in:
+each verdict follows from the numbers. Where the study's wording is vague
+("grows", "about 0.7 s", "much longer"), the predicate states the reading it
+tests in its ``why``.
+
+:func:`ranking_comparison` puts the published orders of Figs. 16-19 next to the
+computed ones under every criterion, for the DDM sensitivities of the derived
+equations and of each replay, and for finite +-1 % perturbations of the model.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from functools import cache
+from importlib import resources
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from fwsens import analysis
+
+if TYPE_CHECKING:
+    from fwsens.study import StudyRun
+
+REPRODUCED, PARTLY, NOT, NOT_TESTED = "reproduced", "partly", "not reproduced", "not tested"
+#: An overshoot or hump is visible in a figure when it exceeds the final value by this fraction.
+VISIBLE = 0.01
+#: Two design variables are a near-tie when their magnitudes differ by less than this fraction.
+NEAR_TIE = 0.05
+#: Orders are compared under these readings of the study's "1 % normalisation".
+READINGS = ("derivative", "finite +1%", "finite -1%")
+
+
+@cache
+def findings() -> dict[str, Any]:
+    """The study's findings, published rankings and text misprints (``study_findings.toml``)."""
+    text = resources.files("fwsens").joinpath("data", "study_findings.toml").read_text()
+    return tomllib.loads(text)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    verdict: str  # REPRODUCED | PARTLY | NOT | NOT_TESTED
+    value: str  # the computed numbers the verdict rests on
+    why: str  # the reading tested and the reason
+
+
+Predicate = Callable[["Evidence"], Verdict]
+PREDICATES: dict[str, Predicate] = {}
+
+
+def finding(*ids: str) -> Callable[[Predicate], Predicate]:
+    def register(f: Predicate) -> Predicate:
+        for i in ids:
+            PREDICATES[i] = f
+        return f
+    return register
+
+
+# ---- evidence: what the predicates read ---------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Evidence:
+    """A study run (derived or replay) and the rankings of finite perturbations, as the predicates read them."""
+
+    run: StudyRun
+    finite: pd.DataFrame  # rankings of finite +-1% perturbations (columns as rankings + reading)
+    finding_id: str = ""
+
+    @property
+    def speeds(self) -> tuple[float, ...]:
+        return self.run.speeds
+
+    def index(self, q: str) -> int:
+        return self.run.model.coupled_names.index(q)
+
+    def history(self, q: str, v: float) -> np.ndarray:
+        return self.run.results[v].y[:, self.index(q)]
+
+    def final(self, q: str, v: float) -> float:
+        """Settled value (the steady state; the value at the end where there is none), 0 below rounding."""
+        x = self.history(q, v)
+        f = self.run.final(v, self.index(q))
+        return 0.0 if abs(f) <= analysis.ZERO_FINAL * float(np.abs(x).max()) else f
+
+    def size(self, q: str, v: float) -> float:
+        """Largest magnitude over the run (what a figure shows)."""
+        return float(np.abs(self.history(q, v)).max())
+
+    def events(self, q: str, v: float, kind: str) -> pd.DataFrame:
+        return _event_index(self.run).get((v, q, kind), _NO_EVENTS)
+
+    def zeros(self, q: str, v: float, swing: float = analysis.COUNT_SWING) -> list[float]:
+        z = self.events(q, v, "zero")
+        return z.t[z.relative >= swing].tolist()
+
+    def excess(self, q: str, v: float) -> float:
+        """The overshoot beyond the final value (fraction of it), 0 if none; a hump is not an overshoot."""
+        o = self.events(q, v, "overshoot")
+        return float(o.relative.iloc[0]) if len(o) else 0.0
+
+    def order(self, state: str, v: float, criterion: str, reading: str = "derivative") -> list[tuple[str, float]]:
+        if reading == "derivative":
+            return _order_index(self.run.rankings).get((v, state, criterion), [])
+        return _order_index(self.finite[self.finite.reading == reading]).get((v, state, criterion), [])
+
+    def criteria(self) -> tuple[str, ...]:
+        return tuple(c for c in analysis.CRITERIA if (self.run.rankings.criterion == c).any())
+
+
+_NO_EVENTS = pd.DataFrame({"t": [], "value": [], "relative": []})
+_EVENT_CACHE: dict[int, tuple[object, dict]] = {}
+_ORDER_CACHE: dict[int, tuple[object, dict]] = {}
+
+
+def _event_index(run: StudyRun) -> dict[tuple[float, str, str], pd.DataFrame]:
+    hit = _EVENT_CACHE.get(id(run))
+    if hit is None or hit[0] is not run:
+        hit = (run, {k: g for k, g in run.events.groupby(["speed_kmh", "quantity", "kind"], sort=False)})
+        _EVENT_CACHE.clear()  # one run at a time: the cache never outgrows it
+        _EVENT_CACHE[id(run)] = hit
+    return hit[1]
+
+
+def _order_index(rankings: pd.DataFrame) -> dict[tuple[float, str, str], list[tuple[str, float]]]:
+    hit = _ORDER_CACHE.get(id(rankings))
+    if hit is None or hit[0] is not rankings:
+        index = {k: list(zip(g.sort_values("rank").parameter.tolist(), g.sort_values("rank").value.tolist()))
+                 for k, g in rankings.groupby(["speed_kmh", "state", "criterion"], sort=False)}
+        if len(_ORDER_CACHE) > 8:
+            _ORDER_CACHE.clear()
+        hit = (rankings, index)
+        _ORDER_CACHE[id(rankings)] = hit
+    return hit[1]
+
+
+def _count(ok: Sequence[bool], what: str) -> Verdict:
+    n, k = len(ok), int(sum(ok))
+    return Verdict(REPRODUCED if k == n else PARTLY if k else NOT, f"{k} of {n} {what}", "")
+
+
+def _v(x: float, digits: int = 3) -> str:
+    return f"{x:.{digits}g}"
+
+
+def _speeds(ev: Evidence, values: Sequence[float], unit: str = "") -> str:
+    return ", ".join(f"{_v(x)}{unit} at {v:g}" for v, x in zip(ev.speeds, values)) + " km/h"
+
+
+def _monotone(values: Sequence[float], rising: bool = True) -> bool:
+    d = np.diff(np.asarray(values, dtype=float))
+    return bool(np.all(d > 0) if rising else np.all(d < 0))
+
+
+def _combine(*parts: Verdict, value: str, why: str) -> Verdict:
+    kinds = [p.verdict for p in parts]
+    if all(k == REPRODUCED for k in kinds):
+        verdict = REPRODUCED
+    elif all(k == NOT for k in kinds):
+        verdict = NOT
+    else:
+        verdict = PARTLY
+    return Verdict(verdict, value, why)
+
+
+def _sign_everywhere(ev: Evidence, q: str, v: float, sign: int) -> bool:
+    """The history has the given sign wherever it is above the accuracy of the run's events (no zero point)."""
+    x = ev.history(q, v)
+    big = np.abs(x) > 1e-6 * np.abs(x).max()
+    return bool(np.all(np.sign(x[big]) == sign)) and not ev.zeros(q, v, swing=0.0)
+
+
+def _signed_growth(ev: Evidence, q: str, sign: int, speeds: Sequence[float] | None = None) -> Verdict:
+    """"q is <sign> and grows in magnitude with speed": settled value of that sign at every speed, size rising."""
+    speeds = tuple(speeds or ev.speeds)
+    finals = [ev.final(q, v) for v in speeds]
+    sizes = [ev.size(q, v) for v in speeds]
+    signed = [np.sign(f) == sign for f in finals]
+    everywhere = [_sign_everywhere(ev, q, v, sign) for v in speeds]
+    grows = _monotone(sizes)
+    word = "positive" if sign > 0 else "negative"
+    part_sign = _count(signed, "speeds with a settled value of that sign")
+    part_grow = Verdict(REPRODUCED if grows else (PARTLY if sizes[-1] > sizes[0] else NOT), "", "")
+    value = (f"settled {', '.join(_v(f) for f in finals)}; largest magnitude "
+             f"{', '.join(_v(s) for s in sizes)} (SI) at {', '.join(f'{v:g}' for v in speeds)} km/h; "
+             f"{word} over the whole run at {sum(everywhere)} of {len(speeds)} speeds")
+    why = (f"reading: the settled value is {word} at every speed and the largest magnitude rises with speed"
+           + ("" if grows else " (it does not rise monotonically)"))
+    return _combine(part_sign, part_grow, value=value, why=why)
+
+
+def _no_zero(ev: Evidence, q: str) -> Verdict:
+    found = {v: ev.zeros(q, v, swing=0.0) for v in ev.speeds}
+    with_zero = [v for v, z in found.items() if z]
+    value = ("no sign change at any speed" if not with_zero else
+             "sign changes at " + ", ".join(f"{v:g} km/h (t = {', '.join(_v(t) for t in found[v])} s)"
+                                            for v in with_zero))
+    ok = [not found[v] for v in ev.speeds]
+    out = _count(ok, "speeds without a zero point")
+    return Verdict(out.verdict, value, "reading: no sign change of the history (above the accuracy) at any speed")
+
+
+def _overshoot_at(ev: Evidence, q: str, where: Callable[[float], bool], words: str) -> Verdict:
+    exc = [ev.excess(q, v) for v in ev.speeds]
+    visible = [e > VISIBLE for e in exc]
+    expected = [where(v) for v in ev.speeds]
+    value = "overshoot beyond the settled value " + _speeds(ev, [100 * e for e in exc], "%")
+    humps = [v for v in ev.speeds if len(ev.events(q, v, "hump"))]
+    if humps:
+        value += "; humps (not overshoots) at " + ", ".join(f"{v:g}" for v in humps) + " km/h"
+    agree = [a == b for a, b in zip(visible, expected)]
+    out = _count(agree, "speeds that agree")
+    why = (f"reading: a visible overshoot (beyond the settled value by more than {100 * VISIBLE:g}%) {words}, "
+           "none at the other speeds")
+    if out.verdict == PARTLY and all(visible[k] for k, e in enumerate(expected) if e):
+        why += "; present where claimed, but also at " + ", ".join(
+            f"{v:g}" for v, vis, e in zip(ev.speeds, visible, expected) if vis and not e) + " km/h"
+    return Verdict(out.verdict, value, why)
+
+
+def _settling(ev: Evidence, q: str) -> list[float]:
+    out = []
+    for v in ev.speeds:
+        s = ev.events(q, v, "settling")
+        out.append(float(s.t.iloc[0]) if len(s) else float("nan"))
+    return out
+
+
+def _opposite(ev: Evidence, pairs: Sequence[tuple[str, str]]) -> Verdict:
+    ok, parts = [], []
+    for a, b in pairs:
+        for v in ev.speeds:
+            fa, fb = ev.final(a, v), ev.final(b, v)
+            ok.append(bool(np.sign(fa) == -np.sign(fb) != 0))
+        same = [v for v in ev.speeds if np.sign(ev.final(a, v)) == np.sign(ev.final(b, v))]
+        parts.append(f"{a} vs {b}: opposite settled signs " + (
+            "at every speed" if not same else "except at " + ", ".join(f"{v:g}" for v in same) + " km/h"))
+    out = _count(ok, "(pair, speed) with opposite settled signs")
+    return Verdict(out.verdict, "; ".join(parts), "reading: 'opposite trends' = opposite signs of the settled values")
+
+
+# ---- the findings --------------------------------------------------------------------------------------
+@finding("P1")
+def _p1(ev: Evidence) -> Verdict:
+    f = [ev.final("beta", v) for v in ev.speeds]
+    ok = _monotone(f, rising=False)
+    return Verdict(REPRODUCED if ok else NOT, "steady beta " + _speeds(ev, np.rad2deg(f), " deg"),
+                   "reading: the steady side slip decreases strictly from each speed to the next")
+
+
+@finding("P2")
+def _p2(ev: Evidence) -> Verdict:
+    f = [ev.final("r", v) for v in ev.speeds]
+    ok = _monotone(f)
+    return Verdict(REPRODUCED if ok else NOT, "steady r " + _speeds(ev, np.rad2deg(f), " deg/s"),
+                   "reading: the steady yaw rate increases strictly from each speed to the next")
+
+
+@finding("P3")
+def _p3(ev: Evidence) -> Verdict:
+    from fwsens import metrics
+
+    run = ev.run
+    derived = run.model.with_variant("") if run.model.variant else run.model
+    params = next(iter(run.results.values())).params
+    K = [metrics.steady_state_metrics(derived, params, v)["understeer_gradient"].value for v in ev.speeds]
+    lam = [float(np.linalg.eigvals(derived.A(params, speed_kmh=v)).real.max()) for v in ev.speeds]
+    under = all(k > 0 for k in K)
+    stable = all(x < 0 for x in lam)
+    verdict = REPRODUCED if under and stable else PARTLY if under or stable else NOT
+    return Verdict(verdict, f"K_us = {_v(K[0])} rad/(m/s^2) > 0 at every speed: {under}; largest eigenvalue real "
+                            f"part of A {_v(max(lam))} 1/s (< 0: stable at every study speed: {stable})",
+                   "reading: positive understeer gradient and all eigenvalues of A in the left half-plane at the "
+                   "study's speeds (of the vehicle, Eq. 3: misprints in the sensitivity equations do not apply)")
+
+
+@finding("P4")
+def _p4(ev: Evidence) -> Verdict:
+    return _signed_growth(ev, "dbeta_dm", -1)
+
+
+@finding("P5")
+def _p5(ev: Evidence) -> Verdict:
+    ts = _settling(ev, "dbeta_dm")
+    ratio = ts[-1] / ts[0] if ts[0] > 0 else float("nan")
+    verdict = REPRODUCED if ratio >= 2 else PARTLY if ratio > 1 else NOT
+    return Verdict(verdict, "2% settling time " + _speeds(ev, ts, " s") + f" ({_v(ratio)}x)",
+                   "reading: 'much longer' = at least twice the lowest speed's settling time at the highest speed")
+
+
+@finding("P6")
+def _p6(ev: Evidence) -> Verdict:
+    return _signed_growth(ev, "dr_dm", -1)
+
+
+@finding("P7")
+def _p7(ev: Evidence) -> Verdict:
+    ts = _settling(ev, "dr_dm")
+    ok = _monotone(ts)
+    verdict = REPRODUCED if ok else PARTLY if ts[-1] > ts[0] else NOT
+    return Verdict(verdict, "2% settling time " + _speeds(ev, ts, " s"),
+                   "reading: the settling time rises from each speed to the next")
+
+
+def _final_crossings(ev: Evidence, q: str, v: float) -> int:
+    """Crossings of the settled value that swing beyond 0.1% of the deviation's own largest magnitude."""
+    x = ev.history(q, v) - ev.final(q, v)
+    return sum(1 for _, s in analysis.zero_points(ev.run.t, x, accuracy=1e-9 * float(np.abs(x).max()))
+               if s >= analysis.COUNT_SWING)
+
+
+@finding("P8")
+def _p8(ev: Evidence) -> Verdict:
+    n = [_final_crossings(ev, "dr_dm", v) for v in ev.speeds]
+    ok = [k <= 1 for k in n]
+    out = _count(ok, "speeds without oscillation")
+    return Verdict(out.verdict, "crossings of the settled value " + _speeds(ev, n),
+                   "reading: oscillatory = crosses its settled value at least twice (overshoot and undershoot), "
+                   "each swing beyond 0.1% of the largest deviation")
+
+
+def _first_swing(ev: Evidence, q: str, v: float) -> float:
+    z = ev.events(q, v, "zero")
+    return float(z.relative.iloc[0]) if len(z) else 0.0
+
+
+@finding("P9")
+def _p9(ev: Evidence) -> Verdict:
+    sw = [_first_swing(ev, "dbeta_dI", v) for v in ev.speeds]
+    grows = _monotone(sw)
+    value = "swing of the first oscillation (second lobe / peak) " + _speeds(ev, sw)
+    verdict = REPRODUCED if grows and sw[-1] >= analysis.COUNT_SWING else PARTLY if sw[-1] > sw[0] else NOT
+    return Verdict(verdict, value, "reading: dbeta/dI settles at zero, so its overshoot is the swing through zero; "
+                                   "the swing rises from each speed to the next")
+
+
+@finding("P10")
+def _p10(ev: Evidence) -> Verdict:
+    z = {v: ev.zeros("dbeta_dI", v) for v in ev.speeds}
+    out = _count([bool(z[v]) for v in ev.speeds], "speeds with a zero point")
+    return Verdict(out.verdict, "first zero point " + ", ".join(
+        f"{z[v][0]:.3f} s at {v:g}" if z[v] else f"none at {v:g}" for v in ev.speeds) + " km/h",
+        f"reading: a sign change swinging beyond {100 * analysis.COUNT_SWING:g}% of the peak, at every speed")
+
+
+def _extremum_times(ev: Evidence, q: str, v: float, kind: str) -> list[float]:
+    """Times of the interior maxima (kind 'max') or minima ('min') of a history (sampled, refined on the samples)."""
+    x = ev.history(q, v)
+    d = np.diff(x)
+    k = np.flatnonzero(d[:-1] * d[1:] < 0) + 1
+    sel = [j for j in k if (d[j - 1] > 0) == (kind == "max")]
+    return [float(ev.run.t[j]) for j in sel]
+
+
+def _coincide(ev: Evidence, zero_q: str, state: str, kind: Callable[[float], str]) -> Verdict:
+    """An interior extremum of ``state`` (kind(v): 'max' or 'min') near the first zero point of ``zero_q``."""
+    rows, ok = [], []
+    for v in ev.speeds:
+        z = ev.zeros(zero_q, v)
+        k = kind(v)
+        ext = _extremum_times(ev, state, v, k)
+        if not z:
+            rows.append(f"no zero point at {v:g}")
+            ok.append(False)
+            continue
+        if not ext:
+            rows.append(f"zero {z[0]:.3f} s, no interior {k}imum of {state} at {v:g}")
+            ok.append(False)
+            continue
+        near = min(ext, key=lambda te: abs(te - z[0]))
+        rows.append(f"zero {z[0]:.3f} s vs {state} {k}imum {near:.2f} s at {v:g}")
+        ok.append(abs(near - z[0]) <= 0.1 * z[0])
+    out = _count(ok, "speeds where they coincide")
+    return Verdict(out.verdict, "; ".join(rows) + " km/h",
+                   f"reading: an interior extremum of {state} within 10% of the first zero time of {zero_q}")
+
+
+@finding("P11")
+def _p11(ev: Evidence) -> Verdict:
+    # the side slip's maximum in magnitude: beta is negative above the speed where it changes sign
+    return _coincide(ev, "dbeta_dI", "beta", lambda v: "max" if ev.final("beta", v) > 0 else "min")
+
+
+@finding("P12")
+def _p12(ev: Evidence) -> Verdict:
+    pk = [float(ev.events("dbeta_dI", v, "peak").value.iloc[0]) if len(ev.events("dbeta_dI", v, "peak"))
+          else float("nan") for v in ev.speeds]
+    ok_sign = all(p > 0 for p in pk)
+    grows = _monotone(pk)
+    verdict = REPRODUCED if ok_sign and grows else PARTLY if ok_sign or grows else NOT
+    return Verdict(verdict, "peak " + _speeds(ev, pk) + " (rad/(kg m^2))",
+                   "reading: the peak is positive and rises from each speed to the next")
+
+
+@finding("P13")
+def _p13(ev: Evidence) -> Verdict:
+    both = [bool(ev.zeros("dr_dI", v)) == bool(ev.zeros("dbeta_dI", v)) for v in ev.speeds]
+    pk = [float(ev.events("dr_dI", v, "peak").value.iloc[0]) if len(ev.events("dr_dI", v, "peak"))
+          else float("nan") for v in ev.speeds]
+    neg = all(p < 0 for p in pk)
+    grows = _monotone(np.abs(pk))
+    like = _count(both, "speeds where dr/dI and dbeta/dI agree on having a zero point")
+    peak_part = Verdict(REPRODUCED if neg and grows else PARTLY if neg or grows else NOT, "", "")
+    return _combine(like, peak_part, value=f"{like.value}; peak " + _speeds(ev, pk),
+                    why="reading: zero points at the same speeds as dbeta/dI, and a negative peak whose magnitude "
+                        "rises from each speed to the next")
+
+
+@finding("P14")
+def _p14(ev: Evidence) -> Verdict:
+    z = [ev.zeros("dr_dI", v) for v in ev.speeds]
+    first = [x[0] if x else float("nan") for x in z]
+    ok = [0.6 <= f <= 0.8 for f in first]
+    out = _count(ok, "speeds with the first zero point in 0.6-0.8 s")
+    return Verdict(out.verdict, "first zero point " + _speeds(ev, first, " s"),
+                   "reading: 'about 0.7 s' = within 0.1 s of it")
+
+
+@finding("P15")
+def _p15(ev: Evidence) -> Verdict:
+    out = _coincide(ev, "dr_dI", "r", lambda v: "min")
+    return Verdict(out.verdict, out.value, out.why + " (the yaw rate dips after its overshoot only where it overshoots)")
+
+
+@finding("P16")
+def _p16(ev: Evidence) -> Verdict:
+    frac = []
+    for v in ev.speeds:
+        a, b = ev.history("dbeta_dI", v), ev.history("dr_dI", v)
+        w = np.abs(a) / np.abs(a).max() * np.abs(b) / np.abs(b).max()
+        frac.append(float(w[np.sign(a) == -np.sign(b)].sum() / w.sum()))
+    ok = [f >= 0.9 for f in frac]
+    out = _count(ok, "speeds with opposite signs")
+    return Verdict(out.verdict, "magnitude-weighted share of the run with opposite signs " + _speeds(ev, frac),
+                   "reading: opposite signs over at least 90% of the run, weighted by both magnitudes")
+
+
+@finding("P17")
+def _p17(ev: Evidence) -> Verdict:
+    low = [v for v in ev.speeds if v <= 40]
+    ok = [_sign_everywhere(ev, "dbeta_dKf", v, +1) for v in low]
+    out = _count(ok, "speeds up to 40 km/h positive over the whole run")
+    finals = [ev.final("dbeta_dKf", v) for v in low]
+    return Verdict(out.verdict, out.value + "; settled " + ", ".join(f"{_v(f)} at {v:g}" for v, f in zip(low, finals))
+                   + " km/h", "reading: positive over the whole run at every study speed up to 40 km/h")
+
+
+@finding("P18")
+def _p18(ev: Evidence) -> Verdict:
+    high = [v for v in ev.speeds if v > 40]
+    return _signed_growth(ev, "dbeta_dKf", -1, high)
+
+
+@finding("P19")
+def _p19(ev: Evidence) -> Verdict:
+    z = {v: ev.zeros("dbeta_dKf", v, swing=0.0) for v in ev.speeds}
+    ok = [any(t < 0.5 for t in z[v]) for v in ev.speeds]
+    out = _count(ok, "speeds with a zero point before 0.5 s")
+    return Verdict(out.verdict, "zero points " + ", ".join(
+        (", ".join(f"{t:.3f} s" for t in z[v]) or "none") + f" at {v:g}" for v in ev.speeds) + " km/h",
+        "reading: a sign change in 0-0.5 s at every speed")
+
+
+@finding("P20")
+def _p20(ev: Evidence) -> Verdict:
+    ok = [_sign_everywhere(ev, "dr_dKf", v, +1) for v in ev.speeds]
+    out = _count(ok, "speeds positive over the whole run without a zero point")
+    return Verdict(out.verdict, out.value, "reading: positive wherever above the accuracy, no sign change")
+
+
+@finding("P21")
+def _p21(ev: Evidence) -> Verdict:
+    s = [ev.size("dr_dKf", v) for v in ev.speeds]
+    ok = _monotone(s)
+    return Verdict(REPRODUCED if ok else PARTLY if s[-1] > s[0] else NOT, "largest magnitude " + _speeds(ev, s),
+                   "reading: the largest magnitude rises from each speed to the next")
+
+
+@finding("P22")
+def _p22(ev: Evidence) -> Verdict:
+    return _signed_growth(ev, "dbeta_dKr", +1)
+
+
+@finding("P23")
+def _p23(ev: Evidence) -> Verdict:
+    return _no_zero(ev, "dbeta_dKr")
+
+
+@finding("P24")
+def _p24(ev: Evidence) -> Verdict:
+    return _overshoot_at(ev, "dbeta_dKr", lambda v: v >= 110, "at about 120 km/h (110 km/h and above)")
+
+
+@finding("P25")
+def _p25(ev: Evidence) -> Verdict:
+    return _signed_growth(ev, "dr_dKr", -1)
+
+
+@finding("P26")
+def _p26(ev: Evidence) -> Verdict:
+    return _overshoot_at(ev, "dr_dKr", lambda v: v > 100, "above 100 km/h")
+
+
+@finding("P27")
+def _p27(ev: Evidence) -> Verdict:
+    speeds = [v for v in ev.speeds if ev.excess("dr_dKr", v) > VISIBLE]
+    if not speeds:
+        return Verdict(NOT, "no visible overshoot of dr/dKr at any speed", "the claim presupposes an overshoot")
+    ok = []
+    for v in speeds:
+        pk = ev.events("dr_dKr", v, "peak")
+        ok.append(len(pk) > 0 and abs(float(pk.value.iloc[0])) > abs(ev.final("dr_dKr", v)))
+    out = _count(ok, "speeds with an overshoot where it is the largest magnitude")
+    return Verdict(out.verdict, out.value + " (" + ", ".join(f"{v:g}" for v in speeds) + " km/h)",
+                   "reading: where dr/dKr overshoots visibly, its overshoot is its largest magnitude")
+
+
+@finding("P28")
+def _p28(ev: Evidence) -> Verdict:
+    return _opposite(ev, [("dbeta_dKr", "dbeta_dKf"), ("dr_dKr", "dr_dKf")])
+
+
+@finding("P29")
+def _p29(ev: Evidence) -> Verdict:
+    return _signed_growth(ev, "dbeta_dlf", -1)
+
+
+@finding("P30")
+def _p30(ev: Evidence) -> Verdict:
+    return _signed_growth(ev, "dr_dlf", +1)
+
+
+@finding("P31")
+def _p31(ev: Evidence) -> Verdict:
+    rows, ok = [], []
+    for v in ev.speeds:
+        a, b = ev.history("dbeta_dlf", v), ev.history("dr_dlf", v)
+        corr = float(np.corrcoef(np.abs(a), np.abs(b))[0, 1])
+        hump = len(ev.events("dr_dlf", v, "hump")) + len(ev.zeros("dr_dlf", v, 0.0))
+        hump_b = len(ev.events("dbeta_dlf", v, "hump")) + len(ev.zeros("dbeta_dlf", v, 0.0))
+        different = corr < 0.9 or hump != hump_b
+        ok.append(different)
+        rows.append(f"{v:g} km/h: shape correlation {corr:.2f}, humps or zero points {hump} vs {hump_b}")
+    out = _count(ok, "speeds with different shapes")
+    return Verdict(out.verdict, "; ".join(rows),
+                   "reading: 'quite differently' = magnitude shapes correlated below 0.9, or a hump or zero point "
+                   "in one and not the other")
+
+
+@finding("P32")
+def _p32(ev: Evidence) -> Verdict:
+    return _overshoot_at(ev, "dr_dlf", lambda v: v > 100, "above 100 km/h")
+
+
+@finding("P33")
+def _p33(ev: Evidence) -> Verdict:
+    return _signed_growth(ev, "dbeta_dlr", +1)
+
+
+@finding("P34")
+def _p34(ev: Evidence) -> Verdict:
+    return _no_zero(ev, "dbeta_dlr")
+
+
+@finding("P35")
+def _p35(ev: Evidence) -> Verdict:
+    return _signed_growth(ev, "dr_dlr", -1)
+
+
+@finding("P36")
+def _p36(ev: Evidence) -> Verdict:
+    return _no_zero(ev, "dr_dlr")
+
+
+@finding("P37")
+def _p37(ev: Evidence) -> Verdict:
+    return _opposite(ev, [("dbeta_dlr", "dbeta_dlf"), ("dr_dlr", "dr_dlf")])
+
+
+# ---- rankings --------------------------------------------------------------------------------------------
+def _published() -> dict[int, dict[str, Any]]:
+    return {int(k): v for k, v in findings()["rankings"].items()}
+
+
+def _names(order: Sequence[tuple[str, float]]) -> list[str]:
+    return [p for p, _ in order]
+
+
+@finding("P38")
+def _p38(ev: Evidence) -> Verdict:
+    rows, ok = [], []
+    for crit in ev.criteria():
+        changes = []
+        for state in ev.run.model.state_names:
+            orders = [_names(ev.order(state, v, crit)) for v in ev.speeds]
+            changes.append(any(a != b for a, b in zip(orders[:-1], orders[1:])))
+        ok.append(all(changes))
+        rows.append(f"{crit}: changes for " + (", ".join(s for s, c in zip(ev.run.model.state_names, changes) if c)
+                                               or "neither state"))
+    out = _count(ok, "criteria under which both states' orders change")
+    return Verdict(out.verdict, "; ".join(rows), "reading: the order at the study's speeds is not the same at every "
+                                                 "speed, for both states")
+
+
+@finding("P39", "P40", "P41", "P42")
+def _published_order(ev: Evidence) -> Verdict:
+    fig = next(n for n, r in _published().items() if r["finding"] == ev.finding_id)
+    pub = _published()[fig]
+    matches, rows = [], []
+    for crit in ev.criteria():
+        got = _names(ev.order(pub["state"], pub["speed_kmh"], crit))
+        if got == list(pub["order"]):
+            matches.append(crit)
+        rows.append(f"{crit}: {' > '.join(got)}")
+    if matches:
+        return Verdict(REPRODUCED, "; ".join(rows), "the published order under " + ", ".join(matches))
+    best = max(ev.criteria(), key=lambda c: _agreement(_names(ev.order(pub["state"], pub["speed_kmh"], c)),
+                                                       list(pub["order"])))
+    got = _names(ev.order(pub["state"], pub["speed_kmh"], best))
+    k = _agreement(got, list(pub["order"]))
+    return Verdict(PARTLY if k >= 3 else NOT, "; ".join(rows),
+                   f"no criterion gives the published order; the closest ({best}) agrees on {k} of 6 places")
+
+
+def _agreement(a: Sequence[str], b: Sequence[str]) -> int:
+    return sum(x == y for x, y in zip(a, b))
+
+
+def _ranks(ev: Evidence, state: str, v: float, names: Sequence[str]) -> dict[str, list[int]]:
+    """Ranks of ``names`` under every criterion."""
+    out: dict[str, list[int]] = {n: [] for n in names}
+    for crit in ev.criteria():
+        order = _names(ev.order(state, v, crit))
+        for n in names:
+            out[n].append(order.index(n) + 1)
+    return out
+
+
+def _under_criteria(ev: Evidence, ok: Sequence[bool], what: str, ranks: str, reading: str) -> Verdict:
+    out = _count(ok, "criteria")
+    return Verdict(out.verdict, f"{what} under {out.value} ({', '.join(ev.criteria())}): {ranks}", reading)
+
+
+@finding("P43")
+def _p43(ev: Evidence) -> Verdict:
+    r = _ranks(ev, "beta", 40.0, ["Kf", "I"])
+    ok = [a >= 5 and b >= 5 for a, b in zip(r["Kf"], r["I"])]
+    return _under_criteria(ev, ok, "Kf and I in the last two places", f"Kf ranks {r['Kf']}, I ranks {r['I']}",
+                           "reading: 'minor' = the two lowest ranks of beta at 40 km/h")
+
+
+@finding("P44")
+def _p44(ev: Evidence) -> Verdict:
+    rows, ok = [], []
+    for q in ("dbeta_dKf", "dbeta_dI"):
+        x, t = ev.history(q, 40.0), ev.run.t
+        early = np.abs(x[t <= 0.5]).max()
+        settled = abs(ev.final(q, 40.0))
+        ext = [tt for tt in _extremum_times(ev, q, 40.0, "max") + _extremum_times(ev, q, 40.0, "min") if tt <= 0.5]
+        ok.append(bool(ext) and early > settled)
+        rows.append(f"{q}: extrema in 0-0.5 s at {', '.join(f'{tt:.2f}' for tt in ext) or 'none'} s, "
+                    f"largest magnitude there {_v(early)} vs settled {_v(settled)}")
+    out = _count(ok, "sensitivities")
+    return Verdict(out.verdict, "; ".join(rows), "reading: at 40 km/h each has an extremum in the first 0.5 s that is "
+                                                 "larger than its settled value (a transient that matters)")
+
+
+@finding("P45")
+def _p45(ev: Evidence) -> Verdict:
+    r = _ranks(ev, "r", 40.0, ["I"])
+    ok = [x == 6 for x in r["I"]]
+    return _under_criteria(ev, ok, "I last for r at 40 km/h", f"I ranks {r['I']}", "reading: rank 6 of 6")
+
+
+@finding("P46")
+def _p46(ev: Evidence) -> Verdict:
+    ok, rows = [], []
+    for crit in ev.criteria():
+        firsts = [_names(ev.order(p["state"], p["speed_kmh"], crit))[0] for p in _published().values()]
+        ok.append(all(f == "lr" for f in firsts))
+        rows.append(f"{crit}: {', '.join(firsts)}")
+    out = _count(ok, "criteria")
+    return Verdict(out.verdict, f"rank 1 in Figs. 16-19 under {out.value}: " + "; ".join(rows),
+                   "reading: lr has rank 1 in all four figures")
+
+
+@finding("P47")
+def _p47(ev: Evidence) -> Verdict:
+    run = ev.run
+    if not run.rank_changes:
+        return Verdict(NOT_TESTED, "no speed sweep", "the rank-change sweep needs a linear model")
+    rows, ok = [], []
+    for crit in ev.criteria():
+        sp = [c.speed_kmh for c in run.rank_changes if c.criterion == crit and 40 <= c.speed_kmh <= 80]
+        inside = [s for s in sp if 35 <= s <= 65]
+        ok.append(bool(sp) and len(inside) == len(sp))
+        rows.append(f"{crit}: swaps between 40 and 80 km/h at {', '.join(f'{s:.1f}' for s in sorted(sp)) or 'none'}")
+    out = _count(ok, "criteria")
+    return Verdict(out.verdict, "; ".join(rows) + " km/h",
+                   "reading: every swap of two design variables between Figs. 16/17 (40 km/h) and 18/19 (80 km/h) lies "
+                   f"at about 40-60 km/h (35-65 km/h), under {out.value}")
+
+
+@finding("P48")
+def _p48(ev: Evidence) -> Verdict:
+    sens = ev.run.model.coupled_names[ev.run.model.n_z:]
+    n = {v: sum(1 for q in sens if ev.zeros(q, v)) for v in ev.speeds}
+    total = sum(n.values())
+    return Verdict(REPRODUCED if total else NOT, "sensitivities with zero points " + _speeds(ev, list(n.values())),
+                   f"reading: sign changes swinging beyond {100 * analysis.COUNT_SWING:g}% of the peak exist; that they "
+                   "are critical for design is an interpretation, not tested")
+
+
+def _mean_ranks(ev: Evidence, crit: str) -> dict[str, float]:
+    names = ev.run.model.parameter_names
+    out = {n: 0.0 for n in names}
+    for p in _published().values():
+        order = _names(ev.order(p["state"], p["speed_kmh"], crit))
+        for n in names:
+            out[n] += (order.index(n) + 1) / len(_published())
+    return out
+
+
+@finding("P49", "P50")
+def _p49(ev: Evidence) -> Verdict:
+    # P49: lr and lf lead; P50: Kf and Kr lead the rest (the "second" group, whatever P49's verdict)
+    lead, among = ({"lr", "lf"}, None) if ev.finding_id == "P49" else ({"Kf", "Kr"}, {"lr", "lf"})
+    ok, rows = [], []
+    for crit in ev.criteria():
+        mr = _mean_ranks(ev, crit)
+        order = [n for n in sorted(mr, key=mr.__getitem__) if among is None or n not in among]
+        ok.append(set(order[:2]) == lead)
+        rows.append(f"{crit}: " + ", ".join(f"{n} {mr[n]:.2f}" for n in sorted(mr, key=mr.__getitem__)))
+    out = _count(ok, "criteria")
+    where = "the first two places" if among is None else "the first two places after lr and lf"
+    return Verdict(out.verdict, "mean rank over Figs. 16-19: " + "; ".join(rows),
+                   f"reading: {' and '.join(sorted(lead))} take {where} of the mean rank over the four "
+                   f"figures, under {out.value}")
+
+
+@finding("P51")
+def _p51(ev: Evidence) -> Verdict:
+    run = ev.run
+    if run.method not in ("cvodes", "vode-adams", "cvodes-sens"):
+        return Verdict(NOT_TESTED, f"method {run.method}",
+                       "this run is not integrated by an Adams method (the replays use the exact solution)")
+    stats = [r.stats for r in run.results.values()]
+    orders = [s.get("max_order_used") for s in stats if s.get("max_order_used") is not None]
+    steps = [s.get("steps") for s in stats]
+    variable_order = bool(orders) and max(orders) > 1
+    value = (f"{run.method}: one coupled system of {run.model.n_y} equations; steps {', '.join(map(str, steps))}; "
+             f"largest order used {max(orders) if orders else '-'}")
+    return Verdict(REPRODUCED if variable_order else PARTLY, value,
+                   "states and sensitivities in one system, Adams-Moulton with variable step and order (CVODES / VODE)")
+
+
+# ---- evaluation ----------------------------------------------------------------------------------------
+CLAIM_COLUMNS = ("finding", "text", "equations", "verdict", "value", "why")
+
+
+def evaluate(run: StudyRun, finite: pd.DataFrame) -> pd.DataFrame:
+    """Every finding's verdict for one run: columns :data:`CLAIM_COLUMNS` (``equations`` is the run's label)."""
+    texts = findings()["findings"]
+    rows = []
+    for fid in texts:
+        ev = Evidence(run, finite, fid)
+        v = PREDICATES[fid](ev)
+        if run.unstable_speeds and v.verdict != NOT_TESTED and _reads_sensitivities(fid):
+            v = Verdict(v.verdict, v.value, v.why + "; the replayed sensitivity system is UNSTABLE, so this verdict "
+                                                    "rests on sensitivities that grow without bound")
+        rows.append((fid, texts[fid], run.label, v.verdict, v.value, v.why))
+    return pd.DataFrame(rows, columns=list(CLAIM_COLUMNS))
+
+
+def _reads_sensitivities(fid: str) -> bool:
+    return fid not in ("P1", "P2", "P3", "P51")
+
+
+def counts(claims: pd.DataFrame) -> dict[str, int]:
+    """Number of findings per verdict, in the order reproduced, partly, not, not tested."""
+    return {k: int((claims.verdict == k).sum()) for k in (REPRODUCED, PARTLY, NOT, NOT_TESTED)}
+
+
+# ---- finite perturbations ----------------------------------------------------------------------------
+def finite_rankings(model: Any, params: Mapping[str, float], speeds: Sequence[float], steer: Any, t_end: float,
+                    n_out: int, fraction: float = 0.01) -> pd.DataFrame:
+    """Rankings of finite +-``fraction`` perturbations of each design variable (exact solution of Eq. 3).
+
+    ``finite +1%``: ``z(b_j (1 + fraction)) - z(b)``; ``finite -1%``: ``z(b) - z(b_j (1 - fraction))`` (both signed
+    like ``fraction b_j dz/db_j``). Finite perturbations integrate the state equations only, so the study's
+    misprints in the sensitivity equations do not enter them. Columns as
+    :func:`fwsens.products.rankings`, plus ``reading``.
+    """
+    from fwsens.equilibrium import steady_state
+    from fwsens.simulation import simulate_batch
+
+    derived = model.with_variant("") if model.variant else model
+    b = np.array([params[n] for n in derived.parameter_names])
+    nb = len(b)
+    rows = []
+    for v in speeds:
+        P = np.tile(b, (2 * nb + 1, 1))
+        for j in range(nb):
+            P[1 + j, j] *= 1 + fraction
+            P[1 + nb + j, j] *= 1 - fraction
+        batch = simulate_batch(derived, P, np.full(len(P), float(v)), steer, t_end, n_out=n_out, method="exact")
+        z = batch.states  # (n_vehicle, n_t, n_z)
+        zs = np.array([steady_state(derived, p, float(v), steer.front_wheel_rad).z for p in P])
+        t = batch.t
+        for reading, d, ds in (("finite +1%", z[1:1 + nb] - z[0], zs[1:1 + nb] - zs[0]),
+                               ("finite -1%", z[0] - z[1 + nb:], zs[0] - zs[1 + nb:])):
+            hist = np.moveaxis(d, 0, -1)  # (n_t, n_z, n_b)
+            for i, state in enumerate(derived.state_names):
+                for crit in analysis.CRITERIA:
+                    ranked = analysis.rank(t, hist[:, i, :], derived.parameter_names, crit, ds[:, i])
+                    rows += [(float(v), state, crit, item.rank, item.parameter, item.value, reading)
+                             for item in ranked]
+    from fwsens.products import RANKING_COLUMNS
+
+    return pd.DataFrame(rows, columns=[*RANKING_COLUMNS, "reading"])
+
+
+# ---- rankings side by side ---------------------------------------------------------------------------
+COMPARISON_COLUMNS = ("figure", "state", "speed_kmh", "published", "equations", "reading", "criterion", "order",
+                      "matches", "places", "near_ties")
+
+
+def _near_ties(order: Sequence[tuple[str, float]]) -> list[tuple[str, str, float]]:
+    out = []
+    for (a, va), (b, vb) in zip(order[:-1], order[1:]):
+        big = max(abs(va), abs(vb))
+        if big > 0 and (abs(va) - abs(vb)) / big < NEAR_TIE:
+            out.append((a, b, (abs(va) - abs(vb)) / big))
+    return out
+
+
+def ranking_comparison(runs: Sequence[StudyRun], finite: pd.DataFrame) -> pd.DataFrame:
+    """Published vs computed order of Figs. 16-19 for each run (DDM) and each finite reading, under every criterion.
+
+    ``matches``: the computed order is the published one; ``places``: how many of the six places agree;
+    ``near_ties``: adjacent design variables within :data:`NEAR_TIE` of each other, as ``a/b d%`` with the
+    speed where they swap (from the run's fine sweep) when it lies within 20 km/h.
+    """
+    rows = []
+    for fig, pub in _published().items():
+        state, v, published = pub["state"], float(pub["speed_kmh"]), list(pub["order"])
+        sources: list[tuple[str, str, Evidence]] = [(r.label, "derivative", Evidence(r, finite)) for r in runs]
+        sources += [("Eq. 3 (no sensitivity equations)", reading, Evidence(runs[0], finite))
+                    for reading in READINGS[1:]]
+        for label, reading, ev in sources:
+            for crit in ev.criteria():
+                order = ev.order(state, v, crit, reading)
+                if not order:
+                    continue
+                names = _names(order)
+                ties = []
+                for a, b, d in _near_ties(order):
+                    swaps = [c.speed_kmh for c in ev.run.rank_changes
+                             if c.state == state and c.criterion == crit and {c.faster, c.slower} == {a, b}
+                             and abs(c.speed_kmh - v) <= 20] if reading == "derivative" else []
+                    ties.append(f"{a}/{b} {100 * d:.1f}%" + (f" (swap at {swaps[0]:.1f} km/h)" if swaps else ""))
+                rows.append((fig, state, v, " > ".join(published), label, reading, crit, " > ".join(names),
+                             names == published, _agreement(names, published), "; ".join(ties)))
+    return pd.DataFrame(rows, columns=list(COMPARISON_COLUMNS))
+
+
+def ranking_sentence(comparison: pd.DataFrame) -> str:
+    """One sentence, derived from the comparison: which combination reproduces all four published orders."""
+    n_fig = comparison.figure.nunique()
+    by = comparison.groupby(["equations", "reading", "criterion"], sort=False).matches.sum()
+    full = [k for k, n in by.items() if n == n_fig]
+    if full:
+        return ("All four published orders (Figs. 16-19) are reproduced by: "
+                + "; ".join(f"{e}, {r}, {c} criterion" for e, r, c in full) + ".")
+    best = by.max()
+    tops = [k for k, n in by.items() if n == best]
+    return (f"No combination of equations, reading and criterion reproduces all four published orders; "
+            f"the closest reproduce {int(best)} of {n_fig}: " + "; ".join(f"{e}, {r}, {c}" for e, r, c in tops) + ".")
