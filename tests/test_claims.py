@@ -1,0 +1,85 @@
+"""The study's findings as predicates, and the published rankings beside ours (issue 12)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import fwsens
+from fwsens import claims, study
+
+
+@pytest.fixture(scope="module")
+def full():
+    return study.run(sweep_step_kmh=1.0)
+
+
+def test_every_finding_has_a_predicate_and_back(full):
+    ids = list(claims.findings()["findings"])
+    assert ids == [f"P{k}" for k in range(1, 52)]
+    assert set(claims.PREDICATES) == set(ids)
+    for run in full.runs:
+        c = full.claims[full.claims.equations == run.label]
+        assert list(c.finding) == ids
+        assert set(c.verdict) <= {claims.REPRODUCED, claims.PARTLY, claims.NOT, claims.NOT_TESTED}
+        assert all(c.value.str.len() > 0) and all(c.why.str.len() > 0)
+        assert sum(claims.counts(c).values()) == 51
+
+
+def _verdict(full, label, fid):
+    c = full.claims
+    return c[(c.equations == label) & (c.finding == fid)].verdict.iloc[0]
+
+
+def test_verdicts_follow_the_numbers(full):
+    derived, eq8, a5 = (r.label for r in full.runs)
+    # the Eq. (8) misprint flips the sign of A(2,2) in the sensitivity equations: unstable, sensitivities explode
+    assert _verdict(full, derived, "P4") == claims.REPRODUCED
+    assert _verdict(full, eq8, "P4") == claims.NOT
+    # the states do not depend on the sensitivity equations: P1-P3 hold for every replay
+    for label in (derived, eq8, a5):
+        assert _verdict(full, label, "P1") == _verdict(full, label, "P2") == claims.REPRODUCED
+    # P51 is about the integrator; the replays are solved exactly, so it is not tested there
+    assert _verdict(full, derived, "P51") == claims.REPRODUCED
+    assert _verdict(full, a5, "P51") == claims.NOT_TESTED
+
+
+def test_a_predicate_turns_when_the_data_turn():
+    """Speeds listed from fast to slow: everything that "grows with speed" now falls, and the verdict says so."""
+    run = study.run_study(speeds=tuple(reversed(study.SPEEDS_KMH)), sweep_step_kmh=None, method="exact")
+    fin = claims.finite_rankings(run.model, next(iter(run.results.values())).params, [40.0, 80.0], study.STEER,
+                                 study.T_END, study.N_OUT)
+    c = claims.evaluate(run, fin).set_index("finding").verdict
+    assert c["P1"] == claims.NOT and c["P2"] == claims.NOT  # steady beta now rises, r falls
+    assert c["P21"] == claims.NOT and c["P12"] != claims.REPRODUCED
+
+
+def test_finite_perturbation_orders_recomputed(full, model, nominal):
+    row = full.comparison[(full.comparison.figure == 18) & (full.comparison.reading == "finite +1%")
+                          & (full.comparison.criterion == "end")].iloc[0]
+    base = fwsens.simulate(model, speed_kmh=80, steer=study.STEER, method="exact").states[-1, 0]
+    delta = []
+    for j in range(6):
+        b = nominal.copy()
+        b[j] *= 1.01
+        delta.append(fwsens.simulate(model, b, speed_kmh=80, steer=study.STEER, method="exact").states[-1, 0] - base)
+    order = [model.parameter_names[j] for j in np.argsort(-np.abs(delta), kind="stable")]
+    assert row.order == " > ".join(order)
+    assert row.published == "lr > Kr > lf > Kf > m > I"
+    assert row.matches == (order == ["lr", "Kr", "lf", "Kf", "m", "I"])
+
+
+def test_near_tie_of_fig18_is_flagged_with_its_swap_speed(full):
+    row = full.comparison[(full.comparison.figure == 18) & (full.comparison.equations == "as derived")
+                          & (full.comparison.criterion == "settled")].iloc[0]
+    assert row.order.endswith("m > Kf > I")
+    assert "m/Kf 2." in row.near_ties and "swap at 8" in row.near_ties
+
+
+def test_the_ranking_sentence_is_derived_from_the_table(full):
+    sentence = claims.ranking_sentence(full.comparison)
+    assert sentence.startswith("No combination") and "Eq. (A.5)" in sentence
+    forged = full.comparison.copy()
+    forged.loc[(forged.equations == "as derived") & (forged.criterion == "rms"), "matches"] = True
+    assert claims.ranking_sentence(forged).startswith("All four published orders (Figs. 16-19) are reproduced by: "
+                                                      "as derived, derivative, rms criterion")
