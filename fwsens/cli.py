@@ -2,11 +2,11 @@
 
 Examples
 --------
-    fwsens study --out study-out               # reproduce the study (Figs. 2-19, tables, report)
+    fwsens study --out study-out               # reproduce the study and replay its misprints (report, figures)
     fwsens run my-car.toml                     # your vehicle, manoeuvre and speeds (see fwsens run --help)
     fwsens presets                             # vehicle presets usable as [vehicle] preset = "..."
     fwsens freq --out freq-out --speeds 40 80  # Bode plots and frequency-domain sensitivities
-    fwsens study --out o --as-printed 8 A.5    # plus replays with the printed (misprinted) equations
+    fwsens study --out o --as-printed A.5      # replay only printed Eq. A.5 (--no-replays: none)
     fwsens verify                              # the study's errata table
     fwsens latex                               # the model equations as LaTeX
     fwsens models                              # generated models
@@ -29,8 +29,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, NoReturn
 
-from fwsens import outputs
-from fwsens.errors import ModelBuildError, SolverError
+# The command's work is matrices of 2x2 to 15x15, where BLAS threads only spin against each other (on 2
+# busy cores they made `fwsens study` take 4x its CPU time); set before numpy loads, unless the user chose.
+# Only the command does this: the API leaves the choice to the calling program.
+if "numpy" not in sys.modules:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from fwsens import outputs  # noqa: E402 (after the thread setting, before numpy loads)
+from fwsens.errors import ModelBuildError, SolverError  # noqa: E402
 
 EXIT_USAGE = 2
 #: Figure formats of ``study`` and ``freq`` (as :data:`fwsens.study.FORMATS`, not imported: ``--help`` stays fast).
@@ -105,7 +111,9 @@ def cmd_study(args: argparse.Namespace) -> int:
         return _fail(f"--method {args.method!r}: accepted {', '.join(choices)}")
     method = study.study_method(args.method)  # auto: the study's cvodes, or the same method in scipy
     out = _out(args.out)
-    replay_ids = list(dict.fromkeys(args.as_printed or []))
+    if args.no_replays and args.as_printed:
+        return _fail("--no-replays and --as-printed: accepted one of them")
+    replay_ids = [] if args.no_replays else list(dict.fromkeys(args.as_printed or study.replays_that_differ()))
     for eq in replay_ids:
         study.replay_variant(eq)  # validates the ID before any work
     n_runs = 1 + len(replay_ids)
@@ -117,22 +125,20 @@ def cmd_study(args: argparse.Namespace) -> int:
             bar.set_postfix_str(what, refresh=False)
             bar.update()
 
-        what = "fwsens study" + "".join(f" --as-printed {eq}" for eq in replay_ids)
+        what = "fwsens study" + ("".join(f" --as-printed {eq}" for eq in replay_ids) if args.as_printed else
+                                 " --no-replays" if args.no_replays else "")
         # warnings printed only once the output is published: a failure is one line
         with _reported_warnings(method), atomic_directory(out, force=args.force, run=what) as tmp:
-            run = study.run_study(method=args.method, progress=progress)
-            replays = []
-            for eq in replay_ids:
-                rp = study.run_study(method=args.method, as_printed=eq, progress=progress)
-                folder = f"as-printed-{eq.replace('.', '')}"
-                (tmp / folder).mkdir()
-                report.write_run(rp, tmp / folder, args.format, progress)
-                replays.append((eq, folder, rp))
-            report.write_run(run, tmp, args.format, progress, replays)
+            result = study.run(method=args.method, replays=replay_ids, progress=progress)
+            report.write_study(result, tmp, args.format, progress)
     if not args.quiet:
         fell_back = study.FALLBACK_NOTE if args.method == "auto" and method != study.STUDY_METHOD else ""
-        print(f"fwsens study: wrote {args.out}/ (report.md, report.html, timeseries.csv, rankings.csv, "
-              f"events.csv, figures/) in {time.perf_counter() - t0:.1f} s with method {method}{fell_back}")
+        replays = ", ".join(f"{report.folder_of(r)}/ (Eq. {r.replay}, exact{', UNSTABLE' if r.unstable_speeds else ''})"
+                            for r in result.replays)
+        print(f"fwsens study: wrote {args.out}/ (report.md, report.html, claims.csv, comparison.csv, rankings.csv, "
+              f"events.csv, dynamics.csv, timeseries.csv, figures/"
+              + (f"; replays {replays}" if replays else "") + f") in {time.perf_counter() - t0:.1f} s "
+              f"with method {method}{fell_back}")
     return 0
 
 
@@ -362,8 +368,11 @@ def parser() -> argparse.ArgumentParser:
                    help="backend; auto: cvodes (the study's Adams-Moulton method) when it is built, else "
                         "vode-adams, the same method in scipy (default: %(default)s)")
     s.add_argument("--as-printed", nargs="+", metavar="ID", choices=tuple(load_study_data()["replay_variants"]),
-                   help="also replay with printed equation ID substituted, one folder each; ID one of "
-                        "%(choices)s (default: none)")
+                   help="replay these printed equations (substituted one at a time, one folder each; ID one of "
+                        "%(choices)s) instead of the default: every printed equation that differs from the "
+                        "derivation")
+    s.add_argument("--no-replays", action="store_true",
+                   help="only the derived study, no as-printed replays (default: replay every misprint)")
     s.add_argument("--format", default="png", choices=FIGURE_FORMATS, help="figure format (default: %(default)s)")
     s.add_argument("--force", action="store_true",
                    help="replace an existing output directory written by fwsens (default: refuse)")

@@ -1,297 +1,508 @@
-"""Format a finished study run: CSV tables, figures, report.md and report.html.
+"""Format a finished study: CSV tables, figures, report.md and a self-contained report.html.
 
-Everything here reads a :class:`fwsens.study.StudyRun`, whose products were
-computed once by :func:`fwsens.study.run_study`; nothing is simulated or
-ranked here. Every sentence with a number is built from those products;
-nothing about the results is typed in.
+Everything here reads a :class:`fwsens.study.Study` (the derived run, the
+as-printed replays and their comparison with the paper), computed once by
+:func:`fwsens.study.run`; nothing is simulated, ranked or judged here. Every
+sentence with a number is built from those products; nothing about the
+results is typed in.
 """
 
 from __future__ import annotations
 
-import base64
-import re
 from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pandas as pd
 
-from fwsens import analysis, plots
+from fwsens import analysis, claims, plots
 from fwsens.models import load_study_data
 from fwsens.outputs import markdown_table, write_table
 from fwsens.products import EVENTS_NOTE, RANKINGS_NOTE
-from fwsens.study import NORMALISED_FIGURES, STEER, StudyRun, replay_deviation
+from fwsens.study import NORMALISED_FIGURES, STEER, Study, StudyRun, replay_deviation
+from fwsens.units import KMH
 
 if TYPE_CHECKING:
-    import pandas as pd
+    from fwsens.metrics import Metric
 
 Progress = Callable[[str], None]
 
+CLAIMS_NOTE = ("verdict of each numbered finding of the study (fwsens/data/study_findings.toml), computed by the "
+               "predicate of that ID in fwsens/claims.py; value: the numbers it rests on (SI unless a unit is given)")
+COMPARISON_NOTE = ("published vs computed order of Figs. 16-19; reading: derivative = 0.01 b_j dz/db_j (DDM), "
+                   "finite +-1% = z(b_j (1 +- 0.01)) - z(b) of the state equations; near_ties: adjacent design "
+                   "variables within 5% of each other")
+DYNAMICS_NOTE = ("per speed: eigenvalues of A, natural frequency sqrt(det A), damping ratio -tr A/(2 sqrt(det A)), "
+                 "steady-state metrics; d_<b>: derivative per SI unit of design variable b")
 
-def write_tables(run: StudyRun, out: Path) -> None:
-    """``timeseries.csv``, ``rankings.csv`` and ``events.csv``, each with the provenance first."""
-    write_table(out / "timeseries.csv", run.timeseries, run.provenance.lines())
-    write_table(out / "rankings.csv", run.rankings, run.provenance.lines(RANKINGS_NOTE))
-    write_table(out / "events.csv", run.events, run.provenance.lines(EVENTS_NOTE))
+
+def folder_of(run: StudyRun) -> str:
+    """The sub-folder of a replay's outputs (``as-printed-A5``); "" for the derived run."""
+    return f"as-printed-{run.replay.replace('.', '')}" if run.replay else ""
+
+
+# ---- files -----------------------------------------------------------------------------------------------
+def write_tables(study: Study, run: StudyRun, out: Path) -> None:
+    """``timeseries.csv``, ``rankings.csv``, ``events.csv`` and ``claims.csv`` of ``run`` (SI, provenance first);
+    with the derived run also ``comparison.csv`` and ``dynamics.csv``."""
+    prov = run.provenance
+    write_table(out / "timeseries.csv", run.timeseries, prov.lines())
+    write_table(out / "rankings.csv", run.rankings, prov.lines(RANKINGS_NOTE))
+    write_table(out / "events.csv", run.events, prov.lines(EVENTS_NOTE))
+    write_table(out / "claims.csv", study.claims[study.claims.equations == run.label], prov.lines(CLAIMS_NOTE))
+    if run is study.derived:
+        write_table(out / "comparison.csv", study.comparison, prov.lines(COMPARISON_NOTE))
+        if len(study.dynamics):
+            write_table(out / "dynamics.csv", study.dynamics, prov.lines(DYNAMICS_NOTE))
 
 
 def write_figures(run: StudyRun, out: Path, fmt: str, progress: Progress | None = None) -> list[str]:
-    """Figs. 2-19 into ``out/figures`` (a replay's carry its title) and a contact sheet; returns the names."""
+    """Figs. 2-19 of ``run`` into ``out/figures``; returns the file names in order."""
     figdir = out / "figures"
     figdir.mkdir()
     suptitle = run.provenance.title if run.replay else None
-    names = plots.write_figures(run.figures, figdir, [fmt], suptitle, progress)
-    sheet = plots.contact_sheet(run.figures, f"Figs. 2-19, {run.label}")
-    plots.save(sheet, figdir / "contact_sheet.png", "png")
-    return names
+    return plots.write_figures(run.figures, figdir, [fmt], suptitle, progress)
 
 
-# ---- the report --------------------------------------------------------------
-
+# ---- formatting --------------------------------------------------------------------------------------------
 def _g(x: float | None, digits: int = 4) -> str:
     return "-" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{digits}g}"
 
 
-def _state_scale(run: StudyRun, i: int) -> tuple[str, float]:
-    return plots.edge_unit(run.model.states[i].unit)
+def _unit(run: StudyRun, state: str) -> tuple[str, float]:
+    return plots.edge_unit(run.model.states[run.model.state_names.index(state)].unit)
 
 
-def _trend(speeds: Sequence[float], values: Sequence[float]) -> str:
-    d = np.diff(values)
-    if np.all(d > 0):
-        return "rises monotonically"
-    if np.all(d < 0):
-        return "falls monotonically"
-    k = int(np.argmax(np.abs(values)))
-    return f"is largest in magnitude at {speeds[k]:g} km/h"
+def _verdict_mark(verdict: str) -> str:
+    return {claims.REPRODUCED: "reproduced", claims.PARTLY: "partly", claims.NOT: "**not**",
+            claims.NOT_TESTED: "not tested"}[verdict]
 
 
-def observations(run: StudyRun) -> list[str]:
-    """Statements a reader of the study would check, from the computed numbers."""
-    m, speeds, events = run.model, run.speeds, run.events
+def _counts_text(c: dict[str, int]) -> str:
+    return (f"{c[claims.REPRODUCED]} reproduced, {c[claims.PARTLY]} partly, {c[claims.NOT]} not reproduced"
+            + (f", {c[claims.NOT_TESTED]} not tested" if c[claims.NOT_TESTED] else ""))
+
+
+def _summary(study: Study, run: StudyRun) -> list[str]:
     out = []
-    for i, q in enumerate(m.states):
-        unit, k = _state_scale(run, i)
-        finals = [run.final(v, i) * k for v in speeds]
-        what = "steady-state" if run.steady else "final"
-        out.append(f"The {what} {q.description} ({q.name}) {_trend(speeds, finals)} with speed: "
-                   + ", ".join(f"{f:.4g} {unit} at {v:g} km/h" for v, f in zip(speeds, finals)) + ".")
-        sign = np.sign(finals)
-        for a in range(len(speeds) - 1):
-            if sign[a] != sign[a + 1] and sign[a] != 0:
-                (v0, v1), (f0, f1) = speeds[a:a + 2], finals[a:a + 2]
-                out.append(f"{q.name} changes sign between {v0:g} and {v1:g} km/h "
-                           f"(linear interpolation: {v0 - f0 * (v1 - v0) / (f1 - f0):.1f} km/h).")
-    ev = events[events.quantity == "r"]
-    over = _by_speed(ev[ev.kind == "overshoot"], "value")
-    unit, k = _state_scale(run, 1)
-    parts = []
-    for v in speeds:
-        if v in over and run.final(v, 1) != 0:
-            parts.append(f"{100 * over[v] / run.final(v, 1):.3g}% at {v:g} km/h")
-        else:
-            parts.append(f"none at {v:g} km/h")
-    out.append("Yaw-rate overshoot beyond its final value: " + ", ".join(parts) + ".")
-    settle = _by_speed(ev[ev.kind == "settling"], "t")
-    out.append("Yaw-rate 2% settling time: " + ", ".join(f"{_g(settle.get(v))} s at {v:g} km/h" for v in speeds) + ".")
-    sens = m.coupled_names[m.n_z:]
-    zero = events[events.kind == "zero"]
-    zeros = set(zip(zero.speed_kmh.tolist(), zero.quantity.tolist()))
-    for v in speeds:
-        with_zero = [s for s in sens if (v, s) in zeros]
-        verb = "has" if len(with_zero) == 1 else "have"
-        out.append(f"At {v:g} km/h, {len(with_zero)} of {len(sens)} sensitivities {verb} zero points"
-                   + (f" ({', '.join(with_zero)})" if with_zero else "") + ".")
+    for r in study.runs if run is study.derived else (run,):
+        c = claims.counts(study.claims[study.claims.equations == r.label])
+        flag = " - its sensitivity system is UNSTABLE" if r.unstable_speeds else ""
+        out.append(f"- **{r.label}**{flag}: of {sum(c.values())} findings of the study, {_counts_text(c)}.")
+    out.append(f"- Rankings (Figs. 16-19): {claims.ranking_sentence(study.comparison)}")
+    v0 = study.sideslip_zero
+    if np.isfinite(v0.value):
+        out.append(f"- The steady side slip changes sign at {v0.value / KMH:.2f} km/h "
+                   "(closed form below); the study's speeds 40 and 60 km/h lie on either side.")
     return out
 
 
-def _by_speed(frame: pd.DataFrame, column: str) -> dict[float, float]:
-    return dict(zip(frame.speed_kmh.tolist(), frame[column].tolist()))
-
-
-def _order(run: StudyRun, speed: float, state: str, criterion: str) -> list[tuple[str, float]]:
-    """(design variable, value) of one ranking, rank 1 first."""
-    rk = run.rankings
-    sel = rk[(rk.speed_kmh == speed) & (rk.state == state) & (rk.criterion == criterion)].sort_values("rank")
-    return list(zip(sel.parameter.tolist(), sel.value.tolist()))
-
-
-def _ranking_section(run: StudyRun, speed: float) -> str:
+# ---- sections -------------------------------------------------------------------------------------------------
+def _setup(run: StudyRun) -> list[str]:
     m = run.model
+    p0 = next(iter(run.results.values())).params
+    return ["## Set-up", "",
+            markdown_table(["design variable", "value", "unit", "meaning"],
+                           [[f"${p.latex}$" if p.latex else p.name, f"{p0[p.name]:g}", p.unit, p.description]
+                            for p in m.parameters]), "",
+            f"Input: {STEER.describe()}. Speeds: {', '.join(f'{v:g}' for v in run.speeds)} km/h. "
+            f"Time 0-{run.t[-1]:g} s, {len(run.t)} outputs. Initial state z = 0: the car runs straight ahead at "
+            "its speed (no side slip, no yaw rate), with the wheels already turned at t = 0; sensitivities start "
+            "at zero.", "",
+            "Definitions used throughout: **settled** = the steady state of the integrated linear system "
+            "(exists where it is stable), **end** = the value at the end of the run (3 s). Every number is in SI "
+            "units unless a unit is given (figures: deg and deg/s).", ""]
+
+
+def _verification(run: StudyRun) -> list[str]:
+    lines = ["## Verification", ""]
+    if run.method == "exact":
+        lines += ["This run is the exact solution (matrix exponential of the coupled system): it is the "
+                  "reference itself.", ""]
+        return lines
+    rows = []
+    bound = 5.0
+    for v, r in run.results.items():
+        s, e = r.stats, run.reference_error.get(v)
+        flag = " **above the bound**" if e is not None and e >= bound else ""
+        rows.append([f"{v:g}", _g(e, 3) + flag, s.get("steps", "-"), s.get("rhs_evals", "-"),
+                     s.get("max_order_used", "-")])
+    lines += [f"Backend `{run.method}` (rtol {run.rtol:g}, atol {run.atol:g}); error against the exact "
+              "matrix-exponential solution in units of the tolerance, |y - y_exact| / (atol + rtol |y_exact|), "
+              f"largest over all {run.model.n_y} components and {len(run.t)} outputs (1 = exactly the requested "
+              f"tolerance; the test suite requires below {bound:g}):", "",
+              markdown_table(["speed [km/h]", "max error / tolerance", "steps", "RHS evaluations", "max order"],
+                             rows), ""]
+    return lines
+
+
+def _metric_row(name: str, unit: str, table: pd.DataFrame, speeds: Sequence[float], scale: float = 1.0) -> list[str]:
+    row = [f"{name} [{unit}]"]
+    for v in speeds:
+        sel = table[(table.speed_kmh == v) & (table.quantity == name)]
+        row.append(_g(float(sel.value.iloc[0]) * scale) if len(sel) else "-")
+    return row
+
+
+def _dynamics(study: Study) -> list[str]:
+    d, speeds = study.dynamics, study.derived.speeds
+    if not len(d):
+        return []
+    lines = ["## Dynamics of the vehicle per speed", ""]
+    rows = []
+    for v in speeds:
+        sel = d[d.speed_kmh == v].set_index("quantity").value
+        lam = [complex(sel[f"eigenvalue_{k}_real"], sel[f"eigenvalue_{k}_imag"]) for k in (1, 2)]
+        rows.append([f"{v:g}", ", ".join(f"{x.real:.4g} {'+' if x.imag >= 0 else '-'} {abs(x.imag):.4g}j" for x in lam),
+                     _g(sel.get("natural_frequency")), _g(sel.get("damping_ratio")),
+                     _g(sel.get("yaw_rate_gain")), _g(sel.get("sideslip_gain"))])
+    lines += [markdown_table(["speed [km/h]", "eigenvalues of A [1/s]", "natural frequency [rad/s]",
+                              "damping ratio [-]", "yaw-rate gain r/delta [1/s]", "side-slip gain beta/delta [-]"],
+                             rows), ""]
+    k = d[d.quantity == "understeer_gradient"]
+    kdg = d[d.quantity == "understeer_gradient_deg_per_g"]
+    ch = d[d.quantity == "characteristic_speed"]
+    grads = _grad_text(d[(d.speed_kmh == speeds[0]) & (d.quantity == "understeer_gradient_deg_per_g")],
+                       study.derived.model.parameter_names, "deg/g")
+    if len(k):
+        kus, kg = float(k.value.iloc[0]), float(kdg.value.iloc[0])
+        stable = all(float(d[(d.speed_kmh == v) & (d.quantity == "eigenvalue_1_real")].value.iloc[0]) < 0
+                     for v in speeds)
+        lines.append(f"Understeer gradient K_us = {kus:.4g} rad/(m/s^2) = {kg:.4g} deg/g "
+                     f"({'understeer' if kus > 0 else 'oversteer'}; the same at every speed for linear tyres); "
+                     f"its derivatives: {grads}. ")
+        if len(ch) and np.isfinite(ch.value.iloc[0]):
+            lines[-1] += (f"Characteristic speed sqrt(L/K_us) = {float(ch.value.iloc[0]) / KMH:.4g} km/h (the yaw-rate "
+                          "gain is largest there). ")
+        lines[-1] += ("Every eigenvalue has a negative real part at every study speed: stable." if stable else
+                      "Some eigenvalue has a non-negative real part: unstable at some speed.")
+        lines.append("")
+    v0 = study.sideslip_zero
+    if np.isfinite(v0.value):
+        tex = load_study_data().get("sideslip_zero_speed", {}).get("latex")
+        form = f" $V_0 = {tex}$" if tex else ""
+        nearby = [c for c in study.derived.rank_changes if abs(c.speed_kmh - v0.value / KMH) < 0.75]
+        also = ("; in the same place " + "; ".join(f"{c.faster} overtakes {c.slower} for {c.state} ({c.criterion}) "
+                                                   f"at {c.speed_kmh:.2f} km/h" for c in nearby)) if nearby else ""
+        lines += [f"The steady side slip beta_ss = 0 at V_0 = {v0.value:.6g} m/s = {v0.value / KMH:.6g} km/h{form} "
+                  f"(root of the closed-form steady state); below it the car's rear points out of the turn "
+                  f"(beta_ss > 0), above it into the turn{also}. dV_0/db: "
+                  f"{_grad_text_metric(v0, 'm/s')}.", ""]
+    return lines
+
+
+def _grad_text(sel: pd.DataFrame, names: Sequence[str], unit: str) -> str:
+    if not len(sel):
+        return "-"
+    return ", ".join(f"d/d{n} {float(sel[f'd_{n}'].iloc[0]):+.3g}" for n in names) + f" ({unit} per SI unit)"
+
+
+def _grad_text_metric(m: Metric, unit: str) -> str:
+    return ", ".join(f"d/d{n} {g:+.3g}" for n, g in zip(m.parameter_names, m.gradient)) + f" ({unit} per SI unit)"
+
+
+def _claims_section(study: Study, run: StudyRun) -> list[str]:
+    labels = [r.label for r in (study.runs if run is study.derived else (run,))]
+    c = study.claims
+    lines = ["## The study's findings, checked", "",
+             "Each finding of the study (paraphrased, numbered P1-P51) is a predicate over the computed results "
+             "(`fwsens/claims.py`); the verdicts below are computed, and each names the reading of the study's "
+             "words it tests. Full values: `claims.csv`.", ""]
+    header = ["#", "finding", *(_short(lbl) for lbl in labels), "computed (derived equations)" if len(labels) > 1
+              else "computed", "why"]
+    rows = []
+    first = c[c.equations == labels[0]].set_index("finding")
+    others = {lbl: c[c.equations == lbl].set_index("finding") for lbl in labels}
+    for fid, row in first.iterrows():
+        verdicts = [_verdict_mark(str(others[lbl].loc[fid, "verdict"])) for lbl in labels]
+        rows.append([fid, row["text"], *verdicts, _cell(str(row["value"])), _cell(str(row["why"]))])
+    lines += [markdown_table(header, rows), ""]
+    for lbl in labels:
+        lines.append(f"- {lbl}: {_counts_text(claims.counts(c[c.equations == lbl]))}.")
+    lines.append("")
+    return lines
+
+
+def _short(label: str) -> str:
+    return "derived" if label == "as derived" else label.replace("AS PRINTED replay of ", "printed ")
+
+
+def _cell(text: str, limit: int = 400) -> str:
+    text = text.replace("|", "/")
+    return text if len(text) <= limit else text[:limit - 1] + "..."
+
+
+def _rankings_section(study: Study, run: StudyRun) -> list[str]:
+    cmp = study.comparison
+    if run is not study.derived:
+        cmp = cmp[cmp.equations.isin([run.label, "Eq. 3 (no sensitivity equations)"])]
+    lines = ["## Dominant design variables: published and computed orders", "",
+             "The study ranks the design variables by their 1% normalised sensitivity 0.01 b_j dz/db_j but says "
+             "neither which criterion it ranked by nor whether its 1% figures are derivatives or finite 1% "
+             "perturbations. Every reading is tested: the DDM derivative of each set of equations, and finite "
+             "+-1% perturbations of the state equations (which the misprints of the sensitivity equations do not "
+             "touch), each under the settled value, the value at the end, the peak and the rms. A check mark "
+             "means the computed order is the published one.", "",
+             f"**{claims.ranking_sentence(study.comparison)}**", ""]
+    for fig, g in cmp.groupby("figure", sort=True):
+        state, v, pub = g.state.iloc[0], g.speed_kmh.iloc[0], g.published.iloc[0]
+        lines += [f"**Fig. {fig}: {state} at {v:g} km/h** - published: {pub}", ""]
+        rows = []
+        for (eqs, reading), h in g.groupby(["equations", "reading"], sort=False):
+            cells = []
+            for crit in analysis.CRITERIA:
+                sel = h[h.criterion == crit]
+                if not len(sel):
+                    cells.append("-")
+                    continue
+                r0 = sel.iloc[0]
+                mark = "**ok**" if r0.matches else f"{r0.places}/6"
+                cells.append(f"{r0.order} ({mark})" + (f"; near-tie {r0.near_ties}" if r0.near_ties else ""))
+            rows.append([_short(eqs), reading, *cells])
+        lines += [markdown_table(["equations", "reading", *analysis.CRITERIA], rows), ""]
+    lines += ["The values behind each order (0.01 b_j dz/db_j of the derived equations, display units):", ""]
+    for v in sorted({v for _, v in NORMALISED_FIGURES.values()}):
+        if v in run.results:
+            lines += [_values_table(run, v), ""]
+    return lines
+
+
+def _values_table(run: StudyRun, speed: float) -> str:
+    m, rk = run.model, run.rankings
     blocks = []
-    for i, state in enumerate(m.state_names):
-        unit, k = _state_scale(run, i)
-        orders = [_order(run, speed, state, crit) for crit in analysis.CRITERIA]
-        rows = [[rank, *(f"{p} ({v * k:+.4g})" for p, v in (o[rank - 1] for o in orders))]
-                for rank in range(1, m.n_b + 1)]
+    for state in m.state_names:
+        unit, k = _unit(run, state)
+        crits = [c for c in analysis.CRITERIA if ((rk.criterion == c) & (rk.speed_kmh == speed)).any()]
+        cols = []
+        for crit in crits:
+            sel = rk[(rk.speed_kmh == speed) & (rk.state == state) & (rk.criterion == crit)].sort_values("rank")
+            cols.append([f"{p} ({x * k:+.4g})" for p, x in zip(sel.parameter, sel.value)])
+        rows = [[rank + 1, *(c[rank] for c in cols)] for rank in range(m.n_b)]
         fig = [n for n, (s, v) in NORMALISED_FIGURES.items() if s == state and v == speed]
-        title = f"**{state}** at {speed:g} km/h" + (f" (Fig. {fig[0]})" if fig else "")
-        blocks.append(f"{title}, value = 0.01 b_j d{state}/db_j in {unit}:\n\n"
-                      + markdown_table(["rank", *analysis.CRITERIA], rows))
+        blocks.append(f"{state} at {speed:g} km/h" + (f" (Fig. {fig[0]})" if fig else "") + f", in {unit}:\n\n"
+                      + markdown_table(["rank", *crits], rows))
     return "\n\n".join(blocks)
 
 
-def _order_changes(run: StudyRun) -> list[str]:
-    out = []
+def _sweep_section(run: StudyRun) -> list[str]:
+    sweep, changes = run.sweep_speeds, run.rank_changes
+    if not len(sweep):
+        return []
+    lines = ["### Where the ranking changes", "",
+             f"Fine sweep {sweep[0]:g}-{sweep[-1]:g} km/h in steps of {sweep[1] - sweep[0]:g} km/h (exact solution): "
+             "speeds where two design variables swap places (interpolated between sweep speeds):", ""]
+    rows = [[c.state, c.criterion, f"{c.speed_kmh:.2f}", f"{c.faster} overtakes {c.slower}",
+             f"{c.ranks[0]} and {c.ranks[1]}"] for c in changes]
+    lines += [markdown_table(["state", "criterion", "speed [km/h]", "swap", "ranks below that speed"], rows)
+              if rows else "None: the ranking is the same at every speed.", ""]
+    top = sorted({(c.state, c.criterion) for c in changes if c.ranks[0] == 1})
+    lines += ["The dominant design variable (rank 1) " + (
+        "changes for " + ", ".join(f"{s} ({c})" for s, c in top) if top
+        else "is the same over the whole sweep for both states and every criterion") + ".", ""]
+    return lines
+
+
+def _events_section(run: StudyRun) -> list[str]:
+    ev = run.events
     m = run.model
-    for state in m.state_names:
-        for crit in analysis.CRITERIA:
-            orders = {v: [p for p, _ in _order(run, v, state, crit)] for v in run.speeds}
-            sp = run.speeds
-            diffs = [(a, b) for a, b in zip(sp[:-1], sp[1:]) if orders[a] != orders[b]]
-            if diffs:
-                out.append(f"{state}, {crit}: the order changes between "
-                           + "; ".join(f"{a:g} and {b:g} km/h ({' > '.join(orders[a])} to {' > '.join(orders[b])})"
-                                       for a, b in diffs))
-            else:
-                out.append(f"{state}, {crit}: the same order at every speed ({' > '.join(orders[sp[0]])})")
-    return out
-
-
-def _zero_table(run: StudyRun) -> str:
-    sens = run.model.coupled_names[run.model.n_z:]
-    zero = run.events[run.events.kind == "zero"]
+    sens = m.coupled_names[m.n_z:]
+    zero = ev[ev.kind == "zero"]
+    swing = analysis.COUNT_SWING
+    lines = ["## Events: zero points, humps, overshoots, settling", "",
+             f"Located on the exact solution by root finding (times to ~1e-12 s), with thresholds relative to each "
+             f"history's own largest magnitude, so they do not depend on units. Zero points counted over the run "
+             f"(0-{run.t[-1]:g} s) where the signal swings beyond {100 * swing:g}% of its own peak on both sides "
+             "(smaller ones are listed in `events.csv` with their swing: with complex eigenvalues a sensitivity "
+             "that settles at zero crosses it indefinitely, ever smaller). Times in s:", ""]
     rows = []
     for s in sens:
         row = [s]
         for v in run.speeds:
-            ts = zero.t[(zero.speed_kmh == v) & (zero.quantity == s)].tolist()
-            row.append(", ".join(f"{t:.3f}" for t in ts) if ts else "-")
+            sel = zero[(zero.speed_kmh == v) & (zero.quantity == s)]
+            big = sel.t[sel.relative >= swing].tolist()
+            small = int((sel.relative < swing).sum())
+            cell = ", ".join(f"{t:.3f}" for t in big) or "-"
+            row.append(cell + (f" (+{small} smaller)" if small else ""))
         rows.append(row)
-    return markdown_table(["sensitivity", *(f"{v:g} km/h" for v in run.speeds)], rows)
+    lines += [markdown_table(["sensitivity", *(f"{v:g} km/h" for v in run.speeds)], rows), ""]
+    counts = [sum(1 for s in sens if ((zero.speed_kmh == v) & (zero.quantity == s) & (zero.relative >= swing)).any())
+              for v in run.speeds]
+    lines += ["Sensitivities with zero points (swing above the threshold): "
+              + ", ".join(f"{n} of {len(sens)} at {v:g} km/h" for n, v in zip(counts, run.speeds)) + ".", ""]
+    shape = []
+    for q in m.coupled_names:
+        for v in run.speeds:
+            for kind in ("overshoot", "hump"):
+                sel = ev[(ev.speed_kmh == v) & (ev.quantity == q) & (ev.kind == kind)]
+                for e in sel.itertuples():
+                    if kind == "overshoot" and e.relative >= claims.VISIBLE:
+                        shape.append([q, f"{v:g}", "overshoot", f"{e.t:.3f}", f"{100 * e.relative:.3g}% beyond settled"])
+                    elif kind == "hump":
+                        shape.append([q, f"{v:g}", "hump", f"{e.t:.3f}", f"{e.relative:.3g} x settled"])
+    lines += [f"Overshoots beyond the settled value of more than {100 * claims.VISIBLE:g}% (smaller ones in "
+              "`events.csv`) and humps (an early extremum more than twice the settled value, or of the opposite "
+              "sign):", "",
+              markdown_table(["quantity", "speed [km/h]", "kind", "t [s]", "size"], shape) if shape else "none", ""]
+    rows = []
+    for q in ("beta", "r", *sens):
+        row = [q]
+        for v in run.speeds:
+            sel = ev[(ev.speed_kmh == v) & (ev.quantity == q) & (ev.kind == "settling")]
+            row.append(_g(float(sel.t.iloc[0]), 3) if len(sel) else "-")
+        rows.append(row)
+    lines += [f"2% settling times [s] (about zero with 2% of the peak where the settled value is zero; '-' not "
+              f"settled by {run.t[-1]:g} s):", "",
+              markdown_table(["quantity", *(f"{v:g} km/h" for v in run.speeds)], rows), ""]
+    return lines
 
 
-def _errata_section() -> str:
+def _tex(entry: dict, key: str) -> str:
+    tex = entry.get(f"{key}_latex")
+    return f"${tex}$" if tex else f"`{entry[key]}`"
+
+
+def _errata_section(run: StudyRun) -> list[str]:
     data = load_study_data()
     rows = [[f"({e['equation']})", f"row {e['row']}" + (f", col {e['col']}" if e["col"] else ""),
-             f"`{e['printed']}`", f"`{e['derived']}`", f"`{e['difference']}`"] for e in data["errata"]]
-    checked = len(data["checked"])
-    return (f"{checked} printed entries (Eq. 3, Eq. 8, A.1-A.6) were compared symbolically with the "
-            f"derivation from Eq. (3); {len(rows)} differ (`python -m codegen verify`):\n\n"
-            + markdown_table(["equation", "entry", "printed", "derived", "printed - derived"], rows))
+             _tex(e, "printed"), _tex(e, "derived"), _tex(e, "difference")] for e in data["errata"]]
+    lines = ["## Errata of the study", "",
+             f"{len(data['checked'])} printed entries (Eq. 3, Eq. 8, A.1-A.6) were compared symbolically with the "
+             f"derivation from Eq. (3); {len(rows)} differ (`fwsens verify` prints this table):", "",
+             markdown_table(["equation", "entry", "printed", "derived", "printed - derived"], rows), ""]
+    mis = claims.findings()["text_misprints"]
+    lines += ["Misprints in the study's text:", "",
+              markdown_table(["where", "printed", "should read"], [[m["where"], m["printed"], m["correct"]] for m in mis]),
+              ""]
+    return lines
 
 
-def _equations() -> str:
-    tex = resources.files("fwsens.generated").joinpath("bicycle_fws", "equations.tex").read_text()
-    body = "\n".join(line for line in tex.splitlines() if not line.startswith("% Generated")
-                     and not line.startswith("% Do not edit"))
-    return "```latex\n" + body.strip() + "\n```"
+def _equations_section(run: StudyRun) -> list[str]:
+    if run.replay:
+        data = load_study_data()
+        tex = data.get("printed_equations", {}).get(run.replay)
+        entries = [e for e in data["errata"] if e["equation"] == run.replay]
+        lines = [f"## The equation substituted: Eq. ({run.replay}) as printed", "",
+                 "The state equations (Eq. 3) are the derived ones; in the sensitivity equations "
+                 f"z_b' = f_z z_b + f_b, Eq. ({run.replay}) replaces the derived "
+                 + ("f_z = A" if run.replay == "8" else f"column of f_b") + ":", ""]
+        if tex:
+            lines += ["$$", tex, "$$", ""]
+        lines += [f"It differs from the derivation in {len(entries)} entr{'y' if len(entries) == 1 else 'ies'}: "
+                  + "; ".join(f"row {e['row']}" + (f", col {e['col']}" if e["col"] else "")
+                              + f": printed - derived = {_tex(e, 'difference')}" for e in entries) + ".", ""]
+        return lines
+    text = resources.files("fwsens.generated").joinpath(run.model.name, "equations.tex").read_text()
+    lines = [f"## Equations (derived; generated/{run.model.name}/equations.tex)", ""]
+    block: list[str] = []
+    for line in text.splitlines():
+        if line.startswith("% Generated") or line.startswith("% Do not edit"):
+            continue
+        if line.startswith("%"):
+            if block:
+                lines += ["$$", *block, "$$", ""]
+                block = []
+            words = line.lstrip("% ").strip()
+            if words:
+                lines += [words, ""]
+            continue
+        block.append(line)
+    if block:
+        lines += ["$$", *block, "$$", ""]
+    return lines
 
 
-def report_markdown(run: StudyRun, figures: Sequence[str], replays: Sequence[tuple[str, str, StudyRun]] = ()) -> str:
-    """report.md of a finished run; ``replays`` are (equation, folder, run) of the as-printed replays."""
-    m = run.model
+def _replays_section(study: Study) -> list[str]:
+    if not study.replays:
+        return []
+    lines = ["## As-printed replays", "",
+             "Each replay substitutes one printed equation into the sensitivity equations and is solved exactly; "
+             "its full outputs (report, figures, tables) are in its own folder.", ""]
+    rows = []
+    for rp in study.replays:
+        dev = replay_deviation(study.derived, rp)
+        c = claims.counts(study.claims[study.claims.equations == rp.label])
+        stab = ("**UNSTABLE** (growth rate up to +" + f"{max(rp.growth.values()):.3g} 1/s)"
+                if rp.unstable_speeds else "stable")
+        folder = folder_of(rp)
+        rows.append([f"({rp.replay})", rp.model.variant or "(printed correctly)", stab, f"{dev:.3g}",
+                     _counts_text(c), f"[{folder}/report.md]({folder}/report.md), [html]({folder}/report.html)"])
+    lines += [markdown_table(["equation", "kernel variant", "sensitivity system",
+                              "largest sensitivity deviation / derived largest", "findings", "outputs"], rows), ""]
+    return lines
+
+
+def _figures_section(run: StudyRun, figures: Sequence[str]) -> list[str]:
+    lines = ["## Figures", ""]
+    if run.unstable_speeds:
+        lines += ["> **These figures show an unstable replay:** the sensitivities grow without bound; the figures "
+                  "show what the printed equation gives, not a meaningful sensitivity.", ""]
+    specs = {s.filename: s for s in run.figures}
+    for name in figures:
+        spec = specs.get(Path(name).stem)
+        title = f"Fig. {spec.number}: {spec.title}" if spec else name
+        lines += [f"![{_plain(title)}](figures/{name})", ""]
+    return lines
+
+
+def _plain(text: str) -> str:
+    return text.replace("$", "").replace("\\", "").replace("[", "(").replace("]", ")")
+
+
+def report_markdown(study: Study, run: StudyRun, figures: Sequence[str]) -> str:
+    """report.md of one run of a finished study (the derived run's report covers the replays too)."""
     title = "fwsens: reproduction of the FWS state sensitivity study"
     if run.replay:
         title = f"AS PRINTED replay of Eq. ({run.replay}) - {title}"
-    lines = [f"# {title}", ""]
+    lines = [f"# {title}", "",
+             f"Reproduces *{claims.findings()['title']}* (the reference study) with the exact derivation and, "
+             "one misprint at a time, with its printed equations.", ""]
     if run.replay:
-        variant = m.variant or "none (printed correctly)"
-        lines += [f"> **This is not the corrected analysis.** Eq. ({run.replay}) of the study is used exactly "
-                  f"as printed in the sensitivity equations (kernel variant: {variant}).", ""]
-    lines += ["## Set-up", "",
-              markdown_table(["design variable", "value", "unit", "meaning"],
-                     [[p.name, f"{run.results[run.speeds[0]].params[p.name]:g}", p.unit, p.description]
-                      for p in m.parameters]), "",
-              f"Input: {STEER.describe()}. Speeds: {', '.join(f'{v:g}' for v in run.speeds)} km/h. "
-              f"Time 0-{run.t[-1]:g} s, {len(run.t)} outputs. Initial state at rest, sensitivities zero.", "",
-              "## Verification", ""]
-    stats_rows = []
-    for v, r in run.results.items():
-        s = r.stats
-        stats_rows.append([f"{v:g}", _g(run.reference_error.get(v), 3), s.get("steps", "-"), s.get("rhs_evals", "-"),
-                           s.get("max_order_used", "-")])
-    lines += [f"Backend `{run.method}` (rtol {run.rtol:g}, atol {run.atol:g}); error against the exact "
-              "matrix-exponential solution in units of the tolerance, |y - y_exact| / (atol + rtol |y_exact|), "
-              "max over all 14 components and 301 outputs (1 = exactly the requested tolerance; the test "
-              "suite requires below 5 at every study speed):", "",
-              markdown_table(["speed [km/h]", "max error / tolerance", "steps", "RHS evaluations", "max order"],
-                             stats_rows),
-              "", "## Errata of the study", "", _errata_section(), "",
-              "## Equations (derived; generated/bicycle_fws/equations.tex)", "", _equations(), "",
-              "## Observations", ""]
-    lines += [f"- {o}" for o in observations(run)]
-    lines += ["", "## Dominant design variables (1% normalisation)", ""]
-    for v in sorted({v for _, v in NORMALISED_FIGURES.values()}):
-        if v in run.results:
-            lines += [_ranking_section(run, v), ""]
-    lines += ["### Where the ranking changes", "", "At the study's speeds:", ""]
-    lines += [f"- {o}" for o in _order_changes(run)]
-    sweep, changes = run.sweep_speeds, run.rank_changes
-    if len(sweep):
-        lines += ["", f"Fine sweep {sweep[0]:g}-{sweep[-1]:g} km/h in steps of {sweep[1] - sweep[0]:g} km/h "
-                  "(exact backend): speeds where two design variables swap places (interpolated):", ""]
-        lines += [f"- {c.state}, {c.criterion}: {c.faster} overtakes {c.slower} at {c.speed_kmh:.2f} km/h "
-                  f"(ranks {c.ranks[0]} and {c.ranks[1]} below that speed)" for c in changes] \
-            or ["- none: the ranking is the same at every speed"]
-        top = {(c.state, c.criterion) for c in changes if c.ranks[0] == 1}
-        lines += ["", "The dominant design variable (rank 1) " + (
-            "changes for " + ", ".join(f"{s} ({c})" for s, c in sorted(top)) if top
-            else "is the same over the whole sweep for both states and both criteria") + "."]
-    lines += ["", "## Zero points of the sensitivities (times in s)", "", _zero_table(run), ""]
-    if replays:
-        lines += ["## As-printed replays", "",
-                  "Each replay substitutes one printed equation; full outputs are in its own folder.", ""]
-        rows = []
-        for eq, folder, rp in replays:
-            dev = replay_deviation(run, rp)
-            rows.append([f"({eq})", rp.model.variant or "(printed correctly)",
-                         f"[{folder}/report.md]({folder}/report.md)", f"{dev:.3g}"])
-        header = ["equation", "kernel variant", "outputs", "max sensitivity deviation, relative to the derived maximum"]
-        lines += [markdown_table(header, rows), ""]
-    lines += ["## Figures", "", "![contact sheet of Figs. 2-19](figures/contact_sheet.png)", ""]
-    lines += [f"- [{f}](figures/{f})" for f in figures]
-    lines += ["", "---", *[f"{p}  " for p in run.provenance.lines()], ""]
+        lines += [f"> **This is not the corrected analysis.** Eq. ({run.replay}) of the study is used exactly as "
+                  f"printed in the sensitivity equations (kernel variant: {run.model.variant or 'none'})."
+                  + (" **The sensitivity system is then UNSTABLE** (an eigenvalue with positive real part at every "
+                     "study speed): its sensitivities grow without bound, and their rankings and events mean "
+                     "nothing." if run.unstable_speeds else ""), ""]
+    lines += ["## Summary", "", *_summary(study, run), ""]
+    lines += _setup(run) + _verification(run)
+    if run is study.derived:
+        lines += _dynamics(study)
+    lines += _claims_section(study, run) + _rankings_section(study, run) + _sweep_section(run)
+    lines += _events_section(run)
+    if run.replay:
+        lines += _equations_section(run) + _errata_section(run)
+    else:
+        lines += _errata_section(run) + _equations_section(run) + _replays_section(study)
+    lines += _figures_section(run, figures)
+    lines += ["---", *[f"{p}  " for p in run.provenance.lines()], ""]
     return "\n".join(lines)
 
 
-def markdown_to_html(markdown_text: str) -> str:
-    """The HTML of report.md's text. Raw HTML is not passed through: ``d<state>_d<parameter>`` is text, so every
-    ``<`` and ``&`` outside the Markdown syntax is escaped (Markdown's own entities such as ``&amp;`` stay).
+def report_html(markdown_text: str, out: Path, title: str = "fwsens study") -> str:
+    """The self-contained report.html of ``markdown_text`` (figures read from ``out``; :mod:`fwsens.htmlreport`)."""
+    from fwsens.htmlreport import render
 
-    Examples
-    --------
-    >>> from fwsens.report import markdown_to_html
-    >>> markdown_to_html("sensitivities d<state>_d<parameter>")
-    '<p>sensitivities d&lt;state&gt;_d&lt;parameter&gt;</p>'
-    """
-    import markdown
-
-    md = markdown.Markdown(extensions=["tables", "fenced_code"])
-    md.preprocessors.deregister("html_block")  # raw HTML blocks
-    md.inlinePatterns.deregister("html")  # inline tags
-    return str(md.convert(markdown_text))
+    return render(markdown_text, out, title=title)
 
 
-def report_html(markdown_text: str, out: Path) -> str:
-    body = markdown_to_html(markdown_text)
-
-    def embed(match: re.Match) -> str:
-        path = out / match.group(1)
-        if path.suffix == ".png" and path.exists():
-            data = base64.b64encode(path.read_bytes()).decode()
-            return f'src="data:image/png;base64,{data}"'
-        return match.group(0)
-
-    body = re.sub(r'src="([^"]+)"', embed, body)
-    style = ("body{font-family:sans-serif;max-width:70em;margin:2em auto;line-height:1.4}"
-             "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
-             "img{max-width:100%}pre{background:#f6f6f6;padding:.5em;overflow-x:auto}")
-    return (f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>fwsens study</title>"
-            f"<style>{style}</style></head><body>\n{body}\n</body></html>\n")
-
-
-def write_run(run: StudyRun, out: Path, fmt: str, progress: Progress | None = None,
-              replays: Sequence[tuple[str, str, StudyRun]] = ()) -> None:
-    """Everything of one run into the (new, empty) directory ``out``."""
-    write_tables(run, out)
+def write_run(study: Study, run: StudyRun, out: Path, fmt: str, progress: Progress | None = None) -> None:
+    """Everything of one run of ``study`` into the (new, empty) directory ``out``."""
+    write_tables(study, run, out)
     figures = write_figures(run, out, fmt, progress)
-    md = report_markdown(run, figures, replays)
+    md = report_markdown(study, run, figures)
     (out / "report.md").write_text(md)
-    (out / "report.html").write_text(report_html(md, out))
+    (out / "report.html").write_text(report_html(md, out, title=f"fwsens study, {run.label}"))
     if progress:
         progress("report")
 
 
-__all__ = ["write_run", "report_markdown", "observations"]
+def write_study(study: Study, out: Path, fmt: str, progress: Progress | None = None) -> None:
+    """The derived run into ``out`` and each replay into its folder (:func:`folder_of`) below it."""
+    for rp in study.replays:
+        (out / folder_of(rp)).mkdir()
+        write_run(study, rp, out / folder_of(rp), fmt, progress)
+    write_run(study, study.derived, out, fmt, progress)
+
+
+__all__ = ["write_study", "write_run", "report_markdown", "folder_of"]

@@ -20,6 +20,7 @@ import fwsens
 from fwsens import analysis, products
 from fwsens.equilibrium import coupled_steady_state
 from fwsens.maneuvers import StepSteer
+from fwsens.metrics import Metric
 from fwsens.models import Model, load_model, load_study_data
 from fwsens.products import Provenance
 from fwsens.simulation import Result, simulate, simulate_batch
@@ -81,6 +82,10 @@ class StudyRun:
         Figs. 2-19.
     provenance
         The header of every file and the footer of the report.
+    growth
+        By speed, the largest real part of the eigenvalues of the integrated coupled system's
+        Jacobian [1/s]: negative where it is stable; positive (a replayed misprint can make it so)
+        means sensitivities that grow without bound, whose rankings mean nothing.
     """
 
     model: Model
@@ -98,6 +103,7 @@ class StudyRun:
     rank_changes: tuple[RankChange, ...]
     figures: tuple[FigureSpec, ...]
     provenance: Provenance
+    growth: dict[float, float]
 
     @property
     def speeds(self) -> tuple[float, ...]:
@@ -114,6 +120,11 @@ class StudyRun:
     def final(self, speed: float, k: int) -> float:
         """Final value of coupled component k: the steady state if known, else the value at the end."""
         return float(products.final_values(self.results[speed], self.steady.get(speed))[k])
+
+    @property
+    def unstable_speeds(self) -> tuple[float, ...]:
+        """Speeds at which the integrated coupled system is unstable (:attr:`growth` >= 0)."""
+        return tuple(v for v, g in self.growth.items() if g >= 0)
 
 
 def _label(replay: str | None) -> str:
@@ -148,6 +159,19 @@ def study_method(method: str = "auto") -> str:
     return STUDY_FALLBACK
 
 
+def replays_that_differ(model_name: str = MODEL) -> tuple[str, ...]:
+    """The printed equations whose replay differs from the derivation (those with a kernel variant)."""
+    return tuple(eq for eq, variant in load_study_data(model_name)["replay_variants"].items() if variant)
+
+
+def growth_rate(model: Model, params: Mapping[str, float], speed_kmh: float) -> float:
+    """Largest real part of the eigenvalues of the coupled Jacobian at rest [1/s] (linear models; NaN else)."""
+    if not model.linear:
+        return float("nan")
+    M = model.jac(0.0, np.zeros(model.n_y), params, speed_kmh=speed_kmh, delta=0.0)
+    return float(np.linalg.eigvals(M).real.max())
+
+
 def run_study(
     *,
     method: str = "auto",
@@ -157,20 +181,29 @@ def run_study(
     atol: float = 1e-10,
     sweep_step_kmh: float | None = SWEEP_STEP_KMH,
     progress: Progress | None = None,
+    reference: StudyRun | None = None,
 ) -> StudyRun:
     """Simulate the study vehicle at every speed (checked against the exact solution) and compute its products.
 
-    ``method``: a backend, or ``auto`` (:func:`study_method`: the study's cvodes when it is built).
+    ``method``: a backend, or ``auto``: the study's cvodes when it is built (:func:`study_method`);
+    for an as-printed replay of the linear model, ``auto`` is the exact solution (the replay asks
+    what the printed equation gives, not how an integrator copes with it; a replayed misprint can
+    make the system unstable, where an integrator takes ever more steps).
     ``sweep_step_kmh``: speed step of the rank-change sweep between the lowest and highest
-    speed (:func:`rank_changes`); None for no sweep.
+    speed (:func:`rank_changes`); None for no sweep. ``reference``: the derived run, whose curves a
+    replay's figures show beside its own.
     """
-    chosen = study_method(method)
-    fell_back, method = method == "auto" and chosen != STUDY_METHOD, chosen
     model = load_model(MODEL)
     if as_printed is not None:
         variant = replay_variant(as_printed)
         model = model.with_variant(variant) if variant else model
-    results, errors, steady = {}, {}, {}
+    if as_printed is not None and method == "auto" and model.linear:
+        chosen, fell_back = "exact", False
+    else:
+        chosen = study_method(method)
+        fell_back = method == "auto" and chosen != STUDY_METHOD
+    method = chosen
+    results, errors, steady, growth = {}, {}, {}, {}
     for v in speeds:
         res = simulate(model, speed_kmh=v, steer=STEER, t=T_END, n_out=N_OUT, method=method, rtol=rtol, atol=atol)
         results[float(v)] = res
@@ -180,35 +213,48 @@ def run_study(
         ss = coupled_steady_state(model, res.params, v, STEER.front_wheel_rad)
         if ss is not None:
             steady[float(v)] = ss
+        growth[float(v)] = growth_rate(model, res.params, v)
         if progress:
             progress(f"{v:g} km/h")
     params = next(iter(results.values())).params
     sweep, changes = np.array([]), list[RankChange]()
     if sweep_step_kmh is not None:
         sweep, changes = rank_changes(model, params, min(results), max(results), sweep_step_kmh)
+    events = products.events(results, steady)
+    unstable = tuple(v for v, g in growth.items() if g >= 0)
+    prov = provenance(model, method, rtol, atol, as_printed, fell_back=fell_back, unstable={v: growth[v] for v in unstable})
     return StudyRun(model, method, rtol, atol, results, as_printed, errors, steady,
                     timeseries=products.timeseries_table(results),
-                    rankings=products.rankings(results),
-                    events=products.events(results, steady),
+                    rankings=products.rankings(results, steady=steady),
+                    events=events,
                     sweep_speeds=sweep, rank_changes=tuple(changes),
                     figures=tuple(figure_specs(results)),
-                    provenance=provenance(model, method, rtol, atol, as_printed, fell_back=fell_back))
+                    provenance=prov, growth=growth)
 
 
 def provenance(model: Model, method: str, rtol: float, atol: float, replay: str | None = None, *,
-               fell_back: bool = False) -> Provenance:
+               fell_back: bool = False, unstable: Mapping[float, float] | None = None) -> Provenance:
     """Header of the study's files: version, model source, kernel variant, method and input; ``fell_back``:
-    ``method`` replaces the study's cvodes, which is not built here."""
+    ``method`` replaces the study's cvodes, which is not built here; ``unstable``: growth rate [1/s] by
+    speed where the integrated system is unstable."""
     variant = f", kernel variant {model.variant}" if model.variant else ""
+    tolerances = "" if method == "exact" else f", rtol {rtol:g}, atol {atol:g}"
     facts = [f"model {model.name} (source sha256 {model.meta['source_sha256'][:16]}, "
              f"codegen {model.meta['generator_version']}){variant}",
-             f"method {method}{FALLBACK_NOTE if fell_back else ''}, rtol {rtol:g}, atol {atol:g}; {STEER.describe()}",
-             "units: SI (rad, rad/s, kg, kg m^2, N/rad, m); sensitivities d<state>_d<parameter>"]
+             f"method {method}{FALLBACK_NOTE if fell_back else ''}{tolerances}; {STEER.describe()}",
+             "units: " + ", ".join(f"{q.name} [{q.unit}]" for q in (*model.states, *model.parameters))
+             + "; sensitivity d<state>_d<parameter> in [state unit]/[parameter unit]; speed_kmh in km/h, t in s"]
+    warnings = []
     if replay:
         # not a warning about one speed: the whole output is not the corrected analysis, so it comes first
         facts.insert(0, f"WARNING: computed with the study's printed Eq. ({replay}) substituted "
                         "for the derived one; see the errata table in report.md")
-    return Provenance(f"fwsens {fwsens.__version__} study reproduction, {_label(replay)}", tuple(facts))
+    if unstable:
+        warnings.append("UNSTABLE: the integrated sensitivity system has an eigenvalue with positive real part at "
+                        + ", ".join(f"{v:g} km/h (+{g:.3g} 1/s)" for v, g in unstable.items())
+                        + "; its sensitivities grow without bound, so their rankings and events mean nothing")
+    return Provenance(f"fwsens {fwsens.__version__} study reproduction, {_label(replay)}", tuple(facts),
+                      tuple(warnings))
 
 
 def figure_specs(results: Mapping[float, Result]) -> list[FigureSpec]:
@@ -218,13 +264,30 @@ def figure_specs(results: Mapping[float, Result]) -> list[FigureSpec]:
                                  speed_range=COLOR_RANGE_KMH)
 
 
+def _criterion_values(model: Model, b: np.ndarray, speeds: np.ndarray, t: np.ndarray, norm: np.ndarray,
+                      i: int, crit: str) -> np.ndarray | None:
+    """(n_speed, n_b) values of one criterion for state i from a sweep's normalised histories; None if
+    ``settled`` is asked for and some speed has no steady state."""
+    if crit != "settled":
+        return np.array([[analysis.criterion_value(t, norm[s, :, i, j], crit) for j in range(model.n_b)]
+                         for s in range(len(speeds))])
+    rows = []
+    for v in speeds:
+        ss = coupled_steady_state(model, b, float(v), STEER.front_wheel_rad)
+        if ss is None:
+            return None
+        rows.append(0.01 * ss[model.n_z:].reshape(model.n_z, model.n_b)[i] * b)
+    return np.array(rows)
+
+
 def rank_changes(model: Model, params: Mapping[str, float], lo_kmh: float, hi_kmh: float,
                  step: float = SWEEP_STEP_KMH) -> tuple[np.ndarray, list[RankChange]]:
     """Speeds where two design variables swap places in a ranking, from a fine sweep (exact backend).
 
-    For each state and the ``final`` and ``peak`` criteria, every crossing of two normalised
-    magnitudes between sweep speeds ``lo_kmh, lo_kmh + step, ... hi_kmh``, interpolated
-    linearly. Returns the sweep speeds and the changes; both empty for a nonlinear model.
+    For each state and criterion (:data:`fwsens.analysis.CRITERIA`; ``settled`` where every sweep
+    speed has a steady state), every crossing of two normalised magnitudes between sweep speeds
+    ``lo_kmh, lo_kmh + step, ... hi_kmh``, interpolated linearly. Returns the sweep speeds and the
+    changes; both empty for a nonlinear model.
     """
     if not model.linear:
         return np.array([]), []
@@ -236,9 +299,10 @@ def rank_changes(model: Model, params: Mapping[str, float], lo_kmh: float, hi_km
     changes: list[RankChange] = []
     names = model.parameter_names
     for i, state in enumerate(model.state_names):
-        for crit in ("final", "peak"):
-            vals = np.array([[analysis.criterion_value(t, norm[s, :, i, j], crit) for j in range(model.n_b)]
-                             for s in range(len(speeds))])
+        for crit in analysis.CRITERIA:
+            vals = _criterion_values(model, b, speeds, t, norm, i, crit)
+            if vals is None:
+                continue
             order = np.argsort(-np.abs(vals), axis=1, kind="stable")
             for s in np.flatnonzero(np.any(order[1:] != order[:-1], axis=1)):
                 before = list(order[s])
@@ -251,6 +315,77 @@ def rank_changes(model: Model, params: Mapping[str, float], lo_kmh: float, hi_km
                             changes.append(RankChange(state, crit, cross[0] if cross else float(speeds[s + 1]),
                                                       names[jc], names[ja], (a + 1, c + 1)))
     return speeds, changes
+
+
+@dataclass(frozen=True, eq=False)
+class Study:
+    """The whole study: the derived run, the as-printed replays and what compares them with the paper.
+
+    Attributes
+    ----------
+    derived
+        The run with the derived equations.
+    replays
+        One run per replayed printed equation (:func:`replays_that_differ` by default).
+    dynamics
+        Eigenvalues, damping, natural frequency and steady-state metrics per speed, with derivatives
+        (:func:`fwsens.dynamics.summary`).
+    sideslip_zero
+        The speed at which the steady side slip changes sign, with its gradient.
+    finite
+        Rankings of finite +-1% perturbations at the speeds of Figs. 16-19 (:func:`fwsens.claims.finite_rankings`).
+    comparison
+        Published vs computed orders of Figs. 16-19 (:func:`fwsens.claims.ranking_comparison`).
+    claims
+        The verdict on each finding P1-P51 for the derived run and each replay (:func:`fwsens.claims.evaluate`).
+    """
+
+    derived: StudyRun
+    replays: tuple[StudyRun, ...]
+    dynamics: pd.DataFrame
+    sideslip_zero: Metric
+    finite: pd.DataFrame
+    comparison: pd.DataFrame
+    claims: pd.DataFrame
+
+    @property
+    def runs(self) -> tuple[StudyRun, ...]:
+        return (self.derived, *self.replays)
+
+
+def run(*, method: str = "auto", replays: Sequence[str] | None = None, progress: Progress | None = None,
+        sweep_step_kmh: float | None = SWEEP_STEP_KMH) -> Study:
+    """The derived study, the replay of every printed equation in ``replays`` (default: each that differs from the
+    derivation; ``()`` for none), and their comparison with the published findings.
+
+    Examples
+    --------
+    >>> from fwsens import study
+    >>> s = study.run(replays=["A.5"], sweep_step_kmh=None)
+    >>> s.replays[0].label, s.replays[0].method
+    ('AS PRINTED replay of Eq. (A.5)', 'exact')
+    >>> sorted(set(s.claims.verdict))
+    ['not reproduced', 'not tested', 'partly', 'reproduced']
+    """
+    from fwsens import claims, dynamics
+
+    equations = replays_that_differ() if replays is None else tuple(dict.fromkeys(replays))
+    for eq in equations:
+        replay_variant(eq)  # every ID checked before any work
+    derived = run_study(method=method, progress=progress, sweep_step_kmh=sweep_step_kmh)
+    reps = tuple(run_study(method=method, as_printed=eq, progress=progress, sweep_step_kmh=sweep_step_kmh,
+                           reference=derived) for eq in equations)
+    params = next(iter(derived.results.values())).params
+    base = derived.model
+    fig_speeds = sorted({v for _, v in NORMALISED_FIGURES.values() if v in derived.results})
+    finite = claims.finite_rankings(base, params, fig_speeds, STEER, T_END, N_OUT)
+    runs = (derived, *reps)
+    return Study(derived, reps,
+                 dynamics=dynamics.summary(base, params, derived.speeds) if base.linear else pd.DataFrame(),
+                 sideslip_zero=dynamics.sideslip_zero_speed(base, params),
+                 finite=finite,
+                 comparison=claims.ranking_comparison(runs, finite),
+                 claims=pd.concat([claims.evaluate(r, finite) for r in runs], ignore_index=True))
 
 
 def replay_deviation(run: StudyRun, replay: StudyRun) -> float:

@@ -25,7 +25,7 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 @pytest.fixture(scope="module")
 def out(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("study") / "out"
-    assert cli.main(["study", "--out", str(d), "--quiet", "--as-printed", "A.5"]) == 0
+    assert cli.main(["study", "--out", str(d), "--quiet"]) == 0  # the default: every misprint replayed
     return d
 
 
@@ -33,11 +33,43 @@ def test_all_outputs_exist(out):
     figs = sorted(p.name for p in (out / "figures").glob("fig*.png"))
     assert [f[:5] for f in figs] == [f"fig{n:02d}" for n in range(2, 20)]
     assert "fig12_dbeta_dlf.png" in figs and "fig19_normalized_r_80kmh.png" in figs
-    assert (out / "figures" / "contact_sheet.png").stat().st_size > 10_000
-    for name in ("timeseries.csv", "rankings.csv", "events.csv", "report.md", "report.html"):
+    for name in ("timeseries.csv", "rankings.csv", "events.csv", "claims.csv", "comparison.csv", "dynamics.csv",
+                 "report.md", "report.html"):
         assert (out / name).stat().st_size > 0
-    assert "data:image/png;base64," in (out / "report.html").read_text()
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 18  # every figure embedded, not linked
+    assert 'src="figures/' not in html
     assert not list(out.parent.glob(".*partial*"))
+
+
+def test_replays_by_default_are_the_misprints_solved_exactly(out):
+    assert sorted(p.name for p in out.glob("as-printed-*")) == ["as-printed-8", "as-printed-A5"]
+    for eq, folder in (("8", "as-printed-8"), ("A.5", "as-printed-A5")):
+        head = (out / folder / "timeseries.csv").read_text().splitlines()[:4]
+        assert head[1].startswith(f"# WARNING: computed with the study's printed Eq. ({eq})")
+        assert any(line.startswith("# method exact;") for line in head)
+
+
+def test_unstable_replay_is_flagged_everywhere(out):
+    rp = out / "as-printed-8"
+    for name in ("timeseries.csv", "rankings.csv", "events.csv", "claims.csv"):
+        header = [line for line in (rp / name).read_text().splitlines() if line.startswith("#")]
+        assert any("UNSTABLE" in line for line in header), name
+    text = (rp / "report.md").read_text()
+    assert "**The sensitivity system is then UNSTABLE**" in text
+    assert "> **These figures show an unstable replay:**" in text
+    assert "UNSTABLE" not in (out / "as-printed-A5" / "report.md").read_text().split("## Summary")[0]
+    # growth rates in the warning are the eigenvalues of the printed system: A(2,2) with the wrong sign
+    m = fwsens.load_model("bicycle_fws").with_variant("printed_8")
+    lam = np.linalg.eigvals(m.jac(0.0, np.zeros(m.n_y), None, speed_kmh=80.0, delta=0.0)).real.max()
+    assert f"80 km/h (+{lam:.3g} 1/s)" in (rp / "events.csv").read_text()
+
+
+def test_each_replay_report_shows_the_equation_substituted(out):
+    for folder, eq in (("as-printed-8", "8"), ("as-printed-A5", "A.5")):
+        text = (out / folder / "report.md").read_text()
+        assert f"## The equation substituted: Eq. ({eq}) as printed" in text
+        assert "## Equations (derived" not in text
 
 
 def test_timeseries_columns_and_values(out, model):
@@ -53,16 +85,20 @@ def test_timeseries_columns_and_values(out, model):
     assert (np.abs(y - ref) / (ATOL + RTOL * np.abs(ref))).max() < 5
 
 
-@pytest.mark.parametrize("speed, state, criterion", [(40.0, "beta", "final"), (80.0, "r", "final"),
+@pytest.mark.parametrize("speed, state, criterion", [(40.0, "beta", "settled"), (80.0, "r", "end"),
                                                      (80.0, "r", "peak"), (40.0, "r", "rms")])
 def test_rankings_recomputed(out, model, nominal, speed, state, criterion):
+    from fwsens.equilibrium import steady_state
+
     rows = [r for r in read_csv(out / "rankings.csv")
             if float(r["speed_kmh"]) == speed and r["state"] == state and r["criterion"] == criterion]
     assert [int(r["rank"]) for r in rows] == [1, 2, 3, 4, 5, 6]
     ex = fwsens.simulate(model, speed_kmh=speed, steer=STUDY, method="exact")
     i = model.state_names.index(state)
     norm = 0.01 * nominal * ex.sensitivities[:, i, :]  # (n_t, n_b)
-    if criterion == "final":
+    if criterion == "settled":
+        want = 0.01 * nominal * steady_state(model, nominal, speed, STUDY.front_wheel_rad).dz_db[i]
+    elif criterion == "end":
         want = norm[-1]
     elif criterion == "peak":
         want = norm[np.argmax(np.abs(norm), axis=0), np.arange(6)]
@@ -70,22 +106,25 @@ def test_rankings_recomputed(out, model, nominal, speed, state, criterion):
         want = np.sign(norm[np.argmax(np.abs(norm), axis=0), np.arange(6)]) * np.sqrt(
             np.trapezoid(norm**2, ex.t, axis=0) / 3.0)
     order = [model.parameter_names[j] for j in np.argsort(-np.abs(want), kind="stable")]
-    # the smallest entry may be the steady-state-free I, whose final value is solver noise
-    assert [r["parameter"] for r in rows][:5] == order[:5]
+    assert [r["parameter"] for r in rows] == order
     got = {r["parameter"]: float(r["value"]) for r in rows}
     for j, p in enumerate(model.parameter_names):
         assert abs(got[p] - want[j]) <= 5 * 0.01 * nominal[j] * (ATOL + RTOL * np.abs(ex.sensitivities[:, i, j]).max())
+    if criterion == "settled":
+        assert got["I"] == 0.0  # the steady state does not depend on the inertia: exactly zero, not rounding
 
 
-def test_zero_point_recomputed_on_a_fine_grid(out, model):
-    rows = [r for r in read_csv(out / "events.csv")
-            if float(r["speed_kmh"]) == 80.0 and r["quantity"] == "dbeta_dKf" and r["kind"] == "zero"]
-    assert len(rows) == 1
-    fine = fwsens.simulate(model, speed_kmh=80, steer=STUDY, t=np.linspace(0, 3, 30001), method="exact")
-    x = fine.sensitivity("beta", "Kf")
-    k = np.flatnonzero(np.sign(x[1:]) * np.sign(x[:-1]) < 0)
-    assert len(k) == 1
-    assert float(rows[0]["t"]) == pytest.approx(fine.t[k[0]], abs=2e-3)
+def _exact_at(model, speed, times):
+    return fwsens.simulate(model, speed_kmh=speed, steer=STUDY, t=np.array([0.0, *times]), method="exact").y[1:]
+
+
+def test_every_zero_point_is_a_root_of_the_exact_solution(out, model):
+    rows = [r for r in read_csv(out / "events.csv") if r["kind"] == "zero"]
+    assert len(rows) > 20
+    for r in rows:
+        t, k = float(r["t"]), model.coupled_names.index(r["quantity"])
+        before, after = _exact_at(model, float(r["speed_kmh"]), [t - 1e-6, t + 1e-6])[:, k]
+        assert before * after < 0, (r, before, after)  # a sign change within 1e-6 s of the reported time
 
 
 def test_settling_and_steady_state_recomputed(out, model, nominal):
@@ -94,20 +133,27 @@ def test_settling_and_steady_state_recomputed(out, model, nominal):
     (row,) = [r for r in read_csv(out / "events.csv")
               if float(r["speed_kmh"]) == 80.0 and r["quantity"] == "r" and r["kind"] == "settling"]
     assert float(row["value"]) == pytest.approx(z_ss[1], rel=1e-10)
-    fine = fwsens.simulate(model, speed_kmh=80, steer=STUDY, t=np.linspace(0, 3, 30001), method="exact")
-    outside = np.abs(fine.state("r") - z_ss[1]) > 0.02 * abs(z_ss[1])
-    assert float(row["t"]) == pytest.approx(fine.t[np.flatnonzero(outside)[-1]], abs=2e-3)
+    t = float(row["t"])
+    dev = np.abs(_exact_at(model, 80.0, [t - 1e-6, t + 1e-6])[:, 1] - z_ss[1]) - 0.02 * abs(z_ss[1])
+    assert dev[0] > 0 > dev[1]  # the last exit from the 2% band, to 1e-6 s
     text = (out / "report.md").read_text()
-    assert f"{np.rad2deg(z_ss[1]):.4g} deg/s at 80 km/h" in text
+    assert f"{np.rad2deg(z_ss[1]):.3g} deg/s at 80" in text
 
 
-def test_report_has_errata_rankings_and_observations(out):
+def test_report_has_claims_rankings_errata_and_dynamics(out):
     text = (out / "report.md").read_text()
+    assert "## The study's findings, checked" in text
+    claims_rows = [line for line in text.splitlines() if re.match(r"\| P\d+ \|", line)]
+    assert [line.split("|")[1].strip() for line in claims_rows] == [f"P{k}" for k in range(1, 52)]
+    assert "## Dominant design variables: published and computed orders" in text
+    for fig in (16, 17, 18, 19):
+        assert f"**Fig. {fig}: " in text
     assert "## Errata of the study" in text and "| (8) | row 2, col 2 |" in text and "| (A.5) | row 2 |" in text
-    assert "**r** at 80 km/h (Fig. 19)" in text and "**beta** at 40 km/h (Fig. 16)" in text
-    assert re.search(r"beta changes sign between 40 and 60 km/h \(linear interpolation: \d+\.\d km/h\)", text)
+    assert "Misprints in the study's text:" in text and "caption of Fig. 9" in text
+    assert "## Dynamics of the vehicle per speed" in text and "deg/g" in text
+    assert "python -m codegen" not in text and "`fwsens verify`" in text
+    assert "$$" in text and "```latex" not in text
     assert "overtakes" in text
-    assert "![contact sheet" in text
 
 
 def test_as_printed_replay_is_marked_and_differs_only_where_printed(out):
