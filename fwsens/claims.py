@@ -15,7 +15,7 @@ equations and of each replay, and for finite +-1 % perturbations of the model.
 
 from __future__ import annotations
 
-import tomllib
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -26,6 +26,11 @@ import numpy as np
 import pandas as pd
 
 from fwsens import analysis
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover (Python 3.10)
+    import tomli as tomllib
 
 if TYPE_CHECKING:
     from fwsens.study import StudyRun
@@ -150,11 +155,11 @@ def _v(x: float, digits: int = 3) -> str:
     return f"{x:.{digits}g}"
 
 
-def _speeds(ev: Evidence, values: Sequence[float], unit: str = "") -> str:
+def _speeds(ev: Evidence, values: Sequence[float] | np.ndarray, unit: str = "") -> str:
     return ", ".join(f"{_v(x)}{unit} at {v:g}" for v, x in zip(ev.speeds, values)) + " km/h"
 
 
-def _monotone(values: Sequence[float], rising: bool = True) -> bool:
+def _monotone(values: Sequence[float] | np.ndarray, rising: bool = True) -> bool:
     d = np.diff(np.asarray(values, dtype=float))
     return bool(np.all(d > 0) if rising else np.all(d < 0))
 
@@ -426,7 +431,8 @@ def _p14(ev: Evidence) -> Verdict:
 @finding("P15")
 def _p15(ev: Evidence) -> Verdict:
     out = _coincide(ev, "dr_dI", "r", lambda v: "min")
-    return Verdict(out.verdict, out.value, out.why + " (the yaw rate dips after its overshoot only where it overshoots)")
+    return Verdict(out.verdict, out.value,
+                   out.why + " (the yaw rate dips after its overshoot only where it overshoots)")
 
 
 @finding("P16")
@@ -714,7 +720,8 @@ def _p48(ev: Evidence) -> Verdict:
     n = {v: sum(1 for q in sens if ev.zeros(q, v)) for v in ev.speeds}
     total = sum(n.values())
     return Verdict(REPRODUCED if total else NOT, "sensitivities with zero points " + _speeds(ev, list(n.values())),
-                   f"reading: sign changes swinging beyond {100 * analysis.COUNT_SWING:g}% of the peak exist; that they "
+                   f"reading: sign changes swinging beyond {100 * analysis.COUNT_SWING:g}% of the peak exist; "
+                   "that they "
                    "are critical for design is an interpretation, not tested")
 
 
@@ -752,7 +759,7 @@ def _p51(ev: Evidence) -> Verdict:
         return Verdict(NOT_TESTED, f"method {run.method}",
                        "this run is not integrated by an Adams method (the replays use the exact solution)")
     stats = [r.stats for r in run.results.values()]
-    orders = [s.get("max_order_used") for s in stats if s.get("max_order_used") is not None]
+    orders = [int(s["max_order_used"]) for s in stats if s.get("max_order_used") is not None]
     steps = [s.get("steps") for s in stats]
     variable_order = bool(orders) and max(orders) > 1
     value = (f"{run.method}: one coupled system of {run.model.n_y} equations; steps {', '.join(map(str, steps))}; "

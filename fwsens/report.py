@@ -338,7 +338,8 @@ def _events_section(run: StudyRun) -> list[str]:
                 sel = ev[(ev.speed_kmh == v) & (ev.quantity == q) & (ev.kind == kind)]
                 for e in sel.itertuples():
                     if kind == "overshoot" and e.relative >= claims.VISIBLE:
-                        shape.append([q, f"{v:g}", "overshoot", f"{e.t:.3f}", f"{100 * e.relative:.3g}% beyond settled"])
+                        shape.append([q, f"{v:g}", "overshoot", f"{e.t:.3f}",
+                                      f"{100 * e.relative:.3g}% beyond settled"])
                     elif kind == "hump":
                         shape.append([q, f"{v:g}", "hump", f"{e.t:.3f}", f"{e.relative:.3g} x settled"])
     lines += [f"Overshoots beyond the settled value of more than {100 * claims.VISIBLE:g}% (smaller ones in "
@@ -373,7 +374,8 @@ def _errata_section(run: StudyRun) -> list[str]:
              markdown_table(["equation", "entry", "printed", "derived", "printed - derived"], rows), ""]
     mis = claims.findings()["text_misprints"]
     lines += ["Misprints in the study's text:", "",
-              markdown_table(["where", "printed", "should read"], [[m["where"], m["printed"], m["correct"]] for m in mis]),
+              markdown_table(["where", "printed", "should read"],
+                             [[m["where"], m["printed"], m["correct"]] for m in mis]),
               ""]
     return lines
 
@@ -386,7 +388,7 @@ def _equations_section(run: StudyRun) -> list[str]:
         lines = [f"## The equation substituted: Eq. ({run.replay}) as printed", "",
                  "The state equations (Eq. 3) are the derived ones; in the sensitivity equations "
                  f"z_b' = f_z z_b + f_b, Eq. ({run.replay}) replaces the derived "
-                 + ("f_z = A" if run.replay == "8" else f"column of f_b") + ":", ""]
+                 + ("f_z = A" if run.replay == "8" else "column of f_b") + ":", ""]
         if tex:
             lines += ["$$", tex, "$$", ""]
         lines += [f"It differs from the derivation in {len(entries)} entr{'y' if len(entries) == 1 else 'ies'}: "

@@ -222,7 +222,8 @@ def run_study(
         sweep, changes = rank_changes(model, params, min(results), max(results), sweep_step_kmh)
     events = products.events(results, steady)
     unstable = tuple(v for v, g in growth.items() if g >= 0)
-    prov = provenance(model, method, rtol, atol, as_printed, fell_back=fell_back, unstable={v: growth[v] for v in unstable})
+    prov = provenance(model, method, rtol, atol, as_printed, fell_back=fell_back,
+                      unstable={v: growth[v] for v in unstable})
     return StudyRun(model, method, rtol, atol, results, as_printed, errors, steady,
                     timeseries=products.timeseries_table(results),
                     rankings=products.rankings(results, steady=steady),
@@ -354,9 +355,10 @@ class Study:
 
 
 def run(*, method: str = "auto", replays: Sequence[str] | None = None, progress: Progress | None = None,
-        sweep_step_kmh: float | None = SWEEP_STEP_KMH) -> Study:
+        sweep_step_kmh: float | None = SWEEP_STEP_KMH, speeds: Sequence[float] = SPEEDS_KMH) -> Study:
     """The derived study, the replay of every printed equation in ``replays`` (default: each that differs from the
-    derivation; ``()`` for none), and their comparison with the published findings.
+    derivation; ``()`` for none), and their comparison with the published findings. ``speeds``: the study's by
+    default (findings about particular speeds need 40 and 80 km/h among them).
 
     Examples
     --------
@@ -372,9 +374,9 @@ def run(*, method: str = "auto", replays: Sequence[str] | None = None, progress:
     equations = replays_that_differ() if replays is None else tuple(dict.fromkeys(replays))
     for eq in equations:
         replay_variant(eq)  # every ID checked before any work
-    derived = run_study(method=method, progress=progress, sweep_step_kmh=sweep_step_kmh)
+    derived = run_study(method=method, progress=progress, sweep_step_kmh=sweep_step_kmh, speeds=speeds)
     reps = tuple(run_study(method=method, as_printed=eq, progress=progress, sweep_step_kmh=sweep_step_kmh,
-                           reference=derived) for eq in equations)
+                           reference=derived, speeds=speeds) for eq in equations)
     params = next(iter(derived.results.values())).params
     base = derived.model
     fig_speeds = sorted({v for _, v in NORMALISED_FIGURES.values() if v in derived.results})

@@ -139,7 +139,7 @@ def test_report_html_escapes_angle_brackets(tmp_path, model):
     lines = study.provenance(model, "cvodes", 1e-8, 1e-10).lines()
     md = "# report\n\n| a | b |\n|---|---|\n| d<state> | `x<y>` |\n\n" + "\n".join(f"{x}  " for x in lines)
     html = report.report_html(md, tmp_path)
-    assert "sensitivities d&lt;state&gt;_d&lt;parameter&gt;" in html
+    assert "sensitivity d&lt;state&gt;_d&lt;parameter&gt;" in html
     assert "<td>d&lt;state&gt;</td>" in html and "<code>x&lt;y&gt;</code>" in html
     assert "<state>" not in html and "<parameter>" not in html
     assert "<h1>report</h1>" in html and "<table>" in html  # Markdown itself still renders

@@ -85,7 +85,8 @@ def test_run_computes_rankings_once_and_writers_only_format(config, monkeypatch,
     assert calls[0] == 1
     written = read_rows(tmp_path / "rankings.csv")
     assert written[0] == list(products.RANKING_COLUMNS)
-    assert len(written) - 1 == len(out.rankings) == len(SPEEDS) * 2 * len(analysis.CRITERIA) * 6
+    # no steady state is given in fwsens run (any manoeuvre): every criterion but "settled"
+    assert len(written) - 1 == len(out.rankings) == len(SPEEDS) * 2 * (len(analysis.CRITERIA) - 1) * 6
     assert [float(x) for x in next(zip(*written[1:]))] == out.rankings.speed_kmh.tolist()
     assert pd.read_parquet(tmp_path / "rankings.parquet").equals(out.rankings)
 
@@ -93,30 +94,33 @@ def test_run_computes_rankings_once_and_writers_only_format(config, monkeypatch,
 def test_study_computes_everything_before_the_report(monkeypatch, tmp_path):
     calls = count_calls(monkeypatch, products, "rankings")
     sweeps = count_calls(monkeypatch, study, "simulate_batch")
-    done = study.run_study(method="exact", speeds=SPEEDS, sweep_step_kmh=10.0)
+    done = study.run(method="exact", speeds=SPEEDS, sweep_step_kmh=10.0, replays=())
     assert calls[0] == 1 and sweeps[0] == 1
-    assert done.sweep_speeds.tolist() == [40.0, 50.0, 60.0, 70.0, 80.0]
-    for name in ("rank", "events", "criterion_value"):
+    assert done.derived.sweep_speeds.tolist() == [40.0, 50.0, 60.0, 70.0, 80.0]
+    for name in ("rank", "events", "criterion_value", "zero_points"):
         forbid(monkeypatch, analysis, name)
     for name in ("simulate", "simulate_batch"):
         forbid(monkeypatch, study, name)
-    report.write_run(done, tmp_path, "png")
+    report.write_study(done, tmp_path, "png")
     assert calls[0] == 1
     text = (tmp_path / "report.md").read_text()
     assert "Fine sweep 40-80 km/h in steps of 10 km/h" in text
-    r = done.rankings
+    r = done.derived.rankings
     (top,) = r[(r.speed_kmh == 80.0) & (r.state == "r") & (r.criterion == "peak") & (r["rank"] == 1)].itertuples()
-    block = text.split("**r** at 80 km/h (Fig. 19)")[1]
+    block = text.split("r at 80 km/h (Fig. 19), in deg/s:")[1]
     first = next(line for line in block.splitlines() if line.startswith("| 1 |"))
-    assert first.split(" | ")[2] == f"{top.parameter} ({top.value / DEG:+.4g})"  # rank, final, peak, rms
-    assert len(read_rows(tmp_path / "events.csv")) - 1 == len(done.events)
+    assert first.split(" | ")[3] == f"{top.parameter} ({top.value / DEG:+.4g})"  # rank, settled, end, peak, rms
+    assert len(read_rows(tmp_path / "events.csv")) - 1 == len(done.derived.events)
+    assert len(read_rows(tmp_path / "claims.csv")) - 1 == 51
 
 
 def test_run_and_study_rank_with_the_same_function(config, model):
     out = run.execute(config)
     done = study.run_study(method="exact", speeds=SPEEDS, sweep_step_kmh=None)
     # the same vehicle, input and backend: one ranking routine gives one table
-    pd.testing.assert_frame_equal(out.rankings, done.rankings)
+    # (the study also ranks the settled values: it knows the steady state of its step)
+    pd.testing.assert_frame_equal(out.rankings, done.rankings[done.rankings.criterion != "settled"]
+                                  .reset_index(drop=True))
     assert done.sweep_speeds.size == 0 and done.rank_changes == ()
 
 
@@ -145,7 +149,7 @@ def test_states_and_timeseries_tables(runs, model):
 def test_rankings_of_selected_design_variables(runs):
     rk = products.rankings(runs, ["m", "Kr"])
     assert set(rk.parameter) == {"m", "Kr"}
-    sel = rk[(rk.speed_kmh == 40.0) & (rk.state == "beta") & (rk.criterion == "final")]
+    sel = rk[(rk.speed_kmh == 40.0) & (rk.state == "beta") & (rk.criterion == "end")]
     assert sel["rank"].tolist() == [1, 2]
     norm = runs[40.0].normalized()[-1, 0]
     want = sorted([("m", norm[0]), ("Kr", norm[3])], key=lambda x: -abs(x[1]))
@@ -165,7 +169,7 @@ def test_events_measure_settling_against_the_steady_state_where_given(runs, mode
     assert settling(with_ss, 80.0, "r").value == y_ss[1]
     assert settling(without, 80.0, "r").value == runs[80.0].state("r")[-1]
     assert settling(with_ss, 40.0, "r").value == settling(without, 40.0, "r").value  # no steady state given at 40
-    assert set(with_ss.kind) == {"zero", "peak", "overshoot", "settling"}
+    assert set(with_ss.kind) == {"zero", "peak", "hump", "overshoot", "settling"}
 
 
 def test_metrics_skip_speeds_and_report_failures(model):

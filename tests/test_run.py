@@ -79,7 +79,7 @@ def test_tidy_csv_matches_simulation(done, model):
 def test_rankings_only_selected_variables(done):
     r = rows(done / "rankings.csv")
     assert {x["parameter"] for x in r} == {"m", "Kf", "Kr"}
-    assert {x["criterion"] for x in r} == {"final", "peak", "rms"}
+    assert {x["criterion"] for x in r} == {"end", "peak", "rms"}  # no steady state for an arbitrary manoeuvre
 
 
 def test_netcdf_and_parquet_round_trip(done):
