@@ -3,19 +3,35 @@
 Degrees and deg/s only here, at the edge. Colours are fixed per speed (a
 sequential map over the study's 20-120 km/h) and per design variable, so a
 colour means the same thing in every figure.
+
+A figure is drawn from a :class:`FigureSpec` (tidy data computed once by
+:func:`fwsens.products.figure_specs`): its curves, the events marked on them
+(:class:`Mark`), a second panel for curves the main axis hides (:class:`Zoom`),
+notes, reference curves of another run and a red banner. The layout is fixed
+in inches (legend in a right margin of its own), not computed by a layout
+engine: a figure is drawn once, and :func:`write_figures` reuses one Figure
+for all specs of the same shape, which is what makes ~40 figures cheap.
 """
 
 from __future__ import annotations
 
+import functools
+import textwrap
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
+import matplotlib.ticker
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import PathCollection
 from matplotlib.figure import Figure  # Figure objects, never pyplot: no backend or global state is touched
+from matplotlib.lines import Line2D
+from matplotlib.markers import MarkerStyle
+from matplotlib.transforms import IdentityTransform
 
 from fwsens.units import DEG
 
@@ -25,6 +41,24 @@ if TYPE_CHECKING:
 PARAMETER_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
                     "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
 STATE_UNITS = {"rad": ("deg", 1 / DEG), "rad/s": ("deg/s", 1 / DEG)}
+BANNER_COLOR = "#b00020"
+
+#: How each kind of event is marked (matplotlib line properties; the colour is the curve's).
+MARK_STYLES: dict[str, dict[str, Any]] = {
+    "zero": {"marker": "o", "markersize": 6.5, "markerfacecolor": "white", "markeredgewidth": 1.4},
+    "peak": {"marker": "^", "markersize": 7.0, "markeredgecolor": "black", "markeredgewidth": 0.5},
+    "hump": {"marker": "D", "markersize": 5.0, "markeredgecolor": "black", "markeredgewidth": 0.5},
+    "overshoot": {"marker": "v", "markersize": 7.0, "markeredgecolor": "black", "markeredgewidth": 0.5},
+    "settling": {"marker": "|", "markersize": 13.0, "markeredgewidth": 2.0},
+}
+#: Legend text of each kind of mark, in legend order.
+MARK_LABELS = {"zero": "zero point", "peak": "peak", "hump": "hump", "overshoot": "overshoot",
+               "settling": "2% settling"}
+MARK_KINDS = tuple(MARK_LABELS)
+
+#: A curve is shown again at its own scale (:func:`small_curves`) when its largest magnitude is
+#: below this fraction of the largest curve's.
+ZOOM_FRACTION = 0.1
 
 
 def speed_color(speed_kmh: float, lo: float = 20.0, hi: float = 120.0) -> tuple[float, ...]:
@@ -41,9 +75,104 @@ def edge_unit(si_unit: str) -> tuple[str, float]:
     return STATE_UNITS.get(si_unit, (si_unit, 1.0))
 
 
+# ---- labels ------------------------------------------------------------------------------------------
+def plain(text: str) -> str:
+    """``text`` as matplotlib shows it literally: dollar signs escaped, so no mathtext starts."""
+    return text.replace("$", r"\$")
+
+
+@functools.lru_cache(maxsize=1024)
+def drawable(text: str) -> bool:
+    """Whether matplotlib draws ``text`` (plain, or with ``$...$`` mathtext) without a parse error.
+
+    Mathtext knows only part of LaTeX; an empty string is not drawable (there is nothing to show).
+    """
+    from matplotlib.cbook import is_math_text
+    from matplotlib.mathtext import MathTextParser
+
+    if not text.strip():
+        return False
+    if not is_math_text(text):
+        return True
+    try:
+        MathTextParser("path").parse(text)
+    except ValueError:
+        return False
+    return True
+
+
+def math_symbol(latex: str) -> str:
+    """``latex`` (mathtext without the dollars) if matplotlib can draw it, else ``""`` (write the name then).
+
+    Examples
+    --------
+    >>> math_symbol("K_{f}"), math_symbol(r"\\unknowncommand")
+    ('K_{f}', '')
+    """
+    return latex if latex.strip() and "$" not in latex and drawable(f"${latex}$") else ""
+
+
+def unit_text(unit: str) -> str:
+    """A unit as figures write it: upright, powers raised in Unicode (``kg m^2`` -> ``kg m²``), no mathtext.
+
+    Examples
+    --------
+    >>> unit_text("kg m^2"), unit_text("1/s^-1")
+    ('kg m²', '1/s⁻¹')
+    """
+    import re
+
+    return re.sub(r"\^\{?(-?\d+)\}?", lambda m: m.group(1).translate(SUPERSCRIPT), plain(unit))
+
+
+# ---- figure specifications ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Mark:
+    """An event marked on a curve: ``kind`` (one of :data:`MARK_KINDS`) at time ``t`` [s].
+
+    The mark sits on the displayed curve (its value interpolated at ``t``); a zero point at 0.
+    """
+
+    curve: str  # key of FigureSpec.curves
+    t: float
+    kind: str
+
+
+@dataclass(frozen=True)
+class Zoom:
+    """A second panel below the main one: ``curves`` (keys of FigureSpec.curves) at their own scale.
+
+    ``window``: time interval [s] shown (default the whole run).
+    """
+
+    curves: tuple[str, ...]
+    title: str
+    window: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Mathtext:
+    """The labels of a figure as matplotlib mathtext (``$...$``); the plain ones stay for text outputs.
+
+    ``curves`` maps a curve's key to its legend text (keys missing: the key, as plain text).
+    """
+
+    title: str
+    ylabel: str
+    legend_title: str
+    curves: Mapping[str, str] = field(default_factory=dict)
+
+
 @dataclass(frozen=True)
 class FigureSpec:
-    """One figure: curves sharing an axis. ``curves`` maps a legend label to (values, colour)."""
+    """One figure: curves sharing an axis. ``curves`` maps a legend label to (values, colour).
+
+    ``title``, ``ylabel``, ``legend_title`` and the curve keys are plain text (file names, the
+    report's captions, tests); ``math`` holds what the figure shows instead. ``marks`` are events
+    on the curves, ``zoom`` a second panel, ``notes`` lines drawn in the figure, ``reference``
+    curves of another run by the same keys (drawn thin and dashed, legend ``reference_label``),
+    ``flag`` a red banner over the figure.
+    """
 
     number: int
     slug: str
@@ -53,68 +182,407 @@ class FigureSpec:
     curves: Mapping[str, tuple[np.ndarray, object]]
     legend_title: str
     short: str = ""  # title on the contact sheet
+    math: Mathtext | None = None
+    marks: tuple[Mark, ...] = ()
+    zoom: Zoom | None = None
+    notes: tuple[str, ...] = ()
+    reference: Mapping[str, np.ndarray] = field(default_factory=dict)
+    reference_label: str = "as derived"
+    flag: str | None = None
 
     @property
     def filename(self) -> str:
         return f"fig{self.number:02d}_{self.slug}"
 
+    def mark_y(self, mark: Mark) -> float:
+        """Where ``mark`` sits: 0 for a zero point, else the displayed curve interpolated at its time."""
+        if mark.kind == "zero":
+            return 0.0
+        return float(np.interp(mark.t, self.t, self.curves[mark.curve][0]))
 
+
+def small_curves(curves: Mapping[str, tuple[np.ndarray, object]], fraction: float = ZOOM_FRACTION
+                 ) -> tuple[str, ...]:
+    """Keys of the curves the main axis hides: largest magnitude below ``fraction`` of the largest curve's.
+
+    Curves that are zero (below 1e-9 of the largest) are left out: at their own scale they would show
+    only rounding. Empty when no curve is small or all are.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> small_curves({"a": (np.array([0.0, 1.0]), "k"), "b": (np.array([0.0, -0.05]), "k")})
+    ('b',)
+    """
+    size = {k: float(np.max(np.abs(y))) if len(y) else 0.0 for k, (y, _) in curves.items()}
+    top = max(size.values(), default=0.0)
+    if not np.isfinite(top) or top == 0.0:
+        return ()
+    small = tuple(k for k, s in size.items() if 1e-9 * top < s < fraction * top)
+    big = [k for k, s in size.items() if s >= fraction * top]
+    return small if big else ()
+
+
+def zoom_title(keys: Sequence[str]) -> str:
+    """``20, 40 km/h at their own scale``: the keys, a shared last word written once."""
+    words = [k.rsplit(" ", 1) for k in keys]
+    if len(keys) > 1 and all(len(w) == 2 for w in words) and len({w[1] for w in words}) == 1:
+        what = ", ".join(w[0] for w in words) + " " + words[0][1]
+    else:
+        what = ", ".join(keys)
+    return f"{what} at {'its' if len(keys) == 1 else 'their'} own scale"
+
+
+def auto_zoom(curves: Mapping[str, tuple[np.ndarray, object]], fraction: float = ZOOM_FRACTION) -> Zoom | None:
+    """A :class:`Zoom` of :func:`small_curves`, or None when every curve is visible on the main axis."""
+    keys = small_curves(curves, fraction)
+    return Zoom(keys, zoom_title(keys)) if keys else None
+
+
+# ---- drawing -----------------------------------------------------------------------------------------
 #: Metadata that would make files differ between identical runs.
 NO_DATE = {"png": {"Software": None}, "svg": {"Date": None}, "pdf": {"CreationDate": None}}
+#: zlib level of PNG figures: 1 costs about half of the default 6 and makes files ~5% larger.
+PNG_COMPRESS_LEVEL = 1
+
+# The fixed layout, in inches: margins around the main axes, the zoom panel below it.
+WIDTH, HEIGHT, DPI = 7.8, 4.4, 110
+LEFT, RIGHT, BOTTOM, TOP = 0.85, 1.7, 0.55, 0.4
+BANNER_LINE = 0.22  # per banner line, above the title
+ZOOM_GAP, ZOOM_HEIGHT = 0.4, 1.75
+LEGEND_LINE = 0.165  # inches per legend entry (8 pt text)
+NOTE_WRAP = 30  # characters per note line in the right margin
+SUPERSCRIPT = str.maketrans("-0123456789", "\N{SUPERSCRIPT MINUS}⁰¹²³⁴⁵⁶⁷⁸⁹")
+#: Of several marks at one time on one curve only the first kind in this order is drawn
+#: (an overshoot is the peak beyond the final value: one mark says both).
+MARK_PRIORITY = ("zero", "overshoot", "hump", "peak", "settling")
 
 
 def save(fig: Figure, path: Path, fmt: str) -> None:
     """Write ``fig`` deterministically: no dates or software stamps, fixed SVG ids."""
     from fwsens.outputs import naming
 
+    if fmt == "png":
+        # drawn and encoded here, not by savefig: the figure is opaque, so RGB (a quarter less to
+        # compress), and no metadata at all
+        from PIL import Image
+
+        canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+        canvas.draw()
+        image = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+        with naming(path):
+            image.convert("RGB").save(path, format="png", compress_level=PNG_COMPRESS_LEVEL, dpi=(fig.dpi, fig.dpi))
+        return
     with naming(path), matplotlib.rc_context({"svg.hashsalt": "fwsens"}):
         fig.savefig(path, format=fmt, metadata=NO_DATE[fmt])
 
 
-def draw(ax: Axes, spec: FigureSpec, *, small: bool = False) -> None:
-    for label, (y, color) in spec.curves.items():
-        ax.plot(spec.t, y, color=color, lw=1.0 if small else 1.6, label=label)
-    ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)
-    ax.set_xlim(spec.t[0], spec.t[-1])
-    ax.grid(True, lw=0.4, alpha=0.5)
-    if small:
-        ax.set_title(f"Fig. {spec.number}: {spec.short or spec.title}", fontsize=7)
-        ax.tick_params(labelsize=5)
+def visible_marks(spec: FigureSpec) -> tuple[Mark, ...]:
+    """The marks drawn: known kinds at finite times in the run, one per curve and time (:data:`MARK_PRIORITY`)."""
+    t0, t1 = float(spec.t[0]), float(spec.t[-1])
+    tol = 0.5 * float(np.min(np.diff(spec.t))) if len(spec.t) > 1 else 0.0
+    kept: list[Mark] = []
+    for m in sorted((m for m in spec.marks if m.kind in MARK_PRIORITY and m.curve in spec.curves
+                     and t0 <= m.t <= t1), key=lambda m: MARK_PRIORITY.index(m.kind)):
+        if not any(k.curve == m.curve and abs(k.t - m.t) <= tol for k in kept):
+            kept.append(m)
+    return tuple(sorted(kept, key=lambda m: (list(spec.curves).index(m.curve), m.t)))
+
+
+def decade(lo: float, hi: float) -> int:
+    """Power of ten written once in the axis label for limits ``lo, hi`` (0: the numbers read as they are)."""
+    top = max(abs(lo), abs(hi))
+    if not np.isfinite(top) or top == 0.0:
+        return 0
+    e = int(np.floor(np.log10(top)))
+    return 0 if -2 <= e <= 3 else e
+
+
+def scaled_label(label: str, exponent: int) -> str:
+    """``label`` with 10^exponent put in its unit: ``x [deg]`` -> ``x [10⁻⁴ deg]`` (appended if no unit)."""
+    if exponent == 0:
+        return label
+    power = f"10{str(exponent).translate(SUPERSCRIPT)}"
+    head, sep, unit = label.rpartition(" [")
+    if sep and unit.endswith("]"):
+        return f"{head} [{power} {unit}"
+    return f"{label} (×{power})"
+
+
+class _TickFormat(matplotlib.ticker.Formatter):
+    """Tick labels divided by 10^exponent, with as many decimals as the tick spacing needs."""
+
+    def __init__(self) -> None:
+        self.exponent = 0
+        self.ticks = np.zeros(0)
+
+    def set_locs(self, locs: Sequence[float]) -> None:
+        self.ticks = np.asarray(locs, dtype=float)
+
+    def __call__(self, x: float, pos: int | None = None) -> str:
+        scale = 10.0 ** self.exponent
+        locs = self.ticks / scale
+        step = float(np.min(np.abs(np.diff(locs)))) if len(locs) > 1 else 1.0
+        digits = 0  # as many as the step has (0.025: 3), so that no two labels round alike
+        while digits < 12 and step > 0 and abs(step * 10**digits - round(step * 10**digits)) > 1e-6 * step * 10**digits:
+            digits += 1
+        text = f"{x / scale:.{digits}f}"
+        if float(text) == 0.0:
+            text = text.lstrip("-")
+        return text.replace("-", "\N{MINUS SIGN}")
+
+
+def _split_math(text: str) -> list[str]:
+    """``text`` cut at its mathtext: plain and ``$...$`` pieces in turn (escaped dollars stay plain)."""
+    pieces, current, math = [], "", False
+    i = 0
+    while i < len(text):
+        c = text[i]
+        if c == "\\" and i + 1 < len(text) and text[i + 1] == "$":
+            current += "\\$"
+            i += 2
+            continue
+        if c == "$":
+            if math:
+                pieces.append(f"${current}$")
+            elif current:
+                pieces.append(current)
+            current, math = "", not math
+        else:
+            current += c
+        i += 1
+    if current:
+        pieces.append(f"${current}$" if math else current)
+    return pieces
+
+
+class _Canvas:
+    """One Figure and its axes for every spec of one shape (zoom panel or not, banner lines).
+
+    Creating the axes (their ticks) costs as much as drawing them, so a canvas is kept and
+    cleared between specs: everything a spec adds is removed again, and the axes limits are set
+    from the new curves alone. A figure does not depend on the one drawn before it
+    (``tests/test_plots.py`` checks the bytes).
+    """
+
+    def __init__(self, zoom: bool, banner: int) -> None:
+        w, h = WIDTH, HEIGHT + banner * BANNER_LINE + ((ZOOM_GAP + ZOOM_HEIGHT) if zoom else 0.0)
+        self.fig = Figure(figsize=(w, h), dpi=DPI)
+        # its own Agg canvas: savefig would make a new one per call, and with it a new renderer, whose
+        # caches of text metrics and parsed mathtext would start empty for every figure
+        FigureCanvasAgg(self.fig)
+        self.size = (w, h)
+        main_h = HEIGHT - BOTTOM - TOP
+        bottom = BOTTOM + ((ZOOM_HEIGHT + ZOOM_GAP) if zoom else 0.0)
+        self.ax = self.fig.add_axes((LEFT / w, bottom / h, (w - LEFT - RIGHT) / w, main_h / h))
+        self.zoom_ax = (self.fig.add_axes((LEFT / w, BOTTOM / h, (w - LEFT - RIGHT) / w, ZOOM_HEIGHT / h))
+                        if zoom else None)
+        self.banner_y = [1 - (TOP * 0.1 + (k + 0.5) * BANNER_LINE) / h for k in range(banner)]
+        self.formats: dict[int, _TickFormat] = {}
+        for ax, bins in zip(self.axes, (7, 5)):
+            # at fixed places: the axis would otherwise measure every tick label to place its label
+            ax.yaxis.set_label_coords(-0.5 / (w - LEFT - RIGHT), 0.5)
+            ax.xaxis.set_label_coords(0.5, -0.28 / ax.get_position().height / h)
+            ax.grid(True, lw=0.4, alpha=0.5)
+            ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)
+            ax.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=bins, steps=[1, 2, 2.5, 5, 10]))
+            ax.yaxis.set_major_formatter(fmt := _TickFormat())
+            self.formats[id(ax)] = fmt
+            ax.tick_params(labelsize=9)
+        self.added: list[Any] = []
+
+    @property
+    def axes(self) -> list[Axes]:
+        return [self.ax] if self.zoom_ax is None else [self.ax, self.zoom_ax]
+
+    def add(self, artist: Any) -> Any:
+        self.added.append(artist)
+        return artist
+
+    def clear(self) -> None:
+        for artist in self.added:
+            artist.remove()
+        self.added.clear()
+        for ax in self.axes:
+            ax.set_title("", loc="left")
+            ax.set_xlabel("")
+            ax.set_ylabel("")
+
+
+def _curve_label(spec: FigureSpec, key: str) -> str:
+    return spec.math.curves.get(key, plain(key)) if spec.math else plain(key)
+
+
+def _plot_curves(canvas: _Canvas, ax: Axes, spec: FigureSpec, keys: Sequence[str], lw: float,
+                 marks: Sequence[Mark]) -> None:
+    for key in keys:
+        y, color = spec.curves[key]
+        if key in spec.reference:
+            canvas.add(ax.plot(spec.t, spec.reference[key], color=color, lw=0.9, ls=(0, (3, 2)), alpha=0.85,
+                               zorder=1.5)[0])
+        canvas.add(ax.plot(spec.t, y, color=color, lw=lw, zorder=2)[0])
+    lo, hi = ax.get_xlim()
+    # all marks of the axes in one collection (one path per mark: its kind's marker): building a
+    # collection per kind through Axes.scatter costs more than drawing them
+    here = [m for m in marks if m.curve in keys and lo <= m.t <= hi]
+    if not here:
         return
-    ax.set_title(f"Fig. {spec.number}: {spec.title}")
-    ax.set_xlabel("time t [s]")
-    ax.set_ylabel(spec.ylabel)
-    # outside the axes: curves of the study fill the whole plot area
-    ax.legend(title=spec.legend_title, fontsize=8, title_fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    paths, sizes, faces, edges, widths = [], [], [], [], []
+    for m in here:
+        style, color = MARK_STYLES[m.kind], spec.curves[m.curve][1]
+        marker = MarkerStyle(style["marker"])
+        paths.append(marker.get_path().transformed(marker.get_transform()))
+        sizes.append(style["markersize"] ** 2)
+        faces.append("white" if m.kind == "zero" else "none" if m.kind == "settling" else color)
+        edges.append(color if m.kind in ("zero", "settling") else style["markeredgecolor"])
+        widths.append(style["markeredgewidth"])
+    collection = PathCollection(paths, sizes, offsets=[(m.t, spec.mark_y(m)) for m in here],
+                                offset_transform=ax.transData, facecolors=faces, edgecolors=edges,
+                                linewidths=widths, zorder=3, clip_on=False)
+    collection.set_transform(IdentityTransform())  # the marker paths are in points, placed at the offsets
+    canvas.add(ax.add_collection(collection, autolim=False))
+
+
+def _limits(spec: FigureSpec, ax: Axes, window: tuple[float, float] | None, keys: Sequence[str]) -> int:
+    """Set the axes' limits from ``keys``' curves (and the zero line) alone; returns the label's power of ten."""
+    lo, hi = window or (float(spec.t[0]), float(spec.t[-1]))
+    ax.set_xlim(lo, hi)
+    inside = (spec.t >= lo) & (spec.t <= hi)
+    values = [spec.curves[k][0][inside] for k in keys]
+    values += [spec.reference[k][inside] for k in keys if k in spec.reference]
+    finite = np.concatenate([v[np.isfinite(v)] for v in values] + [np.zeros(1)])
+    y0, y1 = float(finite.min()), float(finite.max())
+    pad = 0.05 * (y1 - y0) or 1.0
+    ax.set_ylim(y0 - pad, y1 + pad)
+    return decade(y0 - pad, y1 + pad)
+
+
+def _title(canvas: _Canvas, ax: Axes, text: str) -> None:
+    """The title centred over ``ax``, drawn piece by piece: only its ``$...$`` pieces go through mathtext,
+    which costs ~0.5 ms a character, plain text included."""
+    fig = canvas.fig
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    pos = ax.get_position()
+    pieces = [fig.text(0, 0, p, fontsize=11, ha="left", va="baseline") for p in _split_math(text)]
+    widths = [p.get_window_extent(renderer).width for p in pieces]
+    w_px, h_px = fig.bbox.width, fig.bbox.height
+    x = (pos.x0 + pos.x1) / 2 * w_px - sum(widths) / 2
+    y = pos.y1 + 7 / 72 * fig.dpi / h_px
+    for piece, width in zip(pieces, widths):
+        piece.set_position((x / w_px, y))
+        canvas.add(piece)
+        x += width
+
+
+def _legend(canvas: _Canvas, spec: FigureSpec, marks: Sequence[Mark]) -> float:
+    """The legend in the right margin, entry by entry at fixed steps; returns its bottom [figure fraction]."""
+    fig, (w, h) = canvas.fig, canvas.size
+    x0 = (w - RIGHT + 0.12) / w
+    y = canvas.ax.get_position().y1
+    step, handle = LEGEND_LINE / h, 0.32 / w
+
+    def text(x: float, line: str) -> None:
+        canvas.add(fig.text(x, y - step / 2, line, fontsize=8, va="center", ha="left"))
+
+    title = spec.math.legend_title if spec.math else plain(spec.legend_title)
+    text(x0, title)
+    entries: list[tuple[str, dict[str, Any]]] = [
+        (_curve_label(spec, k), {"color": c, "lw": 1.6}) for k, (_, c) in spec.curves.items()]
+    if spec.reference:
+        entries.append((plain(spec.reference_label), {"color": "0.45", "lw": 0.9, "ls": (0, (3, 2))}))
+    kinds = {m.kind for m in marks}
+    entries += [(MARK_LABELS[k], {"ls": "none", "color": "0.25", "markeredgecolor": "0.25", **MARK_STYLES[k],
+                                  **({"markerfacecolor": "white"} if k == "zero" else {})})
+                for k in MARK_KINDS if k in kinds]
+    for label, style in entries:
+        y -= step
+        xs = [x0 + 0.25 * handle, x0 + handle] if style.get("ls") != "none" else [x0 + 0.62 * handle]
+        canvas.add(fig.add_artist(Line2D(xs, [y - step / 2] * len(xs), transform=fig.transFigure, **style)))
+        text(x0 + 1.2 * handle, label)
+    return y - step
+
+
+def _draw(canvas: _Canvas, spec: FigureSpec, banner: Sequence[str]) -> None:
+    ax, math, zoom = canvas.ax, spec.math, spec.zoom if canvas.zoom_ax is not None else None
+    marks = visible_marks(spec)
+    zkeys = [k for k in zoom.curves if k in spec.curves] if zoom else []
+    # curves shown again below carry their marks there, where they can be read
+    window = zoom.window if zoom else None
+    main_marks = [m for m in marks if m.curve not in zkeys or window is not None]
+    keys = list(spec.curves)
+    exponent = _limits(spec, ax, None, keys)
+    canvas.formats[id(ax)].exponent = exponent
+    _plot_curves(canvas, ax, spec, keys, 1.6, main_marks)
+    _title(canvas, ax, f"Fig. {spec.number}: {math.title if math else plain(spec.title)}")
+    ax.set_ylabel(scaled_label(math.ylabel if math else plain(spec.ylabel), exponent))
+    bottom_ax = ax
+    if zoom is not None and canvas.zoom_ax is not None:
+        zax = bottom_ax = canvas.zoom_ax
+        z_exponent = _limits(spec, zax, zoom.window, zkeys)
+        canvas.formats[id(zax)].exponent = z_exponent
+        _plot_curves(canvas, zax, spec, zkeys, 1.3, marks)
+        zax.set_title(plain(zoom.title), fontsize=9, loc="left", pad=3)
+        # the unit of the main axis (its symbol is there), with the panel's own power of ten
+        unit = spec.ylabel.rpartition(" [")[2] if spec.ylabel.endswith("]") else ""
+        zax.set_ylabel(scaled_label(f" [{unit_text(unit)}" if unit else "", z_exponent).strip(), fontsize=8)
+    ax.tick_params(labelbottom=zoom is None or window is not None)
+    bottom_ax.set_xlabel("time $t$ [s]")
+    fig = canvas.fig
+    w, _ = canvas.size
+    bottom = _legend(canvas, spec, marks)
+    if spec.notes:
+        note = "\n".join(textwrap.fill(n, NOTE_WRAP) for n in spec.notes)
+        canvas.add(fig.text((w - RIGHT + 0.12) / w, bottom - 0.02, plain(note), fontsize=7.5, va="top", ha="left",
+                            linespacing=1.25, bbox={"boxstyle": "round,pad=0.35", "facecolor": "#fff8e1",
+                                                    "edgecolor": "0.7", "lw": 0.6}))
+    for y, line in zip(canvas.banner_y, banner):
+        canvas.add(fig.text(0.5, y, plain(line), color=BANNER_COLOR, fontsize=10, ha="center", va="center",
+                            weight="bold"))
+
+
+def _banner(spec: FigureSpec, suptitle: str | None) -> list[str]:
+    return [line for line in dict.fromkeys((suptitle, spec.flag)) if line]
+
+
+class Renderer:
+    """Draws specs on reused canvases, one per shape (second panel or not, banner lines).
+
+    Share one between :func:`write_figures` calls (a study's derived run and its replays): its
+    canvases keep the parsed mathtext and text metrics of the labels they have drawn.
+    """
+
+    def __init__(self) -> None:
+        self._canvases: dict[tuple[bool, int], _Canvas] = {}
+
+    def render(self, spec: FigureSpec, suptitle: str | None = None) -> Figure:
+        """The figure of ``spec`` (valid until the next call: the Figure is reused)."""
+        banner = _banner(spec, suptitle)
+        shape = (spec.zoom is not None, len(banner))
+        canvas = self._canvases.get(shape)
+        if canvas is None:
+            canvas = self._canvases[shape] = _Canvas(*shape)
+        else:
+            canvas.clear()
+        _draw(canvas, spec, banner)
+        return canvas.fig
 
 
 def render(spec: FigureSpec, suptitle: str | None = None) -> Figure:
-    fig = Figure(figsize=(7.8, 4.4), dpi=110, layout="constrained")
-    ax = fig.subplots()
-    draw(ax, spec)
-    if suptitle:
-        fig.suptitle(suptitle, color="#b00020", fontsize=10)
-    return fig
-
-
-def contact_sheet(specs: Sequence[FigureSpec], title: str, columns: int = 6) -> Figure:
-    rows = int(np.ceil(len(specs) / columns))
-    fig = Figure(figsize=(2.3 * columns, 1.75 * rows), dpi=90, layout="constrained")
-    axes = np.atleast_1d(fig.subplots(rows, columns)).ravel()
-    for ax, spec in zip(axes, specs):
-        draw(ax, spec, small=True)
-    for ax in axes[len(specs):]:
-        ax.set_visible(False)
-    fig.suptitle(title, fontsize=9)
-    return fig
+    """A new Figure of ``spec``; ``suptitle`` (and ``spec.flag``) as a red banner over it."""
+    return Renderer().render(spec, suptitle)
 
 
 def write_figures(specs: Sequence[FigureSpec], directory: Path, formats: Sequence[str], suptitle: str | None = None,
-                  progress: Callable[[str], None] | None = None) -> list[str]:
-    """Render every spec (:func:`render`) and save it in every format; returns the file names, in order."""
+                  progress: Callable[[str], None] | None = None, *, renderer: Renderer | None = None) -> list[str]:
+    """Render every spec and save it in every format; returns the file names, in order.
+
+    ``suptitle`` is a red banner over every figure (with each spec's own ``flag``, if different).
+    ``renderer``: one to share with other calls (faster; the files are the same).
+    """
     names = []
+    renderer = renderer or Renderer()
     for spec in specs:
-        fig = render(spec, suptitle)
+        fig = renderer.render(spec, suptitle)
         for fmt in formats:
             name = f"{spec.filename}.{fmt}"
             save(fig, directory / name, fmt)
@@ -122,6 +590,25 @@ def write_figures(specs: Sequence[FigureSpec], directory: Path, formats: Sequenc
         if progress:
             progress(spec.filename)
     return names
+
+
+def contact_sheet(specs: Sequence[FigureSpec], title: str, columns: int = 6) -> Figure:
+    """All specs small on one page (no marks, panels or notes)."""
+    rows = int(np.ceil(len(specs) / columns))
+    fig = Figure(figsize=(2.3 * columns, 1.75 * rows), dpi=90, layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, columns)).ravel()
+    for ax, spec in zip(axes, specs):
+        for y, color in spec.curves.values():
+            ax.plot(spec.t, y, color=color, lw=1.0)
+        ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)
+        ax.set_xlim(spec.t[0], spec.t[-1])
+        ax.grid(True, lw=0.4, alpha=0.5)
+        ax.set_title(f"Fig. {spec.number}: {plain(spec.short or spec.title)}", fontsize=7)
+        ax.tick_params(labelsize=5)
+    for ax in axes[len(specs):]:
+        ax.set_visible(False)
+    fig.suptitle(title, fontsize=9)
+    return fig
 
 
 def bode(response: FrequencyResponse, title: str, units: Mapping[str, str]) -> Figure:
