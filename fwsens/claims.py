@@ -137,8 +137,11 @@ def _event_index(run: StudyRun) -> dict[tuple[float, str, str], pd.DataFrame]:
 def _order_index(rankings: pd.DataFrame) -> dict[tuple[float, str, str], list[tuple[str, float]]]:
     hit = _ORDER_CACHE.get(id(rankings))
     if hit is None or hit[0] is not rankings:
-        index = {k: list(zip(g.sort_values("rank").parameter.tolist(), g.sort_values("rank").value.tolist()))
-                 for k, g in rankings.groupby(["speed_kmh", "state", "criterion"], sort=False)}
+        ordered = rankings.sort_values(["speed_kmh", "state", "criterion", "rank"], kind="stable")
+        keys = zip(ordered.speed_kmh.tolist(), ordered.state.tolist(), ordered.criterion.tolist())
+        index: dict[tuple[float, str, str], list[tuple[str, float]]] = {}
+        for key, p, x in zip(keys, ordered.parameter.tolist(), ordered.value.tolist()):
+            index.setdefault(key, []).append((p, x))
         if len(_ORDER_CACHE) > 8:
             _ORDER_CACHE.clear()
         hit = (rankings, index)
@@ -839,7 +842,9 @@ COMPARISON_COLUMNS = ("figure", "state", "speed_kmh", "published", "equations", 
                       "matches", "places", "near_ties")
 
 
-def _near_ties(order: Sequence[tuple[str, float]]) -> list[tuple[str, str, float]]:
+def near_ties(order: Sequence[tuple[str, float]]) -> list[tuple[str, str, float]]:
+    """Adjacent entries of a ranking ``(name, value)`` whose magnitudes differ by less than :data:`NEAR_TIE`,
+    as ``(a, b, relative difference)``."""
     out = []
     for (a, va), (b, vb) in zip(order[:-1], order[1:]):
         big = max(abs(va), abs(vb))
@@ -868,7 +873,7 @@ def ranking_comparison(runs: Sequence[StudyRun], finite: pd.DataFrame) -> pd.Dat
                     continue
                 names = _names(order)
                 ties = []
-                for a, b, d in _near_ties(order):
+                for a, b, d in near_ties(order):
                     swaps = [c.speed_kmh for c in ev.run.rank_changes
                              if c.state == state and c.criterion == crit and {c.faster, c.slower} == {a, b}
                              and abs(c.speed_kmh - v) <= 20] if reading == "derivative" else []

@@ -55,6 +55,7 @@ class DenseSolution:
     _aug: np.ndarray | None = field(default=None, repr=False)
     _spline: CubicHermiteSpline | None = field(default=None, repr=False)
     _cache: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
+    _anchors: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # times, augmented states
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         t = float(t)
@@ -65,7 +66,7 @@ class DenseSolution:
             return hit
         if self._aug is not None:
             n = self._aug.shape[0] - 1
-            col = expm(t * self._aug)[:, n]
+            col = self._from_anchor(t) if self._anchors is not None else expm(t * self._aug)[:, n]
             out = (col[:n].copy(), self._aug[:n] @ col)
         else:
             assert self._spline is not None
@@ -73,6 +74,25 @@ class DenseSolution:
         if len(self._cache) < 4096:
             self._cache[t] = out
         return out
+
+    def _from_anchor(self, t: float) -> np.ndarray:
+        """``exp(t M_aug) e`` by the Taylor series from the nearest sample (where it is known exactly): the step
+        is at most half an output step, so ``|M_aug| tau`` is small and the series converges to rounding in a few
+        matrix-vector products (no matrix exponential, whose BLAS calls dominate otherwise)."""
+        assert self._anchors is not None and self._aug is not None
+        times, cols = self._anchors
+        k = int(np.clip(np.searchsorted(times, t), 1, len(times) - 1))
+        k = k if abs(times[k] - t) < abs(t - times[k - 1]) else k - 1
+        tau = t - float(times[k])
+        total = cols[k].copy()
+        term = cols[k]
+        scale = float(np.abs(total).max())
+        for m in range(1, 60):
+            term = self._aug @ term * (tau / m)
+            total += term
+            if float(np.abs(term).max()) <= 1e-18 * scale:
+                break
+        return total
 
     def interpolant(self, t: np.ndarray) -> CubicHermiteSpline:
         """Cubic Hermite interpolant through the solution at ``t`` and its derivative there: a cheap first
@@ -95,11 +115,13 @@ class DenseSolution:
         step = expm(float(h.mean()) * self._aug)
         col = np.zeros(n + 1)
         col[n] = 1.0
-        out = np.empty((t.size, n))
+        cols = np.empty((t.size, n + 1))
         for k in range(t.size):
-            out[k] = col[:n]
+            cols[k] = col
             col = step @ col
-        return out
+        if self._anchors is None:
+            self._anchors = (t.copy(), cols)
+        return cols[:, :n].copy()
 
 
 def _step_from_rest(result: Result) -> float | None:

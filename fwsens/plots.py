@@ -194,6 +194,14 @@ class FigureSpec:
     def filename(self) -> str:
         return f"fig{self.number:02d}_{self.slug}"
 
+    def matches_reference(self, rtol: float = 1e-6) -> bool:
+        """Every curve equals its reference curve to ``rtol`` of the figure's largest magnitude (far below a
+        pixel): the reference run's figure shows the same. False without reference curves."""
+        if not self.reference or set(self.reference) != set(self.curves):
+            return False
+        scale = max(float(np.abs(y).max()) for y, _ in self.curves.values())
+        return all(float(np.abs(y - self.reference[k]).max()) <= rtol * scale for k, (y, _) in self.curves.items())
+
     def mark_y(self, mark: Mark) -> float:
         """Where ``mark`` sits: 0 for a zero point, else the displayed curve interpolated at its time."""
         if mark.kind == "zero":
@@ -592,23 +600,58 @@ def write_figures(specs: Sequence[FigureSpec], directory: Path, formats: Sequenc
     return names
 
 
-def contact_sheet(specs: Sequence[FigureSpec], title: str, columns: int = 6) -> Figure:
-    """All specs small on one page (no marks, panels or notes)."""
-    rows = int(np.ceil(len(specs) / columns))
-    fig = Figure(figsize=(2.3 * columns, 1.75 * rows), dpi=90, layout="constrained")
-    axes = np.atleast_1d(fig.subplots(rows, columns)).ravel()
-    for ax, spec in zip(axes, specs):
-        for y, color in spec.curves.values():
-            ax.plot(spec.t, y, color=color, lw=1.0)
-        ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)
-        ax.set_xlim(spec.t[0], spec.t[-1])
-        ax.grid(True, lw=0.4, alpha=0.5)
-        ax.set_title(f"Fig. {spec.number}: {plain(spec.short or spec.title)}", fontsize=7)
-        ax.tick_params(labelsize=5)
-    for ax in axes[len(specs):]:
-        ax.set_visible(False)
-    fig.suptitle(title, fontsize=9)
-    return fig
+#: One figure to write: its spec, the directory, and the banner over it (or None).
+FigureJob = tuple[FigureSpec, Path, "str | None"]
+_JOBS: Sequence[FigureJob] = ()  # the jobs of write_jobs, inherited by its forked workers (nothing is pickled)
+_WORKER_RENDERER: Renderer | None = None
+
+
+def _write_job(k: int, formats: Sequence[str]) -> str:
+    global _WORKER_RENDERER
+    if _WORKER_RENDERER is None:
+        _WORKER_RENDERER = Renderer()
+    spec, directory, suptitle = _JOBS[k]
+    fig = _WORKER_RENDERER.render(spec, suptitle)
+    for fmt in formats:
+        save(fig, directory / f"{spec.filename}.{fmt}", fmt)
+    return spec.filename
+
+
+def figure_workers() -> int:
+    """Processes :func:`write_jobs` uses: the CPUs this process may run on (at most 4), 1 where fork is unavailable
+    or unsafe (not Linux)."""
+    import os
+    import sys
+
+    if sys.platform != "linux":
+        return 1
+    return max(1, min(4, len(os.sched_getaffinity(0))))
+
+
+def write_jobs(jobs: Sequence[FigureJob], formats: Sequence[str], progress: Callable[[str], None] | None = None,
+               workers: int | None = None) -> None:
+    """Write many figures, in ``workers`` processes (default :func:`figure_workers`): rendering is CPU-bound
+    Python, one process per core. Every file is the same as :func:`write_figures` writes (figures do not depend
+    on each other or on the order)."""
+    global _JOBS
+    workers = figure_workers() if workers is None else workers
+    if workers <= 1 or len(jobs) < 4:
+        renderer = Renderer()
+        for spec, directory, suptitle in jobs:
+            write_figures([spec], directory, formats, suptitle, progress, renderer=renderer)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from itertools import repeat
+
+    _JOBS = jobs
+    try:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            for name in pool.map(_write_job, range(len(jobs)), repeat(formats)):
+                if progress:
+                    progress(name)
+    finally:
+        _JOBS = ()
 
 
 def bode(response: FrequencyResponse, title: str, units: Mapping[str, str]) -> Figure:

@@ -22,9 +22,9 @@ Examples
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -36,18 +36,23 @@ if TYPE_CHECKING:
     from fwsens.simulation import Result
 
 RANKING_COLUMNS = ("speed_kmh", "state", "criterion", "rank", "parameter", "value")
-EVENT_COLUMNS = ("speed_kmh", "quantity", "kind", "t", "value")
+EVENT_COLUMNS = ("speed_kmh", "quantity", "kind", "t", "value", "relative")
 METRIC_COLUMNS = ("speed_kmh", "metric", "value", "unit", "parameter", "derivative")
 
 #: What the ``value`` column of a rankings table means (a note for file headers).
-RANKINGS_NOTE = ("value: signed 0.01 * b_j * d state/d b_j; final = at the end of the run, "
-                 "peak = largest magnitude, rms = root mean square with the sign of the peak")
+RANKINGS_NOTE = ("value: signed 0.01 * b_j * d state/d b_j (SI units of the state); criteria: settled = the "
+                 "steady state (linear, stable models), end = at the end of the run, peak = largest magnitude, "
+                 "rms = root mean square over the run with the sign of the peak")
 #: What the kinds of an events table mean (a note for file headers).
-EVENTS_NOTE = ("kinds: zero (sign change, t interpolated), peak (signed), overshoot (amount beyond "
-               "the final value, at its largest), settling (2% band; value = final value used: "
-               "the steady state of the linear system where it is stable; t = nan when the final "
-               "value is zero within solver accuracy, so a relative band is undefined, or when the "
-               "history has not settled by the end of the run)")
+EVENTS_NOTE = ("t in s, value in SI units of the quantity; kinds: zero (sign change; t = root of the solution; "
+               "relative = swing: the smaller largest magnitude on either side over the signal's own largest "
+               "magnitude), peak (largest magnitude, an interior extremum; none for a monotone history; "
+               "relative = value/final), overshoot (the peak beyond the final value by at most 100% of it; "
+               "relative = value/final - 1), hump (a peak beyond the final value by more than 100% of it, or "
+               "of the opposite sign; relative = value/final), settling (last entry into the 2% band about "
+               "the final value, or about zero with 2% of the peak when the final value is zero; value = the "
+               "final value: the steady state where the linear system is stable, else the value at the end; "
+               "t = nan when not settled by the end of the run)")
 
 
 @dataclass(frozen=True)
@@ -140,8 +145,20 @@ def timeseries_table(results: Mapping[float, Result]) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
+def _settled_normalized(result: Result, steady: np.ndarray | None, fraction: float) -> np.ndarray | None:
+    """``fraction * b_j * d z_i/d b_j`` of the steady state (n_z, n_b), or None without one."""
+    if steady is None:
+        return None
+    m = result.model
+    b = np.array([result.params[n] for n in m.parameter_names])
+    ss = np.asarray(steady[m.n_z:], dtype=float).reshape(m.n_z, m.n_b)
+    # a settled value 1e9 times below its own history's peak is rounding of an exact zero (e.g. d/dI)
+    peak = np.abs(result.sensitivities).max(axis=0)
+    return fraction * np.where(np.abs(ss) <= analysis.ZERO_FINAL * peak, 0.0, ss) * b
+
+
 def rankings(results: Mapping[float, Result], parameters: Sequence[str] | None = None,
-             fraction: float = 0.01) -> pd.DataFrame:
+             fraction: float = 0.01, steady: Mapping[float, np.ndarray] | None = None) -> pd.DataFrame:
     """Design variables ranked by their normalised sensitivity, per speed, state and criterion.
 
     Parameters
@@ -152,6 +169,9 @@ def rankings(results: Mapping[float, Result], parameters: Sequence[str] | None =
         Design variables to rank (default: all, in model order).
     fraction
         Normalisation: ``fraction * b_j * d state/d b_j`` (the study's 1%).
+    steady
+        Steady state of the coupled system by speed (:func:`fwsens.equilibrium.coupled_steady_state`):
+        where given, the ``settled`` criterion ranks it; speeds without one have no ``settled`` rows.
 
     Returns
     -------
@@ -162,13 +182,18 @@ def rankings(results: Mapping[float, Result], parameters: Sequence[str] | None =
     model = _first(results).model
     names = list(model.parameter_names if parameters is None else parameters)
     cols = [model.parameter_names.index(n) for n in names]
+    steady = steady or {}
     rows = []
     for v, r in results.items():
         norm = r.normalized(fraction)[:, :, cols]
+        settled = _settled_normalized(r, steady.get(v), fraction)
         for i, state in enumerate(model.state_names):
             for crit in analysis.CRITERIA:
+                if crit == "settled" and settled is None:
+                    continue
+                s_i = None if settled is None else settled[i, cols]
                 rows += [(v, state, crit, item.rank, item.parameter, item.value)
-                         for item in analysis.rank(r.t, norm[:, i, :], names, crit)]
+                         for item in analysis.rank(r.t, norm[:, i, :], names, crit, s_i)]
     return pd.DataFrame(rows, columns=list(RANKING_COLUMNS))
 
 
@@ -177,8 +202,22 @@ def final_values(result: Result, steady: np.ndarray | None) -> np.ndarray:
     return np.asarray(result.y[-1] if steady is None else steady, dtype=float)
 
 
+#: Accuracy of a history on the exact solution, relative to its own largest magnitude (rounding, with margin).
+EXACT_ACCURACY = 1e-10
+
+
+def _component(solution: Any, k: int, order: int) -> Callable[[float], float]:
+    """Component ``k`` of a continuous solution (order 0) or of its derivative (1): a
+    :class:`fwsens.dense.DenseSolution` (``solution(t) -> (y, y')``) or a scipy spline (``spline(t, nu)``)."""
+    from fwsens.dense import DenseSolution
+
+    if isinstance(solution, DenseSolution):
+        return lambda u: float(solution(u)[order][k])
+    return lambda u: float(solution(u, order)[k])
+
+
 def events(results: Mapping[float, Result], steady: Mapping[float, np.ndarray] | None = None) -> pd.DataFrame:
-    """Zero points, peaks, overshoots and 2% settling of every state and sensitivity.
+    """Zero points, peaks, humps, overshoots and 2% settling of every state and sensitivity.
 
     Parameters
     ----------
@@ -191,19 +230,35 @@ def events(results: Mapping[float, Result], steady: Mapping[float, np.ndarray] |
     Returns
     -------
     pandas.DataFrame
-        Columns :data:`EVENT_COLUMNS` (:func:`fwsens.analysis.events`). Sign changes below the
-        accuracy of a history (:func:`fwsens.analysis.noise_floor` with the run's tolerances,
-        rounding only for the exact backend) do not count.
+        Columns :data:`EVENT_COLUMNS` (:func:`fwsens.analysis.events`). Where the run has a
+        closed-form solution (:func:`fwsens.dense.dense_solution`: a linear model under a step
+        from rest) the events are those of that exact solution, at the run's sample times for
+        the brackets and by root finding for the times, with an accuracy of
+        :data:`EXACT_ACCURACY` of each history's own scale; otherwise of the run's samples with
+        its tolerances (:func:`fwsens.analysis.noise_floor`) and a Hermite interpolant.
     """
+    from fwsens.dense import dense_solution
+
     steady = steady or {}
     rows = []
     for v, r in results.items():
         final = final_values(r, steady.get(v))
-        rtol, atol = (0.0, 0.0) if r.method == "exact" else (r.rtol, r.atol)
+        sol = dense_solution(r)
+        y = sol.samples(r.t) if sol.exact else r.y
+        spline = sol.interpolant(r.t)
         for k, name in enumerate(r.model.coupled_names):
-            floor = analysis.noise_floor(r.y[:, k], rtol, atol)
-            rows += [(v, e.quantity, e.kind, e.t, e.value)
-                     for e in analysis.events(r.t, r.y[:, k], name, float(final[k]), floor)]
+            x = y[:, k]
+            if sol.exact:
+                accuracy = EXACT_ACCURACY * float(np.abs(x).max())
+            else:
+                accuracy = analysis.noise_floor(x, r.rtol, r.atol)
+
+            value, slope = _component(sol, k, 0), _component(sol, k, 1)
+            guess = (_component(spline, k, 0), _component(spline, k, 1))
+            exact = (value, slope) if sol.exact else guess
+            rows += [(v, e.quantity, e.kind, e.t, e.value, e.relative)
+                     for e in analysis.events(r.t, x, name, float(final[k]), accuracy=accuracy,
+                                              dense=exact[0], slope=exact[1], guesses=guess if sol.exact else None)]
     return pd.DataFrame(rows, columns=list(EVENT_COLUMNS))
 
 
@@ -249,7 +304,11 @@ class FigureLabels:
 
     Fields: ``state``, ``unit`` (display unit of the state), ``unit_p`` (the same, parenthesised
     if compound), ``parameter``, ``parameter_unit``, ``parameter_unit_p``, ``description`` (of
-    the parameter), ``speed`` (the speed in km/h as :func:`speed_labels` writes it).
+    the parameter), ``speed`` (the speed in km/h as :func:`speed_labels` writes it). The ``math_``
+    templates are what the figures show (matplotlib mathtext); they have the fields ``state_tex``
+    and ``parameter_tex`` (the model's LaTeX, without dollars), ``unit_tex``, ``unit_p_tex``,
+    ``parameter_unit_tex``, ``parameter_unit_p_tex`` (units for mathtext labels) and ``description``.
+    A figure whose mathtext label matplotlib cannot draw shows the plain one.
     """
 
     state_short: str
@@ -257,6 +316,10 @@ class FigureLabels:
     sensitivity_ylabel: str
     normalised_legend: str
     normalised_short: str
+    math_sensitivity_title: str = r"sensitivity $\partial {state_tex}/\partial {parameter_tex}$"
+    math_sensitivity_ylabel: str = (r"$\partial {state_tex}/\partial {parameter_tex}$ "
+                                    "[{unit_tex} / ({parameter_unit_tex})]")
+    math_normalised_legend: str = "design variable"
 
 
 #: The labels of ``fwsens run`` figures.
@@ -274,6 +337,9 @@ STUDY_LABELS = FigureLabels(
     sensitivity_ylabel="d{state}/d{parameter} [{unit_p}/{parameter_unit_p}]",
     normalised_legend="design variable b_j",
     normalised_short="0.01 b dz/db, {state}, {speed} km/h",
+    math_sensitivity_title=r"sensitivity $\partial {state_tex}/\partial {parameter_tex}$ ({description})",
+    math_sensitivity_ylabel=r"$\partial {state_tex}/\partial {parameter_tex}$ [{unit_p_tex}/{parameter_unit_p_tex}]",
+    math_normalised_legend="design variable $b_j$",
 )
 
 
@@ -296,13 +362,54 @@ def speed_labels(speeds: Iterable[float]) -> dict[float, str]:
     return {v: repr(v) for v in values}
 
 
+if TYPE_CHECKING:
+    from fwsens.plots import Zoom
+
+
 def _compound(unit: str) -> str:
     return f"({unit})" if (" " in unit or "/" in unit) else unit
 
 
+def _math(text: str, fallback: str) -> str:
+    """``text`` (mathtext) if matplotlib can draw it, else the plain ``fallback``, shown literally."""
+    from fwsens import plots
+
+    return text if plots.drawable(text) else plots.plain(fallback)
+
+
+def _symbol(latex: str) -> str:
+    """A quantity's LaTeX for a mathtext label, or ``""`` when it cannot be one (the label falls back)."""
+    from fwsens import plots
+
+    return plots.math_symbol(latex)
+
+
+def _marks(events: pd.DataFrame | None) -> dict[tuple[float, str], list[tuple[float, str]]]:
+    """(time, kind) of the marked events by (speed, quantity); unknown kinds and t = nan left out."""
+    from fwsens import plots
+
+    found: dict[tuple[float, str], list[tuple[float, str]]] = {}
+    if events is None or events.empty:
+        return found
+    for v, quantity, kind, t in zip(events.speed_kmh.tolist(), events.quantity.tolist(), events.kind.tolist(),
+                                    events.t.tolist()):
+        if kind in plots.MARK_KINDS and t is not None and np.isfinite(t):
+            found.setdefault((float(v), str(quantity)), []).append((float(t), str(kind)))
+    return found
+
+
+def _on_grid(t: np.ndarray, result: Result, values: np.ndarray) -> np.ndarray:
+    """``values`` (on ``result.t``) on the time grid ``t``."""
+    rt = np.asarray(result.t, dtype=float)
+    return values if rt.shape == t.shape and np.array_equal(rt, t) else np.interp(t, rt, values)
+
+
 def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] | None = None,
                  normalised: Iterable[tuple[int, str, float]] | None = None, first: int = 1,
-                 labels: FigureLabels = RUN_LABELS, speed_range: tuple[float, float] | None = None
+                 labels: FigureLabels = RUN_LABELS, speed_range: tuple[float, float] | None = None,
+                 events: pd.DataFrame | None = None, notes: Mapping[int, Sequence[str]] | None = None,
+                 reference: Mapping[float, Result] | None = None, flag: str | None = None,
+                 zoom_fraction: float | None = 0.1, zooms: Mapping[int, Zoom | None] | None = None
                  ) -> list[FigureSpec]:
     """Figures of a set of runs: states, then sensitivities, then normalised sensitivities.
 
@@ -322,12 +429,31 @@ def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] |
         Label templates (:data:`RUN_LABELS` or :data:`STUDY_LABELS`).
     speed_range
         Speeds [km/h] at the ends of the colour scale; default the lowest and highest run.
+    events
+        Events to mark on the curves of the state and sensitivity figures: a table with at least
+        the columns ``speed_kmh, quantity, kind, t`` (quantity a coupled component name such as
+        ``dbeta_dKf``; kinds :data:`fwsens.plots.MARK_KINDS`, others and t = nan left out), e.g.
+        :func:`events`.
+    notes
+        Lines of text drawn in the figure, by figure number.
+    reference
+        Runs by speed of another computation (e.g. the derived run under a replay): their curves
+        are drawn thin and dashed under the same speeds' (and design variables') curves.
+    flag
+        A red banner over every figure (e.g. why the whole set is suspect).
+    zoom_fraction
+        A second panel shows the curves whose largest magnitude is below this fraction of the
+        largest curve's at their own scale (:func:`fwsens.plots.auto_zoom`); None: none.
+    zooms
+        A second panel by figure number, in place of the computed one (None: no second panel).
 
     Returns
     -------
     list of FigureSpec
         Curves in display units (deg, deg/s; :func:`fwsens.plots.edge_unit`).
     """
+    from dataclasses import replace
+
     from fwsens import plots  # matplotlib: only where figures are wanted
 
     r0 = _first(results)
@@ -335,17 +461,37 @@ def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] |
     names = list(model.parameter_names if parameters is None else parameters)
     lo, hi = speed_range or (min(results), max(results))
     label = speed_labels(results)
+    key = {v: f"{label[v]} km/h" for v in results}
+    marked = _marks(events)
+    refs = {float(v): r for v, r in (reference or {}).items() if float(v) in key}
+    notes, zooms = notes or {}, zooms or {}
     specs: list[FigureSpec] = []
 
     def number() -> int:
         return first + len(specs)
 
+    def add(spec: FigureSpec, quantity: str | None, ref: dict[str, np.ndarray]) -> None:
+        """``spec`` with what is not its curves: marks of ``quantity``, reference curves, notes, panel, flag."""
+        n = spec.number
+        marks = () if quantity is None else tuple(
+            plots.Mark(key[v], tm, kind) for v in results for tm, kind in marked.get((v, quantity), []))
+        if n in zooms:
+            zoom = zooms[n]
+        else:
+            zoom = None if zoom_fraction is None else plots.auto_zoom(spec.curves, zoom_fraction)
+        specs.append(replace(spec, marks=marks, reference=ref, notes=tuple(notes.get(n, ())), zoom=zoom, flag=flag))
+
     for i, q in enumerate(model.states):
         unit, k = plots.edge_unit(q.unit)
+        z, desc = _symbol(q.latex), plots.plain(q.description)
         curves: dict[str, tuple[np.ndarray, object]] = {
-            f"{label[v]} km/h": (r.states[:, i] * k, plots.speed_color(v, lo, hi)) for v, r in results.items()}
-        specs.append(plots.FigureSpec(number(), q.name, f"{q.description} ({q.name})", f"{q.name} [{unit}]", t,
-                                      curves, "speed", labels.state_short.format(state=q.name, unit=unit)))
+            key[v]: (r.states[:, i] * k, plots.speed_color(v, lo, hi)) for v, r in results.items()}
+        title, ylabel = f"{q.description} ({q.name})", f"{q.name} [{unit}]"
+        math = plots.Mathtext(_math(f"{desc} (${z}$)" if z else "", title),
+                              _math(f"${z}$ [{plots.unit_text(unit)}]" if z else "", ylabel), "speed")
+        add(plots.FigureSpec(number(), q.name, title, ylabel, t, curves, "speed",
+                             labels.state_short.format(state=q.name, unit=unit), math=math),
+            q.name, {key[v]: _on_grid(t, r, r.states[:, i] * k) for v, r in refs.items()})
     for name in names:
         j = model.parameter_names.index(name)
         p = model.parameters[j]
@@ -353,24 +499,44 @@ def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] |
             unit, k = plots.edge_unit(q.unit)
             fields = {"state": q.name, "unit": unit, "unit_p": _compound(unit), "parameter": name,
                       "parameter_unit": p.unit, "parameter_unit_p": _compound(p.unit), "description": p.description}
-            curves = {f"{label[v]} km/h": (r.sensitivities[:, i, j] * k, plots.speed_color(v, lo, hi))
+            z, b = _symbol(q.latex), _symbol(p.latex)
+            tex = {"state_tex": z, "parameter_tex": b, "unit_tex": plots.unit_text(unit),
+                   "unit_p_tex": plots.unit_text(_compound(unit)), "parameter_unit_tex": plots.unit_text(p.unit),
+                   "parameter_unit_p_tex": plots.unit_text(_compound(p.unit)),
+                   "description": plots.plain(p.description)}
+            curves = {key[v]: (r.sensitivities[:, i, j] * k, plots.speed_color(v, lo, hi))
                       for v, r in results.items()}
-            specs.append(plots.FigureSpec(number(), f"d{q.name}_d{name}", labels.sensitivity_title.format(**fields),
-                                          labels.sensitivity_ylabel.format(**fields), t, curves, "speed",
-                                          f"d{q.name}/d{name}"))
+            title, ylabel = labels.sensitivity_title.format(**fields), labels.sensitivity_ylabel.format(**fields)
+            math = plots.Mathtext(_math(labels.math_sensitivity_title.format(**tex) if z and b else "", title),
+                                  _math(labels.math_sensitivity_ylabel.format(**tex) if z and b else "", ylabel),
+                                  "speed")
+            add(plots.FigureSpec(number(), f"d{q.name}_d{name}", title, ylabel, t, curves, "speed",
+                                 f"d{q.name}/d{name}", math=math),
+                model.coupled_names[model.n_z + i * model.n_b + j],
+                {key[v]: _on_grid(t, r, r.sensitivities[:, i, j] * k) for v, r in refs.items()})
     if normalised is None:
         normalised = [(first + len(specs) + n, s, v)
                       for n, (v, s) in enumerate((v, s) for v in results for s in model.state_names)]
     for n, state, speed in normalised:
         i = model.state_names.index(state)
-        unit, k = plots.edge_unit(model.states[i].unit)
-        norm = results[speed].normalized(0.01)
+        q = model.states[i]
+        unit, k = plots.edge_unit(q.unit)
         index = {p: model.parameter_names.index(p) for p in names}
+        norm = results[speed].normalized(0.01)
         curves = {p: (norm[:, i, j] * k, plots.parameter_color(j)) for p, j in index.items()}
         speed_text = label[float(speed)]
-        specs.append(plots.FigureSpec(n, f"normalized_{state}_{speed_text}kmh",
-                                      f"0.01 b_j d{state}/db_j at {speed_text} km/h",
-                                      f"change of {state} per +1% of b_j [{unit}]", t, curves,
-                                      labels.normalised_legend,
-                                      labels.normalised_short.format(state=state, speed=speed_text)))
+        z = _symbol(q.latex)
+        title, ylabel = f"0.01 b_j d{state}/db_j at {speed_text} km/h", f"change of {state} per +1% of b_j [{unit}]"
+        legend = {p: _math(f"${b}$" if (b := _symbol(model.parameters[j].latex)) else "", p) for p, j in index.items()}
+        math = plots.Mathtext(
+            _math(rf"$0.01\,b_j\,\partial {z}/\partial b_j$ at {speed_text} km/h" if z else "", title),
+            _math(f"change of ${z}$ per +1% of $b_j$ [{plots.unit_text(unit)}]" if z else "", ylabel),
+            _math(labels.math_normalised_legend, labels.normalised_legend), legend)
+        ref = refs.get(float(speed))
+        ref_norm = ref.normalized(0.01) if ref is not None else None
+        add(plots.FigureSpec(n, f"normalized_{state}_{speed_text}kmh", title, ylabel, t, curves,
+                             labels.normalised_legend, labels.normalised_short.format(state=state, speed=speed_text),
+                             math=math),
+            None, {} if ref is None or ref_norm is None else
+            {p: _on_grid(t, ref, ref_norm[:, i, j] * k) for p, j in index.items()})
     return specs

@@ -58,12 +58,20 @@ def write_tables(study: Study, run: StudyRun, out: Path) -> None:
             write_table(out / "dynamics.csv", study.dynamics, prov.lines(DYNAMICS_NOTE))
 
 
-def write_figures(run: StudyRun, out: Path, fmt: str, progress: Progress | None = None) -> list[str]:
-    """Figs. 2-19 of ``run`` into ``out/figures``; returns the file names in order."""
+def figure_plan(run: StudyRun, out: Path, fmt: str) -> tuple[list[plots.FigureJob], list[str]]:
+    """The figures of ``run`` to draw into ``out/figures`` and the paths of Figs. 2-19 relative to that folder.
+
+    A replay's figure that shows the same as the derived run's (the misprint does not enter it:
+    :meth:`fwsens.plots.FigureSpec.matches_reference`) is not drawn again: its path is the derived run's
+    (``../../figures/...``).
+    """
     figdir = out / "figures"
-    figdir.mkdir()
     suptitle = run.provenance.title if run.replay else None
-    return plots.write_figures(run.figures, figdir, [fmt], suptitle, progress)
+    same = {s.filename for s in run.figures if run.replay and s.matches_reference()}
+    jobs = [(s, figdir, suptitle) for s in run.figures if s.filename not in same]
+    names = [f"../../figures/{s.filename}.{fmt}" if s.filename in same else f"{s.filename}.{fmt}"
+             for s in run.figures]
+    return jobs, names
 
 
 # ---- formatting --------------------------------------------------------------------------------------------
@@ -305,10 +313,14 @@ def _sweep_section(run: StudyRun) -> list[str]:
 
 
 def _events_section(run: StudyRun) -> list[str]:
-    ev = run.events
     m = run.model
     sens = m.coupled_names[m.n_z:]
-    zero = ev[ev.kind == "zero"]
+    by = {k: g for k, g in run.events.groupby(["quantity", "speed_kmh", "kind"], sort=False)}
+    none = run.events.iloc[:0]
+
+    def sel(q: str, v: float, kind: str) -> pd.DataFrame:
+        return by.get((q, v, kind), none)
+
     swing = analysis.COUNT_SWING
     lines = ["## Events: zero points, humps, overshoots, settling", "",
              f"Located on the exact solution by root finding (times to ~1e-12 s), with thresholds relative to each "
@@ -317,41 +329,37 @@ def _events_section(run: StudyRun) -> list[str]:
              "(smaller ones are listed in `events.csv` with their swing: with complex eigenvalues a sensitivity "
              "that settles at zero crosses it indefinitely, ever smaller). Times in s:", ""]
     rows = []
+    counts = dict.fromkeys(run.speeds, 0)
     for s in sens:
         row = [s]
         for v in run.speeds:
-            sel = zero[(zero.speed_kmh == v) & (zero.quantity == s)]
-            big = sel.t[sel.relative >= swing].tolist()
-            small = int((sel.relative < swing).sum())
-            cell = ", ".join(f"{t:.3f}" for t in big) or "-"
-            row.append(cell + (f" (+{small} smaller)" if small else ""))
+            z = sel(s, v, "zero")
+            big = z.t[z.relative >= swing].tolist()
+            small = int((z.relative < swing).sum())
+            counts[v] += bool(big)
+            row.append((", ".join(f"{t:.3f}" for t in big) or "-") + (f" (+{small} smaller)" if small else ""))
         rows.append(row)
     lines += [markdown_table(["sensitivity", *(f"{v:g} km/h" for v in run.speeds)], rows), ""]
-    counts = [sum(1 for s in sens if ((zero.speed_kmh == v) & (zero.quantity == s) & (zero.relative >= swing)).any())
-              for v in run.speeds]
     lines += ["Sensitivities with zero points (swing above the threshold): "
-              + ", ".join(f"{n} of {len(sens)} at {v:g} km/h" for n, v in zip(counts, run.speeds)) + ".", ""]
+              + ", ".join(f"{counts[v]} of {len(sens)} at {v:g} km/h" for v in run.speeds) + ".", ""]
     shape = []
     for q in m.coupled_names:
         for v in run.speeds:
-            for kind in ("overshoot", "hump"):
-                sel = ev[(ev.speed_kmh == v) & (ev.quantity == q) & (ev.kind == kind)]
-                for e in sel.itertuples():
-                    if kind == "overshoot" and e.relative >= claims.VISIBLE:
-                        shape.append([q, f"{v:g}", "overshoot", f"{e.t:.3f}",
-                                      f"{100 * e.relative:.3g}% beyond settled"])
-                    elif kind == "hump":
-                        shape.append([q, f"{v:g}", "hump", f"{e.t:.3f}", f"{e.relative:.3g} x settled"])
+            for e in sel(q, v, "overshoot").itertuples():
+                if e.relative >= claims.VISIBLE:
+                    shape.append([q, f"{v:g}", "overshoot", f"{e.t:.3f}", f"{100 * e.relative:.3g}% beyond settled"])
+            for e in sel(q, v, "hump").itertuples():
+                shape.append([q, f"{v:g}", "hump", f"{e.t:.3f}", f"{e.relative:.3g} x settled"])
     lines += [f"Overshoots beyond the settled value of more than {100 * claims.VISIBLE:g}% (smaller ones in "
               "`events.csv`) and humps (an early extremum more than twice the settled value, or of the opposite "
               "sign):", "",
               markdown_table(["quantity", "speed [km/h]", "kind", "t [s]", "size"], shape) if shape else "none", ""]
     rows = []
-    for q in ("beta", "r", *sens):
+    for q in m.coupled_names:
         row = [q]
         for v in run.speeds:
-            sel = ev[(ev.speed_kmh == v) & (ev.quantity == q) & (ev.kind == "settling")]
-            row.append(_g(float(sel.t.iloc[0]), 3) if len(sel) else "-")
+            st = sel(q, v, "settling")
+            row.append(_g(float(st.t.iloc[0]), 3) if len(st) else "-")
         rows.append(row)
     lines += [f"2% settling times [s] (about zero with 2% of the peak where the settled value is zero; '-' not "
               f"settled by {run.t[-1]:g} s):", "",
@@ -441,6 +449,10 @@ def _figures_section(run: StudyRun, figures: Sequence[str]) -> list[str]:
         lines += ["> **These figures show an unstable replay:** the sensitivities grow without bound; the figures "
                   "show what the printed equation gives, not a meaningful sensitivity.", ""]
     specs = {s.filename: s for s in run.figures}
+    same = [specs[Path(n).stem].number for n in figures if n.startswith("../") and Path(n).stem in specs]
+    if same:
+        lines += [f"Figs. {', '.join(map(str, same))} are the same as the derived run's (the printed equation does "
+                  "not enter them, to 1e-6 of each figure's scale) and are shown from its folder.", ""]
     for name in figures:
         spec = specs.get(Path(name).stem)
         title = f"Fig. {spec.number}: {spec.title}" if spec else name
@@ -488,23 +500,27 @@ def report_html(markdown_text: str, out: Path, title: str = "fwsens study") -> s
     return render(markdown_text, out, title=title)
 
 
-def write_run(study: Study, run: StudyRun, out: Path, fmt: str, progress: Progress | None = None) -> None:
-    """Everything of one run of ``study`` into the (new, empty) directory ``out``."""
-    write_tables(study, run, out)
-    figures = write_figures(run, out, fmt, progress)
+def write_report(study: Study, run: StudyRun, out: Path, figures: Sequence[str]) -> None:
+    """report.md and report.html of one run (its figures already written: the HTML embeds them)."""
     md = report_markdown(study, run, figures)
     (out / "report.md").write_text(md)
     (out / "report.html").write_text(report_html(md, out, title=f"fwsens study, {run.label}"))
-    if progress:
-        progress("report")
 
 
 def write_study(study: Study, out: Path, fmt: str, progress: Progress | None = None) -> None:
-    """The derived run into ``out`` and each replay into its folder (:func:`folder_of`) below it."""
-    for rp in study.replays:
-        (out / folder_of(rp)).mkdir()
-        write_run(study, rp, out / folder_of(rp), fmt, progress)
-    write_run(study, study.derived, out, fmt, progress)
+    """Everything of the derived run into ``out`` and of each replay into its folder (:func:`folder_of`) below it:
+    tables, then every figure (in parallel, :func:`fwsens.plots.write_jobs`), then the reports, which embed them."""
+    plans = []
+    for run in study.runs:
+        where = out / folder_of(run) if run.replay else out
+        (where / "figures").mkdir(parents=True)
+        write_tables(study, run, where)
+        plans.append((run, where, *figure_plan(run, where, fmt)))
+    plots.write_jobs([job for *_, jobs, _ in plans for job in jobs], [fmt], progress)
+    for run, where, _, names in plans:
+        write_report(study, run, where, names)
+        if progress:
+            progress("report")
 
 
-__all__ = ["write_study", "write_run", "report_markdown", "folder_of"]
+__all__ = ["write_study", "write_report", "report_markdown", "figure_plan", "folder_of"]

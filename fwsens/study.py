@@ -221,16 +221,18 @@ def run_study(
     if sweep_step_kmh is not None:
         sweep, changes = rank_changes(model, params, min(results), max(results), sweep_step_kmh)
     events = products.events(results, steady)
-    unstable = tuple(v for v, g in growth.items() if g >= 0)
-    prov = provenance(model, method, rtol, atol, as_printed, fell_back=fell_back,
-                      unstable={v: growth[v] for v in unstable})
+    rankings = products.rankings(results, steady=steady)
+    unstable = {v: g for v, g in growth.items() if g >= 0}
+    prov = provenance(model, method, rtol, atol, as_printed, fell_back=fell_back, unstable=unstable)
+    flag = "UNSTABLE: a positive eigenvalue, the sensitivities grow without bound" if unstable else None
+    # an unstable replay's events (settling to a value that is not final, ...) are not marked: they mean nothing
+    figures = figure_specs(results, events=None if unstable else events, notes=near_tie_notes(rankings, changes),
+                           reference=None if reference is None else reference.results, flag=flag)
     return StudyRun(model, method, rtol, atol, results, as_printed, errors, steady,
                     timeseries=products.timeseries_table(results),
-                    rankings=products.rankings(results, steady=steady),
-                    events=events,
+                    rankings=rankings, events=events,
                     sweep_speeds=sweep, rank_changes=tuple(changes),
-                    figures=tuple(figure_specs(results)),
-                    provenance=prov, growth=growth)
+                    figures=tuple(figures), provenance=prov, growth=growth)
 
 
 def provenance(model: Model, method: str, rtol: float, atol: float, replay: str | None = None, *,
@@ -258,27 +260,70 @@ def provenance(model: Model, method: str, rtol: float, atol: float, replay: str 
                       tuple(warnings))
 
 
-def figure_specs(results: Mapping[float, Result]) -> list[FigureSpec]:
-    """The study's Figs. 2-19 (those of Figs. 16-19 whose speed was run), in order."""
+def figure_specs(results: Mapping[float, Result], *, events: pd.DataFrame | None = None,
+                 notes: Mapping[int, Sequence[str]] | None = None, reference: Mapping[float, Result] | None = None,
+                 flag: str | None = None) -> list[FigureSpec]:
+    """The study's Figs. 2-19 (those of Figs. 16-19 whose speed was run), in order, with ``events`` marked,
+    ``notes`` by figure number, a replay's ``reference`` (the derived run's results) and ``flag`` on every figure."""
+    from fwsens.plots import Zoom
+
     normalised = [(n, state, v) for n, (state, v) in NORMALISED_FIGURES.items() if v in results]
+    # P44: I and Kf matter at 40 km/h through their transients in the first 0.5 s, too small on the main axis
+    zooms = {16: Zoom(("I", "Kf"), "I and Kf in the first 0.5 s (P44)", (0.0, 0.5))} if 40.0 in results else {}
     return products.figure_specs(results, normalised=normalised, first=2, labels=products.STUDY_LABELS,
-                                 speed_range=COLOR_RANGE_KMH)
+                                 speed_range=COLOR_RANGE_KMH, events=events, notes=notes, reference=reference,
+                                 flag=flag, zooms=zooms)
 
 
-def _criterion_values(model: Model, b: np.ndarray, speeds: np.ndarray, t: np.ndarray, norm: np.ndarray,
-                      i: int, crit: str) -> np.ndarray | None:
-    """(n_speed, n_b) values of one criterion for state i from a sweep's normalised histories; None if
-    ``settled`` is asked for and some speed has no steady state."""
-    if crit != "settled":
-        return np.array([[analysis.criterion_value(t, norm[s, :, i, j], crit) for j in range(model.n_b)]
-                         for s in range(len(speeds))])
+def near_tie_notes(rankings: pd.DataFrame, changes: Sequence[RankChange]) -> dict[int, list[str]]:
+    """For each of Figs. 16-19: adjacent design variables within :data:`fwsens.claims.NEAR_TIE` of each other under
+    the settled (else end) criterion, with the speed where they swap, as a sentence for the figure."""
+    from fwsens.claims import NEAR_TIE, near_ties
+
+    out: dict[int, list[str]] = {}
+    for n, (state, v) in NORMALISED_FIGURES.items():
+        for crit in ("settled", "end"):
+            sel = rankings[(rankings.speed_kmh == v) & (rankings.state == state) & (rankings.criterion == crit)]
+            if len(sel):
+                break
+        order = list(zip(sel.sort_values("rank").parameter, sel.sort_values("rank").value))
+        for a, b, d in near_ties(order):
+            swap = [c.speed_kmh for c in changes if c.state == state and c.criterion == crit
+                    and {c.faster, c.slower} == {a, b} and abs(c.speed_kmh - v) <= 20]
+            out.setdefault(n, []).append(
+                f"{a} and {b} {100 * d:.1f}% apart ({crit}; near-tie: within {100 * NEAR_TIE:g}%)"
+                + (f", swap at {swap[0]:.1f} km/h" if swap else ""))
+    return out
+
+
+def _settled_sweep(model: Model, b: np.ndarray, speeds: np.ndarray) -> np.ndarray | None:
+    """``0.01 b_j dz_i/db_j`` of the coupled steady state at every sweep speed (n_speed, n_z, n_b); None if some
+    speed has none (unstable)."""
     rows = []
     for v in speeds:
         ss = coupled_steady_state(model, b, float(v), STEER.front_wheel_rad)
         if ss is None:
             return None
-        rows.append(0.01 * ss[model.n_z:].reshape(model.n_z, model.n_b)[i] * b)
+        rows.append(0.01 * ss[model.n_z:].reshape(model.n_z, model.n_b) * b)
     return np.array(rows)
+
+
+def _criterion_values(t: np.ndarray, norm: np.ndarray, settled: np.ndarray | None, i: int, crit: str
+                      ) -> np.ndarray | None:
+    """(n_speed, n_b) values of one criterion for state i from a sweep's normalised histories (``settled``: from
+    :func:`_settled_sweep`); None for ``settled`` without steady states."""
+    if crit == "settled":
+        return None if settled is None else settled[:, i, :]
+    x = norm[:, :, i, :]  # (n_speed, n_t, n_b)
+    if crit == "end":
+        return x[:, -1, :]
+    if crit in ("peak", "rms"):  # as analysis.criterion_value, for every speed and design variable at once
+        k = np.argmax(np.abs(x), axis=1)
+        peak = np.take_along_axis(x, k[:, None, :], axis=1)[:, 0, :]
+        if crit == "peak":
+            return peak
+        return np.sign(peak) * np.sqrt(np.trapezoid(x**2, t, axis=1) / (t[-1] - t[0]))
+    raise ValueError(f"criterion = {crit!r}: accepted {', '.join(analysis.CRITERIA)}")
 
 
 def rank_changes(model: Model, params: Mapping[str, float], lo_kmh: float, hi_kmh: float,
@@ -299,9 +344,10 @@ def rank_changes(model: Model, params: Mapping[str, float], lo_kmh: float, hi_km
     t = batch.t
     changes: list[RankChange] = []
     names = model.parameter_names
+    settled = _settled_sweep(model, b, speeds)
     for i, state in enumerate(model.state_names):
         for crit in analysis.CRITERIA:
-            vals = _criterion_values(model, b, speeds, t, norm, i, crit)
+            vals = _criterion_values(t, norm, settled, i, crit)
             if vals is None:
                 continue
             order = np.argsort(-np.abs(vals), axis=1, kind="stable")

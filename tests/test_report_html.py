@@ -176,7 +176,7 @@ frame.addEventListener("load", async () => {
   const out = document.getElementById("result");
   try {
     const doc = frame.contentDocument;
-    await Promise.all([...doc.images].map(i => i.decode().catch(() => null)));
+    // (the load event waited for every image; awaiting decode() would let the dump happen first on a large page)
     const box = e => { const r = e.getBoundingClientRect(); return [r.width, r.height]; };
     const result = {
       images: [...doc.images].map(i => i.naturalWidth),
@@ -233,9 +233,9 @@ def browser_report(tmp_path: Path) -> str:
     return render(md, build, title="browser check")
 
 
-def test_in_a_headless_browser(tmp_path):
+def inspect_in_browser(text: str, tmp_path: Path) -> dict:
+    """Open the report ``text``, copied alone into an empty folder, in headless Chromium; what the harness found."""
     exe = browser()
-    text = browser_report(tmp_path)
     # nothing outside may be referenced by a script, a style, a font or an image: the page works alone
     assert not re.search(r"""<(script|link|img|source|iframe|object|embed)\b[^>]*\s(src|href)=["']?https?:""",
                          text, re.I)
@@ -248,11 +248,16 @@ def test_in_a_headless_browser(tmp_path):
     cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
            "--allow-file-access-from-files", "--virtual-time-budget=10000", f"--user-data-dir={tmp_path / 'profile'}",
            "--dump-dom", (harness / "harness.html").as_uri()]
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     found = re.search(r'<pre id="result">(.*?)</pre>', run.stdout, re.S)
     assert found, f"no result from {exe} (exit {run.returncode}): {run.stderr[-2000:]}"
     assert not found.group(1).startswith(("pending", "error")), found.group(1)
-    result = json.loads(html.unescape(found.group(1)))
+    return json.loads(html.unescape(found.group(1)))
+
+
+def test_in_a_headless_browser(tmp_path):
+    text = browser_report(tmp_path)
+    result = inspect_in_browser(text, tmp_path)
 
     assert result["images"] and all(w > 0 for w in result["images"]) and len(result["images"]) == 2
     assert result["notes"] == 0

@@ -42,6 +42,22 @@ def test_all_outputs_exist(out):
     assert not list(out.parent.glob(".*partial*"))
 
 
+def test_the_report_opens_alone_in_a_headless_browser(out, tmp_path):
+    """report.html copied alone into an empty folder: every figure shows, every formula is laid out as MathML."""
+    from tests.test_report_html import inspect_in_browser
+
+    text = (out / "report.html").read_text()
+    result = inspect_in_browser(text, tmp_path)
+    assert len(result["images"]) == 18 and all(w > 0 for w in result["images"])
+    assert result["resources"] == [] and result["notes"] == 0  # nothing loaded, no formula left unconverted
+    maths = result["maths"]
+    assert len(maths) == text.count("<math") > 9
+    assert all(w > 0 and h > 0 for w, h in (m["box"] for m in maths))
+    display = [m for m in maths if m["display"] == "block"]
+    inline = [m for m in maths if m["display"] != "block"]
+    assert display and inline and max(m["box"][1] for m in display) > 3 * min(m["box"][1] for m in inline)
+
+
 def test_replays_by_default_are_the_misprints_solved_exactly(out):
     assert sorted(p.name for p in out.glob("as-printed-*")) == ["as-printed-8", "as-printed-A5"]
     for eq, folder in (("8", "as-printed-8"), ("A.5", "as-printed-A5")):
@@ -195,7 +211,7 @@ def test_interrupted_run_leaves_nothing(tmp_path, monkeypatch, capsys):
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(report, "write_figures", boom)
+    monkeypatch.setattr(report, "write_report", boom)
     assert cli.main(["study", "--out", str(tmp_path / "o"), "--quiet"]) == 130  # 128 + SIGINT, not the bad-input 2
     assert list(tmp_path.iterdir()) == []
     assert capsys.readouterr().err == "fwsens: interrupted by SIGINT; no output was written\n"

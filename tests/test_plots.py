@@ -1,0 +1,233 @@
+"""Figures: marks on the curves, the second panel, mathtext labels, reference curves, banners, bytes."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.collections import PathCollection
+
+import fwsens
+from fwsens import plots, products
+from fwsens.maneuvers import StepSteer
+
+STEER = StepSteer(steering_wheel_deg=60, ratio=15)
+SPEEDS = (20.0, 40.0, 120.0)
+
+
+@pytest.fixture(scope="module")
+def runs(model) -> dict[float, fwsens.Result]:
+    return {v: fwsens.simulate(model, speed_kmh=v, steer=STEER, method="exact") for v in SPEEDS}
+
+
+@pytest.fixture(scope="module")
+def events(runs) -> pd.DataFrame:
+    return products.events({40.0: runs[40.0]})  # one speed: the table is slow to compute
+
+
+@pytest.fixture(scope="module")
+def specs(runs, events) -> list[plots.FigureSpec]:
+    return products.figure_specs(runs, labels=products.STUDY_LABELS, first=2, events=events)
+
+
+def spec_of(specs: list[plots.FigureSpec], slug: str) -> plots.FigureSpec:
+    return next(s for s in specs if s.slug == slug)
+
+
+def simple_spec(**kwargs) -> plots.FigureSpec:
+    t = np.linspace(0.0, 2.0, 21)
+    curves = {"a": (np.sin(2 * t), "C0"), "b": (t**2, "C1")}
+    return plots.FigureSpec(1, "simple", "simple", "y [m]", t, curves, "curve", **kwargs)
+
+
+def mark_offsets(ax) -> np.ndarray:
+    found = [c for c in ax.collections if isinstance(c, PathCollection)]
+    assert len(found) == 1, found
+    return np.asarray(found[0].get_offsets())
+
+
+# ---- marks -----------------------------------------------------------------------------------------------
+def test_a_mark_sits_on_the_curve_interpolated_between_samples():
+    t_mark = 0.537  # between samples 0.5 and 0.6
+    spec = simple_spec(marks=(plots.Mark("a", t_mark, "peak"), plots.Mark("b", 1.23, "settling")))
+    fig = plots.render(spec)
+    (x1, y1), (x2, y2) = mark_offsets(fig.axes[0])
+    assert (x1, x2) == (t_mark, 1.23)
+    assert y1 == pytest.approx(np.interp(t_mark, spec.t, np.sin(2 * spec.t)), rel=1e-12)
+    assert y1 != pytest.approx(np.sin(2 * t_mark), rel=1e-6)  # on the drawn polyline, not the exact sine
+    assert y2 == pytest.approx(np.interp(1.23, spec.t, spec.t**2), rel=1e-12)
+
+
+def test_a_zero_mark_sits_on_the_zero_line():
+    spec = simple_spec(marks=(plots.Mark("a", 1.5, "zero"),))
+    (x, y), = mark_offsets(plots.render(spec).axes[0])
+    assert (x, y) == (1.5, 0.0)
+
+
+def test_one_mark_per_time_and_curve_and_one_legend_entry_per_kind_drawn():
+    marks = (plots.Mark("a", 0.8, "peak"), plots.Mark("a", 0.8, "overshoot"), plots.Mark("b", 0.8, "peak"),
+             plots.Mark("a", np.nan, "zero"), plots.Mark("a", 5.0, "settling"), plots.Mark("a", 0.3, "bend"))
+    spec = simple_spec(marks=marks)
+    assert [(m.curve, m.kind) for m in plots.visible_marks(spec)] == [("a", "overshoot"), ("b", "peak")]
+    texts = [t.get_text() for t in plots.render(spec).texts]
+    assert "overshoot" in texts and "peak" in texts
+    assert not {"zero point", "2% settling", "hump"} & set(texts)
+
+
+def test_marks_come_from_the_events_table(events, specs):
+    ev = events
+    spec = spec_of(specs, "dbeta_dKf")
+    sel = ev[(ev.quantity == "dbeta_dKf") & ev.kind.isin(plots.MARK_KINDS) & np.isfinite(ev.t)]
+    assert len(sel) > 0 and len(spec.marks) == len(sel)
+    assert {(m.curve, m.t, m.kind) for m in spec.marks} == {
+        (f"{v:g} km/h", t, k) for v, t, k in zip(sel.speed_kmh, sel.t, sel.kind)}
+    # states and sensitivities by their coupled names: every quantity's marks land in its own figure
+    assert {m.kind for m in spec_of(specs, "r").marks} <= set(plots.MARK_KINDS)
+    assert not spec_of(specs, "normalized_beta_40kmh").marks
+
+
+def test_only_the_four_columns_are_read_and_unknown_kinds_are_ignored(runs):
+    ev = pd.DataFrame({"speed_kmh": [40.0, 40.0, 40.0, 99.0], "quantity": ["r", "r", "r", "r"],
+                       "kind": ["zero", "wiggle", "peak", "peak"], "t": [0.5, 0.7, np.nan, 0.2]})
+    spec = spec_of(products.figure_specs(runs, events=ev), "r")
+    assert spec.marks == (plots.Mark("40 km/h", 0.5, "zero"),)
+
+
+# ---- the second panel --------------------------------------------------------------------------------------
+def test_small_curves_get_a_second_panel_and_comparable_ones_do_not():
+    t = np.linspace(0, 1, 11)
+    big, small = (np.sin(3 * t), "k"), (0.05 * np.sin(3 * t), "k")
+    assert plots.small_curves({"20 km/h": small, "40 km/h": small, "120 km/h": big}) == ("20 km/h", "40 km/h")
+    assert plots.small_curves({"a": big, "b": (0.5 * big[0], "k"), "c": (0.2 * big[0], "k")}) == ()
+    assert plots.small_curves({"a": big, "zero": (0 * t, "k")}) == ()  # a zero curve shows only rounding
+    zoom = plots.auto_zoom({"20 km/h": small, "40 km/h": small, "120 km/h": big})
+    assert zoom is not None and zoom.title == "20, 40 km/h at their own scale"
+    assert plots.zoom_title(["m"]) == "m at its own scale"
+
+
+def test_the_study_rule_shows_the_positive_low_speed_dbeta_dKf_below(specs):
+    spec = spec_of(specs, "dbeta_dKf")
+    assert spec.zoom is not None and "120 km/h" not in spec.zoom.curves
+    assert all(spec.curves[k][0][-1] > 0 for k in spec.zoom.curves)  # the sign that is the study's point (P17)
+    fig = plots.render(spec)
+    assert len(fig.axes) == 2
+    main, zoom = fig.axes
+    assert len(zoom.lines) - 1 == len(spec.zoom.curves)  # and the zero line
+    assert zoom.get_ylim()[1] < 0.2 * main.get_ylim()[1] - 0.2 * main.get_ylim()[0]
+
+
+def test_an_explicit_zoom_replaces_the_computed_one(runs):
+    zooms = {2: plots.Zoom(("40 km/h",), "40 km/h, first 0.5 s", (0.0, 0.5)), 1: None}
+    specs = products.figure_specs(runs, zooms=zooms)
+    assert specs[1].zoom == zooms[2] and specs[0].zoom is None
+    fig = plots.render(specs[1])
+    assert fig.axes[1].get_xlim() == (0.0, 0.5)
+    assert all(s.zoom is None for s in products.figure_specs(runs, zoom_fraction=None))
+
+
+# ---- labels --------------------------------------------------------------------------------------------------
+def test_labels_are_mathtext_from_the_model_latex(specs):
+    spec = spec_of(specs, "dbeta_dKf")
+    assert spec.math is not None
+    assert r"$\partial \beta/\partial K_{f}$" in spec.math.title and "cornering stiffness" in spec.math.title
+    assert spec.math.ylabel.startswith(r"$\partial \beta/\partial K_{f}$ [")
+    assert spec.ylabel == "dbeta/dKf [deg/(N/rad)]"  # the plain label stays for text outputs
+    norm = spec_of(specs, "normalized_beta_40kmh")
+    assert norm.math is not None and norm.math.curves["Kf"] == "$K_{f}$" and "$b_j$" in norm.math.legend_title
+    assert "m²" in spec_of(specs, "dbeta_dI").math.ylabel  # units upright, no mathtext
+
+
+@pytest.mark.parametrize("latex", [r"\notacommand", "x^{", "", "a$b"])
+def test_latex_that_mathtext_cannot_draw_falls_back_to_the_name(runs, latex):
+    assert plots.math_symbol(latex) == ""
+    model = next(iter(runs.values())).model
+    meta = dict(model.meta, design_variables=[dict(q, latex=latex) if q["name"] == "Kf" else q
+                                              for q in model.meta["design_variables"]])
+    odd = dataclasses.replace(model, meta=meta)
+    moved = {v: dataclasses.replace(r, model=odd) for v, r in runs.items()}
+    specs = products.figure_specs(moved, parameters=["Kf"])
+    spec = spec_of(specs, "dbeta_dKf")
+    assert spec.math is not None and spec.math.title == plots.plain(spec.title)
+    assert specs[-1].math.curves["Kf"] == "Kf"
+    plots.render(spec).canvas.draw()  # and it draws
+
+
+def test_names_with_dollars_are_shown_literally():
+    assert plots.drawable(plots.plain("cost in $ and $")) and plots.plain("a$b") == r"a\$b"
+    assert plots.drawable(r"$\beta$ [deg]") and plots.drawable(r"$\beta")  # one dollar: plain text
+    assert not plots.drawable(r"$\nocommand$")
+
+
+def test_tick_labels_in_the_units_power_of_ten():
+    assert plots.decade(-4.1e-4, 1e-5) == -4 and plots.decade(-0.5, 2.0) == 0 and plots.decade(0, 0) == 0
+    assert plots.scaled_label("x [deg]", -4) == "x [10⁻⁴ deg]" and plots.scaled_label("x", 5) == "x (×10⁵)"
+    fmt = plots._TickFormat()
+    fmt.exponent = -4
+    fmt.set_locs([-4e-4, -3.75e-4, -3.5e-4])
+    assert [fmt(x) for x in fmt.ticks] == ["\N{MINUS SIGN}4.00", "\N{MINUS SIGN}3.75", "\N{MINUS SIGN}3.50"]
+
+
+# ---- reference curves, notes, banners ----------------------------------------------------------------------------
+def test_reference_curves_are_drawn_dashed_with_one_legend_entry(runs):
+    shifted = {v: dataclasses.replace(r, y=r.y * 1.1) for v, r in runs.items()}
+    specs = products.figure_specs(runs, reference=shifted, flag="UNSTABLE: a test")
+    spec = spec_of(specs, "beta")
+    np.testing.assert_allclose(spec.reference["40 km/h"], 1.1 * spec.curves["40 km/h"][0], rtol=1e-12)
+    assert set(spec_of(specs, "normalized_r_120kmh").reference) == set(runs[40.0].model.parameter_names)
+    fig = plots.render(spec)
+    dashed = [ln for ln in fig.axes[0].lines if ln.get_linestyle() == "--"]
+    assert len(dashed) == len(runs)
+    assert any(np.allclose(ln.get_ydata(), spec.reference["120 km/h"]) for ln in dashed)
+    texts = [t.get_text() for t in fig.texts]
+    assert texts.count("as derived") == 1 and texts.count("UNSTABLE: a test") == 1
+    assert all(s.flag == "UNSTABLE: a test" for s in specs)
+
+
+def test_banner_lines_merge_the_suptitle_and_the_flag():
+    assert plots._banner(simple_spec(flag="A"), "A") == ["A"]
+    assert plots._banner(simple_spec(flag="B"), "A") == ["A", "B"]
+    fig = plots.render(simple_spec(flag="B"), "A")
+    assert {"A", "B"} <= {t.get_text() for t in fig.texts}
+    assert fig.get_size_inches()[1] > plots.render(simple_spec()).get_size_inches()[1]
+
+
+def test_notes_by_figure_number(runs):
+    specs = products.figure_specs(runs, notes={2: ["m and Kf 2.6% apart at 3 s"]})
+    assert specs[1].notes == ("m and Kf 2.6% apart at 3 s",) and specs[0].notes == ()
+    assert any("2.6% apart" in t.get_text() for t in plots.render(specs[1]).texts)
+
+
+# ---- files ---------------------------------------------------------------------------------------------------------
+def test_written_twice_the_files_are_byte_identical_and_do_not_depend_on_the_figure_before(specs, tmp_path):
+    chosen = [spec_of(specs, s) for s in ("beta", "dbeta_dKf", "dr_dKf", "normalized_beta_40kmh")]
+    chosen[0] = dataclasses.replace(chosen[0], notes=("a note",))
+    a, b, c = (tmp_path / n for n in "abc")
+    for d in (a, b, c):
+        d.mkdir()
+    names = plots.write_figures(chosen, a, ["png"])
+    plots.write_figures(chosen, b, ["png"], renderer=plots.Renderer())
+    plots.write_figures(chosen[2:], c, ["png"])  # dr_dKf first on a new canvas
+    for name in names:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    for spec in chosen[2:]:
+        assert (a / f"{spec.filename}.png").read_bytes() == (c / f"{spec.filename}.png").read_bytes()
+
+
+def test_a_png_has_no_metadata_and_the_figure_size(specs, tmp_path):
+    from PIL import Image
+
+    plots.write_figures([spec_of(specs, "beta")], tmp_path, ["png"])
+    image = Image.open(tmp_path / "fig02_beta.png")
+    assert image.size == (round(plots.WIDTH * plots.DPI), round(plots.HEIGHT * plots.DPI))
+    assert set(image.info) <= {"dpi"}
+
+
+def test_bode_still_draws(tmp_path: Path):
+    from fwsens.frequency import frequency_response
+
+    fr = frequency_response(fwsens.load_model("bicycle_fws"), None, 80.0, np.logspace(-1, 2, 50))
+    plots.save(plots.bode(fr, "test", {out: "-" for out in fr.outputs}), tmp_path / "b.png", "png")
+    assert (tmp_path / "b.png").stat().st_size > 10_000
