@@ -23,8 +23,11 @@ except ImportError:  # setuptools < 69
     from distutils.dep_util import newer_group
 
 ROOT = Path(__file__).parent
+sys.path.insert(0, str(ROOT))
+from codegen import KERNEL_CFLAGS  # noqa: E402 (the kernels' flags, shared with fwsens.modelbuild)
+
 INCLUDE = "fwsens/include"
-CFLAGS = ["-O3", "-g0", "-std=c99", "-Wno-unused-function"]  # -g0: no debug info in the wheel
+CFLAGS = list(KERNEL_CFLAGS)
 SEAM_HEADERS = sorted(str(p.relative_to(ROOT)) for p in (ROOT / INCLUDE).glob("*.h"))
 
 

@@ -14,8 +14,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from . import KERNEL_CFLAGS, study
 from . import models as models_pkg
-from . import study
 from .derive import Derivation, derive
 from .render import latex_context, remove_stale, render_model, render_seam, write_if_changed
 
@@ -56,6 +56,8 @@ def study_outputs(base: Derivation) -> tuple[list[Derivation], dict[str, str], d
         "errata": [e.as_dict() for e in entries if not e.ok],
         "checked": [e.as_dict() | {"ok": e.ok} for e in entries],
         "replay_variants": replay,
+        "printed_equations": {eq: study.printed_equation_latex(base.spec, eq) for eq in study.EQUATION_IDS},
+        "sideslip_zero_speed": study.sideslip_zero_speed(base),
     }
     return variants, notes, {"study.json": data}
 
@@ -92,7 +94,7 @@ def _compile_time(directory: Path) -> str:
         return ""
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        proc = subprocess.run([cc, "-O3", "-std=c99", "-c", str(directory / "kernel.c"), "-I", str(directory),
+        proc = subprocess.run([cc, *KERNEL_CFLAGS, "-c", str(directory / "kernel.c"), "-I", str(directory),
                                "-I", str(ROOT / "fwsens" / "include"), "-o", str(Path(tmp) / "kernel.o")],
                               capture_output=True, text=True)
         if proc.returncode != 0:

@@ -79,13 +79,19 @@ class Entry:
         return self.difference == 0
 
     def as_dict(self) -> dict[str, object]:
+        # printed and derived both expanded into a sum of terms, so that they read side by side; the
+        # difference factored (it is short)
+        printed, derived = sp.expand(self.printed), sp.expand(self.derived)
         return {
             "equation": self.equation,
             "row": self.row,
             "col": self.col,
-            "printed": sp.sstr(self.printed),
-            "derived": sp.sstr(self.derived),
+            "printed": sp.sstr(printed),
+            "derived": sp.sstr(derived),
             "difference": sp.sstr(self.difference),
+            "printed_latex": sp.latex(printed),
+            "derived_latex": sp.latex(derived),
+            "difference_latex": sp.latex(self.difference),
         }
 
 
@@ -152,6 +158,34 @@ def variant_overrides(spec: ModelSpec, equation: str, f_b: sp.Matrix) -> dict[st
         fb[:, j] = printed_f_b_column(spec, equation)
         return {"f_b": fb}
     raise ValueError(f"equation {equation!r}: accepted {', '.join(EQUATION_IDS)}")
+
+
+def printed_equation_latex(spec: ModelSpec, equation: str) -> str:
+    """LaTeX of printed equation ``equation`` as a whole (the matrix or column a replay substitutes)."""
+    if equation == "8":
+        return r"A_\text{printed} = " + sp.latex(printed_A(spec), mat_delim="[")
+    j = list(APPENDIX).index(equation)
+    b = spec.design_variables[j]
+    return (r"\left.\frac{\partial f}{\partial " + b.latex_name() + r"}\right|_\text{printed} = "
+            + sp.latex(printed_f_b_column(spec, equation), mat_delim="["))
+
+
+def sideslip_zero_speed(d: Derivation) -> dict[str, str] | None:
+    """The speed at which the steady side slip changes sign, in closed form (None if sympy finds none).
+
+    The steady state per unit steer is ``z_ss = -A^{-1} B``; the speed is the positive root of the
+    numerator of its side-slip entry.
+    """
+    spec = d.spec
+    V = next(q.symbol for q in spec.fixed if q.name == "V")
+    beta = -(d.A.inv() * d.B)[0, 0]
+    num = sp.numer(sp.together(sp.simplify(beta)))
+    roots = [r for r in sp.solve(num, V) if r.is_positive is not False and not r.is_zero]
+    positive = [r for r in roots if r.is_positive]
+    if len(positive) != 1:
+        return None
+    square = sp.factor(sp.simplify(positive[0] ** 2))  # one root sign: sympy splits sqrt of positive products
+    return {"expr": f"sqrt({sp.sstr(square)})", "latex": r"\sqrt{" + sp.latex(square) + "}"}
 
 
 def variant_name(equation: str) -> str:

@@ -199,7 +199,7 @@ def _compile(package: Path, name: str, quiet: bool) -> None:
     include = Path(__file__).parent / "include"
     ext = Extension(f"{name}._kernel", [str(package / "module.c"), str(package / "kernel.c")],
                     include_dirs=[str(package), str(include)],
-                    extra_compile_args=["-O3", "-g0", "-std=c99", "-Wno-unused-function"])
+                    extra_compile_args=list(_codegen().KERNEL_CFLAGS))
     dist = Distribution({"ext_modules": [ext], "script_name": "fwsens-build"})
     cmd = dist.get_command_obj("build_ext")
     cmd.build_lib = str(package.parent)
