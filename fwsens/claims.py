@@ -155,7 +155,7 @@ def _count(ok: Sequence[bool], what: str) -> Verdict:
 
 
 def _v(x: float, digits: int = 3) -> str:
-    return f"{x:.{digits}g}"
+    return "none" if isinstance(x, float) and np.isnan(x) else f"{x:.{digits}g}"
 
 
 def _speeds(ev: Evidence, values: Sequence[float] | np.ndarray, unit: str = "") -> str:
@@ -839,7 +839,7 @@ def finite_rankings(model: Any, params: Mapping[str, float], speeds: Sequence[fl
 
 # ---- rankings side by side ---------------------------------------------------------------------------
 COMPARISON_COLUMNS = ("figure", "state", "speed_kmh", "published", "equations", "reading", "criterion", "order",
-                      "matches", "places", "near_ties")
+                      "matches", "places", "near_ties", "meaningful")
 
 
 def near_ties(order: Sequence[tuple[str, float]]) -> list[tuple[str, str, float]]:
@@ -858,7 +858,8 @@ def ranking_comparison(runs: Sequence[StudyRun], finite: pd.DataFrame) -> pd.Dat
 
     ``matches``: the computed order is the published one; ``places``: how many of the six places agree;
     ``near_ties``: adjacent design variables within :data:`NEAR_TIE` of each other, as ``a/b d%`` with the
-    speed where they swap (from the run's fine sweep) when it lies within 20 km/h.
+    speed where they swap (from the run's fine sweep) when it lies within 20 km/h; ``meaningful``: False for the
+    DDM orders of a run whose sensitivity system is unstable (sensitivities that grow without bound).
     """
     rows = []
     for fig, pub in _published().items():
@@ -878,15 +879,17 @@ def ranking_comparison(runs: Sequence[StudyRun], finite: pd.DataFrame) -> pd.Dat
                              if c.state == state and c.criterion == crit and {c.faster, c.slower} == {a, b}
                              and abs(c.speed_kmh - v) <= 20] if reading == "derivative" else []
                     ties.append(f"{a}/{b} {100 * d:.1f}%" + (f" (swap at {swaps[0]:.1f} km/h)" if swaps else ""))
+                meaningful = reading != "derivative" or not ev.run.unstable_speeds
                 rows.append((fig, state, v, " > ".join(published), label, reading, crit, " > ".join(names),
-                             names == published, _agreement(names, published), "; ".join(ties)))
+                             names == published, _agreement(names, published), "; ".join(ties), meaningful))
     return pd.DataFrame(rows, columns=list(COMPARISON_COLUMNS))
 
 
 def ranking_sentence(comparison: pd.DataFrame) -> str:
-    """One sentence, derived from the comparison: which combination reproduces all four published orders."""
+    """One sentence, derived from the comparison: which combination reproduces all four published orders (orders of
+    an unstable sensitivity system are left out: they mean nothing)."""
     n_fig = comparison.figure.nunique()
-    by = comparison.groupby(["equations", "reading", "criterion"], sort=False).matches.sum()
+    by = comparison[comparison.meaningful].groupby(["equations", "reading", "criterion"], sort=False).matches.sum()
     full = [k for k, n in by.items() if n == n_fig]
     if full:
         return ("All four published orders (Figs. 16-19) are reproduced by: "

@@ -259,6 +259,7 @@ def _rankings_section(study: Study, run: StudyRun) -> list[str]:
         lines += [f"**Fig. {fig}: {state} at {v:g} km/h** - published: {pub}", ""]
         rows = []
         for (eqs, reading), h in g.groupby(["equations", "reading"], sort=False):
+            label = _short(eqs) if h.meaningful.all() else f"{_short(eqs)} (UNSTABLE: not meaningful)"
             cells = []
             for crit in analysis.CRITERIA:
                 sel = h[h.criterion == crit]
@@ -268,7 +269,7 @@ def _rankings_section(study: Study, run: StudyRun) -> list[str]:
                 r0 = sel.iloc[0]
                 mark = "**ok**" if r0.matches else f"{r0.places}/6"
                 cells.append(f"{r0.order} ({mark})" + (f"; near-tie {r0.near_ties}" if r0.near_ties else ""))
-            rows.append([_short(eqs), reading, *cells])
+            rows.append([label, reading, *cells])
         lines += [markdown_table(["equations", "reading", *analysis.CRITERIA], rows), ""]
     lines += ["The values behind each order (0.01 b_j dz/db_j of the derived equations, display units):", ""]
     for v in sorted({v for _, v in NORMALISED_FIGURES.values()}):

@@ -83,3 +83,9 @@ def test_the_ranking_sentence_is_derived_from_the_table(full):
     forged.loc[(forged.equations == "as derived") & (forged.criterion == "rms"), "matches"] = True
     assert claims.ranking_sentence(forged).startswith("All four published orders (Figs. 16-19) are reproduced by: "
                                                       "as derived, derivative, rms criterion")
+    # the orders of the unstable Eq. (8) replay mean nothing: even if they matched, they are not a reproduction
+    unstable = full.comparison.copy()
+    eq8 = unstable.equations == "AS PRINTED replay of Eq. (8)"
+    assert not unstable[eq8].meaningful.any() and unstable[~eq8].meaningful.all()
+    unstable.loc[eq8, "matches"] = True
+    assert claims.ranking_sentence(unstable) == sentence

@@ -106,3 +106,16 @@ def test_dense_solution_of_other_inputs_is_a_hermite_interpolant(model):
     ref = fwsens.simulate(model, speed_kmh=80, steer=steer, t=np.r_[0.0, fine], method="exact").y[1:]
     err = max(np.abs(sol(tk)[0] - ref[k]).max() for k, tk in enumerate(fine))
     assert err < 1e-6 * np.abs(res.y).max()  # fourth order in the 5 ms output step
+
+
+def test_the_generated_closed_form_is_the_computed_root(model, nominal):
+    """study.json's closed form (sympy at generation) evaluated here equals the root found at run time."""
+    import sympy as sp
+
+    from fwsens.models import load_study_data
+
+    form = load_study_data()["sideslip_zero_speed"]
+    p = dict(zip(model.parameter_names, nominal))
+    value = float(sp.sympify(form["expr"]).subs({"K_r": p["Kr"], "l_r": p["lr"], "l_f": p["lf"], "m": p["m"]}))
+    assert value == pytest.approx(dynamics.sideslip_zero_speed(model, None).value, rel=1e-12)
+    assert form["latex"].startswith(r"\sqrt{")
