@@ -80,29 +80,33 @@ def rank(t: np.ndarray, normalized_histories: np.ndarray, names: Sequence[str], 
 #: Smallest swing of a zero point that the study's counts include, relative to the signal's own peak:
 #: with complex eigenvalues a sensitivity that settles at zero crosses it indefinitely, ever smaller.
 COUNT_SWING = 1e-3
+#: An excursion beyond the final value by more than this fraction of it is a hump, even if the history then
+#: swings back: an overshoot belongs to the approach to the final value, not to an early transient ten times it.
+HUMP_EXCESS = 1.0
 #: A settled value below this fraction of the signal's own peak is zero (rounding of the steady-state
 #: solve is ~1e-15 of it here; a genuine settled value is not 1e9 times smaller than its transient).
 ZERO_FINAL = 1e-9
-#: An extremum beyond the final value by more than this fraction of it is a hump, not an overshoot:
-#: a damped oscillation about the final value (positive damping) overshoots by less than 100%.
-HUMP_EXCESS = 1.0
 
 Dense = Callable[[float], float]
 
 
-def _brent(f: Dense, a: float, b: float, guess: Dense | None = None) -> float:
-    """A root of ``f`` in ``[a, b]``; ``guess`` (a cheap approximation of ``f``) narrows the bracket first."""
+def _brent(f: Dense, a: float, b: float, guess: Dense | None = None) -> float | None:
+    """A root of ``f`` in ``[a, b]``, None if ``f`` does not change sign there; ``guess`` (a cheap approximation
+    of ``f``) narrows the bracket first."""
     if guess is not None:
         g = _brent(guess, a, b)
-        lo, hi = max(a, g - 1e-7), min(b, g + 1e-7)
-        flo, fhi = (f(lo), f(hi)) if lo < hi else (0.0, 0.0)
-        if flo * fhi < 0:  # confirmed on f within 2e-7 s: one secant step is exact to ~1e-14 s there
-            return float(lo - flo * (hi - lo) / (fhi - flo))
+        if g is not None:
+            lo, hi = max(a, g - 1e-7), min(b, g + 1e-7)
+            flo, fhi = (f(lo), f(hi)) if lo < hi else (0.0, 0.0)
+            if flo * fhi < 0:  # confirmed on f within 2e-7 s: one secant step is exact to ~1e-14 s there
+                return float(lo - flo * (hi - lo) / (fhi - flo))
     fa, fb = f(a), f(b)
     if fa == 0.0:
         return a
-    if fb == 0.0 or fa * fb > 0:  # the bracket does not hold (a sample exactly at zero): keep its end
+    if fb == 0.0:
         return b
+    if fa * fb > 0:
+        return None
     return float(brentq(f, a, b, xtol=1e-13, rtol=4 * np.finfo(float).eps))
 
 
@@ -136,8 +140,9 @@ def zero_points(t: np.ndarray, x: np.ndarray, *, accuracy: float = 0.0, dense: D
     edges = [0, *(b for _, b in brackets), len(x)]
     lobes = [float(np.abs(x[lo:hi]).max()) if hi > lo else 0.0 for lo, hi in zip(edges[:-1], edges[1:])]
     for n, (a, b) in enumerate(brackets):
-        if dense is not None:
-            tz = _brent(dense, float(t[a]), float(t[b]), guess)
+        tz = None if dense is None else _brent(dense, float(t[a]), float(t[b]), guess)
+        if tz is not None:
+            pass
         elif b == a + 1:
             tz = float(t[a] - x[a] * (t[b] - t[a]) / (x[b] - x[a]))
         else:  # samples within the accuracy between: the zero is somewhere among them
@@ -178,7 +183,9 @@ def settling_time(t: np.ndarray, x: np.ndarray, final: float, band: float = SETT
     k = int(outside[-1])
     if dense is not None:
         g = None if guess is None else (lambda u: abs(guess(u) - final) - tol)
-        return _brent(lambda u: abs(dense(u) - final) - tol, float(t[k]), float(t[k + 1]), g)
+        ts = _brent(lambda u: abs(dense(u) - final) - tol, float(t[k]), float(t[k + 1]), g)
+        if ts is not None:
+            return ts
     return float(t[k] + dev[k] * (t[k + 1] - t[k]) / (dev[k] - dev[k + 1]))
 
 
@@ -209,17 +216,30 @@ class Event:
     relative: float = float("nan")
 
 
-def _extrema(t: np.ndarray, x: np.ndarray, accuracy: float) -> list[int]:
-    """Sample indices of the interior local extrema of ``x`` (strict turns of the sampled slope) above ``accuracy``."""
-    d = np.diff(x)
+def extrema(x: np.ndarray, accuracy: float = 0.0) -> list[int]:
+    """Sample indices of the interior local extrema of ``x`` (strict turns of the sampled slope) above ``accuracy``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fwsens.analysis import extrema
+    >>> extrema(np.array([0.0, 1.0, 0.5, 0.7, 0.7]))
+    [1, 2]
+    """
+    d = np.diff(np.asarray(x, dtype=float))
     k = np.flatnonzero(d[:-1] * d[1:] < 0) + 1
     return [int(j) for j in k if abs(x[j]) > accuracy]
 
 
 def _refine_extremum(t: np.ndarray, k: int, slope: Dense | None, guess: Dense | None) -> float:
-    if slope is None:
-        return float(t[k])
-    return _brent(slope, float(t[k - 1]), float(t[k + 1]), guess)
+    """The time of the extremum at sample k: the root of ``slope`` between the neighbours, else the sample."""
+    tk = None if slope is None else _brent(slope, float(t[k - 1]), float(t[k + 1]), guess)
+    return float(t[k]) if tk is None else tk
+
+
+def is_zero_final(final: float, x: np.ndarray, accuracy: float = 0.0) -> bool:
+    """A settled value is zero when within the accuracy or below :data:`ZERO_FINAL` of the history's own peak."""
+    return abs(final) <= max(accuracy, ZERO_FINAL * float(np.abs(x).max(initial=0.0)))
 
 
 def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, *, accuracy: float = 0.0,
@@ -234,14 +254,17 @@ def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, *, accurac
 
     - ``zero``: every sign change (:func:`zero_points`), ``relative`` = its swing.
     - ``peak``: the largest magnitude when it is an interior extremum; a monotone history has none.
-    - ``hump`` / ``overshoot``: the peak, when it lies beyond the final value on the final value's
-      side: an overshoot if by at most :data:`HUMP_EXCESS` of the final value, else a hump (an early
-      extremum that dominates the response); the largest extremum of the opposite sign to the final
-      value (an excursion the wrong way, before a zero point) is a hump too.
+    - ``overshoot`` / ``hump``: the largest extremum beyond the final value on its side is an overshoot when
+      the history then swings back beyond the final value by at least :data:`COUNT_SWING` of the excursion
+      (within the run) and the excursion is at most :data:`HUMP_EXCESS` of the final value; else a hump: a
+      transient that returns without swinging back (as a zero of the dynamics makes it), or an early one that
+      dwarfs the final value (a peak ten times the final value is not an overshoot of the approach to it). The
+      largest extremum of the
+      opposite sign to the final value (an excursion the wrong way, before a zero point) is a hump too.
     - ``settling``: the 2% band about the final value (about zero, 2% of the peak, when the final
       value is zero); NaN when not settled by the end of the run.
 
-    A final value below :data:`ZERO_FINAL` of the peak is zero.
+    A final value below :data:`ZERO_FINAL` of the peak is zero (:func:`is_zero_final`).
 
     Examples
     --------
@@ -250,36 +273,47 @@ def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, *, accurac
     >>> t = np.linspace(0, 3, 301)
     >>> [e.kind for e in events(t, 1 - np.exp(-3 * t), "x", 1.0)]      # monotone: no peak
     ['settling']
-    >>> [(e.kind, round(e.relative, 2)) for e in events(t, 1 - np.exp(-3 * t) + 30 * t * np.exp(-8 * t), "x", 1.0)]
-    [('peak', 1.72), ('overshoot', 0.72), ('settling', 0.02)]
-    >>> [(e.kind, round(e.relative, 2)) for e in events(t, 1 - np.exp(-3 * t) + 100 * t * np.exp(-8 * t), "x", 1.0)]
-    [('peak', 4.92), ('hump', 4.92), ('settling', 0.02)]
+    >>> [(e.kind, round(e.relative, 2)) for e in events(t, 1 - np.exp(-10 * t) + 4 * t * np.exp(-3 * t), "x", 1.0)]
+    [('peak', 1.46), ('hump', 1.46), ('settling', 0.02)]
+    >>> wobble = 1 - np.exp(-2 * t) * (np.cos(6 * t) + np.sin(6 * t) / 3)   # damping ratio 0.32: it oscillates
+    >>> [(e.kind, round(e.relative, 3)) for e in events(t, wobble, "x", 1.0)]
+    [('peak', 1.351), ('overshoot', 0.351), ('settling', 0.02)]
     """
     x = np.asarray(x, dtype=float)
     scale = float(np.abs(x).max()) if x.size else 0.0
     if scale <= accuracy:  # zero within the accuracy of the history
         return [Event(quantity, "settling", float(t[0]), 0.0, SETTLING_BAND)]
-    if abs(final) <= max(accuracy, ZERO_FINAL * scale):
+    if is_zero_final(final, x, accuracy):
         final = 0.0
     gx, gs = guesses if guesses is not None else (None, None)
     out = [Event(quantity, "zero", tz, 0.0, swing)
            for tz, swing in zero_points(t, x, accuracy=accuracy, dense=dense, guess=gx)]
-    extrema = _extrema(t, x, accuracy)
+    turns = extrema(x, accuracy)
+
+    def located(j: int) -> tuple[float, float]:
+        tj = _refine_extremum(t, j, slope, gs)
+        return tj, float(dense(tj)) if dense is not None else float(x[j])
+
     k = int(np.argmax(np.abs(x)))
-    if k in extrema:
-        tp = _refine_extremum(t, k, slope, gs)
-        vp = float(dense(tp)) if dense is not None else float(x[k])
+    if k in turns:
+        tp, vp = located(k)
         out.append(Event(quantity, "peak", tp, vp, vp / final if final else float("nan")))
-        if final and np.sign(vp) == np.sign(final) and abs(vp) > abs(final):
-            excess = vp / final - 1
-            kind = "hump" if excess > HUMP_EXCESS else "overshoot"
-            out.append(Event(quantity, kind, tp, vp, vp / final if kind == "hump" else excess))
-    opposite = [j for j in extrema if final and np.sign(x[j]) != np.sign(final)]
-    if opposite:  # an early excursion the wrong way (before a zero point)
-        j = max(opposite, key=lambda j: abs(x[j]))
-        th = _refine_extremum(t, j, slope, gs)
-        vh = float(dense(th)) if dense is not None else float(x[j])
-        out.append(Event(quantity, "hump", th, vh, vh / final))
+    if final:
+        beyond = [j for j in turns if (x[j] - final) * np.sign(final) > 0]
+        if beyond:  # the largest excursion beyond the final value, on its side
+            j = max(beyond, key=lambda j: (x[j] - final) * np.sign(final))
+            excursion = float((x[j] - final) * np.sign(final))
+            # an overshoot swings back beyond the final value (by COUNT_SWING of the excursion at least) within the
+            # run; a hump returns without doing so (creeps in from its side, or crosses by a trace)
+            back = zero_points(t[j:], x[j:] - final, accuracy=accuracy)
+            oscillates = bool(back) and back[0][1] >= COUNT_SWING and excursion <= HUMP_EXCESS * abs(final)
+            tj, vj = located(j)
+            kind, rel = ("overshoot", vj / final - 1) if oscillates else ("hump", vj / final)
+            out.append(Event(quantity, kind, tj, vj, rel))
+        opposite = [j for j in turns if np.sign(x[j]) != np.sign(final)]
+        if opposite:  # an early excursion the wrong way (before a zero point)
+            tj, vj = located(max(opposite, key=lambda j: abs(x[j])))
+            out.append(Event(quantity, "hump", tj, vj, vj / final))
     if final == 0.0:
         ts = settling_time(t, x, 0.0, scale=scale, dense=dense, guess=gx)
     else:

@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from fwsens import analysis
+from fwsens.products import EXACT_ACCURACY
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -71,13 +72,45 @@ def finding(*ids: str) -> Callable[[Predicate], Predicate]:
 
 
 # ---- evidence: what the predicates read ---------------------------------------------------------------
+def _order_index(rankings: pd.DataFrame) -> dict[tuple[float, str, str], list[tuple[str, float]]]:
+    """(speed, state, criterion) -> [(design variable, value)], rank 1 first."""
+    ordered = rankings.sort_values(["speed_kmh", "state", "criterion", "rank"], kind="stable")
+    keys = zip(ordered.speed_kmh.tolist(), ordered.state.tolist(), ordered.criterion.tolist())
+    index: dict[tuple[float, str, str], list[tuple[str, float]]] = {}
+    for key, p, x in zip(keys, ordered.parameter.tolist(), ordered.value.tolist()):
+        index.setdefault(key, []).append((p, x))
+    return index
+
+
+@dataclass(frozen=True, eq=False)
+class _Index:
+    """Lookups of one run, built once (the predicates ask thousands of times)."""
+
+    events: dict[tuple[float, str, str], pd.DataFrame]
+    orders: dict[str, dict[tuple[float, str, str], list[tuple[str, float]]]]  # by reading
+
+    @classmethod
+    def of(cls, run: StudyRun, finite: pd.DataFrame) -> _Index:
+        events = {k: g for k, g in run.events.groupby(["speed_kmh", "quantity", "kind"], sort=False)}
+        orders = {"derivative": _order_index(run.rankings)}
+        orders |= {r: _order_index(g) for r, g in finite.groupby("reading", sort=False)} if len(finite) else {}
+        return cls(events, orders)
+
+
 @dataclass(frozen=True, eq=False)
 class Evidence:
-    """A study run (derived or replay) and the rankings of finite perturbations, as the predicates read them."""
+    """A study run (derived or replay) and what else the predicates read: the rankings of finite perturbations
+    and the vehicle's dynamics per speed (:func:`fwsens.dynamics.summary`)."""
 
     run: StudyRun
     finite: pd.DataFrame  # rankings of finite +-1% perturbations (columns as rankings + reading)
+    dynamics: pd.DataFrame | None = None
     finding_id: str = ""
+    index_: _Index | None = None
+
+    def __post_init__(self) -> None:
+        if self.index_ is None:
+            object.__setattr__(self, "index_", _Index.of(self.run, self.finite))
 
     @property
     def speeds(self) -> tuple[float, ...]:
@@ -89,18 +122,35 @@ class Evidence:
     def history(self, q: str, v: float) -> np.ndarray:
         return self.run.results[v].y[:, self.index(q)]
 
+    def accuracy(self, x: np.ndarray) -> float:
+        """The accuracy the events use for a history (relative to its own peak; see :func:`fwsens.products.events`)."""
+        return EXACT_ACCURACY * float(np.abs(x).max(initial=0.0))
+
     def final(self, q: str, v: float) -> float:
         """Settled value (the steady state; the value at the end where there is none), 0 below rounding."""
         x = self.history(q, v)
         f = self.run.final(v, self.index(q))
-        return 0.0 if abs(f) <= analysis.ZERO_FINAL * float(np.abs(x).max()) else f
+        return 0.0 if analysis.is_zero_final(f, x, self.accuracy(x)) else f
+
+    def final_word(self, v: float) -> str:
+        return "settled" if v in self.run.steady else "end"
+
+    def unit(self, q: str) -> str:
+        """SI unit of a coupled component (``rad/kg`` for dbeta_dm)."""
+        m = self.run.model
+        i = self.index(q)
+        if i < m.n_z:
+            return m.states[i].unit
+        s, p = m.states[(i - m.n_z) // m.n_b], m.parameters[(i - m.n_z) % m.n_b]
+        return f"{s.unit}/({p.unit})" if " " in p.unit or "/" in p.unit else f"{s.unit}/{p.unit}"
 
     def size(self, q: str, v: float) -> float:
         """Largest magnitude over the run (what a figure shows)."""
         return float(np.abs(self.history(q, v)).max())
 
     def events(self, q: str, v: float, kind: str) -> pd.DataFrame:
-        return _event_index(self.run).get((v, q, kind), _NO_EVENTS)
+        assert self.index_ is not None
+        return self.index_.events.get((v, q, kind), _NO_EVENTS)
 
     def zeros(self, q: str, v: float, swing: float = analysis.COUNT_SWING) -> list[float]:
         z = self.events(q, v, "zero")
@@ -111,42 +161,29 @@ class Evidence:
         o = self.events(q, v, "overshoot")
         return float(o.relative.iloc[0]) if len(o) else 0.0
 
+    def peak(self, q: str, v: float) -> float:
+        """The signed peak (interior largest magnitude), NaN for a monotone history."""
+        p = self.events(q, v, "peak")
+        return float(p.value.iloc[0]) if len(p) else float("nan")
+
     def order(self, state: str, v: float, criterion: str, reading: str = "derivative") -> list[tuple[str, float]]:
-        if reading == "derivative":
-            return _order_index(self.run.rankings).get((v, state, criterion), [])
-        return _order_index(self.finite[self.finite.reading == reading]).get((v, state, criterion), [])
+        assert self.index_ is not None
+        return self.index_.orders.get(reading, {}).get((v, state, criterion), [])
 
     def criteria(self) -> tuple[str, ...]:
         return tuple(c for c in analysis.CRITERIA if (self.run.rankings.criterion == c).any())
 
 
 _NO_EVENTS = pd.DataFrame({"t": [], "value": [], "relative": []})
-_EVENT_CACHE: dict[int, tuple[object, dict]] = {}
-_ORDER_CACHE: dict[int, tuple[object, dict]] = {}
 
 
-def _event_index(run: StudyRun) -> dict[tuple[float, str, str], pd.DataFrame]:
-    hit = _EVENT_CACHE.get(id(run))
-    if hit is None or hit[0] is not run:
-        hit = (run, {k: g for k, g in run.events.groupby(["speed_kmh", "quantity", "kind"], sort=False)})
-        _EVENT_CACHE.clear()  # one run at a time: the cache never outgrows it
-        _EVENT_CACHE[id(run)] = hit
-    return hit[1]
-
-
-def _order_index(rankings: pd.DataFrame) -> dict[tuple[float, str, str], list[tuple[str, float]]]:
-    hit = _ORDER_CACHE.get(id(rankings))
-    if hit is None or hit[0] is not rankings:
-        ordered = rankings.sort_values(["speed_kmh", "state", "criterion", "rank"], kind="stable")
-        keys = zip(ordered.speed_kmh.tolist(), ordered.state.tolist(), ordered.criterion.tolist())
-        index: dict[tuple[float, str, str], list[tuple[str, float]]] = {}
-        for key, p, x in zip(keys, ordered.parameter.tolist(), ordered.value.tolist()):
-            index.setdefault(key, []).append((p, x))
-        if len(_ORDER_CACHE) > 8:
-            _ORDER_CACHE.clear()
-        hit = (rankings, index)
-        _ORDER_CACHE[id(rankings)] = hit
-    return hit[1]
+def _missing(ev: Evidence, speeds: Sequence[float]) -> Verdict | None:
+    """NOT_TESTED when the finding is about speeds that were not run."""
+    lost = [v for v in speeds if v not in ev.run.results]
+    if not lost:
+        return None
+    return Verdict(NOT_TESTED, "-", "the finding is about " + ", ".join(f"{v:g}" for v in lost)
+                   + " km/h, which this run does not include")
 
 
 def _count(ok: Sequence[bool], what: str) -> Verdict:
@@ -179,15 +216,18 @@ def _combine(*parts: Verdict, value: str, why: str) -> Verdict:
 
 
 def _sign_everywhere(ev: Evidence, q: str, v: float, sign: int) -> bool:
-    """The history has the given sign wherever it is above the accuracy of the run's events (no zero point)."""
+    """The history has the given sign wherever it is above the accuracy of the run's events (no zero point);
+    False for a history that is zero throughout."""
     x = ev.history(q, v)
-    big = np.abs(x) > 1e-6 * np.abs(x).max()
-    return bool(np.all(np.sign(x[big]) == sign)) and not ev.zeros(q, v, swing=0.0)
+    big = np.abs(x) > ev.accuracy(x)
+    return bool(big.any() and np.all(np.sign(x[big]) == sign)) and not ev.zeros(q, v, swing=0.0)
 
 
 def _signed_growth(ev: Evidence, q: str, sign: int, speeds: Sequence[float] | None = None) -> Verdict:
     """"q is <sign> and grows in magnitude with speed": settled value of that sign at every speed, size rising."""
-    speeds = tuple(speeds or ev.speeds)
+    speeds = tuple(ev.speeds if speeds is None else speeds)
+    if not speeds:
+        return Verdict(NOT_TESTED, "-", "none of the speeds the finding is about was run")
     finals = [ev.final(q, v) for v in speeds]
     sizes = [ev.size(q, v) for v in speeds]
     signed = [np.sign(f) == sign for f in finals]
@@ -196,8 +236,8 @@ def _signed_growth(ev: Evidence, q: str, sign: int, speeds: Sequence[float] | No
     word = "positive" if sign > 0 else "negative"
     part_sign = _count(signed, "speeds with a settled value of that sign")
     part_grow = Verdict(REPRODUCED if grows else (PARTLY if sizes[-1] > sizes[0] else NOT), "", "")
-    value = (f"settled {', '.join(_v(f) for f in finals)}; largest magnitude "
-             f"{', '.join(_v(s) for s in sizes)} (SI) at {', '.join(f'{v:g}' for v in speeds)} km/h; "
+    value = (f"{ev.final_word(speeds[-1])} {', '.join(_v(f) for f in finals)}; largest magnitude "
+             f"{', '.join(_v(s) for s in sizes)} [{ev.unit(q)}] at {', '.join(f'{v:g}' for v in speeds)} km/h; "
              f"{word} over the whole run at {sum(everywhere)} of {len(speeds)} speeds")
     why = (f"reading: the settled value is {word} at every speed and the largest magnitude rises with speed"
            + ("" if grows else " (it does not rise monotonically)"))
@@ -273,20 +313,17 @@ def _p2(ev: Evidence) -> Verdict:
 
 @finding("P3")
 def _p3(ev: Evidence) -> Verdict:
-    from fwsens import metrics
-
-    run = ev.run
-    derived = run.model.with_variant("") if run.model.variant else run.model
-    params = next(iter(run.results.values())).params
-    K = [metrics.steady_state_metrics(derived, params, v)["understeer_gradient"].value for v in ev.speeds]
-    lam = [float(np.linalg.eigvals(derived.A(params, speed_kmh=v)).real.max()) for v in ev.speeds]
-    under = all(k > 0 for k in K)
-    stable = all(x < 0 for x in lam)
+    d = ev.dynamics
+    if d is None or not len(d):
+        return Verdict(NOT_TESTED, "-", "no dynamics summary (a linear model with states beta and r)")
+    K = d[d.quantity == "understeer_gradient"].value.to_numpy()
+    lam = d[d.quantity.str.match(r"eigenvalue_\d+_real")].value.to_numpy()
+    under, stable = bool(np.all(K > 0)), bool(np.all(lam < 0))
     verdict = REPRODUCED if under and stable else PARTLY if under or stable else NOT
-    return Verdict(verdict, f"K_us = {_v(K[0])} rad/(m/s^2) > 0 at every speed: {under}; largest eigenvalue real "
-                            f"part of A {_v(max(lam))} 1/s (< 0: stable at every study speed: {stable})",
-                   "reading: positive understeer gradient and all eigenvalues of A in the left half-plane at the "
-                   "study's speeds (of the vehicle, Eq. 3: misprints in the sensitivity equations do not apply)")
+    return Verdict(verdict, f"K_us {_v(K.min())} to {_v(K.max())} rad/(m/s^2) over the study's speeds; largest real "
+                            f"part of an eigenvalue of A {_v(lam.max())} 1/s",
+                   "reading: positive understeer gradient and every eigenvalue of A in the left half-plane at every "
+                   "study speed (the vehicle, Eq. 3: misprints in the sensitivity equations do not apply)")
 
 
 @finding("P4")
@@ -320,8 +357,7 @@ def _p7(ev: Evidence) -> Verdict:
 def _final_crossings(ev: Evidence, q: str, v: float) -> int:
     """Crossings of the settled value that swing beyond 0.1% of the deviation's own largest magnitude."""
     x = ev.history(q, v) - ev.final(q, v)
-    return sum(1 for _, s in analysis.zero_points(ev.run.t, x, accuracy=1e-9 * float(np.abs(x).max()))
-               if s >= analysis.COUNT_SWING)
+    return sum(1 for _, s in analysis.zero_points(ev.run.t, x, accuracy=ev.accuracy(x)) if s >= analysis.COUNT_SWING)
 
 
 @finding("P8")
@@ -358,12 +394,11 @@ def _p10(ev: Evidence) -> Verdict:
         f"reading: a sign change swinging beyond {100 * analysis.COUNT_SWING:g}% of the peak, at every speed")
 
 
-def _extremum_times(ev: Evidence, q: str, v: float, kind: str) -> list[float]:
-    """Times of the interior maxima (kind 'max') or minima ('min') of a history (sampled, refined on the samples)."""
+def _extremum_times(ev: Evidence, q: str, v: float, kind: str | None = None) -> list[float]:
+    """Sample times of the interior maxima (``kind`` 'max'), minima ('min') or both (None) of a history."""
     x = ev.history(q, v)
-    d = np.diff(x)
-    k = np.flatnonzero(d[:-1] * d[1:] < 0) + 1
-    sel = [j for j in k if (d[j - 1] > 0) == (kind == "max")]
+    turns = analysis.extrema(x, ev.accuracy(x))
+    sel = [j for j in turns if kind is None or (x[j] > x[j - 1]) == (kind == "max")]
     return [float(ev.run.t[j]) for j in sel]
 
 
@@ -398,25 +433,23 @@ def _p11(ev: Evidence) -> Verdict:
 
 @finding("P12")
 def _p12(ev: Evidence) -> Verdict:
-    pk = [float(ev.events("dbeta_dI", v, "peak").value.iloc[0]) if len(ev.events("dbeta_dI", v, "peak"))
-          else float("nan") for v in ev.speeds]
+    pk = [ev.peak("dbeta_dI", v) for v in ev.speeds]
     ok_sign = all(p > 0 for p in pk)
     grows = _monotone(pk)
     verdict = REPRODUCED if ok_sign and grows else PARTLY if ok_sign or grows else NOT
-    return Verdict(verdict, "peak " + _speeds(ev, pk) + " (rad/(kg m^2))",
+    return Verdict(verdict, "peak " + _speeds(ev, pk) + f" [{ev.unit('dbeta_dI')}]",
                    "reading: the peak is positive and rises from each speed to the next")
 
 
 @finding("P13")
 def _p13(ev: Evidence) -> Verdict:
     both = [bool(ev.zeros("dr_dI", v)) == bool(ev.zeros("dbeta_dI", v)) for v in ev.speeds]
-    pk = [float(ev.events("dr_dI", v, "peak").value.iloc[0]) if len(ev.events("dr_dI", v, "peak"))
-          else float("nan") for v in ev.speeds]
+    pk = [ev.peak("dr_dI", v) for v in ev.speeds]
     neg = all(p < 0 for p in pk)
     grows = _monotone(np.abs(pk))
     like = _count(both, "speeds where dr/dI and dbeta/dI agree on having a zero point")
     peak_part = Verdict(REPRODUCED if neg and grows else PARTLY if neg or grows else NOT, "", "")
-    return _combine(like, peak_part, value=f"{like.value}; peak " + _speeds(ev, pk),
+    return _combine(like, peak_part, value=f"{like.value}; peak " + _speeds(ev, pk) + f" [{ev.unit('dr_dI')}]",
                     why="reading: zero points at the same speeds as dbeta/dI, and a negative peak whose magnitude "
                         "rises from each speed to the next")
 
@@ -454,6 +487,8 @@ def _p16(ev: Evidence) -> Verdict:
 @finding("P17")
 def _p17(ev: Evidence) -> Verdict:
     low = [v for v in ev.speeds if v <= 40]
+    if not low:
+        return Verdict(NOT_TESTED, "-", "no speed up to 40 km/h was run")
     ok = [_sign_everywhere(ev, "dbeta_dKf", v, +1) for v in low]
     out = _count(ok, "speeds up to 40 km/h positive over the whole run")
     finals = [ev.final("dbeta_dKf", v) for v in low]
@@ -488,7 +523,8 @@ def _p20(ev: Evidence) -> Verdict:
 def _p21(ev: Evidence) -> Verdict:
     s = [ev.size("dr_dKf", v) for v in ev.speeds]
     ok = _monotone(s)
-    return Verdict(REPRODUCED if ok else PARTLY if s[-1] > s[0] else NOT, "largest magnitude " + _speeds(ev, s),
+    return Verdict(REPRODUCED if ok else PARTLY if s[-1] > s[0] else NOT,
+                   "largest magnitude " + _speeds(ev, s) + f" [{ev.unit('dr_dKf')}]",
                    "reading: the largest magnitude rises from each speed to the next")
 
 
@@ -522,13 +558,16 @@ def _p27(ev: Evidence) -> Verdict:
     speeds = [v for v in ev.speeds if ev.excess("dr_dKr", v) > VISIBLE]
     if not speeds:
         return Verdict(NOT, "no visible overshoot of dr/dKr at any speed", "the claim presupposes an overshoot")
-    ok = []
+    ok, rows = [], []
     for v in speeds:
-        pk = ev.events("dr_dKr", v, "peak")
-        ok.append(len(pk) > 0 and abs(float(pk.value.iloc[0])) > abs(ev.final("dr_dKr", v)))
-    out = _count(ok, "speeds with an overshoot where it is the largest magnitude")
-    return Verdict(out.verdict, out.value + " (" + ", ".join(f"{v:g}" for v in speeds) + " km/h)",
-                   "reading: where dr/dKr overshoots visibly, its overshoot is its largest magnitude")
+        over = abs(float(ev.events("dr_dKr", v, "overshoot").value.iloc[0]))
+        top = ev.size("dr_dKr", v)
+        ok.append(over >= top * (1 - 1e-12))
+        rows.append(f"{v:g} km/h: overshoot {_v(over)}, largest magnitude {_v(top)}")
+    out = _count(ok, "speeds with a visible overshoot where it is the largest magnitude")
+    return Verdict(out.verdict, out.value + f" ({'; '.join(rows)} [{ev.unit('dr_dKr')}])",
+                   "reading: where dr/dKr overshoots visibly, no other part of the history (an earlier hump, "
+                   "the end) is larger than the overshoot")
 
 
 @finding("P28")
@@ -622,6 +661,8 @@ def _p38(ev: Evidence) -> Verdict:
 def _published_order(ev: Evidence) -> Verdict:
     fig = next(n for n, r in _published().items() if r["finding"] == ev.finding_id)
     pub = _published()[fig]
+    if (missing := _missing(ev, [pub["speed_kmh"]])) is not None:
+        return missing
     matches, rows = [], []
     for crit in ev.criteria():
         got = _names(ev.order(pub["state"], pub["speed_kmh"], crit))
@@ -659,6 +700,8 @@ def _under_criteria(ev: Evidence, ok: Sequence[bool], what: str, ranks: str, rea
 
 @finding("P43")
 def _p43(ev: Evidence) -> Verdict:
+    if (missing := _missing(ev, [40.0])) is not None:
+        return missing
     r = _ranks(ev, "beta", 40.0, ["Kf", "I"])
     ok = [a >= 5 and b >= 5 for a, b in zip(r["Kf"], r["I"])]
     return _under_criteria(ev, ok, "Kf and I in the last two places", f"Kf ranks {r['Kf']}, I ranks {r['I']}",
@@ -667,22 +710,25 @@ def _p43(ev: Evidence) -> Verdict:
 
 @finding("P44")
 def _p44(ev: Evidence) -> Verdict:
+    if (missing := _missing(ev, [40.0])) is not None:
+        return missing
     rows, ok = [], []
     for q in ("dbeta_dKf", "dbeta_dI"):
-        x, t = ev.history(q, 40.0), ev.run.t
-        early = np.abs(x[t <= 0.5]).max()
-        settled = abs(ev.final(q, 40.0))
-        ext = [tt for tt in _extremum_times(ev, q, 40.0, "max") + _extremum_times(ev, q, 40.0, "min") if tt <= 0.5]
-        ok.append(bool(ext) and early > settled)
-        rows.append(f"{q}: extrema in 0-0.5 s at {', '.join(f'{tt:.2f}' for tt in ext) or 'none'} s, "
-                    f"largest magnitude there {_v(early)} vs settled {_v(settled)}")
+        ext = [tt for tt in _extremum_times(ev, q, 40.0) if tt <= 0.5]
+        zeros = [tt for tt in ev.zeros(q, 40.0, swing=0.0) if tt <= 0.5]
+        ok.append(len(ext) >= 2 or (len(ext) >= 1 and len(zeros) >= 1))
+        rows.append(f"{q}: extrema at {', '.join(f'{tt:.2f}' for tt in ext) or 'none'} s, zero points at "
+                    f"{', '.join(f'{tt:.2f}' for tt in zeros) or 'none'} s")
     out = _count(ok, "sensitivities")
-    return Verdict(out.verdict, "; ".join(rows), "reading: at 40 km/h each has an extremum in the first 0.5 s that is "
-                                                 "larger than its settled value (a transient that matters)")
+    return Verdict(out.verdict, "in 0-0.5 s at 40 km/h: " + "; ".join(rows),
+                   "reading: 'oscillate in the first 0.5 s' = at least two extrema, or an extremum and a zero point, "
+                   "in 0-0.5 s at 40 km/h; that this makes them matter is an interpretation, not tested")
 
 
 @finding("P45")
 def _p45(ev: Evidence) -> Verdict:
+    if (missing := _missing(ev, [40.0])) is not None:
+        return missing
     r = _ranks(ev, "r", 40.0, ["I"])
     ok = [x == 6 for x in r["I"]]
     return _under_criteria(ev, ok, "I last for r at 40 km/h", f"I ranks {r['I']}", "reading: rank 6 of 6")
@@ -690,6 +736,8 @@ def _p45(ev: Evidence) -> Verdict:
 
 @finding("P46")
 def _p46(ev: Evidence) -> Verdict:
+    if (missing := _missing(ev, sorted({p["speed_kmh"] for p in _published().values()}))) is not None:
+        return missing
     ok, rows = [], []
     for crit in ev.criteria():
         firsts = [_names(ev.order(p["state"], p["speed_kmh"], crit))[0] for p in _published().values()]
@@ -703,18 +751,18 @@ def _p46(ev: Evidence) -> Verdict:
 @finding("P47")
 def _p47(ev: Evidence) -> Verdict:
     run = ev.run
-    if not run.rank_changes:
-        return Verdict(NOT_TESTED, "no speed sweep", "the rank-change sweep needs a linear model")
+    if not len(run.sweep_speeds):
+        return Verdict(NOT_TESTED, "no speed sweep", "the run has no rank-change sweep (a nonlinear model, or "
+                                                     "sweep_step_kmh=None)")
     rows, ok = [], []
     for crit in ev.criteria():
         sp = [c.speed_kmh for c in run.rank_changes if c.criterion == crit and 40 <= c.speed_kmh <= 80]
-        inside = [s for s in sp if 35 <= s <= 65]
-        ok.append(bool(sp) and len(inside) == len(sp))
+        ok.append(bool(sp) and all(s <= 65 for s in sp))
         rows.append(f"{crit}: swaps between 40 and 80 km/h at {', '.join(f'{s:.1f}' for s in sorted(sp)) or 'none'}")
     out = _count(ok, "criteria")
     return Verdict(out.verdict, "; ".join(rows) + " km/h",
-                   "reading: every swap of two design variables between Figs. 16/17 (40 km/h) and 18/19 (80 km/h) lies "
-                   f"at about 40-60 km/h (35-65 km/h), under {out.value}")
+                   "reading: every swap of two design variables between the speeds of Figs. 16/17 (40 km/h) and "
+                   f"18/19 (80 km/h) lies at 'about 40-60 km/h' (up to 65 km/h), under {out.value}")
 
 
 @finding("P48")
@@ -729,6 +777,7 @@ def _p48(ev: Evidence) -> Verdict:
 
 
 def _mean_ranks(ev: Evidence, crit: str) -> dict[str, float]:
+    """Mean rank of each design variable over Figs. 16-19 (their speeds must have been run)."""
     names = ev.run.model.parameter_names
     out = {n: 0.0 for n in names}
     for p in _published().values():
@@ -742,6 +791,8 @@ def _mean_ranks(ev: Evidence, crit: str) -> dict[str, float]:
 def _p49(ev: Evidence) -> Verdict:
     # P49: lr and lf lead; P50: Kf and Kr lead the rest (the "second" group, whatever P49's verdict)
     lead, among = ({"lr", "lf"}, None) if ev.finding_id == "P49" else ({"Kf", "Kr"}, {"lr", "lf"})
+    if (missing := _missing(ev, sorted({p["speed_kmh"] for p in _published().values()}))) is not None:
+        return missing
     ok, rows = [], []
     for crit in ev.criteria():
         mr = _mean_ranks(ev, crit)
@@ -763,28 +814,40 @@ def _p51(ev: Evidence) -> Verdict:
                        "this run is not integrated by an Adams method (the replays use the exact solution)")
     stats = [r.stats for r in run.results.values()]
     orders = [int(s["max_order_used"]) for s in stats if s.get("max_order_used") is not None]
-    steps = [s.get("steps") for s in stats]
+    steps = [int(s["steps"]) for s in stats]
+    # a fixed step would be the mean step; CVODES reports its last one
+    varied = [abs(s["last_step"] - run.t[-1] / s["steps"]) > 0.01 * run.t[-1] / s["steps"]
+              for s in stats if s.get("last_step")]
     variable_order = bool(orders) and max(orders) > 1
+    step_text = (f"; last step differs from the mean step at {sum(varied)} of {len(varied)} speeds" if varied
+                 else "; step sizes not reported")
     value = (f"{run.method}: one coupled system of {run.model.n_y} equations; steps {', '.join(map(str, steps))}; "
-             f"largest order used {max(orders) if orders else '-'}")
-    return Verdict(REPRODUCED if variable_order else PARTLY, value,
-                   "states and sensitivities in one system, Adams-Moulton with variable step and order (CVODES / VODE)")
+             f"largest order used {max(orders) if orders else 'not reported'}{step_text}")
+    verdict = REPRODUCED if variable_order and varied and all(varied) else PARTLY
+    return Verdict(verdict, value, "reading: states and sensitivities in one system, Adams-Moulton, with a largest "
+                                   "order above 1 and a last step unlike the mean step (both observed)")
 
 
 # ---- evaluation ----------------------------------------------------------------------------------------
 CLAIM_COLUMNS = ("finding", "text", "equations", "verdict", "value", "why")
 
 
-def evaluate(run: StudyRun, finite: pd.DataFrame) -> pd.DataFrame:
-    """Every finding's verdict for one run: columns :data:`CLAIM_COLUMNS` (``equations`` is the run's label)."""
+def evaluate(run: StudyRun, finite: pd.DataFrame, dynamics: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Every finding's verdict for one run: columns :data:`CLAIM_COLUMNS` (``equations`` is the run's label).
+
+    A run whose sensitivity system is unstable gets NOT_TESTED for every finding about sensitivities (its
+    sensitivities grow without bound: nothing about them means anything); its computed value is kept.
+    """
+    from dataclasses import replace
+
     texts = findings()["findings"]
+    base = Evidence(run, finite, dynamics)
     rows = []
     for fid in texts:
-        ev = Evidence(run, finite, fid)
-        v = PREDICATES[fid](ev)
+        v = PREDICATES[fid](replace(base, finding_id=fid))
         if run.unstable_speeds and v.verdict != NOT_TESTED and _reads_sensitivities(fid):
-            v = Verdict(v.verdict, v.value, v.why + "; the replayed sensitivity system is UNSTABLE, so this verdict "
-                                                    "rests on sensitivities that grow without bound")
+            v = Verdict(NOT_TESTED, v.value, "not meaningful: the sensitivity system is UNSTABLE (its "
+                                             f"sensitivities grow without bound); would be '{v.verdict}' ({v.why})")
         rows.append((fid, texts[fid], run.label, v.verdict, v.value, v.why))
     return pd.DataFrame(rows, columns=list(CLAIM_COLUMNS))
 
@@ -842,6 +905,17 @@ COMPARISON_COLUMNS = ("figure", "state", "speed_kmh", "published", "equations", 
                       "matches", "places", "near_ties", "meaningful")
 
 
+def swap_speed(changes: Sequence[Any], state: str, criterion: str, a: str, b: str, near_kmh: float,
+               within_kmh: float = 20.0) -> float | None:
+    """The speed where design variables ``a`` and ``b`` swap places (a :class:`fwsens.study.RankChange`) in the
+    ranking of ``state`` by ``criterion``, the first within ``within_kmh`` of ``near_kmh``; None if none."""
+    for c in changes:
+        if (c.state == state and c.criterion == criterion and {c.faster, c.slower} == {a, b}
+                and abs(c.speed_kmh - near_kmh) <= within_kmh):
+            return float(c.speed_kmh)
+    return None
+
+
 def near_ties(order: Sequence[tuple[str, float]]) -> list[tuple[str, str, float]]:
     """Adjacent entries of a ranking ``(name, value)`` whose magnitudes differ by less than :data:`NEAR_TIE`,
     as ``(a, b, relative difference)``."""
@@ -862,11 +936,11 @@ def ranking_comparison(runs: Sequence[StudyRun], finite: pd.DataFrame) -> pd.Dat
     DDM orders of a run whose sensitivity system is unstable (sensitivities that grow without bound).
     """
     rows = []
+    evidence = [Evidence(r, finite) for r in runs]
     for fig, pub in _published().items():
         state, v, published = pub["state"], float(pub["speed_kmh"]), list(pub["order"])
-        sources: list[tuple[str, str, Evidence]] = [(r.label, "derivative", Evidence(r, finite)) for r in runs]
-        sources += [("Eq. 3 (no sensitivity equations)", reading, Evidence(runs[0], finite))
-                    for reading in READINGS[1:]]
+        sources: list[tuple[str, str, Evidence]] = [(r.label, "derivative", evidence[i]) for i, r in enumerate(runs)]
+        sources += [("Eq. 3 (no sensitivity equations)", reading, evidence[0]) for reading in READINGS[1:]]
         for label, reading, ev in sources:
             for crit in ev.criteria():
                 order = ev.order(state, v, crit, reading)
@@ -875,10 +949,8 @@ def ranking_comparison(runs: Sequence[StudyRun], finite: pd.DataFrame) -> pd.Dat
                 names = _names(order)
                 ties = []
                 for a, b, d in near_ties(order):
-                    swaps = [c.speed_kmh for c in ev.run.rank_changes
-                             if c.state == state and c.criterion == crit and {c.faster, c.slower} == {a, b}
-                             and abs(c.speed_kmh - v) <= 20] if reading == "derivative" else []
-                    ties.append(f"{a}/{b} {100 * d:.1f}%" + (f" (swap at {swaps[0]:.1f} km/h)" if swaps else ""))
+                    swap = swap_speed(ev.run.rank_changes, state, crit, a, b, v) if reading == "derivative" else None
+                    ties.append(f"{a}/{b} {100 * d:.1f}%" + (f" (swap at {swap:.1f} km/h)" if swap is not None else ""))
                 meaningful = reading != "derivative" or not ev.run.unstable_speeds
                 rows.append((fig, state, v, " > ".join(published), label, reading, crit, " > ".join(names),
                              names == published, _agreement(names, published), "; ".join(ties), meaningful))

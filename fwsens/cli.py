@@ -102,6 +102,8 @@ def _meaning(w: warnings.WarningMessage, method: str) -> str:
 def cmd_study(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    tqdm.monitor_interval = 0  # no monitor thread: the figures are written by forked processes
+
     from fwsens import report, study
     from fwsens.outputs import atomic_directory
     from fwsens.solvers import method_choices

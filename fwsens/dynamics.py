@@ -52,7 +52,11 @@ def _modal(model: Model, b: np.ndarray, speed_kmh: float) -> dict[str, Metric]:
     lam, W, Vr = _eig(A)
     for k, lk in enumerate(lam):
         w, v = W[:, k], Vr[:, k]
-        dl = np.array([(w.conj() @ dA[j] @ v) / (w.conj() @ v) for j in range(len(names))])
+        wv = w.conj() @ v
+        if abs(wv) <= 1e-8 * np.linalg.norm(w) * np.linalg.norm(v):  # a double eigenvalue: not differentiable
+            dl = np.full(len(names), complex("nan"))
+        else:
+            dl = np.array([(w.conj() @ dA[j] @ v) / wv for j in range(len(names))])
         out[f"eigenvalue_{k + 1}_real"] = Metric(f"eigenvalue_{k + 1}_real", float(lk.real), "1/s", dl.real,
                                                  f"real part of eigenvalue {k + 1} of A (negative: decaying)", names)
         out[f"eigenvalue_{k + 1}_imag"] = Metric(f"eigenvalue_{k + 1}_imag", float(lk.imag), "rad/s", dl.imag,

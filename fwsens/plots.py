@@ -606,6 +606,13 @@ _JOBS: Sequence[FigureJob] = ()  # the jobs of write_jobs, inherited by its fork
 _WORKER_RENDERER: Renderer | None = None
 
 
+def _worker_init() -> None:
+    """Workers leave Ctrl-C to the parent, which stops the pool and removes the partial output."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _write_job(k: int, formats: Sequence[str]) -> str:
     global _WORKER_RENDERER
     if _WORKER_RENDERER is None:
@@ -646,7 +653,8 @@ def write_jobs(jobs: Sequence[FigureJob], formats: Sequence[str], progress: Call
 
     _JOBS = jobs
     try:
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
+                                 initializer=_worker_init) as pool:
             for name in pool.map(_write_job, range(len(jobs)), repeat(formats)):
                 if progress:
                     progress(name)

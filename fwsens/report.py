@@ -102,8 +102,11 @@ def _summary(study: Study, run: StudyRun) -> list[str]:
     out.append(f"- Rankings (Figs. 16-19): {claims.ranking_sentence(study.comparison)}")
     v0 = study.sideslip_zero
     if np.isfinite(v0.value):
-        out.append(f"- The steady side slip changes sign at {v0.value / KMH:.2f} km/h "
-                   "(closed form below); the study's speeds 40 and 60 km/h lie on either side.")
+        v = v0.value / KMH
+        below, above = [s for s in run.speeds if s < v], [s for s in run.speeds if s > v]
+        sides = (f"; the study's speeds {below[-1]:g} and {above[0]:g} km/h lie on either side" if below and above
+                 else "")
+        out.append(f"- The steady side slip changes sign at {v:.2f} km/h (closed form below){sides}.")
     return out
 
 
@@ -120,8 +123,9 @@ def _setup(run: StudyRun) -> list[str]:
             "its speed (no side slip, no yaw rate), with the wheels already turned at t = 0; sensitivities start "
             "at zero.", "",
             "Definitions used throughout: **settled** = the steady state of the integrated linear system "
-            "(exists where it is stable), **end** = the value at the end of the run (3 s). Every number is in SI "
-            "units unless a unit is given (figures: deg and deg/s).", ""]
+            f"(exists where it is stable), **end** = the value at the end of the run ({run.t[-1]:g} s). Every number "
+            "is in SI units unless a unit is given (figures and the tables of 0.01 b_j dz/db_j: deg and deg/s).",
+            ""]
 
 
 def _verification(run: StudyRun) -> list[str]:
@@ -172,18 +176,20 @@ def _dynamics(study: Study) -> list[str]:
     k = d[d.quantity == "understeer_gradient"]
     kdg = d[d.quantity == "understeer_gradient_deg_per_g"]
     ch = d[d.quantity == "characteristic_speed"]
+    params = next(iter(study.derived.results.values())).params
     grads = _grad_text(d[(d.speed_kmh == speeds[0]) & (d.quantity == "understeer_gradient_deg_per_g")],
-                       study.derived.model.parameter_names, "deg/g")
+                       study.derived.model.parameter_names, "deg/g", params)
     if len(k):
         kus, kg = float(k.value.iloc[0]), float(kdg.value.iloc[0])
         stable = all(float(d[(d.speed_kmh == v) & (d.quantity == "eigenvalue_1_real")].value.iloc[0]) < 0
                      for v in speeds)
+        same = bool(np.ptp(k.value) <= 1e-9 * abs(kus))
         lines.append(f"Understeer gradient K_us = {kus:.4g} rad/(m/s^2) = {kg:.4g} deg/g "
-                     f"({'understeer' if kus > 0 else 'oversteer'}; the same at every speed for linear tyres); "
-                     f"its derivatives: {grads}. ")
+                     f"({'understeer' if kus > 0 else 'oversteer'}"
+                     + ("; the same at every speed" if same else f" at {speeds[0]:g} km/h; it varies with speed")
+                     + f"); its derivatives: {grads}. ")
         if len(ch) and np.isfinite(ch.value.iloc[0]):
-            lines[-1] += (f"Characteristic speed sqrt(L/K_us) = {float(ch.value.iloc[0]) / KMH:.4g} km/h (the yaw-rate "
-                          "gain is largest there). ")
+            lines[-1] += f"Characteristic speed sqrt(L/K_us) = {float(ch.value.iloc[0]) / KMH:.4g} km/h. "
         lines[-1] += ("Every eigenvalue has a negative real part at every study speed: stable." if stable else
                       "Some eigenvalue has a non-negative real part: unstable at some speed.")
         lines.append("")
@@ -197,18 +203,28 @@ def _dynamics(study: Study) -> list[str]:
         lines += [f"The steady side slip beta_ss = 0 at V_0 = {v0.value:.6g} m/s = {v0.value / KMH:.6g} km/h{form} "
                   f"(root of the closed-form steady state); below it the car's rear points out of the turn "
                   f"(beta_ss > 0), above it into the turn{also}. dV_0/db: "
-                  f"{_grad_text_metric(v0, 'm/s')}.", ""]
+                  f"{_grad_text_metric(v0, 'm/s', params)}.", ""]
     return lines
 
 
-def _grad_text(sel: pd.DataFrame, names: Sequence[str], unit: str) -> str:
+def _derivatives(names: Sequence[str], gradient: Sequence[float], value: float, params: dict[str, float],
+                 unit: str) -> str:
+    """``d/db_j`` of a value; a derivative whose 1% effect is below 1e-12 of the value is rounding of a zero."""
+    parts = []
+    for n, g in zip(names, gradient):
+        g = 0.0 if abs(0.01 * params[n] * g) <= 1e-12 * abs(value) else float(g)
+        parts.append(f"d/d{n} {g:+.3g}" if g else f"d/d{n} 0")
+    return ", ".join(parts) + f" ({unit} per SI unit of the design variable)"
+
+
+def _grad_text(sel: pd.DataFrame, names: Sequence[str], unit: str, params: dict[str, float]) -> str:
     if not len(sel):
         return "-"
-    return ", ".join(f"d/d{n} {float(sel[f'd_{n}'].iloc[0]):+.3g}" for n in names) + f" ({unit} per SI unit)"
+    return _derivatives(names, [float(sel[f"d_{n}"].iloc[0]) for n in names], float(sel.value.iloc[0]), params, unit)
 
 
-def _grad_text_metric(m: Metric, unit: str) -> str:
-    return ", ".join(f"d/d{n} {g:+.3g}" for n, g in zip(m.parameter_names, m.gradient)) + f" ({unit} per SI unit)"
+def _grad_text_metric(m: Metric, unit: str, params: dict[str, float]) -> str:
+    return _derivatives(m.parameter_names, list(m.gradient), m.value, params, unit)
 
 
 def _claims_section(study: Study, run: StudyRun) -> list[str]:
@@ -227,9 +243,6 @@ def _claims_section(study: Study, run: StudyRun) -> list[str]:
         verdicts = [_verdict_mark(str(others[lbl].loc[fid, "verdict"])) for lbl in labels]
         rows.append([fid, row["text"], *verdicts, _cell(str(row["value"])), _cell(str(row["why"]))])
     lines += [markdown_table(header, rows), ""]
-    for lbl in labels:
-        lines.append(f"- {lbl}: {_counts_text(claims.counts(c[c.equations == lbl]))}.")
-    lines.append("")
     return lines
 
 
@@ -324,8 +337,10 @@ def _events_section(run: StudyRun) -> list[str]:
 
     swing = analysis.COUNT_SWING
     lines = ["## Events: zero points, humps, overshoots, settling", "",
-             f"Located on the exact solution by root finding (times to ~1e-12 s), with thresholds relative to each "
-             f"history's own largest magnitude, so they do not depend on units. Zero points counted over the run "
+             "Located by root finding on the exact solution of the same equations (closed form for this step from "
+             "rest; the run's own samples agree with it to the tolerance under Verification), with thresholds "
+             "relative to each history's own largest magnitude, so they do not depend on units. Zero points counted "
+             "over the run "
              f"(0-{run.t[-1]:g} s) where the signal swings beyond {100 * swing:g}% of its own peak on both sides "
              "(smaller ones are listed in `events.csv` with their swing: with complex eigenvalues a sensitivity "
              "that settles at zero crosses it indefinitely, ever smaller). Times in s:", ""]

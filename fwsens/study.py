@@ -278,7 +278,7 @@ def figure_specs(results: Mapping[float, Result], *, events: pd.DataFrame | None
 def near_tie_notes(rankings: pd.DataFrame, changes: Sequence[RankChange]) -> dict[int, list[str]]:
     """For each of Figs. 16-19: adjacent design variables within :data:`fwsens.claims.NEAR_TIE` of each other under
     the settled (else end) criterion, with the speed where they swap, as a sentence for the figure."""
-    from fwsens.claims import NEAR_TIE, near_ties
+    from fwsens.claims import NEAR_TIE, near_ties, swap_speed
 
     out: dict[int, list[str]] = {}
     for n, (state, v) in NORMALISED_FIGURES.items():
@@ -288,24 +288,25 @@ def near_tie_notes(rankings: pd.DataFrame, changes: Sequence[RankChange]) -> dic
                 break
         order = list(zip(sel.sort_values("rank").parameter, sel.sort_values("rank").value))
         for a, b, d in near_ties(order):
-            swap = [c.speed_kmh for c in changes if c.state == state and c.criterion == crit
-                    and {c.faster, c.slower} == {a, b} and abs(c.speed_kmh - v) <= 20]
+            swap = swap_speed(changes, state, crit, a, b, v)
             out.setdefault(n, []).append(
                 f"{a} and {b} {100 * d:.1f}% apart ({crit}; near-tie: within {100 * NEAR_TIE:g}%)"
-                + (f", swap at {swap[0]:.1f} km/h" if swap else ""))
+                + (f", swap at {swap:.1f} km/h" if swap is not None else ""))
     return out
 
 
-def _settled_sweep(model: Model, b: np.ndarray, speeds: np.ndarray) -> np.ndarray | None:
+def _settled_sweep(model: Model, b: np.ndarray, speeds: np.ndarray, peaks: np.ndarray) -> np.ndarray | None:
     """``0.01 b_j dz_i/db_j`` of the coupled steady state at every sweep speed (n_speed, n_z, n_b); None if some
-    speed has none (unstable)."""
+    speed has none (unstable). ``peaks``: the largest magnitude of each sensitivity history (same shape)."""
     rows = []
     for v in speeds:
         ss = coupled_steady_state(model, b, float(v), STEER.front_wheel_rad)
         if ss is None:
             return None
-        rows.append(0.01 * ss[model.n_z:].reshape(model.n_z, model.n_b) * b)
-    return np.array(rows)
+        rows.append(ss[model.n_z:].reshape(model.n_z, model.n_b))
+    sens = np.array(rows)  # (n_speed, n_z, n_b)
+    # as the rankings of the runs (analysis.is_zero_final): 1e9 below its history's peak is rounding of a zero
+    return 0.01 * np.where(np.abs(sens) <= analysis.ZERO_FINAL * peaks, 0.0, sens) * b
 
 
 def _criterion_values(t: np.ndarray, norm: np.ndarray, settled: np.ndarray | None, i: int, crit: str
@@ -344,7 +345,7 @@ def rank_changes(model: Model, params: Mapping[str, float], lo_kmh: float, hi_km
     t = batch.t
     changes: list[RankChange] = []
     names = model.parameter_names
-    settled = _settled_sweep(model, b, speeds)
+    settled = _settled_sweep(model, b, speeds, np.abs(batch.sensitivities).max(axis=1))
     for i, state in enumerate(model.state_names):
         for crit in analysis.CRITERIA:
             vals = _criterion_values(t, norm, settled, i, crit)
@@ -428,12 +429,13 @@ def run(*, method: str = "auto", replays: Sequence[str] | None = None, progress:
     fig_speeds = sorted({v for _, v in NORMALISED_FIGURES.values() if v in derived.results})
     finite = claims.finite_rankings(base, params, fig_speeds, STEER, T_END, N_OUT)
     runs = (derived, *reps)
+    dyn = dynamics.summary(base, params, derived.speeds) if base.linear else pd.DataFrame()
     return Study(derived, reps,
-                 dynamics=dynamics.summary(base, params, derived.speeds) if base.linear else pd.DataFrame(),
+                 dynamics=dyn,
                  sideslip_zero=dynamics.sideslip_zero_speed(base, params),
                  finite=finite,
                  comparison=claims.ranking_comparison(runs, finite),
-                 claims=pd.concat([claims.evaluate(r, finite) for r in runs], ignore_index=True))
+                 claims=pd.concat([claims.evaluate(r, finite, dyn) for r in runs], ignore_index=True))
 
 
 def replay_deviation(run: StudyRun, replay: StudyRun) -> float:

@@ -50,12 +50,22 @@ def test_events_do_not_depend_on_units(scale):
 
 
 def test_monotone_history_has_no_peak_and_a_hump_is_not_an_overshoot():
+    """An overshoot is the excursion of an oscillating approach; a transient that returns without oscillating is a
+    hump, however large."""
     t = np.linspace(0, 3, 301)
     assert [e.kind for e in analysis.events(t, 1 - np.exp(-3 * t), "x", 1.0)] == ["settling"]
-    hump = 1 - np.exp(-3 * t) + 100 * t * np.exp(-8 * t)  # peak ~5x the final value
-    kinds = {e.kind: e for e in analysis.events(t, hump, "x", 1.0)}
-    assert "hump" in kinds and "overshoot" not in kinds
-    over = 1 - np.exp(-3 * t) + 30 * t * np.exp(-8 * t)  # 72% beyond
+    for size in (0.5, 4.0, 40.0):  # 3%, 46% and 490% beyond the final value, returning from above: humps
+        hump = 1 - np.exp(-10 * t) + size * t * np.exp(-3 * t)
+        kinds = {e.kind: e for e in analysis.events(t, hump, "x", 1.0)}
+        assert "hump" in kinds and "overshoot" not in kinds, size
+        assert kinds["hump"].relative == pytest.approx(hump.max(), rel=1e-12)
+    # past the final value and back beyond it by more than a trace (0.1% of the excursion): an overshoot
+    swing_back = 1 - np.exp(-3 * t) + 30 * t * np.exp(-8 * t)
+    assert "overshoot" in {e.kind for e in analysis.events(t, swing_back, "x", 1.0)}
+    # ... unless the excursion dwarfs the final value (390% here): an early transient, not the approach's overshoot
+    early = 1 - np.exp(-3 * t) + 100 * t * np.exp(-8 * t)
+    assert {"hump"} == {e.kind for e in analysis.events(t, early, "x", 1.0)} & {"hump", "overshoot"}
+    over = 1 - np.exp(-2 * t) * (np.cos(6 * t) + np.sin(6 * t) / 3)  # damping ratio 0.32: oscillates, 35% beyond
     kinds = {e.kind: e for e in analysis.events(t, over, "x", 1.0)}
     assert "overshoot" in kinds and "hump" not in kinds
     assert kinds["overshoot"].relative == pytest.approx(over.max() - 1, rel=1e-12)

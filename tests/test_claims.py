@@ -7,6 +7,7 @@ import pytest
 
 import fwsens
 from fwsens import claims, study
+from fwsens.maneuvers import StepSteer
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +36,11 @@ def test_verdicts_follow_the_numbers(full):
     derived, eq8, a5 = (r.label for r in full.runs)
     # the Eq. (8) misprint flips the sign of A(2,2) in the sensitivity equations: unstable, sensitivities explode
     assert _verdict(full, derived, "P4") == claims.REPRODUCED
-    assert _verdict(full, eq8, "P4") == claims.NOT
+    # ... so nothing about them is tested, though what they would give is kept
+    c = full.claims
+    (row,) = c[(c.equations == eq8) & (c.finding == "P4")].itertuples()
+    assert row.verdict == claims.NOT_TESTED and "would be 'not reproduced'" in row.why
+    assert (c[(c.equations == eq8) & c.finding.isin(["P1", "P2", "P3"])].verdict == claims.REPRODUCED).all()
     # the states do not depend on the sensitivity equations: P1-P3 hold for every replay
     for label in (derived, eq8, a5):
         assert _verdict(full, label, "P1") == _verdict(full, label, "P2") == claims.REPRODUCED
@@ -52,6 +57,25 @@ def test_a_predicate_turns_when_the_data_turn():
     c = claims.evaluate(run, fin).set_index("finding").verdict
     assert c["P1"] == claims.NOT and c["P2"] == claims.NOT  # steady beta now rises, r falls
     assert c["P21"] == claims.NOT and c["P12"] != claims.REPRODUCED
+
+
+def _evaluate(run):
+    fin = claims.finite_rankings(run.model, next(iter(run.results.values())).params, [40.0, 80.0], study.STEER,
+                                 study.T_END, study.N_OUT)
+    return claims.evaluate(run, fin).set_index("finding").verdict
+
+
+def test_predicates_turn_when_the_signs_turn(monkeypatch):
+    """Steering the other way flips every state and sensitivity: each finding about a sign must then fail."""
+    usual = _evaluate(study.run_study(sweep_step_kmh=None, method="exact"))
+    monkeypatch.setattr(study, "STEER", StepSteer(steering_wheel_deg=-60, ratio=15))
+    flipped = _evaluate(study.run_study(sweep_step_kmh=None, method="exact"))
+    for fid in ("P12", "P17", "P20"):  # only a sign (P12: a signed peak that rises)
+        assert usual[fid] == claims.REPRODUCED and flipped[fid] == claims.NOT, fid
+    for fid in ("P4", "P6", "P22", "P25", "P29", "P33", "P35"):  # a sign and a growth: the growth still holds
+        assert usual[fid] == claims.REPRODUCED and flipped[fid] == claims.PARTLY, fid
+    for fid in ("P5", "P7", "P16", "P23", "P34", "P36", "P43", "P45", "P46"):  # about sizes and shapes: unchanged
+        assert flipped[fid] == usual[fid], fid
 
 
 def test_finite_perturbation_orders_recomputed(full, model, nominal):

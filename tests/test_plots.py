@@ -231,3 +231,28 @@ def test_bode_still_draws(tmp_path: Path):
     fr = frequency_response(fwsens.load_model("bicycle_fws"), None, 80.0, np.logspace(-1, 2, 50))
     plots.save(plots.bode(fr, "test", {out: "-" for out in fr.outputs}), tmp_path / "b.png", "png")
     assert (tmp_path / "b.png").stat().st_size > 10_000
+
+
+def test_parallel_writing_gives_the_same_files_as_serial(specs, tmp_path):
+    """write_jobs in worker processes (fork) writes byte for byte what one process writes."""
+    jobs = {}
+    for n in (1, 2):
+        d = tmp_path / f"w{n}"
+        d.mkdir()
+        jobs[n] = [(s, d, "banner") for s in specs[:6]]
+        plots.write_jobs(jobs[n], ["png"], workers=n)
+    names = sorted(p.name for p in (tmp_path / "w1").iterdir())
+    assert len(names) == 6 and names == sorted(p.name for p in (tmp_path / "w2").iterdir())
+    for name in names:
+        assert (tmp_path / "w1" / name).read_bytes() == (tmp_path / "w2" / name).read_bytes(), name
+
+
+def test_a_replay_figure_that_matches_its_reference_is_recognised(runs):
+    spec = plots.FigureSpec(1, "x", "t", "y", runs[40.0].t, {"a": (np.ones(301), "k")}, "legend",
+                            reference={"a": np.ones(301) * (1 + 1e-9)})
+    assert spec.matches_reference()
+    moved = plots.FigureSpec(1, "x", "t", "y", runs[40.0].t, {"a": (np.ones(301), "k")}, "legend",
+                             reference={"a": np.ones(301) * (1 + 1e-4)})
+    assert not moved.matches_reference()
+    alone = plots.FigureSpec(1, "x", "t", "y", runs[40.0].t, {"a": (np.ones(301), "k")}, "legend")
+    assert not alone.matches_reference()
