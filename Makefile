@@ -29,6 +29,8 @@ bench:
 	$(PYTHON) bench/bench_solvers.py
 	$(PYTHON) bench/bench_sweeps.py
 	$(PYTHON) bench/bench_adjoint.py
+	$(PYTHON) bench/bench_work_precision.py
+	$(PYTHON) bench/bench_figures.py
 
 latex:
 	$(PYTHON) -m codegen latex
