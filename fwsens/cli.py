@@ -497,6 +497,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return _fail(str(exc))
             except (ValueError, FileExistsError) as exc:
                 return _fail(_message(exc))
+            except BrokenPipeError:  # the reader of stdout left (`fwsens info | head -1`): stop quietly, as
+                # a tool killed by SIGPIPE does; stdout to /dev/null so the interpreter's last flush cannot fail
+                with contextlib.suppress(OSError, ValueError):
+                    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                return EXIT_SIGNAL_BASE + 13
             except OSError as exc:  # unwritable output directory, full disk, ...
                 text = f"{exc.strerror or exc}: {exc.filename}" if exc.filename else str(exc)
                 return _fail("; ".join([text, *(getattr(exc, "__notes__", None) or [])]))

@@ -72,7 +72,10 @@ NPY="$WORK/venv-nocvodes/bin/python"
 FWSENS_WITHOUT_CVODES=1 "$NPY" -m pip wheel -q --no-deps -w "$WORK/wheel-nocvodes" "$SDIST" >"$WORK/wheel-nocvodes.log" 2>&1 \
     || { tail -20 "$WORK/wheel-nocvodes.log"; exit 1; }
 "$NPY" -m pip install -q "$(ls "$WORK"/wheel-nocvodes/fwsens-*.whl)[codegen]"
-"$WORK/venv-nocvodes/bin/fwsens" info | grep -q "NOT BUILT" || { echo "smoke-install: fwsens info does not say cvodes is missing" >&2; exit 1; }
+# the whole output first: `fwsens info | grep -q` races (grep exits at the first match, fwsens then writes into a
+# closed pipe and pipefail fails the script, as it once did in CI)
+info=$("$WORK/venv-nocvodes/bin/fwsens" info)
+grep -q "NOT BUILT" <<<"$info" || { echo "smoke-install: fwsens info does not say cvodes is missing" >&2; exit 1; }
 "$WORK/venv-nocvodes/bin/fwsens" study --out study-nocvodes --quiet 2>study-nocvodes.err
 test -f study-nocvodes/report.md
 test "$(grep -c 'cvodes is not available' study-nocvodes.err)" = 1 || { cat study-nocvodes.err; exit 1; }

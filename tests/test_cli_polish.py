@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import os
 import subprocess
 import sys
 import textwrap
@@ -148,3 +149,14 @@ def test_report_html_escapes_angle_brackets(tmp_path, model):
 def test_cli_constants_match_the_library():
     assert cli.METHOD_CHOICES == method_choices()
     assert cli.FIGURE_FORMATS == study.FORMATS
+
+
+def test_a_reader_that_leaves_early_is_not_an_error():
+    """`fwsens info | grep -q x`: the reader closes the pipe; fwsens stops quietly with SIGPIPE's status."""
+    r, w = os.pipe()
+    os.close(r)  # nobody reads: the first write gets EPIPE
+    proc = subprocess.run([sys.executable, "-m", "fwsens", "info"], stdout=w, stderr=subprocess.PIPE, text=True,
+                          timeout=60)
+    os.close(w)
+    assert proc.returncode == 141, proc.stderr
+    assert proc.stderr == ""
