@@ -71,29 +71,6 @@ def _numerically_nonzero(e: sp.Expr, rng: random.Random) -> bool:
     return False
 
 
-def _coupled_jacobian(A: sp.Matrix, fz: sp.Matrix, fb: sp.Matrix, S: sp.Matrix, z: tuple[sp.Symbol, ...]
-                      ) -> sp.Matrix:
-    """Jacobian of ``y' = [f; fz S + fb]`` with respect to ``y = [z, vec(S)]``, from its structure.
-
-    ``d f/dz = A``, ``d f/dS = 0``; ``d (fz S + fb)_ij / dz_k = sum_m (d fz_im/dz_k) S_mj + d fb_ij/dz_k`` and
-    ``d (fz S + fb)_ij / dS_kl = fz_ik [l = j]``. Differentiating the small entries of ``fz`` and ``fb`` once each
-    instead of every entry of the coupled system with respect to every state is what keeps a nonlinear model's
-    derivation short (the same matrix as ``coupled.jacobian(y)``: tests/codegen compare them).
-    """
-    nz, nb = S.shape
-    dfz = [[[sp.diff(fz[i, m], z[k]) for k in range(nz)] for m in range(nz)] for i in range(nz)]
-    dfb = [[[sp.diff(fb[i, j], z[k]) for k in range(nz)] for j in range(nb)] for i in range(nz)]
-    J = sp.zeros(nz + nz * nb, nz + nz * nb)
-    J[:nz, :nz] = A
-    for i in range(nz):
-        for j in range(nb):
-            row = nz + i * nb + j
-            for k in range(nz):
-                J[row, k] = sum((dfz[i][m][k] * S[m, j] for m in range(nz)), sp.Integer(0)) + dfb[i][j][k]
-                J[row, nz + k * nb + j] = fz[i, k]
-    return J
-
-
 def is_linear(exprs: sp.Matrix, variables: list[sp.Symbol]) -> bool:
     """True if every entry is homogeneous linear in ``variables`` (no constant term)."""
     zero = {v: 0 for v in variables}
@@ -158,7 +135,7 @@ def derive(
         sensitivity_name(names_z[i], names_b[j]) for i in range(len(z)) for j in range(len(b))
     )
     coupled = sp.Matrix(list(f) + [dS[i, j] for i in range(len(z)) for j in range(len(b))])
-    coupled_jac = _coupled_jacobian(A, fz_used, fb_used, S, z)
+    coupled_jac = coupled.jacobian(y)
     return Derivation(
         spec=spec,
         variant=variant,
