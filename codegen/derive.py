@@ -161,11 +161,7 @@ def derive(
 
 
 def cse(exprs: list[sp.Expr], prefix: str = "t") -> tuple[list[tuple[sp.Symbol, sp.Expr]], list[sp.Expr]]:
-    """Common-subexpression elimination with deterministic temporary names.
-
-    Without sympy's "basic" pre-optimisations: on the nonlinear model's coupled Jacobian they took ~70 s of
-    the ~80 s of `make generate` and gave kernels no faster (bench numbers in the issue-13 note).
-    """
+    """Common-subexpression elimination with deterministic temporary names."""
     symbols = sp.numbered_symbols(prefix)
-    replacements, reduced = sp.cse(exprs, symbols=symbols, optimizations=None, order="canonical")
+    replacements, reduced = sp.cse(exprs, symbols=symbols, optimizations="basic", order="canonical")
     return replacements, list(reduced)
