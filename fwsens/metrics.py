@@ -35,6 +35,7 @@ from fwsens.equilibrium import SINGULAR_COND, SteadyState, coupled_steady_state,
 from fwsens.maneuvers import evaluate_table
 from fwsens.models import Model, ParamsLike
 from fwsens.simulation import Result
+from fwsens.units import KMH
 
 #: The steady states live in :mod:`fwsens.equilibrium`; they are part of this module's interface too.
 __all__ = ["SINGULAR_COND", "NEUTRAL_RTOL", "PEAK_RTOL", "RESPONSE_FRACTION", "STEADY_METRICS", "Metric",
@@ -240,8 +241,11 @@ def _ordered(out: dict[str, Metric]) -> dict[str, Metric]:
 
 
 def _constant_understeer(model: Model, b: np.ndarray, speed_kmh: float, K: float, L: float, i_r: int) -> bool:
-    """True if K_us is the same at half and twice the speed (to rounding)."""
-    for f in (0.5, 2.0):
+    """True if K_us is the same at half and twice the speed (to rounding); at a quarter instead of twice where
+    twice is beyond the model's speed range (every accepted speed must work, up to the range's end)."""
+    (q,) = model.fixed
+    top = math.inf if q.upper is None else 0.99 * q.upper / KMH
+    for f in (0.5, 2.0 if 2.0 * speed_kmh <= top else 0.25):
         v = speed_kmh * f
         try:
             g = float(steady_state(model, b, v, 1.0).z[i_r])

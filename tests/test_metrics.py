@@ -327,3 +327,19 @@ def test_steering_other_than_front_has_no_characteristic_speed(name, has_kus):
     out = metrics.steady_state_metrics(m, None, 80.0)
     assert math.isnan(out["characteristic_speed"].value) and math.isnan(out["critical_speed"].value)
     assert math.isfinite(out["understeer_gradient"].value) == has_kus
+
+
+@pytest.mark.parametrize("speed", [1.0, 269.0, 271.0, 400.0, 540.0])
+@pytest.mark.parametrize("name", ["bicycle_fws", "bicycle_4ws"])
+def test_every_accepted_speed_has_steady_state_metrics(name, speed):
+    """Up to the end of the model's speed range (540 km/h): above 270 km/h the check that K_us is constant
+    evaluated twice the speed, beyond the range, and raised (issue 15)."""
+    model = fwsens.load_model(name)
+    ss = metrics.steady_state_metrics(model, None, speed)
+    at80 = metrics.steady_state_metrics(model, None, 80.0)
+    assert np.isfinite(ss["understeer_gradient"].value)
+    if name == "bicycle_fws":  # linear tyres, front steer: K_us and the characteristic speed do not depend on V
+        assert ss["understeer_gradient"].value == pytest.approx(at80["understeer_gradient"].value, rel=1e-12)
+        assert ss["characteristic_speed"].value == pytest.approx(at80["characteristic_speed"].value, rel=1e-12)
+    else:  # rear steer proportional to the front: K_us varies with speed, no characteristic speed
+        assert np.isnan(ss["characteristic_speed"].value)
