@@ -44,9 +44,10 @@ def test_derivatives_match_central_differences(model, nominal, table, q):
         up[j] += h
         dn[j] -= h
         fd = (_value(dynamics.summary(model, up, [v]), v, q) - _value(dynamics.summary(model, dn, [v]), v, q)) / (2 * h)
-        # a central difference carries the rounding of its two evaluations, ~eps |value| / h (with ~1000 ulps
-        # of rounding in a metric's evaluation): the bound for a derivative that is exactly zero (d/dI)
-        rounding = 1e3 * np.finfo(float).eps * abs(row.value) / h
+        # a central difference carries the rounding of its two evaluations: k eps |value| / h for k ulps of
+        # rounding in a metric's evaluation (a 2x2 solve and a few operations: k = 50 with margin); the bound
+        # for a derivative that is exactly zero (d/dI), whose difference is that rounding alone
+        rounding = 50 * np.finfo(float).eps * abs(row.value) / h
         assert row[f"d_{name}"] == pytest.approx(fd, rel=1e-5, abs=rounding), name
 
 
