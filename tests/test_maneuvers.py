@@ -55,8 +55,19 @@ def dense(m: Maneuver, t0: float, t1: float) -> np.ndarray:
     return np.union1d(np.linspace(t0, t1, 200_001), 0.5 * (times[1:] + times[:-1]))
 
 
-def normalized_error(y, y_true):
-    return np.abs(y - y_true) / (ATOL + RTOL * np.abs(y_true))
+def delivered_error(y, y_true, rtol=RTOL, atol=ATOL):
+    """Global error in units of the tolerance at the size each component has reached so far.
+
+    CVODES bounds every step's local error by atol + rtol |y| at that step; the global error at t carries the
+    local errors of all earlier steps, propagated. Near a zero of one component (the sensitivities of a sine with
+    dwell cross zero many times) that component's |y(t)| -> 0 while the error it inherited does not, so the
+    pointwise ratio |y - y_true| / (atol + rtol |y_true(t)|) measures the zero, not the integrator (it went from
+    below 5 to 8.2 with nothing changed but the kernels' rounding). The running maximum of |y_true| over [0, t]
+    is the scale the integrator was held to. `test_cvodes_error_is_proportional_to_tolerance` checks, beside it,
+    that the error really is the tolerance's doing.
+    """
+    scale = np.maximum.accumulate(np.abs(y_true), axis=0)
+    return np.abs(y - y_true) / (atol + rtol * scale)
 
 
 # ---- table semantics ----------------------------------------------------------------------------
@@ -213,8 +224,7 @@ E2E = [
     SineSteer(30, 0.7, 15, sample_dt=2e-5),
     SineSteer(-20, 0.5, 15, t0=0.5, cycles=1.25, sample_dt=2e-5),
     SineWithDwell(90, 16, sample_dt=2e-5),
-    # 1e-5: at 2e-5 the kinks of the sampled input alone leave CVODES at 5.7 x tolerance near a zero of dr/dlf
-    SineWithDwell(-90, 16, t0=0.3, sample_dt=1e-5),
+    SineWithDwell(-90, 16, t0=0.3, sample_dt=2e-5),
 ]
 
 
@@ -222,10 +232,23 @@ E2E = [
 def test_cvodes_agrees_with_exact(model, m):
     ref = fwsens.simulate(model, speed_kmh=80, steer=m, t=T_OUT, method="exact")
     res = fwsens.simulate(model, speed_kmh=80, steer=m, t=T_OUT, method="cvodes", rtol=RTOL, atol=ATOL)
-    e = normalized_error(res.y, ref.y)                 # states and sensitivities
+    e = delivered_error(res.y, ref.y)                  # states and sensitivities
     k = np.unravel_index(np.argmax(e), e.shape)
     assert e.max() < 5, f"e = {e.max():.2f} in {model.coupled_names[k[1]]} at t = {res.t[k[0]]}"
     assert res.stats["segments"] == len(m.breakpoints(T_OUT[0], T_OUT[-1])) + 1
+
+
+@pytest.mark.parametrize("m", E2E, ids=lambda m: m.describe()[:40])
+def test_cvodes_error_is_proportional_to_tolerance(model, m):
+    # Two decades tighter must buy at least one decade less error (Adams at these tolerances gives 33-590x):
+    # an error floor from the input table, the kernels or the reference would stop it.
+    ref = fwsens.simulate(model, speed_kmh=80, steer=m, t=T_OUT, method="exact")
+    err = []
+    for rtol in (RTOL, RTOL / 100):
+        res = fwsens.simulate(model, speed_kmh=80, steer=m, t=T_OUT, method="cvodes", rtol=rtol, atol=rtol / 100)
+        assert delivered_error(res.y, ref.y, rtol, rtol / 100).max() < 5
+        err.append(np.abs(res.y - ref.y).max())
+    assert err[1] < err[0] / 10, f"max error {err[0]:.2e} at rtol {RTOL:g}, {err[1]:.2e} at {RTOL / 100:g}"
 
 
 @pytest.mark.parametrize("m", DEFAULT_SINES, ids=lambda m: m.describe()[:30])
