@@ -71,6 +71,29 @@ def _numerically_nonzero(e: sp.Expr, rng: random.Random) -> bool:
     return False
 
 
+def _coupled_jacobian(A: sp.Matrix, fz: sp.Matrix, fb: sp.Matrix, S: sp.Matrix, z: tuple[sp.Symbol, ...]
+                      ) -> sp.Matrix:
+    """Jacobian of ``y' = [f; fz S + fb]`` with respect to ``y = [z, vec(S)]``, from its structure.
+
+    ``d f/dz = A``, ``d f/dS = 0``; ``d (fz S + fb)_ij / dz_k = sum_m (d fz_im/dz_k) S_mj + d fb_ij/dz_k`` and
+    ``d (fz S + fb)_ij / dS_kl = fz_ik [l = j]``. Differentiating the small entries of ``fz`` and ``fb`` once each
+    instead of every entry of the coupled system with respect to every state is what keeps a nonlinear model's
+    derivation short (the same matrix as ``coupled.jacobian(y)``: tests/codegen compare them).
+    """
+    nz, nb = S.shape
+    dfz = [[[sp.diff(fz[i, m], z[k]) for k in range(nz)] for m in range(nz)] for i in range(nz)]
+    dfb = [[[sp.diff(fb[i, j], z[k]) for k in range(nz)] for j in range(nb)] for i in range(nz)]
+    J = sp.zeros(nz + nz * nb, nz + nz * nb)
+    J[:nz, :nz] = A
+    for i in range(nz):
+        for j in range(nb):
+            row = nz + i * nb + j
+            for k in range(nz):
+                J[row, k] = sum((dfz[i][m][k] * S[m, j] for m in range(nz)), sp.Integer(0)) + dfb[i][j][k]
+                J[row, nz + k * nb + j] = fz[i, k]
+    return J
+
+
 def is_linear(exprs: sp.Matrix, variables: list[sp.Symbol]) -> bool:
     """True if every entry is homogeneous linear in ``variables`` (no constant term)."""
     zero = {v: 0 for v in variables}
@@ -135,7 +158,7 @@ def derive(
         sensitivity_name(names_z[i], names_b[j]) for i in range(len(z)) for j in range(len(b))
     )
     coupled = sp.Matrix(list(f) + [dS[i, j] for i in range(len(z)) for j in range(len(b))])
-    coupled_jac = coupled.jacobian(y)
+    coupled_jac = _coupled_jacobian(A, fz_used, fb_used, S, z)
     return Derivation(
         spec=spec,
         variant=variant,
@@ -161,7 +184,11 @@ def derive(
 
 
 def cse(exprs: list[sp.Expr], prefix: str = "t") -> tuple[list[tuple[sp.Symbol, sp.Expr]], list[sp.Expr]]:
-    """Common-subexpression elimination with deterministic temporary names."""
+    """Common-subexpression elimination with deterministic temporary names.
+
+    Without sympy's "basic" pre-optimisations: on the nonlinear model's coupled Jacobian they took ~70 s of
+    the ~80 s of `make generate` and gave kernels no faster (bench numbers in the issue-13 note).
+    """
     symbols = sp.numbered_symbols(prefix)
-    replacements, reduced = sp.cse(exprs, symbols=symbols, optimizations="basic", order="canonical")
+    replacements, reduced = sp.cse(exprs, symbols=symbols, optimizations=None, order="canonical")
     return replacements, list(reduced)
