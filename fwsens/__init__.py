@@ -13,7 +13,14 @@ The names below are imported on first use (PEP 562), so ``import fwsens`` and th
 from __future__ import annotations
 
 import importlib
+import os
 from typing import TYPE_CHECKING, Any
+
+# The batch solvers' OpenMP threads sleep when they have no work instead of spinning (libgomp's default spins
+# ~0.3 ms at every barrier): on a shared or busy machine the spinning thread takes the core from the one that
+# has work, which made 2 threads 5x slower than 1. Read once when libgomp loads (with fwsens._core); a value
+# the user set is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 if TYPE_CHECKING:
     from fwsens import maneuvers

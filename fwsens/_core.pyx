@@ -300,8 +300,12 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
                     Py_ssize_t n_int, const double *hval, const Py_ssize_t *stored, Py_ssize_t n_store,
                     const Py_ssize_t *sidx,
                     const double *u_start, const double *u_slope, const Py_ssize_t *out_slot,
-                    const double *y0, double *out, double *scratch) noexcept nogil:
-    """Exact solution for one vehicle on the merged grid; writes out (n_out x n_y)."""
+                    const double *y0, double *out, Py_ssize_t n_out, double *scratch) noexcept nogil:
+    """Exact solution for one vehicle on the merged grid; writes out (n_out x n_y).
+
+    Returns the first output row holding a non-finite value, or -1 (checked while the row is in cache:
+    a separate pass over a batch's output cost half as much as solving it).
+    """
     cdef int nz = k.n_z, nb = k.n_b, nu = k.n_u, ny = k.n_y
     cdef int m = nz + 2 * nu
     cdef int i, j, q
@@ -380,7 +384,21 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
         nxt = out + slot * ny if slot >= 0 else (sn if cur != sn else sv)
         fws_exact_step(nz, nb, m, E + ps * sE, P + ps * sP, L + ps * sL, x, cur, nxt)
         cur = nxt
-    return 0
+    # Non-finite values are absorbing: every step multiplies every entry of x (and of each column of S) by a
+    # propagator entry, and inf * 0 and NaN * 0 are NaN, so a value that ever left the finite numbers leaves
+    # one in the last state (in its z or its S column). One check per vehicle, then a scan only when it fails
+    # (a check of every output value cost 20% of the solve: a chain of dependent adds).
+    cdef double probe = 0.0
+    for i in range(ny):
+        probe = probe + (cur[i] - cur[i]) + (y0[i] - y0[i])
+    if probe == 0.0:
+        return -1
+    cdef Py_ssize_t row
+    for row in range(n_out):
+        for i in range(ny):
+            if not isfinite(out[row * ny + i]):
+                return <int>row
+    return n_out - 1 if n_out > 0 else -1
 
 
 def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, const double[::1] hval,
@@ -396,7 +414,9 @@ def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, con
     ``sidx[k] >= 0``, else length ``hval[-1 - sidx[k]]``, and input
     ``u_start[k] + u_slope[k] (t - t_k)``; ``out_slot[k]`` is the output row of
     grid point k, or -1, and every output row is some grid point's. At most
-    ``n_threads`` OpenMP threads run, and never more than the processors.
+    ``n_threads`` OpenMP threads run, and never more than the processors, in one
+    parallel region over all rows (dynamic schedule). Returns an int array (N,):
+    the first output row of each vehicle holding a non-finite value, or -1.
     """
     cdef const fws_kernel *k = kernel_from_capsule(capsule)
     if not k.linear or k.fn[FWS_FN_F_BZ] == NULL or k.fn[FWS_FN_F_BU] == NULL:
@@ -437,7 +457,7 @@ def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, con
     if n_threads > 1 and N > 1:
         nthreads = <int>min(n_threads, N, max(1, openmp.omp_get_num_procs()))
     if N == 0:
-        return out
+        return np.empty(0, dtype=np.intc)
     cdef double no_input = 0.0  # a valid address for the input pointers when there is no input (walked by += 0)
     cdef const double *us = &u_start[0, 0] if n_int > 0 and nu > 0 else &no_input
     cdef const double *ul = &u_slope[0, 0] if n_int > 0 and nu > 0 else &no_input
@@ -448,16 +468,19 @@ def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, con
     if scratch == NULL:
         raise MemoryError(f"exact: cannot allocate {nthreads * nscratch * 8 / 1e6:.3g} MB of propagator scratch "
                           f"({nthreads} thread(s), {n_store} stored propagators)")
+    bad = np.empty(N, dtype=np.intc)
+    cdef int[::1] bv = bad
     try:
         if nthreads == 1:
             with nogil:
                 for i in range(N):
-                    _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
-                               &y0[i, 0], &out[i, 0, 0], scratch)
+                    bv[i] = _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
+                                       &y0[i, 0], &out[i, 0, 0], n_out, scratch)
         else:
-            for i in prange(N, nogil=True, schedule="static", num_threads=nthreads):
-                _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
-                           &y0[i, 0], &out[i, 0, 0], scratch + threadid() * nscratch)
+            # dynamic: a thread the OS deschedules (a shared machine) holds back 4 vehicles, not its static half
+            for i in prange(N, nogil=True, schedule="dynamic", chunksize=4, num_threads=nthreads):
+                bv[i] = _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
+                                   &y0[i, 0], &out[i, 0, 0], n_out, scratch + threadid() * nscratch)
     finally:
         free(scratch)
-    return out
+    return bad

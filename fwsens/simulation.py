@@ -624,16 +624,16 @@ def simulate(
 def _solve_rows(req: _Request, rows: slice, target: np.ndarray, n_threads: int, first_row: int) -> BatchResult:
     """Rows ``rows`` of a validated batch solved into ``target``, checked finite (SolverError naming the row)."""
     p = req.problem
-    if req.backend.batch is not None:
-        y = req.backend.batch(p, req.params[rows], req.fixed[rows], out=target, n_threads=n_threads)
+    if req.backend.batch is not None:  # checks finiteness itself, as it writes
+        y = req.backend.batch(p, req.params[rows], req.fixed[rows], out=target, n_threads=n_threads,
+                              first_row=first_row + rows.start)
     else:
         for k, i in enumerate(range(rows.start, rows.stop)):
             try:
                 target[k] = req.backend.solve(dataclasses.replace(p, b=req.params[i], c=req.fixed[i])).y
             except SolverError as exc:
                 raise SolverError(f"{exc} (row {first_row + i} of params)") from exc
-        y = target
-    check_finite(y, req.backend.name, first_row=first_row + rows.start)
+        y = check_finite(target, req.backend.name, first_row=first_row + rows.start)
     return BatchResult(p.t, y, req.model, req.params[rows], req.speeds_kmh[rows])
 
 
@@ -784,6 +784,7 @@ def simulate_batch(
     atol: float = 1e-10,
     n_out: int = DEFAULT_N_OUT,
     variant: str = "",
+    out: np.ndarray | None = None,
     **options: Any,
 ) -> BatchResult: ...
 
@@ -804,6 +805,7 @@ def simulate_batch(
     atol: float = 1e-10,
     n_out: int = DEFAULT_N_OUT,
     variant: str = "",
+    out: None = None,
     **options: Any,
 ) -> list[Any]: ...
 
@@ -823,13 +825,21 @@ def simulate_batch(
     atol: float = 1e-10,
     n_out: int = DEFAULT_N_OUT,
     variant: str = "",
+    out: np.ndarray | None = None,
     **options: Any,
 ) -> BatchResult | list[Any]:
     """Solve N vehicles (rows of ``params``, shape (N, n_b)) at ``speeds_kmh`` (N,) or one speed.
 
     Without ``reduce`` returns every solution as one :class:`BatchResult`
     (memory grows with N: ``N * n_t * n_y`` doubles, refused with a ValueError
-    when that exceeds the available memory). With ``reduce`` calls it on each
+    when that exceeds the available memory), solved in one OpenMP parallel
+    region over all N vehicles by a backend with a batch path (``exact``).
+    ``out``, a C-contiguous float64 array of shape ``(N, n_t, n_y)``, receives
+    them instead of a new array (the result's ``y`` is ``out``): a sweep that
+    solves batch after batch into one array skips allocating and first
+    touching the output memory each time, which costs about as much as
+    solving into memory already touched. After a SolverError its contents are
+    unspecified. With ``reduce`` calls it on each
     chunk and returns the list of its results, so memory stays bounded by one
     chunk. A result is never changed by later chunks: arrays that share memory
     with the chunk are copied, inside dicts, lists, tuples and dataclasses
@@ -847,12 +857,34 @@ def simulate_batch(
     (4, 301, 2, 6)
     """
     req, chunk_size, threads = _validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, n_threads,
-                                               rtol, atol, n_out, variant, options, whole=reduce is None)
+                                               rtol, atol, n_out, variant, options,
+                                               whole=reduce is None and out is None)
     if reduce is not None:
+        if out is not None:
+            raise ValueError("out: accepted only without reduce (with reduce, memory is one reused chunk buffer)")
         if not callable(reduce):
             raise ValueError(f"reduce = {show(reduce)} is not callable; accepted a function of a BatchResult or None")
         return _reduced(req, chunk_size, threads, reduce)
-    out = np.empty((req.params.shape[0], len(req.problem.t), req.model.n_y))
-    for rows in _row_slices(req.params.shape[0], chunk_size):  # chunks are written straight into out (no copies)
-        _solve_rows(req, rows, out[rows], threads, 0)
+    n, shape = req.params.shape[0], (req.params.shape[0], len(req.problem.t), req.model.n_y)
+    if out is None:
+        out = np.empty(shape)
+    else:
+        _check_out(out, shape)  # validation copied params: out may even overlap the caller's
+    if req.backend.batch is not None:  # one parallel region over every vehicle, straight into out
+        _solve_rows(req, slice(0, n), out, threads, 0)
+    else:
+        for rows in _row_slices(n, chunk_size):
+            _solve_rows(req, rows, out[rows], threads, 0)
     return BatchResult(req.problem.t, out, req.model, req.params, req.speeds_kmh)
+
+
+def _check_out(out: Any, shape: tuple[int, int, int]) -> None:
+    """ValueError unless ``out`` can receive a batch of ``shape`` in place."""
+    if not isinstance(out, np.ndarray):
+        raise ValueError(f"out: expected a numpy array of shape {shape} (float64, C-contiguous), got {show(out)}")
+    problems = [what for bad, what in (
+        (out.shape != shape, f"shape {out.shape}"), (out.dtype != np.float64, f"dtype {out.dtype}"),
+        (not out.flags.c_contiguous, "not C-contiguous"), (not out.flags.writeable, "read-only")) if bad]
+    if problems:
+        raise ValueError(f"out: {', '.join(problems)}; accepted a writeable C-contiguous float64 array of shape "
+                         f"{shape} (vehicles, output times, n_y)")

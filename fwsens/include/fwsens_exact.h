@@ -7,6 +7,10 @@
  * The generic version handles any sizes; the common case n_z = 2, n_u = 1
  * (m = 4) gets a version with compile-time bounds the compiler unrolls -
  * this loop is the batch solver's hot spot.
+ *
+ * Both multiply every entry of x and of each column of S (no zero entry is
+ * skipped): the exact backend relies on it to check a solution finite by its
+ * last state alone (inf * 0 = NaN keeps a non-finite value non-finite).
  */
 #ifndef FWSENS_EXACT_H
 #define FWSENS_EXACT_H

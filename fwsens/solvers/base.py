@@ -29,10 +29,10 @@
 4. The backend returns the coupled solution ``y`` (n_t, n_y) in the model's
    layout ``[z; vec(dz/db)]`` row-major (state, design variable), and a stats
    dict with at least ``method``; integrators add ``steps`` and ``rhs_evals``.
-   ``batch(problem, b, c, out=None, n_threads=1)`` returns the solutions
-   (n, n_t, n_y) of the vehicles in the rows of ``b`` (n, n_b) and ``c``
-   (n, n_c), everything else as in ``problem``; the caller checks them with
-   :func:`check_finite` (which names the row).
+   ``batch(problem, b, c, out=None, n_threads=1, first_row=0)`` returns the
+   solutions (n, n_t, n_y) of the vehicles in the rows of ``b`` (n, n_b) and
+   ``c`` (n, n_c), everything else as in ``problem``, and checks them finite
+   itself (SolverError naming row ``first_row + i``, as :func:`check_finite`).
 5. Failure raises :class:`fwsens.errors.SolverError` with what the integrator
    reported; a backend never returns non-finite values.
 6. A backend that cannot handle the model (``exact`` for a nonlinear model)
@@ -191,7 +191,7 @@ class Solution:
     stats: dict[str, Any]
 
 
-#: ``batch(problem, b (n, n_b), c (n, n_c), out=None, n_threads=1) -> y (n, n_t, n_y)``
+#: ``batch(problem, b (n, n_b), c (n, n_c), out=None, n_threads=1, first_row=0) -> y (n, n_t, n_y)``
 BatchSolve = Callable[..., np.ndarray]
 
 

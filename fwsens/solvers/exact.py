@@ -149,8 +149,12 @@ def propagator_slots(p: Plan, n_store: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarray,
-              out: np.ndarray | None = None, n_threads: int = 1) -> np.ndarray:
-    """Exact coupled solutions (N, n_out, n_y) for N vehicles (rows of ``b`` and ``c``)."""
+              out: np.ndarray | None = None, n_threads: int = 1, first_row: int | None = 0) -> np.ndarray:
+    """Exact coupled solutions (N, n_out, n_y) for N vehicles (rows of ``b`` and ``c``).
+
+    A non-finite solution raises SolverError naming its output and component, and its row
+    (``first_row + i``) unless ``first_row`` is None (a single solution).
+    """
     if not model.linear:
         raise ValueError(
             f"method 'exact': model {model.name} is nonlinear; accepted only for linear models "
@@ -164,29 +168,33 @@ def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarra
     if out is None:
         out = np.empty((b.shape[0], p.n_out, model.n_y))
     stored, sidx = propagator_slots(p, stored_propagators(model, p))
-    _core.exact_propagate(model.capsule(), b, c, p.hval, stored, sidx, p.u_start, p.u_slope, p.out_slot,
-                          y0, out, n_threads)
+    bad = _core.exact_propagate(model.capsule(), b, c, p.hval, stored, sidx, p.u_start, p.u_slope, p.out_slot,
+                                y0, out, n_threads)
+    rows = np.flatnonzero(bad >= 0)
+    if len(rows):
+        r = int(rows[0])
+        check_finite(out[r] if first_row is None else out[r: r + 1], "exact", first_row=(first_row or 0) + r)
     return out
 
 
 def solve(problem: Problem) -> Solution:
     """The exact solution of one vehicle."""
     p = plan(problem.t, problem.input_times, problem.input_values)
-    y = propagate(problem.model, problem.b[None, :], problem.c[None, :], p, problem.y0[None, :])[0]
+    y = propagate(problem.model, problem.b[None, :], problem.c[None, :], p, problem.y0[None, :], first_row=None)[0]
     stats = {"method": "exact", "steps": int(len(p.hidx)), "propagators": int(len(p.hval)),
              "stored_propagators": stored_propagators(problem.model, p)}
-    return Solution(check_finite(y, "exact"), stats)
+    return Solution(y, stats)
 
 
 def batch(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray | None = None,
-          n_threads: int = 1) -> np.ndarray:
+          n_threads: int = 1, first_row: int = 0) -> np.ndarray:
     """Exact solutions (n, n_t, n_y) of the vehicles in the rows of ``b`` and ``c``, OpenMP over rows.
 
     One plan (merged grid and propagator lengths) serves every row; ``out`` receives the result
-    when given (no copy).
+    when given (no copy); a non-finite row raises SolverError naming row ``first_row + i``.
     """
     p = plan(problem.t, problem.input_times, problem.input_values)
-    return propagate(problem.model, b, c, p, problem.y0, out, n_threads)
+    return propagate(problem.model, b, c, p, problem.y0, out, n_threads, first_row)
 
 
 EXACT: Backend = Backend("exact", solve, Options, integrates=False, batch=batch)
