@@ -4,12 +4,19 @@ OUT ?= study-out
 
 .PHONY: setup generate build test study bench latex check-generated clean
 
+# setup: the build requirements (pyproject.toml's [build-system]) go into the environment itself, once, instead of
+# into an isolated copy pip makes and throws away (11 s here); --no-compile leaves byte-compiling to the first
+# import of each module instead of every module of ~100 packages at install (96 s -> 57 s for the dependencies)
+BUILD_REQUIRES = "setuptools>=77" "Cython>=3.0" "numpy>=2.0"
+PIP_FAST = --no-compile
+
 setup:            ## system + Python dependencies, editable install with compiled kernels
 	@echo "make setup [1/3]: system packages (libsundials-dev, a C compiler, the Python headers) if missing"
 	PYTHON=$(PYTHON) bash scripts/install-system-deps.sh
 	@echo "make setup [2/3]: pip install -e '.[test,codegen,docs]': downloads the Python dependencies, then compiles"
-	@echo "                  the kernels and the CVODES wrapper (about 2 min; pip shows each step)"
-	$(PYTHON) -m pip install --progress-bar on -e ".[test,codegen,docs]"
+	@echo "                  the kernels and the CVODES wrapper, two at a time (about 1.5 min; pip shows each step)"
+	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) $(BUILD_REQUIRES)
+	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) --no-build-isolation -e ".[test,codegen,docs]"
 	@echo "make setup [3/3]: what was built"
 	$(PYTHON) -m fwsens info
 

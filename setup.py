@@ -27,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 from codegen import KERNEL_CFLAGS  # noqa: E402 (the kernels' flags, shared with fwsens.modelbuild)
 
 INCLUDE = "fwsens/include"
+CPUS = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 CFLAGS = list(KERNEL_CFLAGS)
 SEAM_HEADERS = sorted(str(p.relative_to(ROOT)) for p in (ROOT / INCLUDE).glob("*.h"))
 
@@ -37,6 +38,13 @@ class build_ext(_build_ext):
     setuptools builds in build/ first and decides there, so a tree without build/ (a fresh clone
     after ``pip install -e``, the add-a-model test's copy) recompiled every kernel for one new model.
     """
+
+    def finalize_options(self) -> None:
+        # the extensions compile in parallel on every CPU this process may use (the kernels are independent;
+        # setup 38 s -> 22 s of compiling on 2 CPUs); -j / --parallel on the command line still decides
+        if self.parallel is None:
+            self.parallel = CPUS
+        super().finalize_options()
 
     def run(self) -> None:
         if self.inplace and not self.force:
@@ -115,6 +123,6 @@ setup(
     packages=["fwsens", "fwsens.solvers", "fwsens.generated", "fwsens.codegen", "fwsens.codegen.models"]
     + [f"fwsens.generated.{e.name.split('.')[2]}" for e in extensions if e.name.startswith("fwsens.generated.")],
     ext_modules=[e for e in extensions if e not in cython_extensions]
-    + cythonize(cython_extensions, language_level=3, compiler_directives={"embedsignature": True}),
+    + cythonize(cython_extensions, language_level=3, compiler_directives={"embedsignature": True}, nthreads=CPUS),
     cmdclass={"build_ext": build_ext},
 )
