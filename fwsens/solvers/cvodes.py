@@ -13,10 +13,14 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from fwsens._validation import Choice, Integer, Interval
 from fwsens.errors import SolverError
-from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, check_finite, option
+from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, option
+
+if TYPE_CHECKING:
+    from fwsens.solvers._cvodes import Solver
 
 _IMPORT_ERROR = ""
 try:
@@ -82,24 +86,49 @@ def _solve(problem: Problem, mode: str, name: str) -> Solution:
     if _cvodes is None:
         raise SolverError(f"method {name!r} is not available: {unavailable_reason()}; {FIX}; or use "
                           "method='auto' (exact for linear models, lsoda otherwise)")
+    opts = _options(problem, mode)
+    try:
+        y, stats = _solver(problem, mode, opts).solve(problem.b, problem.c, problem.y0)
+    except _cvodes.CVodeError as exc:
+        raise SolverError(str(exc)) from exc
+    # (every value of y is finite: the wrapper checks each output as it writes it, naming time and component)
+    stats.update(method=name, nonlinear=opts.nonlinear, sundials=_cvodes.SUNDIALS_VERSION,
+                 local_rtol=problem.local_rtol, local_atol=problem.local_atol, max_steps=problem.step_budget)
+    return Solution(y, stats)
+
+
+def _options(problem: Problem, mode: str) -> CvodesOptions:
     opts = problem.options_as(CvodesOptions)
     if mode == "sens" and opts.nonlinear == "newton" and _replaces_f_z(problem):
         raise ValueError(
             f"method 'cvodes-sens' with nonlinear='newton' takes df/dz as the sensitivity Jacobian, but kernel "
             f"variant {problem.model.variant!r} replaces it; accepted: method 'cvodes', or nonlinear='fixedpoint'"
         )
-    try:
-        y, stats = _cvodes.solve(
-            problem.model.capsule(), problem.b, problem.c, problem.input_times, problem.input_values,
-            problem.t, problem.y0, rtol=problem.local_rtol, atol=problem.local_atol, mode=mode,
-            nonlinear=opts.nonlinear, max_steps=problem.step_budget, max_order=opts.max_order,
-            breakpoints=problem.breakpoints, h_max=opts.h_max,
-        )
-    except _cvodes.CVodeError as exc:
-        raise SolverError(str(exc)) from exc
-    stats = dict(stats, method=name, nonlinear=opts.nonlinear, sundials=_cvodes.SUNDIALS_VERSION,
-                 local_rtol=problem.local_rtol, local_atol=problem.local_atol, max_steps=problem.step_budget)
-    return Solution(check_finite(y, name), stats)
+    return opts
+
+
+def _solver(problem: Problem, mode: str, opts: CvodesOptions) -> Solver:
+    """A ``_cvodes.Solver`` for ``problem``'s model, input, output times and options."""
+    return _cvodes.Solver(problem.model.capsule(), problem.input_times, problem.input_values, problem.t,
+                          rtol=problem.local_rtol, atol=problem.local_atol, mode=mode, nonlinear=opts.nonlinear,
+                          max_steps=problem.step_budget, max_order=opts.max_order, breakpoints=problem.breakpoints,
+                          h_max=opts.h_max)
+
+
+def solver(problem: Problem, mode: str = "coupled") -> Solver:
+    """A CVODES solver for ``problem``, reusable across vehicles: ``solver(p).solve(b, c, y0, out=None)``.
+
+    It holds one CVODES memory for the problem's model, input, output times, tolerances and options;
+    each ``solve`` integrates one vehicle (``CVodeReInit`` after the first), with the same results, to
+    the last bit, as :func:`solve` on a problem with that ``b``, ``c`` and ``y0``. Raises SolverError
+    when CVODES is not built; ``solve`` raises ``_cvodes.CVodeError`` when CVODES fails. (No example
+    here: the doctests run where CVODES is not built too; tests/solvers/test_cvodes_reuse.py has them.)
+    """
+    if _cvodes is None:
+        raise SolverError(f"cvodes is not available: {unavailable_reason()}; {FIX}")
+    if mode not in _cvodes.MODES:
+        raise ValueError(f"mode = {mode!r} is unknown; accepted {', '.join(map(repr, _cvodes.MODES))}")
+    return _solver(problem, mode, _options(problem, mode))
 
 
 def _replaces_f_z(problem: Problem) -> bool:
