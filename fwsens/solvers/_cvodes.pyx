@@ -738,7 +738,9 @@ cdef class Solver:
     :meth:`solve` takes. The first vehicle starts CVODES with ``CVodeInit``, every later one
     with ``CVodeReInit``: the results are the same to the last bit as a fresh solver's. Not
     for two threads at once (a second concurrent :meth:`solve` raises RuntimeError); a batch
-    uses one solver per thread.
+    uses one solver per thread. The input table and output times are read from the arrays
+    given (float64 C-contiguous ones are not copied: a sine table has 10^5 rows), so changing
+    them in place afterwards changes what later vehicles see, unchecked.
 
     Examples
     --------
