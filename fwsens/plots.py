@@ -94,6 +94,11 @@ def drawable(text: str) -> bool:
         return False
     if not is_math_text(text):
         return True
+    pieces = [p for p in _split_math(text) if p.startswith("$") and p.endswith("$") and len(p) > 1]
+    if len(pieces) != 1 or pieces[0] != text:
+        # only a $...$ piece can fail, and mathtext parses each on its own (its plain text around it costs
+        # ~0.5 ms a character and cannot fail): the pieces, each parsed once however many labels share it
+        return all(drawable(p) for p in pieces)
     try:
         MathTextParser("path").parse(text)
     except ValueError:

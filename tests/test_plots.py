@@ -256,3 +256,17 @@ def test_a_replay_figure_that_matches_its_reference_is_recognised(runs):
     assert not moved.matches_reference()
     alone = plots.FigureSpec(1, "x", "t", "y", runs[40.0].t, {"a": (np.ones(301), "k")}, "legend")
     assert not alone.matches_reference()
+
+
+@pytest.mark.parametrize("text", [r"sensitivity $\partial \beta/\partial m$ (vehicle mass)", r"$x$ and $\nocommand$ here",
+                                  r"a $x^{$ b $y$", r"$\partial r/\partial K_{f}$ [deg/s / (N/rad)]", r"cost \$5 and $y_1$"])
+def test_a_label_is_drawable_when_each_of_its_math_pieces_is_as_when_parsed_whole(text):
+    from matplotlib.mathtext import MathTextParser
+
+    try:
+        MathTextParser("path").parse(text)
+        whole = True
+    except ValueError:
+        whole = False
+    assert plots.drawable(text) is whole
+
