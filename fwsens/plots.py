@@ -566,6 +566,20 @@ class Renderer:
 
     def __init__(self) -> None:
         self._canvases: dict[tuple[bool, int], _Canvas] = {}
+        self._mathtext: Any = None
+
+    def _share_mathtext(self, canvas: _Canvas) -> None:
+        """One mathtext parser (and cache) for every canvas: a replay's figure, on a canvas with a banner, has the
+        labels of the derived run's, parsed once (~5 ms each); the parse does not depend on the canvas."""
+        agg = canvas.fig.canvas.get_renderer()  # type: ignore[attr-defined]
+        if not hasattr(agg, "mathtext_parser"):
+            return
+        if self._mathtext is None:
+            self._mathtext = agg.mathtext_parser
+            parse = getattr(type(self._mathtext)._parse_cached, "__wrapped__", None)
+            if parse is not None:  # matplotlib's cache holds 50 parses for all parsers: a figure has ~4 of its own
+                self._mathtext._parse_cached = functools.lru_cache(512)(functools.partial(parse, self._mathtext))
+        agg.mathtext_parser = self._mathtext
 
     def render(self, spec: FigureSpec, suptitle: str | None = None) -> Figure:
         """The figure of ``spec`` (valid until the next call: the Figure is reused)."""
@@ -574,6 +588,7 @@ class Renderer:
         canvas = self._canvases.get(shape)
         if canvas is None:
             canvas = self._canvases[shape] = _Canvas(*shape)
+            self._share_mathtext(canvas)
         else:
             canvas.clear()
         _draw(canvas, spec, banner)

@@ -270,3 +270,19 @@ def test_a_label_is_drawable_when_each_of_its_math_pieces_is_as_when_parsed_whol
         whole = False
     assert plots.drawable(text) is whole
 
+
+def test_a_replay_figure_parses_no_label_the_derived_one_parsed(specs):
+    """Work budget: the canvases of a Renderer share one mathtext parser, so a figure drawn again under a banner
+    (a replay's) parses none of its labels again, and its bytes are those of a fresh Renderer's."""
+    spec = spec_of(specs, "dbeta_dKf")
+    renderer = plots.Renderer()
+    renderer.render(spec).canvas.draw()
+    parse = renderer._mathtext._parse_cached
+    before = parse.cache_info().misses
+    fig = renderer.render(spec, "AS PRINTED replay")
+    fig.canvas.draw()
+    assert parse.cache_info().misses == before
+    fresh = plots.Renderer().render(spec, "AS PRINTED replay")
+    fresh.canvas.draw()
+    assert bytes(fig.canvas.buffer_rgba()) == bytes(fresh.canvas.buffer_rgba())
+
