@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -274,12 +274,14 @@ def _rankings_section(study: Study, run: StudyRun) -> list[str]:
         for (eqs, reading), h in g.groupby(["equations", "reading"], sort=False):
             label = _short(eqs) if h.meaningful.all() else f"{_short(eqs)} (UNSTABLE: not meaningful)"
             cells = []
+            first: dict[str, Any] = {}  # the first row of each criterion
+            for r in h.itertuples(index=False):
+                first.setdefault(r.criterion, r)
             for crit in analysis.CRITERIA:
-                sel = h[h.criterion == crit]
-                if not len(sel):
+                r0 = first.get(crit)
+                if r0 is None:
                     cells.append("-")
                     continue
-                r0 = sel.iloc[0]
                 mark = "**ok**" if r0.matches else f"{r0.places}/6"
                 cells.append(f"{r0.order} ({mark})" + (f"; near-tie {r0.near_ties}" if r0.near_ties else ""))
             rows.append([label, reading, *cells])
@@ -294,12 +296,14 @@ def _rankings_section(study: Study, run: StudyRun) -> list[str]:
 def _values_table(run: StudyRun, speed: float) -> str:
     m, rk = run.model, run.rankings
     blocks = []
+    at = rk[rk.speed_kmh == speed]
+    present = set(at.criterion.tolist())
     for state in m.state_names:
         unit, k = _unit(run, state)
-        crits = [c for c in analysis.CRITERIA if ((rk.criterion == c) & (rk.speed_kmh == speed)).any()]
+        crits = [c for c in analysis.CRITERIA if c in present]
         cols = []
         for crit in crits:
-            sel = rk[(rk.speed_kmh == speed) & (rk.state == state) & (rk.criterion == crit)].sort_values("rank")
+            sel = at[(at.state == state) & (at.criterion == crit)].sort_values("rank")
             cols.append([f"{p} ({x * k:+.4g})" for p, x in zip(sel.parameter, sel.value)])
         rows = [[rank + 1, *(c[rank] for c in cols)] for rank in range(m.n_b)]
         fig = [n for n, (s, v) in NORMALISED_FIGURES.items() if s == state and v == speed]
@@ -329,11 +333,14 @@ def _sweep_section(run: StudyRun) -> list[str]:
 def _events_section(run: StudyRun) -> list[str]:
     m = run.model
     sens = m.coupled_names[m.n_z:]
-    by = {k: g for k, g in run.events.groupby(["quantity", "speed_kmh", "kind"], sort=False)}
-    none = run.events.iloc[:0]
+    # (time, relative) of the events by (quantity, speed, kind), in table order: plain floats, not a frame per cell
+    by: dict[tuple[str, float, str], list[tuple[float, float]]] = {}
+    ev = run.events
+    for key in zip(ev.quantity.tolist(), ev.speed_kmh.tolist(), ev.kind.tolist(), ev.t.tolist(), ev.relative.tolist()):
+        by.setdefault(key[:3], []).append(key[3:])
 
-    def sel(q: str, v: float, kind: str) -> pd.DataFrame:
-        return by.get((q, v, kind), none)
+    def sel(q: str, v: float, kind: str) -> list[tuple[float, float]]:
+        return by.get((q, v, kind), [])
 
     swing = analysis.COUNT_SWING
     lines = ["## Events: zero points, humps, overshoots, settling", "",
@@ -350,8 +357,8 @@ def _events_section(run: StudyRun) -> list[str]:
         row = [s]
         for v in run.speeds:
             z = sel(s, v, "zero")
-            big = z.t[z.relative >= swing].tolist()
-            small = int((z.relative < swing).sum())
+            big = [t for t, rel in z if rel >= swing]
+            small = sum(rel < swing for _, rel in z)
             counts[v] += bool(big)
             row.append((", ".join(f"{t:.3f}" for t in big) or "-") + (f" (+{small} smaller)" if small else ""))
         rows.append(row)
@@ -361,11 +368,11 @@ def _events_section(run: StudyRun) -> list[str]:
     shape = []
     for q in m.coupled_names:
         for v in run.speeds:
-            for e in sel(q, v, "overshoot").itertuples():
-                if e.relative >= claims.VISIBLE:
-                    shape.append([q, f"{v:g}", "overshoot", f"{e.t:.3f}", f"{100 * e.relative:.3g}% beyond settled"])
-            for e in sel(q, v, "hump").itertuples():
-                shape.append([q, f"{v:g}", "hump", f"{e.t:.3f}", f"{e.relative:.3g} x settled"])
+            for t, rel in sel(q, v, "overshoot"):
+                if rel >= claims.VISIBLE:
+                    shape.append([q, f"{v:g}", "overshoot", f"{t:.3f}", f"{100 * rel:.3g}% beyond settled"])
+            for t, rel in sel(q, v, "hump"):
+                shape.append([q, f"{v:g}", "hump", f"{t:.3f}", f"{rel:.3g} x settled"])
     lines += [f"Overshoots beyond the settled value of more than {100 * claims.VISIBLE:g}% (smaller ones in "
               "`events.csv`) and humps (an early extremum more than twice the settled value, or of the opposite "
               "sign):", "",
@@ -375,7 +382,7 @@ def _events_section(run: StudyRun) -> list[str]:
         row = [q]
         for v in run.speeds:
             st = sel(q, v, "settling")
-            row.append(_g(float(st.t.iloc[0]), 3) if len(st) else "-")
+            row.append(_g(float(st[0][0]), 3) if st else "-")
         rows.append(row)
     lines += [f"2% settling times [s] (about zero with 2% of the peak where the settled value is zero; '-' not "
               f"settled by {run.t[-1]:g} s):", "",
