@@ -79,6 +79,9 @@ def show(value: Any) -> str:
 
 def is_real(value: Any) -> bool:
     """True for a real number (Python or numpy, int or float); False for bool, strings, arrays, None."""
+    kind = type(value)
+    if kind is float or kind is int:  # the common case, without the ABC check (a single solve makes ~20 of these)
+        return True
     if isinstance(value, np.ndarray) and value.ndim == 0:
         value = value[()]
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))

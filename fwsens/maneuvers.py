@@ -187,7 +187,9 @@ class Maneuver:
         Default: every table time (a table of measured points is treated as kinked everywhere).
         """
         times, _ = self.table()
-        return np.unique(times)
+        if len(times) < 2:
+            return np.array(times, dtype=float)
+        return times[np.concatenate(([True], times[1:] != times[:-1]))]  # tables are non-decreasing: np.unique
 
     def breakpoints(self, t0: float, t1: float) -> np.ndarray:
         """Hard breakpoints strictly inside (t0, t1): where integrators stop and restart."""

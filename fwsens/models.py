@@ -57,7 +57,7 @@ class Quantity:
     lower_open: bool = True
     upper: float | None = None
 
-    @property
+    @cached_property
     def interval(self) -> Interval:
         """The accepted values as an :class:`~fwsens._validation.Interval` (unit ``-`` shown as none)."""
         return Interval(-math.inf if self.lower is None else self.lower,
@@ -238,7 +238,7 @@ class Model:
         a sequence in model order, or None for the nominal vehicle.
         """
         if params is None:
-            params = {}
+            return self._nominal_vector.copy()
         if isinstance(params, Mapping):
             unknown = set(params) - set(self.parameter_names)
             if unknown:
@@ -255,6 +255,11 @@ class Model:
                     f"{list(self.parameter_names)}"
                 )
         return np.array([q.check(v, f"params[{q.name!r}]") for q, v in zip(self.parameters, values)])
+
+    @cached_property
+    def _nominal_vector(self) -> np.ndarray:
+        """The nominal vehicle, validated like any other (once: every ``simulate`` without params asks for it)."""
+        return self.params_vector({})
 
     def fixed_vector(self, fixed: Mapping[str, float] | Sequence[float] | float) -> np.ndarray:
         """Fixed parameters (the speed V [m/s]) as a vector in :attr:`fixed_names` order, validated.

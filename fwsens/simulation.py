@@ -29,6 +29,8 @@ ATOL_NOTE = "the sensitivities start at 0, where a purely relative error test is
 #: Largest ``n_threads`` accepted; at most the usable CPUs are used (:func:`threads_used`).
 MAX_THREADS = 1024
 END_TIME = Interval(0, unit="s")
+#: Any time in seconds (the entries of an array of output times).
+SECONDS = Interval(unit="s")
 #: Largest front wheel angle of a manoeuvre [rad] (the models are written for |angle| < 90 deg).
 MAX_FRONT_WHEEL = np.pi / 2
 
@@ -424,11 +426,14 @@ def _check_time(t: Any, n_out: Any, n_y: int) -> np.ndarray:
             raise ValueError(f"t = {show(t)} with n_out = {n}: the output times are not distinct (steps of "
                              f"{t_end / (n - 1):.3g} s underflow); accepted a longer end time or fewer outputs")
         return grid
-    arr = real_array(t, "t", accepted=f"times in {Interval(unit='s')}",
-                     shape="a 1-D array of at least 2 increasing times")
+    if isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and t.size >= 2 \
+            and np.isfinite(t).all() and (t[1:] > t[:-1]).all():  # the common case in two numpy calls
+        _check_output_memory(t.size, n_y, f"t of {t.size} times", "fewer output times")
+        return t.copy()
+    arr = real_array(t, "t", accepted=f"times in {SECONDS}", shape="a 1-D array of at least 2 increasing times")
     if arr.ndim != 1 or arr.size < 2:
         raise ValueError(f"t: accepted a 1-D array of at least 2 times, got shape {arr.shape}")
-    Interval(unit="s").check_array(arr, "t")
+    SECONDS.check_array(arr, "t")
     if np.any(np.diff(arr) <= 0):
         k = int(np.argmax(np.diff(arr) <= 0))
         raise ValueError(f"t: times must be strictly increasing (t[{k}] = {arr[k]:g} >= t[{k + 1}] = {arr[k + 1]:g})")
