@@ -130,9 +130,10 @@ def cmd_study(args: argparse.Namespace) -> int:
         what = "fwsens study" + ("".join(f" --as-printed {eq}" for eq in replay_ids) if args.as_printed else
                                  " --no-replays" if args.no_replays else "")
         # warnings printed only once the output is published: a failure is one line
-        with _reported_warnings(method), atomic_directory(out, force=args.force, run=what) as tmp:
-            result = study.run(method=args.method, replays=replay_ids, progress=progress)
-            report.write_study(result, tmp, args.format, progress)
+        with _reported_warnings(method), atomic_directory(out, force=args.force, run=what) as tmp, \
+                report.StudyWriter(tmp, args.format, progress) as writer:  # figures drawn as each run is done
+            result = study.run(method=args.method, replays=replay_ids, progress=progress, on_run=writer.add)
+            writer.finish(result)
     if not args.quiet:
         fell_back = study.FALLBACK_NOTE if args.method == "auto" and method != study.STUDY_METHOD else ""
         replays = ", ".join(f"{report.folder_of(r)}/ (Eq. {r.replay}, exact{', UNSTABLE' if r.unstable_speeds else ''})"

@@ -95,16 +95,33 @@ def render(markdown_text: str, base: Path, *, title: str) -> str:
     >>> page == render("Yaw rate $r_{1}$ of d<state>_d<parameter>, $5 each.", Path("."), title="demo")
     True
     """
+    return prepare(markdown_text, title=title).html(base)
+
+
+class Page:
+    """The HTML of a report before its images are read (:func:`prepare`); :meth:`html` embeds them."""
+
+    def __init__(self, body: str, title: str) -> None:
+        self._body, self._title = body, title
+
+    def html(self, base: Path) -> str:
+        """The document, every image read from ``base`` now (:func:`render`)."""
+        body = _embed_images(self._body, base)
+        return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
+                f"<meta http-equiv=\"Content-Security-Policy\" content=\"{CSP}\">\n"
+                "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n"
+                f"<title>{html.escape(self._title)}</title>\n<style>\n{STYLE}\n</style>\n</head>\n<body>\n"
+                f"{body}\n</body>\n</html>\n")
+
+
+def prepare(markdown_text: str, *, title: str) -> Page:
+    """Everything of :func:`render` but reading the images: the Markdown converted while its figures are still
+    being drawn. ``prepare(text, title=t).html(base) == render(text, base, title=t)``."""
     text, formulas = _protect_math(markdown_text)
     body = _markdown(text)
     body = _restore_math(body, formulas)
-    body = _embed_images(body, base)
-    body = _decorate(body)
-    return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
-            f"<meta http-equiv=\"Content-Security-Policy\" content=\"{CSP}\">\n"
-            "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n"
-            f"<title>{html.escape(title)}</title>\n<style>\n{STYLE}\n</style>\n</head>\n<body>\n"
-            f"{body}\n</body>\n</html>\n")
+    # before the images: the tables and warnings it marks are the same with them (base64 holds no '<')
+    return Page(_decorate(body), title)
 
 
 def _markdown(text: str) -> str:
@@ -345,4 +362,4 @@ def _decorate(body: str) -> str:
     return re.sub(r"<blockquote>(\s*<p><strong>)", r'<blockquote class="warning">\1', body)
 
 
-__all__ = ["render"]
+__all__ = ["render", "prepare", "Page"]

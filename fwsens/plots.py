@@ -626,19 +626,31 @@ _JOBS: Sequence[FigureJob] = ()  # the jobs of write_jobs, inherited by its fork
 _WORKER_RENDERER: Renderer | None = None
 
 
-def _worker_init() -> None:
-    """Workers leave Ctrl-C to the parent, which stops the pool and removes the partial output."""
+def _worker_init(pooled: bool = False) -> None:
+    """Workers leave signals to the parent, which stops the pool and removes the partial output (``pooled``: also
+    SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in ("SIGTERM", "SIGHUP") if pooled else ():
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
 
 
-def _write_job(k: int, formats: Sequence[str]) -> str:
+def _worker_renderer() -> Renderer:
     global _WORKER_RENDERER
     if _WORKER_RENDERER is None:
         _WORKER_RENDERER = Renderer()
+    return _WORKER_RENDERER
+
+
+def _write_job(k: int, formats: Sequence[str]) -> str:
     spec, directory, suptitle = _JOBS[k]
-    fig = _WORKER_RENDERER.render(spec, suptitle)
+    return _write_spec(spec, directory, suptitle, formats)
+
+
+def _write_spec(spec: FigureSpec, directory: Path, suptitle: str | None, formats: Sequence[str]) -> str:
+    fig = _worker_renderer().render(spec, suptitle)
     for fmt in formats:
         save(fig, directory / f"{spec.filename}.{fmt}", fmt)
     return spec.filename
@@ -680,6 +692,58 @@ def write_jobs(jobs: Sequence[FigureJob], formats: Sequence[str], progress: Call
                     progress(name)
     finally:
         _JOBS = ()
+
+
+class FigurePool:
+    """Figures written by worker processes while the caller computes what comes next.
+
+    The workers are forked on entering; :meth:`submit` hands them jobs as they become known (pickled) and returns
+    at once; :meth:`wait` blocks until every job submitted is written and re-raises a worker's error. Leaving the
+    ``with`` block on an exception (an interrupt) drops the jobs not started and waits for those being written, so
+    that no worker writes into a directory the caller removes next. With ``workers`` <= 1 (:func:`figure_workers`:
+    not Linux) the jobs are written in this process by :meth:`wait`. Every file is the same as
+    :func:`write_figures` writes.
+    """
+
+    def __init__(self, formats: Sequence[str], progress: Callable[[str], None] | None = None,
+                 workers: int | None = None) -> None:
+        self.formats = tuple(formats)
+        self.progress = progress
+        self.workers = figure_workers() if workers is None else workers
+        self._pool: Any = None
+        self._futures: list[Any] = []
+        self._serial: list[FigureJob] = []
+
+    def __enter__(self) -> FigurePool:
+        if self.workers > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"),
+                                             initializer=_worker_init, initargs=(True,))
+            self._pool.submit(int)  # forks every worker now (fork context: all at the first submit), not waited for
+        return self
+
+    def submit(self, jobs: Sequence[FigureJob]) -> None:
+        if self._pool is None:
+            self._serial += jobs
+            return
+        self._futures += [self._pool.submit(_write_spec, spec, directory, suptitle, self.formats)
+                          for spec, directory, suptitle in jobs]
+
+    def wait(self) -> None:
+        if self._serial:
+            jobs, self._serial = self._serial, []
+            write_jobs(jobs, self.formats, self.progress, workers=1)
+        while self._futures:
+            name = self._futures.pop(0).result()
+            if self.progress:
+                self.progress(name)
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if self._pool is not None:
+            pool, self._pool = self._pool, None
+            pool.shutdown(wait=True, cancel_futures=exc_type is not None)
 
 
 def bode(response: FrequencyResponse, title: str, units: Mapping[str, str]) -> Figure:

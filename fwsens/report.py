@@ -25,6 +25,7 @@ from fwsens.study import NORMALISED_FIGURES, STEER, Study, StudyRun, replay_devi
 from fwsens.units import KMH
 
 if TYPE_CHECKING:
+    from fwsens.htmlreport import Page
     from fwsens.metrics import Metric
 
 Progress = Callable[[str], None]
@@ -523,27 +524,81 @@ def report_html(markdown_text: str, out: Path, title: str = "fwsens study") -> s
     return render(markdown_text, out, title=title)
 
 
-def write_report(study: Study, run: StudyRun, out: Path, figures: Sequence[str]) -> None:
-    """report.md and report.html of one run (its figures already written: the HTML embeds them)."""
-    md = report_markdown(study, run, figures)
+def _title(run: StudyRun) -> str:
+    return f"fwsens study, {run.label}"
+
+
+def write_report(study: Study, run: StudyRun, out: Path, figures: Sequence[str],
+                 prepared: tuple[str, Page] | None = None) -> None:
+    """report.md and report.html of one run (its figures already written: the HTML embeds them); ``prepared``: its
+    Markdown and HTML page made while the figures were drawn (:func:`fwsens.htmlreport.prepare`)."""
+    from fwsens.htmlreport import prepare
+
+    if prepared is None:
+        md = report_markdown(study, run, figures)
+        page = prepare(md, title=_title(run))
+    else:
+        md, page = prepared
     (out / "report.md").write_text(md)
-    (out / "report.html").write_text(report_html(md, out, title=f"fwsens study, {run.label}"))
+    (out / "report.html").write_text(page.html(out))
+
+
+class StudyWriter:
+    """Writes a study into ``out`` as it is computed: each run's figures go to worker processes as soon as the run
+    is finished (:meth:`add`, e.g. ``study.run(on_run=writer.add)``), drawn while the rest is computed; :meth:`finish`
+    writes the tables and reports, the reports' text converted while the last figures are drawn.
+
+    A ``with`` block: the workers are started on entering (:class:`fwsens.plots.FigurePool`) and stopped on leaving,
+    on an error before anything is removed.
+    """
+
+    def __init__(self, out: Path, fmt: str, progress: Progress | None = None, workers: int | None = None) -> None:
+        self.out, self.fmt, self.progress = out, fmt, progress
+        self.pool = plots.FigurePool([fmt], progress, workers)
+        self.plans: list[tuple[StudyRun, Path, list[str]]] = []
+
+    def __enter__(self) -> StudyWriter:
+        self.pool.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.pool.__exit__(*exc)
+
+    def where(self, run: StudyRun) -> Path:
+        return self.out / folder_of(run) if run.replay else self.out
+
+    def add(self, run: StudyRun) -> None:
+        """Start drawing the figures of a finished run (the derived run first: a replay's may point to its)."""
+        where = self.where(run)
+        (where / "figures").mkdir(parents=True)
+        jobs, names = figure_plan(run, where, self.fmt)
+        self.pool.submit(jobs)
+        self.plans.append((run, where, names))
+
+    def finish(self, study: Study) -> None:
+        """Tables and reports of every run of ``study`` (each added, or added now), once its figures are written."""
+        from fwsens.htmlreport import prepare
+
+        for run in study.runs:
+            if all(run is not r for r, *_ in self.plans):
+                self.add(run)
+        pages = []
+        for run, where, names in self.plans:
+            write_tables(study, run, where)
+            md = report_markdown(study, run, names)
+            pages.append((md, prepare(md, title=_title(run))))
+        self.pool.wait()
+        for (run, where, names), page in zip(self.plans, pages):
+            write_report(study, run, where, names, page)
+            if self.progress:
+                self.progress("report")
 
 
 def write_study(study: Study, out: Path, fmt: str, progress: Progress | None = None) -> None:
     """Everything of the derived run into ``out`` and of each replay into its folder (:func:`folder_of`) below it:
-    tables, then every figure (in parallel, :func:`fwsens.plots.write_jobs`), then the reports, which embed them."""
-    plans = []
-    for run in study.runs:
-        where = out / folder_of(run) if run.replay else out
-        (where / "figures").mkdir(parents=True)
-        write_tables(study, run, where)
-        plans.append((run, where, *figure_plan(run, where, fmt)))
-    plots.write_jobs([job for *_, jobs, _ in plans for job in jobs], [fmt], progress)
-    for run, where, _, names in plans:
-        write_report(study, run, where, names)
-        if progress:
-            progress("report")
+    tables, every figure (in parallel, :class:`StudyWriter`) and the reports, which embed them."""
+    with StudyWriter(out, fmt, progress) as writer:
+        writer.finish(study)
 
 
-__all__ = ["write_study", "write_report", "report_markdown", "figure_plan", "folder_of"]
+__all__ = ["write_study", "write_report", "report_markdown", "figure_plan", "folder_of", "StudyWriter"]

@@ -402,10 +402,13 @@ class Study:
 
 
 def run(*, method: str = "auto", replays: Sequence[str] | None = None, progress: Progress | None = None,
-        sweep_step_kmh: float | None = SWEEP_STEP_KMH, speeds: Sequence[float] = SPEEDS_KMH) -> Study:
+        sweep_step_kmh: float | None = SWEEP_STEP_KMH, speeds: Sequence[float] = SPEEDS_KMH,
+        on_run: Callable[[StudyRun], None] | None = None) -> Study:
     """The derived study, the replay of every printed equation in ``replays`` (default: each that differs from the
     derivation; ``()`` for none), and their comparison with the published findings. ``speeds``: the study's by
-    default (findings about particular speeds need 40 and 80 km/h among them).
+    default (findings about particular speeds need 40 and 80 km/h among them). ``on_run``: called with each run
+    (the derived one first) as soon as it is finished, before the comparison (e.g. to start drawing its figures:
+    :class:`fwsens.report.StudyWriter`).
 
     Examples
     --------
@@ -421,9 +424,14 @@ def run(*, method: str = "auto", replays: Sequence[str] | None = None, progress:
     equations = replays_that_differ() if replays is None else tuple(dict.fromkeys(replays))
     for eq in equations:
         replay_variant(eq)  # every ID checked before any work
-    derived = run_study(method=method, progress=progress, sweep_step_kmh=sweep_step_kmh, speeds=speeds)
-    reps = tuple(run_study(method=method, as_printed=eq, progress=progress, sweep_step_kmh=sweep_step_kmh,
-                           reference=derived, speeds=speeds) for eq in equations)
+    def finished(r: StudyRun) -> StudyRun:
+        if on_run is not None:
+            on_run(r)
+        return r
+
+    derived = finished(run_study(method=method, progress=progress, sweep_step_kmh=sweep_step_kmh, speeds=speeds))
+    reps = tuple(finished(run_study(method=method, as_printed=eq, progress=progress, sweep_step_kmh=sweep_step_kmh,
+                                    reference=derived, speeds=speeds)) for eq in equations)
     params = next(iter(derived.results.values())).params
     base = derived.model
     fig_speeds = sorted({v for _, v in NORMALISED_FIGURES.values() if v in derived.results})

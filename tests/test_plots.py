@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
@@ -286,3 +287,26 @@ def test_a_replay_figure_parses_no_label_the_derived_one_parsed(specs):
     fresh.canvas.draw()
     assert bytes(fig.canvas.buffer_rgba()) == bytes(fresh.canvas.buffer_rgba())
 
+
+def test_a_figure_pool_writes_what_one_process_writes_and_stops_its_workers_on_an_error(specs, tmp_path):
+    one, pooled, dropped = (tmp_path / n for n in ("one", "pooled", "dropped"))
+    for d in (one, pooled, dropped):
+        d.mkdir()
+    chosen = specs[:5]
+    names = plots.write_figures(chosen, one, ["png"], "banner")
+    done = []
+    with plots.FigurePool(["png"], done.append, workers=2) as pool:
+        pool.submit([(s, pooled, "banner") for s in chosen[:2]])
+        pool.submit([(s, pooled, "banner") for s in chosen[2:]])
+        pool.wait()
+    assert done == [s.filename for s in chosen]
+    for name in names:
+        assert (one / name).read_bytes() == (pooled / name).read_bytes(), name
+    with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2) as pool:
+        workers = list(pool._pool._processes.values())
+        pool.submit([(s, dropped, None) for s in specs * 4])
+        raise KeyboardInterrupt
+    assert len(workers) == 2 and not any(p.is_alive() for p in workers)  # none left writing into the folder
+    written = set(dropped.iterdir())
+    time.sleep(0.3)
+    assert len(written) < 8 and set(dropped.iterdir()) == written  # of 4 x len(specs): those not started dropped

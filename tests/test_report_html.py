@@ -272,3 +272,15 @@ def test_in_a_headless_browser(tmp_path):
     assert height["\\frac{a}{b}"] > 1.5 * height["x"]
     align = next(m["box"][1] for m in maths if m["tex"].startswith("\\begin{align}"))
     assert align > 3 * height["x"]
+
+
+def test_prepared_before_its_images_exist_the_page_is_the_rendered_one(tmp_path):
+    from fwsens.htmlreport import prepare
+
+    text = ("> **This is not the corrected analysis.** x\n\n| a | b |\n|---|---|\n| 1 | $x_1$ |\n\n"
+            "![Fig. 2](figures/f.png)\n\n![gone](figures/missing.png)\n")
+    pending = prepare(text, title="test")
+    (tmp_path / "figures").mkdir()
+    (tmp_path / "figures" / "f.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
+    assert pending.html(tmp_path) == render(text, tmp_path, title="test")
+    assert "base64," in pending.html(tmp_path) and "Missing image" in pending.html(tmp_path)

@@ -215,3 +215,38 @@ def test_interrupted_run_leaves_nothing(tmp_path, monkeypatch, capsys):
     assert cli.main(["study", "--out", str(tmp_path / "o"), "--quiet"]) == 130  # 128 + SIGINT, not the bad-input 2
     assert list(tmp_path.iterdir()) == []
     assert capsys.readouterr().err == "fwsens: interrupted by SIGINT; no output was written\n"
+
+
+def test_each_run_is_handed_on_as_soon_as_it_is_finished():
+    from fwsens import study
+
+    seen = []
+    s = study.run(replays=["A.5", "8"], sweep_step_kmh=None, speeds=(40.0, 80.0),
+                  on_run=lambda r: seen.append((r.replay, len(seen))))
+    assert seen == [(None, 0), ("A.5", 1), ("8", 2)] and [r.replay for r in s.runs] == [None, "A.5", "8"]
+
+
+def test_sigterm_while_figures_are_drawn_leaves_nothing_and_no_worker(tmp_path):
+    """The figure workers run while the study is computed: a SIGTERM then stops them before the partial output is
+    removed (none writes into a removed folder) and none outlives the command."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    proc = subprocess.Popen([sys.executable, "-m", "fwsens", "study", "--out", "o", "--quiet"], cwd=tmp_path,
+                            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".o.partial-*/figures/*.png")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "interrupted by SIGTERM" in err and err.count("\n") == 1
+    time.sleep(0.5)  # a worker left behind would write on
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)  # nothing of the command's process group is left
