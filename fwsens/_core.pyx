@@ -38,8 +38,9 @@ from fwsens.kernel_api cimport (
 )
 
 cdef extern from "fwsens_exact.h":
-    void fws_exact_step(int nz, int nb, int m, const double *E, const double *P, const double *L,
+    void fws_exact_step(int nz, int nb, int m, const double *E, const double *P, const double *Lt,
                         const double *x, const double *y, double *ynew) noexcept nogil
+    void fws_transpose_L(int nz, int nb, int m, double *L, double *tmp) noexcept nogil
 
 KERNEL_ABI = FWS_KERNEL_ABI
 #: Names of the kernel functions, in the order of the generated function table.
@@ -351,8 +352,9 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
                 G[(j * nz + i) * m + q] = Fz[(j * nz + i) * nz + q]
             for q in range(nu):
                 G[(j * nz + i) * m + nz + q] = Fu[(j * nz + i) * nu + q]
-    for ps in range(n_store):
+    for ps in range(n_store):  # L is kept transposed, as the step reads it (fwsens_exact.h)
         _propagators(nz, nb, m, At, Ap, G, hval[stored[ps]], E + ps * sE, P + ps * sP, L + ps * sL, work)
+        fws_transpose_L(nz, nb, m, L + ps * sL, work)
     memcpy(sv, y0, ny * sizeof(double))
     if out_slot[0] >= 0:
         memcpy(out + out_slot[0] * ny, y0, ny * sizeof(double))
@@ -377,6 +379,7 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
         if ps < 0:  # a length without a stored propagator (hval[-1 - ps]): computed now, into the spare slot
             _propagators(nz, nb, m, At, Ap, G, hval[-1 - ps], E + n_store * sE, P + n_store * sP,
                          L + n_store * sL, work)
+            fws_transpose_L(nz, nb, m, L + n_store * sL, work)
             ps = n_store
         slot = os[0]
         os += 1
