@@ -557,6 +557,44 @@ def _banner(spec: FigureSpec, suptitle: str | None) -> list[str]:
     return [line for line in dict.fromkeys((suptitle, spec.flag)) if line]
 
 
+#: What matplotlib reads from a font's tables for every line of text it lays out (``Text._get_layout``), in its
+#: order of preference: (table, line gap, ascent, descent).
+_FONT_HEIGHT_TABLES = (("OS/2", "sTypoLineGap", "sTypoAscender", "sTypoDescender"),
+                       ("hhea", "lineGap", "ascent", "descent"))
+
+
+def _cache_font_heights(agg: Any) -> None:
+    """Give an Agg renderer the font height metrics that ``Text._get_layout`` asks a renderer for first
+    (``_get_font_height_metrics``, which only the PDF and PS renderers have), computed as it computes them without
+    one but once per font and size: it otherwise looks the font up and reads its tables for every tick label, legend
+    entry and title piece of every figure (~7 ms a figure). The figures are the same (a test compares the pixels with
+    a renderer without it)."""
+    from matplotlib.font_manager import fontManager, get_font
+
+    if hasattr(agg, "_get_font_height_metrics"):
+        return
+    dpi = agg.dpi
+    cache: dict[Any, tuple[float | None, float | None, float | None]] = {}
+
+    def metrics(prop: Any) -> tuple[float | None, float | None, float | None]:
+        key = prop.copy()  # matplotlib keys its own caches by a copy: the properties are mutable
+        found = cache.get(key)
+        if found is None:
+            found = (None, None, None)  # matplotlib then measures "lp" itself
+            font = get_font(fontManager._find_fonts_by_props(prop))
+            for table_name, gap, ascent, descent in _FONT_HEIGHT_TABLES:
+                table = font.get_sfnt_table(table_name)
+                if table is None:
+                    continue
+                scale = 1 / font.get_sfnt_table("head")["unitsPerEm"] * prop.get_size_in_points() * dpi / 72
+                found = (table[ascent] * scale, -table[descent] * scale, table[gap] * scale)
+                break
+            cache[key] = found
+        return found
+
+    agg._get_font_height_metrics = metrics
+
+
 class Renderer:
     """Draws specs on reused canvases, one per shape (second panel or not, banner lines).
 
@@ -589,6 +627,7 @@ class Renderer:
         if canvas is None:
             canvas = self._canvases[shape] = _Canvas(*shape)
             self._share_mathtext(canvas)
+            _cache_font_heights(canvas.fig.canvas.get_renderer())  # type: ignore[attr-defined]
         else:
             canvas.clear()
         _draw(canvas, spec, banner)

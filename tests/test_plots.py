@@ -310,3 +310,23 @@ def test_a_figure_pool_writes_what_one_process_writes_and_stops_its_workers_on_a
     written = set(dropped.iterdir())
     time.sleep(0.3)
     assert len(written) < 8 and set(dropped.iterdir()) == written  # of 4 x len(specs): those not started dropped
+
+
+def test_cached_font_heights_lay_text_out_as_matplotlib_does(specs):
+    """The Renderer's canvases answer Text._get_layout's font height query from a cache: the pixels are those of
+    an Agg renderer that reads the font's tables itself, for every kind of figure (second panel, banner, notes)."""
+    renderer = plots.Renderer()
+    chosen = [spec_of(specs, "beta"), spec_of(specs, "normalized_beta_40kmh"),
+              dataclasses.replace(spec_of(specs, "dr_dKf"), notes=("a note", "and a second one"))]
+    for spec, banner in [(s, b) for s in chosen for b in (None, "AS PRINTED replay")]:
+        fig = renderer.render(spec, banner)
+        agg = fig.canvas.get_renderer()
+        assert "_get_font_height_metrics" in vars(agg)
+        fig.canvas.draw()
+        cached = bytes(fig.canvas.buffer_rgba())
+        del agg._get_font_height_metrics
+        try:
+            fig.canvas.draw()
+            assert bytes(fig.canvas.buffer_rgba()) == cached, (spec.slug, banner)
+        finally:
+            plots._cache_font_heights(agg)
