@@ -271,20 +271,40 @@ SUPERSCRIPT = str.maketrans("-0123456789", "\N{SUPERSCRIPT MINUS}⁰¹²³⁴⁵
 MARK_PRIORITY = ("zero", "overshoot", "hump", "peak", "settling")
 
 
+def png_bytes(rgba: np.ndarray, dpi: float) -> bytes:
+    """A PNG of an opaque RGBA image (rows, columns, 4): RGB (a quarter less to compress), rows unfiltered, zlib
+    level :data:`PNG_COMPRESS_LEVEL`, the resolution and no other metadata.
+
+    Encoded here, not by savefig or Pillow: Pillow tries five row filters per row (adaptive filtering), which made
+    it ~14 ms a figure of which ~6 ms are saved, for files ~4% larger; the pixels are the same (a test decodes them).
+    """
+    import struct
+    import zlib
+
+    h, w = rgba.shape[:2]
+    rows = np.empty((h, 1 + 3 * w), dtype=np.uint8)
+    rows[:, 0] = 0  # filter type None
+    rows[:, 1:].reshape(h, w, 3)[...] = rgba[:, :, :3]
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    per_metre = int(dpi / 0.0254 + 0.5)  # as Pillow writes pHYs
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"pHYs", struct.pack(">IIB", per_metre, per_metre, 1))
+            + chunk(b"IDAT", zlib.compress(rows.data, PNG_COMPRESS_LEVEL)) + chunk(b"IEND", b""))
+
+
 def save(fig: Figure, path: Path, fmt: str) -> None:
     """Write ``fig`` deterministically: no dates or software stamps, fixed SVG ids."""
     from fwsens.outputs import naming
 
     if fmt == "png":
-        # drawn and encoded here, not by savefig: the figure is opaque, so RGB (a quarter less to
-        # compress), and no metadata at all
-        from PIL import Image
-
         canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
         canvas.draw()
-        image = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
-        with naming(path):
-            image.convert("RGB").save(path, format="png", compress_level=PNG_COMPRESS_LEVEL, dpi=(fig.dpi, fig.dpi))
+        data = png_bytes(np.asarray(canvas.buffer_rgba()), fig.dpi)
+        with naming(path), open(path, "wb") as fh:
+            fh.write(data)
         return
     with naming(path), matplotlib.rc_context({"svg.hashsalt": "fwsens"}):
         fig.savefig(path, format=fmt, metadata=NO_DATE[fmt])

@@ -330,3 +330,14 @@ def test_cached_font_heights_lay_text_out_as_matplotlib_does(specs):
             assert bytes(fig.canvas.buffer_rgba()) == cached, (spec.slug, banner)
         finally:
             plots._cache_font_heights(agg)
+
+
+def test_a_png_holds_exactly_the_drawn_pixels_and_the_resolution(specs, tmp_path):
+    from PIL import Image
+
+    fig = plots.render(spec_of(specs, "normalized_beta_40kmh"))
+    plots.save(fig, tmp_path / "f.png", "png")
+    drawn = np.asarray(fig.canvas.buffer_rgba())
+    with Image.open(tmp_path / "f.png") as image:
+        assert image.mode == "RGB" and image.info["dpi"] == pytest.approx((plots.DPI, plots.DPI), abs=0.01)
+        assert np.array_equal(np.asarray(image), drawn[:, :, :3]) and (drawn[:, :, 3] == 255).all()
