@@ -63,7 +63,8 @@ def _numerically_nonzero(e: sp.Expr, rng: random.Random) -> bool:
     syms = sorted(e.free_symbols, key=str)
     for _ in range(3):
         try:
-            v = complex(e.subs({s: rng.uniform(0.3, 1.7) for s in syms}).evalf(30))
+            # xreplace, not subs: the same numbers, without subs's per-node matching (2 s of the nonlinear model)
+            v = complex(e.xreplace({s: sp.Float(rng.uniform(0.3, 1.7), 30) for s in syms}).evalf(30))
         except (TypeError, ValueError, ZeroDivisionError):
             return False
         if abs(v) > 1e-12:

@@ -75,10 +75,32 @@ class _Arrays:
         return {s: sp.Symbol(self.c_name(s), real=True) for s in syms}
 
 
+def shared_xreplace(e: sp.Basic, rule: dict[sp.Basic, sp.Basic], memo: dict[sp.Basic, sp.Basic]) -> sp.Basic:
+    """``e.xreplace(rule)``, with each distinct subexpression replaced once.
+
+    A coupled Jacobian repeats large subtrees across (and within) its entries; xreplace walks every
+    occurrence (2 s of the nonlinear model's generation), this walks each distinct one. The result is
+    the same expression: the replacement of a subtree depends only on the subtree.
+    """
+    done = memo.get(e)
+    if done is not None:
+        return done
+    if e in rule:
+        done = rule[e]
+    elif not e.args:
+        done = e
+    else:
+        args = tuple(shared_xreplace(a, rule, memo) if isinstance(a, sp.Basic) else a for a in e.args)
+        done = e.func(*args) if any(x is not y for x, y in zip(args, e.args)) else e
+    memo[e] = done
+    return done
+
+
 def _function(name: str, exprs: list[sp.Expr], arrays: _Arrays, zero_fill: bool) -> dict[str, object]:
     sub = arrays.substitution()
     back = {v: k for k, v in sub.items()}
-    exprs = [sp.sympify(e).xreplace(sub) for e in exprs]
+    memo: dict[sp.Basic, sp.Basic] = {}
+    exprs = [shared_xreplace(sp.sympify(e), sub, memo) for e in exprs]
     nonzero = [(k, e) for k, e in enumerate(exprs) if e != 0]
     reps, reduced = cse([e for _, e in nonzero])
     used: set[sp.Symbol] = set()
