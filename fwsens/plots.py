@@ -25,18 +25,18 @@ from typing import TYPE_CHECKING, Any
 import matplotlib
 import matplotlib.ticker
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import PathCollection
-from matplotlib.figure import Figure  # Figure objects, never pyplot: no backend or global state is touched
-from matplotlib.lines import Line2D
-from matplotlib.markers import MarkerStyle
-from matplotlib.transforms import IdentityTransform
 
 from fwsens.units import DEG
 
 if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
     from fwsens.frequency import FrequencyResponse
+
+# Figure objects, never pyplot: no backend or global state is touched. The drawing modules (axes, figure, Agg) are
+# imported where a figure is drawn (:func:`_drawing`): the study computes its figures' data first, and draws them in
+# worker processes (:class:`FigurePool`) that import them meanwhile (~0.35 s).
 
 PARAMETER_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
                     "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
@@ -59,6 +59,22 @@ MARK_KINDS = tuple(MARK_LABELS)
 #: A curve is shown again at its own scale (:func:`small_curves`) when its largest magnitude is
 #: below this fraction of the largest curve's.
 ZOOM_FRACTION = 0.1
+
+
+@functools.cache
+def _drawing() -> Any:
+    """matplotlib's drawing classes, imported on first use."""
+    from types import SimpleNamespace
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import PathCollection
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+    from matplotlib.markers import MarkerStyle
+    from matplotlib.transforms import IdentityTransform
+
+    return SimpleNamespace(FigureCanvasAgg=FigureCanvasAgg, PathCollection=PathCollection, Figure=Figure,
+                           Line2D=Line2D, MarkerStyle=MarkerStyle, IdentityTransform=IdentityTransform)
 
 
 def speed_color(speed_kmh: float, lo: float = 20.0, hi: float = 120.0) -> tuple[float, ...]:
@@ -300,7 +316,8 @@ def save(fig: Figure, path: Path, fmt: str) -> None:
     from fwsens.outputs import naming
 
     if fmt == "png":
-        canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+        agg = _drawing().FigureCanvasAgg
+        canvas = fig.canvas if isinstance(fig.canvas, agg) else agg(fig)
         canvas.draw()
         data = png_bytes(np.asarray(canvas.buffer_rgba()), fig.dpi)
         with naming(path), open(path, "wb") as fh:
@@ -400,10 +417,11 @@ class _Canvas:
 
     def __init__(self, zoom: bool, banner: int) -> None:
         w, h = WIDTH, HEIGHT + banner * BANNER_LINE + ((ZOOM_GAP + ZOOM_HEIGHT) if zoom else 0.0)
-        self.fig = Figure(figsize=(w, h), dpi=DPI)
+        mpl = _drawing()
+        self.fig = mpl.Figure(figsize=(w, h), dpi=DPI)
         # its own Agg canvas: savefig would make a new one per call, and with it a new renderer, whose
         # caches of text metrics and parsed mathtext would start empty for every figure
-        FigureCanvasAgg(self.fig)
+        mpl.FigureCanvasAgg(self.fig)
         self.size = (w, h)
         main_h = HEIGHT - BOTTOM - TOP
         bottom = BOTTOM + ((ZOOM_HEIGHT + ZOOM_GAP) if zoom else 0.0)
@@ -460,19 +478,20 @@ def _plot_curves(canvas: _Canvas, ax: Axes, spec: FigureSpec, keys: Sequence[str
     here = [m for m in marks if m.curve in keys and lo <= m.t <= hi]
     if not here:
         return
+    mpl = _drawing()
     paths, sizes, faces, edges, widths = [], [], [], [], []
     for m in here:
         style, color = MARK_STYLES[m.kind], spec.curves[m.curve][1]
-        marker = MarkerStyle(style["marker"])
+        marker = mpl.MarkerStyle(style["marker"])
         paths.append(marker.get_path().transformed(marker.get_transform()))
         sizes.append(style["markersize"] ** 2)
         faces.append("white" if m.kind == "zero" else "none" if m.kind == "settling" else color)
         edges.append(color if m.kind in ("zero", "settling") else style["markeredgecolor"])
         widths.append(style["markeredgewidth"])
-    collection = PathCollection(paths, sizes, offsets=[(m.t, spec.mark_y(m)) for m in here],
+    collection = mpl.PathCollection(paths, sizes, offsets=[(m.t, spec.mark_y(m)) for m in here],
                                 offset_transform=ax.transData, facecolors=faces, edgecolors=edges,
                                 linewidths=widths, zorder=3, clip_on=False)
-    collection.set_transform(IdentityTransform())  # the marker paths are in points, placed at the offsets
+    collection.set_transform(mpl.IdentityTransform())  # the marker paths are in points, placed at the offsets
     canvas.add(ax.add_collection(collection, autolim=False))
 
 
@@ -527,10 +546,11 @@ def _legend(canvas: _Canvas, spec: FigureSpec, marks: Sequence[Mark]) -> float:
     entries += [(MARK_LABELS[k], {"ls": "none", "color": "0.25", "markeredgecolor": "0.25", **MARK_STYLES[k],
                                   **({"markerfacecolor": "white"} if k == "zero" else {})})
                 for k in MARK_KINDS if k in kinds]
+    line = _drawing().Line2D
     for label, style in entries:
         y -= step
         xs = [x0 + 0.25 * handle, x0 + handle] if style.get("ls") != "none" else [x0 + 0.62 * handle]
-        canvas.add(fig.add_artist(Line2D(xs, [y - step / 2] * len(xs), transform=fig.transFigure, **style)))
+        canvas.add(fig.add_artist(line(xs, [y - step / 2] * len(xs), transform=fig.transFigure, **style)))
         text(x0 + 1.2 * handle, label)
     return y - step
 
@@ -687,13 +707,16 @@ _WORKER_RENDERER: Renderer | None = None
 
 def _worker_init(pooled: bool = False) -> None:
     """Workers leave signals to the parent, which stops the pool and removes the partial output (``pooled``: also
-    SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork)."""
+    SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork; and it
+    imports the drawing modules at once)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for name in ("SIGTERM", "SIGHUP") if pooled else ():
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), signal.SIG_IGN)
+    if pooled:
+        _drawing()  # while the parent computes the first figures' data
 
 
 def _worker_renderer() -> Renderer:
@@ -807,7 +830,7 @@ class FigurePool:
 
 def bode(response: FrequencyResponse, title: str, units: Mapping[str, str]) -> Figure:
     """Bode diagram of every output of a frequency response (the first frequency, 0 rad/s, is left out)."""
-    fig = Figure(figsize=(8.0, 6.0), dpi=110, layout="constrained")
+    fig = _drawing().Figure(figsize=(8.0, 6.0), dpi=110, layout="constrained")
     ax_m, ax_p = fig.subplots(2, 1, sharex=True)
     w, mag, ph = response.omega, response.magnitude, response.phase
     for i, out in enumerate(response.outputs):
