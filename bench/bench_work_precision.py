@@ -6,6 +6,10 @@ component over its own largest |y_exact|, worst component. Each point is the med
 (time.process_time) and wall time of repeated solves in this one process, interleaved by method so that
 a drift in the machine's speed hits every method alike; atol = 1e-2 rtol.
 
+Two references share the table: the minimal hand-written C CVODES driver (bench/cvodes_driver.c, at the
+local tolerances fwsens's cvodes uses: the same points but for the wrapper's cost) and the numpy+LSODA
+baseline a user writes by hand (bench/bench_solvers.py).
+
 The table also gives, for cvodes and vode-adams with their default highest order (12) and with order 5,
 the CPU-time ratio at matched delivered error: the other curve's CPU time interpolated (log-log) at each
 point's error. A ratio above 1 means the default order is slower for the same accuracy.
@@ -23,12 +27,19 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny matrices: BLAS thread
 
 import argparse  # noqa: E402
 import statistics  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+HERE = Path(__file__).resolve().parent
+sys.path[:0] = [str(HERE.parent), str(HERE)]  # this checkout's fwsens, and the helpers next to this file
+
 import fwsens  # noqa: E402
+import fwsens.solvers.cvodes  # noqa: E402
 from fwsens.maneuvers import StepSteer  # noqa: E402
 
 STEER = StepSteer(steering_wheel_deg=60, ratio=15)
@@ -50,30 +61,75 @@ def delivered_error(y: np.ndarray, ref: np.ndarray) -> float:
     return float((np.abs(y - ref).max(axis=0) / np.where(scale > 0, scale, 1.0)).max())
 
 
-def measure(model: fwsens.Model, speed: float, repeat: int) -> list[dict]:
+def reference_cases(model: fwsens.Model, speed: float, driver: object) -> list[tuple[str, float, Callable[[], tuple]]]:
+    """(label, rtol, solve) of the two references, each solve returning (y, steps, rhs_evals).
+
+    The hand-written C driver (bench/cvodes_driver.c) runs at the local tolerances fwsens's cvodes uses for
+    that rtol, so its points sit on the cvodes curve but for the wrapper's cost; the numpy+LSODA baseline is
+    what a user writes by hand (bench/bench_solvers.py), at rtol and atol = 1e-2 rtol.
+    """
+    from bench_solvers import baseline_rhs
+    from scipy.integrate import solve_ivp
+
+    from fwsens.simulation import _validate
+
+    b = np.array([model.nominal[n] for n in model.parameter_names])
+    rhs = baseline_rhs(b, speed / 3.6, STEER.front_wheel_rad)
+    t = np.linspace(0.0, 3.0, 301)
+    cases = []
+    for rtol in RTOLS:
+        def baseline(rtol: float = rtol) -> tuple:
+            sol = solve_ivp(rhs, (0, 3), np.zeros(14), method="LSODA", t_eval=t, rtol=rtol, atol=1e-2 * rtol)
+            return sol.y.T, None, sol.nfev
+        cases.append(("numpy+LSODA baseline", rtol, baseline))
+        if driver is not None:
+            stats = fwsens.simulate(model, speed_kmh=speed, steer=STEER, method="cvodes", rtol=rtol,
+                                    atol=1e-2 * rtol).stats
+            p = _validate(model, None, speed, STEER, 3.0, n_out=301, z0=None, rtol=rtol, atol=1e-2 * rtol,
+                          method="cvodes", options={}, variant="", batch=False).problem
+            call, y, steps, rhs_evals = driver.prepare(p.b, p.c, p.input_times, p.input_values, p.t, p.y0,
+                                                       rtol=stats["local_rtol"], atol=stats["local_atol"],
+                                                       max_order=12)
+
+            def hand(call: Callable[[], int] = call, y: np.ndarray = y, steps: object = steps,
+                     rhs_evals: object = rhs_evals) -> tuple:
+                if call() != 0:
+                    raise SystemExit("hand driver: CVODES failed")
+                return y, steps.value, rhs_evals.value
+            cases.append(("hand C driver (CVODES)", rtol, hand))
+    return cases
+
+
+def measure(model: fwsens.Model, speed: float, repeat: int, driver: object = None) -> list[dict]:
     ref = fwsens.simulate(model, speed_kmh=speed, steer=STEER, method="exact")
     t_exact = []
     rows = []
-    cases = [(label, method, opts, rtol) for rtol in RTOLS for label, method, opts in METHODS]
-    times: dict[tuple, list[tuple[float, float]]] = {c[0:1] + c[3:]: [] for c in cases}
+    cases: list[tuple[str, float, Callable[[], tuple]]] = []
+    for rtol in RTOLS:
+        for label, method, opts in METHODS:
+            def run(method: str = method, opts: dict = opts, rtol: float = rtol) -> tuple:
+                res = fwsens.simulate(model, speed_kmh=speed, steer=STEER, method=method, rtol=rtol,
+                                      atol=1e-2 * rtol, **opts)
+                return res.y, res.stats.get("steps"), res.stats.get("rhs_evals")
+            cases.append((label, rtol, run))
+    cases += reference_cases(model, speed, driver)
+    times: dict[tuple, list[tuple[float, float]]] = {(label, rtol): [] for label, rtol, _ in cases}
     results = {}
     for _ in range(repeat):  # interleaved: every case once per round
-        for label, method, opts, rtol in cases:
+        for label, rtol, solve in cases:
             c0, w0 = time.process_time(), time.perf_counter()
-            res = fwsens.simulate(model, speed_kmh=speed, steer=STEER, method=method, rtol=rtol, atol=1e-2 * rtol,
-                                  **opts)
+            out = solve()
             times[(label, rtol)].append((time.process_time() - c0, time.perf_counter() - w0))
-            results[(label, rtol)] = res
+            results[(label, rtol)] = out
         c0 = time.process_time()
         fwsens.simulate(model, speed_kmh=speed, steer=STEER, method="exact")
         t_exact.append(time.process_time() - c0)
-    for label, _method, _, rtol in cases:
-        res = results[(label, rtol)]
+    for label, rtol, _ in cases:
+        y, steps, rhs_evals = results[(label, rtol)]
         cpu = statistics.median(c for c, _ in times[(label, rtol)])
         wall = statistics.median(w for _, w in times[(label, rtol)])
-        rows.append({"speed_kmh": speed, "method": label, "rtol": rtol, "error": delivered_error(res.y, ref.y),
-                     "cpu_ms": 1e3 * cpu, "wall_ms": 1e3 * wall, "steps": res.stats.get("steps"),
-                     "rhs_evals": res.stats.get("rhs_evals")})
+        rows.append({"speed_kmh": speed, "method": label, "rtol": rtol, "error": delivered_error(y, ref.y),
+                     "cpu_ms": 1e3 * cpu, "wall_ms": 1e3 * wall, "steps": steps, "rhs_evals": rhs_evals})
     rows.append({"speed_kmh": speed, "method": "exact", "rtol": float("nan"), "error": 0.0,
                  "cpu_ms": 1e3 * statistics.median(t_exact), "wall_ms": float("nan"), "steps": None,
                  "rhs_evals": None})
@@ -102,7 +158,12 @@ def main() -> None:
     load = os.getloadavg()
     print(f"fwsens {fwsens.__version__}; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on "
           f"{os.cpu_count()} CPUs; medians of {args.repeat} interleaved solves; CPU = process time")
-    rows = [r for v in args.speeds for r in measure(model, v, args.repeat)]
+    with tempfile.TemporaryDirectory() as tmp:
+        driver = None
+        if fwsens.solvers.cvodes.available():
+            from cvodes_driver import HandDriver
+            driver = HandDriver.build("bicycle_fws", Path(tmp))
+        rows = [r for v in args.speeds for r in measure(model, v, args.repeat, driver)]
     OUT.mkdir(exist_ok=True)
     import pandas as pd
 
