@@ -324,11 +324,13 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
     cdef double *E = G + nb * nz * m          # (n_store + 1) x m x m; the last: a step computed when needed
     cdef double *P = E + (n_store + 1) * sE   # (n_store + 1) x nz x nz
     cdef double *L = P + (n_store + 1) * sP   # (n_store + 1) x nb x nz x m
-    cdef double *x = L + (n_store + 1) * sL   # m
-    cdef double *xn = x + m                   # m
+    cdef double *xs = L + (n_store + 1) * sL  # m: x, when it does not fit on the stack
+    cdef double *xn = xs + m                  # m
     cdef double *sv = xn + m                  # ny: current coupled state
     cdef double *sn = sv + ny                 # ny: next coupled state
     cdef double *work = sn + ny
+    cdef double xstack[16]                    # x on the stack when it fits: the compiler keeps it in registers
+    cdef double *x = &xstack[0] if m <= 16 else xs
     memset(zero, 0, ny * sizeof(double))
     memset(ue, 0, nu * sizeof(double))
     # the blocks come from their generated kernels (constant for a linear model)
