@@ -41,6 +41,8 @@ cdef extern from "fwsens_exact.h":
     void fws_exact_step(int nz, int nb, int m, const double *E, const double *P, const double *Lt,
                         const double *x, const double *y, double *ynew) noexcept nogil
     void fws_transpose_L(int nz, int nb, int m, double *L, double *tmp) noexcept nogil
+    void _propagators "fws_propagators"(int nz, int nb, int m, const double *At, const double *Ap, const double *G,
+                                        double h, double *E, double *P, double *L, double *work) noexcept nogil
 
 KERNEL_ABI = FWS_KERNEL_ABI
 #: Names of the kernel functions, in the order of the generated function table.
@@ -170,9 +172,8 @@ cdef class CompiledSystem:
 # int wrapped at ~51 M propagators.
 # ---------------------------------------------------------------------------
 
-cdef int _TAYLOR_MAX = 30
-# beyond this many squarings (h ||A|| > 2^1100) every entry has overflowed anyway
-cdef int _SQUARINGS_MAX = 1100
+# The propagators are computed in C (fwsens_exact.h: fws_propagators), with constant block sizes for the common
+# model shape so that the compiler unrolls the block products.
 
 
 cdef inline Py_ssize_t _prop_doubles(Py_ssize_t nz, Py_ssize_t nb, Py_ssize_t m) noexcept nogil:
@@ -196,105 +197,6 @@ def exact_scratch_size(capsule, Py_ssize_t n_store):
     if n_store < 0:
         raise ValueError(f"n_store = {n_store}: accepted a count >= 0")
     return _scratch_doubles(k.n_z, k.n_b, k.n_u, k.n_y, n_store)
-
-
-cdef inline void _matmul(const double *a, const double *b, double *c, int n, int k, int m) noexcept nogil:
-    """c (n x m) = a (n x k) @ b (k x m), row-major."""
-    cdef int i, j, q
-    cdef double s
-    for i in range(n):
-        for j in range(m):
-            s = 0.0
-            for q in range(k):
-                s = s + a[i * k + q] * b[q * m + j]
-            c[i * m + j] = s
-
-
-cdef void _propagators(int nz, int nb, int m, const double *At, const double *Ap, const double *G,
-                       double h, double *E, double *P, double *L, double *work) noexcept nogil:
-    """E (m x m), P (nz x nz), L (nb x nz x m) for one step length h (see above)."""
-    cdef int i, j, q, s, kk
-    cdef double theta = 0.0, row, hs, f, mag, tot
-    # scaling: infinity norm of the block matrix, bounded crudely but safely
-    for i in range(m):
-        row = 0.0
-        for q in range(m):
-            row = row + fabs(At[i * m + q])
-        theta = max(theta, row)
-    for j in range(nb):
-        for i in range(nz):
-            row = 0.0
-            for q in range(m):
-                row = row + fabs(G[(j * nz + i) * m + q])
-            for q in range(nz):
-                row = row + fabs(Ap[i * nz + q])
-            theta = max(theta, row)
-    theta = theta * h
-    s = 0
-    if not isfinite(theta) or theta > ldexp(0.5, _SQUARINGS_MAX):
-        s = _SQUARINGS_MAX  # (a cast of inf to int is undefined); the result is non-finite, reported upstream
-    elif theta > 0.5:
-        s = <int>ceil(log2(theta / 0.5))
-    hs = ldexp(h, -s)
-    cdef double *tE = work
-    cdef double *tP = tE + m * m
-    cdef double *tL = tP + nz * nz
-    cdef double *nE = tL + nb * nz * m
-    cdef double *nP = nE + m * m
-    cdef double *nL = nP + nz * nz
-    cdef double *tmp = nL + nb * nz * m
-    memset(E, 0, m * m * sizeof(double))
-    memset(P, 0, nz * nz * sizeof(double))
-    memset(L, 0, nb * nz * m * sizeof(double))
-    memset(tE, 0, m * m * sizeof(double))
-    memset(tP, 0, nz * nz * sizeof(double))
-    memset(tL, 0, nb * nz * m * sizeof(double))
-    for i in range(m):
-        E[i * m + i] = 1.0
-        tE[i * m + i] = 1.0
-    for i in range(nz):
-        P[i * nz + i] = 1.0
-        tP[i * nz + i] = 1.0
-    for kk in range(1, _TAYLOR_MAX + 1):
-        f = hs / kk
-        # lower-left term: (hs/k) (G_j T^E + A' T^L_j), from the previous terms
-        for j in range(nb):
-            _matmul(G + j * nz * m, tE, nL + j * nz * m, nz, m, m)
-            _matmul(Ap, tL + j * nz * m, tmp, nz, nz, m)
-            for i in range(nz * m):
-                nL[j * nz * m + i] = f * (nL[j * nz * m + i] + tmp[i])
-        _matmul(tE, At, nE, m, m, m)
-        _matmul(Ap, tP, nP, nz, nz, nz)
-        mag = 0.0
-        tot = 0.0
-        for i in range(m * m):
-            tE[i] = f * nE[i]
-            E[i] = E[i] + tE[i]
-            mag = max(mag, fabs(tE[i]))
-            tot = max(tot, fabs(E[i]))
-        for i in range(nz * nz):
-            tP[i] = f * nP[i]
-            P[i] = P[i] + tP[i]
-            mag = max(mag, fabs(tP[i]))
-            tot = max(tot, fabs(P[i]))
-        for i in range(nb * nz * m):
-            tL[i] = nL[i]
-            L[i] = L[i] + tL[i]
-            mag = max(mag, fabs(tL[i]))
-            tot = max(tot, fabs(L[i]))
-        if mag <= 1e-18 * tot:
-            break
-    # squaring: [[E,0],[L,P]]^2 = [[E E, 0], [L E + P L, P P]]
-    for kk in range(s):
-        for j in range(nb):
-            _matmul(L + j * nz * m, E, nL, nz, m, m)
-            _matmul(P, L + j * nz * m, tmp, nz, nz, m)
-            for i in range(nz * m):
-                L[j * nz * m + i] = nL[i] + tmp[i]
-        _matmul(E, E, nE, m, m, m)
-        memcpy(E, nE, m * m * sizeof(double))
-        _matmul(P, P, nP, nz, nz, nz)
-        memcpy(P, nP, nz * nz * sizeof(double))
 
 
 cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
