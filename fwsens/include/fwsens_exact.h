@@ -20,6 +20,12 @@
 #include <math.h>
 #include <string.h>
 
+#if defined(__GNUC__)
+#define FWS_ALWAYS_INLINE __attribute__((always_inline)) inline
+#else
+#define FWS_ALWAYS_INLINE inline
+#endif
+
 static inline void fws_exact_step_generic(int nz, int nb, int m, const double *restrict E,
                                           const double *restrict P, const double *restrict Lt,
                                           const double *restrict x, const double *restrict y,
@@ -41,7 +47,7 @@ static inline void fws_exact_step_generic(int nz, int nb, int m, const double *r
     }
 }
 
-static inline void fws_exact_step_2_4(int nb, const double *restrict E, const double *restrict P,
+static FWS_ALWAYS_INLINE void fws_exact_step_2_4(int nb, const double *restrict E, const double *restrict P,
                                       const double *restrict Lt, const double *restrict x,
                                       const double *restrict y, double *restrict ynew)
 {
@@ -95,11 +101,6 @@ static inline void fws_exact_step(int nz, int nb, int m, const double *restrict 
 #define FWS_SQUARINGS_MAX 1100  /* beyond this many squarings (h ||A|| > 2^1100) every entry overflowed */
 #define FWS_MAX(a, b) (((b) > (a)) ? (b) : (a))  /* Cython's max(a, b), as the code this replaces */
 
-#if defined(__GNUC__)
-#define FWS_ALWAYS_INLINE __attribute__((always_inline)) inline
-#else
-#define FWS_ALWAYS_INLINE inline
-#endif
 
 static FWS_ALWAYS_INLINE void fws_matmul(const double *restrict a, const double *restrict b, double *restrict c,
                                          int n, int k, int m)
