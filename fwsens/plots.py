@@ -34,9 +34,9 @@ if TYPE_CHECKING:
 
     from fwsens.frequency import FrequencyResponse
 
-# Figure objects, never pyplot: no backend or global state is touched. The drawing modules (axes, figure, Agg) are
-# imported where a figure is drawn (:func:`_drawing`): the study computes its figures' data first, and draws them in
-# worker processes (:class:`FigurePool`) that import them meanwhile (~0.35 s).
+# Figure objects, never pyplot: no backend or global state is touched. The drawing modules (axes, figure, Agg;
+# ~0.3 s) are imported where a figure is drawn or a FigurePool starts (:func:`_drawing`), not with this module: a
+# command that computes figure data, or none, does not load them.
 
 PARAMETER_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
                     "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
@@ -707,16 +707,13 @@ _WORKER_RENDERER: Renderer | None = None
 
 def _worker_init(pooled: bool = False) -> None:
     """Workers leave signals to the parent, which stops the pool and removes the partial output (``pooled``: also
-    SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork; and it
-    imports the drawing modules at once)."""
+    SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for name in ("SIGTERM", "SIGHUP") if pooled else ():
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), signal.SIG_IGN)
-    if pooled:
-        _drawing()  # while the parent computes the first figures' data
 
 
 def _worker_renderer() -> Renderer:
@@ -801,6 +798,9 @@ class FigurePool:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 
+            # the drawing modules imported once, before the fork: imported by each worker after it (while this
+            # process computes), they took ~0.35 s of CPU in each for ~0.3 s less here before the first figure
+            _drawing()
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"),
                                              initializer=_worker_init, initargs=(True,))
             self._pool.submit(int)  # forks every worker now (fork context: all at the first submit), not waited for
