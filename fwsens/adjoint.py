@@ -31,7 +31,8 @@ from fwsens.linear import LinearSystem, from_model
 from fwsens.maneuvers import Maneuver, evaluate_table
 
 # from_model is part of this module's API: build the system of a generated model here
-__all__ = ["AdjointResult", "LinearSystem", "Objective", "adjoint_gradient", "ddm_gradient", "from_model", "synthetic"]
+__all__ = ["AdjointResult", "LinearSystem", "Objective", "adjoint_gradient", "check_breakpoints_on_grid", "ddm_gradient",
+           "from_model", "synthetic"]
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(4)
 _NODES = 0.5 * (_GAUSS_X + 1.0)  # in (0, 1)
@@ -115,8 +116,47 @@ class AdjointResult:
                                                 ("design variables", len(self.gradient))], ("b_j", "dJ/db_j"), body)
 
 
+def _grid_through(times: np.ndarray, t_end: float, n_steps: int) -> int | None:
+    """The smallest n >= n_steps (up to 64 n_steps) whose uniform grid on [0, t_end] passes through every time."""
+    for n in range(n_steps, 64 * n_steps + 1):
+        pos = times * (n / t_end)
+        if np.all(np.abs(pos - np.round(pos)) <= 1e-9 * n):
+            return n
+    return None
+
+
+def check_breakpoints_on_grid(steer: Maneuver, obj: Objective, t_end: float, n_steps: int) -> None:
+    """ValueError unless every hard breakpoint of ``steer`` and every time of the reference table lies on the grid.
+
+    The gradient integrates each input and reference piece as linear over a whole step: a jump or a kink
+    inside a step (a step steer at 0.503 s on a 0.01 s grid) is smeared over that step, and the gradient
+    is wrong by 1e-5 to 1e-3 relative without any other sign. The message names the first time off the
+    grid and an ``n_steps`` whose grid passes through all of them, when there is one.
+    """
+    kinks = [("steer", np.asarray(steer.hard_breakpoints(), dtype=float))]
+    if obj.ref is not None:
+        kinks.append(("reference", np.asarray(obj.ref[0], dtype=float)))
+    inner = {what: t[(t > 0) & (t < t_end)] for what, t in kinks}
+    every = np.concatenate(list(inner.values()))
+    for what, t in inner.items():
+        pos = t * (n_steps / t_end)
+        off = np.abs(pos - np.round(pos)) > 1e-9 * n_steps
+        if off.any():
+            n = _grid_through(every, t_end, n_steps)
+            fix = f"e.g. n_steps = {n}" if n is not None else "a t_end and n_steps whose grid contains them"
+            raise ValueError(
+                f"{what} breakpoint t = {t[off][0]:.9g} s is not on the grid of n_steps = {n_steps} steps of "
+                f"{t_end / n_steps:.6g} s over [0, {t_end:g}] s (a jump or kink inside a step is smeared over "
+                f"it); accepted: a grid through every breakpoint ({fix})")
+
+
 def adjoint_gradient(sys: LinearSystem, obj: Objective, steer: Maneuver, t_end: float, n_steps: int) -> AdjointResult:
-    """J and dJ/db by the adjoint method on a uniform grid of ``n_steps`` steps (input breakpoints must lie on it)."""
+    """J and dJ/db by the adjoint method on a uniform grid of ``n_steps`` steps.
+
+    Every hard breakpoint of the input and every time of the reference must lie on the grid
+    (:func:`check_breakpoints_on_grid` refuses otherwise, with an ``n_steps`` that works).
+    """
+    check_breakpoints_on_grid(steer, obj, t_end, n_steps)
     grid = np.linspace(0.0, t_end, n_steps + 1)
     h = grid[1] - grid[0]
     M, nz, nu = _augmented(sys, obj)
@@ -179,6 +219,7 @@ def ddm_gradient(sys: LinearSystem, obj: Objective, steer: Maneuver, t_end: floa
 
     dJ/db_j = int 2 (z - z_ref)^T W S_j dt + p^T S_j(T), same grid and quadrature as the adjoint.
     """
+    check_breakpoints_on_grid(steer, obj, t_end, n_steps)
     nz, nu = sys.B.shape
     nb = len(sys.names)
     grid = np.linspace(0.0, t_end, n_steps + 1)

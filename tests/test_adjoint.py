@@ -61,3 +61,43 @@ def test_adjoint_equals_ddm_for_synthetic_systems(n_b):
 def test_nonlinear_model_refused():
     with pytest.raises(ValueError, match="needs a linear model"):
         ad.from_model(fwsens.load_model("bicycle_nonlinear"), None, 80)
+
+
+# ---- breakpoints off the grid (issue 15.3) -------------------------------------------------------
+
+def test_step_off_the_grid_is_refused_with_a_grid_that_works(model):
+    sys = ad.from_model(model, None, 80)
+    obj = ad.Objective(W_R, np.zeros(2))
+    steer = StepSteer(t0=0.503)
+    with pytest.raises(ValueError) as err:
+        ad.adjoint_gradient(sys, obj, steer, 3.0, 300)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith("steer breakpoint t = 0.503 s is not on the grid of n_steps = 300")
+    n = int(msg.split("e.g. n_steps = ")[1].rstrip(")"))
+    assert n == 3000  # 0.503 s = 503 steps of 1 ms: the first grid from 300 steps on through it
+    # the suggested grid works, and is right: the adjoint equals DDM of the compiled exact backend there
+    res = ad.adjoint_gradient(sys, obj, steer, 3.0, n)
+    fine = fwsens.simulate(model, speed_kmh=80, steer=steer, t=np.linspace(0, 3, 30001), method="exact")
+    want = np.trapezoid(2 * fine.state("r")[:, None] * fine.sensitivities[:, 1, :], fine.t, axis=0)
+    np.testing.assert_allclose(res.gradient, want, rtol=1e-6, atol=1e-7 * np.abs(want).max())
+
+
+def test_the_error_the_check_prevents_is_real(model):
+    """Off the grid, the smeared step gives a gradient wrong far beyond the quadrature's 1e-6 (why we refuse)."""
+    sys = ad.from_model(model, None, 80)
+    obj = ad.Objective(W_R, np.zeros(2))
+    on = ad.adjoint_gradient(sys, obj, StepSteer(t0=0.503), 3.0, 3000).gradient
+    steer = StepSteer(t0=0.503)
+    ad.check_breakpoints_on_grid(steer, obj, 3.0, 3000)  # passes
+    import unittest.mock as mock
+    with mock.patch.object(ad, "check_breakpoints_on_grid"):
+        off = ad.adjoint_gradient(sys, obj, steer, 3.0, 300).gradient
+    assert np.abs(off - on).max() > 1e-5 * np.abs(on).max()
+
+
+def test_reference_times_off_the_grid_are_refused(model):
+    ref = (np.array([0.0, 0.55, 3.0]), np.array([[0.0, 0.0], [0.0, 0.3], [0.0, 0.3]]))
+    obj = ad.Objective(W_R, np.zeros(2), ref)
+    with pytest.raises(ValueError, match=r"^reference breakpoint t = 0\.55 s is not on the grid of n_steps = 12 .*"
+                                         r"e\.g\. n_steps = 60\)$"):
+        ad.ddm_gradient(ad.from_model(model, None, 80), obj, STEER, 3.0, 12)
