@@ -88,13 +88,20 @@ class _Index:
 
     events: dict[tuple[float, str, str], pd.DataFrame]
     orders: dict[str, dict[tuple[float, str, str], list[tuple[str, float]]]]  # by reading
+    zeros: dict[tuple[float, str], list[tuple[float, float]]]  # (time, swing) of the zero points, in table order
 
     @classmethod
     def of(cls, run: StudyRun, finite: pd.DataFrame) -> _Index:
         events = {k: g for k, g in run.events.groupby(["speed_kmh", "quantity", "kind"], sort=False)}
         orders = {"derivative": _order_index(run.rankings)}
         orders |= {r: _order_index(g) for r, g in finite.groupby("reading", sort=False)} if len(finite) else {}
-        return cls(events, orders)
+        zeros: dict[tuple[float, str], list[tuple[float, float]]] = {}
+        ev = run.events
+        for v, q, kind, t, rel in zip(ev.speed_kmh.tolist(), ev.quantity.tolist(), ev.kind.tolist(), ev.t.tolist(),
+                                      ev.relative.tolist()):
+            if kind == "zero":
+                zeros.setdefault((v, q), []).append((t, rel))
+        return cls(events, orders, zeros)
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,8 +160,8 @@ class Evidence:
         return self.index_.events.get((v, q, kind), _NO_EVENTS)
 
     def zeros(self, q: str, v: float, swing: float = analysis.COUNT_SWING) -> list[float]:
-        z = self.events(q, v, "zero")
-        return z.t[z.relative >= swing].tolist()
+        assert self.index_ is not None
+        return [t for t, rel in self.index_.zeros.get((v, q), ()) if rel >= swing]  # ~600 calls a run: no frames
 
     def excess(self, q: str, v: float) -> float:
         """The overshoot beyond the final value (fraction of it), 0 if none; a hump is not an overshoot."""
