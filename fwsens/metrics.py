@@ -42,6 +42,9 @@ __all__ = ["SINGULAR_COND", "NEUTRAL_RTOL", "PEAK_RTOL", "RESPONSE_FRACTION", "S
            "SteadyState", "coupled_steady_state", "metrics_table", "steady_state", "steady_state_metrics",
            "transient_metrics"]
 
+#: rad/(m/s^2) -> deg/g (standard gravity 9.80665 m/s^2): the unit understeer gradients are quoted in.
+DEG_PER_G = 180.0 / math.pi * 9.80665
+
 #: ``|K_us|`` below this fraction of ``L/V^2`` counts as neutral steer: a characteristic or critical speed
 #: beyond 1e6 times the evaluated speed is indistinguishable from infinite given the rounding in K_us.
 NEUTRAL_RTOL = 1e-12
@@ -154,12 +157,15 @@ def steady_state_metrics(model: Model, params: ParamsLike, speed_kmh: float) -> 
     ``sideslip_gain``                ``beta_ss / delta``              - (rad/rad)
     ``lateral_acceleration_gain``    ``V r_ss / delta``               m/s^2/rad
     ``understeer_gradient``          ``K_us = 1/(V g) - L/V^2``       rad/(m/s^2)
+    ``understeer_gradient_deg_g``    ``K_us`` in degrees per g        deg/g
     ``characteristic_speed``         ``sqrt(L/K_us)`` if K_us > 0     m/s
     ``critical_speed``               ``sqrt(-L/K_us)`` if K_us < 0    m/s
     ===============================  ===============================  ==============
 
     ``K_us`` follows from ``delta = L/R + K_us a_y`` with ``R = V/r`` and
-    ``a_y = V r``. The speed that does not apply is NaN with a NaN gradient; a
+    ``a_y = V r``; ``understeer_gradient_deg_g`` is the same number in the unit
+    engineers quote, ``K_us * (180/pi) * g0`` with standard gravity ``g0 =
+    9.80665 m/s^2``. The speed that does not apply is NaN with a NaN gradient; a
     neutral-steer vehicle (``|K_us|`` below :data:`NEUTRAL_RTOL` ``* L/V^2``,
     i.e. a speed beyond 1e6 V) has both NaN (the limit is infinite, reported as
     "does not exist"). Above the critical speed the equilibrium is unstable;
@@ -215,11 +221,15 @@ def steady_state_metrics(model: Model, params: ParamsLike, speed_kmh: float) -> 
     if model.input_names != ("delta_f",):
         # delta = L/R + K_us a_y is defined for the front wheel angle; a rear-steered model has no K_us
         out["understeer_gradient"] = _nan_metric("understeer_gradient", "rad/(m/s^2)", desc_k, names)
+        out["understeer_gradient_deg_g"] = _nan_metric("understeer_gradient_deg_g", "deg/g", desc_k + " in deg/g",
+                                                       names)
         return _ordered(out)
     a, c = 1.0 / (V * g), L / V**2
     K = a - c
     dK = -dg / (V * g**2) - dL / V**2
     out["understeer_gradient"] = Metric("understeer_gradient", K, "rad/(m/s^2)", dK, desc_k, names)
+    out["understeer_gradient_deg_g"] = Metric("understeer_gradient_deg_g", K * DEG_PER_G, "deg/g", dK * DEG_PER_G,
+                                              desc_k + " in deg/g (standard gravity)", names)
     if not _constant_understeer(model, b, speed_kmh, K, L, i_r):
         # the speeds sqrt(L/|K_us|) assume K_us independent of speed (front steer, linear tyres);
         # with rear steer proportional to the front it is not, and they would be meaningless
@@ -233,7 +243,7 @@ def steady_state_metrics(model: Model, params: ParamsLike, speed_kmh: float) -> 
 
 
 STEADY_METRICS = ("yaw_rate_gain", "sideslip_gain", "lateral_acceleration_gain", "understeer_gradient",
-                  "characteristic_speed", "critical_speed")
+                  "understeer_gradient_deg_g", "characteristic_speed", "critical_speed")
 
 
 def _ordered(out: dict[str, Metric]) -> dict[str, Metric]:

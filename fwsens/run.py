@@ -181,13 +181,15 @@ def summary_rows(out: RunOutcome) -> list[list[str]]:
         tops = [f"{state}: {dominant[v, state]}" for state in out.model.state_names]
         gain = metric.get((v, "yaw_rate_gain"))
         kus = metric.get((v, "understeer_gradient"))
+        deg_g = metric.get((v, "understeer_gradient_deg_g"))
         rows.append([label[v], "UNSTABLE" if v in out.unstable else "stable",
                      "-" if gain is None else f"{gain:.4g}", "-" if kus is None else f"{kus * 1e3:.4g}",
-                     ", ".join(tops)])
+                     "-" if deg_g is None else f"{deg_g:.4g}", ", ".join(tops)])
     return rows
 
 
-SUMMARY_HEADER = ["speed [km/h]", "stability", "r/delta [1/s]", "K_us [mrad/(m/s^2)]", "dominant (peak, 1%)"]
+SUMMARY_HEADER = ["speed [km/h]", "stability", "r/delta [1/s]", "K_us [mrad/(m/s^2)]", "K_us [deg/g]",
+                  "dominant (peak, 1%)"]
 
 
 def summary_lines(out: RunOutcome) -> list[str]:

@@ -26,7 +26,7 @@ OVERSTEER = {"Kf": 60000.0, "Kr": 25000.0, "lf": 1.4, "lr": 1.26}
 # lf Kf = lr Kr exactly in binary floating point: neutral steer
 NEUTRAL = {"Kf": 36000.0, "Kr": 30000.0, "lf": 1.25, "lr": 1.5}
 STEADY = ("yaw_rate_gain", "sideslip_gain", "lateral_acceleration_gain", "understeer_gradient",
-          "characteristic_speed", "critical_speed")
+          "understeer_gradient_deg_g", "characteristic_speed", "critical_speed")
 TRANSIENT = ("response_time", "peak_response_time", "peak_value", "overshoot")
 
 
@@ -100,6 +100,10 @@ def test_gains_and_understeer_gradient_closed_form(model, nominal, speed):
     dK = np.array([K / m, 0.0, -m * lr / (2 * L * Kf**2), m * lf / (2 * L * Kr**2),
                    -K / L - m / (2 * L * Kr), -K / L + m / (2 * L * Kf)])
     assert_gradient(out["understeer_gradient"].gradient, dK, b, rtol=1e-9)
+    # deg/g: rad -> deg and per (m/s^2) -> per g = 9.80665 m/s^2, written out independently
+    per_g = out["understeer_gradient_deg_g"]
+    assert per_g.unit == "deg/g" and per_g.value == pytest.approx(np.rad2deg(K) * 9.80665, rel=1e-10)
+    assert_gradient(per_g.gradient, np.rad2deg(dK) * 9.80665, b, rtol=1e-9)
 
 
 @pytest.mark.parametrize("speed", [20.0, 40.0, 60.0])
