@@ -2,7 +2,7 @@
 PYTHON ?= python3
 OUT ?= study-out
 
-.PHONY: setup generate build test study bench latex check-generated clean
+.PHONY: setup setup-dev generate build test study bench latex check-generated clean
 
 # setup: the build requirements (pyproject.toml's [build-system]) go into the environment itself, once, instead of
 # into an isolated copy pip makes and throws away (11 s here); --no-compile leaves byte-compiling to the first
@@ -13,12 +13,15 @@ PIP_FAST = --no-compile
 setup:            ## system + Python dependencies, editable install with compiled kernels
 	@echo "make setup [1/3]: system packages (libsundials-dev, a C compiler, the Python headers) if missing"
 	PYTHON=$(PYTHON) bash scripts/install-system-deps.sh
-	@echo "make setup [2/3]: pip install -e '.[test,codegen,docs]': downloads the Python dependencies, then compiles"
-	@echo "                  the kernels and the CVODES wrapper, two at a time (about 1.5 min; pip shows each step)"
+	@echo "make setup [2/3]: pip install -e '.[test,codegen]': downloads the Python dependencies, then compiles"
+	@echo "                  the kernels and the CVODES wrapper, two at a time (about a minute; pip shows each step)"
 	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) $(BUILD_REQUIRES)
-	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) --no-build-isolation -e ".[test,codegen,docs]"
+	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) --no-build-isolation -e ".[test,codegen]"
 	@echo "make setup [3/3]: what was built"
 	$(PYTHON) -m fwsens info
+
+setup-dev:        ## after setup: the docs and lint extras too (sphinx stack, ruff, mypy, build), as CI uses them
+	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) --no-build-isolation -e ".[test,codegen,docs,lint]"
 
 generate:         ## re-derive every model into generated/ (byte-identical when nothing changed)
 	$(PYTHON) -m codegen generate
@@ -55,5 +58,6 @@ clean:
 	rm -rf build *.egg-info fwsens/*.so fwsens/solvers/*.so generated/*/*.so fwsens/_core.c fwsens/solvers/_cvodes.c
 
 .PHONY: docs
-docs:             ## build the documentation into docs/_build/html (warnings are errors)
+docs:             ## build the documentation into docs/_build/html (warnings are errors; installs the docs extra if missing)
+	@$(PYTHON) -c "import sphinx, myst_nb, furo, numpydoc, ipykernel" 2>/dev/null || $(MAKE) setup-dev
 	$(PYTHON) -m sphinx -W --keep-going -b html docs docs/_build/html
