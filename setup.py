@@ -111,7 +111,9 @@ if prefix is not None:
             library_dirs=libdirs,
             runtime_library_dirs=libdirs,
             libraries=["sundials_cvodes"],
-            extra_compile_args=CFLAGS,
+            # Solver.solve_batch: the vehicles of a batch on OpenMP threads, one CVODES memory per thread
+            extra_compile_args=CFLAGS + ["-fopenmp"],
+            extra_link_args=["-fopenmp"],
         )
     )
 else:

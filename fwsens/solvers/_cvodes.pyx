@@ -20,19 +20,25 @@ with ``CVodeReInit`` (the same numbers, to the last bit). :func:`solve` is one
 integration itself - every ``CVode`` call, the output loop, the counters and
 the finiteness check of the outputs - is one C function (``cv_solve_one``) that
 reads only C data and runs with the GIL released once per solve. It returns a
-status code and leaves its message in the solver, so a batch can call it from
-C threads, one ``cv_solver`` per thread sharing one read-only ``cv_problem``.
+status code and leaves its message in the solver, so a batch calls it from C
+threads: :meth:`Solver.solve_batch` runs one OpenMP parallel region over the
+vehicles (``cv_solve_batch``), one ``cv_solver`` per thread sharing one
+read-only ``cv_problem``, a status and counters per vehicle, so one failing
+vehicle neither stops nor changes the others.
 
 Written against SUNDIALS 6.4 (``SUNContext`` API; link ``-lsundials_cvodes``,
 which bundles the serial vector, dense matrix/linear solver and the Newton and
 fixed-point nonlinear solvers).
 """
 
-from libc.math cimport isfinite
+from cython.parallel cimport prange, threadid
+from libc.math cimport NAN, isfinite
 from libc.stdint cimport int64_t
 from libc.stdio cimport snprintf
 from libc.stdlib cimport calloc, free
 from libc.string cimport memset
+
+cimport openmp
 
 import numpy as np
 
@@ -690,6 +696,97 @@ cdef int cv_solve_one(cv_solver *s, const double *b, const double *c, const doub
     return CV_OK
 
 
+# ---- the batch: vehicles in C threads, one cv_solver per thread, status per vehicle ----
+
+#: Columns of the per-vehicle counters of Solver.solve_batch (cv_stats, in this order).
+BATCH_COUNTERS = ("steps", "rhs_evals", "sens_rhs_evals", "error_test_fails", "nonlinear_iters",
+                  "nonlinear_conv_fails", "jac_evals", "linear_setups")
+
+cdef enum:
+    _N_COUNTERS = 8
+
+
+ctypedef struct cv_batch:
+    # What the threads of one solve_batch call share: inputs read-only, each vehicle's output, status and
+    # counters written by the one thread that solves it, per-thread solvers and messages by that thread.
+    const cv_problem *p
+    cv_solver *solvers      # n_threads, zeroed: a thread's solver is set up on its first vehicle
+    const double *b         # N x n_b
+    const double *c         # N x n_c (NULL when n_c = 0)
+    const double *y0        # N x n_y, or one n_y shared (y0_stride 0)
+    Py_ssize_t y0_stride
+    double *Y               # N x n_out x n_y
+    int *status             # N: CV_OK, CV_FAILED or CV_NOMEM
+    int64_t *counters       # N x _N_COUNTERS
+    Py_ssize_t *first_bad   # n_threads: the lowest failed vehicle each thread solved (N: none)
+    char *msgs              # n_threads x _ERR_LEN: that vehicle's message
+
+
+cdef int _thread_solver(cv_solver *s, const cv_problem *p) noexcept nogil:
+    """A thread's solver ready for its next vehicle: set up on its first one, and set up anew after a
+    vehicle left it unusable (a setup that failed half way), so one vehicle cannot fail the next ones."""
+    if s.p != NULL and not s.broken:
+        return CV_OK
+    if s.p != NULL:
+        cv_solver_free(s)
+    if p.n_out == 1:  # nothing to integrate: no CVODES objects, as in Solver
+        s.p = p
+        s.err[0] = 0
+        return CV_OK
+    cdef int rc = cv_solver_init(s, p)
+    if rc != CV_OK:
+        s.broken = 1  # (its message stays in s.err) the thread's next vehicle tries again from scratch
+    return rc
+
+
+cdef void _batch_one(cv_batch *bt, Py_ssize_t i, int tid) noexcept nogil:
+    """Vehicle ``i`` on thread ``tid``: its output, status and counters; a failed vehicle's output is NaN
+    and, if it is the thread's lowest failed one, its message is kept."""
+    cdef const cv_problem *p = bt.p
+    cdef const fws_kernel *k = p.k
+    cdef cv_solver *s = &bt.solvers[tid]
+    cdef Py_ssize_t n_val = p.n_out * k.n_y, j
+    cdef double *Y = bt.Y + i * n_val
+    cdef int64_t *cnt = bt.counters + i * _N_COUNTERS
+    cdef cv_stats st
+    memset(&st, 0, sizeof(cv_stats))
+    cdef int rc = _thread_solver(s, p)
+    if rc == CV_OK:
+        rc = cv_solve_one(s, bt.b + i * k.n_b, bt.c + i * k.n_c if bt.c != NULL else NULL,
+                          bt.y0 + i * bt.y0_stride, Y, &st)
+    bt.status[i] = rc
+    cnt[0] = st.steps
+    cnt[1] = st.rhs_evals
+    cnt[2] = st.sens_rhs_evals
+    cnt[3] = st.error_test_fails
+    cnt[4] = st.nonlinear_iters
+    cnt[5] = st.nonlinear_conv_fails
+    cnt[6] = st.jac_evals
+    cnt[7] = st.linear_setups
+    if rc == CV_OK:
+        return
+    # (the rows after the last good output are undefined: the whole vehicle is marked, not half of it)
+    for j in range(n_val):
+        Y[j] = NAN
+    if i < bt.first_bad[tid]:
+        bt.first_bad[tid] = i
+        snprintf(bt.msgs + tid * _ERR_LEN, _ERR_LEN, "%s", s.err)
+
+
+cdef void cv_solve_batch(cv_batch *bt, Py_ssize_t N, int n_threads) noexcept nogil:
+    """Every vehicle of ``bt`` on ``n_threads`` OpenMP threads (dynamic schedule: a thread the OS
+    deschedules on a shared machine holds back one vehicle, not its static share). Each vehicle is
+    written by one thread with that thread's solver; a solver's next vehicle gives the same numbers
+    as a fresh solver's first (CVodeReInit), so the results do not depend on which thread solved what."""
+    cdef Py_ssize_t i
+    if n_threads <= 1:
+        for i in range(N):
+            _batch_one(bt, i, 0)
+    else:
+        for i in prange(N, schedule="dynamic", chunksize=1, num_threads=n_threads):
+            _batch_one(bt, i, threadid())
+
+
 # ---- the Python level: checks once, then one C call ----
 
 cdef int _check_finite(const double *x, Py_ssize_t n) noexcept nogil:
@@ -911,6 +1008,122 @@ cdef class Solver:
         if rc != CV_OK:
             _raise(rc, self.s.err)
         return Y, _stats_dict(&st)
+
+    def solve_batch(self, b, c, y0, out=None, int n_threads=1):
+        """Integrate many vehicles (rows of ``b`` and ``c``) in C, OpenMP over the vehicles.
+
+        One parallel region over every vehicle (dynamic schedule), the GIL released for all of it, no
+        Python per vehicle; each thread sets up one CVODES memory on its first vehicle and reuses it
+        (``CVodeReInit``) for the next. Every vehicle's numbers are those of :meth:`solve` to the last
+        bit, whatever the thread count. A failing vehicle (a CVODES failure, the step budget used up, a
+        non-finite solution) does not stop the others: its status is recorded, its output rows are set
+        to NaN, and the message of the lowest failed vehicle is returned.
+
+        Parameters
+        ----------
+        b : array_like, shape (N, n_b)
+            Design variables, one vehicle per row.
+        c : array_like, shape (N, n_c)
+            Fixed parameters, one vehicle per row.
+        y0 : array_like, shape (n_y,) or (N, n_y)
+            Initial coupled state, shared or per vehicle.
+        out : ndarray, shape (N, n_out, n_y), optional
+            Where to write the solutions (C-contiguous float64); a new array when None.
+        n_threads : int, optional
+            OpenMP threads (>= 1); at most the vehicles and the processors run.
+
+        Returns
+        -------
+        Y : ndarray, shape (N, n_out, n_y)
+            The solutions (``out`` when given); a failed vehicle's rows are NaN.
+        status : ndarray of int, shape (N,)
+            0 for a solved vehicle; negative for a failed one (-2: an allocation failed).
+        message : str
+            The message of the lowest failed vehicle ("" when none failed).
+        counters : ndarray of int64, shape (N, len(BATCH_COUNTERS))
+            Each vehicle's counters, columns :data:`BATCH_COUNTERS` (those of :meth:`solve`'s stats).
+
+        Raises
+        ------
+        ValueError
+            An argument has the wrong shape or is not finite, or ``n_threads < 1`` (the message names it).
+        """
+        cdef const fws_kernel *k = self.p.k
+        cdef int n_y = k.n_y
+        if n_threads < 1:
+            raise ValueError(f"n_threads: must be >= 1, got {n_threads}")
+        bv = np.ascontiguousarray(b, dtype=np.float64)
+        if bv.ndim != 2 or bv.shape[1] != k.n_b:
+            raise ValueError(f"b: expected shape (N, {k.n_b}), got {bv.shape}")
+        cdef Py_ssize_t N = bv.shape[0]
+        cv = np.ascontiguousarray(c, dtype=np.float64)
+        if cv.shape != (N, k.n_c):
+            raise ValueError(f"c: expected shape ({N}, {k.n_c}) (one row per row of b), got {cv.shape}")
+        yv = np.ascontiguousarray(y0, dtype=np.float64)
+        if yv.shape != (n_y,) and yv.shape != (N, n_y):
+            raise ValueError(f"y0: expected shape ({n_y},) or ({N}, {n_y}), got {yv.shape}")
+        for name, a in (("b", bv), ("c", cv), ("y0", yv)):
+            if not np.isfinite(a).all():
+                raise ValueError(f"{name}: must be finite")
+        shape = (N, self.n_out, n_y)
+        if out is None:
+            Y = np.empty(shape)
+        elif (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.flags.c_contiguous
+              and out.flags.writeable and out.shape == shape):
+            Y = out
+        else:
+            if isinstance(out, np.ndarray):
+                got = (f"{out.dtype} array of shape {out.shape}"
+                       + ("" if out.flags.c_contiguous else ", not C-contiguous")
+                       + ("" if out.flags.writeable else ", read-only"))
+            else:
+                got = type(out).__name__
+            raise ValueError(f"out: expected a writeable C-contiguous float64 array of shape {shape}, got {got}")
+        status = np.zeros(N, dtype=np.intc)
+        counters = np.zeros((N, _N_COUNTERS), dtype=np.int64)
+        if N == 0:
+            return Y, status, "", counters
+        cdef int nthreads = <int>min(n_threads, N, max(1, openmp.omp_get_num_procs()))
+        cdef const double[:, ::1] b_v = bv
+        cdef const double[:, ::1] c_v = cv
+        cdef const double[::1] y_flat = yv.reshape(-1)
+        cdef double[:, :, ::1] Y_v = Y
+        cdef int[::1] st_v = status
+        cdef int64_t[:, ::1] cnt_v = counters
+        cdef cv_batch bt
+        cdef Py_ssize_t t, lowest
+        memset(&bt, 0, sizeof(cv_batch))
+        bt.p = &self.p
+        bt.b = &b_v[0, 0]
+        bt.c = &c_v[0, 0] if k.n_c > 0 else NULL
+        bt.y0 = &y_flat[0]
+        bt.y0_stride = n_y if yv.ndim == 2 else 0
+        bt.Y = &Y_v[0, 0, 0]
+        bt.status = &st_v[0]
+        bt.counters = &cnt_v[0, 0]
+        bt.solvers = <cv_solver *>calloc(nthreads, sizeof(cv_solver))
+        bt.first_bad = <Py_ssize_t *>calloc(nthreads, sizeof(Py_ssize_t))
+        bt.msgs = <char *>calloc(nthreads, _ERR_LEN)
+        try:
+            if bt.solvers == NULL or bt.first_bad == NULL or bt.msgs == NULL:
+                raise MemoryError(f"cvodes batch: cannot allocate the solvers of {nthreads} thread(s)")
+            for t in range(nthreads):
+                bt.first_bad[t] = N
+            with nogil:
+                cv_solve_batch(&bt, N, nthreads)
+            lowest = 0
+            for t in range(1, nthreads):
+                if bt.first_bad[t] < bt.first_bad[lowest]:
+                    lowest = t
+            message = "" if bt.first_bad[lowest] == N else (bt.msgs + lowest * _ERR_LEN).decode(errors="replace")
+        finally:
+            if bt.solvers != NULL:
+                for t in range(nthreads):
+                    cv_solver_free(&bt.solvers[t])
+            free(bt.solvers)
+            free(bt.first_bad)
+            free(bt.msgs)
+        return Y, status, message, counters
 
 
 cdef int _raise(int rc, const char *err) except -1:
