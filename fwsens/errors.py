@@ -1,5 +1,9 @@
 """Exceptions of fwsens. Bad input is always a plain ValueError naming the field."""
 
+from __future__ import annotations
+
+from typing import Any
+
 
 class ModelBuildError(RuntimeError):
     """A generated model cannot be used as compiled (stale or missing build)."""
@@ -7,3 +11,27 @@ class ModelBuildError(RuntimeError):
 
 class SolverError(RuntimeError):
     """An integrator failed; the message says what the integrator reported."""
+
+
+class BatchSolverError(SolverError):
+    """Some vehicles of a batch failed, the others were solved.
+
+    The message names the first failed row, how many failed and what the integrator reported for
+    that row. ``rows`` holds every failed row (ascending, as rows of the caller's ``params``); the
+    output array the batch wrote into holds every other row's solution (a failed row is NaN).
+
+    Examples
+    --------
+    >>> from fwsens.errors import BatchSolverError, SolverError
+    >>> err = BatchSolverError("cvodes: row 3 of params failed", rows=[3, 7])
+    >>> isinstance(err, SolverError), list(err.rows)
+    (True, [3, 7])
+    """
+
+    def __init__(self, message: str, rows: Any = ()) -> None:
+        super().__init__(message)
+        self.rows = rows
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # (a Dask worker sends it to the client pickled; the default would drop rows)
+        return (type(self), (str(self), self.rows))

@@ -5,7 +5,9 @@ ordinary states, all inside the error test). ``cvodes-sens`` integrates the
 states and hands the sensitivities to CVODES's forward sensitivity module
 (simultaneous corrector, sensitivities in the error test). Both drive the
 generated C kernels through the capsule; no Python runs inside a step.
-Their options are :class:`CvodesOptions`.
+Their options are :class:`CvodesOptions`. Both have a batch path (:func:`batch`,
+:func:`batch_sens`): the vehicles of a batch are integrated in C on OpenMP
+threads, one CVODES memory per thread, a status per vehicle.
 """
 
 from __future__ import annotations
@@ -15,8 +17,10 @@ import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from fwsens._validation import Choice, Integer, Interval
-from fwsens.errors import SolverError
+from fwsens.errors import BatchSolverError, SolverError
 from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, option
 
 if TYPE_CHECKING:
@@ -146,5 +150,55 @@ def solve_sens(problem: Problem) -> Solution:
     return _solve(problem, "sens", "cvodes-sens")
 
 
-CVODES: Backend = Backend("cvodes", solve, CvodesOptions, integrates=True)
-CVODES_SENS: Backend = Backend("cvodes-sens", solve_sens, CvodesOptions, integrates=True)
+#: Failed rows listed by number in a batch's error message (the exception's ``rows`` has them all).
+LISTED_ROWS = 10
+
+
+def run_batch(problem: Problem, b: np.ndarray, c: np.ndarray, *, mode: str = "coupled",
+              out: np.ndarray | None = None, n_threads: int = 1,
+              first_row: int = 0) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The vehicles in the rows of ``b`` (n, n_b) and ``c`` (n, n_c), everything else as in ``problem``,
+    integrated in C (:meth:`fwsens.solvers._cvodes.Solver.solve_batch`): solutions and counters.
+
+    One OpenMP parallel region over the vehicles (``n_threads``, at most the vehicles and the
+    processors; dynamic schedule), one CVODES memory per thread reused with ``CVodeReInit``, the GIL
+    released throughout: every row is, to the last bit, what :func:`solve` gives for that vehicle,
+    whatever the thread count. Returns ``(y (n, n_t, n_y), counters)``; ``counters`` maps each name
+    of ``_cvodes.BATCH_COUNTERS`` (``steps``, ``rhs_evals``, ...) to an int64 array (n,).
+
+    A vehicle that fails (a CVODES failure, the step budget used up, a non-finite solution) stops
+    no other: after the loop one :class:`fwsens.errors.BatchSolverError` names the first failed row
+    (``first_row + i``), how many failed and CVODES's message for that row; its ``rows`` are every
+    failed row (``first_row + i``), and ``out`` (when given) holds every other row's solution, the
+    failed rows set to NaN.
+    """
+    name = "cvodes-sens" if mode == "sens" else "cvodes"
+    if _cvodes is None:
+        raise SolverError(f"method {name!r} is not available: {unavailable_reason()}; {FIX}")
+    opts = _options(problem, mode)
+    y, status, message, counts = _solver(problem, mode, opts).solve_batch(b, c, problem.y0, out=out,
+                                                                          n_threads=n_threads)
+    bad = np.flatnonzero(status != 0)
+    if len(bad):
+        rows = first_row + bad
+        listed = ", ".join(map(str, rows[:LISTED_ROWS])) + (", ..." if len(rows) > LISTED_ROWS else "")
+        others = "none solved" if len(rows) == len(status) else "the others are solved"
+        raise BatchSolverError(f"{name}: row {rows[0]} of params failed ({len(rows)} of {len(status)} rows of this "
+                               f"batch failed: {listed}; {others}): {message}", rows=rows)
+    return y, dict(zip(_cvodes.BATCH_COUNTERS, counts.T))
+
+
+def batch(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray | None = None,
+          n_threads: int = 1, first_row: int = 0) -> np.ndarray:
+    """``cvodes``'s batch path: :func:`run_batch` of the coupled system, the solutions only."""
+    return run_batch(problem, b, c, mode="coupled", out=out, n_threads=n_threads, first_row=first_row)[0]
+
+
+def batch_sens(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray | None = None,
+               n_threads: int = 1, first_row: int = 0) -> np.ndarray:
+    """``cvodes-sens``'s batch path: :func:`run_batch` with the forward sensitivity module."""
+    return run_batch(problem, b, c, mode="sens", out=out, n_threads=n_threads, first_row=first_row)[0]
+
+
+CVODES: Backend = Backend("cvodes", solve, CvodesOptions, integrates=True, batch=batch)
+CVODES_SENS: Backend = Backend("cvodes-sens", solve_sens, CvodesOptions, integrates=True, batch=batch_sens)
