@@ -13,8 +13,9 @@ thread each) is started and closed again; pass ``client=`` a
 ``dask.distributed.Client`` (or an address string such as
 ``"tcp://scheduler:8786"``) to run the same code on a cluster, or
 ``"inprocess"`` for no Dask at all. Each task solves ``chunk_size`` vehicles
-with the batched exact solver and returns only ``reduce(chunk)``, so neither a
-worker nor the client ever holds more than a chunk of trajectories.
+with the batched solver of ``method`` (``auto``: exact for a linear model, the
+CVODES batch in C for a nonlinear one) and returns only ``reduce(chunk)``, so
+neither a worker nor the client ever holds more than a chunk of trajectories.
 """
 
 from __future__ import annotations
@@ -61,13 +62,15 @@ def _batch_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
 
 def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 3.0, *,
           reduce: Callable[[BatchResult], Any], chunk_size: int = 4096, client: Any = None,
-          method: str = "exact", progress: bool | None = None, **kwargs: Any) -> Any:
+          method: str = "auto", progress: bool | None = None, **kwargs: Any) -> Any:
     """``reduce`` of every vehicle (rows of ``params``), computed in chunks on Dask workers.
 
     Everything is validated here first, as :func:`fwsens.simulate_batch` validates it (one
     function for both); ``kwargs`` are its ``rtol``, ``atol``, ``n_out`` and the backend's
-    options. A non-finite solution raises :class:`fwsens.SolverError` naming the row of
-    ``params``; results are protected from the chunk buffer's reuse as in simulate_batch.
+    options; ``method`` as there (default ``auto``: exact for a linear model, cvodes for a nonlinear
+    one). A failed or non-finite solution raises :class:`fwsens.SolverError` naming the row of
+    ``params`` (with cvodes a :class:`fwsens.errors.BatchSolverError`, its ``rows`` those of the
+    failed chunk); results are protected from the chunk buffer's reuse as in simulate_batch.
     Results of the chunks are concatenated when they are arrays (else returned as a list),
     in row order. ``progress``: a bar over the chunks (default: when stderr is a terminal).
     """

@@ -2,7 +2,8 @@
 
 * :func:`sobol` and :func:`morris`: SALib's samplers and estimators (SALib problem
   definition: names, bounds, optional distributions) driven by the batched
-  exact solver, for scalar quantities of the response (:data:`QUANTITIES`).
+  solver (``method="auto"``: exact for a linear model, the CVODES batch in C
+  for a nonlinear one), for scalar quantities of the response (:data:`QUANTITIES`).
 * :func:`propagate`: the variance of every state from independent parameter
   variances through the DDM sensitivities, ``var z_i(t) = sum_j (dz_i/db_j)^2 sigma_j^2``
   (first order), checked against Monte Carlo in the tests.
@@ -63,13 +64,13 @@ def problem(model: Model, *, spread: float = 0.1, bounds: Mapping[str, tuple[flo
 
 
 def _evaluate(model: Model, prob: dict[str, Any], X: np.ndarray, speed_kmh: float, steer: Maneuver, t: Any,
-              quantity: str, base: ParamsLike) -> np.ndarray:
+              quantity: str, base: ParamsLike, method: str = "auto") -> np.ndarray:
     Choice(QUANTITIES).check(quantity, "quantity")
     b0 = model.params_vector(base)
     P = np.tile(b0, (len(X), 1))
     for k, n in enumerate(prob["names"]):
         P[:, model.parameter_names.index(n)] = X[:, k]
-    parts = simulate_batch(model, P, speed_kmh, steer, t, method="exact", reduce=QUANTITIES[quantity])
+    parts = simulate_batch(model, P, speed_kmh, steer, t, method=method, reduce=QUANTITIES[quantity])
     return np.concatenate(parts)
 
 
@@ -180,8 +181,12 @@ class Indices:
 
 
 def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuver, t: Any = 3.0,
-          quantity: str = "r_final", n_base: int = 1024, seed: int = 0, base: ParamsLike = None) -> Indices:
+          quantity: str = "r_final", n_base: int = 1024, seed: int = 0, base: ParamsLike = None,
+          method: str = "auto") -> Indices:
     """First-order and total Sobol indices (Saltelli sampling, n_base (2 d + 2) solves).
+
+    The solves are one :func:`fwsens.simulate_batch` with ``method`` (as there; ``auto``: exact for a
+    linear model, cvodes - vehicles in C on every CPU - for a nonlinear one).
 
     Returns
     -------
@@ -202,7 +207,7 @@ def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuv
     n_base = Integer(1).check(n_base, "n_base")
     seed = Integer(0).check(seed, "seed")
     X = sample.sample(prob, n_base, calc_second_order=True, seed=seed)
-    Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base)
+    Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base, method)
     r = analyze.analyze(prob, Y, calc_second_order=True, seed=seed)
     keys = ("S1", "S1_conf", "ST", "ST_conf")
     return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(Y), "sobol", quantity, r)
@@ -210,8 +215,10 @@ def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuv
 
 def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuver, t: Any = 3.0,
            quantity: str = "r_final", trajectories: int = 200, levels: int = 4, seed: int = 0,
-           base: ParamsLike = None) -> Indices:
+           base: ParamsLike = None, method: str = "auto") -> Indices:
     """Morris elementary effects: mu_star (importance) and sigma (interaction / nonlinearity).
+
+    The solves are one :func:`fwsens.simulate_batch` with ``method`` (as for :func:`sobol`).
 
     Returns
     -------
@@ -233,7 +240,7 @@ def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneu
     levels = Integer(2).check(levels, "levels")
     seed = Integer(0).check(seed, "seed")
     X = sample.sample(prob, trajectories, num_levels=levels, seed=seed)
-    Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base)
+    Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base, method)
     r = analyze.analyze(prob, X, Y, num_levels=levels, seed=seed)
     keys = ("mu", "mu_star", "sigma", "mu_star_conf")
     return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(Y), "morris", quantity, r)
@@ -276,8 +283,10 @@ class Propagated:
 
 
 def propagate(model: Model, params: ParamsLike, std: Mapping[str, float], *, speed_kmh: float, steer: Maneuver,
-              t: Any = 3.0, method: str = "exact") -> Propagated:
+              t: Any = 3.0, method: str = "auto") -> Propagated:
     """First-order uncertainty of the states from independent design-variable standard deviations.
+
+    One :func:`fwsens.simulate` with ``method`` (``auto``: exact for a linear model, cvodes otherwise).
 
     Examples
     --------

@@ -7,6 +7,7 @@ import pytest
 
 import fwsens
 from fwsens.distributed import final_yaw_rate, sweep
+from fwsens.errors import BatchSolverError
 from fwsens.maneuvers import StepSteer
 
 pytest.importorskip("dask.distributed")
@@ -70,3 +71,29 @@ def test_sweep_bad_input(model, nominal, kwargs, match):
         args["params"] = np.ones((3, 6), dtype=bool)
     with pytest.raises(ValueError, match=match):
         sweep(model, args.pop("params"), args.pop("speeds_kmh"), StepSteer(), client="inprocess", **args)
+
+
+@pytest.fixture(scope="module")
+def nonlinear():
+    return fwsens.load_model("bicycle_nonlinear")
+
+
+def test_nonlinear_sweep_on_the_cluster_equals_single_cvodes_solves(nonlinear, client):
+    # method "auto": the CVODES batch in C on each worker; every value is its vehicle's own solve
+    rng = np.random.default_rng(1)
+    P = nonlinear.params_vector(None) * rng.uniform(0.9, 1.1, (10, nonlinear.n_b))
+    speeds = rng.uniform(40, 120, 10)
+    remote = sweep(nonlinear, P, speeds, StepSteer(), 3.0, reduce=final_yaw_rate, chunk_size=4, client=client)
+    single = [fwsens.simulate(nonlinear, P[i], speed_kmh=speeds[i], steer=StepSteer(), method="cvodes").states[-1, 1]
+              for i in range(10)]
+    np.testing.assert_array_equal(remote, single)
+
+
+@pytest.mark.parametrize("where", ["inprocess", "cluster"])
+def test_nonlinear_sweep_failed_row_is_named_with_its_rows(nonlinear, client, where):
+    P = np.tile(nonlinear.params_vector(None), (12, 1))
+    P[9, 0] = 1e-300  # m: the RHS overflows at t = 0
+    with pytest.raises(BatchSolverError, match=r"^cvodes: row 9 of params failed \(1 of 4 rows") as info:
+        sweep(nonlinear, P, 80, StepSteer(), 3.0, reduce=final_yaw_rate, chunk_size=4,
+              client="inprocess" if where == "inprocess" else client)
+    assert list(info.value.rows) == [9]  # kept through the worker's pickling

@@ -57,3 +57,51 @@ def test_morris_ranks_like_the_normalised_ddm(model, nominal):
 def test_problem_bad_input(model, kwargs, match):
     with pytest.raises(ValueError, match=match):
         gs.problem(model, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def nonlinear():
+    return fwsens.load_model("bicycle_nonlinear")
+
+
+NL_NAMES = ["Kf", "mu_f", "mu_r"]
+
+
+def test_nonlinear_quantities_are_the_single_cvodes_solves(nonlinear):
+    # method "auto" takes the nonlinear model to the CVODES batch in C: each value is its vehicle's own solve
+    prob = gs.problem(nonlinear, spread=0.1, names=NL_NAMES)
+    X = np.array(prob["bounds"]).mean(axis=1) * np.array([[0.95, 1.0, 1.05], [1.05, 0.95, 1.0]])
+    Y = gs._evaluate(nonlinear, prob, X, 80.0, STEER, 3.0, "r_final", None)
+    for i in range(len(X)):
+        params = dict(zip(NL_NAMES, X[i]))
+        r = fwsens.simulate(nonlinear, params, speed_kmh=80, steer=STEER, method="cvodes").states[-1, 1]
+        assert Y[i] == r
+
+
+def test_sobol_and_morris_on_the_nonlinear_model_match_its_linearisation(nonlinear):
+    """+-2% ranges: S1_j = a_j^2 var_j / sum_k a_k^2 var_k with a = the DDM sensitivities of cvodes."""
+    prob = gs.problem(nonlinear, spread=0.02, names=NL_NAMES)
+    s = gs.sobol(nonlinear, prob, speed_kmh=80, steer=STEER, quantity="r_final", n_base=256)
+    assert s.evaluations == 256 * (2 * 3 + 2)
+    res = fwsens.simulate(nonlinear, speed_kmh=80, steer=STEER, method="cvodes")
+    a = np.array([res.sensitivity("r", n)[-1] for n in NL_NAMES])
+    var = (np.diff(np.array(prob["bounds"]), axis=1)[:, 0]) ** 2 / 12
+    pred = a**2 * var / np.sum(a**2 * var)
+    for key in ("S1", "ST"):
+        assert np.all(np.abs(s.values[key] - pred) < 3 * s.values[key + "_conf"] + 0.01), (key, s.values, pred)
+    m = gs.morris(nonlinear, prob, speed_kmh=80, steer=STEER, quantity="r_final", trajectories=20)
+    assert m.evaluations == 20 * (3 + 1)
+    # at 4 deg and 80 km/h the tyres saturate: friction, not the cornering stiffness, sets the final yaw rate
+    assert np.argmin(pred) == np.argmin(s.values["ST"]) == np.argmin(m.values["mu_star"]) == 0
+
+
+def test_exact_on_the_nonlinear_model_is_refused(nonlinear):
+    prob = gs.problem(nonlinear, names=NL_NAMES)
+    with pytest.raises(ValueError, match="method 'exact': model bicycle_nonlinear is nonlinear"):
+        gs.sobol(nonlinear, prob, speed_kmh=80, steer=STEER, n_base=2, method="exact")
+
+
+def test_propagate_on_the_nonlinear_model(nonlinear):
+    p = gs.propagate(nonlinear, None, {"mu_f": 0.05}, speed_kmh=80, steer=STEER)
+    res = fwsens.simulate(nonlinear, speed_kmh=80, steer=STEER, method="cvodes")
+    np.testing.assert_array_equal(p.std[:, 1], np.abs(res.sensitivity("r", "mu_f")) * 0.05)
