@@ -183,7 +183,7 @@ def test_methods_are_built_from_the_records():
     assert list(METHODS) == ["cvodes", "cvodes-sens", "lsoda", "vode-adams", "exact", "fd"]
     assert all(isinstance(b, Backend) and b.name == name for name, b in METHODS.items())
     assert INTEGRATORS == ("cvodes", "cvodes-sens", "lsoda", "vode-adams")
-    assert [name for name, b in METHODS.items() if b.batch is not None] == ["exact"]
+    assert [name for name, b in METHODS.items() if b.batch is not None] == ["cvodes", "cvodes-sens", "exact"]
     assert all(issubclass(METHODS[n].options, IntegratorOptions) for n in INTEGRATORS)
 
 
