@@ -24,7 +24,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 if TYPE_CHECKING:
     from fwsens import maneuvers
-    from fwsens.errors import ModelBuildError, SolverError
+    from fwsens.errors import BatchSolverError, ModelBuildError, SolverError
     from fwsens.models import Model, available_models, load_model
     from fwsens.simulation import BatchResult, Result, iter_batch, simulate, simulate_batch
 
@@ -33,6 +33,7 @@ __version__ = "0.1.0"
 #: Public name -> the module that defines it.
 _LAZY = {
     "BatchResult": "fwsens.simulation",
+    "BatchSolverError": "fwsens.errors",
     "Model": "fwsens.models",
     "ModelBuildError": "fwsens.errors",
     "Result": "fwsens.simulation",
@@ -46,6 +47,7 @@ _LAZY = {
 
 __all__ = [
     "BatchResult",
+    "BatchSolverError",
     "Model",
     "ModelBuildError",
     "Result",

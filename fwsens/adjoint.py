@@ -31,8 +31,8 @@ from fwsens.linear import LinearSystem, from_model
 from fwsens.maneuvers import Maneuver, evaluate_table
 
 # from_model is part of this module's API: build the system of a generated model here
-__all__ = ["AdjointResult", "LinearSystem", "Objective", "adjoint_gradient", "check_breakpoints_on_grid", "ddm_gradient",
-           "from_model", "synthetic"]
+__all__ = ["AdjointResult", "LinearSystem", "Objective", "adjoint_gradient", "check_breakpoints_on_grid",
+           "ddm_gradient", "from_model", "synthetic"]
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(4)
 _NODES = 0.5 * (_GAUSS_X + 1.0)  # in (0, 1)

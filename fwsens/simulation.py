@@ -738,7 +738,7 @@ def iter_batch(
     steer: Maneuver,
     t: Any = 3.0,
     *,
-    method: str = "exact",
+    method: str = "auto",
     chunk_size: int = 128,
     n_threads: int | None = None,
     rtol: float = 1e-8,
@@ -750,14 +750,18 @@ def iter_batch(
     """Solve N vehicles chunk by chunk; yields ``(rows, chunk result)``.
 
     Validated exactly like :func:`simulate` (one function for both); ``method``
-    as there (``auto`` accepted), default ``exact``. Memory is
+    as there, default ``auto`` (``exact`` for a linear model, ``cvodes`` for a
+    nonlinear one). Memory is
     bounded by one chunk (``chunk_size * n_t * n_y`` doubles, checked against
     the available memory); the chunk's arrays are reused, so copy what you
-    keep. A backend with a batch path (``exact``) solves a chunk at once,
+    keep. A backend with a batch path (``exact``, ``cvodes``, ``cvodes-sens``)
+    solves a chunk at once in compiled code,
     OpenMP over ``n_threads`` (an integer in [1, :data:`MAX_THREADS`]; at most
     the CPUs this process may use run, see :func:`threads_used`; default all
     of them); the others solve row by row. A non-finite solution raises
-    :class:`fwsens.SolverError` naming the row of ``params``.
+    :class:`fwsens.SolverError` naming the row of ``params``; with ``cvodes`` a
+    failed vehicle does not stop the others: :class:`fwsens.BatchSolverError`
+    names the first and lists all in ``rows``.
 
     Examples
     --------
@@ -781,7 +785,7 @@ def simulate_batch(
     steer: Maneuver,
     t: Any = 3.0,
     *,
-    method: str = "exact",
+    method: str = "auto",
     reduce: None = None,
     chunk_size: int = 128,
     n_threads: int | None = None,
@@ -802,7 +806,7 @@ def simulate_batch(
     steer: Maneuver,
     t: Any = 3.0,
     *,
-    method: str = "exact",
+    method: str = "auto",
     reduce: Callable[[BatchResult], Any],
     chunk_size: int = 128,
     n_threads: int | None = None,
@@ -822,7 +826,7 @@ def simulate_batch(
     steer: Maneuver,
     t: Any = 3.0,
     *,
-    method: str = "exact",
+    method: str = "auto",
     reduce: Callable[[BatchResult], Any] | None = None,
     chunk_size: int = 128,
     n_threads: int | None = None,
@@ -838,13 +842,16 @@ def simulate_batch(
     Without ``reduce`` returns every solution as one :class:`BatchResult`
     (memory grows with N: ``N * n_t * n_y`` doubles, refused with a ValueError
     when that exceeds the available memory), solved in one OpenMP parallel
-    region over all N vehicles by a backend with a batch path (``exact``).
+    region over all N vehicles by a backend with a batch path (``exact``,
+    ``cvodes``, ``cvodes-sens``; ``method`` defaults to ``auto``: ``exact``
+    for a linear model, ``cvodes`` for a nonlinear one).
     ``out``, a C-contiguous float64 array of shape ``(N, n_t, n_y)``, receives
     them instead of a new array (the result's ``y`` is ``out``): a sweep that
     solves batch after batch into one array skips allocating and first
     touching the output memory each time, which costs about as much as
     solving into memory already touched. After a SolverError its contents are
-    unspecified. With ``reduce`` calls it on each
+    unspecified, but for a :class:`fwsens.BatchSolverError` (cvodes): its
+    ``rows`` are NaN and every other row is solved. With ``reduce`` calls it on each
     chunk and returns the list of its results, so memory stays bounded by one
     chunk. A result is never changed by later chunks: arrays that share memory
     with the chunk are copied, inside dicts, lists, tuples and dataclasses
