@@ -776,12 +776,13 @@ def write_jobs(jobs: Sequence[FigureJob], formats: Sequence[str], progress: Call
 class FigurePool:
     """Figures written by worker processes while the caller computes what comes next.
 
-    The workers are forked on entering; :meth:`submit` hands them jobs as they become known (pickled) and returns
-    at once; :meth:`wait` blocks until every job submitted is written and re-raises a worker's error. Leaving the
-    ``with`` block on an exception (an interrupt) drops the jobs not started and waits for those being written, so
-    that no worker writes into a directory the caller removes next. With ``workers`` <= 1 (:func:`figure_workers`:
-    not Linux) the jobs are written in this process by :meth:`wait`. Every file is the same as
-    :func:`write_figures` writes.
+    The workers are forked at the first :meth:`submit`, so that they inherit what the caller has loaded by then
+    (fonts, the mathtext parser: forked before the study's first run, they took ~0.4 s of CPU more each).
+    :meth:`submit` hands them jobs as they become known (pickled) and returns at once; :meth:`wait` blocks until
+    every job submitted is written and re-raises a worker's error. Leaving the ``with`` block on an exception (an
+    interrupt) drops the jobs not started and waits for those being written, so that no worker writes into a
+    directory the caller removes next. With ``workers`` <= 1 (:func:`figure_workers`: not Linux) the jobs are
+    written in this process by :meth:`wait`. Every file is the same as :func:`write_figures` writes.
     """
 
     def __init__(self, formats: Sequence[str], progress: Callable[[str], None] | None = None,
@@ -803,7 +804,6 @@ class FigurePool:
             _drawing()
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"),
                                              initializer=_worker_init, initargs=(True,))
-            self._pool.submit(int)  # forks every worker now (fork context: all at the first submit), not waited for
         return self
 
     def submit(self, jobs: Sequence[FigureJob]) -> None:

@@ -548,8 +548,8 @@ class StudyWriter:
     is finished (:meth:`add`, e.g. ``study.run(on_run=writer.add)``), drawn while the rest is computed; :meth:`finish`
     writes the tables and reports, the reports' text converted while the last figures are drawn.
 
-    A ``with`` block: the workers are started on entering (:class:`fwsens.plots.FigurePool`) and stopped on leaving,
-    on an error before anything is removed.
+    A ``with`` block: the workers (:class:`fwsens.plots.FigurePool`) are started with the first run's figures and
+    stopped on leaving, on an error before anything is removed.
     """
 
     def __init__(self, out: Path, fmt: str, progress: Progress | None = None, workers: int | None = None) -> None:

@@ -303,8 +303,8 @@ def test_a_figure_pool_writes_what_one_process_writes_and_stops_its_workers_on_a
     for name in names:
         assert (one / name).read_bytes() == (pooled / name).read_bytes(), name
     with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2) as pool:
-        workers = list(pool._pool._processes.values())
         pool.submit([(s, dropped, None) for s in specs * 4])
+        workers = list(pool._pool._processes.values())
         raise KeyboardInterrupt
     assert len(workers) == 2 and not any(p.is_alive() for p in workers)  # none left writing into the folder
     written = set(dropped.iterdir())
