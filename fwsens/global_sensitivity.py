@@ -63,15 +63,61 @@ def problem(model: Model, *, spread: float = 0.1, bounds: Mapping[str, tuple[flo
     return {"num_vars": len(names), "names": names, "bounds": out}
 
 
+#: What :func:`sobol` and :func:`morris` do with samples that are unstable at the speed (a vehicle beyond its
+#: critical speed: its response grows without bound, and a few such samples dominate every variance).
+UNSTABLE = ("fail", "exclude", "keep")
+
+
+def unstable_samples(model: Model, P: np.ndarray, speed_kmh: float) -> np.ndarray:
+    """Mask of the rows of ``P`` (vehicles, (N, n_b)) whose system matrix at rest has an eigenvalue with real
+    part >= 0 at ``speed_kmh`` (not asymptotically stable; for a nonlinear model: its linearisation at rest)."""
+    from fwsens import _core
+    from fwsens.units import KMH
+
+    capsule, y, u = model.capsule(), np.zeros(model.n_y), np.zeros(len(model.inputs))
+    c = np.array([speed_kmh * KMH])
+    A = np.array([_core.call_kernel(capsule, "A", 0.0, y, b, c, u) for b in np.asarray(P, dtype=float)])
+    A = A.reshape(len(P), model.n_z, model.n_z)
+    return np.linalg.eigvals(A).real.max(axis=1) >= 0
+
+
+@dataclass(frozen=True)
+class _Evaluated:
+    X: np.ndarray  # the samples solved (without an excluded group)
+    Y: np.ndarray
+    unstable: int  # samples of the design that are unstable
+    excluded: int  # samples left out with their group
+
+
 def _evaluate(model: Model, prob: dict[str, Any], X: np.ndarray, speed_kmh: float, steer: Maneuver, t: Any,
-              quantity: str, base: ParamsLike, method: str = "auto") -> np.ndarray:
+              quantity: str, base: ParamsLike, method: str, unstable: str, group: int, what: str,
+              unit: str) -> _Evaluated:
+    """Solve the samples ``X``; ``group``: rows of one estimator ``unit`` (a Saltelli block, a Morris trajectory)."""
     Choice(QUANTITIES).check(quantity, "quantity")
+    unstable = Choice(UNSTABLE).check(unstable, "unstable")
     b0 = model.params_vector(base)
     P = np.tile(b0, (len(X), 1))
     for k, n in enumerate(prob["names"]):
         P[:, model.parameter_names.index(n)] = X[:, k]
+    bad = unstable_samples(model, P, speed_kmh) if model.n_z else np.zeros(len(P), bool)
+    n_bad, excluded = int(bad.sum()), 0
+    if n_bad and unstable == "fail":
+        first = P[int(np.argmax(bad))]
+        example = ", ".join(f"{n}={first[model.parameter_names.index(n)]:.4g}" for n in prob["names"])
+        raise ValueError(
+            f"{what}: {n_bad} of {len(P)} samples ({100 * n_bad / len(P):.2g} %) are unstable at {speed_kmh:g} km/h "
+            f"(e.g. {example}); their growing responses would dominate the indices; accepted: unstable='exclude' "
+            f"(leave out each {unit} of {group} samples that holds one), unstable='keep' (use them, counted in the "
+            "result), or narrower bounds")
+    if n_bad and unstable == "exclude":
+        drop = np.repeat(bad.reshape(-1, group).any(axis=1), group)
+        excluded = int(drop.sum())
+        if excluded == len(P):
+            raise ValueError(f"{what}: every {unit} holds an unstable vehicle at {speed_kmh:g} km/h "
+                             f"({n_bad} of {len(P)} samples); accepted: narrower bounds or another speed")
+        P, X = P[~drop], X[~drop]
     parts = simulate_batch(model, P, speed_kmh, steer, t, method=method, reduce=QUANTITIES[quantity])
-    return np.concatenate(parts)
+    return _Evaluated(X, np.concatenate(parts), n_bad, excluded)
 
 
 @dataclass(frozen=True)
@@ -91,6 +137,11 @@ class Indices:
         ``"sobol"`` or ``"morris"``.
     quantity
         The response quantity (a key of :data:`QUANTITIES`).
+    unstable
+        Samples of the design that were unstable at the speed (see :data:`UNSTABLE`).
+    excluded
+        Samples left out with their Saltelli block or Morris trajectory (``unstable="exclude"``); the
+        indices are estimated from the others.
     salib
         SALib's ``ResultDict`` as its analyser returned it (all its keys, e.g. ``S2`` of Sobol);
         see :meth:`to_salib`.
@@ -102,6 +153,8 @@ class Indices:
     method: str = ""
     quantity: str = ""
     salib: Any = field(default=None, repr=False, compare=False)
+    unstable: int = 0
+    excluded: int = 0
 
     def to_salib(self) -> Any:
         """SALib's own ``SALib.util.results.ResultDict`` (a dict with ``to_df()`` and ``plot()``).
@@ -162,7 +215,11 @@ class Indices:
         main = "" if key is None else ": " + key + " " + ", ".join(
             f"{n}={float(v):.3g}" for n, v in list(zip(self.names, self.values[key], strict=False))[:8])
         what = " ".join(filter(None, (self.method, f"of {self.quantity}" if self.quantity else "")))
-        return f"<fwsens Indices {what + ', ' if what else ''}{self.evaluations} solves{main}>"
+        flag = ""
+        if self.unstable:
+            flag = f", {self.unstable} unstable samples" + (f" ({self.excluded} excluded)" if self.excluded else
+                                                             " (kept)")
+        return f"<fwsens Indices {what + ', ' if what else ''}{self.evaluations} solves{flag}{main}>"
 
     def _repr_html_(self) -> str:
         """A small HTML table: one row per design variable, one column per index.
@@ -177,16 +234,23 @@ class Indices:
         keys = [k for k, v in self.values.items() if np.ndim(v) == 1 and len(v) == len(self.names)]
         body = [(n, *(_display.num(self.values[k][j]) for k in keys)) for j, n in enumerate(self.names)]
         return _display.table(f"Indices ({self.method or 'global'})",
-                              [("quantity", self.quantity), ("solves", self.evaluations)], ("name", *keys), body)
+                              [("quantity", self.quantity), ("solves", self.evaluations),
+                               ("unstable samples", self.unstable), ("excluded", self.excluded)],
+                              ("name", *keys), body)
 
 
 def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuver, t: Any = 3.0,
           quantity: str = "r_final", n_base: int = 1024, seed: int = 0, base: ParamsLike = None,
-          method: str = "auto") -> Indices:
+          method: str = "auto", unstable: str = "fail") -> Indices:
     """First-order and total Sobol indices (Saltelli sampling, n_base (2 d + 2) solves).
 
     The solves are one :func:`fwsens.simulate_batch` with ``method`` (as there; ``auto``: exact for a
-    linear model, cvodes - vehicles in C on every CPU - for a nonlinear one).
+    linear model, cvodes - vehicles in C on every CPU - for a nonlinear one). Samples unstable at the
+    speed (beyond the critical speed) are counted first; ``unstable``: ``"fail"`` (a ValueError with
+    the count and an example), ``"exclude"`` (each Saltelli block of 2 d + 2 samples that holds one is
+    left out; the estimators use the other blocks, so the indices are those of the stable part of the
+    ranges, where responses near the boundary still grow large) or ``"keep"`` (solved as they are). The
+    result records ``unstable`` and ``excluded``.
 
     Returns
     -------
@@ -207,18 +271,21 @@ def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuv
     n_base = Integer(1).check(n_base, "n_base")
     seed = Integer(0).check(seed, "seed")
     X = sample.sample(prob, n_base, calc_second_order=True, seed=seed)
-    Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base, method)
-    r = analyze.analyze(prob, Y, calc_second_order=True, seed=seed)
+    ev = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base, method, unstable,
+                   2 * prob["num_vars"] + 2, "sobol", "Saltelli block")
+    r = analyze.analyze(prob, ev.Y, calc_second_order=True, seed=seed)
     keys = ("S1", "S1_conf", "ST", "ST_conf")
-    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(Y), "sobol", quantity, r)
+    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(ev.Y), "sobol", quantity, r,
+                   ev.unstable, ev.excluded)
 
 
 def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuver, t: Any = 3.0,
            quantity: str = "r_final", trajectories: int = 200, levels: int = 4, seed: int = 0,
-           base: ParamsLike = None, method: str = "auto") -> Indices:
+           base: ParamsLike = None, method: str = "auto", unstable: str = "fail") -> Indices:
     """Morris elementary effects: mu_star (importance) and sigma (interaction / nonlinearity).
 
-    The solves are one :func:`fwsens.simulate_batch` with ``method`` (as for :func:`sobol`).
+    The solves are one :func:`fwsens.simulate_batch` with ``method``, unstable samples handled as by
+    :func:`sobol` (``"exclude"`` leaves out each trajectory of d + 1 samples that holds one).
 
     Returns
     -------
@@ -240,10 +307,12 @@ def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneu
     levels = Integer(2).check(levels, "levels")
     seed = Integer(0).check(seed, "seed")
     X = sample.sample(prob, trajectories, num_levels=levels, seed=seed)
-    Y = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base, method)
-    r = analyze.analyze(prob, X, Y, num_levels=levels, seed=seed)
+    ev = _evaluate(model, prob, X, speed_kmh, steer, t, quantity, base, method, unstable, prob["num_vars"] + 1,
+                   "morris", "trajectory")
+    r = analyze.analyze(prob, ev.X, ev.Y, num_levels=levels, seed=seed)
     keys = ("mu", "mu_star", "sigma", "mu_star_conf")
-    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(Y), "morris", quantity, r)
+    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(ev.Y), "morris", quantity, r,
+                   ev.unstable, ev.excluded)
 
 
 @dataclass(frozen=True)

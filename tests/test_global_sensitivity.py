@@ -71,7 +71,7 @@ def test_nonlinear_quantities_are_the_single_cvodes_solves(nonlinear):
     # method "auto" takes the nonlinear model to the CVODES batch in C: each value is its vehicle's own solve
     prob = gs.problem(nonlinear, spread=0.1, names=NL_NAMES)
     X = np.array(prob["bounds"]).mean(axis=1) * np.array([[0.95, 1.0, 1.05], [1.05, 0.95, 1.0]])
-    Y = gs._evaluate(nonlinear, prob, X, 80.0, STEER, 3.0, "r_final", None)
+    Y = gs._evaluate(nonlinear, prob, X, 80.0, STEER, 3.0, "r_final", None, "auto", "fail", 1, "test", "sample").Y
     for i in range(len(X)):
         params = dict(zip(NL_NAMES, X[i]))
         r = fwsens.simulate(nonlinear, params, speed_kmh=80, steer=STEER, method="cvodes").states[-1, 1]
@@ -105,3 +105,71 @@ def test_propagate_on_the_nonlinear_model(nonlinear):
     p = gs.propagate(nonlinear, None, {"mu_f": 0.05}, speed_kmh=80, steer=STEER)
     res = fwsens.simulate(nonlinear, speed_kmh=80, steer=STEER, method="cvodes")
     np.testing.assert_array_equal(p.std[:, 1], np.abs(res.sensitivity("r", "mu_f")) * 0.05)
+
+
+# ---- unstable samples (issue 15.3) ------------------------------------------------------------------
+
+WIDE = 0.3  # +-30 %: about 2 % of the vehicles are beyond their critical speed at 80 km/h
+
+
+def _independent_unstable_count(model, prob, X):
+    """Samples with an eigenvalue of A (the public Model.A) in the closed right half plane."""
+    b0 = np.array([model.nominal[n] for n in model.parameter_names])
+    count = 0
+    for row in X:
+        b = b0.copy()
+        for k, n in enumerate(prob["names"]):
+            b[model.parameter_names.index(n)] = row[k]
+        count += np.linalg.eigvals(model.A(b, speed_kmh=80)).real.max() >= 0
+    return int(count)
+
+
+def test_unstable_samples_fail_by_default_with_the_count(model):
+    from SALib.sample import sobol as sample
+
+    prob = gs.problem(model, spread=WIDE)
+    X = sample.sample(prob, 128, calc_second_order=True, seed=0)
+    want = _independent_unstable_count(model, prob, X)
+    assert want > 0
+    with pytest.raises(ValueError) as err:
+        gs.sobol(model, prob, speed_kmh=80, steer=STEER, n_base=128)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"sobol: {want} of {len(X)} samples")
+    assert "unstable='exclude'" in msg and "unstable='keep'" in msg
+
+
+@pytest.mark.parametrize("how", ["sobol", "morris"])
+def test_exclude_leaves_out_whole_units_and_counts_them(model, how):
+    prob = gs.problem(model, spread=WIDE)
+    d = prob["num_vars"]
+    if how == "sobol":
+        res = gs.sobol(model, prob, speed_kmh=80, steer=STEER, n_base=128, unstable="exclude")
+        total, unit = 128 * (2 * d + 2), 2 * d + 2
+    else:
+        res = gs.morris(model, prob, speed_kmh=80, steer=STEER, trajectories=60, unstable="exclude")
+        total, unit = 60 * (d + 1), d + 1
+    assert res.unstable > 0 and res.excluded >= res.unstable and res.excluded % unit == 0
+    assert res.evaluations == total - res.excluded
+    assert all(np.all(np.isfinite(v)) for v in res.values.values())
+    assert f"{res.unstable} unstable samples ({res.excluded} excluded)" in repr(res)
+
+
+def test_keep_solves_every_sample_and_says_so(model):
+    prob = gs.problem(model, spread=WIDE)
+    res = gs.sobol(model, prob, speed_kmh=80, steer=STEER, n_base=64, unstable="keep")
+    assert res.evaluations == 64 * (2 * prob["num_vars"] + 2) and res.unstable > 0 and res.excluded == 0
+    assert "(kept)" in repr(res)
+
+
+def test_a_stable_design_is_the_same_under_every_policy(model):
+    prob = gs.problem(model, spread=0.1)
+    runs = [gs.sobol(model, prob, speed_kmh=80, steer=STEER, n_base=64, unstable=u) for u in gs.UNSTABLE]
+    assert all(r.unstable == 0 and r.excluded == 0 for r in runs)
+    for r in runs[1:]:
+        for k in ("S1", "ST"):  # (SALib's bootstrap confidences are not reproducible even with its seed)
+            np.testing.assert_array_equal(r.values[k], runs[0].values[k])
+
+
+def test_unknown_policy_is_one_clear_line(model):
+    with pytest.raises(ValueError, match=r"^unstable = 'drop'.*accepted"):
+        gs.sobol(model, gs.problem(model), speed_kmh=80, steer=STEER, n_base=8, unstable="drop")
