@@ -7,6 +7,10 @@ new   : fwsens.plots.write_figures with marks, second panels and mathtext labels
 again : the same specs once more on the same Renderer (a replay's figures: labels already parsed).
 
 Run: python3 bench/bench_figures.py [--repeat N]
+
+--compare A B: instead, the largest pixel difference between the PNGs of two output folders (say two `fwsens study
+--out` runs, before and after a change to the figures), every PNG decoded (matplotlib.image.imread) and compared
+by relative path, the images a report.html embeds included; exit status 1 if any differs or is missing.
 """
 
 from __future__ import annotations
@@ -61,10 +65,45 @@ def timed(what: str, n: int, run: Callable[[], object], repeat: int) -> float:
     return best_cpu / n
 
 
+def _pngs(folder: Path) -> dict[str, bytes]:
+    """Every PNG below ``folder`` by relative path, with those embedded in its report.html files (``page#k``)."""
+    import base64
+    import re
+
+    found = {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*.png"))}
+    for page in sorted(folder.rglob("*.html")):
+        for k, data in enumerate(re.findall(r'src="data:image/png;base64,([^"]*)"', page.read_text())):
+            found[f"{page.relative_to(folder)}#{k}"] = base64.b64decode(data)
+    return found
+
+
+def compare(a: Path, b: Path) -> int:
+    """Print the largest pixel difference of the PNGs of two folders; 1 if any differs or is in one only."""
+    import io
+
+    import numpy as np
+    from matplotlib.image import imread
+
+    pa, pb = _pngs(a), _pngs(b)
+    worst, bad = 0.0, sorted(set(pa) ^ set(pb))
+    for name in sorted(set(pa) & set(pb)):
+        x, y = (imread(io.BytesIO(d), format="png") for d in (pa[name], pb[name]))
+        diff = float(np.abs(x.astype(float) - y.astype(float)).max()) if x.shape == y.shape else float("inf")
+        worst = max(worst, diff)
+        if diff:
+            bad.append(f"{name}: {diff:g}")
+    print(f"{len(set(pa) & set(pb))} PNGs compared, largest pixel difference {worst:g} (0-1 scale)"
+          + "".join(f"\n  {line}" for line in bad))
+    return 1 if bad else 0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--compare", nargs=2, type=Path, metavar=("A", "B"))
     args = parser.parse_args()
+    if args.compare:
+        raise SystemExit(compare(*args.compare))
     run = study.run_study(sweep_step_kmh=None)
     events = products.events(run.results, run.steady)
     normalised = [(n, s, v) for n, (s, v) in study.NORMALISED_FIGURES.items() if v in run.results]
