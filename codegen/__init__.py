@@ -6,7 +6,7 @@ Never imported by the ``fwsens`` runtime.
 #: Bumped whenever generated code changes shape; the runtime refuses other versions.
 GENERATOR_VERSION = "2.0"
 #: Written into fwsens/include/fwsens_kernel.h (FWS_KERNEL_ABI) by `make generate`.
-KERNEL_ABI = 2
+KERNEL_ABI = 3
 #: C flags of every generated kernel, wherever it is compiled: setup.py (shipped models), fwsens.modelbuild (a
 #: user's model) and `generate`'s compile-time probe. -g0: no debug info in the wheel.
 KERNEL_CFLAGS = ("-O3", "-g0", "-std=c99", "-Wno-unused-function")

@@ -18,7 +18,7 @@ partly misprinted) forms are replayed.
 from __future__ import annotations
 
 import random
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import sympy as sp
 
@@ -52,6 +52,10 @@ class Derivation:
     linear: bool
     coupled_linear: bool
     replaces: tuple[str, ...] = ()  # which of "f_z", "f_b" the variant overrides in the sensitivity equations
+    # the outputs (n_o), and their derivatives d g/dz (n_o, n_z), d g/db (n_o, n_b)
+    g: sp.Matrix = field(default_factory=lambda: sp.zeros(0, 1))
+    g_z: sp.Matrix = field(default_factory=lambda: sp.zeros(0, 0))
+    g_b: sp.Matrix = field(default_factory=lambda: sp.zeros(0, 0))
 
     @property
     def n_y(self) -> int:
@@ -160,6 +164,9 @@ def derive(
     )
     coupled = sp.Matrix(list(f) + [dS[i, j] for i in range(len(z)) for j in range(len(b))])
     coupled_jac = _coupled_jacobian(A, fz_used, fb_used, S, z)
+    g = sp.Matrix([sp.sympify(o.expr) for o in spec.outputs]) if spec.outputs else sp.zeros(0, 1)
+    g_z = g.jacobian(z) if spec.outputs else sp.zeros(0, len(z))
+    g_b = g.jacobian(b) if spec.outputs else sp.zeros(0, len(b))
     return Derivation(
         spec=spec,
         variant=variant,
@@ -181,6 +188,9 @@ def derive(
         linear=is_linear(f, list(z) + list(u)),
         coupled_linear=is_linear(coupled, list(y) + list(u)),
         replaces=tuple(name for name, override in (("f_z", f_z), ("f_b", f_b)) if override is not None),
+        g=g,
+        g_z=g_z,
+        g_b=g_b,
     )
 
 

@@ -10,7 +10,8 @@ is kept by hand.
 
 All functions share one C signature ``(t, y, b, c, u, out)``; ``reads`` says how
 much of ``y`` a function reads (the coupled state or only the states ``z``).
-Sizes are products of ``n_z, n_b, n_u, n_c, n_y``; every output is row-major.
+Sizes are products of ``n_z, n_b, n_u, n_c, n_y, n_o`` (n_o: the model's outputs); every output is
+row-major.
 """
 
 from __future__ import annotations
@@ -81,4 +82,10 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
                    lambda d: _f_b_used_by(d, d.u), linear_only=True),
     KernelFunction("rhs_u", ("n_y", "n_u"), "n_y", "input matrix d rhs/du of the coupled system",
                    lambda d: _rowmajor(d.coupled.jacobian(d.u)) if d.u else [], linear_only=True),
+    KernelFunction("out", ("n_o",), "n_z", "the model's outputs g(z, b, u; c) (slip angles, lateral acceleration)",
+                   lambda d: list(d.g)),
+    KernelFunction("out_z", ("n_o", "n_z"), "n_z", "dg/dz: with S, the outputs' sensitivities g_z S + g_b",
+                   lambda d: _rowmajor(d.g_z)),
+    KernelFunction("out_b", ("n_o", "n_b"), "n_z", "dg/db, the explicit part of the outputs' sensitivities",
+                   lambda d: _rowmajor(d.g_b)),
 )

@@ -24,7 +24,7 @@ from . import GENERATOR_VERSION, KERNEL_ABI
 from .derive import Derivation, cse
 from .hashing import CODEGEN, TEMPLATES, generator_sha256, source_sha256
 from .kernel_table import KERNEL_FUNCTIONS
-from .spec import ModelSpec
+from .spec import ModelSpec, Output
 
 #: The shared seam, rendered from the kernel table: (template, path relative to the repository root).
 SEAM_FILES = (("fwsens_kernel.h.j2", "fwsens/include/fwsens_kernel.h"), ("kernel_api.pxd.j2", "fwsens/kernel_api.pxd"))
@@ -172,6 +172,17 @@ def latex_context(d: Derivation) -> dict[str, object]:
     }
 
 
+def _output_json(o: Output) -> dict[str, object]:
+    out: dict[str, object] = {"name": o.name, "unit": o.unit, "description": o.description,
+                              "latex": o.latex if o.latex is not None else o.name}
+    if o.limit is not None:
+        out["limit"] = o.limit
+        out["limit_note"] = o.limit_note
+    if o.display is not None:
+        out["display_unit"], out["display_factor"] = o.display
+    return out
+
+
 def model_json(d: Derivation, source: Path, variants: list[Derivation], variant_notes: dict[str, str]) -> str:
     spec: ModelSpec = d.spec
 
@@ -202,6 +213,7 @@ def model_json(d: Derivation, source: Path, variants: list[Derivation], variant_
         "inputs": [q(x) for x in spec.inputs],
         "fixed": [q(x) for x in spec.fixed],
         "coupled_state_names": list(d.y_names),
+        "outputs": [_output_json(o) for o in spec.outputs],
         "kernel_functions": [fn.as_json() | {"generated": not fn.linear_only or d.coupled_linear}
                              for fn in KERNEL_FUNCTIONS],
         "variants": [{"name": v.variant, "replaces": list(v.replaces), "note": variant_notes[v.variant]}
@@ -243,6 +255,7 @@ def render_model(
         "n_u": len(base.u),
         "n_c": len(base.c),
         "n_y": base.n_y,
+        "n_o": len(spec.outputs),
         "functions": KERNEL_FUNCTIONS,
         "kernels": [kernel_context(base)] + [kernel_context(v) for v in variants],
         "variant_notes": variant_notes,

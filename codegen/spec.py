@@ -36,6 +36,26 @@ class Quantity:
 
 
 @dataclass(frozen=True)
+class Output:
+    """A quantity computed from the states, inputs and parameters, e.g. a slip angle or the lateral acceleration.
+
+    ``expr`` may use the states, design variables, inputs and fixed parameters. The pipeline derives its
+    derivatives, so the runtime has the output's sensitivities ``d out/db = d out/dz S + d out/db``.
+    ``limit`` (SI, optional) is the model's range of validity for it: ``|out| <= limit``; ``limit_note``
+    says why, in a few words (e.g. "linear tyres"), and ``display`` how the limit is shown (unit, factor).
+    """
+
+    expr: sp.Expr
+    name: str
+    unit: str
+    description: str
+    latex: str | None = None
+    limit: float | None = None
+    limit_note: str = ""
+    display: tuple[str, float] | None = None  # (unit, SI value of one display unit), e.g. ("deg", pi/180)
+
+
+@dataclass(frozen=True)
 class ModelSpec:
     """A model ready for derivation.
 
@@ -53,6 +73,7 @@ class ModelSpec:
     rhs: tuple[sp.Expr, ...]
     reference: str = ""
     extra: dict[str, str] = field(default_factory=dict)
+    outputs: tuple[Output, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.rhs) != len(self.states):
@@ -70,6 +91,15 @@ class ModelSpec:
                 raise ValueError(
                     f"model {self.name}: rhs[{i}] uses undeclared symbols {sorted(map(str, stray))}"
                 )
+        for o in self.outputs:
+            stray = sp.sympify(o.expr).free_symbols - allowed
+            if stray:
+                raise ValueError(f"model {self.name}: output {o.name} uses undeclared symbols "
+                                 f"{sorted(map(str, stray))}")
+            if o.name in names or [x.name for x in self.outputs].count(o.name) > 1:
+                raise ValueError(f"model {self.name}: output name {o.name!r} is already used")
+            if o.limit is not None and not o.limit > 0:
+                raise ValueError(f"model {self.name}: output {o.name} limit {o.limit!r}; accepted > 0")
 
     def all_quantities(self) -> tuple[Quantity, ...]:
         return self.states + self.design_variables + self.inputs + self.fixed

@@ -174,6 +174,17 @@ class Model:
     def n_y(self) -> int:
         return self.n_z * (1 + self.n_b)
 
+    @property
+    def outputs(self) -> tuple[dict[str, Any], ...]:
+        """The model's outputs (e.g. slip angles, lateral acceleration): name, unit, description, latex and,
+        where the model declares its range of validity, ``limit`` (SI: ``|output| <= limit``) and
+        ``limit_note``; ``display_unit``/``display_factor`` show them (see :mod:`fwsens.validity`)."""
+        return tuple(self.meta.get("outputs", ()))
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(o["name"] for o in self.outputs)
+
     def with_variant(self, variant: str) -> Model:
         """The same model with the kernels of ``variant`` (e.g. a printed-equation replay)."""
         if variant not in self.variants:
@@ -313,7 +324,8 @@ class Model:
         if spec is None:
             raise ValueError(f"kernel function {name!r}: accepted {', '.join(self.kernel_functions)}")
         n = self.n_y if spec["reads"] == "n_y" else self.n_z
-        sizes = {"n_z": self.n_z, "n_b": self.n_b, "n_u": len(self.inputs), "n_c": len(self.fixed), "n_y": self.n_y}
+        sizes = {"n_z": self.n_z, "n_b": self.n_b, "n_u": len(self.inputs), "n_c": len(self.fixed), "n_y": self.n_y,
+                 "n_o": len(self.outputs)}
         y = np.zeros(n) if y is None else y
         delta = np.zeros(len(self.inputs)) if delta is None else delta
         out = _core.call_kernel(self.capsule(), name, t, self._z(y, n), self.params_vector(p),

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from ..spec import Quantity
+from ..spec import Output, Quantity
 
 POSITIVE = {"lower": 0.0, "lower_open": True}
 
@@ -54,3 +54,27 @@ def linear_balances(s: dict[str, sp.Symbol], alpha_f: sp.Expr, alpha_r: sp.Expr)
     ]
     sol = sp.solve(balances, [s["beta_dot"], s["r_dot"]], dict=True)[0]
     return sp.simplify(sol[s["beta_dot"]]), sp.simplify(sol[s["r_dot"]])
+
+
+#: Standard gravity [m/s^2]: the unit g of lateral accelerations.
+G0 = 9.80665
+DEG = sp.pi / 180
+
+#: Where linear tyres and small angles stop describing a car: |slip angle| <= 4 deg, |a_y| <= 0.4 g.
+LINEAR_SLIP_LIMIT_DEG = 4.0
+LINEAR_AY_LIMIT_G = 0.4
+
+
+def linear_outputs(s: dict[str, sp.Symbol], alpha_f: sp.Expr, alpha_r: sp.Expr,
+                   rhs: tuple[sp.Expr, sp.Expr]) -> tuple[Output, ...]:
+    """Slip angles and lateral acceleration ``a_y = V (beta' + r)``, with the linear-tyre range as their limits."""
+    note = "linear tyres and small angles"
+    deg, g = float(DEG), G0
+    return (
+        Output(alpha_f, "alpha_f", "rad", "front axle slip angle", r"\alpha_f", LINEAR_SLIP_LIMIT_DEG * deg, note,
+               ("deg", deg)),
+        Output(alpha_r, "alpha_r", "rad", "rear axle slip angle", r"\alpha_r", LINEAR_SLIP_LIMIT_DEG * deg, note,
+               ("deg", deg)),
+        Output(sp.simplify(s["V"] * (rhs[0] + s["r"])), "a_y", "m/s^2", "lateral acceleration", "a_y",
+               LINEAR_AY_LIMIT_G * g, note, ("g", g)),
+    )

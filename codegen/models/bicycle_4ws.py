@@ -20,6 +20,7 @@ def build() -> ModelSpec:
     delta_r = k_r * delta_f
     alpha_f = s["beta"] + s["lf"] * s["r"] / s["V"] - delta_f
     alpha_r = s["beta"] - s["lr"] * s["r"] / s["V"] - delta_r
+    rhs = _bicycle.linear_balances(s, alpha_f, alpha_r)
     return ModelSpec(
         name="bicycle_4ws",
         title="Linear bicycle model, four-wheel steering (rear = k_r x front)",
@@ -31,6 +32,7 @@ def build() -> ModelSpec:
         ),
         inputs=(Quantity(delta_f, "delta_f", "rad", "front wheel steer angle", latex=r"\delta_f"),),
         fixed=(_bicycle.speed(s),),
-        rhs=_bicycle.linear_balances(s, alpha_f, alpha_r),
+        rhs=rhs,
+        outputs=_bicycle.linear_outputs(s, alpha_f, alpha_r, rhs),
         reference="the study's model (Eq. 3) with rear steer, its future work",
     )

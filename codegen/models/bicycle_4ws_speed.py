@@ -19,6 +19,7 @@ def build() -> ModelSpec:
     delta_r = (k0 + k1 * s["V"]) * delta_f
     alpha_f = s["beta"] + s["lf"] * s["r"] / s["V"] - delta_f
     alpha_r = s["beta"] - s["lr"] * s["r"] / s["V"] - delta_r
+    rhs = _bicycle.linear_balances(s, alpha_f, alpha_r)
     return ModelSpec(
         name="bicycle_4ws_speed",
         title="Linear bicycle model, four-wheel steering with k_r = k_r0 + k_r1 V",
@@ -32,6 +33,7 @@ def build() -> ModelSpec:
         ),
         inputs=(Quantity(delta_f, "delta_f", "rad", "front wheel steer angle", latex=r"\delta_f"),),
         fixed=(_bicycle.speed(s),),
-        rhs=_bicycle.linear_balances(s, alpha_f, alpha_r),
+        rhs=rhs,
+        outputs=_bicycle.linear_outputs(s, alpha_f, alpha_r, rhs),
         reference="the study's model (Eq. 3) with speed-dependent rear steer",
     )

@@ -22,6 +22,7 @@ def build() -> ModelSpec:
     # Small-angle kinematics: slip angle of each axle (tyre velocity direction minus wheel heading).
     alpha_f = s["beta"] + s["lf"] * s["r"] / s["V"] - delta_f
     alpha_r = s["beta"] - s["lr"] * s["r"] / s["V"]
+    rhs = _bicycle.linear_balances(s, alpha_f, alpha_r)
     return ModelSpec(
         name="bicycle_fws",
         title=TITLE,
@@ -33,6 +34,7 @@ def build() -> ModelSpec:
         design_variables=_bicycle.table1(s),
         inputs=(Quantity(delta_f, "delta_f", "rad", "front wheel steer angle", latex=r"\delta_f"),),
         fixed=(_bicycle.speed(s),),
-        rhs=_bicycle.linear_balances(s, alpha_f, alpha_r),
+        rhs=rhs,
+        outputs=_bicycle.linear_outputs(s, alpha_f, alpha_r, rhs),
         reference="the study's Eq. (3); nominal values from its Table 1",
     )

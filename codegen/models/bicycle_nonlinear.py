@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from ..spec import ModelSpec, Quantity
+from ..spec import ModelSpec, Output, Quantity
 from . import _bicycle
 
 G = sp.Rational(981, 100)  # gravity [m/s^2]
@@ -27,7 +27,12 @@ def magic_formula(alpha: sp.Expr, K: sp.Expr, D: sp.Expr, C: sp.Expr, E: sp.Expr
     return -D * sp.sin(C * sp.atan(x - E * (x - sp.atan(x))))
 
 
+#: Beyond this side slip the car is spinning: a single-track model at constant forward speed says little there.
+SIDESLIP_LIMIT_DEG = 45.0
+
+
 def build() -> ModelSpec:
+    deg = float(_bicycle.DEG)
     s = _bicycle.symbols()
     mu_f, mu_r, C_f, C_r = sp.symbols("mu_f mu_r C_f C_r", positive=True)
     E_f, E_r = sp.symbols("E_f E_r", real=True)
@@ -63,5 +68,14 @@ def build() -> ModelSpec:
         inputs=(Quantity(delta_f, "delta_f", "rad", "front wheel steer angle", latex=r"\delta_f"),),
         fixed=(_bicycle.speed(s),),
         rhs=(beta_dot, r_dot),
+        outputs=(
+            Output(alpha_f, "alpha_f", "rad", "front axle slip angle", r"\alpha_f", display=("deg", deg)),
+            Output(alpha_r, "alpha_r", "rad", "rear axle slip angle", r"\alpha_r", display=("deg", deg)),
+            Output((F_f * sp.cos(delta_f) + F_r) / m, "a_y", "m/s^2", "lateral acceleration (F_f cos delta_f + F_r)/m",
+                   "a_y", display=("g", _bicycle.G0)),
+            # tan(beta) in the kinematics is singular at 90 deg, and the forward speed is held constant
+            Output(beta, "sideslip", "rad", "side-slip angle at the centre of gravity", r"\beta",
+                   SIDESLIP_LIMIT_DEG * deg, "constant forward speed, tan(beta) kinematics", ("deg", deg)),
+        ),
         reference="magic formula: H. B. Pacejka, Tire and Vehicle Dynamics (simplified, no offsets)",
     )

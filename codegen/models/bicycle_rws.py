@@ -13,6 +13,7 @@ def build() -> ModelSpec:
     delta_r = sp.Symbol("delta_r", real=True)
     alpha_f = s["beta"] + s["lf"] * s["r"] / s["V"]
     alpha_r = s["beta"] - s["lr"] * s["r"] / s["V"] - delta_r
+    rhs = _bicycle.linear_balances(s, alpha_f, alpha_r)
     return ModelSpec(
         name="bicycle_rws",
         title="Linear bicycle model, rear-wheel steering",
@@ -21,6 +22,7 @@ def build() -> ModelSpec:
         design_variables=_bicycle.table1(s),
         inputs=(Quantity(delta_r, "delta_r", "rad", "rear wheel steer angle", latex=r"\delta_r"),),
         fixed=(_bicycle.speed(s),),
-        rhs=_bicycle.linear_balances(s, alpha_f, alpha_r),
+        rhs=rhs,
+        outputs=_bicycle.linear_outputs(s, alpha_f, alpha_r, rhs),
         reference="the study's model (Eq. 3) with rear instead of front steer",
     )
