@@ -11,12 +11,13 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 import fwsens
-from fwsens import plots, products
+from fwsens import plots, products, validity
 from fwsens.config import RunConfig
 from fwsens.maneuvers import StepSteer
 from fwsens.models import Model, load_model
@@ -57,24 +58,37 @@ class RunOutcome:
                 "metrics": self.metrics}
 
 
-def stability(model: Model, params: dict[str, float], speed_kmh: float) -> float:
-    """Largest real part of the eigenvalues of A at rest [1/s]; >= 0 means not asymptotically stable."""
-    return float(np.max(np.linalg.eigvals(model.A(params, speed_kmh=speed_kmh)).real))
+def stability(model: Model, params: dict[str, float], speed_kmh: float, z: Any = None, delta: Any = None) -> float:
+    """Largest real part of the eigenvalues of A [1/s] at rest, or at the state ``z`` and input ``delta`` (a
+    nonlinear model's operating point); >= 0 means not asymptotically stable there."""
+    return float(np.max(np.linalg.eigvals(model.A(params, speed_kmh=speed_kmh, z=z, delta=delta)).real))
 
 
 def execute(cfg: RunConfig, progress: Progress | None = None) -> RunOutcome:
     """Simulate every speed, then compute every product (rankings, metrics with their sensitivities, figures)."""
     model = load_model(cfg.model)
-    results, unstable, warn = {}, [], {}
+    results: dict[float, Result] = {}
+    unstable: list[float] = []
+    warn: dict[float, list[str]] = {}
     step = isinstance(cfg.maneuver, StepSteer) and cfg.maneuver.t0 == 0 and cfg.maneuver.rate_deg_s is None
     for v in cfg.speeds_kmh:
-        lam = stability(model, cfg.params, v)
-        if lam >= 0:
-            unstable.append(v)
-            warn[v] = [f"the vehicle is unstable at {v:g} km/h (largest eigenvalue real part {lam:+.4g} 1/s);"
-                       " results computed anyway"]
         results[v] = simulate(model, cfg.params, speed_kmh=v, steer=cfg.maneuver, t=cfg.t_end, n_out=cfg.n_out,
                               method=cfg.method, rtol=cfg.rtol, atol=cfg.atol)
+        warn[v] = []
+        if model.linear:
+            lam, where = stability(model, cfg.params, v), ""
+        else:  # at the operating point the run reached (its last state and input), not at rest
+            res = results[v]
+            lam = stability(model, cfg.params, v, z=res.states[-1], delta=cfg.maneuver(res.t[-1:]))
+            where = f" at the operating point reached at t = {res.t[-1]:g} s"
+        if lam >= 0:
+            unstable.append(v)
+            warn[v].append(f"the vehicle is unstable at {v:g} km/h{where} (largest eigenvalue real part {lam:+.4g} "
+                           "1/s); results computed anyway")
+        found = validity.excursions(results[v])
+        if found:
+            warn[v].append(f"{v:g} km/h leaves the model's range of validity: {validity.summary(found)}; "
+                           "results computed anyway")
         if progress:
             progress(f"{v:g} km/h")
     metrics, skipped = products.metrics(results, step=step, skip=unstable)

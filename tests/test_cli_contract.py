@@ -17,6 +17,7 @@ CONFIG = """\
 model = "bicycle_fws"
 [maneuver]
 kind = "step"
+steering_wheel_deg = 7.5  # inside the linear-tyre range: no validity warning among the ones these tests count
 [run]
 speeds_kmh = [40, 80]
 t_end = 1.0

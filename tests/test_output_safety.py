@@ -27,6 +27,7 @@ CONFIG = """
 model = "bicycle_fws"
 [maneuver]
 kind = "step"
+steering_wheel_deg = 7.5  # inside the linear-tyre range: the only stderr lines are the ones these tests expect
 [run]
 speeds_kmh = [40, 80]
 t_end = 1.0
