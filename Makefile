@@ -20,8 +20,8 @@ setup:            ## system + Python dependencies, editable install with compile
 	@echo "make setup [3/3]: what was built"
 	$(PYTHON) -m fwsens info
 
-setup-dev:        ## after setup: the docs and lint extras too (sphinx stack, ruff, mypy, build), as CI uses them
-	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) --no-build-isolation -e ".[test,codegen,docs,lint]"
+setup-dev:        ## after setup: the docs, lint and commonroad extras too (sphinx stack, ruff, mypy, build), as CI uses them
+	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) --no-build-isolation -e ".[test,codegen,docs,lint,commonroad]"
 
 generate:         ## re-derive every model into generated/ (byte-identical when nothing changed)
 	$(PYTHON) -m codegen generate
