@@ -283,18 +283,36 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
     rows, warnings = [], {}
     for v, r in results.items():
         model = r.model
-        if v in skip or not (model.linear and {"lf", "lr"} <= set(model.parameter_names)):
-            continue
         found: dict[str, m.Metric] = {}
-        try:
-            found |= m.steady_state_metrics(model, r.params, r.speed_kmh)
-            if step:
-                found |= m.transient_metrics(r)
-        except ValueError as exc:
-            warnings[v] = [f"metrics at {r.speed_kmh:g} km/h skipped: {exc}"]
+        if v not in skip and model.linear and {"lf", "lr"} <= set(model.parameter_names):
+            try:
+                found |= m.steady_state_metrics(model, r.params, r.speed_kmh)
+                if step:
+                    found |= m.transient_metrics(r)
+            except ValueError as exc:
+                warnings[v] = [f"metrics at {r.speed_kmh:g} km/h skipped: {exc}"]
+        rated = fmvss126_of(r)
+        if isinstance(rated, str):
+            warnings.setdefault(v, []).append(f"FMVSS 126 measures at {r.speed_kmh:g} km/h skipped: {rated}")
+        elif rated is not None:
+            found |= {f"fmvss126_{k}": x for k, x in rated.metrics.items()}
         rows += [(r.speed_kmh, name, float(x.value), x.unit, p, float(x.gradient[j]))
                  for name, x in found.items() for j, p in enumerate(model.parameter_names)]
     return pd.DataFrame(rows, columns=list(METRIC_COLUMNS)), warnings
+
+
+def fmvss126_of(result: Result) -> Any:
+    """The FMVSS 126 rating (:func:`fwsens.standards.fmvss126`) of a sine-with-dwell run, None for another
+    manoeuvre, or why it cannot be rated (a string: a run too short, a model without a_y)."""
+    from fwsens.maneuvers import SineWithDwell
+    from fwsens.standards import fmvss126
+
+    if not isinstance(result.steer, SineWithDwell):
+        return None
+    try:
+        return fmvss126(result)
+    except ValueError as exc:
+        return str(exc)
 
 
 # ---- figure specifications -----------------------------------------------------------------------------

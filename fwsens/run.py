@@ -207,5 +207,11 @@ SUMMARY_HEADER = ["speed [km/h]", "stability", "r/delta [1/s]", "K_us [mrad/(m/s
 
 
 def summary_lines(out: RunOutcome) -> list[str]:
-    """The summary table as aligned text (``summary.txt``)."""
-    return text_table(SUMMARY_HEADER, summary_rows(out))
+    """The summary table as aligned text (``summary.txt``), then the FMVSS 126 rating of a sine with dwell."""
+    lines = text_table(SUMMARY_HEADER, summary_rows(out))
+    for v, res in out.results.items():
+        rated = products.fmvss126_of(res)
+        if rated is not None and not isinstance(rated, str):
+            lines += ["", f"FMVSS 126 at {v:g} km/h (the standard's limits; its test conditions are the run's):"]
+            lines += ["  " + line for line in rated.lines()]
+    return lines

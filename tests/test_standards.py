@@ -1,0 +1,95 @@
+"""FMVSS 126 measures of a sine-with-dwell run and their derivatives (issue 15.2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import cumulative_trapezoid, trapezoid
+
+import fwsens
+from fwsens.maneuvers import SineWithDwell, StepSteer
+from fwsens.standards import FMVSS126_LIMITS, fmvss126
+
+SWD = SineWithDwell(90, 16)
+NAMES = ("yaw_rate_ratio_1s", "yaw_rate_ratio_1_75s", "lateral_displacement")
+
+
+def rated(model, b, method, steer=SWD, **kw):
+    res = fwsens.simulate(model, b, speed_kmh=80, steer=steer, t=4.0, method=method, **kw)
+    return fmvss126(res)
+
+
+@pytest.mark.parametrize("name, method, rel, tol, kw", [
+    # exact: the measures are smooth functions of b on a fixed grid; 1e-6 steps leave ~1e-9 of rounding
+    ("bicycle_fws", "exact", 1e-6, 1e-6, {}),
+    # cvodes at rtol 1e-11: the solver's error over a 1e-4 step is ~1e-7, the truncation ~1e-8
+    ("bicycle_nonlinear", "cvodes", 1e-4, 1e-4, {"rtol": 1e-11, "atol": 1e-14}),
+])
+def test_each_derivative_equals_central_differences_of_the_measure(name, method, rel, tol, kw):
+    model = fwsens.load_model(name)
+    b = np.array([model.nominal[n] for n in model.parameter_names])
+    base = rated(model, b, method, **kw)
+    for j, p in enumerate(model.parameter_names):
+        h = rel * abs(b[j])
+        up, down = b.copy(), b.copy()
+        up[j] += h
+        down[j] -= h
+        hi, lo = rated(model, up, method, **kw), rated(model, down, method, **kw)
+        for m in NAMES:
+            fd = (hi.metrics[m].value - lo.metrics[m].value) / (2 * h)
+            got = base.metrics[m].gradient[j]
+            scale = max(abs(0.01 * b * base.metrics[m].gradient).max() / (0.01 * abs(b[j])), 1e-300)
+            assert abs(got - fd) <= tol * scale, f"{name} d{m}/d{p}: {got:.8g} vs {fd:.8g}"
+
+
+def test_lateral_displacement_is_the_double_integral_written_out(model):
+    """Small angles: Y(t) = int V (psi + beta), psi = int r, on a 0.1 ms grid (trapezoid error ~1e-8 relative)."""
+    fine = fwsens.simulate(model, speed_kmh=80, steer=SWD, t=np.linspace(0, 1.07, 10701), method="exact")
+    V = 80 / 3.6
+    psi = cumulative_trapezoid(fine.state("r"), fine.t, initial=0.0)
+    want = trapezoid(V * (psi + fine.state("beta")), fine.t)
+    got = rated(model, None, "exact").metrics["lateral_displacement"].value
+    assert got == pytest.approx(want, rel=1e-6)
+
+
+def test_the_peak_is_the_first_after_the_steering_reversal(model):
+    res = fwsens.simulate(model, speed_kmh=80, steer=SWD, t=4.0, method="exact")
+    r = fmvss126(res)
+    tp = r.times["yaw_rate_peak"]
+    assert 0.5 / 0.7 < tp < r.times["COS"]
+    k = np.argmin(np.abs(res.t - tp))
+    window = res.state("r")[max(k - 5, 0): k + 6]
+    assert res.state("r")[k] == pytest.approx(window.min(), rel=1e-4)  # a minimum: the second lobe turns right
+
+
+def test_verdicts_follow_the_physics():
+    """The linear car's yaw rate decays after the steer: it passes; with saturating tyres the same car at the same
+    90 deg keeps turning after the steer (a spin): it fails."""
+    linear = rated("bicycle_fws", None, "exact")
+    assert all(v == "pass" for v in linear.verdicts.values())
+    spin = rated("bicycle_nonlinear", None, "cvodes")
+    assert spin.verdicts["yaw_rate_ratio_1s"] == "fail" and spin.metrics["yaw_rate_ratio_1s"].value > 0.35
+    for name, (bound, kind) in FMVSS126_LIMITS.items():
+        v = spin.metrics[name].value
+        assert spin.verdicts[name] == ("pass" if (v <= bound if kind == "max" else v >= bound) else "fail")
+
+
+def test_decisive_variable_is_the_largest_one_percent_effect(model, nominal):
+    r = rated(model, None, "exact")
+    for name, m in r.metrics.items():
+        effect = 0.01 * nominal * m.gradient
+        var, change, way = r.decisive[name]
+        j = int(np.argmax(np.abs(effect)))
+        assert var == model.parameter_names[j] and change == effect[j]
+        bound, kind = r.limits[name]
+        assert way == ("toward" if (change > 0) == (kind == "max") else "away from")
+    assert len(r.lines()) == 3 and all("\n" not in line for line in r.lines())
+
+
+def test_heavy_vehicle_limit_and_bad_runs(model):
+    res = fwsens.simulate(model, speed_kmh=80, steer=SWD, t=4.0, method="exact")
+    assert fmvss126(res, heavy=True).limits["lateral_displacement"] == (1.52, "min")
+    with pytest.raises(ValueError, match="need a SineWithDwell run, got StepSteer"):
+        fmvss126(fwsens.simulate(model, speed_kmh=80, steer=StepSteer(), method="exact"))
+    with pytest.raises(ValueError, match=r"FMVSS 126 needs \[BOS, COS \+ 1.75 s\]"):
+        fmvss126(fwsens.simulate(model, speed_kmh=80, steer=SWD, t=3.0, method="exact"))
