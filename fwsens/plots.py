@@ -623,10 +623,13 @@ def _cache_font_heights(agg: Any) -> None:
             found = (None, None, None)  # matplotlib then measures "lp" itself
             font = get_font(fontManager._find_fonts_by_props(prop))
             for table_name, gap, ascent, descent in _FONT_HEIGHT_TABLES:
-                table = font.get_sfnt_table(table_name)
+                table: Any = font.get_sfnt_table(table_name)  # type: ignore[call-overload]  # names from a tuple
                 if table is None:
                     continue
-                scale = 1 / font.get_sfnt_table("head")["unitsPerEm"] * prop.get_size_in_points() * dpi / 72
+                head = font.get_sfnt_table("head")
+                if head is None:  # no header table: matplotlib measures the text itself
+                    break
+                scale = 1 / head["unitsPerEm"] * prop.get_size_in_points() * dpi / 72
                 found = (table[ascent] * scale, -table[descent] * scale, table[gap] * scale)
                 break
             cache[key] = found

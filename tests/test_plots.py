@@ -259,8 +259,9 @@ def test_a_replay_figure_that_matches_its_reference_is_recognised(runs):
     assert not alone.matches_reference()
 
 
-@pytest.mark.parametrize("text", [r"sensitivity $\partial \beta/\partial m$ (vehicle mass)", r"$x$ and $\nocommand$ here",
-                                  r"a $x^{$ b $y$", r"$\partial r/\partial K_{f}$ [deg/s / (N/rad)]", r"cost \$5 and $y_1$"])
+@pytest.mark.parametrize("text", [r"sensitivity $\partial \beta/\partial m$ (vehicle mass)",
+                                  r"$x$ and $\nocommand$ here", r"a $x^{$ b $y$",
+                                  r"$\partial r/\partial K_{f}$ [deg/s / (N/rad)]", r"cost \$5 and $y_1$"])
 def test_a_label_is_drawable_when_each_of_its_math_pieces_is_as_when_parsed_whole(text):
     from matplotlib.mathtext import MathTextParser
 
