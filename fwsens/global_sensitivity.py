@@ -81,6 +81,15 @@ def unstable_samples(model: Model, P: np.ndarray, speed_kmh: float) -> np.ndarra
     return np.linalg.eigvals(A).real.max(axis=1) >= 0
 
 
+def _check_groups(prob: dict[str, Any], what: str) -> None:
+    """Refuse SALib groups that join variables: the estimator units (which unstable='exclude' drops) would be of
+    the groups' size. (SALib's Morris sampler writes one group per variable into the problem: that is fine.)"""
+    groups = prob.get("groups")
+    if groups is not None and len(set(groups)) != prob["num_vars"]:
+        raise ValueError(f"{what}: problem 'groups' are not supported (the estimator units would be of the groups' "
+                         "size); accepted a problem without groups, as problem() builds it")
+
+
 @dataclass(frozen=True)
 class _Evaluated:
     X: np.ndarray  # the samples solved (without an excluded group)
@@ -248,8 +257,9 @@ def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuv
     linear model, cvodes - vehicles in C on every CPU - for a nonlinear one). Samples unstable at the
     speed (beyond the critical speed) are counted first; ``unstable``: ``"fail"`` (a ValueError with
     the count and an example), ``"exclude"`` (each Saltelli block of 2 d + 2 samples that holds one is
-    left out; the estimators use the other blocks, so the indices are those of the stable part of the
-    ranges, where responses near the boundary still grow large) or ``"keep"`` (solved as they are). The
+    left out; the estimators use the other blocks: the kept (A, B) pairs are those whose every cross
+    combination is stable, a sample biased toward the interior of the stable region and no longer a
+    product of the ranges, so read such indices as indicative) or ``"keep"`` (solved as they are). The
     result records ``unstable`` and ``excluded``.
 
     Returns
@@ -268,6 +278,7 @@ def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuv
     from SALib.analyze import sobol as analyze
     from SALib.sample import sobol as sample
 
+    _check_groups(prob, "sobol")
     n_base = Integer(1).check(n_base, "n_base")
     seed = Integer(0).check(seed, "seed")
     X = sample.sample(prob, n_base, calc_second_order=True, seed=seed)
@@ -303,6 +314,7 @@ def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneu
     from SALib.analyze import morris as analyze
     from SALib.sample import morris as sample
 
+    _check_groups(prob, "morris")
     trajectories = Integer(2).check(trajectories, "trajectories")
     levels = Integer(2).check(levels, "levels")
     seed = Integer(0).check(seed, "seed")

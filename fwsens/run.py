@@ -212,6 +212,7 @@ def summary_lines(out: RunOutcome) -> list[str]:
     for v, res in out.results.items():
         rated = products.fmvss126_of(res)
         if rated is not None and not isinstance(rated, str):
-            lines += ["", f"FMVSS 126 at {v:g} km/h (the standard's limits; its test conditions are the run's):"]
+            lines += ["", f"FMVSS 126 at {v:g} km/h (the standard's limits, displacement for a gross vehicle weight "
+                          "rating of at most 3,500 kg; its test conditions are the run's):"]
             lines += ["  " + line for line in rated.lines()]
     return lines

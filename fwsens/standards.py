@@ -6,7 +6,10 @@ FMVSS No. 126 (49 CFR 571.126, electronic stability control) rates a sine-with-d
   the first yaw-rate peak after the steering wheel angle changes sign, at most 35 % and 20 % (S5.2.1, S5.2.2);
 * responsiveness: the lateral displacement of the centre of gravity 1.07 s after the beginning of steer
   (BOS), at least 1.83 m for a vehicle of at most 3,500 kg gross weight, 1.52 m above (S5.2.3),
-  computed as the standard does: the double integral of the lateral acceleration from BOS.
+  computed as the standard does: the double integral of the lateral acceleration from BOS, with lateral
+  velocity and displacement zero there. BOS is where the steering-wheel angle first reaches 5 deg in the
+  direction of the first steer, ``t0 + asin(5/|A|) / (2 pi f)``; COS where it returns to zero,
+  ``t0 + 1/f + dwell``.
 
 Each measure comes with its derivative with respect to every design variable, from the DDM sensitivities:
 the peak by the envelope theorem (``dr/dt = 0`` there, so ``d r_peak/db = dr/db(t_peak)``), the ratios by the
@@ -44,6 +47,8 @@ FMVSS126_LIMITS = {"yaw_rate_ratio_1s": (0.35, "max"), "yaw_rate_ratio_1_75s": (
                    "lateral_displacement": (1.83, "min")}
 #: The displacement limit above 3,500 kg gross vehicle weight rating [m].
 HEAVY_DISPLACEMENT = 1.52
+#: The steering-wheel angle that marks the beginning of steer (BOS) [deg].
+BOS_ANGLE_DEG = 5.0
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(5)
 
 
@@ -90,8 +95,8 @@ def _first_peak_after(traj: _Trajectory, i: int, t_from: float, sgn: float) -> f
             def inside(s: float, k: int = k) -> float:
                 return float(sgn * traj.f(s, traj.at(s, k))[i])
             return float(brentq(inside, t[k], t[k + 1], xtol=1e-14))
-    raise ValueError(f"no yaw-rate peak after the steering reversal at t = {t_from:g} s within the run; "
-                     "accepted: a longer run")
+    raise ValueError(f"no yaw-rate peak opposite the first steer after the steering reversal at t = {t_from:g} s "
+                     "within the run (the vehicle did not yaw back, or the run ends too early)")
 
 
 def fmvss126(result: Result, *, heavy: bool = False) -> Rated:
@@ -111,7 +116,12 @@ def fmvss126(result: Result, *, heavy: bool = False) -> Rated:
     model = result.model
     if "r" not in model.state_names or "a_y" not in model.output_names:
         raise ValueError(f"model {model.name}: FMVSS 126 needs the state r and the output a_y")
-    bos, cos = steer.t0, steer.t0 + 1.0 / steer.frequency_hz + steer.dwell_s
+    amplitude = abs(steer.amplitude_deg)
+    if amplitude < BOS_ANGLE_DEG:
+        raise ValueError(f"FMVSS 126: the steering-wheel amplitude {amplitude:g} deg never reaches the "
+                         f"{BOS_ANGLE_DEG:g} deg that marks the beginning of steer; accepted >= {BOS_ANGLE_DEG:g} deg")
+    bos = steer.t0 + np.arcsin(BOS_ANGLE_DEG / amplitude) / (2 * np.pi * steer.frequency_hz)
+    cos = steer.t0 + 1.0 / steer.frequency_hz + steer.dwell_s
     if result.t[-1] < cos + 1.75 or result.t[0] > bos:
         raise ValueError(f"the run covers [{result.t[0]:g}, {result.t[-1]:g}] s; FMVSS 126 needs [BOS, COS + 1.75 s]"
                          f" = [{bos:g}, {cos + 1.75:g}] s")
@@ -122,6 +132,9 @@ def fmvss126(result: Result, *, heavy: bool = False) -> Rated:
     tp = _first_peak_after(traj, i, reversal, sgn)
     yp = traj.at(tp, _interval(traj.t, tp))
     r_p, S_p = yp[i], traj.sensitivity(yp)[i]
+    if not sgn * r_p > 0:
+        raise ValueError(f"no yaw-rate peak opposite the first steer after the steering reversal at t = {reversal:g} s "
+                         "(the vehicle did not yaw back: it spins the first way); the yaw-rate ratios are undefined")
     names = model.parameter_names
     metrics = {}
     for name, dt in (("yaw_rate_ratio_1s", 1.0), ("yaw_rate_ratio_1_75s", 1.75)):

@@ -173,3 +173,9 @@ def test_a_stable_design_is_the_same_under_every_policy(model):
 def test_unknown_policy_is_one_clear_line(model):
     with pytest.raises(ValueError, match=r"^unstable = 'drop'.*accepted"):
         gs.sobol(model, gs.problem(model), speed_kmh=80, steer=STEER, n_base=8, unstable="drop")
+
+
+def test_problem_groups_are_refused(model):
+    prob = dict(gs.problem(model), groups=["a", "a", "b", "b", "c", "c"])
+    with pytest.raises(ValueError, match=r"^sobol: problem 'groups' are not supported"):
+        gs.sobol(model, prob, speed_kmh=80, steer=STEER, n_base=8)

@@ -42,14 +42,31 @@ def test_each_derivative_equals_central_differences_of_the_measure(name, method,
             assert abs(got - fd) <= tol * scale, f"{name} d{m}/d{p}: {got:.8g} vs {fd:.8g}"
 
 
-def test_lateral_displacement_is_the_double_integral_written_out(model):
-    """Small angles: Y(t) = int V (psi + beta), psi = int r, on a 0.1 ms grid (trapezoid error ~1e-8 relative)."""
-    fine = fwsens.simulate(model, speed_kmh=80, steer=SWD, t=np.linspace(0, 1.07, 10701), method="exact")
+@pytest.mark.parametrize("amplitude, t0", [(90, 0.0), (-30, 0.4)])
+def test_lateral_displacement_is_the_double_integral_written_out(model, nominal, amplitude, t0):
+    """From BOS (the steering wheel at 5 deg), with lateral velocity and displacement zero there: the tyre forces
+    (-2 Kf alpha_f - 2 Kr alpha_r)/m written out, integrated twice on a 0.1 ms grid (trapezoid error ~1e-8)."""
+    steer = SineWithDwell(amplitude, 16, t0=t0)
+    bos = t0 + np.arcsin(5 / abs(amplitude)) / (2 * np.pi * 0.7)
+    t = np.linspace(bos, bos + 1.07, 10701)
+    fine = fwsens.simulate(model, speed_kmh=80, steer=steer, t=np.concatenate([[0.0], t]), method="exact")
+    m, _, Kf, Kr, lf, lr = nominal
     V = 80 / 3.6
-    psi = cumulative_trapezoid(fine.state("r"), fine.t, initial=0.0)
-    want = trapezoid(V * (psi + fine.state("beta")), fine.t)
-    got = rated(model, None, "exact").metrics["lateral_displacement"].value
-    assert got == pytest.approx(want, rel=1e-6)
+    beta, r = fine.state("beta")[1:], fine.state("r")[1:]
+    a_y = (-2 * Kf * (beta + lf * r / V - steer(t)) - 2 * Kr * (beta - lr * r / V)) / m
+    want = np.sign(amplitude) * trapezoid(cumulative_trapezoid(a_y, t, initial=0.0), t)
+    res = fwsens.simulate(model, speed_kmh=80, steer=steer, t=4.5, method="exact")
+    r_ = fmvss126(res)
+    assert r_.times["BOS"] == pytest.approx(bos, abs=1e-15)
+    assert r_.metrics["lateral_displacement"].value == pytest.approx(want, rel=1e-6)
+
+
+def test_a_run_that_does_not_yaw_back_is_refused_with_why(model):
+    spin = fwsens.simulate("bicycle_nonlinear", {"mu_r": 0.5}, speed_kmh=80, steer=SWD, t=4.0, method="cvodes")
+    with pytest.raises(ValueError, match="no yaw-rate peak opposite the first steer"):
+        fmvss126(spin)
+    with pytest.raises(ValueError, match="never reaches the 5 deg"):
+        fmvss126(fwsens.simulate(model, speed_kmh=80, steer=SineWithDwell(4, 16), t=4.0, method="exact"))
 
 
 def test_the_peak_is_the_first_after_the_steering_reversal(model):
