@@ -114,10 +114,16 @@ def default_threads() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
+_PROPAGATOR_BYTES: dict[tuple[int, int, int], int] = {}  # by (n_z, n_b, n_u): the bytes of one stored propagator
+
+
 def stored_propagators(model: Model, p: Plan) -> int:
     """How many propagators of ``p`` one thread stores for ``model``: all, up to PROPAGATOR_MEMORY bytes."""
-    capsule = model.capsule()
-    per = 8 * (_core.exact_scratch_size(capsule, 1) - _core.exact_scratch_size(capsule, 0))
+    key = (model.n_z, model.n_b, len(model.inputs))
+    per = _PROPAGATOR_BYTES.get(key)
+    if per is None:
+        capsule = model.capsule()
+        per = _PROPAGATOR_BYTES[key] = 8 * (_core.exact_scratch_size(capsule, 1) - _core.exact_scratch_size(capsule, 0))
     return min(len(p.hval), max(1, PROPAGATOR_MEMORY // per))
 
 
@@ -167,7 +173,8 @@ def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarra
     y0 = np.ascontiguousarray(y0, dtype=float)
     if out is None:
         out = np.empty((b.shape[0], p.n_out, model.n_y))
-    stored, sidx = propagator_slots(p, stored_propagators(model, p))
+    n_store = stored_propagators(model, p)
+    stored, sidx = propagator_slots(p, n_store)
     bad = _core.exact_propagate(model.capsule(), b, c, p.hval, stored, sidx, p.u_start, p.u_slope, p.out_slot,
                                 y0, out, n_threads)
     rows = np.flatnonzero(bad >= 0)
