@@ -266,10 +266,12 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
             ) -> tuple[pd.DataFrame, dict[float, list[str]]]:
     """Response metrics with their derivative per design variable, and why any were skipped.
 
-    Steady-state metrics (:func:`fwsens.metrics.steady_state_metrics`) for linear models with
-    design variables lf and lr; with ``step`` (a step steer from t = 0) also the transient
-    metrics of the yaw rate (:func:`fwsens.metrics.transient_metrics`). Speeds in ``skip``
-    (e.g. unstable ones) get none.
+    Steady-state metrics (:func:`fwsens.metrics.steady_state_metrics`) and ISO 7401's
+    frequency-response measures of the yaw rate (``iso7401_*``, :mod:`fwsens.standards`) for
+    linear models with design variables lf and lr; with ``step`` (a step steer from t = 0) also
+    the transient metrics of the yaw rate (:func:`fwsens.metrics.transient_metrics`) and the TB
+    factor; for a sine with dwell the FMVSS 126 measures (``fmvss126_*``). Speeds in ``skip``
+    (e.g. unstable ones) get none but FMVSS 126's.
 
     Returns
     -------
@@ -285,10 +287,14 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
         model = r.model
         found: dict[str, m.Metric] = {}
         if v not in skip and model.linear and {"lf", "lr"} <= set(model.parameter_names):
+            from fwsens.standards import iso7401_frequency, tb_factor
+
             try:
                 found |= m.steady_state_metrics(model, r.params, r.speed_kmh)
+                found |= {f"iso7401_{k}": x for k, x in iso7401_frequency(model, r.params, r.speed_kmh).items()}
                 if step:
                     found |= m.transient_metrics(r)
+                    found["iso7401_tb_factor"] = tb_factor(r)
             except ValueError as exc:
                 warnings[v] = [f"metrics at {r.speed_kmh:g} km/h skipped: {exc}"]
         rated = fmvss126_of(r)

@@ -1,4 +1,5 @@
-"""Test-standard measures with their sensitivities: FMVSS 126 (sine with dwell).
+"""Test-standard measures with their sensitivities: FMVSS 126 (sine with dwell), ISO 7401 (frequency response,
+TB factor of a step).
 
 FMVSS No. 126 (49 CFR 571.126, electronic stability control) rates a sine-with-dwell run by
 
@@ -39,6 +40,7 @@ from scipy.optimize import brentq
 from fwsens import _core
 from fwsens.maneuvers import SineWithDwell
 from fwsens.metrics import Metric, _Trajectory
+from fwsens.models import Model, ParamsLike
 from fwsens.simulation import Result
 from fwsens.units import KMH
 
@@ -185,3 +187,58 @@ def _displacement(traj: _Trajectory, result: Result, t0: float, T: float, sign: 
     return Metric("lateral_displacement", sign * value, "m", sign * grad,
                   "lateral displacement of the c.g. 1.07 s after the beginning of steer, double integral of a_y, "
                   "in the direction of the first steer (FMVSS 126 S5.2.3)", model.parameter_names)
+
+
+# ---- ISO 7401 (lateral transient response) --------------------------------------------------------------
+
+def iso7401_frequency(model: Model, params: ParamsLike, speed_kmh: float, *, output: str = "r") -> dict[str, Metric]:
+    """ISO 7401's frequency-response measures of one output per unit front wheel angle, with gradients.
+
+    ``gain_0hz`` (the steady-state gain), ``gain_1hz`` and ``phase_lag_1hz`` (the lag of the output behind the
+    steer at 1 Hz, deg, positive when it lags) from the exact transfer function; ``bandwidth`` (-3 dB of the
+    yaw-rate gain relative to its steady state, Hz; NaN where it never drops that far) from
+    :func:`fwsens.frequency.yaw_resonance`. Linear models.
+    """
+    from fwsens.frequency import OUTPUT_UNITS, frequency_response, yaw_resonance
+
+    fr = frequency_response(model, params, speed_kmh, np.array([0.0, 2 * np.pi]))
+    k = fr.output(output)
+    names = model.parameter_names
+    unit = OUTPUT_UNITS[output]
+    deg = 180.0 / np.pi
+    lag = -fr.phase[1, k] * deg
+    out = {
+        "gain_0hz": Metric("gain_0hz", fr.magnitude[0, k], unit, fr.d_magnitude[0, k],
+                           f"steady-state gain of {output} per unit front wheel angle (ISO 7401)", names),
+        "gain_1hz": Metric("gain_1hz", fr.magnitude[1, k], unit, fr.d_magnitude[1, k],
+                           f"gain of {output} at 1 Hz (ISO 7401)", names),
+        "phase_lag_1hz": Metric("phase_lag_1hz", lag, "deg", -fr.d_phase[1, k] * deg,
+                                f"phase lag of {output} behind the steer at 1 Hz (ISO 7401)", names),
+    }
+    if output == "r":
+        yr = yaw_resonance(model, params, speed_kmh)
+        out["bandwidth"] = Metric("bandwidth", yr.bandwidth / (2 * np.pi), "Hz", yr.d_bandwidth / (2 * np.pi),
+                                  "-3 dB bandwidth of the yaw-rate gain (ISO 7401)", names)
+    return out
+
+
+def tb_factor(result: Result) -> Metric:
+    """The TB factor of a step steer from rest: peak response time of the yaw rate times the steady side slip.
+
+    ``TB = t_peak(r) * |beta_ss|`` in s deg (smaller is better), with ``d TB/db = dt_peak/db |beta_ss| +
+    t_peak d|beta_ss|/db`` from :func:`fwsens.metrics.transient_metrics` and the steady state. NaN when the yaw
+    rate has no peak.
+    """
+    from fwsens.metrics import steady_state_metrics, transient_metrics
+
+    model = result.model
+    tm = transient_metrics(result, state="r")
+    tp = tm["peak_response_time"]
+    delta = abs(float(result.steer.table()[1][-1, 0])) if result.steer is not None else np.nan
+    ss = steady_state_metrics(model, result.params, result.speed_kmh)["sideslip_gain"]
+    deg = 180.0 / np.pi
+    beta = abs(ss.value) * delta * deg
+    dbeta = np.sign(ss.value) * ss.gradient * delta * deg
+    return Metric("tb_factor", tp.value * beta, "s deg", tp.gradient * beta + tp.value * dbeta,
+                  "TB factor: yaw-rate peak response time times the steady side slip (ISO 7401 evaluations)",
+                  model.parameter_names)

@@ -110,3 +110,49 @@ def test_heavy_vehicle_limit_and_bad_runs(model):
         fmvss126(fwsens.simulate(model, speed_kmh=80, steer=StepSteer(), method="exact"))
     with pytest.raises(ValueError, match=r"FMVSS 126 needs \[BOS, COS \+ 1.75 s\]"):
         fmvss126(fwsens.simulate(model, speed_kmh=80, steer=SWD, t=3.0, method="exact"))
+
+
+# ---- ISO 7401 -----------------------------------------------------------------------------------------
+
+def _central(fun, b, rel=1e-6):
+    out = []
+    for j in range(len(b)):
+        h = rel * abs(b[j])
+        up, down = b.copy(), b.copy()
+        up[j] += h
+        down[j] -= h
+        out.append((fun(up) - fun(down)) / (2 * h))
+    return np.array(out)
+
+
+def test_iso7401_frequency_measures_and_their_derivatives(model, nominal):
+    from fwsens.standards import iso7401_frequency
+
+    got = iso7401_frequency(model, nominal, 80)
+    # independent: the transfer function of the 2x2 system written out at s = 0 and s = 2 pi i
+    A, B = model.A(nominal, speed_kmh=80), model.B(nominal, speed_kmh=80)
+    for name, s in (("gain_0hz", 0.0), ("gain_1hz", 2j * np.pi)):
+        G = np.linalg.solve(s * np.eye(2) - A, B)[1, 0]
+        assert got[name].value == pytest.approx(abs(G), rel=1e-12)
+    G1 = np.linalg.solve(2j * np.pi * np.eye(2) - A, B)[1, 0]
+    assert got["phase_lag_1hz"].value == pytest.approx(-np.degrees(np.angle(G1)), rel=1e-12)
+    for name, m in got.items():
+        fd = _central(lambda b, name=name: iso7401_frequency(model, b, 80)[name].value, nominal)
+        np.testing.assert_allclose(m.gradient, fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max(), err_msg=name)
+
+
+def test_tb_factor_and_its_derivative(model, nominal):
+    from fwsens.metrics import transient_metrics
+    from fwsens.standards import tb_factor
+
+    def tb(b):
+        return tb_factor(fwsens.simulate(model, b, speed_kmh=80, steer=StepSteer(), method="exact"))
+
+    res = fwsens.simulate(model, nominal, speed_kmh=80, steer=StepSteer(), method="exact")
+    m = tb(nominal)
+    A, B = model.A(nominal, speed_kmh=80), model.B(nominal, speed_kmh=80)
+    z_ss = -np.linalg.solve(A, B[:, 0]) * StepSteer().front_wheel_rad
+    want = transient_metrics(res)["peak_response_time"].value * abs(np.degrees(z_ss[0]))
+    assert m.value == pytest.approx(want, rel=1e-10)
+    fd = _central(lambda b: tb(b).value, nominal)
+    np.testing.assert_allclose(m.gradient, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
