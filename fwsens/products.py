@@ -134,6 +134,40 @@ def sensitivities_table(results: Mapping[float, Result], fraction: float = 0.01)
     })
 
 
+def outputs_table(results: Mapping[float, Result], fraction: float = 0.01) -> pd.DataFrame:
+    """Long table ``speed_kmh, t, output, unit, parameter, value, sensitivity, normalized`` (SI) of the model's
+    outputs (slip angles, lateral acceleration; :mod:`fwsens.validity`): one row per speed, time, output and
+    design variable, ``value`` repeated along the design variables; ``normalized`` is ``fraction * b_j * d
+    output/d b_j``. Empty for a model without outputs."""
+    from fwsens import validity
+
+    model = _first(results).model
+    columns = ["speed_kmh", "t", "output", "unit", "parameter", "value", "sensitivity", "normalized"]
+    if not model.outputs:
+        return pd.DataFrame(columns=columns)
+    n_o, n_b = len(model.outputs), model.n_b
+    parts = []
+    for v, r in results.items():
+        out = validity.outputs(r)
+        b = np.array([r.params[n] for n in model.parameter_names])
+        n_t = len(r.t)
+        # output-major, then parameter, then time (as the sensitivities table)
+        o_idx = np.repeat(np.arange(n_o), n_b * n_t)
+        p_idx = np.tile(np.repeat(np.arange(n_b), n_t), n_o)
+        sens = out.sensitivities.transpose(1, 2, 0).ravel()
+        parts.append(pd.DataFrame({
+            "speed_kmh": np.full(n_o * n_b * n_t, v, dtype=float),
+            "t": np.tile(np.asarray(r.t, dtype=float), n_o * n_b),
+            "output": _names(out.names, o_idx),
+            "unit": _names(out.units, o_idx),
+            "parameter": _names(model.parameter_names, p_idx),
+            "value": np.repeat(out.values.T, n_b, axis=0).ravel(),
+            "sensitivity": sens,
+            "normalized": fraction * b[p_idx] * sens,
+        }))
+    return pd.concat(parts, ignore_index=True)
+
+
 def timeseries_table(results: Mapping[float, Result]) -> pd.DataFrame:
     """Wide table ``speed_kmh, t`` and one column per coupled component (states, then sensitivities)."""
     model = _first(results).model

@@ -33,7 +33,8 @@ Progress = Callable[[str], None]
 class RunOutcome:
     """A finished run: the results by speed and every product written from them.
 
-    ``states``, ``sensitivities``, ``rankings`` and ``metrics`` are tidy tables
+    ``states``, ``sensitivities``, ``outputs`` (the model's outputs such as the lateral
+    acceleration, with their sensitivities), ``rankings`` and ``metrics`` are tidy tables
     (:mod:`fwsens.products`); ``figures`` the figure specifications; ``warnings``
     what went wrong (also in ``provenance``); ``unstable`` the speeds where the
     vehicle is not asymptotically stable.
@@ -50,12 +51,15 @@ class RunOutcome:
     provenance: Provenance
     warnings: tuple[str, ...] = ()
     unstable: tuple[float, ...] = ()
+    outputs: pd.DataFrame | None = None
 
     @property
     def tables(self) -> dict[str, pd.DataFrame]:
         """The tidy tables by file name (without extension), in the order they are written."""
-        return {"states": self.states, "sensitivities": self.sensitivities, "rankings": self.rankings,
-                "metrics": self.metrics}
+        tables = {"states": self.states, "sensitivities": self.sensitivities}
+        if self.outputs is not None and not self.outputs.empty:
+            tables["outputs"] = self.outputs
+        return tables | {"rankings": self.rankings, "metrics": self.metrics}
 
 
 def stability(model: Model, params: dict[str, float], speed_kmh: float, z: Any = None, delta: Any = None) -> float:
@@ -100,7 +104,8 @@ def execute(cfg: RunConfig, progress: Progress | None = None) -> RunOutcome:
                       metrics=metrics,
                       figures=tuple(_figure_specs(results, cfg.design_variables)),
                       provenance=provenance(cfg, warnings),
-                      warnings=warnings, unstable=tuple(unstable))
+                      warnings=warnings, unstable=tuple(unstable),
+                      outputs=products.outputs_table(results))
 
 
 def provenance(cfg: RunConfig, warnings: Sequence[str] = ()) -> Provenance:

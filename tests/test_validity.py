@@ -156,3 +156,22 @@ def test_each_example_says_where_it_leaves_the_range(example):
             leaving.append(v)
     said = [float(x) for x in re.findall(r"(\d+(?:\.\d+)?) km/h", lines[0])]
     assert said and said[0] == min(leaving), f"{example.name}: leaves from {min(leaving)} km/h; the line says {said}"
+
+
+def test_run_writes_the_outputs_and_their_sensitivities(tmp_path, capsys):
+    import csv
+
+    assert cli.main(["run", str(_config(tmp_path, 60)), "--quiet"]) == 0
+    with open(tmp_path / "out" / "outputs.csv") as fh:
+        rows = [r for r in csv.DictReader(x for x in fh if not x.startswith("#"))]
+    cfg = load_config(tmp_path / "run.toml")
+    res = fwsens.simulate(cfg.model, cfg.params, speed_kmh=80, steer=cfg.maneuver, t=cfg.t_end, n_out=cfg.n_out,
+                          method="auto")
+    out = validity.outputs(res)
+    mine = [r for r in rows if r["speed_kmh"] == "80.0" and r["output"] == "a_y" and r["parameter"] == "Kf"]
+    assert len(mine) == len(res.t) and {r["unit"] for r in mine} == {"m/s^2"}
+    np.testing.assert_allclose([float(r["value"]) for r in mine], out.output("a_y"), rtol=1e-15)
+    np.testing.assert_allclose([float(r["sensitivity"]) for r in mine], out.sensitivity("a_y", "Kf"), rtol=1e-15)
+    Kf = res.params["Kf"]
+    np.testing.assert_allclose([float(r["normalized"]) for r in mine], 0.01 * Kf * out.sensitivity("a_y", "Kf"),
+                               rtol=1e-14)
