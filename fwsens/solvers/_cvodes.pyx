@@ -809,6 +809,23 @@ cdef int _check_increasing(const double *x, Py_ssize_t n, bint strict) noexcept 
     return 1
 
 
+cdef object _out_array(out, tuple shape):
+    """``out`` if it can receive ``shape`` in place (writeable C-contiguous float64), a new array if None;
+    else one ValueError saying what ``out`` is."""
+    if out is None:
+        return np.empty(shape)
+    if (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.flags.c_contiguous
+            and out.flags.writeable and out.shape == shape):
+        return out
+    if isinstance(out, np.ndarray):
+        got = (f"{out.dtype} array of shape {out.shape}"
+               + ("" if out.flags.c_contiguous else ", not C-contiguous")
+               + ("" if out.flags.writeable else ", read-only"))
+    else:
+        got = type(out).__name__
+    raise ValueError(f"out: expected a writeable C-contiguous float64 array of shape {shape}, got {got}")
+
+
 cdef object _vector(x, str name, Py_ssize_t n):
     a = np.ascontiguousarray(x, dtype=np.float64)
     if a.ndim != 1 or a.shape[0] != n:
@@ -977,20 +994,7 @@ cdef class Solver:
         bv = _vector(b, "b", k.n_b)
         cv = _vector(c, "c", k.n_c)
         yv = _vector(y0, "y0", k.n_y)
-        if out is None:
-            Y = np.empty((self.n_out, k.n_y))
-        elif (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.flags.c_contiguous
-              and out.flags.writeable and out.shape == (self.n_out, k.n_y)):
-            Y = out
-        else:
-            if isinstance(out, np.ndarray):
-                got = (f"{out.dtype} array of shape {out.shape}"
-                       + ("" if out.flags.c_contiguous else ", not C-contiguous")
-                       + ("" if out.flags.writeable else ", read-only"))
-            else:
-                got = type(out).__name__
-            raise ValueError(f"out: expected a writeable C-contiguous float64 array of shape "
-                             f"({self.n_out}, {k.n_y}), got {got}")
+        Y = _out_array(out, (self.n_out, k.n_y))
         cdef const double[::1] b_v = bv, c_v = cv, y_v = yv
         cdef double[:, ::1] Y_v = Y
         cdef const double *bp = &b_v[0] if k.n_b > 0 else NULL
@@ -1065,20 +1069,7 @@ cdef class Solver:
         for name, a in (("b", bv), ("c", cv), ("y0", yv)):
             if not np.isfinite(a).all():
                 raise ValueError(f"{name}: must be finite")
-        shape = (N, self.n_out, n_y)
-        if out is None:
-            Y = np.empty(shape)
-        elif (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.flags.c_contiguous
-              and out.flags.writeable and out.shape == shape):
-            Y = out
-        else:
-            if isinstance(out, np.ndarray):
-                got = (f"{out.dtype} array of shape {out.shape}"
-                       + ("" if out.flags.c_contiguous else ", not C-contiguous")
-                       + ("" if out.flags.writeable else ", read-only"))
-            else:
-                got = type(out).__name__
-            raise ValueError(f"out: expected a writeable C-contiguous float64 array of shape {shape}, got {got}")
+        Y = _out_array(out, (N, self.n_out, n_y))
         status = np.zeros(N, dtype=np.intc)
         counters = np.zeros((N, _N_COUNTERS), dtype=np.int64)
         if N == 0:
