@@ -32,19 +32,19 @@ def state_rhs():
     return out
 
 
-def complex_step(f, b, j, V, delta, h=1e-20):
-    """d z(t) / d b_j by complex step: the state ODE in complex arithmetic, as a doubled real system."""
+def complex_step(f, b, j, V, delta, h=1e-20, n_z=2):
+    """d z(t) / d b_j by complex step: the state ODE (n_z states) in complex arithmetic, as a doubled real system."""
     bc = b.astype(complex)
     bc[j] += 1j * h * abs(b[j])
 
     def rhs(t, w):
-        z = w[:2] + 1j * w[2:]
+        z = w[:n_z] + 1j * w[n_z:]
         dz = np.array(f(*z, *bc, delta, V), dtype=complex)
         return np.concatenate([dz.real, dz.imag])
 
-    sol = solve_ivp(rhs, (T[0], T[-1]), np.zeros(4), method="DOP853", t_eval=T, rtol=1e-13, atol=1e-30)
+    sol = solve_ivp(rhs, (T[0], T[-1]), np.zeros(2 * n_z), method="DOP853", t_eval=T, rtol=1e-13, atol=1e-30)
     assert sol.success
-    return sol.y[2:].T / (h * abs(b[j]))
+    return sol.y[n_z:].T / (h * abs(b[j]))
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -8,14 +8,13 @@ import importlib
 import numpy as np
 import pytest
 import sympy as sp
-from scipy.integrate import solve_ivp
 
 import fwsens
 from fwsens.maneuvers import SineWithDwell, StepSteer
 from fwsens.standards import fmvss126
+from tests.test_more_models import T, complex_step
 
 NAME = "bicycle_transient"
-T = np.linspace(0, 2, 41)
 
 
 @pytest.fixture(scope="module")
@@ -30,21 +29,6 @@ def rhs():
     return sp.lambdify(args, list(spec.rhs), "numpy")
 
 
-def complex_step(f, b, j, V, delta, n_z, h=1e-20):
-    """d z(t)/d b_j by complex step: the state ODE in complex arithmetic, as a doubled real system."""
-    bc = b.astype(complex)
-    bc[j] += 1j * h * abs(b[j])
-
-    def deriv(t, w):
-        z = w[:n_z] + 1j * w[n_z:]
-        dz = np.array(f(*z, *bc, delta, V), dtype=complex)
-        return np.concatenate([dz.real, dz.imag])
-
-    sol = solve_ivp(deriv, (T[0], T[-1]), np.zeros(2 * n_z), method="DOP853", t_eval=T, rtol=1e-13, atol=1e-30)
-    assert sol.success
-    return sol.y[n_z:].T / (h * abs(b[j]))
-
-
 @pytest.mark.parametrize("seed", [0, 1])
 def test_ddm_vs_complex_step(transient, rhs, seed):
     rng = np.random.default_rng(seed)
@@ -54,7 +38,7 @@ def test_ddm_vs_complex_step(transient, rhs, seed):
     steer = StepSteer(steering_wheel_deg=float(rng.uniform(20, 60)), ratio=15)
     ddm = fwsens.simulate(transient, b, speed_kmh=speed, steer=steer, t=T, method="cvodes")
     for j, name in enumerate(transient.parameter_names):
-        cs = complex_step(rhs, b, j, speed / 3.6, steer.front_wheel_rad, transient.n_z)
+        cs = complex_step(rhs, b, j, speed / 3.6, steer.front_wheel_rad, n_z=transient.n_z)
         e = np.abs(ddm.sensitivities[:, :, j] - cs) / (1e-10 + 1e-8 * np.maximum.accumulate(np.abs(cs), axis=0))
         assert e.max() < 5, (name, e.max())
 
