@@ -296,8 +296,8 @@ def events(results: Mapping[float, Result], steady: Mapping[float, np.ndarray] |
     return pd.DataFrame(rows, columns=list(EVENT_COLUMNS))
 
 
-def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float] = ()
-            ) -> tuple[pd.DataFrame, dict[float, list[str]]]:
+def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float] = (),
+            ratings: Mapping[float, Any] | None = None) -> tuple[pd.DataFrame, dict[float, list[str]]]:
     """Response metrics with their derivative per design variable, and why any were skipped.
 
     Steady-state metrics (:func:`fwsens.metrics.steady_state_metrics`) and ISO 7401's
@@ -305,7 +305,8 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
     linear models with design variables lf and lr; with ``step`` (a step steer from t = 0) also
     the transient metrics of the yaw rate (:func:`fwsens.metrics.transient_metrics`) and the TB
     factor; for a sine with dwell the FMVSS 126 measures (``fmvss126_*``). Speeds in ``skip``
-    (e.g. unstable ones) get none but FMVSS 126's.
+    (e.g. unstable ones) get none but FMVSS 126's; ``ratings`` (by speed, :func:`fmvss126_of`) are used
+    when given instead of rating each run again.
 
     Returns
     -------
@@ -331,7 +332,7 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
                     found["iso7401_tb_factor"] = tb_factor(r)
             except ValueError as exc:
                 warnings[v] = [f"metrics at {r.speed_kmh:g} km/h skipped: {exc}"]
-        rated = fmvss126_of(r)
+        rated = ratings[v] if ratings is not None else fmvss126_of(r)
         if isinstance(rated, str):
             warnings.setdefault(v, []).append(f"FMVSS 126 measures at {r.speed_kmh:g} km/h skipped: {rated}")
         elif rated is not None:

@@ -9,7 +9,7 @@ directory. Outputs carry no timestamps: the same configuration gives identical f
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +52,7 @@ class RunOutcome:
     warnings: tuple[str, ...] = ()
     unstable: tuple[float, ...] = ()
     outputs: pd.DataFrame | None = None
+    ratings: dict[float, Any] = field(default_factory=dict)  # FMVSS 126 by speed (products.fmvss126_of)
 
     @property
     def tables(self) -> dict[str, pd.DataFrame]:
@@ -95,7 +96,8 @@ def execute(cfg: RunConfig, progress: Progress | None = None) -> RunOutcome:
                            "results computed anyway")
         if progress:
             progress(f"{v:g} km/h")
-    metrics, skipped = products.metrics(results, step=step, skip=unstable)
+    ratings = {v: products.fmvss126_of(r) for v, r in results.items()}  # for metrics.csv and the summary
+    metrics, skipped = products.metrics(results, step=step, skip=unstable, ratings=ratings)
     warnings = tuple(w for v in results for w in warn.get(v, []) + skipped.get(v, []))
     return RunOutcome(cfg, model, results,
                       states=products.states_table(results),
@@ -105,7 +107,7 @@ def execute(cfg: RunConfig, progress: Progress | None = None) -> RunOutcome:
                       figures=tuple(_figure_specs(results, cfg.design_variables)),
                       provenance=provenance(cfg, warnings),
                       warnings=warnings, unstable=tuple(unstable),
-                      outputs=products.outputs_table(results))
+                      outputs=products.outputs_table(results), ratings=ratings)
 
 
 def provenance(cfg: RunConfig, warnings: Sequence[str] = ()) -> Provenance:
@@ -214,8 +216,8 @@ SUMMARY_HEADER = ["speed [km/h]", "stability", "r/delta [1/s]", "K_us [mrad/(m/s
 def summary_lines(out: RunOutcome) -> list[str]:
     """The summary table as aligned text (``summary.txt``), then the FMVSS 126 rating of a sine with dwell."""
     lines = text_table(SUMMARY_HEADER, summary_rows(out))
-    for v, res in out.results.items():
-        rated = products.fmvss126_of(res)
+    for v in out.results:
+        rated = out.ratings.get(v)
         if rated is not None and not isinstance(rated, str):
             lines += ["", f"FMVSS 126 at {v:g} km/h (the standard's limits, displacement for a gross vehicle weight "
                           "rating of at most 3,500 kg; its test conditions are the run's):"]
