@@ -234,41 +234,14 @@ def _maneuver(sec: _Section, base: Path) -> Maneuver:
 
 def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | None = None) -> RunConfig:
     """Validate a parsed TOML document (see the module docstring)."""
-    from fwsens.models import available_models, load_model, user_models
     from fwsens.simulation import check_tolerances, speed_range
     from fwsens.solvers import AUTO, INTEGRATORS, method_choices, resolve_method
 
     base = base or Path.cwd()
     top = _Section("", data, fname)
     top.check_keys(("model", "vehicle", "maneuver", "run", "output"))
-    raw_model = data.get("model", "bicycle_fws")
-    if isinstance(raw_model, str) and raw_model.endswith(".py"):  # your own model file, beside the config
-        path = Path(raw_model).expanduser()
-        model_name = str(path if path.is_absolute() else (base / path).resolve())
-        try:
-            model = load_model(model_name)
-        except ValueError as exc:
-            raise top.error(exc) from None
-    else:
-        model_name = top.value("model", Choice((*available_models(), *user_models())), "bicycle_fws")
-        model = load_model(model_name)
-
-    veh = _Section("[vehicle]", data.get("vehicle", {}), fname)
-    names = model.parameter_names
-    if "V" in veh.data:
-        raise ConfigError(f"{fname}: [vehicle] V: the speed is set by [run] speeds_kmh")
-    veh.check_keys(("preset",) + names)
-    preset = veh.data.get("preset")
-    params = dict(model.nominal)
-    if preset is not None:
-        try:
-            params.update(preset_values(preset, names))
-        except ValueError as exc:
-            raise veh.error(exc) from None
-    base_params = dict(params)
-    for q in model.parameters:
-        if q.name in veh.data:
-            params[q.name] = veh.value(q.name, q.interval)
+    model_name, model = model_of(top, data, base)
+    veh, params, preset, base_params = vehicle_of(data, fname, model, "[run] speeds_kmh")
 
     man = _maneuver(_Section("[maneuver]", data.get("maneuver", {}), fname), base)
 
@@ -295,19 +268,66 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
         rtol, atol = check_tolerances(run.data.get("rtol", 1e-8), run.data.get("atol", 1e-10))
     except ValueError as exc:
         raise run.error(exc) from None
+    names = model.parameter_names
     design = run.string_list("design_variables", names, names)
 
+    out_dir, formats = output_of(data, fname, base, "out", FORMATS, ("csv", "png"))
+    return RunConfig(model_name, params, preset, man, speeds, t_end, n_out, method, rtol, atol, design,
+                     out_dir, formats, fname, data)
+
+
+def model_of(top: _Section, data: dict[str, Any], base: Path) -> tuple[str, Any]:
+    """The ``model`` key: a shipped or user model's name, or a model file beside the configuration."""
+    from fwsens.models import available_models, load_model, user_models
+
+    raw_model = data.get("model", "bicycle_fws")
+    if isinstance(raw_model, str) and raw_model.endswith(".py"):  # your own model file, beside the config
+        path = Path(raw_model).expanduser()
+        model_name = str(path if path.is_absolute() else (base / path).resolve())
+        try:
+            model = load_model(model_name)
+        except ValueError as exc:
+            raise top.error(exc) from None
+    else:
+        model_name = top.value("model", Choice((*available_models(), *user_models())), "bicycle_fws")
+        model = load_model(model_name)
+    return model_name, model
+
+
+def vehicle_of(data: dict[str, Any], fname: str, model: Any,
+               speed_key: str) -> tuple[_Section, dict[str, float], str | None, dict[str, float]]:
+    """The ``[vehicle]`` table: (section, design variables, preset, the preset's values before the table's)."""
+    veh = _Section("[vehicle]", data.get("vehicle", {}), fname)
+    names = model.parameter_names
+    if "V" in veh.data:
+        raise ConfigError(f"{fname}: [vehicle] V: the speed is set by {speed_key}")
+    veh.check_keys(("preset",) + names)
+    preset = veh.data.get("preset")
+    params = dict(model.nominal)
+    if preset is not None:
+        try:
+            params.update(preset_values(preset, names))
+        except ValueError as exc:
+            raise veh.error(exc) from None
+    base_params = dict(params)
+    for q in model.parameters:
+        if q.name in veh.data:
+            params[q.name] = veh.value(q.name, q.interval)
+    return veh, params, preset, base_params
+
+
+def output_of(data: dict[str, Any], fname: str, base: Path, default_dir: str, accepted: tuple[str, ...],
+              default_formats: tuple[str, ...]) -> tuple[Path, tuple[str, ...]]:
+    """The ``[output]`` table: the directory (relative to the configuration) and the formats."""
     out = _Section("[output]", data.get("output", {}), fname)
     out.check_keys(("dir", "formats"))
-    out_name = out.value("dir", Text(), "out")
+    out_name = out.value("dir", Text(), default_dir)
     if not out_name:
         raise out.fail("dir", out_name, "a directory name", " is empty")
     out_dir = Path(out_name)
     if not out_dir.is_absolute():
         out_dir = base / out_dir
-    formats = out.string_list("formats", ("csv", "png"), FORMATS)
-    return RunConfig(model_name, params, preset, man, speeds, t_end, n_out, method, rtol, atol, design,
-                     out_dir, formats, fname, data)
+    return out_dir, out.string_list("formats", default_formats, accepted)
 
 
 def _check_finite_vehicle(veh: _Section, model: Any, params: dict[str, float], base: dict[str, float],
