@@ -4,6 +4,8 @@ Examples
 --------
     fwsens study --out study-out               # reproduce the study and replay its misprints (report, figures)
     fwsens run my-car.toml                     # your vehicle, manoeuvre and speeds (see fwsens run --help)
+    fwsens synth synth.toml                    # synthetic test data from a model with known parameters
+    fwsens fit synth-out/fit.toml              # identify design variables from measured runs, with intervals
     fwsens presets                             # vehicle presets usable as [vehicle] preset = "..."
     fwsens freq --out freq-out --speeds 40 80  # Bode plots and frequency-domain sensitivities
     fwsens study --out o --as-printed A.5      # replay only printed Eq. A.5 (--no-replays: none)
@@ -173,6 +175,52 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         Console().print(summary_table(cfg, SUMMARY_HEADER, summary_rows(outcome)))
         print(f"fwsens run: wrote {len(files)} files to {out_dir}/ in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from fwsens.fitting import load_synth_config, write_synth
+    from fwsens.outputs import atomic_directory
+
+    cfg = load_synth_config(args.config)
+    out_dir = cfg.out_dir if args.out is None else _out(args.out)
+    t0 = time.perf_counter()
+    with atomic_directory(out_dir, force=args.force, run=f"fwsens synth {Path(args.config).name}") as tmp:
+        files = write_synth(cfg, tmp)
+    if not args.quiet:
+        print(f"fwsens synth: wrote {len(cfg.experiments)} runs ({len(files)} files, fit.toml to fit them) to "
+              f"{out_dir}/ in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    from fwsens.fitting import execute_fit, load_fit_config, write_fit
+    from fwsens.outputs import atomic_directory
+
+    cfg = load_fit_config(args.config)
+    out_dir = cfg.out_dir if args.out is None else _out(args.out)
+    t0 = time.perf_counter()
+    with _reported_warnings(cfg.method), \
+            atomic_directory(out_dir, force=args.force, run=f"fwsens fit {Path(args.config).name}") as tmp:
+        fit = execute_fit(cfg)
+        files = write_fit(fit, cfg, tmp)
+    if not args.quiet:
+        from rich.console import Console
+        from rich.markup import escape
+        from rich.table import Table
+
+        units = {q.name: q.unit for q in fit.model.parameters}
+        table = Table(title=escape(f"fwsens fit {Path(args.config).name}: {fit.model.name}, "
+                                   f"chi2/dof = {fit.reduced_chi2:.3g}"))
+        for h in ("parameter", "estimate", "std. error", f"{100 * fit.confidence:g} % interval"):
+            table.add_column(escape(h))
+        for n in fit.free:
+            table.add_row(escape(f"{n} [{units[n]}]"), f"{fit.estimates[n]:.6g}",
+                          f"{fit.std_errors[n]:.3g} ({100 * fit.std_errors[n] / abs(fit.estimates[n]):.2g} %)",
+                          f"[{fit.ci_lower[n]:.6g}, {fit.ci_upper[n]:.6g}]")
+        Console().print(table)
+        print(f"fwsens fit: wrote {len(files)} files to {out_dir}/ in {time.perf_counter() - t0:.1f} s "
+              f"({fit.solves} model solves)")
     return 0
 
 
@@ -389,6 +437,27 @@ def parser() -> argparse.ArgumentParser:
                    help="replace an existing output directory written by fwsens (default: refuse)")
     r.add_argument("--quiet", action="store_true", help="no progress bar or summary table (default: both)")
     r.set_defaults(func=cmd_run)
+    sy = sub.add_parser("synth", help="synthetic test data from a model with known design variables",
+                        description="Write measured-run files (CSV + JSON sidecar) from a model with chosen true "
+                                    "design variables, manoeuvres, sample rate and seeded noise, and a fit.toml "
+                                    "to identify them again. The format: python -m pydoc fwsens.fitting.")
+    sy.add_argument("config", help="TOML file: model, [vehicle] (the truth), [synth], [[run]], [output]")
+    sy.add_argument("--out", metavar="DIR", help="output directory (default: [output] dir of the file)")
+    sy.add_argument("--force", action="store_true",
+                    help="replace an existing output directory written by fwsens (default: refuse)")
+    sy.add_argument("--quiet", action="store_true", help="no summary line (default: print it)")
+    sy.set_defaults(func=cmd_synth)
+    ft = sub.add_parser("fit", help="identify design variables from measured runs, with confidence intervals",
+                        description="Fit design variables to measured runs by weighted least squares with the "
+                                    "exact DDM Jacobian: estimates, standard errors, covariance, intervals, "
+                                    "identifiability, residuals and figures. The format: python -m pydoc "
+                                    "fwsens.fitting.")
+    ft.add_argument("config", help="TOML file: model, [vehicle] (start and fixed values), [fit], [[data]], [output]")
+    ft.add_argument("--out", metavar="DIR", help="output directory (default: [output] dir of the file)")
+    ft.add_argument("--force", action="store_true",
+                    help="replace an existing output directory written by fwsens (default: refuse)")
+    ft.add_argument("--quiet", action="store_true", help="no summary table (default: print it)")
+    ft.set_defaults(func=cmd_fit)
     fq = sub.add_parser("freq", help="frequency response and its sensitivities (linear models)",
                         description="Bode figures, frequency.csv and resonance.csv of a linear model.")
     fq.add_argument("--model", default="bicycle_fws", choices=available_models(),

@@ -162,6 +162,16 @@ def _unit_factor(unit: str, kind: str | None = None) -> float:
     raise ValueError(f"unit {unit!r}; accepted {', '.join(u for us in UNITS.values() for u in us)}")
 
 
+def unit_factor(unit: str) -> float:
+    """SI value of one ``unit`` (any unit of :data:`UNITS`)."""
+    return _unit_factor(unit)
+
+
+def si_unit(model: Any, channel: str) -> str:
+    """The SI unit of one of the model's channels."""
+    return channel_kinds(model)[channel]
+
+
 def channel_kinds(model: Any) -> dict[str, str]:
     """The channels a model can produce (states, then outputs) and their SI units."""
     kinds = {q.name: q.unit for q in model.states}
