@@ -54,7 +54,7 @@ import numpy as np
 import pandas as pd
 
 import fwsens
-from fwsens._validation import Choice, Integer, Interval, Text, check_bool
+from fwsens._validation import Choice, Integer, Interval, check_bool
 from fwsens.config import (
     MAX_CONFIG_BYTES,
     MAX_N_OUT,
@@ -64,7 +64,10 @@ from fwsens.config import (
     _maneuver,
     _Section,
     _speeds,
+    model_of,
+    output_of,
     preset_values,
+    vehicle_of,
 )
 from fwsens.maneuvers import Maneuver, read_text_file
 from fwsens.optimize import (
@@ -138,29 +141,15 @@ def load_optimize_config(path: str | Path) -> OptimizeConfig:
 def parse_optimize_config(data: dict[str, Any], *, fname: str = "config", base: Path | None = None) -> OptimizeConfig:
     """Validate a parsed TOML document (see the module docstring)."""
     from fwsens import metrics
-    from fwsens.models import available_models, load_model
     from fwsens.simulation import check_tolerances, speed_range
     from fwsens.solvers import AUTO, method_choices, resolve_method
 
     base = base or Path.cwd()
     top = _Section("", data, fname)
     top.check_keys(("model", "vehicle", "optimize", "maneuver", "run", "constraints", "output"))
-    model_name = top.value("model", Choice(available_models()), "bicycle_4ws")
-    model = load_model(model_name)
+    model_name, model = model_of(top, data, base)  # as fwsens run: a shipped model, or a model file
     names = model.parameter_names
-
-    veh = _Section("[vehicle]", data.get("vehicle", {}), fname)
-    veh.check_keys(("preset",) + names)
-    params = dict(model.nominal)
-    preset = veh.data.get("preset")
-    if preset is not None:
-        try:
-            params.update(preset_values(preset, names))
-        except ValueError as exc:
-            raise veh.error(exc) from None
-    for q in model.parameters:
-        if q.name in veh.data:
-            params[q.name] = veh.value(q.name, q.interval)
+    _, params, preset, _ = vehicle_of(data, fname, model, "[run] speeds_kmh or [[run]] speed_kmh")
 
     opt = _Section("[optimize]", data.get("optimize", {}), fname)
     opt.check_keys(("free", "start", "bounds", "objective", "method", "gradient", "fixed_wheelbase", "max_iter",
@@ -241,15 +230,7 @@ def parse_optimize_config(data: dict[str, Any], *, fname: str = "config", base: 
     if constraints and method not in ("SLSQP", "trust-constr"):
         raise opt.fail("method", method, "'SLSQP' or 'trust-constr' with [constraints]", " handles bounds only")
 
-    out = _Section("[output]", data.get("output", {}), fname)
-    out.check_keys(("dir", "formats"))
-    out_name = out.value("dir", Text(), "out-optimize")
-    if not out_name:
-        raise out.fail("dir", out_name, "a directory name", " is empty")
-    out_dir = Path(out_name)
-    if not out_dir.is_absolute():
-        out_dir = base / out_dir
-    formats = out.string_list("formats", ("csv", "png"), ("csv",) + FIGURE_FORMATS)
+    out_dir, formats = output_of(data, fname, base, "out-optimize", ("csv",) + FIGURE_FORMATS, ("csv", "png"))
     return OptimizeConfig(model_name, params, preset, free, start, bounds, objective, runs, tuple(constraints),
                           method, gradient, fixed_wheelbase, max_iter, tol, sim_method, rtol, atol, out_dir, formats,
                           fname)
