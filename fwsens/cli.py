@@ -202,8 +202,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     with _reported_warnings(cfg.method), \
             atomic_directory(out_dir, force=args.force, run=f"fwsens fit {Path(args.config).name}") as tmp:
-        fit = execute_fit(cfg)
-        files = write_fit(fit, cfg, tmp)
+        outcome = execute_fit(cfg)
+        files = write_fit(outcome, cfg, tmp)
+    fit = outcome.fit
     if not args.quiet:
         from rich.console import Console
         from rich.markup import escape

@@ -38,14 +38,20 @@ directory. ``fit.toml``::
     file = "run-1.csv"               # relative to this file; CSV or Parquet (fwsens.measurements)
     speed_kmh = 60                   # unless the sidecar gives it
     noise = { r = 0.1 }              # in the column's unit, unless the sidecar gives it; else estimated
+    [design]                         # optional: which further run would help most (after the fit)
+    criterion = "target"             # D (log det of the information), A (sum of variances) or target
+    target = "Kr"
+    candidates = [{ speed_kmh = 120, maneuver = { kind = "sine", steering_wheel_deg = 30, ratio = 16,
+                    frequency_hz = 1.0 } }, { speed_kmh = 40 }]   # default manoeuvre: the first run's input
     [output]
     dir = "fit-out"
     formats = ["csv", "png"]
 
 ``fwsens fit`` writes ``estimates.csv`` (estimates, standard errors, intervals), ``covariance.csv``,
 ``correlation.csv``, ``residuals.csv`` (measured, fitted, residual per sample), ``channels.csv`` (residual
-statistics), ``identifiability.txt`` (before and after the fit), ``profiles.csv``, ``summary.md`` and the
-figures (measured and fitted signals with residuals per run, the correlation matrix, the profiles). When the
+statistics), ``identifiability.txt`` (before and after the fit), ``profiles.csv``, ``design.csv`` (the
+candidates ranked, measured like the first run: its channels, noise, sample rate and duration), ``summary.md``
+and the figures (measured and fitted signals with residuals per run, the correlation matrix, the profiles). When the
 data cannot determine the free variables it refuses (exit 2) with the combination and what to fix.
 """
 
@@ -289,6 +295,42 @@ class FitConfig:
     formats: tuple[str, ...]
     source: str = ""
     text: str = field(default="", repr=False)
+    design: DesignConfig | None = None
+
+
+@dataclass(frozen=True)
+class DesignConfig:
+    criterion: str
+    target: str | None
+    candidates: tuple[tuple[float, Any], ...]  # (speed, manoeuvre or None for the first run's input)
+
+
+def _design(data: dict[str, Any], fname: str, base: Path, model: Any, free: Sequence[str]) -> DesignConfig | None:
+    if "design" not in data:
+        return None
+    from fwsens.simulation import speed_range
+
+    sec = _Section("[design]", data["design"], fname)
+    sec.check_keys(("criterion", "target", "candidates"))
+    criterion = sec.value("criterion", Choice(("D", "A", "target")), "D")
+    target = sec.value("target", Choice(tuple(free)), None)
+    if criterion == "target" and target is None:
+        raise ConfigError(f"{fname}: [design] target is missing for criterion = 'target'; accepted one of "
+                          f"{Choice(tuple(free))}")
+    cands = sec.data.get("candidates")
+    if not isinstance(cands, list) or not cands or not all(isinstance(c, dict) for c in cands):
+        raise sec.fail("candidates", cands, "a non-empty list of tables { speed_kmh, maneuver }", ": wrong type")
+    if len(cands) > MAX_RUNS:
+        raise sec.fail("candidates", f"{len(cands)} candidates", f"at most {MAX_RUNS}")
+    out = []
+    for k, c in enumerate(cands):
+        cs = _Section(f"[design] candidates[{k}]", c, fname)
+        cs.check_keys(("speed_kmh", "maneuver"))
+        speed = cs.value("speed_kmh", speed_range(model))
+        man = (_maneuver(_Section(f"{cs.where} maneuver", c["maneuver"], fname), base) if "maneuver" in c
+               else None)
+        out.append((float(speed), man))
+    return DesignConfig(criterion, target, tuple(out))
 
 
 def load_fit_config(path: str | Path) -> FitConfig:
@@ -298,7 +340,7 @@ def load_fit_config(path: str | Path) -> FitConfig:
     data, text = _read_toml(path)
     fname, base = str(path), path.parent
     top = _Section("", data, fname)
-    top.check_keys(("model", "vehicle", "fit", "data", "output"))
+    top.check_keys(("model", "vehicle", "fit", "data", "design", "output"))
     model_name, model = model_of(top, data, base)
     _, params, preset, _ = vehicle_of(data, fname, model, "[[data]] speed_kmh")
     fit = _Section("[fit]", data.get("fit", {}), fname)
@@ -347,29 +389,56 @@ def load_fit_config(path: str | Path) -> FitConfig:
             raise
         except ValueError as exc:
             raise ConfigError(f"{sec.prefix} {exc}") from None
+    design = _design(data, fname, base, model, free)
     out_dir, formats = output_of(data, fname, base, "fit-out", FIT_FORMATS, ("csv", "png"))
     return FitConfig(model_name, params, preset, free, bounds, profile, float(confidence), method, rtol, atol,
-                     tuple(runs), out_dir, formats, fname, text)
+                     tuple(runs), out_dir, formats, fname, text, design)
 
 
-def execute_fit(cfg: FitConfig) -> Any:
-    """The identification of ``cfg`` (:class:`fwsens.identify.Identification`); raises
-    :class:`fwsens.identify.Unidentifiable` with its explanation when the data cannot determine ``free``."""
+@dataclass(frozen=True, eq=False)
+class FitOutcome:
+    """A finished ``fwsens fit``: the identification and, when asked, the ranked design candidates."""
+
+    fit: Any  # fwsens.identify.Identification
+    design: tuple[Any, ...] = ()  # fwsens.identify.DesignChoice, best first
+
+
+def execute_fit(cfg: FitConfig) -> FitOutcome:
+    """The identification of ``cfg`` and its [design] ranking; raises :class:`fwsens.identify.Unidentifiable`
+    with its explanation when the data cannot determine ``free``."""
     from fwsens import identify
 
-    return identify.identify(cfg.model, list(cfg.runs), free=list(cfg.free), params=cfg.params, bounds=cfg.bounds,
-                             profile=list(cfg.profile), confidence=cfg.confidence, method=cfg.method,
-                             rtol=cfg.rtol, atol=cfg.atol)
+    fit = identify.identify(cfg.model, list(cfg.runs), free=list(cfg.free), params=cfg.params, bounds=cfg.bounds,
+                            profile=list(cfg.profile), confidence=cfg.confidence, method=cfg.method,
+                            rtol=cfg.rtol, atol=cfg.atol)
+    if cfg.design is None:
+        return FitOutcome(fit)
+    first = cfg.runs[0]
+    noise = {c.channel: c.sigma for c in fit.channels if c.run == (first.source or "run 1")}
+    rate = (len(first.t) - 1) / float(first.t[-1])
+    cands, labels = [], []
+    for speed, man in cfg.design.candidates:
+        steer = first.steer if man is None else man
+        what = "the first run's input" if man is None else man.describe()
+        e = Experiment.planned(speed, steer, t_end=float(first.t[-1]), sample_rate_hz=rate, noise=noise,
+                               source=f"{speed:g} km/h, {what}")
+        cands.append(e)
+        labels.append(e.source)
+    ranked = identify.design(fit.model, cands, free=list(fit.free), current=list(cfg.runs), params=fit.params,
+                             criterion=cfg.design.criterion, target=cfg.design.target, labels=labels,
+                             method=cfg.method, rtol=cfg.rtol, atol=cfg.atol)
+    return FitOutcome(fit, tuple(ranked))
 
 
 def _label(run: Experiment, k: int) -> str:
     return Path(run.source).stem if run.source else f"run-{k + 1}"
 
 
-def write_fit(fit: Any, cfg: FitConfig, directory: Path) -> list[str]:
+def write_fit(outcome: FitOutcome, cfg: FitConfig, directory: Path) -> list[str]:
     """Write the identification's tables, figures and summary into ``directory`` (new and empty)."""
     import pandas as pd
 
+    fit = outcome.fit
     import fwsens
     from fwsens.outputs import naming, write_table
 
@@ -396,6 +465,8 @@ def write_fit(fit: Any, cfg: FitConfig, directory: Path) -> list[str]:
         if fit.profiles:
             table("profiles", pd.DataFrame([{"parameter": p.name, "value": v, "chi2": c, "threshold": p.threshold}
                                             for p in fit.profiles.values() for v, c in zip(p.values, p.chi2)]))
+        if outcome.design:
+            table("design", design_table(outcome, cfg))
     with naming(directory / "identifiability.txt"):
         (directory / "identifiability.txt").write_text(
             f"before the fit (at the start values):\n{fit.before.describe()}\n\n"
@@ -406,9 +477,39 @@ def write_fit(fit: Any, cfg: FitConfig, directory: Path) -> list[str]:
         (directory / "figures").mkdir()
         written += [f"figures/{n}" for n in write_fit_figures(fit, directory / "figures", figure_formats)]
     with naming(directory / "summary.md"):
-        (directory / "summary.md").write_text("\n".join(summary_lines(fit, head)) + "\n")
+        (directory / "summary.md").write_text("\n".join(summary_lines(fit, head) + design_lines(outcome, cfg)) + "\n")
     (directory / "fit.toml").write_text(cfg.text)
     return written + ["summary.md", "fit.toml"]
+
+
+def design_table(outcome: FitOutcome, cfg: FitConfig) -> Any:
+    """The candidates, best first: criterion value and every free variable's relative 95 % half-width."""
+    import pandas as pd
+
+    fit = outcome.fit
+    now = {n: 1.96 * fit.std_errors[n] / abs(fit.estimates[n]) for n in fit.free}
+    rows = [{"rank": 0, "candidate": "(the runs fitted)", "criterion": math.nan,
+             **{f"half_width_{n}": now[n] for n in fit.free}}]
+    for k, c in enumerate(outcome.design, start=1):
+        rows.append({"rank": k, "candidate": c.label, "criterion": c.criterion,
+                     **{f"half_width_{n}": c.half_width[n] for n in fit.free}})
+    return pd.DataFrame(rows)
+
+
+def design_lines(outcome: FitOutcome, cfg: FitConfig) -> list[str]:
+    if not outcome.design or cfg.design is None:
+        return []
+    fit, d = outcome.fit, cfg.design
+    what = {"D": "the determinant of the Fisher information (D-optimal)", "A": "the sum of the relative variances "
+            "(A-optimal)", "target": f"the confidence interval of {d.target}"}[d.criterion]
+    out = ["", "## Which run to add", "", f"Candidates ranked by {what}, each measured like the first run; relative "
+           "95 % half-widths with it added (first row: the runs fitted):", "",
+           "| rank | candidate | " + " | ".join(fit.free) + " |", "|---|---|" + "---|" * len(fit.free)]
+    frame = design_table(outcome, cfg)
+    for row in frame.to_dict("records"):
+        out.append(f"| {row['rank'] or '-'} | {row['candidate']} | "
+                   + " | ".join(f"{100 * row[f'half_width_{n}']:.3g} %" for n in fit.free) + " |")
+    return out
 
 
 def residuals_table(fit: Any) -> Any:
