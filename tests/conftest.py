@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -42,3 +44,13 @@ def pytest_terminal_summary(terminalreporter) -> None:  # noqa: ANN001
         if counts:
             parts = ", ".join(f"{k}: {v}" for k, v in sorted(counts.items()))
             terminalreporter.write_line(f"fuzz {target}: {sum(counts.values())} cases ({parts})")
+
+
+def run_examples() -> list[Path]:
+    """The shipped examples that are ``fwsens run`` configurations (examples/ also holds synth, fit and
+    optimize files, told apart by their own tables)."""
+    from fwsens.config import tomllib
+
+    folder = Path(__file__).resolve().parents[1] / "examples"
+    other = ("synth", "fit", "optimize", "data")
+    return [p for p in sorted(folder.glob("*.toml")) if not any(k in tomllib.loads(p.read_text()) for k in other)]

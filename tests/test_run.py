@@ -13,6 +13,7 @@ import pytest
 import fwsens
 from fwsens import cli, run
 from fwsens.config import ConfigError, load_config, load_presets
+from tests.conftest import run_examples
 
 BASE = """
 model = "bicycle_fws"
@@ -257,7 +258,7 @@ def test_dataset_api(model):
                                              method="exact")])
 
 
-EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.toml"))
+EXAMPLES = run_examples()
 
 
 @pytest.mark.parametrize("example", EXAMPLES, ids=lambda p: p.stem)

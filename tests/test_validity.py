@@ -13,8 +13,9 @@ import fwsens
 from fwsens import cli, validity
 from fwsens.config import load_config
 from fwsens.maneuvers import SineWithDwell, StepSteer
+from tests.conftest import run_examples
 
-EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.toml"))
+EXAMPLES = run_examples()
 SMALL = StepSteer(steering_wheel_deg=7.5, ratio=15)  # 0.5 deg at the front wheels
 
 

@@ -1,0 +1,172 @@
+"""``fwsens synth`` and ``fwsens fit``: the whole path from a synth.toml to a fit report, and bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fwsens import fitting
+from fwsens.cli import main
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "synth.toml"
+
+
+@pytest.fixture(scope="module")
+def synthesized(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("synth")
+    (d / "synth.toml").write_text(EXAMPLE.read_text())  # the example, so that it stays working
+    assert main(["synth", str(d / "synth.toml"), "--quiet"]) == 0
+    return d / "synth-out"
+
+
+def test_synth_writes_runs_truth_and_a_fit_config(synthesized: Path) -> None:
+    names = sorted(p.name for p in synthesized.iterdir() if p.name != ".fwsens-output")  # the marker of fwsens
+    assert names == ["fit.toml", "run-1.csv", "run-1.json", "run-2.csv", "run-2.json", "synth.toml", "truth.json"]
+    truth = json.loads((synthesized / "truth.json").read_text())
+    assert truth["params"]["Kf"] == 42000 and truth["seed"] == 4
+    side = json.loads((synthesized / "run-2.json").read_text())
+    assert side["speed_kmh"] == 100 and side["noise"] == {"r": 0.1, "a_y": 0.05}
+    frame = pd.read_csv(synthesized / "run-1.csv", comment="#")
+    assert list(frame.columns) == ["t [s]", "delta_f [deg]", "r [deg/s]", "a_y [m/s^2]"]
+    assert len(frame) == 151 and frame["t [s]"].iloc[-1] == 3.0
+    # the steering is the manoeuvre's: 40 deg / 16 at the front wheels once the ramp is done
+    assert frame["delta_f [deg]"].iloc[-1] == pytest.approx(2.5, abs=1e-12)
+
+
+def test_fit_recovers_the_truth_and_writes_its_report(synthesized: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["fit", str(synthesized / "fit.toml")]) == 0
+    printed = capsys.readouterr().out
+    assert "Kf [N/rad]" in printed and "model solves" in printed
+    out = synthesized / "fit-out"
+    for name in ("estimates.csv", "covariance.csv", "correlation.csv", "residuals.csv", "channels.csv",
+                 "profiles.csv", "identifiability.txt", "summary.md", "fit.toml", "figures/fit_run-1.png",
+                 "figures/fit_run-2.png", "figures/correlation.png", "figures/profile_Kr.png"):
+        assert (out / name).is_file(), name
+    truth = json.loads((synthesized / "truth.json").read_text())["params"]
+    est = pd.read_csv(out / "estimates.csv", comment="#").set_index("parameter")
+    assert list(est.index) == ["I", "Kf", "Kr", "lf", "lr"]
+    for n, row in est.iterrows():
+        assert row.ci_lower < truth[n] < row.ci_upper, n  # seeded: this dataset covers every variable
+        assert row.profile_lower < truth["Kr"] < row.profile_upper if n == "Kr" else math.isnan(row.profile_lower)
+    corr = pd.read_csv(out / "correlation.csv", comment="#").set_index("parameter")
+    np.testing.assert_allclose(corr.values.diagonal(), 1.0, rtol=1e-12)
+    assert (abs(corr.values) <= 1 + 1e-12).all()
+    res = pd.read_csv(out / "residuals.csv", comment="#")
+    assert len(res) == 2 * 2 * 151
+    np.testing.assert_allclose(res.residual, res.fitted - res.measured, rtol=0, atol=1e-15)
+    # given noise: the normalized residuals are unit-variance white noise when the model is right
+    assert res.normalized.std() == pytest.approx(1.0, abs=0.1)
+    summary = (out / "summary.md").read_text()
+    assert "every free design variable (I, Kf, Kr, lf, lr) is identifiable" in summary
+    assert "| Kr | N/rad |" in summary
+
+
+def _fit_file(d: Path, free: str, data: str = 'file = "run-1.csv"', extra: str = "") -> Path:
+    p = d / "bad-fit.toml"
+    p.write_text(f'model = "bicycle_fws"\n[fit]\nfree = {free}\n{extra}\n[[data]]\n{data}\n')
+    return p
+
+
+def test_an_unidentifiable_fit_is_refused_with_the_combination(synthesized: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    p = _fit_file(synthesized, '["m", "I", "Kf", "Kr", "lf", "lr"]')
+    assert main(["fit", str(p), "--out", str(synthesized / "never")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "m, I, Kf and Kr scaled together" in err and "Fix one of m, I, Kf or Kr" in err
+    assert not (synthesized / "never").exists()
+
+
+@pytest.mark.parametrize(("table", "expected"), [
+    ("t [s],delta_f [deg],r [deg/s]\n0,0,0\n0.1,1,1\n0.05,1,1\n", ["bad.csv", "column 't [s]'", "line 4",
+                                                                    "strictly increasing"]),
+    ("t [s],delta_f [deg],r [deg/s]\n0,0,0\n0.1,1,\n0.2,1,1\n", ["bad.csv", "column 'r [deg/s]'", "line 3",
+                                                                  "not a number"]),
+    ("t [s],delta_f [deg],r [deg/s]\n0,0,0\n0.1,1,nan\n0.2,1,1\n", ["column 'r [deg/s]'", "line 3", "finite"]),
+    ("t [s],delta_f [deg],r [m/s^2]\n0,0,0\n0.1,1,1\n0.2,1,1\n", ["column 'r [m/s^2]'", "does not fit r",
+                                                                   "rad/s, deg/s"]),
+    ("t [s],delta_f [deg],roll_rate [deg/s]\n0,0,0\n0.1,1,1\n0.2,1,1\n", ["column 'roll_rate [deg/s]'",
+                                                                           "cannot produce 'roll_rate'"]),
+    ("t [s],delta_f [deg]\n0,0\n0.1,1\n0.2,1\n", ["bad.csv", "no measured channel"]),
+])
+def test_bad_data_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], table: str,
+                                        expected: list[str]) -> None:
+    (tmp_path / "bad.csv").write_text(table)
+    p = _fit_file(tmp_path, '["Kf"]', 'file = "bad.csv"\nspeed_kmh = 80\nnoise = { r = 0.1 }')
+    assert main(["fit", str(p), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for text in expected:
+        assert text in err, (text, err)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("body", "expected"), [
+    ('model = "bicycle_fws"\n[fit]\nfree = ["Q"]\n[[data]]\nfile = "run-1.csv"\n', ["[fit] free[0] = 'Q'", "'Kf'"]),
+    ('model = "bicycle_fws"\n[fit]\nfree = ["Kf"]\n', ["[[data]] is missing"]),
+    ('model = "bicycle_fws"\n[fit]\nfree = ["Kf"]\nbounds = { Kf = [50000, 60000] }\n[[data]]\nfile = "run-1.csv"\n',
+     ["[fit] bounds Kf = [50000, 60000]", "containing the start Kf = 40000"]),
+    ('model = "bicycle_fws"\n[fit]\nfree = ["Kf"]\nconfidence = 1.5\n[[data]]\nfile = "run-1.csv"\n',
+     ["[fit] confidence = 1.5", "[0.5, 1)"]),
+    ('model = "bicycle_fws"\n[fit]\nfree = ["Kf"]\n[[data]]\nfile = "nowhere.csv"\n',
+     ["nowhere.csv", "cannot be read"]),
+    ('model = "bicycle_fws"\n[fit]\nfree = ["Kf"]\n[[data]]\nfile = "run-1.csv"\nspeed_kmh = 70\n',
+     ["run-1.json: speed_kmh = 60.0, but 70", "one value"]),
+    ('model = "bicycle_fws"\n[fit]\nfree = ["Kf"]\n[design]\ncriterion = "target"\ncandidates = [{ speed_kmh = 50 }]\n'
+     '[[data]]\nfile = "run-1.csv"\n', ["[design] target is missing"]),
+])
+def test_bad_fit_configs_exit_2_naming_the_field(synthesized: Path, capsys: pytest.CaptureFixture[str], body: str,
+                                                 expected: list[str]) -> None:
+    p = synthesized / "bad-config.toml"
+    p.write_text(body)
+    assert main(["fit", str(p), "--out", str(synthesized / "never")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "bad-config.toml" in err or "nowhere.csv" in err or "run-1.json" in err
+    for text in expected:
+        assert text in err, (text, err)
+
+
+def test_design_ranks_candidates_and_never_widens_an_interval(synthesized: Path) -> None:
+    body = (synthesized / "fit.toml").read_text().replace('profile = ["Kr"]\n', "") + (
+        '\n[design]\ncriterion = "target"\ntarget = "Kr"\ncandidates = [{ speed_kmh = 40 }, { speed_kmh = 120, '
+        'maneuver = { kind = "sine", steering_wheel_deg = 30, ratio = 16, frequency_hz = 1.0 } }]\n')
+    p = synthesized / "design.toml"
+    p.write_text(body.replace('dir = "fit-out"', 'dir = "design-out"'))
+    cfg = fitting.load_fit_config(p)
+    outcome = fitting.execute_fit(cfg)
+    frame = fitting.design_table(outcome, cfg)
+    now = frame.iloc[0]
+    widths = frame.iloc[1:]
+    assert list(widths["rank"]) == [1, 2]
+    assert widths["half_width_Kr"].is_monotonic_increasing  # best first by the target's interval
+    for n in outcome.fit.free:
+        assert (widths[f"half_width_{n}"] <= now[f"half_width_{n}"] * (1 + 1e-9)).all(), n
+
+
+@pytest.mark.parametrize(("body", "expected"), [
+    ('model = "bicycle_fws"\n[synth]\nchannels = { roll = { noise = 1 } }\n[[run]]\nspeed_kmh = 80\n',
+     ["[synth] channels 'roll'", "cannot produce it"]),
+    ('model = "bicycle_fws"\n[synth]\nchannels = { r = { noise = 0.1, unit = "m/s^2" } }\n[[run]]\nspeed_kmh = 80\n',
+     ["[synth] channels.r unit = 'm/s^2'", "'rad/s'"]),
+    ('model = "bicycle_fws"\n[synth]\nchannels = { r = { noise = -1 } }\n[[run]]\nspeed_kmh = 80\n',
+     ["[synth] channels.r noise = -1", "(0, inf)"]),
+    ('model = "bicycle_fws"\n[synth]\nsample_rate_hz = 0\n[[run]]\nspeed_kmh = 80\n', ["sample_rate_hz = 0"]),
+    ('model = "bicycle_fws"\n[[run]]\nspeed_kmh = 0\n', ["[[run]] 1 speed_kmh = 0", "km/h"]),
+    ('model = "bicycle_fws"\n', ["[[run]] is missing"]),
+])
+def test_bad_synth_configs_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str], body: str,
+                                  expected: list[str]) -> None:
+    p = tmp_path / "s.toml"
+    p.write_text(body)
+    assert main(["synth", str(p), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for text in expected:
+        assert text in err, (text, err)
+    assert not (tmp_path / "out").exists()
