@@ -48,10 +48,9 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 import fwsens
 from fwsens._validation import Choice, Integer, Interval, check_bool
@@ -70,25 +69,25 @@ from fwsens.config import (
     vehicle_of,
 )
 from fwsens.maneuvers import Maneuver, read_text_file
-from fwsens.optimize import (
-    GRADIENTS,
-    METHODS,
-    FinalState,
-    MetricBound,
-    MetricTerm,
-    OptimizationResult,
-    Run,
-    Stability,
-    StateRMS,
-    Tracking,
-    optimize,
-)
-from fwsens.products import Provenance
+
+# fwsens.optimize (scipy, pandas) and the figures (matplotlib) load when the command runs, not when fwsens's
+# parser adds this subcommand: `fwsens --help` stays fast (tests/test_cli_polish.py)
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from fwsens.optimize import MetricBound, OptimizationResult, Run
+    from fwsens.products import Provenance
 
 FIGURE_FORMATS = ("png", "svg", "pdf")
 OBJECTIVE_KINDS = ("rms", "tracking", "final", "metric")
-#: Shorthands of ``objective = "..."``.
-OBJECTIVE_NAMES = {"sideslip-rms": StateRMS("beta"), "yaw-rate-rms": StateRMS("r"), "final-sideslip": FinalState()}
+#: Shorthands of ``objective = "..."``: one term each (fwsens.optimize.StateRMS or FinalState).
+OBJECTIVE_NAMES = ("sideslip-rms", "yaw-rate-rms", "final-sideslip")
+
+
+def _shorthand(name: str) -> Any:
+    from fwsens.optimize import FinalState, StateRMS
+
+    return {"sideslip-rms": StateRMS("beta"), "yaw-rate-rms": StateRMS("r"), "final-sideslip": FinalState()}[name]
 
 
 @dataclass(frozen=True)
@@ -141,6 +140,7 @@ def load_optimize_config(path: str | Path) -> OptimizeConfig:
 def parse_optimize_config(data: dict[str, Any], *, fname: str = "config", base: Path | None = None) -> OptimizeConfig:
     """Validate a parsed TOML document (see the module docstring)."""
     from fwsens import metrics
+    from fwsens.optimize import GRADIENTS, METHODS, MetricTerm, Stability
     from fwsens.simulation import check_tolerances, speed_range
     from fwsens.solvers import AUTO, method_choices, resolve_method
 
@@ -267,13 +267,14 @@ def _is_step(steer: Maneuver) -> bool:
 
 def _objective(opt: _Section, model: Any, params: dict[str, float], fname: str) -> tuple[Any, ...]:
     from fwsens import metrics
+    from fwsens.optimize import FinalState, MetricTerm, StateRMS, Tracking
 
     raw = opt.data.get("objective", "sideslip-rms")
     if isinstance(raw, str):
         if raw not in OBJECTIVE_NAMES:
             raise opt.fail("objective", raw, f"{Choice(OBJECTIVE_NAMES)} or [[optimize.objective]] tables",
                            " is unknown")
-        return (OBJECTIVE_NAMES[raw],)
+        return (_shorthand(raw),)
     if not isinstance(raw, list) or not raw:
         raise opt.fail("objective", raw, f"{Choice(OBJECTIVE_NAMES)} or [[optimize.objective]] tables",
                        ": wrong type")
@@ -342,6 +343,7 @@ def _reference(sec: _Section, model: Any, params: dict[str, float], fname: str) 
 
 
 def _metric_bound(sec: _Section, name: str, speed: Interval) -> MetricBound:
+    from fwsens.optimize import MetricBound
     sec.check_keys(("lower", "upper", "speeds_kmh"))
     lo = sec.value("lower", Interval(), None)
     hi = sec.value("upper", Interval(), None)
@@ -354,6 +356,7 @@ def _metric_bound(sec: _Section, name: str, speed: Interval) -> MetricBound:
 
 
 def _runs(data: dict[str, Any], model: Any, speed: Interval, fname: str, base: Path) -> tuple[Run, ...]:
+    from fwsens.optimize import Run
     raw = data.get("run", {})
     t_range = Interval(0, MAX_T_END, upper_open=False, unit="s")
     n_range = Integer(2, MAX_N_OUT)
@@ -393,6 +396,7 @@ def _runs(data: dict[str, Any], model: Any, speed: Interval, fname: str, base: P
 # ---- the command -------------------------------------------------------------------------------------------
 def execute(cfg: OptimizeConfig) -> OptimizationResult:
     """Run the optimisation of a validated configuration."""
+    from fwsens.optimize import optimize
     return optimize(cfg.model, free=cfg.free, objective=cfg.objective, runs=cfg.runs, bounds=cfg.bounds,
                     constraints=cfg.constraints, start=cfg.start, params=cfg.params, method=cfg.method,
                     gradient=cfg.gradient, fixed_wheelbase=cfg.fixed_wheelbase, max_iter=cfg.max_iter, tol=cfg.tol,
@@ -403,6 +407,7 @@ def provenance(cfg: OptimizeConfig, res: OptimizationResult) -> Provenance:
     """Header lines of every file: version, file, model, method, objective, result; warnings where the optimiser
     did not converge or a baseline or optimum run leaves the model's range of validity."""
     from fwsens import validity
+    from fwsens.products import Provenance
 
     warnings = [] if res.success else [f"the optimiser did not converge: {res.message}"]
     for which, results in (("baseline", res.baseline), ("optimum", res.optimum)):
@@ -426,6 +431,7 @@ def provenance(cfg: OptimizeConfig, res: OptimizationResult) -> Provenance:
 
 def tables(res: OptimizationResult) -> dict[str, pd.DataFrame]:
     """The result's tidy tables by file name (without extension)."""
+    import pandas as pd
     model = res.model
     units = {q.name: q.unit for q in model.parameters}
     optimum = pd.DataFrame({"variable": list(res.free), "unit": [units[n] for n in res.free],

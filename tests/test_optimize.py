@@ -455,3 +455,15 @@ def test_cli_refuses_an_existing_output_without_force(tmp_path, cli_main, capsys
     (out / "mine.txt").write_text("not fwsens's")
     assert cli_main(["optimize", str(EXAMPLE), "--out", str(out), "--quiet"]) == 2
     assert (out / "mine.txt").read_text() == "not fwsens's"
+
+
+def test_adding_the_subcommand_imports_neither_scipy_nor_matplotlib():
+    # fwsens --help builds every subparser: it must stay free of the heavy modules (tests/test_cli_polish.py)
+    import subprocess
+    import sys
+
+    probe = ("import argparse, sys\nfrom fwsens.optimize_cli import add_parser\n"
+             "add_parser(argparse.ArgumentParser().add_subparsers())\n"
+             "print(sorted(m for m in ('scipy', 'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
