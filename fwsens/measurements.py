@@ -235,8 +235,8 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
     rows: list[list[float]] = []
     lines: list[int] = []
     for lineno, cells in enumerate(csv.reader(io.StringIO(text)), start=1):
-        if not cells or all(not c.strip() for c in cells) or cells[0].lstrip().startswith("#"):
-            continue
+        if not cells or (len(cells) == 1 and not cells[0].strip()) or cells[0].lstrip().startswith("#"):
+            continue  # a blank line or a comment (a line of separators only is a row of missing values)
         if header is None:
             header = [c.strip() for c in cells]
             continue
@@ -422,9 +422,13 @@ def _merge(path: Path, side: dict[str, Any], key: str, given: Any) -> Any:
 # ---- writing and synthetic data -------------------------------------------------------------------------------
 
 def write_run(run: Run, path: str | Path, *, comment: str = "") -> list[Path]:
-    """Write ``run`` as ``path`` (CSV) and its sidecar ``<stem>.json``; values in the run's units."""
+    """Write ``run`` as ``path`` (CSV) and its sidecar ``<stem>.json``; values in the run's units (every channel
+    of a run read by :func:`read_run` or made by :func:`synthesize` has one)."""
     path = Path(path)
-    units = {c: run.units.get(c) or _si(run, c) for c in run.channels}
+    missing = [c for c in run.channels if not run.units.get(c)]
+    if missing:
+        raise ValueError(f"run.units: no unit for {', '.join(missing)}; accepted a unit for every channel")
+    units = {c: run.units[c] for c in run.channels}
     header = ["t [s]", "delta_f [deg]"] + [f"{c} [{units[c]}]" for c in run.channels]
     cols = [run.t, np.asarray(run.steer(run.t)) / DEG] + [run.channels[c] / _unit_factor(units[c]) for c in
                                                            run.channels]
@@ -440,13 +444,6 @@ def write_run(run: Run, path: str | Path, *, comment: str = "") -> list[Path]:
     side.write_text(json.dumps({"speed_kmh": run.speed_kmh, "noise": noise,
                                 "description": run.source}, indent=2) + "\n", encoding="utf-8")
     return [path, side]
-
-
-def _si(run: Experiment, channel: str) -> str:
-    for unit_si, accepted in UNITS.items():
-        if run.units.get(channel) in accepted:
-            return unit_si
-    return {"r": "rad/s", "a_y": "m/s^2"}.get(channel, "rad")
 
 
 def predict(model: Any, params: Any, experiment: Experiment, *, method: str = "auto", rtol: float = 1e-10,
@@ -498,7 +495,8 @@ def synthesize(model: Any, params: Any, experiments: Sequence[Experiment], *, se
                 raise ValueError(f"noise[{c!r}] is None; accepted a standard deviation > 0 to synthesize")
         values, _ = predict(model, params, e, method=method, sensitivities=False)
         noisy = {c: values[c] + rng.normal(0.0, e.noise[c], size=len(e.t)) for c in e.channel_names}  # type: ignore
-        runs.append(Run(e.speed_kmh, e.steer, e.t, dict(e.noise), dict(e.units), e.source, noisy))
+        units = {c: e.units.get(c) or si_unit(model, c) for c in e.channel_names}
+        runs.append(Run(e.speed_kmh, e.steer, e.t, dict(e.noise), units, e.source, noisy))
     return runs
 
 
