@@ -422,8 +422,8 @@ def provenance(cfg: OptimizeConfig, res: OptimizationResult) -> Provenance:
         f"gradient {res.gradient_method}, simulations {cfg.sim_method} (rtol {cfg.rtol:g}, atol {cfg.atol:g})",
         (f"objective: sum over runs of weight x ({terms})",
          "runs: " + "; ".join(f"{r.weight:g} x {r.label()}, 0-{r.t_end:g} s, {r.n_out} outputs" for r in cfg.runs),
-         "vehicle: " + ", ".join(f"{k}={v:g}" for k, v in cfg.params.items())
-         + (f" (preset {cfg.preset})" if cfg.preset else ""),
+         "vehicle at the start: " + ", ".join(f"{k}={v:g}" for k, v in res.baseline_params.items())
+         + (f" (preset {cfg.preset}, free variables at [optimize] start)" if cfg.preset else ""),
          f"result: {res.message} after {res.iterations} iterations and {res.solves} model solves",
          "units: SI (rad, rad/s, s, design variables in their model units)"),
         tuple(warnings))
