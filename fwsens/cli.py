@@ -6,6 +6,7 @@ Examples
     fwsens run my-car.toml                     # your vehicle, manoeuvre and speeds (see fwsens run --help)
     fwsens synth synth.toml                    # synthetic test data from a model with known parameters
     fwsens fit synth-out/fit.toml              # identify design variables from measured runs, with intervals
+    fwsens optimize examples/optimize-4ws.toml # choose design variables: least side slip, within constraints
     fwsens presets                             # vehicle presets usable as [vehicle] preset = "..."
     fwsens freq --out freq-out --speeds 40 80  # Bode plots and frequency-domain sensitivities
     fwsens study --out o --as-printed A.5      # replay only printed Eq. A.5 (--no-replays: none)
@@ -459,6 +460,9 @@ def parser() -> argparse.ArgumentParser:
                     help="replace an existing output directory written by fwsens (default: refuse)")
     ft.add_argument("--quiet", action="store_true", help="no summary table (default: print it)")
     ft.set_defaults(func=cmd_fit)
+    from fwsens import optimize_cli
+
+    optimize_cli.add_parser(sub)
     fq = sub.add_parser("freq", help="frequency response and its sensitivities (linear models)",
                         description="Bode figures, frequency.csv and resonance.csv of a linear model.")
     fq.add_argument("--model", default="bicycle_fws", choices=available_models(),
