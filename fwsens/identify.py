@@ -630,7 +630,7 @@ def _profile(problem: _Problem, names: Sequence[str], name: str, est: np.ndarray
                 x = pinned
                 r = problem.residuals(x)
                 chi[k] = float(r @ r)
-    d = chi - min(chi_min_val := min(chi2_min, float(chi.min())), chi_min_val)
+    d = chi - min(chi2_min, float(chi.min()))
     lower, upper = -math.inf, math.inf
     for k in range(centre, 0, -1):
         if d[k - 1] > threshold >= d[k]:
@@ -703,13 +703,13 @@ def design(model: Model | str, candidates: Sequence[Experiment], *, free: Sequen
     out = []
     for cand, label in zip(cands, labels):
         F = base + fim_of([cand])
-        sign, logdet = np.linalg.slogdet(F)
-        if sign <= 0 or logdet < math.log(STRUCTURAL ** 2) * len(names) + math.log(max(np.trace(F), 1e-300)):
+        eig = np.linalg.eigvalsh(F)
+        if eig[-1] <= 0 or eig[0] <= STRUCTURAL ** 2 * eig[-1]:  # a direction still undetermined
             cov = np.full((len(names), len(names)), np.inf)
             value = -math.inf
         else:
             cov = np.linalg.inv(F)
-            value = {"D": logdet, "A": -float(np.trace(cov)),
+            value = {"D": float(np.sum(np.log(eig))), "A": -float(np.trace(cov)),
                      "target": -float(cov[names.index(target), names.index(target)]) if target else 0.0}[criterion]
         out.append(DesignChoice(cand, label, float(value),
                                 {n: float(1.96 * math.sqrt(cov[j, j])) if math.isfinite(cov[j, j]) else math.inf

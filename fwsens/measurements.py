@@ -389,23 +389,24 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
     except ValueError as exc:
         raise DataError(f"{where_speed}: {exc}") from None
     given: dict[str, Any] = dict(side.get("noise", {}))
-    for k, v in (noise or {}).items():
-        if k in given and given[k] != v:
-            raise DataError(f"{path}: noise of {k!r} is {given[k]!r} in the sidecar and {v!r} where the run is named; "
-                            "accepted one value")
-        given[k] = v
+    for key, level in (noise or {}).items():
+        if key in given and given[key] != level:
+            raise DataError(f"{path}: noise of {key!r} is {given[key]!r} in the sidecar and {level!r} where the run is "
+                            "named; accepted one value")
+        given[key] = level
     by_column = {cols[c][0]: c for c in channels}
     by_base = {_HEADER.match(cols[c][0]).group(1): c for c in channels}  # type: ignore[union-attr]
     sigma: dict[str, float | None] = {c: None for c in channels}
-    for k, v in given.items():
-        c = by_column.get(k) or by_base.get(k) or (k if k in channels else None)
-        if c is None:
-            raise DataError(f"{side.get('_path', path)}: noise of {k!r}: no such measured column; accepted "
+    for key, level in given.items():
+        ch = by_column.get(key) or by_base.get(key) or (key if key in channels else None)
+        if ch is None:
+            raise DataError(f"{side.get('_path', path)}: noise of {key!r}: no such measured column; accepted "
                             f"{', '.join(by_base)}")
-        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-            raise DataError(f"{side.get('_path', path)}: noise of {k!r} = {v!r}; accepted a standard deviation > 0 "
-                            f"in {cols[c][1]}")
-        sigma[c] = float(v) * cols[c][2]
+        if not (isinstance(level, (int, float)) and not isinstance(level, bool) and math.isfinite(level)
+                and level > 0):
+            raise DataError(f"{side.get('_path', path)}: noise of {key!r} = {level!r}; accepted a standard deviation "
+                            f"> 0 in {cols[ch][1]}")
+        sigma[ch] = float(level) * cols[ch][2]
     data = {c: values[:, idx[cols[c][0]]] * cols[c][2] for c in channels}
     return Run(float(speed), Tabulated(t, delta), t, sigma, {c: cols[c][1] for c in channels}, str(path), data)
 
