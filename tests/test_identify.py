@@ -373,13 +373,14 @@ def test_design_from_nothing_refuses_a_blind_candidate(model):
     assert all(math.isfinite(h) for h in choices[0].half_width.values())
 
 
-@pytest.mark.xfail(strict=True, reason="identify.py design() line 707: the singularity test compares log det F with "
-                   "p log(STRUCTURAL^2) + log trace F, which is not scale-consistent (a singular 6x6 FIM of trace "
-                   "~1e7 has log det ~ +20..40 from rounding), so a singular FIM passes whenever rounding makes its "
-                   "determinant positive: 40 km/h beta+r with six free gives a finite criterion and relative half "
-                   "widths ~2e5; 120 km/h r-only raises 'math domain error' (negative diagonal of the inverse)")
-@pytest.mark.parametrize("speed, noise", [(40, {"beta": 0.001, "r": 0.002}), (120, {"r": 0.002})])
+@pytest.mark.parametrize("noise", [{"beta": 0.001, "r": 0.002}, {"r": 0.002}, {"r": 0.002, "a_y": 0.05}],
+                         ids=["beta+r", "r", "r+a_y"])
+@pytest.mark.parametrize("speed", [40, 80, 120])
 def test_design_six_free_is_singular(model, speed, noise):
+    """Six free leave the m, I, Kf, Kr scale undetermined: no candidate may get a finite criterion or interval.
+
+    (xfail until cda718c: a log det test not consistent in scale let a singular FIM through whenever rounding
+    made its determinant positive; 120 km/h r-only then raised 'math domain error'.)"""
     choice, = ID.design(model, [planned(speed, noise, rate=100)], free=SIX)
     assert choice.criterion == -math.inf and all(h == math.inf for h in choice.half_width.values())
 

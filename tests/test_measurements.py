@@ -429,24 +429,21 @@ def test_estimate_noise_recovers_known_level(sigma):
     assert M.estimate_noise(t, smooth) < 1e-5  # a smooth signal alone gives ~ its curvature, far below sigma
 
 
-# ---- documented bugs -------------------------------------------------------------------------------------------
+# ---- regressions (both were xfail until fixed in 6585b15) ----------------------------------------------------
 
-@pytest.mark.xfail(strict=True, reason="measurements.py write_run/_si (line 439): a channel without a shown unit is "
-                   "written in 'rad' unless it is r or a_y, so a dimensionless output (bicycle_transient's "
-                   "transfer_f, unit '-') is written as 'transfer_f [rad]', which read_run refuses")
 def test_write_run_round_trips_a_dimensionless_output(tmp_path):
+    """A dimensionless output (bicycle_transient's transfer_f, unit '-') is written as [-], not [rad]."""
     e = M.Experiment.planned(80, STEP, t_end=1.0, sample_rate_hz=50, noise={"r": 0.002, "transfer_f": 0.01})
     run, = M.synthesize("bicycle_transient", None, [e], seed=1)
     path = tmp_path / "transient.csv"
     M.write_run(run, path)
+    assert "transfer_f [-]" in path.read_text().splitlines()[0]
     back = M.read_run(path, "bicycle_transient")
     np.testing.assert_array_equal(back.channels["transfer_f"], run.channels["transfer_f"])
 
 
-@pytest.mark.xfail(strict=True, reason="measurements.py _read_csv (line 228): a data line whose cells are all empty "
-                   "(',,') is skipped as if blank, so a row of missing values disappears silently instead of being "
-                   "refused with its line as the format promises ('a missing value ... is refused with its line')")
 def test_a_row_of_empty_cells_is_refused(tmp_path, model):
+    """A line of empty cells (',,') is a row of missing values, refused with its line, not a blank line."""
     rows = good_rows()
     rows[3] = ["", "", ""]
     path = write_csv(tmp_path / "holes.csv", HEADER, rows, sidecar=SIDECAR)
