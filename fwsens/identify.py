@@ -598,7 +598,7 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
     profiles: dict[str, Profile] = {}
     threshold = z * z  # the chi2 quantile of one degree of freedom
     for n in profile:
-        profiles[n] = _profile(problem, names, n, est, se, chi2, threshold, solve)
+        profiles[n] = _profile(names, n, est, se, chi2, threshold, solve, scale, problem)
     return Identification(
         m, tuple(names), result_params, dict(zip(names, start.tolist())), dict(zip(names, est.tolist())),
         dict(zip(names, se.tolist())), cov, corr, dict(zip(names, (est - q * se).tolist())),
@@ -607,13 +607,13 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
         nfev, njev, bool(sol.success), str(sol.message), jacobian, profiles)
 
 
-def _profile(problem: _Problem, names: Sequence[str], name: str, est: np.ndarray, se: np.ndarray, chi2_min: float,
-             threshold: float, solve: Any, n_points: int = 13, width: float = 4.0) -> Profile:
-    """chi2 minimised over the other free variables with ``name`` held on a grid of +-``width`` standard errors."""
+def _profile(names: Sequence[str], name: str, est: np.ndarray, se: np.ndarray, chi2_min: float, threshold: float,
+             solve: Any, scale: np.ndarray, problem: _Problem, n_points: int = 13, width: float = 4.0) -> Profile:
+    """chi2 minimised over the other free variables with ``name`` held on a grid of +-``width`` standard errors;
+    ``scale`` is the one ``solve`` works in (each refit starts from its neighbour on the grid)."""
     j = list(names).index(name)
     keep = np.ones(len(names), bool)
     keep[j] = False
-    scale = _scale(est)
     grid = est[j] + se[j] * np.linspace(-width, width, n_points)
     chi = np.empty(n_points)
     centre = n_points // 2

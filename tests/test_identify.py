@@ -302,11 +302,9 @@ def test_profile_interval_close_to_wald(model):
         assert p.upper == pytest.approx(fit.ci_upper[n], abs=0.02 * half)
 
 
-@pytest.mark.xfail(strict=True, reason="identify.py _profile (lines 616, 626): the warm start x[keep] is divided by "
-                   "_scale(est) but solve() multiplies by _scale(start), so every profile refit starts from the "
-                   "fit's start values instead of the neighbouring profile point: the profile's work grows with "
-                   "how far the start was from the estimate (here ~2.9x solves from a start 30 % off)")
 def test_profile_work_does_not_depend_on_the_start(model):
+    """Regression (xfail until fixed): the refits' warm start was scaled by _scale(est) but solve() works in
+    _scale(start), so every refit started from the fit's start: ~2.9x the solves from a start 30 % off."""
     runs = M.synthesize(model, TRUTH, TWO_SPEEDS, seed=3)
     free = ["I", "Kf", "Kr", "lf", "lr"]
     work = []
