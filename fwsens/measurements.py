@@ -20,7 +20,8 @@ acceleration ``a_y``, slip angles, ...). The format, CSV or Parquet::
   linear interpolation (:class:`fwsens.maneuvers.Tabulated`): sample fast enough for that to hold.
 - Channel names are the model's state and output names (``fwsens.load_model(name).state_names``,
   ``output_names``) or the aliases ``yaw_rate``, ``side_slip``, ``lateral_acceleration``.
-- Every cell is a finite number: a missing value, NaN or text is refused with its line.
+- Every cell is a finite number: a missing value, NaN or text is refused with its line (CSV: the file's line,
+  counted from 1 with comments and blank lines; Parquet: the row, counted from 0).
 
 The **sidecar** ``<file stem>.json`` beside the table holds what is constant over the run::
 
