@@ -206,6 +206,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         outcome = execute_fit(cfg)
         files = write_fit(outcome, cfg, tmp)
     fit = outcome.fit
+    for w in fit.warnings:
+        print(f"fwsens: warning: {w}", file=sys.stderr)
     if not args.quiet:
         from rich.console import Console
         from rich.markup import escape

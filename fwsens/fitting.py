@@ -370,6 +370,7 @@ def load_fit_config(path: str | Path) -> FitConfig:
             raise bsec.fail(n, pair, f"a range containing the start {n} = {params[n]:g} ([vehicle])")
         bounds[n] = (lo, hi)
     runs = []
+    files: dict[Path, str] = {}
     for sec in _tables(data, "data", fname):
         sec.check_keys(("file", "speed_kmh", "noise"))
         file = sec.value("file", Text())
@@ -377,6 +378,10 @@ def load_fit_config(path: str | Path) -> FitConfig:
             raise sec.fail("file", file, "a CSV or Parquet file", " is empty")
         p = Path(file).expanduser()
         p = p if p.is_absolute() else base / p
+        key = p.resolve()
+        if key in files:
+            raise sec.fail("file", file, "each data file once", f": the same file as {files[key]}")
+        files[key] = sec.where
         noise = sec.data.get("noise")
         if noise is not None and not isinstance(noise, dict):
             raise sec.fail("noise", noise, "a table of noise levels by column, in the column's unit", ": wrong type")
@@ -430,8 +435,16 @@ def execute_fit(cfg: FitConfig) -> FitOutcome:
     return FitOutcome(fit, tuple(ranked))
 
 
-def _label(run: Experiment, k: int) -> str:
-    return Path(run.source).stem if run.source else f"run-{k + 1}"
+def labels(runs: Sequence[Experiment]) -> list[str]:
+    """A distinct file-name label per run: the file's stem, or more of its path where stems repeat."""
+    stems = [Path(r.source).stem if r.source else f"run-{k + 1}" for k, r in enumerate(runs)]
+    out = []
+    for run, stem in zip(runs, stems):
+        if stems.count(stem) > 1 and run.source:
+            parts = Path(run.source).with_suffix("").parts[-3:]
+            stem = "_".join(p for p in parts if p not in ("/", ".", ".."))
+        out.append(stem)
+    return [f"{lab}-{k + 1}" if out.count(lab) > 1 else lab for k, lab in enumerate(out)]
 
 
 def write_fit(outcome: FitOutcome, cfg: FitConfig, directory: Path) -> list[str]:
@@ -517,11 +530,12 @@ def residuals_table(fit: Any) -> Any:
     import pandas as pd
 
     frames = []
+    names = labels(fit.runs)
     for k, (run, pred) in enumerate(zip(fit.runs, fit.predicted)):
         stats = {c.channel: c for c in fit.channels if c.run == (run.source or f"run {k + 1}")}
         for c in run.channel_names:
             e = pred[c] - run.channels[c]
-            frames.append(pd.DataFrame({"run": _label(run, k), "speed_kmh": run.speed_kmh, "channel": c, "t": run.t,
+            frames.append(pd.DataFrame({"run": names[k], "speed_kmh": run.speed_kmh, "channel": c, "t": run.t,
                                         "measured": run.channels[c], "fitted": pred[c], "residual": e,
                                         "normalized": e / stats[c].sigma}))
     return pd.concat(frames, ignore_index=True)
@@ -567,12 +581,8 @@ def summary_lines(fit: Any, head: Sequence[str]) -> list[str]:
     if strong:
         out.append("Strongly correlated estimates (|correlation| >= 0.9): "
                    + ", ".join(f"{a}-{b} {r:+.3f}" for a, b, r in strong) + ".")
-    auto = [c for c in fit.channels if abs(c.autocorrelation) > 0.5]
-    if auto:
-        out += ["", "WARNING: residuals correlated in time (lag-1 autocorrelation > 0.5) for "
-                + ", ".join(f"{c.channel} of {c.run}" for c in auto)
-                + ": the model does not explain these signals to their noise level, and the intervals are too "
-                "narrow."]
+    if fit.warnings:
+        out += [""] + [f"WARNING: {w}." for w in fit.warnings]
     return out
 
 
@@ -593,6 +603,7 @@ def write_fit_figures(fit: Any, directory: Path, formats: Sequence[str]) -> list
             names.append(f"{stem}.{f}")
         plt.close(fig)
 
+    run_names = labels(fit.runs)
     for k, (run, pred) in enumerate(zip(fit.runs, fit.predicted)):
         chans = run.channel_names
         fig, axes = plt.subplots(2, len(chans), figsize=(4.2 * len(chans), 5.2), squeeze=False, sharex=True,
@@ -609,9 +620,9 @@ def write_fit_figures(fit: Any, directory: Path, formats: Sequence[str]) -> list
             axr.axhline(0, color="0.3", lw=0.8)
             axr.set_ylabel("fitted - measured")
             axr.set_xlabel("t [s]")
-        fig.suptitle(f"{_label(run, k)}: {run.speed_kmh:g} km/h", fontsize=10)
+        fig.suptitle(f"{run_names[k]}: {run.speed_kmh:g} km/h", fontsize=10)
         fig.tight_layout()
-        save(fig, f"fit_{_label(run, k)}")
+        save(fig, f"fit_{run_names[k]}")
     n = len(fit.free)
     fig, ax = plt.subplots(figsize=(1.0 + 0.8 * n, 0.6 + 0.8 * n))
     im = ax.imshow(fit.correlation, vmin=-1, vmax=1, cmap="RdBu_r")

@@ -187,6 +187,9 @@ class Direction:
     half_width: float
     structural: bool
     signal_change: float | None = None
+    #: the rms change of the signals (noise standard deviations) for a 1 % step along the best-determined
+    #: direction, to first order: what ``signal_change`` compares with
+    reference_change: float | None = None
 
     def involved(self) -> list[str]:
         top = max(abs(w) for w in self.weights.values())
@@ -210,7 +213,9 @@ class Direction:
     def describe(self) -> str:
         names = self.involved()
         listed = _and(names)
-        if self.structural and self.common_factor():
+        if self.structural and len(names) == 1:
+            what = f"{names[0]} has no effect on the measured signals"
+        elif self.structural and self.common_factor():
             ratios = ", ".join(f"{n}/{names[0]}" for n in names[1:])
             what = (f"{listed} scaled together by one factor leave every measured signal unchanged, so only their "
                     f"ratios ({ratios}) can be determined, not their size")
@@ -221,7 +226,9 @@ class Direction:
             what = (f"the combination {self.combination()} of {listed} is poorly determined: its 95 % interval is "
                     f"+-{100 * self.half_width:.3g} %")
         if self.signal_change is not None:
-            what += f" (a 1 % step along it changes the signals by {self.signal_change:.2g} noise standard deviations)"
+            what += f" (a 1 % step along it changes the signals by {self.signal_change:.2g} noise standard deviations"
+            what += (f", against {self.reference_change:.2g} along the best-determined direction)"
+                     if self.reference_change else ")")
         return what
 
 
@@ -248,6 +255,8 @@ class Identifiability:
     unidentifiable: tuple[Direction, ...]
     poorly: tuple[Direction, ...]
     relative_se: dict[str, float]
+    #: no free variable changes the measured signals at all (e.g. a steering input that stays 0)
+    unexcited: bool = False
 
     @property
     def rank(self) -> int:
@@ -261,14 +270,33 @@ class Identifiability:
         """Design variables any one of which, fixed, removes an undetermined direction (one per direction)."""
         return sorted({n for d in self.unidentifiable for n in d.involved()}, key=self.free.index)
 
+    def suggested_fix(self) -> list[str]:
+        """As many variables as there are undetermined directions whose fixing removes them all (the columns of
+        the directions' matrix a pivoted QR picks first)."""
+        from scipy.linalg import qr
+
+        if not self.unidentifiable:
+            return []
+        V = np.array([[d.weights[n] for n in self.free] for d in self.unidentifiable])
+        piv = qr(V, pivoting=True)[2]
+        return [self.free[j] for j in sorted(piv[:len(self.unidentifiable)])]
+
     def describe(self) -> str:
         """In words: what the experiment cannot determine and why, or that it determines every variable."""
-        if self.unidentifiable:
+        if self.unexcited:
+            lines = [f"the runs do not excite the model: no free design variable ({', '.join(self.free)}) changes "
+                     "the measured signals (is the steering input zero, or are the channels unaffected by them?). "
+                     "Drive a manoeuvre that steers"]
+        elif self.unidentifiable:
             n = len(self.unidentifiable)
+            fix = self.fixable()
+            how = (f"Fix {fix[0]}" if len(fix) == 1 else f"Fix one of {_or(fix)}" if n == 1 else
+                   f"Fix {n} of {_and(fix)} that leave no direction free, e.g. {_and(self.suggested_fix())}")
             lines = [f"{n} direction{'s' if n > 1 else ''} cannot be determined from this experiment: "
                      + "; ".join(d.describe() for d in self.unidentifiable)
-                     + f". Fix {'one of ' if len(self.fixable()) > 1 else ''}{_or(self.fixable())} per direction "
-                     "(give its value and leave it out of free), or measure something that sees it."]
+                     + f". {how} (give {'its value' if n == 1 else 'their values'} and leave "
+                     f"{'it' if n == 1 else 'them'} out of free), or measure something that sees "
+                     f"{'it' if n == 1 else 'them'}."]
         else:
             worst = max(self.relative_se, key=lambda k: self.relative_se[k])
             lines = [f"every free design variable ({', '.join(self.free)}) is identifiable from this experiment "
@@ -289,19 +317,24 @@ def _decompose(problem: _Problem, b_free: np.ndarray, J: np.ndarray, *, probe: b
     Jr = J * scale[None, :]
     _, s, Vt = np.linalg.svd(Jr, full_matrices=False)
     smax = s[0] if s.size and s[0] > 0 else 1.0
+    n_res = max(J.shape[0], 1)
+    #: below this the signals change by less than 1e-9 noise standard deviations for a 100 % change of anything
+    unexcited = not s.size or s[0] * math.sqrt(1.0 / n_res) < 1e-9
+    reference = 0.01 * float(s[0]) / math.sqrt(n_res) if s.size and not unexcited else None
     free = tuple(problem.free)
+    structural = s <= STRUCTURAL * smax
+    null = _readable_basis(Vt[structural]) if structural.any() else np.empty((0, len(free)))
     zero: list[Direction] = []
     poor: list[Direction] = []
-    for k in range(len(s)):
-        v = Vt[k]
-        v = v * np.sign(v[np.argmax(np.abs(v))])
-        structural = s[k] <= STRUCTURAL * smax
-        half = math.inf if s[k] == 0 else 1.96 / s[k]
-        if not structural and half <= POOR:
-            continue
-        change = _signal_change(problem, b_free, scale * v) if probe and structural else None
-        d = Direction(dict(zip(free, v.tolist())), float(s[k]), half, structural, change)
-        (zero if structural else poor).append(d)
+    for v in null:
+        change = _signal_change(problem, b_free, scale * v) if probe and not unexcited else None
+        zero.append(Direction(dict(zip(free, v.tolist())), float(np.linalg.norm(Jr @ v)), math.inf, True, change,
+                              reference))
+    for k in np.flatnonzero(~structural):
+        half = 1.96 / s[k]
+        if half > POOR:
+            v = Vt[k] * np.sign(Vt[k][np.argmax(np.abs(Vt[k]))])
+            poor.append(Direction(dict(zip(free, v.tolist())), float(s[k]), half, False, None, reference))
     fim = Jr.T @ Jr
     rel: dict[str, float] = {}
     if zero:
@@ -315,15 +348,56 @@ def _decompose(problem: _Problem, b_free: np.ndarray, J: np.ndarray, *, probe: b
     else:
         cov = np.linalg.inv(fim)
         rel = {n: float(np.sqrt(cov[j, j])) for j, n in enumerate(free)}
-    return Identifiability(free, dict(zip(free, b_free.tolist())), fim, s, Vt, tuple(zero), tuple(poor), rel)
+    return Identifiability(free, dict(zip(free, b_free.tolist())), fim, s, Vt, tuple(zero), tuple(poor), rel,
+                           bool(unexcited))
+
+
+def _readable_basis(null: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the span of ``null`` (rows) that says what it is in words where it can: first
+    every "scale together" direction in it (equal relative changes of a set of variables, smallest sets
+    first), then the rest of the span; each row signed so that its largest entry is positive.
+
+    The SVD's own basis of a null space of dimension 2 or more is an arbitrary rotation, which hides such a
+    symmetry (m, I, Kf and Kr scaled together) in mixtures with the other directions.
+    """
+    from itertools import combinations
+
+    k, p = null.shape
+    rows: list[np.ndarray] = []
+    if k >= 2:
+        proj = null.T @ null  # projector onto the span
+        involved = [j for j in range(p) if np.linalg.norm(null[:, j]) > 1e-8]
+        for size in range(2, len(involved) + 1):
+            for subset in combinations(involved, size):
+                if len(rows) == k or len(subset) > 12:
+                    break
+                u = np.zeros(p)
+                u[list(subset)] = 1 / math.sqrt(size)
+                if np.linalg.norm(proj @ u - u) > 1e-6:
+                    continue
+                for r in rows:  # independent of those found (Gram-Schmidt)
+                    u = u - (r @ u) * r
+                if np.linalg.norm(u) > 1e-6 and all(abs(r @ u) < 1e-9 for r in rows):
+                    rows.append(u / np.linalg.norm(u))
+    rest = null.copy()
+    for r in rows:  # the remainder of the span, orthogonal to what was found
+        rest = rest - np.outer(rest @ r, r)
+    if rows:
+        _, sv, vt = np.linalg.svd(rest, full_matrices=False)
+        rest = vt[sv > 1e-6]
+    out = [*rows, *rest]
+    return np.array([v * np.sign(v[np.argmax(np.abs(v))]) for v in out]).reshape(len(out), p)
 
 
 def _signal_change(problem: _Problem, b_free: np.ndarray, step: np.ndarray) -> float:
-    """rms change of the weighted residuals (noise standard deviations) for a 1 % relative step ``step``."""
-    before = problem.residuals(b_free)
-    after = problem.residuals(b_free * np.exp(0.01 * step / _scale(b_free)) if np.all(b_free != 0)
-                              else b_free + 0.01 * step)
-    return float(np.sqrt(np.mean((after - before) ** 2)))
+    """rms change of the predicted channels (noise standard deviations) for a 1 % relative step ``step``,
+    solving the model again (measured and planned runs alike)."""
+    before = problem.evaluate(b_free)[2]
+    moved = (b_free * np.exp(0.01 * step / _scale(b_free)) if np.all(b_free != 0) else b_free + 0.01 * step)
+    after = problem.evaluate(moved)[2]
+    d = np.concatenate([(a[c] - b[c]) / sig[c] for a, b, sig, run in zip(after, before, problem.sigma, problem.runs)
+                        for c in run.channel_names])
+    return float(np.sqrt(np.mean(d ** 2)))
 
 
 def identifiability(model: Model | str, data: Experiment | Sequence[Experiment], *, free: Sequence[str],
@@ -368,6 +442,7 @@ class Profile:
     threshold: float  # chi2 above the minimum that bounds the confidence interval
     lower: float  # -inf / inf when the profile does not rise above the threshold within the grid
     upper: float
+    note: str = ""  # where the profile stopped or reached a bound (empty when it crossed on both sides)
 
 
 @dataclass(frozen=True)
@@ -415,6 +490,10 @@ class Identification:
     message: str
     jacobian: str
     profiles: dict[str, Profile] = field(default_factory=dict)
+    #: (variable, "lower" | "upper", bound) of every estimate on a bound
+    at_bounds: tuple[tuple[str, str, float], ...] = ()
+    #: what makes the numbers less than they seem (not converged, a bound active, chi2 out of range, ...)
+    warnings: tuple[str, ...] = ()
 
     @property
     def reduced_chi2(self) -> float:
@@ -595,52 +674,147 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
     q = float(special.stdtrit(dof, 0.5 + confidence / 2)) if noise_estimated and dof > 0 else z
     b_full = problem.params(est)
     result_params = dict(zip(m.parameter_names, b_full.tolist()))
+    lower, upper = est - q * se, est + q * se
+    warnings = _fit_warnings(runs, names, est, lo, hi, m, lower, upper, chi2, dof, noise_estimated,
+                             _channel_stats(problem, r, estimated), sol)
     profiles: dict[str, Profile] = {}
-    threshold = z * z  # the chi2 quantile of one degree of freedom
+    threshold = q * q  # chi2 of one degree of freedom (F(1, dof) with estimated noise, as the t interval)
     for n in profile:
-        profiles[n] = _profile(names, n, est, se, chi2, threshold, solve, scale, problem)
+        profiles[n] = _profile(names, n, est, se, chi2, threshold, solve, scale, problem, lo, hi)
+        if profiles[n].note:
+            warnings.append(f"profile of {n}: {profiles[n].note}")
     return Identification(
         m, tuple(names), result_params, dict(zip(names, start.tolist())), dict(zip(names, est.tolist())),
-        dict(zip(names, se.tolist())), cov, corr, dict(zip(names, (est - q * se).tolist())),
-        dict(zip(names, (est + q * se).tolist())), confidence, chi2, dof, noise_estimated,
-        tuple(_channel_stats(problem, r, estimated)), before, after, tuple(runs), tuple(pred), problem.solves,
-        nfev, njev, bool(sol.success), str(sol.message), jacobian, profiles)
+        dict(zip(names, se.tolist())), cov, corr, dict(zip(names, lower.tolist())), dict(zip(names, upper.tolist())),
+        confidence, chi2, dof, noise_estimated, tuple(_channel_stats(problem, r, estimated)), before, after,
+        tuple(runs), tuple(pred), problem.solves, nfev, njev, bool(sol.success), str(sol.message), jacobian, profiles,
+        tuple(_at_bounds(names, est, lo, hi)), tuple(warnings))
+
+
+def _at_bounds(names: Sequence[str], est: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list[tuple[str, str, float]]:
+    """(variable, "lower" | "upper", bound) for every estimate on (within 1e-9 relative of) one of its bounds."""
+    out = []
+    for j, n in enumerate(names):
+        tol = 1e-9 * max(abs(est[j]), abs(lo[j]) if math.isfinite(lo[j]) else 0, abs(hi[j]) if math.isfinite(hi[j])
+                         else 0, 1e-300)
+        if math.isfinite(lo[j]) and est[j] - lo[j] <= tol:
+            out.append((n, "lower", float(lo[j])))
+        elif math.isfinite(hi[j]) and hi[j] - est[j] <= tol:
+            out.append((n, "upper", float(hi[j])))
+    return out
+
+
+def _fit_warnings(runs: Sequence[Experiment], names: Sequence[str], est: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  model: Model, lower: np.ndarray, upper: np.ndarray, chi2: float, dof: int, noise_estimated: bool,
+                  channels: Sequence[ChannelStats], sol: Any) -> list[str]:
+    """What makes the fit's numbers less than they seem, each in one sentence."""
+    from scipy import special
+
+    out = []
+    if not sol.success:
+        out.append(f"the fit did not converge ({sol.message}): the estimates are where it stopped")
+    for n, side, bound in _at_bounds(names, est, lo, hi):
+        out.append(f"{n} = {bound:.6g} is on its {side} bound: the estimates and intervals of every variable are "
+                   f"conditional on it, and {n}'s own interval is not meaningful")
+    qs = {q.name: q for q in model.parameters}
+    for j, n in enumerate(names):
+        iv = qs[n].interval
+        if not (iv.contains(float(lower[j])) and iv.contains(float(upper[j]))):
+            out.append(f"the interval of {n}, [{lower[j]:.6g}, {upper[j]:.6g}], leaves its physical range {iv}: "
+                       "the data determine it poorly, and the Wald interval (a linearisation) is not to be trusted "
+                       "there; see its profile")
+    if not noise_estimated and dof > 0:
+        hi_q, lo_q = float(special.chdtri(dof, 0.001)), float(special.chdtri(dof, 0.999))
+        if chi2 > hi_q:
+            out.append(f"chi2/dof = {chi2 / dof:.3g} is above its 99.9 % range ({hi_q / dof:.3g}) for the given noise "
+                       "levels: the noise is larger than given or the model does not explain the data; the intervals "
+                       f"are too narrow (by about {math.sqrt(chi2 / dof):.2g}x if it is the noise)")
+        elif chi2 < lo_q:
+            out.append(f"chi2/dof = {chi2 / dof:.3g} is below its 0.1 % range ({lo_q / dof:.3g}) for the given noise "
+                       "levels: the noise is smaller than given; the intervals are too wide")
+    auto = [c for c in channels if abs(c.autocorrelation) > 0.5]
+    if auto:
+        out.append("residuals correlated in time (lag-1 autocorrelation > 0.5) for "
+                   + ", ".join(f"{c.channel} of {c.run}" for c in auto)
+                   + ": the model does not explain these signals to their noise level, and the intervals are too "
+                   "narrow")
+    seen: dict[int, int] = {}
+    for k, run in enumerate(runs):
+        twin = next((i for i in seen.values() if runs[i] is run or _same_run(runs[i], run)), None)
+        if twin is not None:
+            out.append(f"data[{k}] repeats data[{twin}] ({run.source or 'the same run'}): it is counted twice, "
+                       "which narrows the intervals by about 1/sqrt(2)")
+        seen[k] = k
+    return out
+
+
+def _same_run(a: Experiment, b: Experiment) -> bool:
+    return (isinstance(a, Run) and isinstance(b, Run) and a.speed_kmh == b.speed_kmh and len(a.t) == len(b.t)
+            and bool(np.array_equal(a.t, b.t)) and a.channels.keys() == b.channels.keys()
+            and all(np.array_equal(a.channels[c], b.channels[c]) for c in a.channels))
 
 
 def _profile(names: Sequence[str], name: str, est: np.ndarray, se: np.ndarray, chi2_min: float, threshold: float,
-             solve: Any, scale: np.ndarray, problem: _Problem, n_points: int = 13, width: float = 4.0) -> Profile:
-    """chi2 minimised over the other free variables with ``name`` held on a grid of +-``width`` standard errors;
-    ``scale`` is the one ``solve`` works in (each refit starts from its neighbour on the grid)."""
+             solve: Any, scale: np.ndarray, problem: _Problem, lo: np.ndarray, hi: np.ndarray, n_points: int = 13,
+             width: float = 4.0) -> Profile:
+    """chi2 minimised over the other free variables with ``name`` held on a grid of +-``width`` standard errors,
+    cut at its bounds; ``scale`` is the one ``solve`` works in (each refit starts from its neighbour)."""
+    from fwsens.errors import SolverError
+
     j = list(names).index(name)
     keep = np.ones(len(names), bool)
     keep[j] = False
-    grid = est[j] + se[j] * np.linspace(-width, width, n_points)
-    chi = np.empty(n_points)
-    centre = n_points // 2
-    for side in (range(centre, n_points), range(centre, -1, -1)):  # outward from the estimate, warm starts
+    half = n_points // 2
+    a, b = max(est[j] - width * se[j], lo[j]), min(est[j] + width * se[j], hi[j])
+    grid = np.concatenate([np.linspace(a, est[j], half + 1)[:-1], np.linspace(est[j], b, half + 1)])
+    chi = np.full(len(grid), np.nan)
+    centre = half
+    notes = []
+    for side in (range(centre, len(grid)), range(centre, -1, -1)):  # outward from the estimate, warm starts
         x = est.copy()
         for k in side:
             pinned = x.copy()
             pinned[j] = grid[k]
-            if keep.any():
-                sol, b_of = solve(x[keep] / scale[keep], keep, pinned)
-                x = b_of(sol.x)
-                chi[k] = 2 * float(sol.cost)
-            else:
-                x = pinned
-                r = problem.residuals(x)
-                chi[k] = float(r @ r)
-    d = chi - min(chi2_min, float(chi.min()))
+            try:
+                if keep.any():
+                    sol, b_of = solve(x[keep] / scale[keep], keep, pinned)
+                    x = b_of(sol.x)
+                    chi[k] = 2 * float(sol.cost)
+                else:
+                    x = pinned
+                    r = problem.residuals(x)
+                    chi[k] = float(r @ r)
+            except (ValueError, SolverError) as exc:  # a refit the model cannot solve: the profile stops here
+                notes.append(f"stopped at {name} = {grid[k]:.6g} ({str(exc).splitlines()[0]})")
+                break
+    d = chi - min(chi2_min, float(np.nanmin(chi)))
     lower, upper = -math.inf, math.inf
     for k in range(centre, 0, -1):
+        if not np.isfinite(d[k - 1]):
+            break
         if d[k - 1] > threshold >= d[k]:
             lower = float(np.interp(threshold, [d[k], d[k - 1]], [grid[k], grid[k - 1]]))
             break
-    for k in range(centre, n_points - 1):
+    else:
+        if a == lo[j] and np.isfinite(d[0]):
+            lower = float(lo[j])  # the profile stays below the threshold down to the bound
+    for k in range(centre, len(grid) - 1):
+        if not np.isfinite(d[k + 1]):
+            break
         if d[k + 1] > threshold >= d[k]:
             upper = float(np.interp(threshold, [d[k], d[k + 1]], [grid[k], grid[k + 1]]))
             break
-    return Profile(name, grid, chi, threshold, lower, upper)
+    else:
+        if b == hi[j] and np.isfinite(d[-1]):
+            upper = float(hi[j])
+    if lower == lo[j] or upper == hi[j]:
+        notes.append("the interval reaches a bound of the variable")
+    if not math.isfinite(lower) or not math.isfinite(upper):
+        notes.append(f"the profile does not rise above the threshold within {width:g} standard errors on "
+                     + ("both sides" if not math.isfinite(lower) and not math.isfinite(upper) else
+                        "the lower side" if not math.isfinite(lower) else "the upper side")
+                     + " (an open interval)")
+    return Profile(name, grid, chi, threshold, lower, upper, "; ".join(notes))
 
 
 def residual_function(model: Model | str, data: Sequence[Run], *, free: Sequence[str],
@@ -687,7 +861,8 @@ def design(model: Model | str, candidates: Sequence[Experiment], *, free: Sequen
     if criterion == "target" and target not in names:
         raise ValueError(f"target = {target!r}; accepted one of the free variables {', '.join(names)}")
     cands = _runs(candidates, m)
-    labels = list(labels) if labels is not None else [f"{c.speed_kmh:g} km/h, {c.steer.describe()}" for c in cands]
+    labels = list(labels) if labels is not None else [c.source or f"{c.speed_kmh:g} km/h, {c.steer.describe()}"
+                                                      for c in cands]
     if len(labels) != len(cands):
         raise ValueError(f"labels: {len(labels)} for {len(cands)} candidates; accepted one per candidate")
     b = m.params_vector(params)

@@ -137,7 +137,8 @@ class Experiment:
             si[name] = float(sigma) * factor
         if not si:
             raise ValueError("noise: no channel; accepted at least one channel with its noise level")
-        return cls(float(speed_kmh), Tabulated(t, steer(t)), t, si, units, source)
+        return cls(float(speed_kmh), Tabulated(t, steer(t)), t, si, units,
+                   source or f"{float(speed_kmh):g} km/h, {steer.describe()}")
 
 
 @dataclass(frozen=True)
@@ -389,25 +390,25 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
         speed = speed_range(model).check(speed, "speed_kmh")
     except ValueError as exc:
         raise DataError(f"{where_speed}: {exc}") from None
-    given: dict[str, Any] = dict(side.get("noise", {}))
-    for key, level in (noise or {}).items():
-        if key in given and given[key] != level:
-            raise DataError(f"{path}: noise of {key!r} is {given[key]!r} in the sidecar and {level!r} where the run is "
-                            "named; accepted one value")
-        given[key] = level
     by_column = {cols[c][0]: c for c in channels}
     by_base = {_HEADER.match(cols[c][0]).group(1): c for c in channels}  # type: ignore[union-attr]
     sigma: dict[str, float | None] = {c: None for c in channels}
-    for key, level in given.items():
-        ch = by_column.get(key) or by_base.get(key) or (key if key in channels else None)
-        if ch is None:
-            raise DataError(f"{side.get('_path', path)}: noise of {key!r}: no such measured column; accepted "
-                            f"{', '.join(by_base)}")
-        if not (isinstance(level, (int, float)) and not isinstance(level, bool) and math.isfinite(level)
-                and level > 0):
-            raise DataError(f"{side.get('_path', path)}: noise of {key!r} = {level!r}; accepted a standard deviation "
-                            f"> 0 in {cols[ch][1]}")
-        sigma[ch] = float(level) * cols[ch][2]
+    named: dict[str, tuple[str, str, Any]] = {}  # channel -> (where, key, level)
+    for where, said, levels in ((side.get("_path", str(path)), "the sidecar", side.get("noise", {})),
+                                (str(path), "where the run is named", noise or {})):
+        for key, level in levels.items():
+            ch = by_column.get(key) or by_base.get(key) or (key if key in channels else None)
+            if ch is None:
+                raise DataError(f"{where}: noise of {key!r}: no such measured column; accepted {', '.join(by_base)}")
+            if ch in named and named[ch][2] != level:
+                raise DataError(f"{path}: noise of {ch!r} is {named[ch][2]!r} {named[ch][0]} and {level!r} {said}; "
+                                "accepted one value")
+            if not (isinstance(level, (int, float)) and not isinstance(level, bool) and math.isfinite(level)
+                    and level > 0):
+                raise DataError(f"{where}: noise of {key!r} = {level!r}; accepted a standard deviation > 0 in "
+                                f"{cols[ch][1]}")
+            named[ch] = ("in " + said if said == "the sidecar" else said, key, level)
+            sigma[ch] = float(level) * cols[ch][2]
     data = {c: values[:, idx[cols[c][0]]] * cols[c][2] for c in channels}
     return Run(float(speed), Tabulated(t, delta), t, sigma, {c: cols[c][1] for c in channels}, str(path), data)
 
@@ -449,7 +450,7 @@ def write_run(run: Run, path: str | Path, *, comment: str = "") -> list[Path]:
 
 
 def predict(model: Any, params: Any, experiment: Experiment, *, method: str = "auto", rtol: float = 1e-10,
-            atol: float = 1e-12, sensitivities: bool = True) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+            atol: float = 1e-12) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """The model's values of the experiment's channels at its times, and their sensitivities (n_t, n_b).
 
     States come straight from the DDM solution; outputs (``a_y``, ...) through their derived derivatives
@@ -495,7 +496,7 @@ def synthesize(model: Any, params: Any, experiments: Sequence[Experiment], *, se
                                  f"{', '.join(channel_kinds(model))}")
             if s is None:
                 raise ValueError(f"noise[{c!r}] is None; accepted a standard deviation > 0 to synthesize")
-        values, _ = predict(model, params, e, method=method, sensitivities=False)
+        values, _ = predict(model, params, e, method=method)
         noisy = {c: values[c] + rng.normal(0.0, e.noise[c], size=len(e.t)) for c in e.channel_names}  # type: ignore
         units = {c: e.units.get(c) or si_unit(model, c) for c in e.channel_names}
         runs.append(Run(e.speed_kmh, e.steer, e.t, dict(e.noise), units, e.source, noisy))
@@ -503,8 +504,15 @@ def synthesize(model: Any, params: Any, experiments: Sequence[Experiment], *, se
 
 
 def estimate_noise(t: np.ndarray, y: np.ndarray) -> float:
-    """A model-free estimate of the standard deviation of white noise on a smooth signal: from the second
-    differences, ``sigma^2 ~ mean((y[k+1] - 2 y[k] + y[k-1])^2) / 6`` (the signal's own curvature adds to it, so
-    it is an upper estimate for coarse sampling; the fit re-estimates the noise from its residuals)."""
-    d2 = y[2:] - 2 * y[1:-1] + y[:-2]
-    return float(np.sqrt(np.mean(d2 ** 2) / 6.0))
+    """A model-free estimate of the standard deviation of white noise on a smooth signal sampled at ``t``.
+
+    Each inner sample is compared with the straight line through its two neighbours,
+    ``e_k = y_k - (w_k y_{k-1} + (1 - w_k) y_{k+1})`` with ``w_k = (t_{k+1} - t_k) / (t_{k+1} - t_{k-1})``, whose
+    variance for white noise is ``sigma^2 (1 + w_k^2 + (1 - w_k)^2)`` (on a uniform grid the second difference
+    over 6, up to a factor). The signal's own curvature adds to it, so it is an upper estimate for coarse
+    sampling; the fit re-estimates the noise from its residuals.
+    """
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    w = (t[2:] - t[1:-1]) / (t[2:] - t[:-2])
+    e = y[1:-1] - (w * y[:-2] + (1 - w) * y[2:])
+    return float(np.sqrt(np.mean(e ** 2 / (1 + w ** 2 + (1 - w) ** 2))))

@@ -170,3 +170,35 @@ def test_bad_synth_configs_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[
     for text in expected:
         assert text in err, (text, err)
     assert not (tmp_path / "out").exists()
+
+
+def test_the_same_file_twice_is_refused_and_equal_stems_stay_apart(synthesized: Path, tmp_path: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    p = _fit_file(synthesized, '["Kf"]', 'file = "run-1.csv"\n[[data]]\nfile = "./run-1.csv"')
+    assert main(["fit", str(p), "--out", str(synthesized / "never")]) == 2
+    err = capsys.readouterr().err
+    assert "[[data]] 2 file = './run-1.csv'" in err and "the same file as [[data]] 1" in err
+    for sub, source in (("a", "run-1"), ("b", "run-2")):  # two runs both called run.csv, in two folders
+        (tmp_path / sub).mkdir()
+        for ext in ("csv", "json"):
+            (tmp_path / sub / f"run.{ext}").write_text((synthesized / f"{source}.{ext}").read_text())
+    cfg = tmp_path / "fit.toml"
+    cfg.write_text('model = "bicycle_fws"\n[fit]\nfree = ["Kf", "Kr"]\n[[data]]\nfile = "a/run.csv"\n[[data]]\n'
+                   'file = "b/run.csv"\n[output]\ndir = "out"\n')
+    assert main(["fit", str(cfg), "--quiet"]) == 0
+    figures = sorted(p.name for p in (tmp_path / "out" / "figures").glob("fit_*.png"))
+    assert len(figures) == 2 and figures[0] != figures[1]
+    res = pd.read_csv(tmp_path / "out" / "residuals.csv", comment="#")
+    assert res.run.nunique() == 2
+
+
+def test_fit_warnings_reach_stderr_and_the_summary(synthesized: Path, tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "fit.toml"
+    data = synthesized / "run-1.csv"
+    cfg.write_text('model = "bicycle_fws"\n[fit]\nfree = ["Kf", "Kr"]\nbounds = { Kf = [30000, 41000] }\n'
+                   f'[[data]]\nfile = "{data}"\n[output]\ndir = "out"\n')
+    assert main(["fit", str(cfg), "--quiet"]) == 0  # the truth, Kf = 42000, is outside the bounds
+    err = capsys.readouterr().err
+    assert "fwsens: warning: Kf = 41000 is on its upper bound" in err
+    assert "WARNING: Kf = 41000 is on its upper bound" in (tmp_path / "out" / "summary.md").read_text()

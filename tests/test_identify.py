@@ -437,3 +437,104 @@ def test_design_refuses_bad_arguments(model, kwargs, text):
     args = {"free": ["Kf", "Kr"]} | kwargs
     with pytest.raises(ValueError, match=text):
         ID.design(model, TWO_SPEEDS, **args)
+
+
+# ---- (10) what a fit and an analysis say about themselves (regressions of an outside review) -------------------
+
+def test_a_profile_that_reaches_the_physical_range_is_cut_there_not_a_crash(model):
+    short = [planned(80, t_end=0.1)]  # six samples: Kr is barely determined, its profile grid would go below 0
+    runs = M.synthesize(model, TRUTH, short, seed=3)
+    fit = ID.identify(model, runs, free=["Kf", "Kr", "I"], params=TRUTH, profile=["Kr"])
+    p = fit.profiles["Kr"]
+    assert p.values.min() > 0 and np.isfinite(p.chi2).all()
+    assert "reaches a bound" in p.note or "does not rise" in p.note
+    assert any("leaves its physical range" in w for w in fit.warnings)  # the Wald interval does: it says so
+    assert fit.ci_lower["Kr"] < 0
+
+
+def test_a_planned_direction_is_checked_by_solving_again(model):
+    gyro = [planned(80, {"r": 0.002})]
+    found = ID.identifiability(model, gyro, free=["I", "Kf", "Kr", "lf", "lr"])
+    d, = found.unidentifiable
+    # re-solve by hand along the direction: the reported change is that of the predicted signals
+    b = model.params_vector(None)
+    idx = [model.parameter_names.index(n) for n in found.free]
+    moved = b.copy()
+    moved[idx] = b[idx] * np.exp(0.01 * np.array([d.weights[n] for n in found.free]))
+    y0, _ = M.predict(model, b, gyro[0])
+    y1, _ = M.predict(model, moved, gyro[0])
+    by_hand = math.sqrt(np.mean(((y1["r"] - y0["r"]) / 0.002) ** 2))
+    assert d.signal_change == pytest.approx(by_hand, rel=1e-6)
+    assert 0 < d.signal_change < 1e-2 * d.reference_change  # second order: tiny against a first-order step
+
+
+def test_the_scale_symmetry_is_named_even_among_several_directions(model):
+    found = ID.identifiability(model, [planned(80, {"r": 0.002})], free=SIX)
+    assert len(found.unidentifiable) == 2
+    scale = [d for d in found.unidentifiable if d.common_factor()]
+    assert len(scale) == 1 and set(scale[0].involved()) == {"m", "I", "Kf", "Kr"}
+    assert scale[0].signal_change < 1e-10
+    fix = found.suggested_fix()
+    assert len(fix) == 2
+    rest = [n for n in SIX if n not in fix]
+    assert ID.identifiability(model, [planned(80, {"r": 0.002})], free=rest,
+                              params=dict(zip(model.parameter_names, model.params_vector(None)))).identifiable
+    assert f"e.g. {fix[0]} and {fix[1]}" in found.describe()
+
+
+def test_an_active_bound_is_reported(model):
+    runs = M.synthesize(model, TRUTH, TWO_SPEEDS, seed=7)
+    fit = ID.identify(model, runs, free=["Kf", "Kr"], params={**TRUTH, "Kf": 35000}, bounds={"Kf": (30000, 41000)})
+    assert fit.at_bounds == (("Kf", "upper", 41000.0),)
+    assert any("on its upper bound" in w and "conditional" in w for w in fit.warnings)
+    free_fit = ID.identify(model, runs, free=["Kf", "Kr"], params=TRUTH)
+    assert free_fit.at_bounds == () and not any("bound" in w for w in free_fit.warnings)
+
+
+def test_noise_given_too_small_is_flagged_by_chi2(model):
+    runs = M.synthesize(model, TRUTH, TWO_SPEEDS, seed=7)
+    fine = ID.identify(model, runs, free=["Kf", "Kr"], params=TRUTH)
+    assert not any("chi2/dof" in w for w in fine.warnings)
+    bad = [r.with_noise({c: s / 5 for c, s in r.noise.items()}) for r in runs]
+    fit = ID.identify(model, bad, free=["Kf", "Kr"], params=TRUTH)
+    assert fit.reduced_chi2 == pytest.approx(25 * fine.reduced_chi2, rel=0.05)
+    assert any("above its 99.9 % range" in w for w in fit.warnings)
+
+
+def test_profile_threshold_matches_the_t_interval_with_estimated_noise(model):
+    runs = [r.with_noise({"r": None}) for r in M.synthesize(model, TRUTH, [planned(80, {"r": 0.002}, t_end=0.1)],
+                                                             seed=5)]
+    fit = ID.identify(model, runs, free=["Kf"], params=TRUTH, profile=["Kf"])
+    q = special.stdtrit(fit.dof, 0.975)
+    p = fit.profiles["Kf"]
+    assert p.threshold == pytest.approx(q * q)
+    half = fit.ci_upper["Kf"] - fit.estimates["Kf"]
+    # one nearly linear parameter: the profile interval is the t interval up to the model's curvature
+    assert p.lower == pytest.approx(fit.ci_lower["Kf"], abs=0.05 * half)
+    assert p.upper == pytest.approx(fit.ci_upper["Kf"], abs=0.05 * half)
+
+
+def test_a_run_without_steering_says_so(model):
+    from fwsens.maneuvers import Tabulated
+
+    still = Tabulated([0.0, 3.0], [0.0, 0.0])
+    found = ID.identifiability(model, [planned(80, steer=still)], free=["Kf", "Kr"])
+    assert found.unexcited and "do not excite the model" in found.describe()
+
+
+def test_a_variable_without_effect_is_named_alone():
+    d = ID.Direction({"Kf": 1.0, "Kr": 1e-9}, 0.0, math.inf, True)
+    assert d.describe() == "Kf has no effect on the measured signals"
+    assert ID.Direction({"Kf": 0.6, "Kr": 0.8}, 0.0, math.inf, True).describe().startswith(
+        "changing Kf and Kr in the proportion 0.75 dKf/Kf + 1.00 dKr/Kr")
+
+
+def test_a_repeated_run_is_flagged(model):
+    runs = M.synthesize(model, TRUTH, TWO_SPEEDS, seed=7)
+    fit = ID.identify(model, runs + runs[:1], free=["Kf", "Kr"], params=TRUTH)
+    assert any("data[2] repeats data[0]" in w for w in fit.warnings)
+
+
+def test_design_labels_keep_the_manoeuvre(model):
+    ranked = ID.design(model, [planned(120)], free=["Kf", "Kr"])
+    assert ranked[0].label.startswith("120 km/h, step steer")
