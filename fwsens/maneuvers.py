@@ -55,7 +55,7 @@ import stat
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -783,6 +783,43 @@ class Tabulated(Maneuver):
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": "table", "times": list(self.times), "front_wheel_rad": list(self.front_wheel_rad)}
+
+
+# ---- the arrays a run reads ---------------------------------------------------
+
+#: Manoeuvres whose table and hard breakpoints are functions of their frozen fields alone; a subclass may
+#: override table(), so the exact class is what counts.
+_FROZEN_KINDS = frozenset({StepSteer, RampSteer, SineSteer, SineWithDwell, Tabulated})
+
+
+class InputArrays(NamedTuple):
+    """A built-in manoeuvre's table, its hard breakpoints (sorted, unique) and the largest ``|value|``."""
+
+    times: np.ndarray
+    values: np.ndarray
+    hard: np.ndarray
+    peak: float
+
+
+def input_arrays(steer: Maneuver) -> InputArrays | None:
+    """:meth:`~Maneuver.table`, :meth:`~Maneuver.hard_breakpoints` and the peak ``|angle|`` of a built-in
+    manoeuvre, computed once per instance (None for any other class: a subclass may compute its table anew).
+
+    The manoeuvres are frozen, so the arrays are a cache derived from the fields, like a sampled shape's
+    samples (equality and hashing are unaffected); they are read-only: copy before writing.
+    """
+    if type(steer) not in _FROZEN_KINDS:
+        return None
+    cached = steer.__dict__.get("_input_arrays")
+    if cached is None:
+        times, values = steer.table()
+        times, values = np.array(times, dtype=float), np.array(values, dtype=float)
+        hard = np.unique(np.asarray(steer.hard_breakpoints(), dtype=float))  # as Maneuver.breakpoints filters
+        for a in (times, values, hard):
+            a.setflags(write=False)
+        cached = InputArrays(times, values, hard, float(np.abs(values).max()))
+        object.__setattr__(steer, "_input_arrays", cached)
+    return cached
 
 
 # ---- dictionaries (config files) -------------------------------------------

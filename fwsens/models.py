@@ -115,19 +115,20 @@ class Model:
     def title(self) -> str:
         return str(self.meta["title"])
 
-    @property
+    # names and sizes are cached like the quantities they come from: one simulate reads them about ten times
+    @cached_property
     def state_names(self) -> tuple[str, ...]:
         return tuple(q.name for q in self.states)
 
-    @property
+    @cached_property
     def parameter_names(self) -> tuple[str, ...]:
         return tuple(q.name for q in self.parameters)
 
-    @property
+    @cached_property
     def input_names(self) -> tuple[str, ...]:
         return tuple(q.name for q in self.inputs)
 
-    @property
+    @cached_property
     def fixed_names(self) -> tuple[str, ...]:
         return tuple(q.name for q in self.fixed)
 
@@ -162,17 +163,22 @@ class Model:
         """Names of the generated kernel functions this model has (see :meth:`kernel_function`)."""
         return tuple(f["name"] for f in self.meta["kernel_functions"] if f["generated"])
 
-    @property
+    @cached_property
     def n_z(self) -> int:
         return len(self.states)
 
-    @property
+    @cached_property
     def n_b(self) -> int:
         return len(self.parameters)
 
-    @property
+    @cached_property
     def n_y(self) -> int:
         return self.n_z * (1 + self.n_b)
+
+    @cached_property
+    def _memo(self) -> dict[str, Any]:
+        """What other modules derive from this model once (the model is immutable), by key: e.g. the speed range."""
+        return {}
 
     @property
     def outputs(self) -> tuple[dict[str, Any], ...]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -14,7 +15,7 @@ import numpy as np
 from fwsens import _validation
 from fwsens._validation import Choice, Integer, Interval, real_array, show
 from fwsens.errors import SolverError
-from fwsens.maneuvers import Maneuver
+from fwsens.maneuvers import Maneuver, input_arrays
 from fwsens.models import Model, ParamsLike, load_model
 from fwsens.solvers import METHODS, Backend, Problem, method_choices, resolve_method
 from fwsens.solvers import exact as _exact
@@ -397,16 +398,26 @@ def speed_range(model: Model) -> Interval:
     >>> str(speed_range(fwsens.load_model("bicycle_fws")))
     '(0, 540] km/h'
     """
+    memo = model._memo.get("speed_range")
+    if memo is not None:
+        return memo
     v = next((q for q in model.fixed if q.name == "V"), None)
     if v is None:
         raise ValueError(f"model {model.name} has no speed parameter V (its fixed quantities: "
                          f"{', '.join(model.fixed_names) or 'none'}), so speed_kmh does not apply")
     iv = v.interval
-    return Interval(ms_to_kmh(iv.lower), ms_to_kmh(iv.upper), iv.lower_open, iv.upper_open, "km/h")
+    memo = model._memo["speed_range"] = Interval(ms_to_kmh(iv.lower), ms_to_kmh(iv.upper), iv.lower_open,
+                                                 iv.upper_open, "km/h")
+    return memo
 
 
 def _check_output_memory(n_t: int, n_y: int, what: str, hint: str) -> None:
     _validation.check_memory(8 * n_t * n_y, f"{what}: the output of {n_t} times x {n_y} values", hint)
+
+
+#: Generated output grids by (end time, n_out), checked (a run asks for the same few again and again).
+_GRIDS: dict[tuple[float, int], np.ndarray] = {}
+_GRID_CACHE_SIZE, _GRID_CACHE_MAX_N = 32, 100_000
 
 
 def _check_time(t: Any, n_out: Any, n_y: int) -> np.ndarray:
@@ -421,13 +432,21 @@ def _check_time(t: Any, n_out: Any, n_y: int) -> np.ndarray:
         t_end = END_TIME.check(t, "t", note="an end time, or an increasing array of times")
         n = Integer(2).check(n_out, "n_out")
         _check_output_memory(n, n_y, f"n_out = {n}", "lower n_out")
-        grid = np.linspace(0.0, t_end, n)
-        if np.any(np.diff(grid) <= 0):
-            raise ValueError(f"t = {show(t)} with n_out = {n}: the output times are not distinct (steps of "
-                             f"{t_end / (n - 1):.3g} s underflow); accepted a longer end time or fewer outputs")
-        return grid
+        grid = _GRIDS.get((t_end, n))
+        if grid is None:
+            grid = np.linspace(0.0, t_end, n)
+            if np.any(np.diff(grid) <= 0):
+                raise ValueError(f"t = {show(t)} with n_out = {n}: the output times are not distinct (steps of "
+                                 f"{t_end / (n - 1):.3g} s underflow); accepted a longer end time or fewer outputs")
+            if n <= _GRID_CACHE_MAX_N:
+                grid.setflags(write=False)
+                if len(_GRIDS) >= _GRID_CACHE_SIZE:
+                    _GRIDS.pop(next(iter(_GRIDS)), None)  # the oldest (None: another thread was first)
+                _GRIDS[(t_end, n)] = grid
+        return grid.copy()
     if isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and t.size >= 2 \
-            and np.isfinite(t).all() and (t[1:] > t[:-1]).all():  # the common case in two numpy calls
+            and math.isfinite(t[0]) and math.isfinite(t[-1]) and np.count_nonzero(t[1:] > t[:-1]) == t.size - 1:
+        # the common case in one numpy pass: strictly increasing (NaN compares false) between finite ends
         _check_output_memory(t.size, n_y, f"t of {t.size} times", "fewer output times")
         return t.copy()
     arr = real_array(t, "t", accepted=f"times in {SECONDS}", shape="a 1-D array of at least 2 increasing times")
@@ -472,19 +491,61 @@ def _resolve_model(model: Model | str, variant: str) -> Model:
 def _backend(method: Any, model: Model) -> Backend:
     """The backend record ``method`` names (``auto`` resolved for ``model``), or a ValueError listing the
     accepted names."""
+    if type(method) is str and method in METHODS:  # a backend's own name: what the Choice and resolve return
+        return METHODS[method]
     return METHODS[resolve_method(Choice(method_choices()).check(method, "method"), model)]
 
 
-def _check_steer(steer: Any) -> Maneuver:
+_DEFAULT_OPTIONS: dict[tuple[str, type], Any] = {}  # (backend, options type) -> its default options (frozen)
+
+
+def _options(backend: Backend, options: Mapping[str, Any]) -> Any:
+    """``backend``'s options from keyword arguments; the defaults are validated once and shared (frozen)."""
+    if options:
+        return backend.parse_options(options)
+    key = (backend.name, backend.options)
+    opts = _DEFAULT_OPTIONS.get(key)
+    if opts is None:
+        opts = _DEFAULT_OPTIONS[key] = backend.parse_options(options)
+    return opts
+
+
+def _check_steer(steer: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``steer``'s table (times, values; the caller's own arrays) and, for a built-in manoeuvre, its hard
+    breakpoints (else None: ask ``steer.breakpoints``); ValueError unless a manoeuvre within MAX_FRONT_WHEEL.
+
+    A built-in manoeuvre's arrays are computed once per instance (:func:`fwsens.maneuvers.input_arrays`).
+    """
     if not isinstance(steer, Maneuver):
         raise ValueError(
             f"steer: accepted a manoeuvre from fwsens.maneuvers (e.g. StepSteer()), got {type(steer).__name__}"
         )
-    _, values = steer.table()
-    if np.abs(values).max() > MAX_FRONT_WHEEL:
-        raise ValueError(f"steer: front wheel angle {np.rad2deg(np.abs(values).max()):.4g} deg; "
+    memo = input_arrays(steer)
+    if memo is None:
+        times, values = steer.table()
+        hard, peak = None, np.abs(values).max()
+    else:
+        # copies: a backend may hold them in writable buffers (the scipy backends' kernel wrapper)
+        times, values, hard, peak = memo.times.copy(), memo.values.copy(), memo.hard, memo.peak
+    if peak > MAX_FRONT_WHEEL:
+        raise ValueError(f"steer: front wheel angle {np.rad2deg(peak):.4g} deg; "
                          f"accepted |angle| <= {np.rad2deg(MAX_FRONT_WHEEL):g} deg at the front wheels")
-    return steer
+    return times, values, hard
+
+
+def _breakpoints(steer: Maneuver, hard: np.ndarray | None, tt: np.ndarray) -> np.ndarray:
+    """The input breakpoints strictly inside the output times, snapped onto output times a few ulps away."""
+    t0, t1 = tt[0], tt[-1]
+    if hard is None:
+        bps = steer.breakpoints(t0, t1)
+    elif not len(hard) or hard[-1] <= t0 or hard[0] >= t1:  # sorted: none inside (a step at t = 0)
+        return np.empty(0)
+    else:  # Maneuver.breakpoints (no built-in manoeuvre overrides it) on the cached, already unique, hard ones
+        bps = hard[(hard > t0) & (hard < t1)]
+    if len(bps):
+        bps = snap_to_outputs(bps, tt)
+        bps = np.unique(bps[(bps > t0) & (bps < t1)])
+    return bps
 
 
 def _check_params_array(model: Model, params: Any) -> np.ndarray:
@@ -539,11 +600,11 @@ def _validate(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: An
     else:
         P = model.params_vector(params)[None, :]
         speeds = np.array([speed_range(model).check(speed_kmh, "speed_kmh")])
-    steer = _check_steer(steer)
+    times, values, hard = _check_steer(steer)
     tt = _check_time(t, n_out, model.n_y)
     rtol, atol = check_tolerances(rtol, atol)
     chosen = _backend(method, model)
-    opts = chosen.parse_options(options)
+    opts = _options(chosen, options)
     y0 = np.zeros(model.n_y)
     if z0 is not None:
         accepted = f"{model.n_z} finite values for {list(model.state_names)}"
@@ -551,11 +612,7 @@ def _validate(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: An
         if z.shape != (model.n_z,) or not np.all(np.isfinite(z)):
             raise ValueError(f"z0 = {show(z0)}: accepted {accepted}")
         y0[: model.n_z] = z
-    times, values = steer.table()
-    bps = steer.breakpoints(tt[0], tt[-1])
-    if len(bps):
-        bps = snap_to_outputs(bps, tt)
-        bps = np.unique(bps[(bps > tt[0]) & (bps < tt[-1])])
+    bps = _breakpoints(steer, hard, tt)
     C = (speeds * KMH)[:, None]
     problem = Problem(model, P[0], C[0], times, values, bps, tt, y0, rtol, atol, opts)
     return _Request(model, chosen, P, speeds, C, problem)

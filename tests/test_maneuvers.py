@@ -483,3 +483,42 @@ def test_sampled_inputs_refuse_a_start_their_lattice_cannot_represent(make):
     with pytest.raises(ValueError, match=r"t0 = 1000000000000000.0 is out of range; accepted \[0, "):
         make(1e15)
     assert make(3600.0).table()[0][0] == 3600.0
+
+
+# ---- the arrays a run reads, computed once per built-in manoeuvre --------------------------------
+
+@pytest.mark.parametrize("make", [
+    lambda: StepSteer(60, 15, t0=0.5, rate_deg_s=400),
+    lambda: RampSteer(rate_deg_s=15, ratio=15, max_steering_wheel_deg=45),
+    lambda: SineWithDwell(amplitude_deg=90, ratio=16, sample_dt=1e-3),
+    lambda: Tabulated([0.0, 1.0, 1.0, 2.0], [0.0, 0.05, 0.0, 0.0]),
+])
+def test_input_arrays_are_the_table_computed_once_read_only_and_do_not_change_equality(make):
+    from fwsens.maneuvers import input_arrays
+
+    m = make()
+    arrays = input_arrays(m)
+    times, values = m.table()
+    assert np.array_equal(arrays.times, times) and np.array_equal(arrays.values, values)
+    assert np.array_equal(arrays.hard, m.hard_breakpoints())
+    assert arrays.peak == np.abs(values).max()
+    assert input_arrays(m) is arrays and not arrays.values.flags.writeable
+    assert m == make() and hash(m) == hash(make())
+    again = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=m, t=T_OUT, method="exact")
+    fresh = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=make(), t=T_OUT, method="exact")
+    assert np.array_equal(again.y, fresh.y)  # bit-identical whether the arrays were cached or not
+
+
+def test_a_subclass_table_is_read_at_every_run():
+    class Adjustable(StepSteer):  # not frozen in spirit: its table follows an attribute set between runs
+        def table(self):
+            return np.array([0.0]), np.array([[self.__dict__.get("level", 0.01)]])
+
+    from fwsens.maneuvers import input_arrays
+
+    m = Adjustable()
+    assert input_arrays(m) is None
+    first = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=m, method="exact").states[-1]
+    object.__setattr__(m, "level", 0.02)
+    second = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=m, method="exact").states[-1]
+    assert np.allclose(second, 2 * first, rtol=1e-12)
