@@ -154,6 +154,14 @@ def propagator_slots(p: Plan, n_store: int) -> tuple[np.ndarray, np.ndarray]:
     return stored, sidx
 
 
+def _require_linear(model: Model) -> None:
+    if not model.linear:
+        raise ValueError(
+            f"method 'exact': model {model.name} is nonlinear; accepted only for linear models "
+            "(use cvodes, lsoda or vode-adams)"
+        )
+
+
 def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarray,
               out: np.ndarray | None = None, n_threads: int = 1, first_row: int | None = 0) -> np.ndarray:
     """Exact coupled solutions (N, n_out, n_y) for N vehicles (rows of ``b`` and ``c``).
@@ -161,11 +169,7 @@ def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarra
     A non-finite solution raises SolverError naming its output and component, and its row
     (``first_row + i``) unless ``first_row`` is None (a single solution).
     """
-    if not model.linear:
-        raise ValueError(
-            f"method 'exact': model {model.name} is nonlinear; accepted only for linear models "
-            "(use cvodes, lsoda or vode-adams)"
-        )
+    _require_linear(model)
     b = np.ascontiguousarray(b, dtype=float)
     c = np.ascontiguousarray(c, dtype=float)
     if np.shape(y0) != (b.shape[0], model.n_y):
@@ -173,23 +177,34 @@ def propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarra
     y0 = np.ascontiguousarray(y0, dtype=float)
     if out is None:
         out = np.empty((b.shape[0], p.n_out, model.n_y))
-    n_store = stored_propagators(model, p)
+    return _propagate(model, b, c, p, y0, out, n_threads, first_row, stored_propagators(model, p))
+
+
+def _propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarray, out: np.ndarray,
+               n_threads: int, first_row: int | None, n_store: int) -> np.ndarray:
+    """:func:`propagate` on arrays already C-contiguous float64 of the right shapes (the C call checks them)."""
     stored, sidx = propagator_slots(p, n_store)
     bad = _core.exact_propagate(model.capsule(), b, c, p.hval, stored, sidx, p.u_start, p.u_slope, p.out_slot,
                                 y0, out, n_threads)
-    rows = np.flatnonzero(bad >= 0)
-    if len(rows):
-        r = int(rows[0])
+    failed = bad >= 0
+    if np.count_nonzero(failed):
+        r = int(np.argmax(failed))
         check_finite(out[r] if first_row is None else out[r: r + 1], "exact", first_row=(first_row or 0) + r)
     return out
 
 
 def solve(problem: Problem) -> Solution:
     """The exact solution of one vehicle."""
+    model = problem.model
+    _require_linear(model)
     p = plan(problem.t, problem.input_times, problem.input_values)
-    y = propagate(problem.model, problem.b[None, :], problem.c[None, :], p, problem.y0[None, :], first_row=None)[0]
-    stats = {"method": "exact", "steps": int(len(p.hidx)), "propagators": int(len(p.hval)),
-             "stored_propagators": stored_propagators(problem.model, p)}
+    n_store = stored_propagators(model, p)
+    b = np.ascontiguousarray(problem.b, dtype=float)[None, :]
+    c = np.ascontiguousarray(problem.c, dtype=float)[None, :]
+    y0 = np.ascontiguousarray(problem.y0, dtype=float)
+    y0 = y0[None, :] if y0.shape == (model.n_y,) else np.ascontiguousarray(np.broadcast_to(y0, (1, model.n_y)))
+    y = _propagate(model, b, c, p, y0, np.empty((1, p.n_out, model.n_y)), 1, None, n_store)[0]
+    stats = {"method": "exact", "steps": len(p.hidx), "propagators": len(p.hval), "stored_propagators": n_store}
     return Solution(y, stats)
 
 
