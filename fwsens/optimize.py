@@ -311,6 +311,10 @@ class _Problem:
         self.adjoint_passes = 0
         self._cache: dict[bytes, dict[str, Any]] = {}
         self._references: dict[int, list[np.ndarray]] = {}
+        # each constraint row's scale, fixed here from the start: cfun = slack / scale is then differentiated
+        # exactly by grad / scale (a scale that moved with x would need its own derivative)
+        self.row_scales: tuple[float, ...] = ()
+        self.row_scales = tuple(r["scale"] for r in self._constraint_rows(self.x0))
 
     # -- validation helpers
     def _bounds(self, bounds: Mapping[str, Sequence[float]] | None) -> tuple[np.ndarray, np.ndarray]:
@@ -551,11 +555,22 @@ class _Problem:
 
     # -- constraints: rows c(x) >= 0 in physical units, and their gradients over b
     def constraint_rows(self, x: np.ndarray) -> list[dict[str, Any]]:
+        """One row per constraint, speed and side at free values ``x``: value, bounds, ``slack`` (>= 0 when
+        satisfied), its gradient ``grad`` over b and ``scale``, the row's fixed unit of slack (:attr:`row_scales`).
+        """
         x = np.asarray(x, dtype=float)
         key = b"c" + x.tobytes()
         hit = self._cache.get(key)
         if hit is not None:
             return hit["rows"]  # type: ignore[no-any-return]
+        rows = self._constraint_rows(x)
+        self._cache[key] = {"rows": rows}
+        return rows
+
+    def _constraint_rows(self, x: np.ndarray) -> list[dict[str, Any]]:
+        """The rows; before :attr:`row_scales` is fixed (at the start) each scale comes from ``x`` itself:
+        ``max(1, |lambda|)`` [1/s] of a stability row, the band width of a two-sided metric bound, the larger of
+        ``|bound|`` and ``|metric|`` of a one-sided one (so a bound of 0 is not a scale of 0)."""
         b = self.params(x)
         rows: list[dict[str, Any]] = []
         for k, c in enumerate(self.constraints):
@@ -572,7 +587,8 @@ class _Problem:
                                      f"{self._describe_x(b)}; accepted a metric that exists for this vehicle")
                 lo = -math.inf if c.lower is None else float(c.lower)
                 hi = math.inf if c.upper is None else float(c.upper)
-                scale = (hi - lo) if math.isfinite(hi - lo) else max(abs(lo) if math.isfinite(lo) else abs(hi), 1e-12)
+                bound = lo if math.isfinite(lo) else hi
+                scale = (hi - lo) if math.isfinite(hi - lo) else (max(abs(bound), abs(met.value)) or 1.0)
                 g = np.asarray(met.gradient)
                 if math.isfinite(lo):
                     rows.append({"constraint": k, "name": c.name, "speed_kmh": v, "value": met.value, "lower": lo,
@@ -580,8 +596,21 @@ class _Problem:
                 if math.isfinite(hi):
                     rows.append({"constraint": k, "name": c.name, "speed_kmh": v, "value": met.value, "lower": lo,
                                  "upper": hi, "slack": hi - met.value, "grad": -g, "scale": scale, "side": "upper"})
-        self._cache[key] = {"rows": rows}
+        if self.row_scales:
+            for r, s in zip(rows, self.row_scales):
+                r["scale"] = s
         return rows
+
+    def cfun(self, u: np.ndarray) -> np.ndarray:
+        """The constraint function handed to scipy: ``slack / scale`` of every row (>= 0) at scaled ``u``."""
+        return np.array([r["slack"] / r["scale"] for r in self.constraint_rows(self.x_of(u))])
+
+    def cjac(self, u: np.ndarray) -> np.ndarray:
+        """The exact Jacobian of :meth:`cfun` over ``u`` (the scales are constants)."""
+        return np.array([(self.T.T @ r["grad"]) * self.scale / r["scale"] for r in self.constraint_rows(self.x_of(u))])
+
+    def row_label(self, row: Mapping[str, Any]) -> str:
+        return f"{row['name']} {row.get('side', 'upper')} at {row['speed_kmh']:g} km/h"
 
 
 # ---- result ----------------------------------------------------------------------------------------------
@@ -687,13 +716,19 @@ class OptimizationResult:
                              "difference": g - fd, "relative": rel})
 
     def kkt(self) -> dict[str, Any]:
-        """First-order optimality at the optimum, computed here (not scipy's message).
+        """First-order optimality at the optimum, computed here (not scipy's message), and feasibility.
+
+        ``feasible`` says whether every constraint row holds to ``1e-6`` of its scale; otherwise ``violated``
+        names the violated rows (worst first) with ``violations`` their slacks (negative, in the metric's
+        units), ``worst`` the worst row and ``max_violation`` its violation as a fraction of the row's scale
+        (0 when feasible). An infeasible point is not a KKT point whatever the rest says.
 
         The gradient in the optimiser's scaled variables is written as a nonnegative combination of
         the gradients of the active bounds and constraints (``scipy.optimize.nnls``); ``residual`` is what
         remains (dJ per bound width of each variable) and ``relative`` that over ``|J|``: the first-order
         decrease of J still available across the bounds, as a fraction of J. ``active`` names the active
-        bounds and constraint rows, ``multipliers`` their nonnegative multipliers.
+        bounds and constraint rows (satisfied to within ``1e-6`` of their scale; violated rows are not
+        active), ``multipliers`` their nonnegative multipliers.
         """
         p = self._problem
         if p is None:
@@ -703,7 +738,11 @@ class OptimizationResult:
         return _kkt(p, x, g, self.objective)
 
 
-def _kkt(p: _Problem, x: np.ndarray, g: np.ndarray, J: float, active_tol: float = 1e-6) -> dict[str, Any]:
+#: kkt(): a constraint row is active within, and violated beyond, this fraction of its scale.
+ACTIVE_TOL = 1e-6
+
+
+def _kkt(p: _Problem, x: np.ndarray, g: np.ndarray, J: float, active_tol: float = ACTIVE_TOL) -> dict[str, Any]:
     cols, names = [], []
     u = p.u_of(x)
     lo_u, hi_u = p.u_of(p.lower), p.u_of(p.upper)
@@ -717,10 +756,15 @@ def _kkt(p: _Problem, x: np.ndarray, g: np.ndarray, J: float, active_tol: float 
             e[j] = -1.0
             cols.append(e)
             names.append(f"{n} at upper bound")
+    violated = []
     for row in p.constraint_rows(x):
-        if row["slack"] / row["scale"] <= active_tol:
+        s = row["slack"] / row["scale"]
+        if s < -active_tol:  # violated: not active, and the point is not feasible
+            violated.append((s, row))
+        elif s <= active_tol:
             cols.append((p.T.T @ row["grad"]) * p.scale / row["scale"])
-            names.append(f"{row['name']} {row.get('side', 'upper')} at {row['speed_kmh']:g} km/h")
+            names.append(p.row_label(row))
+    violated.sort(key=lambda item: item[0])
     norm = float(np.linalg.norm(g))
     if cols:
         Cm = np.array(cols).T
@@ -729,7 +773,10 @@ def _kkt(p: _Problem, x: np.ndarray, g: np.ndarray, J: float, active_tol: float 
     else:
         mu, residual = np.zeros(0), norm
     return {"residual": residual, "relative": residual / max(abs(J), np.finfo(float).tiny), "gradient_norm": norm,
-            "active": names, "multipliers": mu.tolist()}
+            "active": names, "multipliers": mu.tolist(), "feasible": not violated,
+            "max_violation": -violated[0][0] if violated else 0.0,
+            "worst": p.row_label(violated[0][1]) if violated else None,
+            "violated": [p.row_label(r) for _, r in violated], "violations": [float(r["slack"]) for _, r in violated]}
 
 
 def _responses(p: _Problem, ev: dict[str, Any]) -> tuple[Result, ...]:
@@ -860,17 +907,11 @@ def optimize(model: Model | str, *, free: Sequence[str], objective: Term | Seque
 
     cons: list[Any] = []
     if p.constraints:
-        def cfun(u: np.ndarray) -> np.ndarray:
-            return np.array([r["slack"] / r["scale"] for r in p.constraint_rows(p.x_of(u))])
-
-        def cjac(u: np.ndarray) -> np.ndarray:
-            return np.array([(p.T.T @ r["grad"]) * p.scale / r["scale"] for r in p.constraint_rows(p.x_of(u))])
-
         if method == "SLSQP":
-            cons = [{"type": "ineq", "fun": cfun, "jac": cjac}]
+            cons = [{"type": "ineq", "fun": p.cfun, "jac": p.cjac}]
         else:
-            n_rows = len(p.constraint_rows(p.x0))
-            cons = [scipy.optimize.NonlinearConstraint(cfun, np.zeros(n_rows), np.full(n_rows, np.inf), jac=cjac)]
+            n_rows = len(p.row_scales)
+            cons = [scipy.optimize.NonlinearConstraint(p.cfun, np.zeros(n_rows), np.full(n_rows, np.inf), jac=p.cjac)]
     u0 = np.zeros(len(p.free))
     options: dict[str, Any] = {"maxiter": max_iter}
     if method in GRADIENT_FREE:

@@ -405,11 +405,15 @@ def execute(cfg: OptimizeConfig) -> OptimizationResult:
 
 def provenance(cfg: OptimizeConfig, res: OptimizationResult) -> Provenance:
     """Header lines of every file: version, file, model, method, objective, result; warnings where the optimiser
-    did not converge or a baseline or optimum run leaves the model's range of validity."""
+    did not converge, the result violates a constraint (whatever scipy's message says), or a baseline or optimum
+    run leaves the model's range of validity."""
     from fwsens import validity
     from fwsens.products import Provenance
 
     warnings = [] if res.success else [f"the optimiser did not converge: {res.message}"]
+    kkt = res.kkt()
+    if not kkt["feasible"]:
+        warnings.append(f"constraint violated at the result, which is therefore not an optimum: {_violation(kkt)}")
     for which, results in (("baseline", res.baseline), ("optimum", res.optimum)):
         for r in results:
             found = validity.excursions(r) if r is not None else []
@@ -427,6 +431,14 @@ def provenance(cfg: OptimizeConfig, res: OptimizationResult) -> Provenance:
          f"result: {res.message} after {res.iterations} iterations and {res.solves} model solves",
          "units: SI (rad, rad/s, s, design variables in their model units)"),
         tuple(warnings))
+
+
+def _violation(kkt: dict[str, Any]) -> str:
+    """The violated rows of :meth:`~fwsens.optimize.OptimizationResult.kkt`, worst first, in one clause."""
+    rows = ", ".join(f"{n} (slack {s:.4g})" for n, s in zip(kkt["violated"], kkt["violations"]))
+    n = len(kkt["violated"])
+    return (f"{n} constraint row{'s' if n > 1 else ''} violated, worst {kkt['worst']} by "
+            f"{kkt['max_violation']:.3g} of its scale: {rows}")
 
 
 def tables(res: OptimizationResult) -> dict[str, pd.DataFrame]:
@@ -541,9 +553,15 @@ def summary_markdown(cfg: OptimizeConfig, res: OptimizationResult, prov: Provena
                      f"| {r.gradient:.4g} |")
     change = (res.objective / res.objective_start - 1) * 100 if res.objective_start else math.nan
     lines += ["", f"Objective {res.objective_start:.6g} -> {res.objective:.6g} ({change:+.1f} %), "
-              f"{res.iterations} iterations, {res.solves} model solves; {res.message}.",
-              f"First-order optimality (computed here): remaining decrease {kkt['relative']:.2g} of J; active: "
-              f"{', '.join(kkt['active']) or 'none'}.", ""]
+              f"{res.iterations} iterations, {res.solves} model solves; {res.message}."]
+    if kkt["feasible"]:
+        lines.append(f"First-order optimality (computed here): remaining decrease {kkt['relative']:.2g} of J; "
+                     f"active: {', '.join(kkt['active']) or 'none'}.")
+    else:
+        lines.append(f"**Infeasible: not an optimum** (computed here): {_violation(kkt)}. With the active bounds and "
+                     f"satisfied constraints ({', '.join(kkt['active']) or 'none'}) a first-order decrease of "
+                     f"{kkt['relative']:.2g} of J remains.")
+    lines.append("")
     if len(res.constraints):
         lines += ["## Constraints at the optimum", "", "| constraint | speed [km/h] | value | lower | upper | slack |",
                   "|---|---|---|---|---|---|"]

@@ -152,6 +152,84 @@ def test_constraint_gradients_equal_central_differences(m4):
         assert np.max(np.abs(g - fd) * p.scale) < EXACT_RTOL * np.max(np.abs(fd) * p.scale), row["name"]
 
 
+class _Captured(Exception):
+    """Raised by the spy of scipy.optimize.minimize once it has what optimize() hands to scipy."""
+
+
+def scipy_constraint(monkeypatch, model, method, **kw):
+    """The constraint function and Jacobian that optimize() hands to scipy.optimize.minimize (captured, not run)."""
+    captured = {}
+
+    def spy(fun, x0, **options):
+        captured.update(options, x0=x0)
+        raise _Captured
+
+    monkeypatch.setattr(scipy.optimize, "minimize", spy)
+    with pytest.raises(_Captured):
+        optimize(model, method=method, **kw)
+    (con,) = captured["constraints"]
+    return (con["fun"], con["jac"]) if isinstance(con, dict) else (con.fun, con.jac)
+
+
+JACOBIAN_CASES = {
+    # rear steer, a gain band, a one-sided gain bound and stability at two speeds, lr = L - lf
+    "bicycle_4ws": {"free": ["k_r", "Kf", "lf"], "bounds": {"Kf": (30000, 50000), "lf": (0.8, 1.8)},
+                    "start": {"k_r": 0.1, "Kf": 38000.0, "lf": 1.1}, "fixed_wheelbase": True,
+                    "runs": [Run(40, STEER, t_end=1.0, n_out=11), Run(120, STEER, t_end=1.0, n_out=11)],
+                    "constraints": [MetricBound("yaw_rate_gain", lower=2.0, upper=9.0),
+                                    MetricBound("sideslip_gain", upper=0.0, speeds_kmh=(80,)),
+                                    Stability(margin=0.5, speeds_kmh=(60, 150))]},
+    # the review's case: lambda = -4 1/s at 100 km/h with a margin of 0.1 (the old row scale |lambda|
+    # moved with x: its Jacobian -1/|lambda| against the true -margin/lambda^2, 40 times too large)
+    "bicycle_nonlinear": {"free": ["Kf", "Kr", "lf"], "bounds": {"Kf": (30000, 50000), "Kr": (20000, 40000),
+                                                                 "lf": (0.8, 1.6)},
+                          "start": {"Kf": 40000.0, "Kr": 30000.0, "lf": 1.01},
+                          "runs": [Run(100, StepSteer(6, 16), t_end=1.0, n_out=11)],
+                          "constraints": [Stability(margin=0.1, speeds_kmh=(100, 140))]},
+}
+
+
+@pytest.mark.parametrize("method", ["SLSQP", "trust-constr"])
+@pytest.mark.parametrize("case", list(JACOBIAN_CASES))
+def test_constraint_jacobian_handed_to_scipy_equals_central_differences_of_its_function(monkeypatch, case, method):
+    # not the raw constraint's gradient (above): the very function scipy gets, scaling included, so a
+    # scale that moves with x (the stability row's max(1, |lambda|) did) shows as a wrong Jacobian
+    kw = JACOBIAN_CASES[case]
+    fun, jac = scipy_constraint(monkeypatch, case, method, objective=StateRMS(), **kw)
+    p = problem(fwsens.load_model(case), kw["free"], StateRMS(), kw["runs"], kw["constraints"],
+                bounds=kw["bounds"], start=kw["start"], fixed_wheelbase=kw.get("fixed_wheelbase", False))
+    h = 1e-6
+    for u in (np.zeros(3), np.array([0.2, -0.25, 0.3]), np.array([-0.3, 0.35, -0.1])):
+        J = jac(u)
+        fd = np.zeros_like(J)
+        for j in range(len(u)):
+            e = np.zeros(len(u))
+            e[j] = h
+            fd[:, j] = (fun(u + e) - fun(u - e)) / (2 * h)
+        assert J.shape == (len(fun(u)), len(u))
+        for k in range(len(J)):
+            # the exact-backend-free parts here (steady metrics, eigenvalues) are smooth: 1e-6 leaves 1e3 to spare
+            assert np.max(np.abs(J[k] - fd[k])) <= 1e-6 * max(np.max(np.abs(fd[k])), 1e-6), (case, k, u)
+        assert len(J) == len(p.row_scales)
+        # each row's scale is a constant: the same at every x as at the start
+        assert [r["scale"] for r in p.constraint_rows(p.x_of(u))] == list(p.row_scales)
+
+
+def test_a_bound_of_zero_is_not_a_scale_of_zero(m4):
+    # K_us >= 0 (no oversteer) binds when the yaw-rate gain is pushed above the neutral car's: the row's scale was
+    # max(|0|, 1e-12), so SLSQP stopped 2e-10 short ("Positive directional derivative") and kkt() saw a violation
+    # of 232 scales; now the scale is |K_us| at the start
+    res = optimize(m4, free=["Kf"], objective=MetricTerm("yaw_rate_gain", target=10.0), runs=[Run(80, STEER)],
+                   bounds={"Kf": (20000, 200000)}, constraints=[MetricBound("understeer_gradient", lower=0.0)])
+    start = metrics.steady_state_metrics(m4, m4.nominal, 80)["understeer_gradient"].value
+    assert res.success
+    assert abs(res.constraints.slack.iloc[0]) < 1e-9 * start
+    kkt = res.kkt()
+    assert kkt["active"] == ["understeer_gradient lower at 80 km/h"] and kkt["relative"] < 1e-6
+    assert kkt["feasible"]
+    assert res._problem.row_scales == (start,)
+
+
 @pytest.mark.parametrize("name", ["bicycle_4ws", "bicycle_nonlinear"])
 def test_stability_gradient_equals_differences_of_the_eigenvalue(name):
     model = fwsens.load_model(name)
@@ -246,6 +324,29 @@ def test_the_4ws_example_converges_to_a_kkt_point(example):
     assert res.kkt()["relative"] < 1e-4
     assert res.check_gradient()["relative"].max() < EXACT_RTOL
     assert len(res.kkt()["active"]) >= 1  # the yaw-rate gain band binds: a constrained optimum
+    assert res.kkt()["feasible"] and res.kkt()["max_violation"] == 0 and res.kkt()["violated"] == []
+
+
+INFEASIBLE = {"free": ["k_r0", "k_r1"], "objective": StateRMS(), "bounds": {"k_r0": (-0.5, 0.5), "k_r1": (-0.05, 0.05)},
+              "runs": [Run(v, StepSteer(12, 16)) for v in (40, 80, 120)],
+              "constraints": [MetricBound("yaw_rate_gain", lower=50.0)]}
+
+
+def test_kkt_reports_an_infeasible_point_as_infeasible(m4s):
+    # a gain of 50 1/s is out of reach: the rows were violated (slack -42) and counted as active, so the nnls
+    # absorbed the gradient and kkt() reported a remaining decrease of 0, "optimal"
+    res = optimize(m4s, **INFEASIBLE)
+    kkt = res.kkt()
+    slack = dict(zip(res.constraints.speed_kmh, res.constraints.slack))
+    assert all(s < -20 for s in slack.values())
+    assert not kkt["feasible"]
+    assert kkt["worst"] == "yaw_rate_gain lower at 40 km/h"
+    assert kkt["max_violation"] == pytest.approx(-slack[40] / 50.0, rel=1e-12)  # its scale: the bound
+    assert kkt["violated"] == [f"yaw_rate_gain lower at {v} km/h" for v in (40, 80, 120)]
+    assert kkt["violations"] == pytest.approx([slack[v] for v in (40, 80, 120)], rel=1e-12)
+    assert not any("yaw_rate_gain" in a for a in kkt["active"])  # violated rows are not active
+    # over the bounds alone the point is not stationary either: the rms falls away from the lower bounds
+    assert kkt["relative"] > 0.1
 
 
 def test_work_budget_gradient_vs_gradient_free(m4s):
@@ -467,3 +568,28 @@ def test_adding_the_subcommand_imports_neither_scipy_nor_matplotlib():
              "print(sorted(m for m in ('scipy', 'matplotlib') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_cli_warns_of_a_violated_constraint(tmp_path, cli_main, capsys):
+    # the only warning was scipy's success=False; a violated constraint is reported as such, on stderr and in the
+    # provenance of every file, and summary.md does not call the point first-order optimal
+    bad = write_config(tmp_path, example_with("yaw_rate_gain = { lower = 3.0 }", "yaw_rate_gain = { lower = 50.0 }"))
+    out = tmp_path / "out"
+    assert cli_main(["optimize", str(bad), "--out", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    line = next(w for w in err.splitlines() if "constraint violated" in w)
+    assert line.startswith("fwsens: warning: constraint violated")
+    assert "worst yaw_rate_gain lower at 40 km/h" in line and "slack -42.09" in line
+    summary = (out / "summary.md").read_text()
+    assert "WARNING: constraint violated" in summary
+    assert "Infeasible: not an optimum" in summary and "First-order optimality" not in summary
+    assert "WARNING: constraint violated" in (out / "constraints.csv").read_text()
+
+
+def test_cli_does_not_warn_of_a_feasible_optimum(tmp_path, example):
+    from fwsens.optimize_cli import provenance, summary_markdown
+
+    cfg, res = example
+    prov = provenance(cfg, res)
+    assert not any("constraint violated" in w for w in prov.warnings)
+    assert "First-order optimality (computed here): remaining decrease" in summary_markdown(cfg, res, prov, [])
