@@ -171,7 +171,8 @@ def steady_state_metrics(model: Model, params: ParamsLike, speed_kmh: float) -> 
     "does not exist"). Above the critical speed the equilibrium is unstable;
     its gains are still reported (negative yaw-rate gain). For a model with
     other steering terms (e.g. rear steer proportional to the front) ``K_us``
-    is the effective understeer gradient defined by the yaw-rate gain above.
+    is the effective understeer gradient defined by the yaw-rate gain above;
+    where that gain is 0 (4WS with rear steer equal to the front) it is NaN.
 
     Gradients follow by the chain rule from ``dz_ss/db`` (:func:`steady_state`)
     and from the explicit dependence of ``L`` on lf and lr.
@@ -220,6 +221,13 @@ def steady_state_metrics(model: Model, params: ParamsLike, speed_kmh: float) -> 
     desc_k = "understeer gradient K_us in delta = L/R + K_us a_y"
     if model.input_names != ("delta_f",):
         # delta = L/R + K_us a_y is defined for the front wheel angle; a rear-steered model has no K_us
+        out["understeer_gradient"] = _nan_metric("understeer_gradient", "rad/(m/s^2)", desc_k, names)
+        out["understeer_gradient_deg_g"] = _nan_metric("understeer_gradient_deg_g", "deg/g", desc_k + " in deg/g",
+                                                       names)
+        return _ordered(out)
+    if abs(g) * L / V <= 1e-12:  # no steady yaw rate for this input (4WS with k_r = 1, rear steer equal to the
+        # front: the gain is 0 to rounding, 1e-15 of the kinematic V/L); delta = L/R + K_us a_y has no finite K_us:
+        # NaN with a NaN gradient, as a speed that does not apply
         out["understeer_gradient"] = _nan_metric("understeer_gradient", "rad/(m/s^2)", desc_k, names)
         out["understeer_gradient_deg_g"] = _nan_metric("understeer_gradient_deg_g", "deg/g", desc_k + " in deg/g",
                                                        names)

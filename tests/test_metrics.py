@@ -347,3 +347,18 @@ def test_every_accepted_speed_has_steady_state_metrics(name, speed):
         assert ss["characteristic_speed"].value == pytest.approx(at80["characteristic_speed"].value, rel=1e-12)
     else:  # rear steer proportional to the front: K_us varies with speed, no characteristic speed
         assert np.isnan(ss["characteristic_speed"].value)
+
+
+def test_no_understeer_gradient_where_the_yaw_gain_vanishes():
+    """4WS with the rear wheels steered as the front (k_r = 1) has no steady yaw rate: K_us is NaN, not 4e13."""
+    import math
+
+    import fwsens
+    from fwsens.metrics import steady_state_metrics
+
+    model = fwsens.load_model("bicycle_4ws")
+    m = steady_state_metrics(model, {"k_r": 1.0}, 80)
+    assert abs(m["yaw_rate_gain"].value) < 1e-12
+    assert math.isnan(m["understeer_gradient"].value) and math.isnan(m["understeer_gradient_deg_g"].value)
+    near = steady_state_metrics(model, {"k_r": 0.99}, 80)
+    assert math.isfinite(near["understeer_gradient"].value)
