@@ -563,7 +563,8 @@ def summary_markdown(cfg: OptimizeConfig, res: OptimizationResult, prov: Provena
                      f"{kkt['relative']:.2g} of J remains.")
     lines.append("")
     if len(res.constraints):
-        lines += ["## Constraints at the optimum", "", "| constraint | speed [km/h] | value | lower | upper | slack |",
+        where = "optimum" if kkt["feasible"] else "result"
+        lines += [f"## Constraints at the {where}", "", "| constraint | speed [km/h] | value | lower | upper | slack |",
                   "|---|---|---|---|---|---|"]
         for _, r in res.constraints.iterrows():
             lines.append(f"| {r['name']} | {r.speed_kmh:g} | {r.value:.6g} | {r.lower:.6g} | {r.upper:.6g} "
