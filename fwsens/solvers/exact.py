@@ -215,8 +215,41 @@ def batch(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray | None
     One plan (merged grid and propagator lengths) serves every row; ``out`` receives the result
     when given (no copy); a non-finite row raises SolverError naming row ``first_row + i``.
     """
-    p = plan(problem.t, problem.input_times, problem.input_values)
-    return propagate(problem.model, b, c, p, problem.y0, out, n_threads, first_row)
+    if problem.y0.ndim != 1:  # one initial state per row: propagate's general path
+        return propagate(problem.model, b, c, plan(problem.t, problem.input_times, problem.input_values),
+                         problem.y0, out, n_threads, first_row)
+    setup = _batch_setup(problem)
+    b = np.ascontiguousarray(b, dtype=float)
+    c = np.ascontiguousarray(c, dtype=float)
+    n = b.shape[0]
+    if setup.y0.shape[0] < n:
+        setup.y0 = np.repeat(np.broadcast_to(problem.y0, (1, problem.model.n_y)), n, axis=0)
+        setup.y0.setflags(write=False)
+    if out is None:
+        out = np.empty((n, setup.plan.n_out, problem.model.n_y))
+    return _propagate(problem.model, b, c, setup.plan, setup.y0[:n], out, n_threads, first_row, setup.n_store)
+
+
+@dataclass
+class _BatchSetup:
+    """What every chunk of one batch shares: the plan, the stored propagators, rows of the initial state."""
+
+    plan: Plan
+    n_store: int
+    y0: np.ndarray  # problem.y0 repeated for as many rows as a chunk has needed (read-only)
+
+
+def _batch_setup(problem: Problem) -> _BatchSetup:
+    """The setup of ``problem``'s batch, kept on the (frozen, validated) problem: simulate_batch and
+    iter_batch solve chunk after chunk of one problem, and the plan lookup, the propagator count and the
+    initial states would otherwise be redone for each."""
+    setup = problem.__dict__.get("_exact_batch")
+    if setup is None:
+        _require_linear(problem.model)
+        p = plan(problem.t, problem.input_times, problem.input_values)
+        setup = _BatchSetup(p, stored_propagators(problem.model, p), np.empty((0, problem.model.n_y)))
+        object.__setattr__(problem, "_exact_batch", setup)
+    return setup
 
 
 EXACT: Backend = Backend("exact", solve, Options, integrates=False, batch=batch)
