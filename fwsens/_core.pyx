@@ -384,8 +384,10 @@ def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, con
                     bv[i] = _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
                                        &y0[i, 0], &out[i, 0, 0], n_out, scratch)
         else:
-            # dynamic: a thread the OS deschedules (a shared machine) holds back 4 vehicles, not its static half
-            for i in prange(N, nogil=True, schedule="dynamic", chunksize=4, num_threads=nthreads):
+            # dynamic, one vehicle at a time: a thread the OS deschedules (a shared machine) holds back one
+            # vehicle, not its static half, and the threads finish a chunk of a reduce= batch (a region each)
+            # at most one vehicle (~10 us) apart; taking a vehicle is one atomic add
+            for i in prange(N, nogil=True, schedule="dynamic", chunksize=1, num_threads=nthreads):
                 bv[i] = _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
                                    &y0[i, 0], &out[i, 0, 0], n_out, scratch + threadid() * nscratch)
     finally:
