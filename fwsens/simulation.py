@@ -749,10 +749,11 @@ def _reduced(req: _Request, chunk_size: int, n_threads: int, reduce: Callable[[B
     n = req.params.shape[0]
     parts = []
     buf = None
-    for rows in _row_slices(n, chunk_size):
+    for start in range(0, n, chunk_size):
+        rows = slice(start, min(start + chunk_size, n))
         if buf is None:
             buf = np.empty((min(chunk_size, n), len(req.problem.t), req.model.n_y))
-        chunk = _solve_rows(req, rows, buf[: rows.stop - rows.start], n_threads, first_row)
+        chunk = _solve_rows(req, rows, buf[: rows.stop - start], n_threads, first_row)
         result = _detach(reduce(chunk), buf)
         del chunk
         if _still_referenced(buf):

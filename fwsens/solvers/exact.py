@@ -18,6 +18,7 @@ from __future__ import annotations
 import os
 import threading
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -186,6 +187,11 @@ def _propagate(model: Model, b: np.ndarray, c: np.ndarray, p: Plan, y0: np.ndarr
     stored, sidx = propagator_slots(p, n_store)
     bad = _core.exact_propagate(model.capsule(), b, c, p.hval, stored, sidx, p.u_start, p.u_slope, p.out_slot,
                                 y0, out, n_threads)
+    return _checked(out, bad, first_row)
+
+
+def _checked(out: np.ndarray, bad: np.ndarray, first_row: int | None) -> np.ndarray:
+    """``out``, or the SolverError of its first row the C call marked non-finite (``bad[i] >= 0``)."""
     failed = bad >= 0
     if np.count_nonzero(failed):
         r = int(np.argmax(failed))
@@ -227,7 +233,10 @@ def batch(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray | None
         setup.y0.setflags(write=False)
     if out is None:
         out = np.empty((n, setup.plan.n_out, problem.model.n_y))
-    return _propagate(problem.model, b, c, setup.plan, setup.y0[:n], out, n_threads, first_row, setup.n_store)
+    p = setup.plan
+    bad = _core.exact_propagate(setup.capsule, b, c, p.hval, setup.stored, setup.sidx, p.u_start, p.u_slope,
+                                p.out_slot, setup.y0[:n], out, n_threads)
+    return _checked(out, bad, first_row)
 
 
 @dataclass
@@ -235,7 +244,9 @@ class _BatchSetup:
     """What every chunk of one batch shares: the plan, the stored propagators, rows of the initial state."""
 
     plan: Plan
-    n_store: int
+    capsule: Any
+    stored: np.ndarray  # propagator_slots of the stored count
+    sidx: np.ndarray
     y0: np.ndarray  # problem.y0 repeated for as many rows as a chunk has needed (read-only)
 
 
@@ -247,7 +258,8 @@ def _batch_setup(problem: Problem) -> _BatchSetup:
     if setup is None:
         _require_linear(problem.model)
         p = plan(problem.t, problem.input_times, problem.input_values)
-        setup = _BatchSetup(p, stored_propagators(problem.model, p), np.empty((0, problem.model.n_y)))
+        stored, sidx = propagator_slots(p, stored_propagators(problem.model, p))
+        setup = _BatchSetup(p, problem.model.capsule(), stored, sidx, np.empty((0, problem.model.n_y)))
         object.__setattr__(problem, "_exact_batch", setup)
     return setup
 
