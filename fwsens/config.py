@@ -351,11 +351,9 @@ def _check_finite_vehicle(veh: _Section, model: Any, params: dict[str, float], b
                       "accepted values for which they are (a design variable too large or too small)")
 
 
-def load_config(path: str | Path) -> RunConfig:
-    """Read and validate a run configuration file; relative paths are relative to the file.
-
-    The file must be a regular file of at most :data:`MAX_CONFIG_BYTES` bytes of UTF-8 text.
-    """
+def read_toml(path: str | Path) -> tuple[dict[str, Any], str]:
+    """A configuration file parsed, and its text with newlines as text mode reads them; every problem (not a
+    regular file, too large, not UTF-8, not TOML) is a one-line ConfigError naming the file."""
     path = Path(path)
     try:
         text = read_text_file(path, limit=MAX_CONFIG_BYTES, where=str(path))
@@ -363,11 +361,20 @@ def load_config(path: str | Path) -> RunConfig:
         raise ConfigError(str(exc)) from None
     text = text.replace("\r\n", "\n").replace("\r", "\n")  # as text mode reads it
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
     except RecursionError:
         raise ConfigError(f"{path}: not valid TOML (nested too deeply)") from None
+
+
+def load_config(path: str | Path) -> RunConfig:
+    """Read and validate a run configuration file; relative paths are relative to the file.
+
+    The file must be a regular file of at most :data:`MAX_CONFIG_BYTES` bytes of UTF-8 text.
+    """
+    path = Path(path)
+    data, text = read_toml(path)
     try:
         return dataclasses.replace(parse_config(data, fname=str(path), base=path.parent), text=text)
     except RecursionError:

@@ -68,38 +68,13 @@ import numpy as np
 
 from fwsens import measurements
 from fwsens._validation import Choice, Integer, Interval, Text
-from fwsens.config import (
-    MAX_CONFIG_BYTES,
-    ConfigError,
-    _maneuver,
-    _Section,
-    model_of,
-    output_of,
-    tomllib,
-    vehicle_of,
-)
-from fwsens.maneuvers import read_text_file
+from fwsens.config import ConfigError, _maneuver, _Section, model_of, output_of, read_toml, vehicle_of
 from fwsens.measurements import UNITS, DataError, Experiment, Run
 
 Progress = Callable[[str], None]
 FIGURE_FORMATS = ("png", "svg", "pdf")
 FIT_FORMATS = ("csv", *FIGURE_FORMATS)
 MAX_RUNS = 1000
-
-
-def _read_toml(path: str | Path) -> tuple[dict[str, Any], str]:
-    path = Path(path)
-    try:
-        text = read_text_file(path, limit=MAX_CONFIG_BYTES, where=str(path))
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
-    text = text.replace("\r\n", "\n").replace("\r", "\n")
-    try:
-        return tomllib.loads(text), text
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    except RecursionError:
-        raise ConfigError(f"{path}: not valid TOML (nested too deeply)") from None
 
 
 def _names(sec: _Section, key: str, accepted: Sequence[str], default: Any = None) -> tuple[str, ...]:
@@ -166,7 +141,7 @@ class SynthConfig:
 def load_synth_config(path: str | Path) -> SynthConfig:
     """Read and validate a ``synth.toml`` (see the module docstring); every problem is one ConfigError line."""
     path = Path(path)
-    data, text = _read_toml(path)
+    data, text = read_toml(path)
     fname, base = str(path), path.parent
     top = _Section("", data, fname)
     top.check_keys(("model", "vehicle", "synth", "run", "fit", "output"))
@@ -337,7 +312,7 @@ def load_fit_config(path: str | Path) -> FitConfig:
     """Read and validate a ``fit.toml`` and its data files (see the module docstring); every problem is one
     line naming the file, the field or column, and the line of a data file (exit 2 on the command line)."""
     path = Path(path)
-    data, text = _read_toml(path)
+    data, text = read_toml(path)
     fname, base = str(path), path.parent
     top = _Section("", data, fname)
     top.check_keys(("model", "vehicle", "fit", "data", "design", "output"))

@@ -55,7 +55,6 @@ import numpy as np
 import fwsens
 from fwsens._validation import Choice, Integer, Interval, check_bool
 from fwsens.config import (
-    MAX_CONFIG_BYTES,
     MAX_N_OUT,
     MAX_SAMPLES,
     MAX_T_END,
@@ -68,7 +67,7 @@ from fwsens.config import (
     preset_values,
     vehicle_of,
 )
-from fwsens.maneuvers import Maneuver, read_text_file
+from fwsens.maneuvers import Maneuver
 
 # fwsens.optimize (scipy, pandas) and the figures (matplotlib) load when the command runs, not when fwsens's
 # parser adds this subcommand: `fwsens --help` stays fast (tests/test_cli_polish.py)
@@ -119,20 +118,10 @@ class OptimizeConfig:
 
 def load_optimize_config(path: str | Path) -> OptimizeConfig:
     """Read and validate an optimisation file (a regular file of at most 4 MiB of UTF-8 TOML)."""
-    from fwsens.config import tomllib
+    from fwsens.config import read_toml
 
     path = Path(path)
-    try:
-        text = read_text_file(path, limit=MAX_CONFIG_BYTES, where=str(path))
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
-    text = text.replace("\r\n", "\n").replace("\r", "\n")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    except RecursionError:
-        raise ConfigError(f"{path}: not valid TOML (nested too deeply)") from None
+    data, text = read_toml(path)
     cfg = parse_optimize_config(data, fname=str(path), base=path.parent)
     return OptimizeConfig(**{**cfg.__dict__, "text": text})
 
