@@ -433,35 +433,22 @@ def parser() -> argparse.ArgumentParser:
                    help="replace an existing output directory written by fwsens (default: refuse)")
     s.add_argument("--quiet", action="store_true", help="no progress bar or summary (default: both)")
     s.set_defaults(func=cmd_study)
-    r = sub.add_parser("run", help="run a configuration file (your vehicle, manoeuvre, speeds)",
-                       description=_run_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
-    r.add_argument("config", help="TOML configuration file (the example above)")
-    r.add_argument("--out", metavar="DIR", help="output directory (default: [output] dir of the file)")
-    r.add_argument("--force", action="store_true",
-                   help="replace an existing output directory written by fwsens (default: refuse)")
-    r.add_argument("--quiet", action="store_true", help="no progress bar or summary table (default: both)")
-    r.set_defaults(func=cmd_run)
-    sy = sub.add_parser("synth", help="synthetic test data from a model with known design variables",
-                        description="Write measured-run files (CSV + JSON sidecar) from a model with chosen true "
-                                    "design variables, manoeuvres, sample rate and seeded noise, and a fit.toml "
-                                    "to identify them again. The format: python -m pydoc fwsens.fitting.")
-    sy.add_argument("config", help="TOML file: model, [vehicle] (the truth), [synth], [[run]], [output]")
-    sy.add_argument("--out", metavar="DIR", help="output directory (default: [output] dir of the file)")
-    sy.add_argument("--force", action="store_true",
-                    help="replace an existing output directory written by fwsens (default: refuse)")
-    sy.add_argument("--quiet", action="store_true", help="no summary line (default: print it)")
-    sy.set_defaults(func=cmd_synth)
-    ft = sub.add_parser("fit", help="identify design variables from measured runs, with confidence intervals",
-                        description="Fit design variables to measured runs by weighted least squares with the "
-                                    "exact DDM Jacobian: estimates, standard errors, covariance, intervals, "
-                                    "identifiability, residuals and figures. The format: python -m pydoc "
-                                    "fwsens.fitting.")
-    ft.add_argument("config", help="TOML file: model, [vehicle] (start and fixed values), [fit], [[data]], [output]")
-    ft.add_argument("--out", metavar="DIR", help="output directory (default: [output] dir of the file)")
-    ft.add_argument("--force", action="store_true",
-                    help="replace an existing output directory written by fwsens (default: refuse)")
-    ft.add_argument("--quiet", action="store_true", help="no summary table (default: print it)")
-    ft.set_defaults(func=cmd_fit)
+    config_command(sub, "run", cmd_run, help="run a configuration file (your vehicle, manoeuvre, speeds)",
+                   description=_run_help(), config="TOML configuration file (the example above)",
+                   quiet="no progress bar or summary table (default: both)",
+                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    config_command(sub, "synth", cmd_synth, help="synthetic test data from a model with known design variables",
+                   description="Write measured-run files (CSV + JSON sidecar) from a model with chosen true design "
+                               "variables, manoeuvres, sample rate and seeded noise, and a fit.toml to identify them "
+                               "again. The format: python -m pydoc fwsens.fitting.",
+                   config="TOML file: model, [vehicle] (the truth), [synth], [[run]], [output]",
+                   quiet="no summary line (default: print it)")
+    config_command(sub, "fit", cmd_fit, help="identify design variables from measured runs, with confidence intervals",
+                   description="Fit design variables to measured runs by weighted least squares with the exact DDM "
+                               "Jacobian: estimates, standard errors, covariance, intervals, identifiability, "
+                               "residuals and figures. The format: python -m pydoc fwsens.fitting.",
+                   config="TOML file: model, [vehicle] (start and fixed values), [fit], [[data]], [output]",
+                   quiet="no summary table (default: print it)")
     from fwsens import optimize_cli
 
     optimize_cli.add_parser(sub)
@@ -509,6 +496,20 @@ def parser() -> argparse.ArgumentParser:
                                    "'auto' picks; the cache folder of your built models.")
     i.set_defaults(func=cmd_info)
     return p
+
+
+def config_command(sub: Any, name: str, func: Any, *, help: str, description: str, config: str, quiet: str,
+                   **kwargs: Any) -> argparse.ArgumentParser:
+    """A subcommand that reads one configuration file and writes an output directory: ``CONFIG``, ``--out``,
+    ``--force``, ``--quiet`` (run, synth, fit, optimize)."""
+    c = sub.add_parser(name, help=help, description=description, **kwargs)
+    c.add_argument("config", help=config)
+    c.add_argument("--out", metavar="DIR", help="output directory (default: [output] dir of the file)")
+    c.add_argument("--force", action="store_true",
+                   help="replace an existing output directory written by fwsens (default: refuse)")
+    c.add_argument("--quiet", action="store_true", help=quiet)
+    c.set_defaults(func=func)
+    return c
 
 
 def _run_help() -> str:

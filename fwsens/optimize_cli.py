@@ -569,17 +569,14 @@ def summary_markdown(cfg: OptimizeConfig, res: OptimizationResult, prov: Provena
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``optimize`` subcommand (``--out``, ``--force``, ``--quiet`` as ``fwsens run``)."""
-    o = subparsers.add_parser("optimize", help="design optimisation from a configuration file",
-                              description="Design optimisation with exact gradients. Example:\n"
-                              + __doc__.split("Example ``optimize.toml``::")[1].split("Every problem")[0],
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    o.add_argument("config", help="TOML configuration file (the example above)")
-    o.add_argument("--out", metavar="DIR", help="output directory (default: [output] dir of the file)")
-    o.add_argument("--force", action="store_true",
-                   help="replace an existing output directory written by fwsens (default: refuse)")
-    o.add_argument("--quiet", action="store_true", help="no summary line (default: print it)")
-    o.set_defaults(func=cmd_optimize)
-    return o
+    from fwsens.cli import config_command
+
+    return config_command(subparsers, "optimize", cmd_optimize, help="design optimisation from a configuration file",
+                          description="Design optimisation with exact gradients. Example:\n"
+                          + __doc__.split("Example ``optimize.toml``::")[1].split("Every problem")[0],
+                          config="TOML configuration file (the example above)",
+                          quiet="no summary line (default: print it)",
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
