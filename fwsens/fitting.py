@@ -77,6 +77,18 @@ FIT_FORMATS = ("csv", *FIGURE_FORMATS)
 MAX_RUNS = 1000
 
 
+def _opened(path: Path, tables: tuple[str, ...],
+            speed_key: str) -> tuple[dict[str, Any], str, str, Any, dict[str, float], str | None]:
+    """A configuration read, its top-level keys checked (model, vehicle, output and ``tables``), its model
+    loaded and its [vehicle] validated: (data, text, model name, model, design variables, preset)."""
+    data, text = read_toml(path)
+    top = _Section("", data, str(path))
+    top.check_keys(("model", "vehicle", *tables, "output"))
+    model_name, model = model_of(top, data, path.parent)
+    _, params, preset, _ = vehicle_of(data, str(path), model, speed_key)
+    return data, text, model_name, model, params, preset
+
+
 def _names(sec: _Section, key: str, accepted: Sequence[str], default: Any = None) -> tuple[str, ...]:
     v = sec.data.get(key, default)
     if v is None:
@@ -141,12 +153,8 @@ class SynthConfig:
 def load_synth_config(path: str | Path) -> SynthConfig:
     """Read and validate a ``synth.toml`` (see the module docstring); every problem is one ConfigError line."""
     path = Path(path)
-    data, text = read_toml(path)
+    data, text, model_name, model, params, preset = _opened(path, ("synth", "run", "fit"), "[[run]] speed_kmh")
     fname, base = str(path), path.parent
-    top = _Section("", data, fname)
-    top.check_keys(("model", "vehicle", "synth", "run", "fit", "output"))
-    model_name, model = model_of(top, data, base)
-    _, params, preset, _ = vehicle_of(data, fname, model, "[[run]] speed_kmh")
     syn = _Section("[synth]", data.get("synth", {}), fname)
     syn.check_keys(("seed", "sample_rate_hz", "t_end", "channels", "method", "rtol", "atol"))
     seed = syn.value("seed", Integer(0, 2**63 - 1), 0)
@@ -312,12 +320,8 @@ def load_fit_config(path: str | Path) -> FitConfig:
     """Read and validate a ``fit.toml`` and its data files (see the module docstring); every problem is one
     line naming the file, the field or column, and the line of a data file (exit 2 on the command line)."""
     path = Path(path)
-    data, text = read_toml(path)
+    data, text, model_name, model, params, preset = _opened(path, ("fit", "data", "design"), "[[data]] speed_kmh")
     fname, base = str(path), path.parent
-    top = _Section("", data, fname)
-    top.check_keys(("model", "vehicle", "fit", "data", "design", "output"))
-    model_name, model = model_of(top, data, base)
-    _, params, preset, _ = vehicle_of(data, fname, model, "[[data]] speed_kmh")
     fit = _Section("[fit]", data.get("fit", {}), fname)
     fit.check_keys(("free", "bounds", "profile", "confidence", "method", "rtol", "atol"))
     names = model.parameter_names
