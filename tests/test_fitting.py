@@ -202,3 +202,24 @@ def test_fit_warnings_reach_stderr_and_the_summary(synthesized: Path, tmp_path: 
     err = capsys.readouterr().err
     assert "fwsens: warning: Kf = 41000 is on its upper bound" in err
     assert "WARNING: Kf = 41000 is on its upper bound" in (tmp_path / "out" / "summary.md").read_text()
+
+
+@pytest.mark.parametrize("steering_wheel_deg", [75, 90])
+def test_the_nonlinear_example_and_its_local_minimum(tmp_path: Path, steering_wheel_deg: int,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """examples/synth-nonlinear.toml recovers the tyre friction; its comment's claim about 90 deg steps (a local
+    minimum, reported by the fit's warnings) holds too."""
+    text = (EXAMPLE.parent / "synth-nonlinear.toml").read_text()
+    assert "steering_wheel_deg = 75" in text
+    (tmp_path / "s.toml").write_text(text.replace("steering_wheel_deg = 75",
+                                                  f"steering_wheel_deg = {steering_wheel_deg}"))
+    assert main(["synth", str(tmp_path / "s.toml"), "--quiet", "--out", str(tmp_path / "d")]) == 0
+    assert main(["fit", str(tmp_path / "d" / "fit.toml"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    truth = json.loads((tmp_path / "d" / "truth.json").read_text())["params"]
+    est = pd.read_csv(tmp_path / "d" / "fit-out" / "estimates.csv", comment="#").set_index("parameter")
+    inside = [row.ci_lower < truth[n] < row.ci_upper for n, row in est.iterrows()]
+    if steering_wheel_deg == 75:
+        assert all(inside) and err == ""
+    else:
+        assert not any(inside) and "chi2/dof" in err and "above its 99.9 % range" in err
