@@ -438,17 +438,13 @@ def parser() -> argparse.ArgumentParser:
                    quiet="no progress bar or summary table (default: both)",
                    formatter_class=argparse.RawDescriptionHelpFormatter)
     config_command(sub, "synth", cmd_synth, help="synthetic test data from a model with known design variables",
-                   description="Write measured-run files (CSV + JSON sidecar) from a model with chosen true design "
-                               "variables, manoeuvres, sample rate and seeded noise, and a fit.toml to identify them "
-                               "again. The format: python -m pydoc fwsens.fitting.",
+                   description=_fitting_help("synth"),
                    config="TOML file: model, [vehicle] (the truth), [synth], [[run]], [output]",
-                   quiet="no summary line (default: print it)")
+                   quiet="no summary line (default: print it)", formatter_class=argparse.RawDescriptionHelpFormatter)
     config_command(sub, "fit", cmd_fit, help="identify design variables from measured runs, with confidence intervals",
-                   description="Fit design variables to measured runs by weighted least squares with the exact DDM "
-                               "Jacobian: estimates, standard errors, covariance, intervals, identifiability, "
-                               "residuals and figures. The format: python -m pydoc fwsens.fitting.",
+                   description=_fitting_help("fit"),
                    config="TOML file: model, [vehicle] (start and fixed values), [fit], [[data]], [output]",
-                   quiet="no summary table (default: print it)")
+                   quiet="no summary table (default: print it)", formatter_class=argparse.RawDescriptionHelpFormatter)
     from fwsens import optimize_cli
 
     optimize_cli.add_parser(sub)
@@ -510,6 +506,12 @@ def config_command(sub: Any, name: str, func: Any, *, help: str, description: st
     c.add_argument("--quiet", action="store_true", help=quiet)
     c.set_defaults(func=func)
     return c
+
+
+def _fitting_help(command: str) -> str:
+    from fwsens import fitting  # numpy and the config readers only (no scipy or matplotlib): --help stays fast
+
+    return fitting.help_text(command)
 
 
 def _run_help() -> str:

@@ -30,7 +30,7 @@ directory. ``fit.toml``::
     preset = "study"
     [fit]
     free = ["I", "Kf", "Kr", "lf", "lr"]
-    bounds = { Kf = [10000, 200000] }  # optional, within each variable's physical range
+    bounds = { Kf = [10000, 200000] }  # optional; each variable's physical range applies as well
     profile = ["Kr"]                 # optional: profile-likelihood intervals
     confidence = 0.95
     method = "auto"                  # exact (linear model) or cvodes; rtol, atol
@@ -38,11 +38,15 @@ directory. ``fit.toml``::
     file = "run-1.csv"               # relative to this file; CSV or Parquet (fwsens.measurements)
     speed_kmh = 60                   # unless the sidecar gives it
     noise = { r = 0.1 }              # in the column's unit, unless the sidecar gives it; else estimated
+    # steering_ratio = 16            # for a steering_wheel column, unless the sidecar gives it
     [design]                         # optional: which further run would help most (after the fit)
     criterion = "target"             # D (log det of the information), A (sum of variances) or target
     target = "Kr"
-    candidates = [{ speed_kmh = 120, maneuver = { kind = "sine", steering_wheel_deg = 30, ratio = 16,
-                    frequency_hz = 1.0 } }, { speed_kmh = 40 }]   # default manoeuvre: the first run's input
+    [[design.candidates]]            # one table per candidate run
+    speed_kmh = 120
+    maneuver = { kind = "sine", steering_wheel_deg = 30, ratio = 16, frequency_hz = 1.0 }
+    [[design.candidates]]
+    speed_kmh = 40                   # no maneuver: the first run's input
     [output]
     dir = "fit-out"
     formats = ["csv", "png"]
@@ -75,6 +79,23 @@ Progress = Callable[[str], None]
 FIGURE_FORMATS = ("png", "svg", "pdf")
 FIT_FORMATS = ("csv", *FIGURE_FORMATS)
 MAX_RUNS = 1000
+
+
+def help_text(command: str) -> str:
+    """The ``--help`` description of ``fwsens synth`` / ``fwsens fit``: what it does and its example file."""
+    if command == "synth":
+        head = ("Write measured-run files (CSV + JSON sidecar) from a model with chosen true design variables, "
+                "manoeuvres, sample rate and seeded noise, and a fit.toml to identify them again.")
+        block = __doc__.split("the sensors)::")[1].split("writes ``run")[0]
+    else:
+        head = ("Fit design variables to measured runs by weighted least squares with the exact DDM Jacobian: "
+                "estimates, standard errors, covariance, intervals, identifiability, residuals and figures.")
+        block = __doc__.split("``fit.toml``::")[1].split("``fwsens fit`` writes")[0]
+    from textwrap import fill
+
+    tail = ("The measured-run format (CSV or Parquet, units in the column names, a JSON sidecar): python -m pydoc "
+            "fwsens.measurements; both files: python -m pydoc fwsens.fitting.")
+    return f"{fill(head, 80)}\n\nExample:\n{block.rstrip()}\n\n{fill(tail, 80)}"
 
 
 def _opened(path: Path, tables: tuple[str, ...],
@@ -171,11 +192,14 @@ def load_synth_config(path: str | Path) -> SynthConfig:
         raise ConfigError(f"{fname}: [synth] channels is empty; accepted channels of {', '.join(kinds)}")
     noise: dict[str, float] = {}
     units: dict[str, str] = {}
-    for name in ch.data:
-        if name not in kinds:
-            raise ConfigError(f"{fname}: [synth] channels {name!r}: model {model.name} cannot produce it; accepted "
-                              f"{', '.join(kinds)}")
-        sec = _Section(f"[synth] channels.{name}", ch.data[name], fname)
+    for given in ch.data:
+        name = measurements.channel_name(model, given)
+        if name is None:
+            raise ConfigError(f"{fname}: [synth] channels {given!r}: model {model.name} cannot produce it; accepted "
+                              f"{', '.join(kinds)} (or the aliases {', '.join(measurements.ALIASES)})")
+        if name in noise:
+            raise ConfigError(f"{fname}: [synth] channels {given!r}: {name} appears twice; accepted each channel once")
+        sec = _Section(f"[synth] channels.{given}", ch.data[given], fname)
         sec.check_keys(("noise", "unit"))
         unit = sec.value("unit", Choice(tuple(UNITS[kinds[name]])), kinds[name])
         noise[name] = sec.value("noise", Interval(0, unit=unit))
@@ -302,7 +326,7 @@ def _design(data: dict[str, Any], fname: str, base: Path, model: Any, free: Sequ
                           f"{Choice(tuple(free))}")
     cands = sec.data.get("candidates")
     if not isinstance(cands, list) or not cands or not all(isinstance(c, dict) for c in cands):
-        raise sec.fail("candidates", cands, "a non-empty list of tables { speed_kmh, maneuver }", ": wrong type")
+        raise sec.fail("candidates", cands, "[[design.candidates]] tables of speed_kmh and maneuver", ": wrong type")
     if len(cands) > MAX_RUNS:
         raise sec.fail("candidates", f"{len(cands)} candidates", f"at most {MAX_RUNS}")
     out = []
@@ -326,6 +350,9 @@ def load_fit_config(path: str | Path) -> FitConfig:
     fit.check_keys(("free", "bounds", "profile", "confidence", "method", "rtol", "atol"))
     names = model.parameter_names
     free = _names(fit, "free", names)
+    for k, n in enumerate(fit.data.get("profile", []) if isinstance(fit.data.get("profile"), list) else []):
+        if n in names and n not in free:
+            raise fit.fail(f"profile[{k}]", n, f"a free variable ({', '.join(free)})", ": not in free")
     profile = _names(fit, "profile", free, [])
     confidence = fit.value("confidence", Interval(0.5, 1, lower_open=False), 0.95)
     method, rtol, atol = _method(fit, model)
@@ -351,7 +378,7 @@ def load_fit_config(path: str | Path) -> FitConfig:
     runs = []
     files: dict[Path, str] = {}
     for sec in _tables(data, "data", fname):
-        sec.check_keys(("file", "speed_kmh", "noise"))
+        sec.check_keys(("file", "speed_kmh", "noise", "steering_ratio"))
         file = sec.value("file", Text())
         if not file:
             raise sec.fail("file", file, "a CSV or Parquet file", " is empty")
@@ -368,7 +395,8 @@ def load_fit_config(path: str | Path) -> FitConfig:
         if speed is not None and (isinstance(speed, bool) or not isinstance(speed, (int, float))):
             raise sec.fail("speed_kmh", speed, "a speed in km/h", ": wrong type")
         try:
-            runs.append(measurements.read_run(p, model, speed_kmh=speed, noise=noise))
+            runs.append(measurements.read_run(p, model, speed_kmh=speed, noise=noise,
+                                              steering_ratio=sec.data.get("steering_ratio")))
         except DataError:
             raise
         except ValueError as exc:
@@ -541,6 +569,10 @@ def summary_lines(fit: Any, head: Sequence[str]) -> list[str]:
         if fit.profiles:
             row += f" [{p.lower:.6g}, {p.upper:.6g}] |" if p else " - |"
         out.append(row)
+    limited = [f"{n} in [{lo:.6g}, {hi:.6g}]" for n, (lo, hi) in fit.bounds.items()
+               if math.isfinite(hi) or lo > 1e-6 * abs(fit.start[n])]
+    out += ["", "Bounds used (the given ones within each variable's physical range): "
+            + (", ".join(limited) if limited else "only the physical ranges") + "."]
     noise = ("estimated from the residuals (intervals from Student's t)" if fit.noise_estimated
              else "as given (intervals from the normal distribution)")
     out += ["", f"Noise levels {noise}.", "", "## Residuals", "",

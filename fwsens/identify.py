@@ -494,6 +494,8 @@ class Identification:
     at_bounds: tuple[tuple[str, str, float], ...] = ()
     #: what makes the numbers less than they seem (not converged, a bound active, chi2 out of range, ...)
     warnings: tuple[str, ...] = ()
+    #: the bounds the fit used for each free variable: the given ones within the physical range
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     @property
     def reduced_chi2(self) -> float:
@@ -688,7 +690,8 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
         dict(zip(names, se.tolist())), cov, corr, dict(zip(names, lower.tolist())), dict(zip(names, upper.tolist())),
         confidence, chi2, dof, noise_estimated, tuple(_channel_stats(problem, r, estimated)), before, after,
         tuple(runs), tuple(pred), problem.solves, nfev, njev, bool(sol.success), str(sol.message), jacobian, profiles,
-        tuple(_at_bounds(names, est, lo, hi)), tuple(warnings))
+        tuple(_at_bounds(names, est, lo, hi)), tuple(warnings),
+        {n: (float(lo[j]), float(hi[j])) for j, n in enumerate(names)})
 
 
 def _at_bounds(names: Sequence[str], est: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list[tuple[str, str, float]]:

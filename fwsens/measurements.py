@@ -11,7 +11,7 @@ acceleration ``a_y``, slip angles, ...). The format, CSV or Parquet::
     ...
 
 - Every column name carries its unit in brackets, or the sidecar gives it (``units``). Accepted units:
-  time ``s``; angles ``rad``, ``deg``; angular rates ``rad/s``, ``deg/s``; accelerations ``m/s^2``, ``g``;
+  time ``s``, ``ms``; angles ``rad``, ``deg``; angular rates ``rad/s``, ``deg/s``; accelerations ``m/s^2``, ``g``;
   lengths ``m``; dimensionless ``-``. A unit that does not fit the channel (``r [m/s^2]``) is refused.
 - The time column ``t`` (or ``time``) starts at 0 and increases strictly; the vehicle drives straight ahead
   at steady speed at ``t = 0`` (states at rest, as :func:`fwsens.simulate` starts).
@@ -70,7 +70,7 @@ G = 9.80665
 
 #: SI unit of a kind -> {accepted unit: SI value of one unit}
 UNITS: dict[str, dict[str, float]] = {
-    "s": {"s": 1.0},
+    "s": {"s": 1.0, "ms": 1e-3},
     "rad": {"rad": 1.0, "deg": DEG},
     "rad/s": {"rad/s": 1.0, "deg/s": DEG},
     "m/s^2": {"m/s^2": 1.0, "m/s2": 1.0, "g": G},
@@ -91,7 +91,7 @@ class DataError(ValueError):
     """Bad measured data; the message is one line naming the file, the column and the line or row."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Experiment:
     """What a run measures, without the measurements: speed, steering input, sample times, channels and noise.
 
@@ -109,6 +109,13 @@ class Experiment:
     @property
     def channel_names(self) -> tuple[str, ...]:
         return tuple(self.noise)
+
+    def __repr__(self) -> str:
+        noise = ", ".join(f"{c} {'estimated' if s is None else f'+-{s:.3g}'}" for c, s in self.noise.items())
+        what = "Run" if isinstance(self, Run) else "Experiment"
+        speed = f"{self.speed_kmh:g} km/h"
+        head = self.source if self.source.startswith(speed) else ", ".join(x for x in (self.source, speed) if x)
+        return f"<fwsens {what} {head}; {len(self.t)} samples to {self.t[-1]:g} s; channels {noise} (SI)>"
 
     @classmethod
     def planned(cls, speed_kmh: float, steer: Maneuver, *, t_end: float, sample_rate_hz: float,
@@ -141,7 +148,7 @@ class Experiment:
                    source or f"{float(speed_kmh):g} km/h, {steer.describe()}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Run(Experiment):
     """A measured run: an :class:`Experiment` and the measured ``channels`` (SI units, one value per time)."""
 
@@ -241,6 +248,10 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
             continue  # a blank line or a comment (a line of separators only is a row of missing values)
         if header is None:
             header = [c.strip() for c in cells]
+            if len(header) == 1 and (";" in header[0] or "\t" in header[0]):
+                sep = "';'" if ";" in header[0] else "a tab"
+                raise DataError(f"{path}: line {lineno}: the columns are separated by {sep}; accepted comma-separated "
+                                "values (with '.' as the decimal point)")
             continue
         if len(cells) != len(header):
             raise DataError(f"{path}: line {lineno} has {len(cells)} cells; accepted {len(header)}, one per column "
@@ -294,12 +305,12 @@ def _read_parquet(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
 
 
 def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
-             noise: Mapping[str, float] | None = None) -> Run:
+             noise: Mapping[str, float] | None = None, steering_ratio: float | None = None) -> Run:
     """Read one measured run (CSV, or Parquet by the suffix ``.parquet``) and its sidecar for ``model``.
 
-    ``speed_kmh`` and ``noise`` (by column name, in the column's unit) are taken from the sidecar unless given
-    here; giving one in both places is refused when they differ. Every problem is a :class:`DataError` (a
-    ValueError) of one line naming the file, the column and the line (CSV) or row (Parquet).
+    ``speed_kmh``, ``noise`` (by column name, in the column's unit) and ``steering_ratio`` are taken from the
+    sidecar unless given here; giving one in both places is refused when they differ. Every problem is a
+    :class:`DataError` (a ValueError) of one line naming the file, the column and the line (CSV) or row (Parquet).
     """
     from fwsens.models import load_model
     from fwsens.simulation import speed_range
@@ -312,6 +323,17 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
     header, values, lines = (_read_parquet if where == "row" else _read_csv)(path)
     kinds = channel_kinds(model)
     units = side.get("units", {})
+    parsed = {h: _HEADER.match(h) for h in header}
+    bases = {(m.group(1) if m else h): h for h, m in parsed.items()}
+    for key, unit in units.items():
+        column = bases.get(key) or (key if key in header else None)
+        if column is None:
+            raise DataError(f"{side['_path']}: units of {key!r}: no such column; accepted {', '.join(bases)}")
+        match = parsed[column]
+        given = match.group(2) if match else None
+        if given and given != unit:
+            raise DataError(f"{side['_path']}: units of {key!r} = {unit!r}, but the header says {column!r}; accepted "
+                            "one unit")
     cols: dict[str, tuple[str, str, float]] = {}  # channel -> (column, unit, SI factor)
     time_col = input_col = None
     for name in header:
@@ -374,18 +396,26 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
         raise DataError(f"{path}: column {time_col!r}: last time {t[-1]:g} s; accepted at most 3600 s")
     key = next(c for c in cols if c in INPUT_NAMES + WHEEL_NAMES)
     delta = values[:, idx[cols[key][0]]] * cols[key][2]
+    ratio = _merge(path, side, "steering_ratio", steering_ratio)
+    where_ratio = side.get("_path", path.with_suffix(".json")) if steering_ratio is None else path
     if key in WHEEL_NAMES:
-        ratio = side.get("steering_ratio")
+        if ratio is None:
+            raise DataError(f"{where_ratio}: steering_ratio is missing (the column {cols[key][0]!r} is a "
+                            "steering-wheel angle); accepted a ratio with 1 <= |ratio| <= 100 in the sidecar or "
+                            "where the run is named" + _no_sidecar(path, side))
         if not (isinstance(ratio, (int, float)) and not isinstance(ratio, bool) and math.isfinite(ratio)
                 and 1 <= abs(ratio) <= 100):
-            raise DataError(f"{side.get('_path', path.with_suffix('.json'))}: steering_ratio = {ratio!r} (the column "
-                            f"{cols[key][0]!r} is a steering-wheel angle); accepted a ratio with 1 <= |ratio| <= 100")
+            raise DataError(f"{where_ratio}: steering_ratio = {ratio!r} (the column {cols[key][0]!r} is a "
+                            "steering-wheel angle); accepted a ratio with 1 <= |ratio| <= 100")
         delta = delta / float(ratio)
+    elif ratio is not None:
+        raise DataError(f"{where_ratio}: steering_ratio = {ratio!r}, but the input {cols[key][0]!r} is the front "
+                        "wheel angle; accepted steering_ratio only with a steering_wheel column")
     speed = _merge(path, side, "speed_kmh", speed_kmh)
     where_speed = side.get("_path", path) if speed_kmh is None else path
     if speed is None:
         raise DataError(f"{where_speed}: speed_kmh is missing; accepted a speed in {speed_range(model)} in the "
-                        "sidecar or where the run is named")
+                        "sidecar or where the run is named" + _no_sidecar(path, side))
     try:
         speed = speed_range(model).check(speed, "speed_kmh")
     except ValueError as exc:
@@ -411,6 +441,10 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
             sigma[ch] = float(level) * cols[ch][2]
     data = {c: values[:, idx[cols[c][0]]] * cols[c][2] for c in channels}
     return Run(float(speed), Tabulated(t, delta), t, sigma, {c: cols[c][1] for c in channels}, str(path), data)
+
+
+def _no_sidecar(path: Path, side: dict[str, Any]) -> str:
+    return "" if side else f" (there is no sidecar {path.with_suffix('.json').name} beside the file)"
 
 
 def _merge(path: Path, side: dict[str, Any], key: str, given: Any) -> Any:

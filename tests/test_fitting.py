@@ -223,3 +223,50 @@ def test_the_nonlinear_example_and_its_local_minimum(tmp_path: Path, steering_wh
         assert all(inside) and err == ""
     else:
         assert not any(inside) and "chi2/dof" in err and "above its 99.9 % range" in err
+
+
+def test_the_documented_fit_toml_is_valid(synthesized: Path, tmp_path: Path) -> None:
+    """The fit.toml of fwsens.fitting's docstring (what `python -m pydoc fwsens.fitting` shows) loads as it is."""
+    doc = fitting.__doc__ or ""
+    block = doc.split("``fit.toml``::")[1].split("``fwsens fit`` writes")[0]
+    text = "\n".join(line[4:] for line in block.splitlines())
+    for k in (1, 2):
+        for ext in ("csv", "json"):
+            (tmp_path / f"run-{k}.{ext}").write_text((synthesized / f"run-{k}.{ext}").read_text())
+    text = text.replace('speed_kmh = 60                   # unless the sidecar gives it\n', "")  # the sidecar does
+    (tmp_path / "fit.toml").write_text(text.replace('file = "run-1.csv"', 'file = "run-1.csv"\n[[data]]\n'
+                                                    'file = "run-2.csv"'))
+    cfg = fitting.load_fit_config(tmp_path / "fit.toml")
+    assert cfg.free == ("I", "Kf", "Kr", "lf", "lr") and cfg.design is not None
+    assert [s for s, _ in cfg.design.candidates] == [120.0, 40.0]
+
+
+def test_profile_of_a_fixed_variable_says_it_is_not_free(synthesized: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    p = _fit_file(synthesized, '["Kf", "Kr"]', extra='profile = ["I"]')
+    assert main(["fit", str(p), "--out", str(synthesized / "never")]) == 2
+    assert "[fit] profile[0] = 'I': not in free; accepted a free variable (Kf, Kr)" in capsys.readouterr().err
+
+
+def test_synth_takes_the_channel_aliases(tmp_path: Path) -> None:
+    text = EXAMPLE.read_text().replace("channels = { r = ", "channels = { yaw_rate = ").replace(
+        "a_y = {", "lateral_acceleration = {")
+    (tmp_path / "s.toml").write_text(text)
+    cfg = fitting.load_synth_config(tmp_path / "s.toml")
+    assert cfg.experiments[0].channel_names == ("r", "a_y")
+    (tmp_path / "t.toml").write_text(text.replace("lateral_acceleration = {", "r = {"))
+    with pytest.raises(ValueError, match=r"\[synth\] channels 'r': r appears twice"):
+        fitting.load_synth_config(tmp_path / "t.toml")
+
+
+def test_help_shows_the_example_files(capsys: pytest.CaptureFixture[str]) -> None:
+    for command, marker in (("fit", "[[data]]"), ("synth", "[[run]]")):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        out = capsys.readouterr().out
+        assert marker in out and "python -m pydoc fwsens.measurements" in out
+
+
+def test_summary_lists_the_bounds_used(synthesized: Path, tmp_path: Path) -> None:
+    assert main(["fit", str(synthesized / "fit.toml"), "--quiet", "--out", str(tmp_path / "o")]) == 0
+    summary = (tmp_path / "o" / "summary.md").read_text()
+    assert "Bounds used (the given ones within each variable's physical range): only the physical ranges." in summary

@@ -242,7 +242,10 @@ def test_bad_header_names_file_and_column(tmp_path, model, column, named, text):
 
 def test_bad_time_and_steering_units(tmp_path, model):
     path = write_csv(tmp_path / "ms.csv", ["t [ms]", "delta_f [deg]", "r [deg/s]"], good_rows(), sidecar=SIDECAR)
-    _expect(path, model, "'t [ms]'", "unit 'ms' does not fit t; accepted s")
+    in_s = write_csv(tmp_path / "s.csv", ["t [s]", "delta_f [deg]", "r [deg/s]"], good_rows(), sidecar=SIDECAR)
+    np.testing.assert_allclose(M.read_run(path, model).t, 1e-3 * M.read_run(in_s, model).t, rtol=1e-15)  # ms
+    path = write_csv(tmp_path / "min.csv", ["t [min]", "delta_f [deg]", "r [deg/s]"], good_rows(), sidecar=SIDECAR)
+    _expect(path, model, "'t [min]'", "unit 'min' does not fit t; accepted s, ms")
     path = write_csv(tmp_path / "st.csv", ["t [s]", "delta_f [m]", "r [deg/s]"], good_rows(), sidecar=SIDECAR)
     _expect(path, model, "'delta_f [m]'", "does not fit delta_f; accepted rad, deg")
 
@@ -286,7 +289,7 @@ def test_bad_sidecar_names_the_sidecar(tmp_path, model, side, fragments):
 def test_missing_speed_without_sidecar_names_the_table(tmp_path, model):
     path = write_csv(tmp_path / "alone.csv", HEADER, good_rows())
     msg = _expect(path, model, str(path), "speed_kmh is missing")
-    assert ".json" not in msg
+    assert msg.startswith(f"{path}: ") and "there is no sidecar alone.json beside the file" in msg
     _expect(path, model, str(path), "speed_kmh", speed_kmh=-5)
 
 
@@ -448,3 +451,47 @@ def test_a_row_of_empty_cells_is_refused(tmp_path, model):
     rows[3] = ["", "", ""]
     path = write_csv(tmp_path / "holes.csv", HEADER, rows, sidecar=SIDECAR)
     _expect(path, model, str(path), f"line {FIRST_DATA_LINE + 3}", "an empty cell")
+
+
+# ---- what a newcomer ran into -------------------------------------------------------------------------------------
+
+def test_sidecar_units_name_real_columns_and_agree_with_the_header(tmp_path, model):
+    path = write_csv(tmp_path / "u.csv", ["t [s]", "delta_f [deg]", "r"], good_rows(),
+                     sidecar={"speed_kmh": 80, "units": {"r": "deg/s"}})
+    assert M.read_run(path, model).units == {"r": "deg/s"}
+    path = write_csv(tmp_path / "typo.csv", ["t [s]", "delta_f [deg]", "r"], good_rows(),
+                     sidecar={"speed_kmh": 80, "units": {"yawrate": "deg/s"}})
+    _expect(path, model, "typo.json", "units of 'yawrate': no such column; accepted t, delta_f, r")
+    path = write_csv(tmp_path / "both.csv", HEADER, good_rows(), sidecar={"speed_kmh": 80, "units": {"r": "rad/s"}})
+    _expect(path, model, "both.json", "units of 'r' = 'rad/s', but the header says 'r [deg/s]'; accepted one unit")
+
+
+def test_steering_ratio_where_the_run_is_named_and_only_with_a_wheel_angle(tmp_path, model):
+    rows = good_rows()
+    wheel = write_csv(tmp_path / "w.csv", ["t [s]", "steering_wheel [deg]", "r [deg/s]"], rows, sidecar=SIDECAR)
+    _expect(wheel, model, "w.json", "steering_ratio is missing", "steering-wheel angle")
+    run = M.read_run(wheel, model, steering_ratio=16)
+    front = M.read_run(write_csv(tmp_path / "f.csv", HEADER, rows, sidecar=SIDECAR), model)
+    np.testing.assert_allclose(run.steer(run.t), front.steer(front.t) / 16, rtol=1e-15)
+    alone = write_csv(tmp_path / "alone.csv", ["t [s]", "steering_wheel [deg]", "r [deg/s]"], rows)
+    with pytest.raises(M.DataError, match="there is no sidecar alone.json beside the file"):
+        M.read_run(alone, model, speed_kmh=80)
+    extra = write_csv(tmp_path / "x.csv", HEADER, rows, sidecar={"speed_kmh": 80, "steering_ratio": 16})
+    _expect(extra, model, "x.json", "steering_ratio = 16, but the input 'delta_f [deg]' is the front wheel angle")
+
+
+@pytest.mark.parametrize("sep, said", [(";", "';'"), ("\t", "a tab")])
+def test_a_semicolon_or_tab_separated_file_says_so(tmp_path, model, sep, said):
+    path = tmp_path / "eu.csv"
+    path.write_text(sep.join(HEADER) + "\n" + "\n".join(sep.join(r) for r in good_rows()) + "\n")
+    path.with_suffix(".json").write_text(json.dumps(SIDECAR))
+    _expect(path, model, "eu.csv: line 1", f"separated by {said}; accepted comma-separated values")
+
+
+def test_runs_have_a_one_line_repr(tmp_path, model):
+    run = M.read_run(write_csv(tmp_path / "r.csv", HEADER, good_rows(), sidecar={"speed_kmh": 80, "noise": {"r": 0.1}}),
+                     model)
+    text = repr(run)
+    assert "\n" not in text and text.startswith(f"<fwsens Run {tmp_path / 'r.csv'}, 80 km/h; 6 samples to 0.05 s")
+    plan = M.Experiment.planned(60, STEP, t_end=1.0, sample_rate_hz=10, noise={"r": 0.002})
+    assert repr(plan) == f"<fwsens Experiment 60 km/h, {STEP.describe()}; 11 samples to 1 s; channels r +-0.002 (SI)>"
