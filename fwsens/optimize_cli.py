@@ -9,7 +9,7 @@ Example ``optimize.toml``::
     free = ["k_r0", "k_r1"]             # the design variables to choose
     start = { k_r0 = 0.0, k_r1 = 0.0 }  # default: the vehicle's values
     bounds = { k_r0 = [-0.5, 0.5], k_r1 = [-0.05, 0.05] }
-    objective = "sideslip-rms"          # or [[optimize.objective]] tables (below)
+    objective = "sideslip-rms"          # yaw-rate-rms | final-sideslip, or [[optimize.objective]] (below)
     method = "SLSQP"                    # trust-constr | L-BFGS-B | Nelder-Mead | Powell
     gradient = "auto"                   # ddm | adjoint | fd
     fixed_wheelbase = false             # true: lf free, lr = L - lf
