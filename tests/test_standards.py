@@ -136,9 +136,16 @@ def test_iso7401_frequency_measures_and_their_derivatives(model, nominal):
         assert got[name].value == pytest.approx(abs(G), rel=1e-12)
     G1 = np.linalg.solve(2j * np.pi * np.eye(2) - A, B)[1, 0]
     assert got["phase_lag_1hz"].value == pytest.approx(-np.degrees(np.angle(G1)), rel=1e-12)
-    for name, m in got.items():
-        fd = _central(lambda b, name=name: iso7401_frequency(model, b, 80)[name].value, nominal)
-        np.testing.assert_allclose(m.gradient, fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max(), err_msg=name)
+    names = list(got)
+    # every measure from the same perturbed solutions (one evaluation per step, not one per measure)
+    def values(b: np.ndarray) -> np.ndarray:
+        measures = iso7401_frequency(model, b, 80)
+        return np.array([measures[n].value for n in names])
+
+    fd_all = _central(values, nominal)
+    for k, name in enumerate(names):
+        fd = fd_all[:, k]
+        np.testing.assert_allclose(got[name].gradient, fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max(), err_msg=name)
 
 
 def test_tb_factor_and_its_derivative(model, nominal):
