@@ -103,6 +103,15 @@ def _meaning(w: warnings.WarningMessage, method: str) -> str:
 
 
 def cmd_study(args: argparse.Namespace) -> int:
+    from fwsens.plots import FigurePool
+
+    # the figure workers start first: they import the drawing modules and warm up on the second core while this
+    # process imports the study's modules and computes its first run (~1 s less before the last figure)
+    with FigurePool([args.format], warm=True) as pool:
+        return _study(args, pool)
+
+
+def _study(args: argparse.Namespace, pool: Any) -> int:
     from tqdm import tqdm
 
     tqdm.monitor_interval = 0  # no monitor thread: the figures are written by forked processes
@@ -134,7 +143,7 @@ def cmd_study(args: argparse.Namespace) -> int:
                                  " --no-replays" if args.no_replays else "")
         # warnings printed only once the output is published: a failure is one line
         with _reported_warnings(method), atomic_directory(out, force=args.force, run=what) as tmp, \
-                report.StudyWriter(tmp, args.format, progress) as writer:  # figures drawn as each run is done
+                report.StudyWriter(tmp, args.format, progress, pool=pool) as writer:  # figures drawn as runs end
             result = study.run(method=args.method, replays=replay_ids, progress=progress, on_run=writer.add)
             writer.finish(result)
     if not args.quiet:

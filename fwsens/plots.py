@@ -104,7 +104,6 @@ def drawable(text: str) -> bool:
     Mathtext knows only part of LaTeX; an empty string is not drawable (there is nothing to show).
     """
     from matplotlib.cbook import is_math_text
-    from matplotlib.mathtext import MathTextParser
 
     if not text.strip():
         return False
@@ -115,11 +114,70 @@ def drawable(text: str) -> bool:
         # only a $...$ piece can fail, and mathtext parses each on its own (its plain text around it costs
         # ~0.5 ms a character and cannot fail): the pieces, each parsed once however many labels share it
         return all(drawable(p) for p in pieces)
+    if _plain_math(text[1:-1]):
+        return True
+    from matplotlib.mathtext import MathTextParser  # ~0.1 s to import: only for what _plain_math cannot tell
+
     try:
         MathTextParser("path").parse(text)
     except ValueError:
         return False
     return True
+
+
+#: The commands :func:`_plain_math` accepts: the Greek letters, the partial sign and the thin space, each of which
+#: mathtext knows (a test parses every one).
+PLAIN_MATH_COMMANDS = frozenset((
+    "alpha beta gamma delta epsilon varepsilon zeta eta theta vartheta iota kappa lambda mu nu xi pi rho sigma tau "
+    "upsilon phi varphi chi psi omega Gamma Delta Theta Lambda Xi Pi Sigma Upsilon Phi Psi Omega partial").split()
+    + [","])
+_PLAIN_MATH_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 ,./+-()")
+
+
+def _plain_math(body: str) -> bool:
+    """True if the mathtext ``body`` (without the dollars) is certain to parse: letters, digits, spaces and
+    ``,./+-()``, the commands of :data:`PLAIN_MATH_COMMANDS`, ``{...}`` groups of the same (not blank), and after a
+    letter, digit, command or group at most one subscript and one superscript, each a letter, digit, command
+    (not the thin space) or group; not blank. False says nothing: :func:`drawable` then asks mathtext (a parse costs ~5 ms, the first ~0.2 s: building
+    its grammar). A model's symbols (``K_{f}``, ``\\partial \\beta/\\partial m``) are of this kind."""
+    n = len(body)
+
+    def atom(i: int) -> int:  # the end of the atom at i (a character, command or group), or -1
+        if i >= n:
+            return -1
+        c = body[i]
+        if c == "\\":
+            j = i + 1
+            while j < n and body[j].isascii() and body[j].isalpha():
+                j += 1
+            if j == i + 1 and j < n:  # a one-character command: \,
+                j += 1
+            return j if body[i + 1:j] in PLAIN_MATH_COMMANDS else -1
+        if c == "{":
+            j = sequence(i + 1)
+            return j + 1 if j > i + 1 and j < n and body[j] == "}" and body[i + 1:j].strip() else -1
+        return i + 1 if c in _PLAIN_MATH_CHARS else -1
+
+    def sequence(i: int) -> int:  # the end of the items from i (at a closing brace or the end), or -1
+        while i < n and body[i] != "}":
+            scriptable = body[i] not in " ,./+-()" and not body.startswith("\\,", i)
+            j = atom(i)
+            if j < 0:
+                return -1
+            seen = set()
+            while j < n and body[j] in "_^":
+                script = body[j + 1:j + 2]
+                if not scriptable or body[j] in seen or not (script.isalnum() or script == "{"
+                                                            or (script == "\\" and body[j + 2:j + 3].isalpha())):
+                    return -1
+                seen.add(body[j])
+                j = atom(j + 1)
+                if j < 0:
+                    return -1
+            i = j
+        return i
+
+    return bool(body.strip()) and sequence(0) == n
 
 
 def math_symbol(latex: str) -> str:
@@ -665,16 +723,19 @@ class Renderer:
     def render(self, spec: FigureSpec, suptitle: str | None = None) -> Figure:
         """The figure of ``spec`` (valid until the next call: the Figure is reused)."""
         banner = _banner(spec, suptitle)
-        shape = (spec.zoom is not None, len(banner))
+        canvas = self.canvas((spec.zoom is not None, len(banner)))
+        canvas.clear()
+        _draw(canvas, spec, banner)
+        return canvas.fig
+
+    def canvas(self, shape: tuple[bool, int]) -> _Canvas:
+        """The canvas of ``shape`` (second panel, banner lines), made on first use."""
         canvas = self._canvases.get(shape)
         if canvas is None:
             canvas = self._canvases[shape] = _Canvas(*shape)
             self._share_mathtext(canvas)
             _cache_font_heights(canvas.fig.canvas.get_renderer())  # type: ignore[attr-defined]
-        else:
-            canvas.clear()
-        _draw(canvas, spec, banner)
-        return canvas.fig
+        return canvas
 
 
 def render(spec: FigureSpec, suptitle: str | None = None) -> Figure:
@@ -708,15 +769,39 @@ _JOBS: Sequence[FigureJob] = ()  # the jobs of write_jobs, inherited by its fork
 _WORKER_RENDERER: Renderer | None = None
 
 
-def _worker_init(pooled: bool = False) -> None:
+def _worker_init(pooled: bool = False, warm: bool = False) -> None:
     """Workers leave signals to the parent, which stops the pool and removes the partial output (``pooled``: also
-    SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork)."""
+    SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork);
+    ``warm``: then pay what a worker's first figure costs beyond the others (:func:`_warm_up`)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for name in ("SIGTERM", "SIGHUP") if pooled else ():
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), signal.SIG_IGN)
+    if warm:
+        _warm_up()
+
+
+#: Mathtext and plain text as the study's figures have them: drawn once by :func:`_warm_up`.
+_WARM_TEXT = r"sensitivity $\partial \beta/\partial K_{f}$ (deg/s) 0.5 -1.5e-03"
+
+
+def _warm_up() -> None:
+    """What a worker's first figure costs beyond the others (~0.25 s of CPU), paid before any job arrives: the drawing
+    modules, a canvas of either common shape (with and without the second panel) and one draw of text and
+    mathtext at the figures' sizes, which loads the fonts and builds the mathtext grammar. A figure does not depend
+    on what was drawn before it (``tests/test_plots.py`` compares the bytes), so neither does it on this."""
+    mpl = _drawing()
+    renderer = _worker_renderer()
+    for zoom in (False, True):
+        renderer.canvas((zoom, 0))
+    fig = mpl.Figure(figsize=(2.0, 1.0), dpi=DPI)
+    mpl.FigureCanvasAgg(fig)
+    for k, size in enumerate((8, 9, 10, 11)):
+        fig.text(0.01, 0.2 * k, _WARM_TEXT, fontsize=size)
+    fig.canvas.draw()
+    png_bytes(np.asarray(fig.canvas.buffer_rgba()), fig.dpi)  # type: ignore[attr-defined]
 
 
 def _worker_renderer() -> Renderer:
@@ -779,20 +864,25 @@ def write_jobs(jobs: Sequence[FigureJob], formats: Sequence[str], progress: Call
 class FigurePool:
     """Figures written by worker processes while the caller computes what comes next.
 
-    The workers are forked at the first :meth:`submit`, so that they inherit what the caller has loaded by then
-    (fonts, the mathtext parser: forked before the study's first run, they took ~0.4 s of CPU more each).
-    :meth:`submit` hands them jobs as they become known (pickled) and returns at once; :meth:`wait` blocks until
-    every job submitted is written and re-raises a worker's error. Leaving the ``with`` block on an exception (an
-    interrupt) drops the jobs not started and waits for those being written, so that no worker writes into a
+    :meth:`submit` hands the workers jobs as they become known (pickled) and returns at once; :meth:`wait` blocks
+    until every job submitted is written and re-raises a worker's error. Leaving the ``with`` block on an exception
+    (an interrupt) drops the jobs not started and waits for those being written, so that no worker writes into a
     directory the caller removes next. With ``workers`` <= 1 (:func:`figure_workers`: not Linux) the jobs are
     written in this process by :meth:`wait`. Every file is the same as :func:`write_figures` writes.
+
+    ``warm``: the workers are forked on entering the block, before the caller has imported what it computes with,
+    and each imports the drawing modules and pays its first figure's extra cost (:func:`_warm_up`) on a core the
+    caller leaves idle meanwhile; the caller never imports them. Without it they are imported here and the workers
+    forked on entering with them loaded (the right choice when the figures' data is already computed).
+    ``progress`` is called with each figure's name as :meth:`wait` collects it (it may be set after entering).
     """
 
     def __init__(self, formats: Sequence[str], progress: Callable[[str], None] | None = None,
-                 workers: int | None = None) -> None:
+                 workers: int | None = None, *, warm: bool = False) -> None:
         self.formats = tuple(formats)
         self.progress = progress
         self.workers = figure_workers() if workers is None else workers
+        self.warm = warm
         self._pool: Any = None
         self._futures: list[Any] = []
         self._serial: list[FigureJob] = []
@@ -802,11 +892,14 @@ class FigurePool:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 
-            # the drawing modules imported once, before the fork: imported by each worker after it (while this
-            # process computes), they took ~0.35 s of CPU in each for ~0.3 s less here before the first figure
-            _drawing()
+            if not self.warm:
+                # the drawing modules imported once, before the fork: imported by each worker after it (while this
+                # process computes), they took ~0.35 s of CPU in each for ~0.3 s less here before the first figure
+                _drawing()
             self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"),
-                                             initializer=_worker_init, initargs=(True,))
+                                             initializer=_worker_init, initargs=(True, self.warm))
+            if self.warm:
+                self._pool.submit(int)  # with fork, the first submit starts every worker: now
         return self
 
     def submit(self, jobs: Sequence[FigureJob]) -> None:

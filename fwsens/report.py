@@ -548,21 +548,29 @@ class StudyWriter:
     is finished (:meth:`add`, e.g. ``study.run(on_run=writer.add)``), drawn while the rest is computed; :meth:`finish`
     writes the tables and reports, the reports' text converted while the last figures are drawn.
 
-    A ``with`` block: the workers (:class:`fwsens.plots.FigurePool`) are started with the first run's figures and
-    stopped on leaving, on an error before anything is removed.
+    A ``with`` block: the workers (:class:`fwsens.plots.FigurePool`) are started on entering and stopped on leaving,
+    on an error before anything is removed. ``pool``: workers already started (``FigurePool([fmt], warm=True)``,
+    entered before the study's modules are imported: they get ready meanwhile), used and left running.
     """
 
-    def __init__(self, out: Path, fmt: str, progress: Progress | None = None, workers: int | None = None) -> None:
+    def __init__(self, out: Path, fmt: str, progress: Progress | None = None, workers: int | None = None,
+                 pool: plots.FigurePool | None = None) -> None:
         self.out, self.fmt, self.progress = out, fmt, progress
-        self.pool = plots.FigurePool([fmt], progress, workers)
+        if pool is not None and pool.formats != (fmt,):
+            raise ValueError(f"pool: writes {', '.join(pool.formats)}; accepted a pool of the format {fmt!r}")
+        self.own = pool is None
+        self.pool = plots.FigurePool([fmt], progress, workers) if pool is None else pool
+        self.pool.progress = progress
         self.plans: list[tuple[StudyRun, Path, list[str]]] = []
 
     def __enter__(self) -> StudyWriter:
-        self.pool.__enter__()
+        if self.own:
+            self.pool.__enter__()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.pool.__exit__(*exc)
+        if self.own:
+            self.pool.__exit__(*exc)
 
     def where(self, run: StudyRun) -> Path:
         return self.out / folder_of(run) if run.replay else self.out

@@ -273,6 +273,52 @@ def test_a_label_is_drawable_when_each_of_its_math_pieces_is_as_when_parsed_whol
     assert plots.drawable(text) is whole
 
 
+def test_mathtext_said_plain_without_parsing_does_parse():
+    """plots._plain_math answers for mathtext without parsing it (the study's labels: ~0.3 s of CPU less before its
+    first figure): every body it accepts, of 40,000 drawn at random from the pieces it knows and some it refuses
+    (nested scripts, blank groups, \\frac, a thin space as a script), parses; every command it knows parses."""
+    import random
+
+    from matplotlib.mathtext import MathTextParser
+
+    parser = MathTextParser("path")
+
+    def parses(body: str) -> bool:
+        try:
+            parser.parse(f"${body}$")
+        except ValueError:
+            return False
+        return True
+
+    pieces = ["a", "K", "1", " ", ",", ".", "/", "+", "-", "(", ")", "\\beta", "\\partial", "\\,", "_", "^", "{", "}",
+              "x", "\\Omega", "{ }", "\\\\", "\\frac", "\\nocommand", "'"]
+    rng = random.Random(7)
+    accepted = [b for b in ("".join(rng.choice(pieces) for _ in range(rng.randint(1, 10))) for _ in range(40_000))
+                if plots._plain_math(b)]
+    assert len(accepted) > 2000  # the check is not vacuous
+    assert [b for b in accepted if not parses(b)] == []
+    assert all(parses(f"\\{c}_{{f}}^2 x") for c in plots.PLAIN_MATH_COMMANDS if c != ",")
+    for refused in ("a_b_c", "x_{}", "_x", "a^", "\\frac{a}{b}", "x^\\,", " ", "\\nocommand"):
+        assert not plots._plain_math(refused), refused
+
+
+def test_the_study_labels_need_no_mathtext_parse(model, monkeypatch):
+    """Work budget: deciding that a model's symbols and the study's labels are drawable parses no mathtext."""
+    from matplotlib import mathtext
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("mathtext parsed")
+
+    monkeypatch.setattr(mathtext.MathTextParser, "parse", refuse)
+    plots.drawable.cache_clear()
+    try:
+        runs = {v: fwsens.simulate(model, speed_kmh=v, steer=STEER, method="exact", n_out=31) for v in (40.0, 80.0)}
+        specs = products.figure_specs(runs, labels=products.STUDY_LABELS, first=2)
+        assert specs and all(s.math is not None for s in specs)
+    finally:
+        plots.drawable.cache_clear()
+
+
 def test_a_replay_figure_parses_no_label_the_derived_one_parsed(specs):
     """Work budget: the canvases of a Renderer share one mathtext parser, so a figure drawn again under a banner
     (a replay's) parses none of its labels again, and its bytes are those of a fresh Renderer's."""
