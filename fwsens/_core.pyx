@@ -10,6 +10,7 @@
 
 from libc.math cimport fabs, ceil, log2, ldexp, isfinite
 from libc.stdlib cimport malloc, free
+from libc.stddef cimport ptrdiff_t
 from libc.string cimport memset, memcpy
 from cython.parallel cimport prange, threadid
 cimport openmp
@@ -43,6 +44,11 @@ cdef extern from "fwsens_exact.h":
     void fws_transpose_L(int nz, int nb, int m, double *L, double *tmp) noexcept nogil
     void _propagators "fws_propagators"(int nz, int nb, int m, const double *At, const double *Ap, const double *G,
                                         double h, double *E, double *P, double *L, double *work) noexcept nogil
+    void fws_exact_walk(int walk, int nz, int nb, int nu, const double *At, const double *Ap, const double *G,
+                        double *E, double *P, double *Lt, ptrdiff_t n_store, const double *hval, const ptrdiff_t *sidx,
+                        ptrdiff_t n_int, const double *u_start, const double *u_slope, const ptrdiff_t *out_slot,
+                        const double *y0, double *out, double *xs, double *sv, double *sn, double *work,
+                        double *last) noexcept nogil
 
 KERNEL_ABI = FWS_KERNEL_ABI
 #: Names of the kernel functions, in the order of the generated function table.
@@ -203,7 +209,7 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
                     Py_ssize_t n_int, const double *hval, const Py_ssize_t *stored, Py_ssize_t n_store,
                     const Py_ssize_t *sidx,
                     const double *u_start, const double *u_slope, const Py_ssize_t *out_slot,
-                    const double *y0, double *out, Py_ssize_t n_out, double *scratch) noexcept nogil:
+                    const double *y0, double *out, Py_ssize_t n_out, double *scratch, int walk) noexcept nogil:
     """Exact solution for one vehicle on the merged grid; writes out (n_out x n_y).
 
     Returns the first output row holding a non-finite value, or -1 (checked while the row is in cache:
@@ -212,7 +218,7 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
     cdef int nz = k.n_z, nb = k.n_b, nu = k.n_u, ny = k.n_y
     cdef int m = nz + 2 * nu
     cdef int i, j, q
-    cdef Py_ssize_t ps, slot
+    cdef Py_ssize_t ps
     cdef Py_ssize_t sE = <Py_ssize_t>m * m, sP = <Py_ssize_t>nz * nz, sL = <Py_ssize_t>nb * nz * m
     cdef double *Am = scratch                 # nz x nz: df/dz
     cdef double *Bm = Am + nz * nz            # nz x nu: df/du
@@ -227,12 +233,11 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
     cdef double *P = E + (n_store + 1) * sE   # (n_store + 1) x nz x nz
     cdef double *L = P + (n_store + 1) * sP   # (n_store + 1) x nb x nz x m
     cdef double *xs = L + (n_store + 1) * sL  # m: x, when it does not fit on the stack
-    cdef double *xn = xs + m                  # m
+    cdef double *xn = xs + m                  # m (unused)
     cdef double *sv = xn + m                  # ny: current coupled state
     cdef double *sn = sv + ny                 # ny: next coupled state
-    cdef double *work = sn + ny
-    cdef double xstack[16]                    # x on the stack when it fits: the compiler keeps it in registers
-    cdef double *x = &xstack[0] if m <= 16 else xs
+    cdef double *work = sn + ny               # fws_propagators' (2 prop + nz m doubles)
+    cdef double *last = work + 2 * (sE + sP + sL) + nz * m  # ny: the final state
     memset(zero, 0, ny * sizeof(double))
     memset(ue, 0, nu * sizeof(double))
     # the blocks come from their generated kernels (constant for a linear model)
@@ -259,45 +264,19 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
     for ps in range(n_store):  # L is kept transposed, as the step reads it (fwsens_exact.h)
         _propagators(nz, nb, m, At, Ap, G, hval[stored[ps]], E + ps * sE, P + ps * sP, L + ps * sL, work)
         fws_transpose_L(nz, nb, m, L + ps * sL, work)
-    memcpy(sv, y0, ny * sizeof(double))
     if out_slot[0] >= 0:
         memcpy(out + out_slot[0] * ny, y0, ny * sizeof(double))
-    cdef double *cur = sv
-    cdef double *nxt
-    # the grid is walked with pointers: 64-bit step indices in the offsets cost 15% of this loop
-    cdef const double *us = u_start
-    cdef const double *ul = u_slope
-    cdef const Py_ssize_t *si = sidx
-    cdef const Py_ssize_t *os = out_slot + 1
-    cdef const Py_ssize_t *end = sidx + n_int
-    while si < end:
-        for i in range(nz):
-            x[i] = cur[i]
-        for q in range(nu):
-            x[nz + q] = us[q]
-            x[nz + nu + q] = ul[q]
-        us += nu
-        ul += nu
-        ps = si[0]
-        si += 1
-        if ps < 0:  # a length without a stored propagator (hval[-1 - ps]): computed now, into the spare slot
-            _propagators(nz, nb, m, At, Ap, G, hval[-1 - ps], E + n_store * sE, P + n_store * sP,
-                         L + n_store * sL, work)
-            fws_transpose_L(nz, nb, m, L + n_store * sL, work)
-            ps = n_store
-        slot = os[0]
-        os += 1
-        # write straight into the output row when there is one (it becomes the current state)
-        nxt = out + slot * ny if slot >= 0 else (sn if cur != sn else sv)
-        fws_exact_step(nz, nb, m, E + ps * sE, P + ps * sP, L + ps * sL, x, cur, nxt)
-        cur = nxt
+    # the grid walk is C (fwsens_exact.h): compile-time sizes for the shipped models' shape
+    fws_exact_walk(walk, nz, nb, nu, At, Ap, G, E, P, L, <ptrdiff_t>n_store, hval, <const ptrdiff_t *>sidx,
+                   <ptrdiff_t>n_int, u_start, u_slope, <const ptrdiff_t *>(out_slot + 1), y0, out, xs, sv, sn, work,
+                   last)
     # Non-finite values are absorbing: every step multiplies every entry of x (and of each column of S) by a
     # propagator entry, and inf * 0 and NaN * 0 are NaN, so a value that ever left the finite numbers leaves
     # one in the last state (in its z or its S column). One check per vehicle, then a scan only when it fails
     # (a check of every output value cost 20% of the solve: a chain of dependent adds).
     cdef double probe = 0.0
     for i in range(ny):
-        probe = probe + (cur[i] - cur[i]) + (y0[i] - y0[i])
+        probe = probe + (last[i] - last[i]) + (y0[i] - y0[i])
     if probe == 0.0:
         return -1
     cdef Py_ssize_t row
@@ -311,7 +290,7 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
 def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, const double[::1] hval,
                     const Py_ssize_t[::1] stored, const Py_ssize_t[::1] sidx,
                     const double[:, ::1] u_start, const double[:, ::1] u_slope, const Py_ssize_t[::1] out_slot,
-                    const double[:, ::1] y0, double[:, :, ::1] out, int n_threads=0):
+                    const double[:, ::1] y0, double[:, :, ::1] out, int n_threads=0, *, int walk=0):
     """Exact coupled solution for each row of ``b``/``c`` into ``out`` (N, n_out, n_y).
 
     ``hval`` are the distinct step lengths of the merged grid; the propagators of
@@ -324,6 +303,10 @@ def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, con
     ``n_threads`` OpenMP threads run, and never more than the processors, in one
     parallel region over all rows (dynamic schedule). Returns an int array (N,):
     the first output row of each vehicle holding a non-finite value, or -1.
+
+    ``walk`` (for the tests) picks the compiled walk over the grid: 0 the one for the model's sizes, 1 the
+    generic one (state in memory), 2 the state in registers with a runtime n_b (n_z = 2, n_u = 1 only); all
+    give the same bits.
     """
     cdef const fws_kernel *k = kernel_from_capsule(capsule)
     if not k.linear or k.fn[FWS_FN_F_BZ] == NULL or k.fn[FWS_FN_F_BU] == NULL:
@@ -358,6 +341,8 @@ def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, con
             if wv[r] == 0:
                 raise ValueError(f"exact_propagate: output row {r} is not written (no grid point has it)")
             raise ValueError(f"exact_propagate: output row {r} is written {wv[r]} times")
+    if walk not in (0, 1, 2):
+        raise ValueError(f"exact_propagate: walk = {walk}: accepted 0, 1 or 2")
     cdef Py_ssize_t nscratch = _scratch_doubles(nz, nb, nu, ny, n_store)
     cdef Py_ssize_t i
     cdef int nthreads = 1
@@ -382,14 +367,14 @@ def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, con
             with nogil:
                 for i in range(N):
                     bv[i] = _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
-                                       &y0[i, 0], &out[i, 0, 0], n_out, scratch)
+                                       &y0[i, 0], &out[i, 0, 0], n_out, scratch, walk)
         else:
             # dynamic, one vehicle at a time: a thread the OS deschedules (a shared machine) holds back one
             # vehicle, not its static half, and the threads finish a chunk of a reduce= batch (a region each)
             # at most one vehicle (~10 us) apart; taking a vehicle is one atomic add
             for i in prange(N, nogil=True, schedule="dynamic", chunksize=1, num_threads=nthreads):
                 bv[i] = _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
-                                   &y0[i, 0], &out[i, 0, 0], n_out, scratch + threadid() * nscratch)
+                                   &y0[i, 0], &out[i, 0, 0], n_out, scratch + threadid() * nscratch, walk)
     finally:
         free(scratch)
     return bad

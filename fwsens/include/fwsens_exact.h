@@ -18,6 +18,7 @@
 #define FWSENS_EXACT_H
 
 #include <math.h>
+#include <stddef.h>
 #include <string.h>
 
 #if defined(__GNUC__)
@@ -200,10 +201,232 @@ static FWS_ALWAYS_INLINE void fws_propagators_sized(int nz, int nb, int m, const
 static void fws_propagators(int nz, int nb, int m, const double *At, const double *Ap, const double *G, double h,
                             double *E, double *P, double *L, double *work)
 {
-    if (nz == 2 && m == 4)
-        fws_propagators_sized(2, nb, 4, At, Ap, G, h, E, P, L, work);
-    else
+    if (nz == 2 && m == 4) {
+        switch (nb) {  /* the shipped models' n_b, as fws_exact_walk */
+        case 6: fws_propagators_sized(2, 6, 4, At, Ap, G, h, E, P, L, work); return;
+        case 7: fws_propagators_sized(2, 7, 4, At, Ap, G, h, E, P, L, work); return;
+        case 8: fws_propagators_sized(2, 8, 4, At, Ap, G, h, E, P, L, work); return;
+        default: fws_propagators_sized(2, nb, 4, At, Ap, G, h, E, P, L, work); return;
+        }
+    } else
         fws_propagators_sized(nz, nb, m, At, Ap, G, h, E, P, L, work);
+}
+
+
+/* ---- the walk over the merged grid of one vehicle ----
+ *
+ * Step k takes the propagator of slot sidx[k] (slot-major arrays E, P, Lt of n_store + 1 slots), or,
+ * when sidx[k] < 0, computes that of length hval[-1 - sidx[k]] into the spare slot n_store; its input is
+ * u_start[k] + u_slope[k] (t - t_k); the state after it is written to output row out_slot[k] when that is
+ * >= 0. The final coupled state is left in last (ny doubles). sv, sn: ny doubles each, the state between
+ * steps that have no output row; work: what fws_propagators needs.
+ *
+ * The common shape (nz = 2, nu = 1) walks with the state in registers and, for the n_b of the shipped models,
+ * compile-time n_b (fully unrolled: the step is ~80 multiplications and the loop bookkeeping of a runtime
+ * n_b cost as much again); the others walk with the state in memory. Each walks through the same operations
+ * in the same order as fws_exact_step, so every path gives the same bits.
+ */
+#define FWS_NB_REGISTERS 8  /* the largest n_b whose state is kept in registers */
+
+#if defined(__GNUC__)
+/* Two lanes of the same scalar expression (GCC/clang vector extension: element-wise IEEE operations, the same
+ * bits as the scalar code; SSE2 on x86-64, NEON on arm64). The compiler did not vectorise the unrolled step. */
+typedef double fws_v2 __attribute__((vector_size(16)));
+#define FWS_V2(x) ((fws_v2){(x), (x)})
+static FWS_ALWAYS_INLINE fws_v2 fws_load2(const double *p)
+{
+    fws_v2 v;
+    memcpy(&v, p, sizeof v);
+    return v;
+}
+static FWS_ALWAYS_INLINE void fws_store2(double *p, fws_v2 v) { memcpy(p, &v, sizeof v); }
+#endif
+
+static FWS_ALWAYS_INLINE void fws_walk_2_1(int nb, const double *restrict At, const double *restrict Ap,
+                                           const double *restrict G, double *restrict E, double *restrict P,
+                                           double *restrict Lt, ptrdiff_t n_store, const double *restrict hval,
+                                           const ptrdiff_t *restrict sidx, ptrdiff_t n_int,
+                                           const double *restrict u_start, const double *restrict u_slope,
+                                           const ptrdiff_t *restrict out_slot, const double *restrict y0,
+                                           double *restrict out, double *restrict work, double *restrict last)
+{
+    const int ny = 2 * (1 + nb);
+    const ptrdiff_t sL = (ptrdiff_t)nb * 8;
+    double z0 = y0[0], z1 = y0[1];
+    ptrdiff_t k;
+    int j;
+#if defined(__GNUC__)
+    const int np = nb / 2;  /* pairs of design variables; an odd one is scalar */
+    fws_v2 s0[FWS_NB_REGISTERS / 2], s1[FWS_NB_REGISTERS / 2];
+    double s0o = 0.0, s1o = 0.0;
+    for (j = 0; j < np; j++) {
+        s0[j] = fws_load2(y0 + 2 + 2 * j);
+        s1[j] = fws_load2(y0 + 2 + nb + 2 * j);
+    }
+    if (nb & 1) {
+        s0o = y0[1 + nb];
+        s1o = y0[1 + 2 * nb];
+    }
+#else
+    double s0[FWS_NB_REGISTERS], s1[FWS_NB_REGISTERS];
+    for (j = 0; j < nb; j++) {
+        s0[j] = y0[2 + j];
+        s1[j] = y0[2 + nb + j];
+    }
+#endif
+    for (k = 0; k < n_int; k++) {
+        ptrdiff_t ps = sidx[k];
+        if (ps < 0) {  /* a length without a stored propagator: computed now, into the spare slot */
+            fws_propagators(2, nb, 4, At, Ap, G, hval[-1 - ps], E + n_store * 16, P + n_store * 4,
+                            Lt + n_store * sL, work);
+            fws_transpose_L(2, nb, 4, Lt + n_store * sL, work);
+            ps = n_store;
+        }
+        const double *restrict e = E + ps * 16, *restrict p = P + ps * 4, *restrict a = Lt + ps * sL;
+        const double x0 = z0, x1 = z1, x2 = u_start[k], x3 = u_slope[k];
+        const double p00 = p[0], p01 = p[1], p10 = p[2], p11 = p[3];
+        z0 = e[0] * x0 + e[1] * x1 + e[2] * x2 + e[3] * x3;
+        z1 = e[4] * x0 + e[5] * x1 + e[6] * x2 + e[7] * x3;
+#if defined(__GNUC__)
+        {
+            const fws_v2 X0 = FWS_V2(x0), X1 = FWS_V2(x1), X2 = FWS_V2(x2), X3 = FWS_V2(x3);
+            const fws_v2 P00 = FWS_V2(p00), P01 = FWS_V2(p01), P10 = FWS_V2(p10), P11 = FWS_V2(p11);
+            for (j = 0; j < np; j++) {
+                const int o = 2 * j;
+                const fws_v2 n0 = fws_load2(a + o) * X0 + fws_load2(a + nb + o) * X1 + fws_load2(a + 2 * nb + o) * X2
+                                  + fws_load2(a + 3 * nb + o) * X3 + P00 * s0[j] + P01 * s1[j];
+                const fws_v2 n1 = fws_load2(a + 4 * nb + o) * X0 + fws_load2(a + 5 * nb + o) * X1
+                                  + fws_load2(a + 6 * nb + o) * X2 + fws_load2(a + 7 * nb + o) * X3 + P10 * s0[j]
+                                  + P11 * s1[j];
+                s0[j] = n0;
+                s1[j] = n1;
+            }
+            if (nb & 1) {
+                const int o = nb - 1;
+                const double n0 = a[o] * x0 + a[nb + o] * x1 + a[2 * nb + o] * x2 + a[3 * nb + o] * x3 + p00 * s0o
+                                  + p01 * s1o;
+                const double n1 = a[4 * nb + o] * x0 + a[5 * nb + o] * x1 + a[6 * nb + o] * x2 + a[7 * nb + o] * x3
+                                  + p10 * s0o + p11 * s1o;
+                s0o = n0;
+                s1o = n1;
+            }
+        }
+#else
+        {
+            double n0[FWS_NB_REGISTERS], n1[FWS_NB_REGISTERS];
+            for (j = 0; j < nb; j++)
+                n0[j] = a[j] * x0 + a[nb + j] * x1 + a[2 * nb + j] * x2 + a[3 * nb + j] * x3 + p00 * s0[j]
+                        + p01 * s1[j];
+            for (j = 0; j < nb; j++)
+                n1[j] = a[4 * nb + j] * x0 + a[5 * nb + j] * x1 + a[6 * nb + j] * x2 + a[7 * nb + j] * x3
+                        + p10 * s0[j] + p11 * s1[j];
+            for (j = 0; j < nb; j++) {
+                s0[j] = n0[j];
+                s1[j] = n1[j];
+            }
+        }
+#endif
+        const ptrdiff_t slot = out_slot[k];
+        if (slot >= 0) {
+            double *restrict row = out + slot * ny;
+            row[0] = z0;
+            row[1] = z1;
+#if defined(__GNUC__)
+            for (j = 0; j < np; j++) {
+                fws_store2(row + 2 + 2 * j, s0[j]);
+                fws_store2(row + 2 + nb + 2 * j, s1[j]);
+            }
+            if (nb & 1) {
+                row[1 + nb] = s0o;
+                row[1 + 2 * nb] = s1o;
+            }
+#else
+            for (j = 0; j < nb; j++) {
+                row[2 + j] = s0[j];
+                row[2 + nb + j] = s1[j];
+            }
+#endif
+        }
+    }
+    last[0] = z0;
+    last[1] = z1;
+#if defined(__GNUC__)
+    for (j = 0; j < np; j++) {
+        fws_store2(last + 2 + 2 * j, s0[j]);
+        fws_store2(last + 2 + nb + 2 * j, s1[j]);
+    }
+    if (nb & 1) {
+        last[1 + nb] = s0o;
+        last[1 + 2 * nb] = s1o;
+    }
+#else
+    for (j = 0; j < nb; j++) {
+        last[2 + j] = s0[j];
+        last[2 + nb + j] = s1[j];
+    }
+#endif
+}
+
+static void fws_walk_memory(int nz, int nb, int nu, const double *restrict At, const double *restrict Ap,
+                            const double *restrict G, double *restrict E, double *restrict P, double *restrict Lt,
+                            ptrdiff_t n_store, const double *restrict hval, const ptrdiff_t *restrict sidx,
+                            ptrdiff_t n_int, const double *restrict u_start, const double *restrict u_slope,
+                            const ptrdiff_t *restrict out_slot, const double *restrict y0, double *restrict out,
+                            double *restrict xs, double *restrict sv, double *restrict sn, double *restrict work,
+                            double *restrict last)
+{
+    const int m = nz + 2 * nu, ny = nz * (1 + nb);
+    const ptrdiff_t sE = (ptrdiff_t)m * m, sP = (ptrdiff_t)nz * nz, sL = (ptrdiff_t)nb * nz * m;
+    double xstack[16];  /* x on the stack when it fits: the compiler keeps it in registers */
+    double *x = m <= 16 ? xstack : xs;
+    const double *cur = sv;
+    ptrdiff_t k;
+    int i, q;
+    memcpy(sv, y0, (size_t)ny * sizeof(double));
+    for (k = 0; k < n_int; k++) {
+        for (i = 0; i < nz; i++) x[i] = cur[i];
+        for (q = 0; q < nu; q++) {
+            x[nz + q] = u_start[k * nu + q];
+            x[nz + nu + q] = u_slope[k * nu + q];
+        }
+        ptrdiff_t ps = sidx[k];
+        if (ps < 0) {
+            fws_propagators(nz, nb, m, At, Ap, G, hval[-1 - ps], E + n_store * sE, P + n_store * sP,
+                            Lt + n_store * sL, work);
+            fws_transpose_L(nz, nb, m, Lt + n_store * sL, work);
+            ps = n_store;
+        }
+        const ptrdiff_t slot = out_slot[k];
+        /* write straight into the output row when there is one (it becomes the current state) */
+        double *nxt = slot >= 0 ? out + slot * ny : (cur != sn ? sn : sv);
+        fws_exact_step(nz, nb, m, E + ps * sE, P + ps * sP, Lt + ps * sL, x, cur, nxt);
+        cur = nxt;
+    }
+    memcpy(last, cur, (size_t)ny * sizeof(double));
+}
+
+/* walk: 0 the path for these sizes (below); 1 the state in memory (fws_exact_step), 2 the state in registers with a
+ * runtime n_b (nz = 2, nu = 1, nb <= FWS_NB_REGISTERS; else as 1) - the tests check that all give the same bits */
+static void fws_exact_walk(int walk, int nz, int nb, int nu, const double *At, const double *Ap, const double *G,
+                           double *E, double *P, double *Lt, ptrdiff_t n_store, const double *hval,
+                           const ptrdiff_t *sidx, ptrdiff_t n_int, const double *u_start, const double *u_slope,
+                           const ptrdiff_t *out_slot, const double *y0, double *out, double *xs, double *sv, double *sn,
+                           double *work, double *last)
+{
+    if (walk != 1 && nz == 2 && nu == 1 && nb <= FWS_NB_REGISTERS) {
+        switch (walk == 2 ? -1 : nb) {  /* the shipped models: bicycle_fws and _rws 6, bicycle_4ws 7, _4ws_speed 8 */
+        case 6: fws_walk_2_1(6, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out,
+                             work, last); return;
+        case 7: fws_walk_2_1(7, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out,
+                             work, last); return;
+        case 8: fws_walk_2_1(8, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out,
+                             work, last); return;
+        default: fws_walk_2_1(nb, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0,
+                              out, work, last); return;
+        }
+    }
+    fws_walk_memory(nz, nb, nu, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out,
+                    xs, sv, sn, work, last);
 }
 
 #endif
