@@ -769,39 +769,39 @@ _JOBS: Sequence[FigureJob] = ()  # the jobs of write_jobs, inherited by its fork
 _WORKER_RENDERER: Renderer | None = None
 
 
-def _worker_init(pooled: bool = False, warm: bool = False) -> None:
+def _worker_init(pooled: bool = False, warm: Any = None) -> None:
     """Workers leave signals to the parent, which stops the pool and removes the partial output (``pooled``: also
     SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork);
-    ``warm``: then pay what a worker's first figure costs beyond the others (:func:`_warm_up`)."""
+    ``warm``: a lock, held while this worker pays what its first figure costs beyond the others (:func:`_warm_up`):
+    one worker at a time, so that the caller keeps a core."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for name in ("SIGTERM", "SIGHUP") if pooled else ():
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), signal.SIG_IGN)
-    if warm:
-        _warm_up()
-
-
-#: Mathtext and plain text as the study's figures have them: drawn once by :func:`_warm_up`.
-_WARM_TEXT = r"sensitivity $\partial \beta/\partial K_{f}$ (deg/s) 0.5 -1.5e-03"
+    if warm is not None:
+        with warm:
+            _warm_up()
 
 
 def _warm_up() -> None:
-    """What a worker's first figure costs beyond the others (~0.25 s of CPU), paid before any job arrives: the drawing
-    modules, a canvas of either common shape (with and without the second panel) and one draw of text and
-    mathtext at the figures' sizes, which loads the fonts and builds the mathtext grammar. A figure does not depend
-    on what was drawn before it (``tests/test_plots.py`` compares the bytes), so neither does it on this."""
-    mpl = _drawing()
+    """What a worker's first figure costs beyond the others (~0.5 s of CPU), paid before any job arrives: the drawing
+    modules, the fonts, the mathtext grammar, a canvas of either common shape (with and without the second panel)
+    and the lazy parts of drawing on it, by drawing a made-up figure with every kind of mark, a legend and mathtext
+    labels on each. A figure does not depend on what was drawn before it (``tests/test_plots.py`` compares the bytes
+    of figures drawn on a reused canvas with those of a new one), so neither does it on this."""
     renderer = _worker_renderer()
-    for zoom in (False, True):
-        renderer.canvas((zoom, 0))
-    fig = mpl.Figure(figsize=(2.0, 1.0), dpi=DPI)
-    mpl.FigureCanvasAgg(fig)
-    for k, size in enumerate((8, 9, 10, 11)):
-        fig.text(0.01, 0.2 * k, _WARM_TEXT, fontsize=size)
-    fig.canvas.draw()
-    png_bytes(np.asarray(fig.canvas.buffer_rgba()), fig.dpi)  # type: ignore[attr-defined]
+    t = np.linspace(0.0, 3.0, 31)
+    curves = {f"{v} km/h": (np.sin((k + 1) * t) * 10.0 ** -k, speed_color(v)) for k, v in enumerate((20, 60, 120))}
+    marks = tuple(Mark(key, 0.3 * (k + 1), kind) for k, key in enumerate(curves) for kind in MARK_KINDS)
+    math = Mathtext(r"sensitivity $\partial \beta/\partial K_{f}$", r"$\partial r/\partial m$ [deg/s]",
+                    r"speed $v$")
+    for zoom in (None, Zoom(tuple(curves)[1:], "smaller curves")):
+        spec = FigureSpec(0, "warm-up", "warm-up", "y", t, curves, "speed", math=math, marks=marks, zoom=zoom)
+        fig = renderer.render(spec)
+        fig.canvas.draw()  # type: ignore[attr-defined]
+        png_bytes(np.asarray(fig.canvas.buffer_rgba()), fig.dpi)  # type: ignore[attr-defined]
 
 
 def _worker_renderer() -> Renderer:
@@ -896,8 +896,9 @@ class FigurePool:
                 # the drawing modules imported once, before the fork: imported by each worker after it (while this
                 # process computes), they took ~0.35 s of CPU in each for ~0.3 s less here before the first figure
                 _drawing()
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"),
-                                             initializer=_worker_init, initargs=(True, self.warm))
+            context = multiprocessing.get_context("fork")
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_worker_init,
+                                             initargs=(True, context.Lock() if self.warm else None))
             if self.warm:
                 self._pool.submit(int)  # with fork, the first submit starts every worker: now
         return self

@@ -335,14 +335,16 @@ def test_a_replay_figure_parses_no_label_the_derived_one_parsed(specs):
     assert bytes(fig.canvas.buffer_rgba()) == bytes(fresh.canvas.buffer_rgba())
 
 
-def test_a_figure_pool_writes_what_one_process_writes_and_stops_its_workers_on_an_error(specs, tmp_path):
+@pytest.mark.parametrize("warm", [False, True])
+def test_a_figure_pool_writes_what_one_process_writes_and_stops_its_workers_on_an_error(specs, tmp_path, warm):
+    """Also when its workers warmed up first by drawing a made-up figure on the canvases they then reuse."""
     one, pooled, dropped = (tmp_path / n for n in ("one", "pooled", "dropped"))
     for d in (one, pooled, dropped):
         d.mkdir()
     chosen = specs[:5]
     names = plots.write_figures(chosen, one, ["png"], "banner")
     done = []
-    with plots.FigurePool(["png"], done.append, workers=2) as pool:
+    with plots.FigurePool(["png"], done.append, workers=2, warm=warm) as pool:
         pool.submit([(s, pooled, "banner") for s in chosen[:2]])
         pool.submit([(s, pooled, "banner") for s in chosen[2:]])
         pool.wait()
