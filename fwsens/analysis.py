@@ -134,11 +134,14 @@ def zero_points(t: np.ndarray, x: np.ndarray, *, accuracy: float = 0.0, dense: D
     """
     x = np.asarray(x, dtype=float)
     big = np.flatnonzero(np.abs(x) > accuracy)
-    brackets = [(a, b) for a, b in zip(big[:-1], big[1:]) if np.sign(x[a]) != np.sign(x[b])]
+    signs = np.sign(x[big])
+    turn = np.flatnonzero(signs[:-1] != signs[1:])  # neighbours (among the samples beyond the accuracy) that differ
+    brackets = list(zip(big[turn].tolist(), big[turn + 1].tolist()))
     peak_abs = float(np.abs(x).max()) if x.size else 0.0
     out = []
-    edges = [0, *(b for _, b in brackets), len(x)]
-    lobes = [float(np.abs(x[lo:hi]).max()) if hi > lo else 0.0 for lo, hi in zip(edges[:-1], edges[1:])]
+    edges = np.array([0, *(b for _, b in brackets)], dtype=np.intp)
+    # the largest magnitude between neighbouring zero points (each lobe is non-empty: the edges increase)
+    lobes = np.maximum.reduceat(np.abs(x), edges).tolist() if x.size else [0.0]
     for n, (a, b) in enumerate(brackets):
         tz = None if dense is None else _brent(dense, float(t[a]), float(t[b]), guess)
         if tz is not None:
