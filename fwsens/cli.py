@@ -390,7 +390,18 @@ class _UsageError(Exception):
 
 
 class _ArgumentParser(argparse.ArgumentParser):
-    """argparse with usage errors as one line (``fwsens: error: ...``) instead of usage text and exit."""
+    """argparse with usage errors as one line (``fwsens: error: ...``) instead of usage text and exit, and a
+    ``description`` that may be a function, called when the help is shown (one that imports what only that
+    command needs: every other command starts without it)."""
+
+    @property  # type: ignore[override]
+    def description(self) -> str | None:
+        text = self.__dict__.get("_description")
+        return text() if callable(text) else text
+
+    @description.setter
+    def description(self, text: Any) -> None:
+        self.__dict__["_description"] = text
 
     def error(self, message: str) -> NoReturn:
         where = "" if self.prog == "fwsens" else f"{self.prog}: "  # a subcommand: "fwsens run: ..."
@@ -443,15 +454,15 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress bar or summary (default: both)")
     s.set_defaults(func=cmd_study)
     config_command(sub, "run", cmd_run, help="run a configuration file (your vehicle, manoeuvre, speeds)",
-                   description=_run_help(), config="TOML configuration file (the example above)",
+                   description=_run_help, config="TOML configuration file (the example above)",
                    quiet="no progress bar or summary table (default: both)",
                    formatter_class=argparse.RawDescriptionHelpFormatter)
     config_command(sub, "synth", cmd_synth, help="synthetic test data from a model with known design variables",
-                   description=_fitting_help("synth"),
+                   description=lambda: _fitting_help("synth"),
                    config="TOML file: model, [vehicle] (the truth), [synth], [[run]], [output]",
                    quiet="no summary line (default: print it)", formatter_class=argparse.RawDescriptionHelpFormatter)
     config_command(sub, "fit", cmd_fit, help="identify design variables from measured runs, with confidence intervals",
-                   description=_fitting_help("fit"),
+                   description=lambda: _fitting_help("fit"),
                    config="TOML file: model, [vehicle] (start and fixed values), [fit], [[data]], [output]",
                    quiet="no summary table (default: print it)", formatter_class=argparse.RawDescriptionHelpFormatter)
     from fwsens import optimize_cli
