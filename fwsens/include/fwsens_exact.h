@@ -20,11 +20,43 @@
 #include <math.h>
 #include <stddef.h>
 #include <string.h>
+#if defined(__GNUC__) && defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #if defined(__GNUC__)
 #define FWS_ALWAYS_INLINE __attribute__((always_inline)) inline
 #else
 #define FWS_ALWAYS_INLINE inline
+#endif
+
+#if defined(__GNUC__)
+/* Two lanes of the same scalar expression (GCC/clang vector extension: element-wise IEEE operations, the same
+ * bits as the scalar code; SSE2 on x86-64, NEON on arm64). The compiler did not vectorise the unrolled step. */
+typedef double fws_v2 __attribute__((vector_size(16)));
+#define FWS_V2(x) ((fws_v2){(x), (x)})
+static FWS_ALWAYS_INLINE fws_v2 fws_load2(const double *p)
+{
+    fws_v2 v;
+    memcpy(&v, p, sizeof v);
+    return v;
+}
+static FWS_ALWAYS_INLINE void fws_store2(double *p, fws_v2 v) { memcpy(p, &v, sizeof v); }
+typedef long long fws_v2l __attribute__((vector_size(16)));
+static FWS_ALWAYS_INLINE fws_v2 fws_abs2(fws_v2 x)  /* fabs, lane by lane */
+{
+    const fws_v2l magnitude = {0x7fffffffffffffffLL, 0x7fffffffffffffffLL};
+    return (fws_v2)((fws_v2l)x & magnitude);
+}
+static FWS_ALWAYS_INLINE fws_v2 fws_max2(fws_v2 a, fws_v2 b)  /* FWS_MAX(a, b) lane by lane: a NaN b is never taken */
+{
+#if defined(__SSE2__)
+    return (fws_v2)_mm_max_pd((__m128d)b, (__m128d)a);  /* maxpd is exactly b > a ? b : a (NaN: the second) */
+#else
+    const fws_v2l gt = (fws_v2l)(b > a);
+    return (fws_v2)(((fws_v2l)b & gt) | ((fws_v2l)a & ~gt));
+#endif
+}
 #endif
 
 static inline void fws_exact_step_generic(int nz, int nb, int m, const double *restrict E,
@@ -198,16 +230,133 @@ static FWS_ALWAYS_INLINE void fws_propagators_sized(int nz, int nb, int m, const
     }
 }
 
+#if defined(__GNUC__)
+/* c (n x 4) = a (n x k) b (k x 4), each entry summed from 0.0 in the order of q, as fws_matmul: two columns a lane */
+static FWS_ALWAYS_INLINE void fws_matmul_x4(const double *restrict a, const double *restrict b, double *restrict c,
+                                            int n, int k)
+{
+    int i, q;
+    for (i = 0; i < n; i++) {
+        fws_v2 lo = FWS_V2(0.0), hi = FWS_V2(0.0);
+        for (q = 0; q < k; q++) {
+            const fws_v2 aiq = FWS_V2(a[i * k + q]);
+            lo = lo + aiq * fws_load2(b + q * 4);
+            hi = hi + aiq * fws_load2(b + q * 4 + 2);
+        }
+        fws_store2(c + i * 4, lo);
+        fws_store2(c + i * 4 + 2, hi);
+    }
+}
+
+/* c (2 x 2) = a (2 x 2) b (2 x 2), as fws_matmul */
+static FWS_ALWAYS_INLINE void fws_matmul_2x2(const double *restrict a, const double *restrict b, double *restrict c)
+{
+    const fws_v2 b0 = fws_load2(b), b1 = fws_load2(b + 2);
+    fws_store2(c, FWS_V2(0.0) + FWS_V2(a[0]) * b0 + FWS_V2(a[1]) * b1);
+    fws_store2(c + 2, FWS_V2(0.0) + FWS_V2(a[2]) * b0 + FWS_V2(a[3]) * b1);
+}
+
+/* fws_propagators_sized(2, nb, 4, ...) two entries a lane: the same operations on each entry in the same order
+ * (the largest magnitudes, mag and tot, are maxima of the same values: FWS_MAX never takes a NaN, so the order in
+ * which they are taken does not matter), the same bits. */
+static FWS_ALWAYS_INLINE void fws_propagators_2_4(int nb, const double *restrict At, const double *restrict Ap,
+                                                  const double *restrict G, double h, double *restrict E,
+                                                  double *restrict P, double *restrict L, double *restrict work)
+{
+    int i, j, q, s, kk;
+    double theta = 0.0, row, hs, f;
+    const int nl = nb * 8;
+    for (i = 0; i < 4; i++) {
+        row = 0.0;
+        for (q = 0; q < 4; q++) row = row + fabs(At[i * 4 + q]);
+        theta = FWS_MAX(theta, row);
+    }
+    for (j = 0; j < nb; j++)
+        for (i = 0; i < 2; i++) {
+            row = 0.0;
+            for (q = 0; q < 4; q++) row = row + fabs(G[(j * 2 + i) * 4 + q]);
+            for (q = 0; q < 2; q++) row = row + fabs(Ap[i * 2 + q]);
+            theta = FWS_MAX(theta, row);
+        }
+    theta = theta * h;
+    s = 0;
+    if (!isfinite(theta) || theta > ldexp(0.5, FWS_SQUARINGS_MAX))
+        s = FWS_SQUARINGS_MAX;
+    else if (theta > 0.5)
+        s = (int)ceil(log2(theta / 0.5));
+    hs = ldexp(h, -s);
+    double *tE = work, *tP = tE + 16, *tL = tP + 4, *nE = tL + nl, *nP = nE + 16, *nL = nP + 4, *tmp = nL + nl;
+    memset(E, 0, 16 * sizeof(double));
+    memset(P, 0, 4 * sizeof(double));
+    memset(L, 0, (size_t)nl * sizeof(double));
+    memset(tE, 0, 16 * sizeof(double));
+    memset(tP, 0, 4 * sizeof(double));
+    memset(tL, 0, (size_t)nl * sizeof(double));
+    for (i = 0; i < 4; i++) { E[i * 4 + i] = 1.0; tE[i * 4 + i] = 1.0; }
+    for (i = 0; i < 2; i++) { P[i * 2 + i] = 1.0; tP[i * 2 + i] = 1.0; }
+    for (kk = 1; kk < FWS_TAYLOR_MAX + 1; kk++) {
+        f = hs / kk;
+        const fws_v2 F = FWS_V2(f);
+        fws_v2 mag = FWS_V2(0.0), tot = FWS_V2(0.0);
+        for (j = 0; j < nb; j++) {
+            fws_matmul_x4(G + j * 8, tE, nL + j * 8, 2, 4);
+            fws_matmul_x4(Ap, tL + j * 8, tmp, 2, 2);
+            for (i = 0; i < 8; i += 2)
+                fws_store2(nL + j * 8 + i, F * (fws_load2(nL + j * 8 + i) + fws_load2(tmp + i)));
+        }
+        fws_matmul_x4(tE, At, nE, 4, 4);
+        fws_matmul_2x2(Ap, tP, nP);
+        for (i = 0; i < 16; i += 2) {
+            const fws_v2 t = F * fws_load2(nE + i), e = fws_load2(E + i) + t;
+            fws_store2(tE + i, t);
+            fws_store2(E + i, e);
+            mag = fws_max2(mag, fws_abs2(t));
+            tot = fws_max2(tot, fws_abs2(e));
+        }
+        for (i = 0; i < 4; i += 2) {
+            const fws_v2 t = F * fws_load2(nP + i), e = fws_load2(P + i) + t;
+            fws_store2(tP + i, t);
+            fws_store2(P + i, e);
+            mag = fws_max2(mag, fws_abs2(t));
+            tot = fws_max2(tot, fws_abs2(e));
+        }
+        for (i = 0; i < nl; i += 2) {
+            const fws_v2 t = fws_load2(nL + i), e = fws_load2(L + i) + t;
+            fws_store2(tL + i, t);
+            fws_store2(L + i, e);
+            mag = fws_max2(mag, fws_abs2(t));
+            tot = fws_max2(tot, fws_abs2(e));
+        }
+        if (FWS_MAX(mag[0], mag[1]) <= 1e-18 * FWS_MAX(tot[0], tot[1])) break;
+    }
+    for (kk = 0; kk < s; kk++) {
+        for (j = 0; j < nb; j++) {
+            fws_matmul_x4(L + j * 8, E, nL, 2, 4);
+            fws_matmul_x4(P, L + j * 8, tmp, 2, 2);
+            for (i = 0; i < 8; i += 2) fws_store2(L + j * 8 + i, fws_load2(nL + i) + fws_load2(tmp + i));
+        }
+        fws_matmul_x4(E, E, nE, 4, 4);
+        memcpy(E, nE, 16 * sizeof(double));
+        fws_matmul_2x2(P, P, nP);
+        memcpy(P, nP, 4 * sizeof(double));
+    }
+}
+#endif
+
 static void fws_propagators(int nz, int nb, int m, const double *At, const double *Ap, const double *G, double h,
                             double *E, double *P, double *L, double *work)
 {
     if (nz == 2 && m == 4) {
+#if defined(__GNUC__)
         switch (nb) {  /* the shipped models' n_b, as fws_exact_walk */
-        case 6: fws_propagators_sized(2, 6, 4, At, Ap, G, h, E, P, L, work); return;
-        case 7: fws_propagators_sized(2, 7, 4, At, Ap, G, h, E, P, L, work); return;
-        case 8: fws_propagators_sized(2, 8, 4, At, Ap, G, h, E, P, L, work); return;
-        default: fws_propagators_sized(2, nb, 4, At, Ap, G, h, E, P, L, work); return;
+        case 6: fws_propagators_2_4(6, At, Ap, G, h, E, P, L, work); return;
+        case 7: fws_propagators_2_4(7, At, Ap, G, h, E, P, L, work); return;
+        case 8: fws_propagators_2_4(8, At, Ap, G, h, E, P, L, work); return;
+        default: fws_propagators_2_4(nb, At, Ap, G, h, E, P, L, work); return;
         }
+#else
+        fws_propagators_sized(2, nb, 4, At, Ap, G, h, E, P, L, work);
+#endif
     } else
         fws_propagators_sized(nz, nb, m, At, Ap, G, h, E, P, L, work);
 }
@@ -227,20 +376,6 @@ static void fws_propagators(int nz, int nb, int m, const double *At, const doubl
  * in the same order as fws_exact_step, so every path gives the same bits.
  */
 #define FWS_NB_REGISTERS 8  /* the largest n_b whose state is kept in registers */
-
-#if defined(__GNUC__)
-/* Two lanes of the same scalar expression (GCC/clang vector extension: element-wise IEEE operations, the same
- * bits as the scalar code; SSE2 on x86-64, NEON on arm64). The compiler did not vectorise the unrolled step. */
-typedef double fws_v2 __attribute__((vector_size(16)));
-#define FWS_V2(x) ((fws_v2){(x), (x)})
-static FWS_ALWAYS_INLINE fws_v2 fws_load2(const double *p)
-{
-    fws_v2 v;
-    memcpy(&v, p, sizeof v);
-    return v;
-}
-static FWS_ALWAYS_INLINE void fws_store2(double *p, fws_v2 v) { memcpy(p, &v, sizeof v); }
-#endif
 
 static FWS_ALWAYS_INLINE void fws_walk_2_1(int nb, const double *restrict At, const double *restrict Ap,
                                            const double *restrict G, double *restrict E, double *restrict P,
