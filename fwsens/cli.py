@@ -27,7 +27,7 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any, NoReturn
@@ -514,10 +514,11 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def config_command(sub: Any, name: str, func: Any, *, help: str, description: str, config: str, quiet: str,
-                   **kwargs: Any) -> argparse.ArgumentParser:
+def config_command(sub: Any, name: str, func: Any, *, help: str, description: str | Callable[[], str], config: str,
+                   quiet: str, **kwargs: Any) -> argparse.ArgumentParser:
     """A subcommand that reads one configuration file and writes an output directory: ``CONFIG``, ``--out``,
-    ``--force``, ``--quiet`` (run, synth, fit, optimize)."""
+    ``--force``, ``--quiet`` (run, synth, fit, optimize). ``description``: the text, or a function that makes it
+    when the help is shown."""
     c = sub.add_parser(name, help=help, description=description, **kwargs)
     c.add_argument("config", help=config)
     c.add_argument("--out", metavar="DIR", help="output directory (default: [output] dir of the file)")

@@ -138,8 +138,9 @@ def _plain_math(body: str) -> bool:
     """True if the mathtext ``body`` (without the dollars) is certain to parse: letters, digits, spaces and
     ``,./+-()``, the commands of :data:`PLAIN_MATH_COMMANDS`, ``{...}`` groups of the same (not blank), and after a
     letter, digit, command or group at most one subscript and one superscript, each a letter, digit, command
-    (not the thin space) or group; not blank. False says nothing: :func:`drawable` then asks mathtext (a parse costs ~5 ms, the first ~0.2 s: building
-    its grammar). A model's symbols (``K_{f}``, ``\\partial \\beta/\\partial m``) are of this kind."""
+    (not the thin space) or group; not blank. False says nothing: :func:`drawable` then asks mathtext (a parse
+    costs ~5 ms, the first ~0.2 s: building its grammar). A model's symbols (``K_{f}``,
+    ``\\partial \\beta/\\partial m``) are of this kind."""
     n = len(body)
 
     def atom(i: int) -> int:  # the end of the atom at i (a character, command or group), or -1
