@@ -21,6 +21,9 @@ import random
 from dataclasses import dataclass, field
 
 import sympy as sp
+from sympy.core.basic import Basic
+from sympy.core.function import ArgumentIndexError, Function
+from sympy.ntheory.multinomial import multinomial_coefficients_iterator
 
 from .spec import ModelSpec
 
@@ -62,6 +65,81 @@ class Derivation:
         return len(self.y)
 
 
+class SharedDiff:
+    """``sp.diff(e, x)``, with each distinct subexpression differentiated once per variable.
+
+    sympy's ``diff`` re-enters ``Derivative`` for every node of the tree, recomputing its free symbols and
+    walking its result again, and differentiates a subtree anew wherever it occurs; second derivatives of
+    the tyre laws repeat large subtrees (the nonlinear model's derivation took 4.9 s CPU, 0.7 s with this).
+    This applies sympy's own rules (the same constructors, in the same order) once per distinct
+    (subexpression, variable), so the result is the same expression, node for node; anything but Add, Mul,
+    Pow, a symbol or a function with its own ``fdiff`` under sympy's chain rule goes to ``sp.diff`` itself.
+    tests/codegen compare it with ``sp.diff`` on every model.
+    """
+
+    def __init__(self) -> None:
+        self._free: dict[sp.Basic, set[sp.Basic]] = {}
+        self._memo: dict[tuple[sp.Basic, sp.Basic], sp.Expr] = {}
+
+    def free_symbols(self, e: sp.Basic) -> set[sp.Basic]:
+        got = self._free.get(e)
+        if got is None:
+            if e.args and type(e).free_symbols is Basic.free_symbols:  # the union over the arguments
+                got = set().union(*(self.free_symbols(a) for a in e.args))
+            else:
+                got = e.free_symbols
+            self._free[e] = got
+        return got
+
+    def __call__(self, e: sp.Expr, x: sp.Symbol) -> sp.Expr:
+        key = (e, x)
+        got = self._memo.get(key)
+        if got is None:
+            got = self._memo[key] = self._diff(sp.sympify(e), x)
+        return got
+
+    def jacobian(self, exprs: sp.Matrix, wrt: tuple[sp.Symbol, ...] | list[sp.Symbol]) -> sp.Matrix:
+        """``exprs.jacobian(wrt)`` for a column or row vector."""
+        flat = list(exprs)
+        return sp.Matrix(len(flat), len(wrt), lambda i, j: self(flat[i], wrt[j]))
+
+    def _diff(self, e: sp.Expr, x: sp.Symbol) -> sp.Expr:
+        # the branches transcribe Derivative.__new__ (zero when x is not free) and sympy's _eval_derivative
+        # of each class; Derivative.__new__ returns that result unchanged when it holds no Derivative
+        if not isinstance(x, sp.Symbol) or not isinstance(e, sp.Expr):
+            return sp.diff(e, x)
+        if x not in self.free_symbols(e):
+            return sp.S.Zero
+        t = type(e)
+        if isinstance(e, sp.Symbol):
+            return sp.S.One  # e is x, its only free symbol
+        if t is sp.Add:  # Add._eval_derivative
+            return e.func(*[self(a, x) for a in e.args])
+        if t is sp.Mul:  # Mul._eval_derivative_n_times(x, 1): the Leibniz rule
+            args = e.args
+            terms = [c * sp.Mul(*[self(a, x) if k else a for k, a in zip(kvals, args)])
+                     for kvals, c in multinomial_coefficients_iterator(len(args), sp.S.One)]
+            return sp.Add(*terms)
+        if t is sp.Pow:  # Pow._eval_derivative
+            dbase, dexp = self(e.base, x), self(e.exp, x)
+            return e * (dexp * sp.log(e.base) + dbase * e.exp / e.base)
+        if (isinstance(e, Function) and t._eval_derivative is Function._eval_derivative
+                and t._eval_derivative_n_times is Basic._eval_derivative_n_times
+                and t.fdiff is not Function.fdiff):  # the chain rule of a function that knows its derivative
+            terms = []
+            for i, a in enumerate(e.args, 1):
+                da = self(a, x)
+                if da.is_zero:
+                    continue
+                try:
+                    df = e.fdiff(i)
+                except ArgumentIndexError:  # sympy writes a Derivative object then: its own diff
+                    return sp.diff(e, x)
+                terms.append(df * da)
+            return sp.Add(*terms)
+        return sp.diff(e, x)
+
+
 def _numerically_nonzero(e: sp.Expr, rng: random.Random) -> bool:
     """Cheap screen before simplify: a random evaluation that is clearly nonzero settles it."""
     syms = sorted(e.free_symbols, key=str)
@@ -76,8 +154,8 @@ def _numerically_nonzero(e: sp.Expr, rng: random.Random) -> bool:
     return False
 
 
-def _coupled_jacobian(A: sp.Matrix, fz: sp.Matrix, fb: sp.Matrix, S: sp.Matrix, z: tuple[sp.Symbol, ...]
-                      ) -> sp.Matrix:
+def _coupled_jacobian(A: sp.Matrix, fz: sp.Matrix, fb: sp.Matrix, S: sp.Matrix, z: tuple[sp.Symbol, ...],
+                      diff: SharedDiff) -> sp.Matrix:
     """Jacobian of ``y' = [f; fz S + fb]`` with respect to ``y = [z, vec(S)]``, from its structure.
 
     ``d f/dz = A``, ``d f/dS = 0``; ``d (fz S + fb)_ij / dz_k = sum_m (d fz_im/dz_k) S_mj + d fb_ij/dz_k`` and
@@ -86,8 +164,8 @@ def _coupled_jacobian(A: sp.Matrix, fz: sp.Matrix, fb: sp.Matrix, S: sp.Matrix, 
     derivation short (the same matrix as ``coupled.jacobian(y)``: tests/codegen compare them).
     """
     nz, nb = S.shape
-    dfz = [[[sp.diff(fz[i, m], z[k]) for k in range(nz)] for m in range(nz)] for i in range(nz)]
-    dfb = [[[sp.diff(fb[i, j], z[k]) for k in range(nz)] for j in range(nb)] for i in range(nz)]
+    dfz = [[[diff(fz[i, m], z[k]) for k in range(nz)] for m in range(nz)] for i in range(nz)]
+    dfb = [[[diff(fb[i, j], z[k]) for k in range(nz)] for j in range(nb)] for i in range(nz)]
     J = sp.zeros(nz + nz * nb, nz + nz * nb)
     J[:nz, :nz] = A
     for i in range(nz):
@@ -99,21 +177,25 @@ def _coupled_jacobian(A: sp.Matrix, fz: sp.Matrix, fb: sp.Matrix, S: sp.Matrix, 
     return J
 
 
-def is_linear(exprs: sp.Matrix, variables: list[sp.Symbol]) -> bool:
-    """True if every entry is homogeneous linear in ``variables`` (no constant term)."""
+def is_linear(exprs: sp.Matrix, variables: list[sp.Symbol], diff: SharedDiff | None = None) -> bool:
+    """True if every entry is homogeneous linear in ``variables`` (no constant term).
+
+    ``diff`` may carry derivatives already taken (``derive`` passes the one its Jacobians used).
+    """
+    diff = SharedDiff() if diff is None else diff
     zero = {v: 0 for v in variables}
     rng = random.Random(0)
     for e in exprs:
         for v in variables:
-            d = sp.diff(e, v)
-            if any(_numerically_nonzero(sp.diff(d, w), rng) for w in variables):
+            d = diff(e, v)
+            if any(_numerically_nonzero(diff(d, w), rng) for w in variables):
                 return False
     for e in exprs:
         if sp.simplify(e.subs(zero)) != 0:
             return False
         for v in variables:
-            d = sp.diff(e, v)
-            if any(sp.simplify(sp.diff(d, w)) != 0 for w in variables):
+            d = diff(e, v)
+            if any(sp.simplify(diff(d, w)) != 0 for w in variables):
                 return False
     return True
 
@@ -142,9 +224,10 @@ def derive(
     u = tuple(q.symbol for q in spec.inputs)
     c = tuple(q.symbol for q in spec.fixed)
     f = sp.Matrix(spec.rhs)
-    A = f.jacobian(z)
-    B = f.jacobian(u) if u else sp.zeros(len(z), 0)
-    Fb = f.jacobian(b)
+    diff = SharedDiff()  # the first and second derivatives below share most of their subexpressions
+    A = diff.jacobian(f, z)
+    B = diff.jacobian(f, u) if u else sp.zeros(len(z), 0)
+    Fb = diff.jacobian(f, b)
     fz_used = A if f_z is None else sp.Matrix(f_z)
     fb_used = Fb if f_b is None else sp.Matrix(f_b)
     if fz_used.shape != A.shape or fb_used.shape != Fb.shape:
@@ -163,10 +246,10 @@ def derive(
         sensitivity_name(names_z[i], names_b[j]) for i in range(len(z)) for j in range(len(b))
     )
     coupled = sp.Matrix(list(f) + [dS[i, j] for i in range(len(z)) for j in range(len(b))])
-    coupled_jac = _coupled_jacobian(A, fz_used, fb_used, S, z)
+    coupled_jac = _coupled_jacobian(A, fz_used, fb_used, S, z, diff)
     g = sp.Matrix([sp.sympify(o.expr) for o in spec.outputs]) if spec.outputs else sp.zeros(0, 1)
-    g_z = g.jacobian(z) if spec.outputs else sp.zeros(0, len(z))
-    g_b = g.jacobian(b) if spec.outputs else sp.zeros(0, len(b))
+    g_z = diff.jacobian(g, z) if spec.outputs else sp.zeros(0, len(z))
+    g_b = diff.jacobian(g, b) if spec.outputs else sp.zeros(0, len(b))
     return Derivation(
         spec=spec,
         variant=variant,
@@ -185,8 +268,8 @@ def derive(
         y_names=y_names,
         coupled=coupled,
         coupled_jac=coupled_jac,
-        linear=is_linear(f, list(z) + list(u)),
-        coupled_linear=is_linear(coupled, list(y) + list(u)),
+        linear=is_linear(f, list(z) + list(u), diff),
+        coupled_linear=is_linear(coupled, list(y) + list(u), diff),
         replaces=tuple(name for name, override in (("f_z", f_z), ("f_b", f_b)) if override is not None),
         g=g,
         g_z=g_z,
