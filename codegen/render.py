@@ -19,6 +19,7 @@ from pathlib import Path
 import jinja2
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
+from sympy.printing.latex import LatexPrinter
 
 from . import GENERATOR_VERSION, KERNEL_ABI
 from .derive import Derivation, cse
@@ -42,8 +43,38 @@ class _Printer(C99CodePrinter):
         return super()._print_Pow(expr)
 
 
+_C_PRINTER: list[_Printer] = []
+
+
 def ccode(expr: sp.Expr) -> str:
-    return _Printer().doprint(sp.sympify(expr))
+    # one printer for every call: building one (its table of math macros) took a third of the printing time;
+    # doprint resets what it keeps per call, and the header/macro sets it collects are not read back
+    if not _C_PRINTER:
+        _C_PRINTER.append(_Printer())
+    return _C_PRINTER[0].doprint(sp.sympify(expr))
+
+
+class _SharedLatexPrinter(LatexPrinter):
+    """sympy's LaTeX printer, printing each distinct compound subexpression once.
+
+    A nonlinear model's A and f_b repeat the tyre law's subtrees many times (printing them took 0.8 s of the
+    nonlinear model's generation). A compound expression prints the same wherever it occurs: the printer's
+    settings are fixed and its methods wrap the printed arguments, never look at the parent; only a
+    Float's printing depends on its depth, and atoms are not memoised. Calls with keyword arguments (a
+    function printed with an exponent) are not memoised either.
+    """
+
+    def __init__(self, settings: dict[str, object]) -> None:
+        super().__init__(settings)
+        self._memo: dict[sp.Basic, str] = {}
+
+    def _print(self, expr: object, **kwargs: object) -> str:
+        if kwargs or not isinstance(expr, sp.Basic) or not expr.args:
+            return super()._print(expr, **kwargs)
+        got = self._memo.get(expr)
+        if got is None:
+            got = self._memo[expr] = super()._print(expr)
+        return got
 
 
 @dataclass(frozen=True)
@@ -141,16 +172,17 @@ def latex_context(d: Derivation) -> dict[str, object]:
     spec = d.spec
     sym = [q.symbol for q in spec.states + spec.inputs]
     latex_names = {q.symbol: q.latex_name() for q in spec.all_quantities()}
+    printer = _SharedLatexPrinter({"symbol_names": latex_names})  # sp.latex(e, symbol_names=...), memoised
 
     def L(e: sp.Expr) -> str:
-        return sp.latex(e, symbol_names=latex_names)
+        return printer.doprint(e)
 
     def L_lin(e: sp.Expr) -> str:
         if not d.linear:  # expand/collect/factor of saturating tyre laws takes minutes and reads worse
             return L(e)
         e = sp.collect(sp.expand(e), sym, evaluate=False)
         parts = [sp.factor(c) * k for k, c in e.items()]
-        return sp.latex(sp.Add(*parts), symbol_names=latex_names) if parts else "0"
+        return L(sp.Add(*parts)) if parts else "0"
 
     def matrix(M: sp.Matrix) -> list[list[str]]:
         tidy = sp.factor if d.linear else (lambda e: e)  # noqa: E731
