@@ -18,12 +18,18 @@ partly misprinted) forms are replayed.
 from __future__ import annotations
 
 import random
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import sympy as sp
 from sympy.core.basic import Basic
 from sympy.core.function import ArgumentIndexError, Function
+from sympy.core.sorting import _nodes as _sympy_nodes
+from sympy.core.sorting import default_sort_key
+from sympy.core.sorting import ordered as _sympy_ordered
 from sympy.ntheory.multinomial import multinomial_coefficients_iterator
+from sympy.simplify import cse_main
 
 from .spec import ModelSpec
 
@@ -277,6 +283,70 @@ def derive(
     )
 
 
+class _CanonicalOrder:
+    """``sympy.ordered(seq)`` with default keys, with the node counts of the subexpressions memoised.
+
+    ``sp.cse(order="canonical")`` orders the arguments of every Add and Mul it rebuilds by their node count,
+    then ``default_sort_key``; sympy counts the nodes by walking each argument's whole tree, at every level
+    (on the nonlinear model's coupled Jacobian that was half of its CSE time). This sorts by the same keys,
+    applied the same way: groups by node count in increasing order, ties split by ``default_sort_key`` only
+    within a group, remaining ties in their given order.
+    """
+
+    def __init__(self) -> None:
+        self._nodes: dict[sp.Basic, float] = {}
+
+    def count(self, e: sp.Basic) -> float:
+        got = self._nodes.get(e)
+        if got is None:  # sympy.core.sorting._node_count
+            got = self._nodes[e] = 0.5 if e.is_Float else 1 + sum(map(self.count, e.args))
+        return got
+
+    def nodes(self, e: object) -> float:
+        if isinstance(e, sp.Basic) and not isinstance(e, sp.Derivative):
+            return self.count(e)
+        return _sympy_nodes(e)
+
+    def __call__(self, seq, keys=None, default=True, warn=False):  # noqa: ANN001, ANN204 (sympy's signature)
+        if keys is not None or not default or warn:
+            return _sympy_ordered(seq, keys, default, warn)
+        seq = list(seq)
+        if len(seq) < 2:
+            return iter(seq)
+        out = []
+        for _, group in sorted(_groups(seq, self.nodes).items()):
+            if len(group) > 1:
+                for _, tied in sorted(_groups(group, default_sort_key).items()):
+                    out.extend(tied)
+            else:
+                out.extend(group)
+        return iter(out)
+
+
+def _groups(seq: list[object], key: Callable[[object], object]) -> dict[object, list[object]]:
+    out: dict[object, list[object]] = {}
+    for a in seq:
+        out.setdefault(key(a), []).append(a)
+    return out
+
+
+@contextmanager
+def _canonical_order_memoised() -> Iterator[None]:
+    """Within the block, sympy's CSE orders arguments through :class:`_CanonicalOrder` (same order, faster).
+
+    Only if ``sympy.simplify.cse_main`` orders with ``sympy.ordered`` as this was written for; otherwise
+    sympy stays as it is. tests/codegen compare the CSE of every model's kernels with and without it.
+    """
+    if getattr(cse_main, "ordered", None) is not _sympy_ordered:
+        yield
+        return
+    cse_main.ordered = _CanonicalOrder()
+    try:
+        yield
+    finally:
+        cse_main.ordered = _sympy_ordered
+
+
 def cse(exprs: list[sp.Expr], prefix: str = "t") -> tuple[list[tuple[sp.Symbol, sp.Expr]], list[sp.Expr]]:
     """Common-subexpression elimination with deterministic temporary names.
 
@@ -284,5 +354,6 @@ def cse(exprs: list[sp.Expr], prefix: str = "t") -> tuple[list[tuple[sp.Symbol, 
     the ~80 s of `make generate` and gave kernels no faster (bench numbers in the issue-13 note).
     """
     symbols = sp.numbered_symbols(prefix)
-    replacements, reduced = sp.cse(exprs, symbols=symbols, optimizations=None, order="canonical")
+    with _canonical_order_memoised():
+        replacements, reduced = sp.cse(exprs, symbols=symbols, optimizations=None, order="canonical")
     return replacements, list(reduced)

@@ -1,8 +1,9 @@
-"""The generator's shortcuts give sympy's own results: the memoised LaTeX printer and the one C printer
-reused for every expression (generated code must not change by a byte)."""
+"""The generator's shortcuts give sympy's own results: CSE with memoised ordering, the memoised LaTeX
+printer and the one C printer reused for every expression (generated code must not change by a byte)."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 
@@ -10,6 +11,7 @@ import pytest
 import sympy as sp
 from sympy.printing.latex import LatexPrinter
 
+from codegen import derive as derive_module
 from codegen import render
 from codegen.__main__ import model_names
 from codegen.derive import Derivation, cse, derive
@@ -26,6 +28,16 @@ def kernel_exprs(d: Derivation, only: str = "") -> dict[str, list[sp.Expr]]:
     sub, memo = render._Arrays(d).substitution(), {}
     return {fn.name: [e for e in (render.shared_xreplace(sp.sympify(x), sub, memo) for x in fn.exprs(d)) if e != 0]
             for fn in KERNEL_FUNCTIONS if (not fn.linear_only or d.coupled_linear) and fn.name.startswith(only)}
+
+
+@pytest.mark.parametrize("name", model_names())
+def test_cse_orders_as_sympy(name, monkeypatch):
+    exprs = kernel_exprs(derivation(name))
+    got = {k: cse(v) for k, v in exprs.items()}
+    monkeypatch.setattr(derive_module, "_canonical_order_memoised", contextlib.nullcontext)
+    want = {k: cse(v) for k, v in exprs.items()}
+    assert got == want
+    assert sp.cse.__module__ == "sympy.simplify.cse_main" and derive_module.cse_main.ordered is sp.ordered
 
 
 @pytest.mark.parametrize("name", model_names())
