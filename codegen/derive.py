@@ -194,14 +194,15 @@ def is_linear(exprs: sp.Matrix, variables: list[sp.Symbol], diff: SharedDiff | N
     for e in exprs:
         for v in variables:
             d = diff(e, v)
-            if any(_numerically_nonzero(diff(d, w), rng) for w in variables):
+            # a second derivative that is 0 as built is zero: no evaluation (nor simplify below) needed
+            if any(_numerically_nonzero(dd, rng) for w in variables if (dd := diff(d, w)) != 0):
                 return False
     for e in exprs:
         if sp.simplify(e.subs(zero)) != 0:
             return False
         for v in variables:
             d = diff(e, v)
-            if any(sp.simplify(diff(d, w)) != 0 for w in variables):
+            if any(sp.simplify(dd) != 0 for w in variables if (dd := diff(d, w)) != 0):
                 return False
     return True
 
