@@ -287,94 +287,152 @@ cdef int _exact_one(const fws_kernel *k, const double *b, const double *c,
     return n_out - 1 if n_out > 0 else -1
 
 
+cdef class ExactGrid:
+    """A linear model's kernel and a merged grid, checked once: what :func:`exact_propagate` needs besides the
+    vehicles. A batch solved chunk by chunk (``reduce=``) builds one and calls :meth:`propagate` per chunk:
+    the checks of the grid's indices and the conversion of its seven arrays cost ~8 us a call, which a chunk
+    of 128 vehicles (~1 ms) paid every time.
+
+    ``hval`` are the distinct step lengths of the merged grid; the propagators of ``hval[stored[s]]`` are
+    stored (slot s), the others computed at every step that needs them: one thread's scratch is
+    :func:`exact_scratch_size` ``(len(stored))`` doubles. The grid has ``len(sidx)`` steps; step k uses slot
+    ``sidx[k]`` if ``sidx[k] >= 0``, else length ``hval[-1 - sidx[k]]``, and input ``u_start[k] + u_slope[k]
+    (t - t_k)``; ``out_slot[k]`` is the output row (of ``n_out``) of grid point k, or -1, and every output row
+    is exactly one grid point's. The arrays are kept, not copied: the caller does not change them.
+    """
+
+    cdef const fws_kernel *k
+    cdef object _keep
+    cdef const double[::1] hval
+    cdef const Py_ssize_t[::1] stored, sidx, out_slot
+    cdef const double[:, ::1] u_start, u_slope
+    cdef readonly Py_ssize_t n_out
+
+    def __init__(self, capsule, const double[::1] hval, const Py_ssize_t[::1] stored, const Py_ssize_t[::1] sidx,
+                 const double[:, ::1] u_start, const double[:, ::1] u_slope, const Py_ssize_t[::1] out_slot,
+                 Py_ssize_t n_out):
+        cdef const fws_kernel *k = kernel_from_capsule(capsule)
+        if not k.linear or k.fn[FWS_FN_F_BZ] == NULL or k.fn[FWS_FN_F_BU] == NULL:
+            raise ValueError(f"model {k.model.decode()}: the exact backend needs a linear model")
+        cdef Py_ssize_t n_int = sidx.shape[0], n_h = hval.shape[0], n_store = stored.shape[0]
+        if n_out < 0 or out_slot.shape[0] != n_int + 1 or u_start.shape[0] != n_int \
+                or u_slope.shape[0] != n_int \
+                or (k.n_u > 0 and (u_start.shape[1] != k.n_u or u_slope.shape[1] != k.n_u)):
+            raise ValueError("exact_propagate: inconsistent array shapes")
+        # indices drive pointer arithmetic in the walk: check them all before any write
+        cdef Py_ssize_t j, r
+        for j in range(n_store):
+            if stored[j] < 0 or stored[j] >= n_h:
+                raise ValueError(f"exact_propagate: stored[{j}] = {stored[j]} is not an index of hval ({n_h} lengths)")
+        for j in range(n_int):
+            if sidx[j] >= n_store or sidx[j] < -n_h:
+                raise ValueError(f"exact_propagate: sidx[{j}] = {sidx[j]} is neither a slot of the {n_store} stored "
+                                 f"propagators nor -1 - an index of hval ({n_h} lengths)")
+        written = np.zeros(n_out, dtype=np.intp)
+        cdef Py_ssize_t[::1] wv = written
+        for j in range(n_int + 1):
+            r = out_slot[j]
+            if r >= n_out or r < -1:
+                raise ValueError(f"exact_propagate: out_slot[{j}] = {r} is not a row of the {n_out} outputs")
+            if r >= 0:
+                wv[r] += 1
+        for r in range(n_out):
+            if wv[r] != 1:  # a row never written would be returned uninitialised
+                if wv[r] == 0:
+                    raise ValueError(f"exact_propagate: output row {r} is not written (no grid point has it)")
+                raise ValueError(f"exact_propagate: output row {r} is written {wv[r]} times")
+        self.k = k
+        self._keep = capsule
+        self.hval, self.stored, self.sidx, self.out_slot = hval, stored, sidx, out_slot
+        self.u_start, self.u_slope = u_start, u_slope
+        self.n_out = n_out
+
+    def propagate(self, const double[:, ::1] b, const double[:, ::1] c, const double[:, ::1] y0,
+                  double[:, :, ::1] out, int n_threads=0, *, int walk=0):
+        """The exact coupled solution of each row of ``b``/``c`` (initial state the row of ``y0``) into ``out``
+        (N, n_out, n_y); returns the first row whose solution holds a non-finite value, or -1. At most
+        ``n_threads`` OpenMP threads run, and never more than the processors, in one parallel region over all
+        rows (dynamic schedule). ``walk`` (for the tests) picks the compiled walk over the grid: 0 the one for
+        the model's sizes, 1 the generic one (state in memory), 2 the state in registers with a runtime n_b
+        (n_z = 2, n_u = 1 only); all give the same bits."""
+        cdef Py_ssize_t N = b.shape[0], i
+        cdef int *bad = <int *>malloc(<size_t>max(N, 1) * sizeof(int))
+        if bad == NULL:
+            raise MemoryError()
+        try:
+            self._run(b, c, y0, out, n_threads, walk, bad)
+            for i in range(N):
+                if bad[i] >= 0:
+                    return i
+            return -1
+        finally:
+            free(bad)
+
+    cdef int _check(self, const double[:, ::1] b, const double[:, ::1] c, const double[:, ::1] y0,
+                    double[:, :, ::1] out, int walk) except -1:
+        cdef const fws_kernel *k = self.k
+        if b.shape[1] != k.n_b or c.shape[0] != b.shape[0] or c.shape[1] != k.n_c or y0.shape[0] != b.shape[0] \
+                or y0.shape[1] != k.n_y or out.shape[0] != b.shape[0] or out.shape[1] != self.n_out \
+                or out.shape[2] != k.n_y:
+            raise ValueError("exact_propagate: inconsistent array shapes")
+        if walk not in (0, 1, 2):
+            raise ValueError(f"exact_propagate: walk = {walk}: accepted 0, 1 or 2")
+        return 0
+
+    cdef int _run(self, const double[:, ::1] b, const double[:, ::1] c, const double[:, ::1] y0,
+                  double[:, :, ::1] out, int n_threads, int walk, int *bad) except -1:
+        """Solve every row into out, bad[i]: the first non-finite output row of row i, or -1."""
+        self._check(b, c, y0, out, walk)
+        cdef const fws_kernel *k = self.k
+        cdef Py_ssize_t N = b.shape[0], n_int = self.sidx.shape[0], n_h = self.hval.shape[0], n_out = self.n_out
+        cdef Py_ssize_t n_store = self.stored.shape[0]
+        cdef int nz = k.n_z, nb = k.n_b, nu = k.n_u, ny = k.n_y
+        if N == 0:
+            return 0
+        cdef Py_ssize_t nscratch = _scratch_doubles(nz, nb, nu, ny, n_store)
+        cdef Py_ssize_t i
+        cdef int nthreads = 1
+        if n_threads > 1 and N > 1:
+            nthreads = <int>min(n_threads, N, max(1, openmp.omp_get_num_procs()))
+        cdef double no_input = 0.0  # a valid address for the input pointers when there is no input (walked by += 0)
+        cdef const double *us = &self.u_start[0, 0] if n_int > 0 and nu > 0 else &no_input
+        cdef const double *ul = &self.u_slope[0, 0] if n_int > 0 and nu > 0 else &no_input
+        cdef const Py_ssize_t *si = &self.sidx[0] if n_int > 0 else NULL
+        cdef const double *hv = &self.hval[0] if n_h > 0 else NULL
+        cdef const Py_ssize_t *st = &self.stored[0] if n_store > 0 else NULL
+        cdef const Py_ssize_t *slots = &self.out_slot[0]
+        cdef double *scratch = <double *>malloc(<size_t>nthreads * <size_t>nscratch * sizeof(double))
+        if scratch == NULL:
+            raise MemoryError(f"exact: cannot allocate {nthreads * nscratch * 8 / 1e6:.3g} MB of propagator scratch "
+                              f"({nthreads} thread(s), {n_store} stored propagators)")
+        try:
+            if nthreads == 1:
+                with nogil:
+                    for i in range(N):
+                        bad[i] = _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, slots,
+                                            &y0[i, 0], &out[i, 0, 0], n_out, scratch, walk)
+            else:
+                # dynamic, one vehicle at a time: a thread the OS deschedules (a shared machine) holds back one
+                # vehicle, not its static half, and the threads finish a chunk of a reduce= batch (a region
+                # each) at most one vehicle (~10 us) apart; taking a vehicle is one atomic add
+                for i in prange(N, nogil=True, schedule="dynamic", chunksize=1, num_threads=nthreads):
+                    bad[i] = _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, slots,
+                                        &y0[i, 0], &out[i, 0, 0], n_out, scratch + threadid() * nscratch, walk)
+        finally:
+            free(scratch)
+        return 0
+
+
 def exact_propagate(capsule, const double[:, ::1] b, const double[:, ::1] c, const double[::1] hval,
                     const Py_ssize_t[::1] stored, const Py_ssize_t[::1] sidx,
                     const double[:, ::1] u_start, const double[:, ::1] u_slope, const Py_ssize_t[::1] out_slot,
                     const double[:, ::1] y0, double[:, :, ::1] out, int n_threads=0, *, int walk=0):
-    """Exact coupled solution for each row of ``b``/``c`` into ``out`` (N, n_out, n_y).
-
-    ``hval`` are the distinct step lengths of the merged grid; the propagators of
-    ``hval[stored[s]]`` are stored (slot s), the others computed at every step that
-    needs them: one thread's scratch is :func:`exact_scratch_size` ``(len(stored))``
-    doubles. The grid has ``len(sidx)`` steps; step k uses slot ``sidx[k]`` if
-    ``sidx[k] >= 0``, else length ``hval[-1 - sidx[k]]``, and input
-    ``u_start[k] + u_slope[k] (t - t_k)``; ``out_slot[k]`` is the output row of
-    grid point k, or -1, and every output row is some grid point's. At most
-    ``n_threads`` OpenMP threads run, and never more than the processors, in one
-    parallel region over all rows (dynamic schedule). Returns an int array (N,):
-    the first output row of each vehicle holding a non-finite value, or -1.
-
-    ``walk`` (for the tests) picks the compiled walk over the grid: 0 the one for the model's sizes, 1 the
-    generic one (state in memory), 2 the state in registers with a runtime n_b (n_z = 2, n_u = 1 only); all
-    give the same bits.
+    """Exact coupled solution for each row of ``b``/``c`` into ``out`` (N, n_out, n_y): the grid's arrays as
+    for :class:`ExactGrid`, the rest as for :meth:`ExactGrid.propagate`. Returns an int array (N,): the first
+    output row of each vehicle holding a non-finite value, or -1.
     """
-    cdef const fws_kernel *k = kernel_from_capsule(capsule)
-    if not k.linear or k.fn[FWS_FN_F_BZ] == NULL or k.fn[FWS_FN_F_BU] == NULL:
-        raise ValueError(f"model {k.model.decode()}: the exact backend needs a linear model")
-    cdef Py_ssize_t N = b.shape[0], n_int = sidx.shape[0], n_h = hval.shape[0], n_out = out.shape[1]
-    cdef Py_ssize_t n_store = stored.shape[0]
-    cdef int nz = k.n_z, nb = k.n_b, nu = k.n_u, ny = k.n_y
-    if b.shape[1] != nb or c.shape[0] != N or c.shape[1] != k.n_c or y0.shape[0] != N \
-            or y0.shape[1] != ny or out.shape[0] != N or out.shape[2] != ny \
-            or out_slot.shape[0] != n_int + 1 or u_start.shape[0] != n_int or u_slope.shape[0] != n_int \
-            or (nu > 0 and (u_start.shape[1] != nu or u_slope.shape[1] != nu)):
-        raise ValueError("exact_propagate: inconsistent array shapes")
-    # indices drive pointer arithmetic below: check them all before any write (C loops: this runs per chunk)
-    cdef Py_ssize_t j, r
-    for j in range(n_store):
-        if stored[j] < 0 or stored[j] >= n_h:
-            raise ValueError(f"exact_propagate: stored[{j}] = {stored[j]} is not an index of hval ({n_h} lengths)")
-    for j in range(n_int):
-        if sidx[j] >= n_store or sidx[j] < -n_h:
-            raise ValueError(f"exact_propagate: sidx[{j}] = {sidx[j]} is neither a slot of the {n_store} stored "
-                             f"propagators nor -1 - an index of hval ({n_h} lengths)")
-    written = np.zeros(n_out, dtype=np.intp)
-    cdef Py_ssize_t[::1] wv = written
-    for j in range(n_int + 1):
-        r = out_slot[j]
-        if r >= n_out or r < -1:
-            raise ValueError(f"exact_propagate: out_slot[{j}] = {r} is not a row of the {n_out} outputs")
-        if r >= 0:
-            wv[r] += 1
-    for r in range(n_out):
-        if wv[r] != 1:  # a row never written would be returned uninitialised
-            if wv[r] == 0:
-                raise ValueError(f"exact_propagate: output row {r} is not written (no grid point has it)")
-            raise ValueError(f"exact_propagate: output row {r} is written {wv[r]} times")
-    if walk not in (0, 1, 2):
-        raise ValueError(f"exact_propagate: walk = {walk}: accepted 0, 1 or 2")
-    cdef Py_ssize_t nscratch = _scratch_doubles(nz, nb, nu, ny, n_store)
-    cdef Py_ssize_t i
-    cdef int nthreads = 1
-    if n_threads > 1 and N > 1:
-        nthreads = <int>min(n_threads, N, max(1, openmp.omp_get_num_procs()))
-    if N == 0:
-        return np.empty(0, dtype=np.intc)
-    cdef double no_input = 0.0  # a valid address for the input pointers when there is no input (walked by += 0)
-    cdef const double *us = &u_start[0, 0] if n_int > 0 and nu > 0 else &no_input
-    cdef const double *ul = &u_slope[0, 0] if n_int > 0 and nu > 0 else &no_input
-    cdef const Py_ssize_t *si = &sidx[0] if n_int > 0 else NULL
-    cdef const double *hv = &hval[0] if n_h > 0 else NULL
-    cdef const Py_ssize_t *st = &stored[0] if n_store > 0 else NULL
-    cdef double *scratch = <double *>malloc(<size_t>nthreads * <size_t>nscratch * sizeof(double))
-    if scratch == NULL:
-        raise MemoryError(f"exact: cannot allocate {nthreads * nscratch * 8 / 1e6:.3g} MB of propagator scratch "
-                          f"({nthreads} thread(s), {n_store} stored propagators)")
-    bad = np.empty(N, dtype=np.intc)
+    cdef ExactGrid grid = ExactGrid(capsule, hval, stored, sidx, u_start, u_slope, out_slot, out.shape[1])
+    bad = np.empty(b.shape[0], dtype=np.intc)
     cdef int[::1] bv = bad
-    try:
-        if nthreads == 1:
-            with nogil:
-                for i in range(N):
-                    bv[i] = _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
-                                       &y0[i, 0], &out[i, 0, 0], n_out, scratch, walk)
-        else:
-            # dynamic, one vehicle at a time: a thread the OS deschedules (a shared machine) holds back one
-            # vehicle, not its static half, and the threads finish a chunk of a reduce= batch (a region each)
-            # at most one vehicle (~10 us) apart; taking a vehicle is one atomic add
-            for i in prange(N, nogil=True, schedule="dynamic", chunksize=1, num_threads=nthreads):
-                bv[i] = _exact_one(k, &b[i, 0], &c[i, 0], n_int, hv, st, n_store, si, us, ul, &out_slot[0],
-                                   &y0[i, 0], &out[i, 0, 0], n_out, scratch + threadid() * nscratch, walk)
-    finally:
-        free(scratch)
+    grid._run(b, c, y0, out, n_threads, walk, &bv[0] if b.shape[0] > 0 else NULL)
     return bad

@@ -84,3 +84,26 @@ def test_every_walk_reports_the_first_non_finite_row(model, nominal, walk):
 def test_walk_is_checked(model):
     with pytest.raises(ValueError, match="walk = 3: accepted 0, 1 or 2"):
         solve(model, "step", walk=3)
+
+
+def test_a_grid_checked_once_solves_chunk_after_chunk_as_one_call(model, nominal):
+    """exact.batch checks the grid once per batch (ExactGrid) and solves each chunk with propagate."""
+    steer, t = MANEUVERS["dwell"]
+    p = exact.plan(t, *steer.table())
+    stored, sidx = exact.propagator_slots(p, exact.stored_propagators(model, p))
+    grid = _core.ExactGrid(model.capsule(), p.hval, stored, sidx, p.u_start, p.u_slope, p.out_slot, p.n_out)
+    P = nominal * np.random.default_rng(8).uniform(0.8, 1.2, (7, model.n_b))
+    P[5, 1] = 1e-250  # I: non-finite part-way
+    c = np.full((7, 1), 70 / 3.6)
+    y0 = np.zeros((7, model.n_y))
+    whole = np.empty((7, len(t), model.n_y))
+    bad = _core.exact_propagate(model.capsule(), P, c, p.hval, stored, sidx, p.u_start, p.u_slope, p.out_slot, y0,
+                                whole, 2)
+    assert np.flatnonzero(bad >= 0).tolist() == [5]
+    chunks = np.empty_like(whole)
+    firsts = [grid.propagate(P[i: i + 3], c[i: i + 3], y0[i: i + 3], chunks[i: i + 3], 2) for i in (0, 3, 6)]
+    assert firsts == [-1, 2, -1]  # the first non-finite row of each chunk
+    np.testing.assert_array_equal(chunks[:5], whole[:5])
+    np.testing.assert_array_equal(chunks[6:], whole[6:])
+    with pytest.raises(ValueError, match="inconsistent array shapes"):
+        grid.propagate(P, c, y0, np.empty((7, len(t) + 1, model.n_y)))

@@ -18,7 +18,6 @@ from __future__ import annotations
 import os
 import threading
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -233,33 +232,33 @@ def batch(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray | None
         setup.y0.setflags(write=False)
     if out is None:
         out = np.empty((n, setup.plan.n_out, problem.model.n_y))
-    p = setup.plan
-    bad = _core.exact_propagate(setup.capsule, b, c, p.hval, setup.stored, setup.sidx, p.u_start, p.u_slope,
-                                p.out_slot, setup.y0[:n], out, n_threads)
-    return _checked(out, bad, first_row)
+    first = setup.grid.propagate(b, c, setup.y0[:n], out, n_threads)
+    if first >= 0:
+        check_finite(out[first: first + 1], "exact", first_row=first_row + first)
+    return out
 
 
 @dataclass
 class _BatchSetup:
-    """What every chunk of one batch shares: the plan, the stored propagators, rows of the initial state."""
+    """What every chunk of one batch shares: the plan and its compiled grid, rows of the initial state."""
 
     plan: Plan
-    capsule: Any
-    stored: np.ndarray  # propagator_slots of the stored count
-    sidx: np.ndarray
+    grid: _core.ExactGrid  # the plan with the stored count's propagator slots, checked once for the model
     y0: np.ndarray  # problem.y0 repeated for as many rows as a chunk has needed (read-only)
 
 
 def _batch_setup(problem: Problem) -> _BatchSetup:
     """The setup of ``problem``'s batch, kept on the (frozen, validated) problem: simulate_batch and
-    iter_batch solve chunk after chunk of one problem, and the plan lookup, the propagator count and the
-    initial states would otherwise be redone for each."""
+    iter_batch solve chunk after chunk of one problem, and the plan lookup, the propagator count, the checks
+    of the grid and the initial states would otherwise be redone for each."""
     setup = problem.__dict__.get("_exact_batch")
     if setup is None:
         _require_linear(problem.model)
         p = plan(problem.t, problem.input_times, problem.input_values)
         stored, sidx = propagator_slots(p, stored_propagators(problem.model, p))
-        setup = _BatchSetup(p, problem.model.capsule(), stored, sidx, np.empty((0, problem.model.n_y)))
+        grid = _core.ExactGrid(problem.model.capsule(), p.hval, stored, sidx, p.u_start, p.u_slope, p.out_slot,
+                               p.n_out)
+        setup = _BatchSetup(p, grid, np.empty((0, problem.model.n_y)))
         object.__setattr__(problem, "_exact_batch", setup)
     return setup
 
