@@ -44,6 +44,8 @@ cdef extern from "fwsens_exact.h":
     void fws_transpose_L(int nz, int nb, int m, double *L, double *tmp) noexcept nogil
     void _propagators "fws_propagators"(int nz, int nb, int m, const double *At, const double *Ap, const double *G,
                                         double h, double *E, double *P, double *L, double *work) noexcept nogil
+    int fws_exact_use_avx(int want) noexcept nogil
+    int fws_avx
     void fws_exact_walk(int walk, int nz, int nb, int nu, const double *At, const double *Ap, const double *G,
                         double *E, double *P, double *Lt, ptrdiff_t n_store, const double *hval, const ptrdiff_t *sidx,
                         ptrdiff_t n_int, const double *u_start, const double *u_slope, const ptrdiff_t *out_slot,
@@ -51,6 +53,18 @@ cdef extern from "fwsens_exact.h":
                         double *last) noexcept nogil
 
 KERNEL_ABI = FWS_KERNEL_ABI
+fws_exact_use_avx(1)  # the AVX versions of the exact propagator's loops where the processor has AVX
+
+
+def exact_avx(use=None):
+    """Whether the exact propagator runs its AVX versions (x86-64 with AVX; the same bits as the others).
+
+    ``use`` (for the tests and benchmarks) switches them off (False) or on (True, where available); returns
+    whether they run. Not thread-safe: switch only while no :func:`exact_propagate` runs.
+    """
+    if use is not None:
+        fws_exact_use_avx(1 if use else 0)
+    return bool(fws_avx)
 #: Names of the kernel functions, in the order of the generated function table.
 KERNEL_FUNCTIONS = kernel_function_names()
 

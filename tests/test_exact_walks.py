@@ -2,8 +2,9 @@
 
 The walk for the shipped models' shape (n_z = 2, n_u = 1: the state in registers, n_b fixed at compile time for
 6, 7 and 8), the same with a runtime n_b, and the generic one (the state in memory, any sizes) run the same
-operations in the same order. The exact backend is the reference every integrator is tested against, so a
-difference in the last bit between them, or between 1 and 2 threads, is a bug, not rounding.
+operations in the same order, as do the SSE2 and AVX versions of the walk and of the propagators. The exact
+backend is the reference every integrator is tested against, so a difference in the last bit between them, or
+between 1 and 2 threads, is a bug, not rounding.
 """
 
 from __future__ import annotations
@@ -15,6 +16,19 @@ import fwsens
 from fwsens import _core
 from fwsens.maneuvers import SineWithDwell, StepSteer, Tabulated
 from fwsens.solvers import exact
+
+AVX = _core.exact_avx()  # as imported: where the processor has AVX, its versions run
+ISAS = [pytest.param(False, id="sse2"),
+        pytest.param(True, id="avx", marks=pytest.mark.skipif(not AVX, reason="no AVX on this processor"))]
+
+
+@pytest.fixture(params=ISAS)
+def isa(request):
+    """Each test once with the AVX versions off, once on (where the processor has them)."""
+    _core.exact_avx(request.param)
+    yield request.param
+    _core.exact_avx(AVX)
+
 
 LINEAR = [(name, variant) for name in fwsens.available_models() for variant in fwsens.load_model(name).variants
           if fwsens.load_model(name, variant=variant).linear]
@@ -54,23 +68,32 @@ def solve(model: fwsens.Model, maneuver: str, walk: int, n_threads: int = 1, n_s
 @pytest.mark.parametrize("name, variant", LINEAR, ids=[f"{n}{':' + v if v else ''}" for n, v in LINEAR])
 def test_every_walk_gives_the_same_bits(name, variant, maneuver):
     model = fwsens.load_model(name, variant=variant)
-    ref, bad = solve(model, maneuver, walk=0)
-    assert np.all(bad == -1) and np.all(np.isfinite(ref))
-    for walk in (1, 2):
-        np.testing.assert_array_equal(solve(model, maneuver, walk)[0], ref, err_msg=f"walk {walk}")
-    np.testing.assert_array_equal(solve(model, maneuver, walk=0, n_threads=2)[0], ref, err_msg="2 threads")
+    _core.exact_avx(False)
+    try:
+        ref, bad = solve(model, maneuver, walk=0)
+        assert np.all(bad == -1) and np.all(np.isfinite(ref))
+        for avx in (False, True) if AVX else (False,):
+            _core.exact_avx(avx)
+            for walk in (0, 1, 2):
+                np.testing.assert_array_equal(solve(model, maneuver, walk)[0], ref, err_msg=f"walk {walk}, avx {avx}")
+            np.testing.assert_array_equal(solve(model, maneuver, walk=0, n_threads=2)[0], ref,
+                                          err_msg=f"2 threads, avx {avx}")
+    finally:
+        _core.exact_avx(AVX)
 
 
 @pytest.mark.parametrize("walk", [0, 1, 2])
 @pytest.mark.parametrize("n_store", [0, 1, 3])
-def test_propagators_computed_when_taken_give_the_same_bits(model, walk, n_store):
+def test_propagators_computed_when_taken_give_the_same_bits(model, walk, n_store, isa):
     """Steps without a stored propagator compute theirs into the spare slot, inside the walk."""
+    _core.exact_avx(False)
     ref, _ = solve(model, "logged", walk=0)
+    _core.exact_avx(isa)
     np.testing.assert_array_equal(solve(model, "logged", walk, n_store=n_store)[0], ref)
 
 
 @pytest.mark.parametrize("walk", [0, 1, 2])
-def test_every_walk_reports_the_first_non_finite_row(model, nominal, walk):
+def test_every_walk_reports_the_first_non_finite_row(model, nominal, walk, isa):
     """Non-finite values are absorbing in every walk: the check of the last state finds a vehicle whose
     yaw dynamics overflow part-way, and the row it names is the first non-finite one."""
     P = np.tile(nominal, (5, 1))
@@ -86,7 +109,7 @@ def test_walk_is_checked(model):
         solve(model, "step", walk=3)
 
 
-def test_a_grid_checked_once_solves_chunk_after_chunk_as_one_call(model, nominal):
+def test_a_grid_checked_once_solves_chunk_after_chunk_as_one_call(model, nominal, isa):
     """exact.batch checks the grid once per batch (ExactGrid) and solves each chunk with propagate."""
     steer, t = MANEUVERS["dwell"]
     p = exact.plan(t, *steer.table())
@@ -107,3 +130,9 @@ def test_a_grid_checked_once_solves_chunk_after_chunk_as_one_call(model, nominal
     np.testing.assert_array_equal(chunks[6:], whole[6:])
     with pytest.raises(ValueError, match="inconsistent array shapes"):
         grid.propagate(P, c, y0, np.empty((7, len(t) + 1, model.n_y)))
+
+
+def test_avx_is_used_where_the_processor_has_it():
+    """Switched off and on again it is what import chose (the build is for any x86-64; AVX is chosen at run time)."""
+    assert _core.exact_avx(False) is False
+    assert _core.exact_avx(True) is AVX

@@ -59,6 +59,46 @@ static FWS_ALWAYS_INLINE fws_v2 fws_max2(fws_v2 a, fws_v2 b)  /* FWS_MAX(a, b) l
 }
 #endif
 
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__AVX__)
+/* The hot loops also in an AVX version (function attribute target("avx"), chosen at run time: the build is for
+ * any x86-64): four lanes of the same scalar expressions, the same bits (AVX has no fused multiply-add; FMA is
+ * never enabled). */
+#define FWS_AVX_VERSION 1
+#define FWS_TARGET_AVX __attribute__((target("avx")))
+/* four-lane values never pass through a function call (macros, not functions: GCC notes the ABI of 32-byte
+ * arguments otherwise) */
+typedef double fws_v4 __attribute__((vector_size(32)));
+typedef long long fws_v4l __attribute__((vector_size(32)));
+#define FWS_V4(x) ((fws_v4){(x), (x), (x), (x)})
+#define fws_load4(p) __extension__({ fws_v4 v4_; memcpy(&v4_, (p), sizeof v4_); v4_; })
+#define fws_store4(p, v) do { const fws_v4 v4_ = (v); memcpy((p), &v4_, sizeof v4_); } while (0)
+#define FWS_MAGNITUDE4 ((fws_v4l){0x7fffffffffffffffLL, 0x7fffffffffffffffLL, 0x7fffffffffffffffLL, \
+                                  0x7fffffffffffffffLL})
+#define fws_abs4(x) ((fws_v4)((fws_v4l)(x) & FWS_MAGNITUDE4))  /* fabs, lane by lane */
+#define fws_max4(a, b) __extension__({ /* FWS_MAX(a, b) lane by lane */                                  \
+    const fws_v4 a4_ = (a), b4_ = (b);                                                                    \
+    const fws_v4l gt4_ = (fws_v4l)(b4_ > a4_);                                                            \
+    (fws_v4)(((fws_v4l)b4_ & gt4_) | ((fws_v4l)a4_ & ~gt4_));                                             \
+})
+#else
+#define FWS_AVX_VERSION 0
+#endif
+
+/* 1 where the AVX versions run (set once at import by fws_exact_use_avx; the tests switch it) */
+static int fws_avx = 0;
+
+static int fws_exact_use_avx(int want)
+{
+#if FWS_AVX_VERSION
+    __builtin_cpu_init();
+    fws_avx = want && __builtin_cpu_supports("avx");
+#else
+    (void)want;
+    fws_avx = 0;
+#endif
+    return fws_avx;
+}
+
 static inline void fws_exact_step_generic(int nz, int nb, int m, const double *restrict E,
                                           const double *restrict P, const double *restrict Lt,
                                           const double *restrict x, const double *restrict y,
@@ -256,15 +296,44 @@ static FWS_ALWAYS_INLINE void fws_matmul_2x2(const double *restrict a, const dou
     fws_store2(c + 2, FWS_V2(0.0) + FWS_V2(a[2]) * b0 + FWS_V2(a[3]) * b1);
 }
 
-/* fws_propagators_sized(2, nb, 4, ...) two entries a lane: the same operations on each entry in the same order
- * (the largest magnitudes, mag and tot, are maxima of the same values: FWS_MAX never takes a NaN, so the order in
- * which they are taken does not matter), the same bits. */
-static FWS_ALWAYS_INLINE void fws_propagators_2_4(int nb, const double *restrict At, const double *restrict Ap,
-                                                  const double *restrict G, double h, double *restrict E,
-                                                  double *restrict P, double *restrict L, double *restrict work)
+#if FWS_AVX_VERSION
+/* fws_matmul_x4 four columns a lane */
+static FWS_ALWAYS_INLINE void fws_matmul_x4w(const double *restrict a, const double *restrict b, double *restrict c,
+                                             int n, int k)
+{
+    int i, q;
+    for (i = 0; i < n; i++) {
+        fws_v4 acc = FWS_V4(0.0);
+        for (q = 0; q < k; q++) acc = acc + FWS_V4(a[i * k + q]) * fws_load4(b + q * 4);
+        fws_store4(c + i * 4, acc);
+    }
+}
+#endif
+
+/* c (n x 4) = a (n x k) b (k x 4) as fws_matmul, four lanes when wide */
+static FWS_ALWAYS_INLINE void fws_mm4(int wide, const double *restrict a, const double *restrict b,
+                                      double *restrict c, int n, int k)
+{
+#if FWS_AVX_VERSION
+    if (wide) {
+        fws_matmul_x4w(a, b, c, n, k);
+        return;
+    }
+#endif
+    (void)wide;
+    fws_matmul_x4(a, b, c, n, k);
+}
+
+/* fws_propagators_sized(2, nb, 4, ...) two entries a lane (four when wide): the same operations on each entry in
+ * the same order (the largest magnitudes, mag and tot, are maxima of the same values: FWS_MAX never takes a NaN,
+ * so the order in which they are taken does not matter), the same bits. */
+static FWS_ALWAYS_INLINE void fws_propagators_2_4(int wide, int nb, const double *restrict At,
+                                                  const double *restrict Ap, const double *restrict G, double h,
+                                                  double *restrict E, double *restrict P, double *restrict L,
+                                                  double *restrict work)
 {
     int i, j, q, s, kk;
-    double theta = 0.0, row, hs, f;
+    double theta = 0.0, row, hs, f, mg, tt;
     const int nl = nb * 8;
     for (i = 0; i < 4; i++) {
         row = 0.0;
@@ -297,50 +366,107 @@ static FWS_ALWAYS_INLINE void fws_propagators_2_4(int nb, const double *restrict
     for (kk = 1; kk < FWS_TAYLOR_MAX + 1; kk++) {
         f = hs / kk;
         const fws_v2 F = FWS_V2(f);
-        fws_v2 mag = FWS_V2(0.0), tot = FWS_V2(0.0);
         for (j = 0; j < nb; j++) {
-            fws_matmul_x4(G + j * 8, tE, nL + j * 8, 2, 4);
-            fws_matmul_x4(Ap, tL + j * 8, tmp, 2, 2);
+            fws_mm4(wide, G + j * 8, tE, nL + j * 8, 2, 4);
+            fws_mm4(wide, Ap, tL + j * 8, tmp, 2, 2);
             for (i = 0; i < 8; i += 2)
                 fws_store2(nL + j * 8 + i, F * (fws_load2(nL + j * 8 + i) + fws_load2(tmp + i)));
         }
-        fws_matmul_x4(tE, At, nE, 4, 4);
+        fws_mm4(wide, tE, At, nE, 4, 4);
         fws_matmul_2x2(Ap, tP, nP);
-        for (i = 0; i < 16; i += 2) {
-            const fws_v2 t = F * fws_load2(nE + i), e = fws_load2(E + i) + t;
-            fws_store2(tE + i, t);
-            fws_store2(E + i, e);
-            mag = fws_max2(mag, fws_abs2(t));
-            tot = fws_max2(tot, fws_abs2(e));
+#if FWS_AVX_VERSION
+        if (wide) {
+            const fws_v4 F4 = FWS_V4(f);
+            fws_v4 mag = FWS_V4(0.0), tot = FWS_V4(0.0), t, e;
+            for (i = 0; i < 16; i += 4) {
+                t = F4 * fws_load4(nE + i);
+                e = fws_load4(E + i) + t;
+                fws_store4(tE + i, t);
+                fws_store4(E + i, e);
+                mag = fws_max4(mag, fws_abs4(t));
+                tot = fws_max4(tot, fws_abs4(e));
+            }
+            t = F4 * fws_load4(nP);
+            e = fws_load4(P) + t;
+            fws_store4(tP, t);
+            fws_store4(P, e);
+            mag = fws_max4(mag, fws_abs4(t));
+            tot = fws_max4(tot, fws_abs4(e));
+            for (i = 0; i < nl; i += 4) {
+                t = fws_load4(nL + i);
+                e = fws_load4(L + i) + t;
+                fws_store4(tL + i, t);
+                fws_store4(L + i, e);
+                mag = fws_max4(mag, fws_abs4(t));
+                tot = fws_max4(tot, fws_abs4(e));
+            }
+            mg = FWS_MAX(FWS_MAX(mag[0], mag[1]), FWS_MAX(mag[2], mag[3]));
+            tt = FWS_MAX(FWS_MAX(tot[0], tot[1]), FWS_MAX(tot[2], tot[3]));
+        } else
+#endif
+        {
+            fws_v2 mag = FWS_V2(0.0), tot = FWS_V2(0.0);
+            for (i = 0; i < 16; i += 2) {
+                const fws_v2 t = F * fws_load2(nE + i), e = fws_load2(E + i) + t;
+                fws_store2(tE + i, t);
+                fws_store2(E + i, e);
+                mag = fws_max2(mag, fws_abs2(t));
+                tot = fws_max2(tot, fws_abs2(e));
+            }
+            for (i = 0; i < 4; i += 2) {
+                const fws_v2 t = F * fws_load2(nP + i), e = fws_load2(P + i) + t;
+                fws_store2(tP + i, t);
+                fws_store2(P + i, e);
+                mag = fws_max2(mag, fws_abs2(t));
+                tot = fws_max2(tot, fws_abs2(e));
+            }
+            for (i = 0; i < nl; i += 2) {
+                const fws_v2 t = fws_load2(nL + i), e = fws_load2(L + i) + t;
+                fws_store2(tL + i, t);
+                fws_store2(L + i, e);
+                mag = fws_max2(mag, fws_abs2(t));
+                tot = fws_max2(tot, fws_abs2(e));
+            }
+            mg = FWS_MAX(mag[0], mag[1]);
+            tt = FWS_MAX(tot[0], tot[1]);
         }
-        for (i = 0; i < 4; i += 2) {
-            const fws_v2 t = F * fws_load2(nP + i), e = fws_load2(P + i) + t;
-            fws_store2(tP + i, t);
-            fws_store2(P + i, e);
-            mag = fws_max2(mag, fws_abs2(t));
-            tot = fws_max2(tot, fws_abs2(e));
-        }
-        for (i = 0; i < nl; i += 2) {
-            const fws_v2 t = fws_load2(nL + i), e = fws_load2(L + i) + t;
-            fws_store2(tL + i, t);
-            fws_store2(L + i, e);
-            mag = fws_max2(mag, fws_abs2(t));
-            tot = fws_max2(tot, fws_abs2(e));
-        }
-        if (FWS_MAX(mag[0], mag[1]) <= 1e-18 * FWS_MAX(tot[0], tot[1])) break;
+        if (mg <= 1e-18 * tt) break;
     }
     for (kk = 0; kk < s; kk++) {
         for (j = 0; j < nb; j++) {
-            fws_matmul_x4(L + j * 8, E, nL, 2, 4);
-            fws_matmul_x4(P, L + j * 8, tmp, 2, 2);
+            fws_mm4(wide, L + j * 8, E, nL, 2, 4);
+            fws_mm4(wide, P, L + j * 8, tmp, 2, 2);
             for (i = 0; i < 8; i += 2) fws_store2(L + j * 8 + i, fws_load2(nL + i) + fws_load2(tmp + i));
         }
-        fws_matmul_x4(E, E, nE, 4, 4);
+        fws_mm4(wide, E, E, nE, 4, 4);
         memcpy(E, nE, 16 * sizeof(double));
         fws_matmul_2x2(P, P, nP);
         memcpy(P, nP, 4 * sizeof(double));
     }
 }
+
+/* fws_propagators for nz = 2, m = 4: the shipped models' n_b at compile time */
+#define FWS_PROPAGATORS_2_4(wide)                                                                               \
+    switch (nb) {                                                                                               \
+    case 6: fws_propagators_2_4(wide, 6, At, Ap, G, h, E, P, L, work); return;                                  \
+    case 7: fws_propagators_2_4(wide, 7, At, Ap, G, h, E, P, L, work); return;                                  \
+    case 8: fws_propagators_2_4(wide, 8, At, Ap, G, h, E, P, L, work); return;                                  \
+    default: fws_propagators_2_4(wide, nb, At, Ap, G, h, E, P, L, work); return;                                \
+    }
+
+static void fws_propagators_2_4_sse2(int nb, const double *At, const double *Ap, const double *G, double h,
+                                     double *E, double *P, double *L, double *work)
+{
+    FWS_PROPAGATORS_2_4(0)
+}
+
+#if FWS_AVX_VERSION
+static FWS_TARGET_AVX void fws_propagators_2_4_avx(int nb, const double *At, const double *Ap, const double *G,
+                                                   double h, double *E, double *P, double *L, double *work)
+{
+    FWS_PROPAGATORS_2_4(1)
+}
+#endif
 #endif
 
 static void fws_propagators(int nz, int nb, int m, const double *At, const double *Ap, const double *G, double h,
@@ -348,12 +474,13 @@ static void fws_propagators(int nz, int nb, int m, const double *At, const doubl
 {
     if (nz == 2 && m == 4) {
 #if defined(__GNUC__)
-        switch (nb) {  /* the shipped models' n_b, as fws_exact_walk */
-        case 6: fws_propagators_2_4(6, At, Ap, G, h, E, P, L, work); return;
-        case 7: fws_propagators_2_4(7, At, Ap, G, h, E, P, L, work); return;
-        case 8: fws_propagators_2_4(8, At, Ap, G, h, E, P, L, work); return;
-        default: fws_propagators_2_4(nb, At, Ap, G, h, E, P, L, work); return;
+#if FWS_AVX_VERSION
+        if (fws_avx) {
+            fws_propagators_2_4_avx(nb, At, Ap, G, h, E, P, L, work);
+            return;
         }
+#endif
+        fws_propagators_2_4_sse2(nb, At, Ap, G, h, E, P, L, work);
 #else
         fws_propagators_sized(2, nb, 4, At, Ap, G, h, E, P, L, work);
 #endif
@@ -502,6 +629,119 @@ static FWS_ALWAYS_INLINE void fws_walk_2_1(int nb, const double *restrict At, co
 #endif
 }
 
+#if FWS_AVX_VERSION
+/* fws_walk_2_1 four lanes at a time: the design variables in n4 groups of four, then n2 (0 or 1) pairs, then
+ * n1 (0 or 1) single; each lane the same expression as there */
+static FWS_ALWAYS_INLINE void fws_walk_2_1_v4(int nb, const double *restrict At, const double *restrict Ap,
+                                              const double *restrict G, double *restrict E, double *restrict P,
+                                              double *restrict Lt, ptrdiff_t n_store, const double *restrict hval,
+                                              const ptrdiff_t *restrict sidx, ptrdiff_t n_int,
+                                              const double *restrict u_start, const double *restrict u_slope,
+                                              const ptrdiff_t *restrict out_slot, const double *restrict y0,
+                                              double *restrict out, double *restrict work, double *restrict last)
+{
+    const int ny = 2 * (1 + nb), n4 = nb / 4, n2 = (nb % 4) / 2, n1 = nb % 2, o2 = 4 * n4, o1 = nb - 1;
+    const ptrdiff_t sL = (ptrdiff_t)nb * 8;
+    double z0 = y0[0], z1 = y0[1], s0o = 0.0, s1o = 0.0;
+    fws_v4 s0[FWS_NB_REGISTERS / 4], s1[FWS_NB_REGISTERS / 4];
+    fws_v2 s0p = FWS_V2(0.0), s1p = FWS_V2(0.0);
+    ptrdiff_t k;
+    int j;
+    for (j = 0; j < n4; j++) {
+        s0[j] = fws_load4(y0 + 2 + 4 * j);
+        s1[j] = fws_load4(y0 + 2 + nb + 4 * j);
+    }
+    if (n2) {
+        s0p = fws_load2(y0 + 2 + o2);
+        s1p = fws_load2(y0 + 2 + nb + o2);
+    }
+    if (n1) {
+        s0o = y0[2 + o1];
+        s1o = y0[2 + nb + o1];
+    }
+    for (k = 0; k < n_int; k++) {
+        ptrdiff_t ps = sidx[k];
+        if (ps < 0) {  /* a length without a stored propagator: computed now, into the spare slot */
+            fws_propagators(2, nb, 4, At, Ap, G, hval[-1 - ps], E + n_store * 16, P + n_store * 4,
+                            Lt + n_store * sL, work);
+            fws_transpose_L(2, nb, 4, Lt + n_store * sL, work);
+            ps = n_store;
+        }
+        const double *restrict e = E + ps * 16, *restrict p = P + ps * 4, *restrict a = Lt + ps * sL;
+        const double x0 = z0, x1 = z1, x2 = u_start[k], x3 = u_slope[k];
+        const double p00 = p[0], p01 = p[1], p10 = p[2], p11 = p[3];
+        z0 = e[0] * x0 + e[1] * x1 + e[2] * x2 + e[3] * x3;
+        z1 = e[4] * x0 + e[5] * x1 + e[6] * x2 + e[7] * x3;
+        {
+            const fws_v4 X0 = FWS_V4(x0), X1 = FWS_V4(x1), X2 = FWS_V4(x2), X3 = FWS_V4(x3);
+            const fws_v4 P00 = FWS_V4(p00), P01 = FWS_V4(p01), P10 = FWS_V4(p10), P11 = FWS_V4(p11);
+            for (j = 0; j < n4; j++) {
+                const int o = 4 * j;
+                const fws_v4 n0 = fws_load4(a + o) * X0 + fws_load4(a + nb + o) * X1 + fws_load4(a + 2 * nb + o) * X2
+                                  + fws_load4(a + 3 * nb + o) * X3 + P00 * s0[j] + P01 * s1[j];
+                const fws_v4 n1v = fws_load4(a + 4 * nb + o) * X0 + fws_load4(a + 5 * nb + o) * X1
+                                   + fws_load4(a + 6 * nb + o) * X2 + fws_load4(a + 7 * nb + o) * X3 + P10 * s0[j]
+                                   + P11 * s1[j];
+                s0[j] = n0;
+                s1[j] = n1v;
+            }
+        }
+        if (n2) {
+            const int o = o2;
+            const fws_v2 X0 = FWS_V2(x0), X1 = FWS_V2(x1), X2 = FWS_V2(x2), X3 = FWS_V2(x3);
+            const fws_v2 n0 = fws_load2(a + o) * X0 + fws_load2(a + nb + o) * X1 + fws_load2(a + 2 * nb + o) * X2
+                              + fws_load2(a + 3 * nb + o) * X3 + FWS_V2(p00) * s0p + FWS_V2(p01) * s1p;
+            const fws_v2 n1v = fws_load2(a + 4 * nb + o) * X0 + fws_load2(a + 5 * nb + o) * X1
+                               + fws_load2(a + 6 * nb + o) * X2 + fws_load2(a + 7 * nb + o) * X3 + FWS_V2(p10) * s0p
+                               + FWS_V2(p11) * s1p;
+            s0p = n0;
+            s1p = n1v;
+        }
+        if (n1) {
+            const int o = o1;
+            const double n0 = a[o] * x0 + a[nb + o] * x1 + a[2 * nb + o] * x2 + a[3 * nb + o] * x3 + p00 * s0o
+                              + p01 * s1o;
+            const double n1v = a[4 * nb + o] * x0 + a[5 * nb + o] * x1 + a[6 * nb + o] * x2 + a[7 * nb + o] * x3
+                               + p10 * s0o + p11 * s1o;
+            s0o = n0;
+            s1o = n1v;
+        }
+        const ptrdiff_t slot = out_slot[k];
+        if (slot >= 0) {
+            double *restrict row = out + slot * ny;
+            row[0] = z0;
+            row[1] = z1;
+            for (j = 0; j < n4; j++) {
+                fws_store4(row + 2 + 4 * j, s0[j]);
+                fws_store4(row + 2 + nb + 4 * j, s1[j]);
+            }
+            if (n2) {
+                fws_store2(row + 2 + o2, s0p);
+                fws_store2(row + 2 + nb + o2, s1p);
+            }
+            if (n1) {
+                row[2 + o1] = s0o;
+                row[2 + nb + o1] = s1o;
+            }
+        }
+    }
+    last[0] = z0;
+    last[1] = z1;
+    for (j = 0; j < n4; j++) {
+        fws_store4(last + 2 + 4 * j, s0[j]);
+        fws_store4(last + 2 + nb + 4 * j, s1[j]);
+    }
+    if (n2) {
+        fws_store2(last + 2 + o2, s0p);
+        fws_store2(last + 2 + nb + o2, s1p);
+    }
+    if (n1) {
+        last[2 + o1] = s0o;
+        last[2 + nb + o1] = s1o;
+    }
+}
+#endif
+
 static void fws_walk_memory(int nz, int nb, int nu, const double *restrict At, const double *restrict Ap,
                             const double *restrict G, double *restrict E, double *restrict P, double *restrict Lt,
                             ptrdiff_t n_store, const double *restrict hval, const ptrdiff_t *restrict sidx,
@@ -540,6 +780,40 @@ static void fws_walk_memory(int nz, int nb, int nu, const double *restrict At, c
     memcpy(last, cur, (size_t)ny * sizeof(double));
 }
 
+/* the register walks for n_z = 2, n_u = 1: the shipped models' n_b (bicycle_fws and _rws 6, bicycle_4ws 7,
+ * bicycle_4ws_speed 8) at compile time, any other (or walk 2) at run time */
+#define FWS_WALK_2_1(fn)                                                                                        \
+    switch (walk == 2 ? -1 : nb) {                                                                              \
+    case 6: fn(6, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out, work,   \
+               last); return;                                                                                   \
+    case 7: fn(7, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out, work,   \
+               last); return;                                                                                   \
+    case 8: fn(8, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out, work,   \
+               last); return;                                                                                   \
+    default: fn(nb, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out, work, \
+                last); return;                                                                                  \
+    }
+
+static void fws_walk_2_1_sse2(int walk, int nb, const double *At, const double *Ap, const double *G, double *E,
+                              double *P, double *Lt, ptrdiff_t n_store, const double *hval, const ptrdiff_t *sidx,
+                              ptrdiff_t n_int, const double *u_start, const double *u_slope,
+                              const ptrdiff_t *out_slot, const double *y0, double *out, double *work, double *last)
+{
+    FWS_WALK_2_1(fws_walk_2_1)
+}
+
+#if FWS_AVX_VERSION
+static FWS_TARGET_AVX void fws_walk_2_1_avx(int walk, int nb, const double *At, const double *Ap, const double *G,
+                                            double *E, double *P, double *Lt, ptrdiff_t n_store,
+                                            const double *hval, const ptrdiff_t *sidx, ptrdiff_t n_int,
+                                            const double *u_start, const double *u_slope,
+                                            const ptrdiff_t *out_slot, const double *y0, double *out, double *work,
+                                            double *last)
+{
+    FWS_WALK_2_1(fws_walk_2_1_v4)
+}
+#endif
+
 /* walk: 0 the path for these sizes (below); 1 the state in memory (fws_exact_step), 2 the state in registers with a
  * runtime n_b (nz = 2, nu = 1, nb <= FWS_NB_REGISTERS; else as 1) - the tests check that all give the same bits */
 static void fws_exact_walk(int walk, int nz, int nb, int nu, const double *At, const double *Ap, const double *G,
@@ -549,16 +823,16 @@ static void fws_exact_walk(int walk, int nz, int nb, int nu, const double *At, c
                            double *work, double *last)
 {
     if (walk != 1 && nz == 2 && nu == 1 && nb <= FWS_NB_REGISTERS) {
-        switch (walk == 2 ? -1 : nb) {  /* the shipped models: bicycle_fws and _rws 6, bicycle_4ws 7, _4ws_speed 8 */
-        case 6: fws_walk_2_1(6, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out,
-                             work, last); return;
-        case 7: fws_walk_2_1(7, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out,
-                             work, last); return;
-        case 8: fws_walk_2_1(8, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out,
-                             work, last); return;
-        default: fws_walk_2_1(nb, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0,
-                              out, work, last); return;
+#if FWS_AVX_VERSION
+        if (fws_avx) {
+            fws_walk_2_1_avx(walk, nb, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot,
+                             y0, out, work, last);
+            return;
         }
+#endif
+        fws_walk_2_1_sse2(walk, nb, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0,
+                          out, work, last);
+        return;
     }
     fws_walk_memory(nz, nb, nu, At, Ap, G, E, P, Lt, n_store, hval, sidx, n_int, u_start, u_slope, out_slot, y0, out,
                     xs, sv, sn, work, last);
