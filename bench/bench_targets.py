@@ -194,10 +194,20 @@ def batches(n: int) -> None:
     m = 1000
     b, c_ = np.ascontiguousarray(P[:m]), np.ascontiguousarray((v[:m] / 3.6)[:, None])
     y0, o = np.zeros((m, model.n_y)), np.empty((m, len(T), model.n_y))
-    cpu, _ = timed(lambda: _core.exact_propagate(model.capsule(), b, c_, p.hval, stored, sidx, p.u_start,
-                                                 p.u_slope, p.out_slot, y0, o, 1), 7)
+    avx = _core.exact_avx()
+
+    def propagate(use_avx: bool) -> None:
+        _core.exact_avx(use_avx)
+        _core.exact_propagate(model.capsule(), b, c_, p.hval, stored, sidx, p.u_start, p.u_slope, p.out_slot, y0, o, 1)
+
+    try:  # as shipped (AVX where the processor has it), and the SSE2 versions beside it
+        got = interleaved({isa: (lambda isa=isa: propagate(isa)) for isa in {avx, False}}, 7)
+    finally:
+        _core.exact_avx(avx)
+    cpu = got[avx][0]
     add("exact propagator per vehicle (C, 1 thread)", f"{1e6 * cpu / m:.1f} us", "<= 9.3 us (a fixed-size C version)",
-        1e6 * cpu / m <= 9.3)
+        1e6 * cpu / m <= 9.3, f"({'AVX' if avx else 'SSE2'} versions; SSE2 {1e6 * got[False][0] / m:.1f} us, the "
+        "same bits)" if avx else "(SSE2 versions: the processor has no AVX)")
 
 
 def nonlinear_batches(n: int) -> None:
