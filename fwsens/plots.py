@@ -923,6 +923,16 @@ class FigurePool:
     def __exit__(self, exc_type: object, *rest: object) -> None:
         if self._pool is not None:
             pool, self._pool = self._pool, None
+            if exc_type is not None and not self._futures:
+                # nothing submitted (an interrupt while the caller imports or computes its first run): the workers
+                # have nothing to finish, so they are killed (they ignore SIGTERM) instead of waited for through
+                # their warm-up (~1 s)
+                stop = getattr(pool, "kill_workers", None)  # Python 3.14
+                if stop is not None:
+                    stop()
+                else:
+                    for process in list((getattr(pool, "_processes", None) or {}).values()):
+                        process.kill()
             pool.shutdown(wait=True, cancel_futures=exc_type is not None)
 
 

@@ -361,6 +361,19 @@ def test_a_figure_pool_writes_what_one_process_writes_and_stops_its_workers_on_a
     assert len(written) < 8 and set(dropped.iterdir()) == written  # of 4 x len(specs): those not started dropped
 
 
+def test_an_interrupt_before_any_figure_kills_the_warming_workers_instead_of_waiting_for_them():
+    """A warm pool left on an error before any job was submitted (SIGTERM while the command imports): its workers
+    have nothing to finish and are killed, not waited for through their warm-up (~1 s each, one after the other: the
+    second is still waiting for the first when the block is left at once)."""
+    import signal
+
+    with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2, warm=True) as pool:
+        workers = list(pool._pool._processes.values())
+        raise KeyboardInterrupt
+    assert len(workers) == 2 and not any(p.is_alive() for p in workers)
+    assert -signal.SIGKILL in [p.exitcode for p in workers]
+
+
 def test_cached_font_heights_lay_text_out_as_matplotlib_does(specs):
     """The Renderer's canvases answer Text._get_layout's font height query from a cache: the pixels are those of
     an Agg renderer that reads the font's tables itself, for every kind of figure (second panel, banner, notes)."""
