@@ -9,8 +9,11 @@
  * vectorises; each S_new[i][j] still sums the same products in the same order (bit-identical to
  * the untransposed loop). The generic version handles any sizes; the common case n_z = 2,
  * n_u = 1 (m = 4) gets one with compile-time bounds - this loop is the batch solver's hot spot.
+ * fws_exact_walk (below) walks a whole grid: for that common case with the state in registers
+ * and the shipped models' n_b at compile time, two lanes (SSE2) or four (AVX, chosen at run
+ * time) of the same scalar expressions; every version gives the same bits.
  *
- * Both multiply every entry of x and of each column of S (no zero entry is
+ * All multiply every entry of x and of each column of S (no zero entry is
  * skipped): the exact backend relies on it to check a solution finite by its
  * last state alone (inf * 0 = NaN keeps a non-finite value non-finite).
  */
@@ -32,7 +35,7 @@
 
 #if defined(__GNUC__)
 /* Two lanes of the same scalar expression (GCC/clang vector extension: element-wise IEEE operations, the same
- * bits as the scalar code; SSE2 on x86-64, NEON on arm64). The compiler did not vectorise the unrolled step. */
+ * bits as the scalar code; SSE2 on x86-64, NEON on arm64): GCC did not vectorise the unrolled step itself. */
 typedef double fws_v2 __attribute__((vector_size(16)));
 #define FWS_V2(x) ((fws_v2){(x), (x)})
 static FWS_ALWAYS_INLINE fws_v2 fws_load2(const double *p)
