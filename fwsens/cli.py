@@ -103,12 +103,17 @@ def _meaning(w: warnings.WarningMessage, method: str) -> str:
 
 
 def cmd_study(args: argparse.Namespace) -> int:
+    _out(args.out)  # what can be refused without the study's modules is refused before the workers start
+    if args.no_replays and args.as_printed:
+        return _fail("--no-replays and --as-printed: accepted one of them")
     from fwsens.plots import FigurePool
-
     # the figure workers start first: they import the drawing modules and warm up on the second core while this
     # process imports the study's modules and computes its first run (~1 s less before the last figure)
     with FigurePool([args.format], warm=True) as pool:
-        return _study(args, pool)
+        code = _study(args, pool)
+        if code:  # refused before any figure: the workers are not waited for through their warm-up
+            pool.abandon()
+        return code
 
 
 def _study(args: argparse.Namespace, pool: Any) -> int:
@@ -125,8 +130,6 @@ def _study(args: argparse.Namespace, pool: Any) -> int:
         return _fail(f"--method {args.method!r}: accepted {', '.join(choices)}")
     method = study.study_method(args.method)  # auto: the study's cvodes, or the same method in scipy
     out = _out(args.out)
-    if args.no_replays and args.as_printed:
-        return _fail("--no-replays and --as-printed: accepted one of them")
     replay_ids = [] if args.no_replays else list(dict.fromkeys(args.as_printed or study.replays_that_differ()))
     for eq in replay_ids:
         study.replay_variant(eq)  # validates the ID before any work

@@ -131,17 +131,20 @@ PLAIN_MATH_COMMANDS = frozenset((
     "alpha beta gamma delta epsilon varepsilon zeta eta theta vartheta iota kappa lambda mu nu xi pi rho sigma tau "
     "upsilon phi varphi chi psi omega Gamma Delta Theta Lambda Xi Pi Sigma Upsilon Phi Psi Omega partial").split()
     + [","])
+#: Deepest nesting of groups :func:`_plain_math` accepts (mathtext parses 20 and fails on 100).
+PLAIN_MATH_DEPTH = 8
 _PLAIN_MATH_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 ,./+-()")
 
 
 def _plain_math(body: str) -> bool:
     """True if the mathtext ``body`` (without the dollars) is certain to parse: letters, digits, spaces and
-    ``,./+-()``, the commands of :data:`PLAIN_MATH_COMMANDS`, ``{...}`` groups of the same (not blank), and after a
-    letter, digit, command or group at most one subscript and one superscript, each a letter, digit, command
-    (not the thin space) or group; not blank. False says nothing: :func:`drawable` then asks mathtext (a parse
-    costs ~5 ms, the first ~0.2 s: building its grammar). A model's symbols (``K_{f}``,
-    ``\\partial \\beta/\\partial m``) are of this kind."""
+    ``,./+-()``, the commands of :data:`PLAIN_MATH_COMMANDS`, ``{...}`` groups of the same (not blank, nested at
+    most :data:`PLAIN_MATH_DEPTH` deep), and after a letter, digit, command or group at most one subscript and one
+    superscript, each a letter, digit, command (not the thin space) or group; not blank. False says nothing:
+    :func:`drawable` then asks mathtext (a parse costs ~5 ms, the first ~0.2 s: building its grammar). A model's
+    symbols (``K_{f}``, ``\\partial \\beta/\\partial m``) are of this kind."""
     n = len(body)
+    depth = [0]  # groups open: mathtext's parser recurses, and fails on deep nesting
 
     def atom(i: int) -> int:  # the end of the atom at i (a character, command or group), or -1
         if i >= n:
@@ -155,7 +158,11 @@ def _plain_math(body: str) -> bool:
                 j += 1
             return j if body[i + 1:j] in PLAIN_MATH_COMMANDS else -1
         if c == "{":
+            if depth[0] >= PLAIN_MATH_DEPTH:
+                return -1
+            depth[0] += 1
             j = sequence(i + 1)
+            depth[0] -= 1
             return j + 1 if j > i + 1 and j < n and body[j] == "}" and body[i + 1:j].strip() else -1
         return i + 1 if c in _PLAIN_MATH_CHARS else -1
 
@@ -781,9 +788,33 @@ def _worker_init(pooled: bool = False, warm: Any = None) -> None:
     for name in ("SIGTERM", "SIGHUP") if pooled else ():
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), signal.SIG_IGN)
+    if pooled:
+        _die_with_parent()
     if warm is not None:
         with warm:
-            _warm_up()
+            try:
+                _warm_up()
+            except Exception:  # noqa: BLE001 (only a head start: the first real figure meets any such error itself)
+                pass
+
+
+def _die_with_parent() -> None:
+    """Linux: this process is killed when its parent dies (a pooled worker ignores SIGTERM and SIGHUP, and would
+    otherwise wait forever on its queue after the command was killed with SIGKILL)."""
+    import ctypes
+    import os
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent died before the call: nobody would send it
+        os._exit(1)
 
 
 def _warm_up() -> None:
@@ -919,6 +950,11 @@ class FigurePool:
             name = self._futures.pop(0).result()
             if self.progress:
                 self.progress(name)
+
+    def abandon(self) -> None:
+        """Stop as on an error: jobs not started are dropped, those being written waited for; with none submitted,
+        the workers are killed at once (a command that fails before its first figure)."""
+        self.__exit__(RuntimeError)
 
     def __exit__(self, exc_type: object, *rest: object) -> None:
         if self._pool is not None:

@@ -550,7 +550,8 @@ class StudyWriter:
 
     A ``with`` block: the workers (:class:`fwsens.plots.FigurePool`) are started on entering and stopped on leaving,
     on an error before anything is removed. ``pool``: workers already started (``FigurePool([fmt], warm=True)``,
-    entered before the study's modules are imported: they get ready meanwhile), used and left running.
+    entered before the study's modules are imported: they get ready meanwhile), used and left running (stopped
+    on an error, as its own).
     """
 
     def __init__(self, out: Path, fmt: str, progress: Progress | None = None, workers: int | None = None,
@@ -569,7 +570,9 @@ class StudyWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.own:
+        # on an error the pool is stopped here, given or not: the output directory is removed next, and no worker
+        # may still be writing into it
+        if self.own or exc[0] is not None:
             self.pool.__exit__(*exc)
 
     def where(self, run: StudyRun) -> Path:

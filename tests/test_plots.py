@@ -298,8 +298,11 @@ def test_mathtext_said_plain_without_parsing_does_parse():
     assert len(accepted) > 2000  # the check is not vacuous
     assert [b for b in accepted if not parses(b)] == []
     assert all(parses(f"\\{c}_{{f}}^2 x") for c in plots.PLAIN_MATH_COMMANDS if c != ",")
-    for refused in ("a_b_c", "x_{}", "_x", "a^", "\\frac{a}{b}", "x^\\,", " ", "\\nocommand"):
-        assert not plots._plain_math(refused), refused
+    for refused in ("a_b_c", "x_{}", "_x", "a^", "\\frac{a}{b}", "x^\\,", " ", "\\nocommand",
+                    "{" * 100 + "x" + "}" * 100, "x^{" * 100 + "x" + "}" * 100):  # mathtext's parser recurses
+        assert not plots._plain_math(refused), refused[:20]
+    deep = "{" * plots.PLAIN_MATH_DEPTH + "x" + "}" * plots.PLAIN_MATH_DEPTH
+    assert plots._plain_math(deep) and parses(deep)
 
 
 def test_the_study_labels_need_no_mathtext_parse(model, monkeypatch):
@@ -372,6 +375,22 @@ def test_an_interrupt_before_any_figure_kills_the_warming_workers_instead_of_wai
         raise KeyboardInterrupt
     assert len(workers) == 2 and not any(p.is_alive() for p in workers)
     assert -signal.SIGKILL in [p.exitcode for p in workers]
+
+
+def test_a_study_writer_stops_a_pool_it_was_given_on_an_error_before_the_directory_goes(specs, tmp_path):
+    """fwsens study hands its writer a pool started earlier; on an error inside the writer's block the workers are
+    stopped when the writer is left, before the enclosing atomic directory removes the folder they write into."""
+    from fwsens.report import StudyWriter
+
+    with plots.FigurePool(["png"], workers=2) as pool:
+        with pytest.raises(KeyboardInterrupt), StudyWriter(tmp_path, "png", pool=pool) as writer:
+            writer.pool.submit([(s, tmp_path, None) for s in specs * 2])
+            workers = list(pool._pool._processes.values())
+            raise KeyboardInterrupt
+        assert pool._pool is None and not any(p.is_alive() for p in workers)
+        written = set(tmp_path.iterdir())
+        time.sleep(0.3)
+        assert set(tmp_path.iterdir()) == written  # nothing more is written once the writer is left
 
 
 def test_cached_font_heights_lay_text_out_as_matplotlib_does(specs):
