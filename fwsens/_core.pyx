@@ -312,7 +312,8 @@ cdef class ExactGrid:
     :func:`exact_scratch_size` ``(len(stored))`` doubles. The grid has ``len(sidx)`` steps; step k uses slot
     ``sidx[k]`` if ``sidx[k] >= 0``, else length ``hval[-1 - sidx[k]]``, and input ``u_start[k] + u_slope[k]
     (t - t_k)``; ``out_slot[k]`` is the output row (of ``n_out``) of grid point k, or -1, and every output row
-    is exactly one grid point's. The arrays are kept, not copied: the caller does not change them.
+    is exactly one grid point's. The index arrays are copied (checked once, they must not change); the others
+    are kept, not copied.
     """
 
     cdef const fws_kernel *k
@@ -328,6 +329,9 @@ cdef class ExactGrid:
         cdef const fws_kernel *k = kernel_from_capsule(capsule)
         if not k.linear or k.fn[FWS_FN_F_BZ] == NULL or k.fn[FWS_FN_F_BU] == NULL:
             raise ValueError(f"model {k.model.decode()}: the exact backend needs a linear model")
+        # the indices drive pointer arithmetic in the walk: copied, so that the ones checked here are the ones used
+        stored, sidx, out_slot = np.array(stored, dtype=np.intp), np.array(sidx, dtype=np.intp), \
+            np.array(out_slot, dtype=np.intp)
         cdef Py_ssize_t n_int = sidx.shape[0], n_h = hval.shape[0], n_store = stored.shape[0]
         if n_out < 0 or out_slot.shape[0] != n_int + 1 or u_start.shape[0] != n_int \
                 or u_slope.shape[0] != n_int \
@@ -385,6 +389,8 @@ cdef class ExactGrid:
     cdef int _check(self, const double[:, ::1] b, const double[:, ::1] c, const double[:, ::1] y0,
                     double[:, :, ::1] out, int walk) except -1:
         cdef const fws_kernel *k = self.k
+        if k == NULL:  # made by ExactGrid.__new__ without __init__
+            raise ValueError("ExactGrid: not initialised (construct it with a kernel and a grid)")
         if b.shape[1] != k.n_b or c.shape[0] != b.shape[0] or c.shape[1] != k.n_c or y0.shape[0] != b.shape[0] \
                 or y0.shape[1] != k.n_y or out.shape[0] != b.shape[0] or out.shape[1] != self.n_out \
                 or out.shape[2] != k.n_y:

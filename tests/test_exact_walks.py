@@ -57,7 +57,8 @@ def solve(model: fwsens.Model, maneuver: str, walk: int, n_threads: int = 1, n_s
         nominal = np.array([model.nominal[k] for k in model.parameter_names])
         P = nominal * np.random.default_rng(5).uniform(0.8, 1.2, (40, model.n_b))
     c = np.ascontiguousarray(np.random.default_rng(6).uniform(20, 120, (len(P), 1)) / 3.6)
-    y0 = np.zeros((len(P), model.n_y))
+    # a start away from rest: every walk loads the initial state and sensitivities itself
+    y0 = np.random.default_rng(7).uniform(-0.01, 0.01, (len(P), model.n_y))
     out = np.full((len(P), len(t), model.n_y), -1.0)
     bad = _core.exact_propagate(model.capsule(), np.ascontiguousarray(P), c, p.hval, stored, sidx, p.u_start,
                                 p.u_slope, p.out_slot, y0, out, n_threads, walk=walk)
