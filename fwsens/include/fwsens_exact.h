@@ -507,6 +507,33 @@ static void fws_propagators(int nz, int nb, int m, const double *At, const doubl
  */
 #define FWS_NB_REGISTERS 8  /* the largest n_b whose state is kept in registers */
 
+/* the state in registers (z0, z1; s0, s1 and the odd s0o, s1o) into an output row or last */
+#if defined(__GNUC__)
+#define FWS_PUT_STATE_2_1(dst) do {                                                                           \
+    double *restrict d_ = (dst);                                                                              \
+    d_[0] = z0;                                                                                               \
+    d_[1] = z1;                                                                                               \
+    for (j = 0; j < np; j++) {                                                                                \
+        fws_store2(d_ + 2 + 2 * j, s0[j]);                                                                    \
+        fws_store2(d_ + 2 + nb + 2 * j, s1[j]);                                                               \
+    }                                                                                                         \
+    if (nb & 1) {                                                                                             \
+        d_[1 + nb] = s0o;                                                                                     \
+        d_[1 + 2 * nb] = s1o;                                                                                 \
+    }                                                                                                         \
+} while (0)
+#else
+#define FWS_PUT_STATE_2_1(dst) do {                                                                           \
+    double *restrict d_ = (dst);                                                                              \
+    d_[0] = z0;                                                                                               \
+    d_[1] = z1;                                                                                               \
+    for (j = 0; j < nb; j++) {                                                                                \
+        d_[2 + j] = s0[j];                                                                                    \
+        d_[2 + nb + j] = s1[j];                                                                               \
+    }                                                                                                         \
+} while (0)
+#endif
+
 static FWS_ALWAYS_INLINE void fws_walk_2_1(int nb, const double *restrict At, const double *restrict Ap,
                                            const double *restrict G, double *restrict E, double *restrict P,
                                            double *restrict Lt, ptrdiff_t n_store, const double *restrict hval,
@@ -592,47 +619,33 @@ static FWS_ALWAYS_INLINE void fws_walk_2_1(int nb, const double *restrict At, co
         }
 #endif
         const ptrdiff_t slot = out_slot[k];
-        if (slot >= 0) {
-            double *restrict row = out + slot * ny;
-            row[0] = z0;
-            row[1] = z1;
-#if defined(__GNUC__)
-            for (j = 0; j < np; j++) {
-                fws_store2(row + 2 + 2 * j, s0[j]);
-                fws_store2(row + 2 + nb + 2 * j, s1[j]);
-            }
-            if (nb & 1) {
-                row[1 + nb] = s0o;
-                row[1 + 2 * nb] = s1o;
-            }
-#else
-            for (j = 0; j < nb; j++) {
-                row[2 + j] = s0[j];
-                row[2 + nb + j] = s1[j];
-            }
-#endif
-        }
+        if (slot >= 0)
+            FWS_PUT_STATE_2_1(out + slot * ny);
     }
-    last[0] = z0;
-    last[1] = z1;
-#if defined(__GNUC__)
-    for (j = 0; j < np; j++) {
-        fws_store2(last + 2 + 2 * j, s0[j]);
-        fws_store2(last + 2 + nb + 2 * j, s1[j]);
-    }
-    if (nb & 1) {
-        last[1 + nb] = s0o;
-        last[1 + 2 * nb] = s1o;
-    }
-#else
-    for (j = 0; j < nb; j++) {
-        last[2 + j] = s0[j];
-        last[2 + nb + j] = s1[j];
-    }
-#endif
+    FWS_PUT_STATE_2_1(last);
+#undef FWS_PUT_STATE_2_1
 }
 
 #if FWS_AVX_VERSION
+/* the state in registers (z0, z1; s0, s1 in fours, the pair s0p, s1p, the single s0o, s1o) into a row or last */
+#define FWS_PUT_STATE_2_1_V4(dst) do {                                                                        \
+    double *restrict d_ = (dst);                                                                              \
+    d_[0] = z0;                                                                                               \
+    d_[1] = z1;                                                                                               \
+    for (j = 0; j < n4; j++) {                                                                                \
+        fws_store4(d_ + 2 + 4 * j, s0[j]);                                                                    \
+        fws_store4(d_ + 2 + nb + 4 * j, s1[j]);                                                               \
+    }                                                                                                         \
+    if (n2) {                                                                                                 \
+        fws_store2(d_ + 2 + o2, s0p);                                                                         \
+        fws_store2(d_ + 2 + nb + o2, s1p);                                                                    \
+    }                                                                                                         \
+    if (n1) {                                                                                                 \
+        d_[2 + o1] = s0o;                                                                                     \
+        d_[2 + nb + o1] = s1o;                                                                                \
+    }                                                                                                         \
+} while (0)
+
 /* fws_walk_2_1 four lanes at a time: the design variables in n4 groups of four, then n2 (0 or 1) pairs, then
  * n1 (0 or 1) single; each lane the same expression as there */
 static FWS_ALWAYS_INLINE void fws_walk_2_1_v4(int nb, const double *restrict At, const double *restrict Ap,
@@ -710,38 +723,11 @@ static FWS_ALWAYS_INLINE void fws_walk_2_1_v4(int nb, const double *restrict At,
             s1o = n1v;
         }
         const ptrdiff_t slot = out_slot[k];
-        if (slot >= 0) {
-            double *restrict row = out + slot * ny;
-            row[0] = z0;
-            row[1] = z1;
-            for (j = 0; j < n4; j++) {
-                fws_store4(row + 2 + 4 * j, s0[j]);
-                fws_store4(row + 2 + nb + 4 * j, s1[j]);
-            }
-            if (n2) {
-                fws_store2(row + 2 + o2, s0p);
-                fws_store2(row + 2 + nb + o2, s1p);
-            }
-            if (n1) {
-                row[2 + o1] = s0o;
-                row[2 + nb + o1] = s1o;
-            }
-        }
+        if (slot >= 0)
+            FWS_PUT_STATE_2_1_V4(out + slot * ny);
     }
-    last[0] = z0;
-    last[1] = z1;
-    for (j = 0; j < n4; j++) {
-        fws_store4(last + 2 + 4 * j, s0[j]);
-        fws_store4(last + 2 + nb + 4 * j, s1[j]);
-    }
-    if (n2) {
-        fws_store2(last + 2 + o2, s0p);
-        fws_store2(last + 2 + nb + o2, s1p);
-    }
-    if (n1) {
-        last[2 + o1] = s0o;
-        last[2 + nb + o1] = s1o;
-    }
+    FWS_PUT_STATE_2_1_V4(last);
+#undef FWS_PUT_STATE_2_1_V4
 }
 #endif
 
