@@ -129,7 +129,7 @@ def _study(args: argparse.Namespace, pool: Any) -> int:
     if args.method not in choices:  # the CLI's flag style, as study.replay_variant words --as-printed
         return _fail(f"--method {args.method!r}: accepted {', '.join(choices)}")
     method = study.study_method(args.method)  # auto: the study's cvodes, or the same method in scipy
-    out = _out(args.out)
+    out = Path(args.out)  # checked by cmd_study
     replay_ids = [] if args.no_replays else list(dict.fromkeys(args.as_printed or study.replays_that_differ()))
     for eq in replay_ids:
         study.replay_variant(eq)  # validates the ID before any work
