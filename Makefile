@@ -5,23 +5,23 @@ OUT ?= study-out
 .PHONY: setup setup-dev generate build test study bench latex check-generated clean
 
 # setup: the build requirements (pyproject.toml's [build-system]) go into the environment itself, once, instead of
-# into an isolated copy pip makes and throws away (11 s here); --no-compile leaves byte-compiling to the first
-# import of each module instead of every module of ~100 packages at install (96 s -> 57 s for the dependencies)
+# into an isolated copy the installer makes and throws away (11 s here); scripts/pip-install.sh installs through uv
+# when it can be had (the dependencies: ~31 s with pip -> ~3 s), else through pip --no-compile
 BUILD_REQUIRES = "setuptools>=77" "Cython>=3.0" "numpy>=2.0"
-PIP_FAST = --no-compile
+INSTALL = PYTHON=$(PYTHON) bash scripts/pip-install.sh
 
 setup:            ## system + Python dependencies, editable install with compiled kernels
 	@echo "make setup [1/3]: system packages (libsundials-dev, a C compiler, the Python headers) if missing"
 	PYTHON=$(PYTHON) bash scripts/install-system-deps.sh
-	@echo "make setup [2/3]: pip install -e '.[test,codegen]': downloads the Python dependencies, then compiles"
-	@echo "                  the kernels and the CVODES wrapper, two at a time (about a minute; pip shows each step)"
-	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) $(BUILD_REQUIRES)
-	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) --no-build-isolation -e ".[test,codegen]"
+	@echo "make setup [2/3]: pip install -e '.[test,codegen]' (through uv where it can be had): downloads the Python"
+	@echo "                  dependencies, then compiles the kernels and the CVODES wrapper, two at a time (~30 s)"
+	$(INSTALL) $(BUILD_REQUIRES)
+	$(INSTALL) --no-build-isolation -e ".[test,codegen]"
 	@echo "make setup [3/3]: what was built"
 	$(PYTHON) -m fwsens info
 
 setup-dev:        ## after setup: the docs, lint and commonroad extras too (sphinx stack, ruff, mypy, build), as CI uses them
-	$(PYTHON) -m pip install --progress-bar on $(PIP_FAST) --no-build-isolation -e ".[test,codegen,docs,lint,commonroad]"
+	$(INSTALL) --no-build-isolation -e ".[test,codegen,docs,lint,commonroad]"
 
 generate:         ## re-derive every model into generated/ (byte-identical when nothing changed)
 	$(PYTHON) -m codegen generate
