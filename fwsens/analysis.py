@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.optimize import brentq
+
+from fwsens.roots import brentq
 
 #: Ranking criteria: the settled value (steady state; linear stable models), the value at the end of the run,
 #: the peak (largest magnitude) and the rms over the run (signed like the peak).

@@ -32,11 +32,11 @@ from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import brentq
 
 from fwsens import linear, metrics
 from fwsens.metrics import Metric
 from fwsens.models import Model, ParamsLike
+from fwsens.roots import brentq
 from fwsens.units import DEG, kmh_to_ms
 
 #: Standard gravity [m/s^2]: the understeer gradient in deg/g.

@@ -28,12 +28,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from fwsens import analysis
 from fwsens.equilibrium import SINGULAR_COND, SteadyState, coupled_steady_state, speed_ms, steady_state
 from fwsens.maneuvers import evaluate_table
 from fwsens.models import Model, ParamsLike
+from fwsens.roots import brentq
 from fwsens.simulation import Result
 from fwsens.units import KMH
 

@@ -35,12 +35,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from fwsens import _core
 from fwsens.maneuvers import SineWithDwell
 from fwsens.metrics import Metric, _Trajectory
 from fwsens.models import Model, ParamsLike
+from fwsens.roots import brentq
 from fwsens.simulation import Result
 from fwsens.units import KMH
 
