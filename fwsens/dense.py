@@ -28,18 +28,128 @@ True
 
 from __future__ import annotations
 
+import bisect
+import operator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline
-from scipy.linalg import expm
 
 from fwsens.maneuvers import StepSteer
 from fwsens.units import kmh_to_ms
 
 if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
     from fwsens.simulation import Result
+
+
+def _expm(a: np.ndarray) -> np.ndarray:
+    """scipy's matrix exponential, imported when first needed (scipy.linalg costs ~0.35 s of CPU to import)."""
+    from scipy.linalg import expm
+
+    return np.asarray(expm(a))
+
+
+class HermiteSpline:
+    """The cubic Hermite interpolant through ``y`` and ``dydx`` at ``x``: the numbers of scipy's
+    ``CubicHermiteSpline(x, y, dydx, axis=0)``, without importing scipy.interpolate (~0.6 s of CPU).
+
+    Built and evaluated with scipy's floating-point operations in scipy's order (``tests/test_dense.py``
+    compares the two for exact equality): per interval ``[x_i, x_i+1)`` (the last one closed) the
+    coefficients ``c[0] = t/dx, c[1] = (slope - dydx_i)/dx - t, c[2] = dydx_i, c[3] = y_i`` with
+    ``slope = (y_i+1 - y_i)/dx``, ``t = (dydx_i + dydx_i+1 - 2 slope)/dx`` (its ``CubicHermiteSpline``),
+    evaluated at ``s = x - x_i`` as ``sum_k c[3-k] s**k`` with the powers accumulated term by term and
+    the derivative's factors ``k (k-1) ...`` applied after (its ``PPoly`` evaluation, ``_ppoly.pyx``);
+    outside ``[x_0, x_-1]`` the first or last polynomial extrapolates, NaN gives NaN.
+
+    Attributes
+    ----------
+    x
+        The knots (m + 1,), increasing.
+    c
+        The coefficients (4, m, ...) of each interval, highest power first (scipy's ``PPoly.c``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fwsens.dense import HermiteSpline
+    >>> spline = HermiteSpline([0.0, 1.0], np.array([0.0, 1.0]), np.array([0.0, 0.0]))
+    >>> float(spline(0.5)), float(spline(0.5, 1))
+    (0.5, 1.5)
+    """
+
+    def __init__(self, x: ArrayLike, y: ArrayLike, dydx: ArrayLike) -> None:
+        # scipy's checks (interpolate/_cubic.py prepare_input), in its order and words
+        xa = np.asarray(x)
+        if np.iscomplexobj(xa):
+            raise ValueError("`x` must contain real values.")
+        xa = xa.astype(np.float64)
+        ya, da = np.asarray(y, dtype=np.float64), np.asarray(dydx)
+        if ya.shape != da.shape:
+            raise ValueError("The shapes of `y` and `dydx` must be identical.")
+        da = da.astype(np.float64, copy=False)
+        if xa.ndim != 1:
+            raise ValueError("`x` must be 1-dimensional.")
+        if xa.shape[0] < 2:
+            raise ValueError("`x` must contain at least 2 elements.")
+        if ya.ndim == 0 or xa.shape[0] != ya.shape[0]:
+            raise ValueError("The length of `y` along `axis`=0 doesn't match the length of `x`")
+        if not np.all(np.isfinite(xa)):
+            raise ValueError("`x` must contain only finite values.")
+        if not np.all(np.isfinite(ya)):
+            raise ValueError("`y` must contain only finite values.")
+        if not np.all(np.isfinite(da)):
+            raise ValueError("`dydx` must contain only finite values.")
+        dx = np.diff(xa)
+        if np.any(dx <= 0):
+            raise ValueError("`x` must be strictly increasing sequence.")
+        dxr = dx.reshape((dx.shape[0],) + (1,) * (ya.ndim - 1))
+        slope = np.diff(ya, axis=0) / dxr
+        t = (da[:-1, ...] + da[1:, ...] - 2 * slope) / dxr
+        self.c = np.ascontiguousarray(np.stack((t / dxr, (slope - da[:-1, ...]) / dxr - t, da[:-1, ...],
+                                                ya[:-1, ...])), dtype=np.float64)
+        self.x = np.ascontiguousarray(xa, dtype=np.float64)
+        self._knots = self.x.tolist()  # the interval search of a scalar, on Python floats (C doubles)
+        self._flat = self.c.reshape(self.c.shape[0], self.c.shape[1], -1)
+
+    def __call__(self, x: ArrayLike, nu: int = 0) -> np.ndarray:
+        """The ``nu``-th derivative at ``x`` (scalar or array): shape ``x.shape + y.shape[1:]``."""
+        nu = operator.index(nu)
+        if nu < 0:
+            raise ValueError("Order of derivative cannot be negative")
+        xq = np.asarray(x)
+        if xq.ndim == 0:  # the events' root finding calls with one time at a time: no array search
+            xval = float(xq)
+            k = min(max(bisect.bisect_right(self._knots, xval) - 1, 0), len(self._knots) - 2)
+            out = self._poly(self._flat[:, k, :], xval - self._knots[k], nu)
+            if xval != xval:
+                out[...] = np.nan
+            return out.reshape(self.c.shape[2:])
+        flat = np.ascontiguousarray(xq.ravel(), dtype=np.float64)
+        # the interval with x_i <= x < x_i+1, the last one for x at or beyond the end, the first below it (scipy's
+        # find_interval, whose binary search finds the same interval of increasing knots)
+        ks = np.clip(np.searchsorted(self.x, flat, side="right") - 1, 0, len(self.x) - 2)
+        out = self._poly(self._flat[:, ks, :], (flat - self.x[ks])[:, None], nu)
+        out[np.isnan(flat)] = np.nan
+        return out.reshape(xq.shape + self.c.shape[2:])
+
+    @staticmethod
+    def _poly(c: np.ndarray, s: float | np.ndarray, nu: int) -> np.ndarray:
+        """scipy's ``evaluate_poly1`` (derivative order ``nu`` >= 0) on coefficients ``c`` (k, ...) at ``s``."""
+        n = c.shape[0]
+        res = np.zeros(c.shape[1:])
+        z: float | np.ndarray = 1.0
+        for kp in range(n):
+            if kp < nu:
+                continue
+            prefactor = 1.0
+            for i in range(kp, kp - nu, -1):
+                prefactor *= i
+            res = res + c[n - kp - 1] * z * prefactor
+            if kp < n - 1:  # kp >= nu here
+                z = z * s
+        return res
 
 
 @dataclass(eq=False)
@@ -53,7 +163,7 @@ class DenseSolution:
     t0: float
     t1: float
     _aug: np.ndarray | None = field(default=None, repr=False)
-    _spline: CubicHermiteSpline | None = field(default=None, repr=False)
+    _spline: HermiteSpline | None = field(default=None, repr=False)
     _cache: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
     _anchors: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # times, augmented states
 
@@ -66,7 +176,7 @@ class DenseSolution:
             return hit
         if self._aug is not None:
             n = self._aug.shape[0] - 1
-            col = self._from_anchor(t) if self._anchors is not None else expm(t * self._aug)[:, n]
+            col = self._from_anchor(t) if self._anchors is not None else _expm(t * self._aug)[:, n]
             out = (col[:n].copy(), self._aug[:n] @ col)
         else:
             assert self._spline is not None
@@ -94,7 +204,7 @@ class DenseSolution:
                 break
         return total
 
-    def interpolant(self, t: np.ndarray) -> CubicHermiteSpline:
+    def interpolant(self, t: np.ndarray) -> HermiteSpline:
         """Cubic Hermite interpolant through the solution at ``t`` and its derivative there: a cheap first
         guess for root finding, polished on the solution itself."""
         if self._spline is not None:
@@ -103,7 +213,7 @@ class DenseSolution:
         assert self._aug is not None
         n = self._aug.shape[0] - 1
         dy = y @ self._aug[:n, :n].T + self._aug[:n, n]
-        return CubicHermiteSpline(np.asarray(t, dtype=float), y, dy, axis=0)
+        return HermiteSpline(np.asarray(t, dtype=float), y, dy)
 
     def samples(self, t: np.ndarray) -> np.ndarray:
         """``y`` at every time of an increasing ``t`` (n_t, n_y); on a uniform grid by one propagator."""
@@ -112,7 +222,7 @@ class DenseSolution:
         if self._aug is None or t.size < 2 or np.ptp(h) > 1e-12 * h.max() or t[0] != 0.0:
             return np.array([self(tk)[0] for tk in t])
         n = self._aug.shape[0] - 1
-        step = expm(float(h.mean()) * self._aug)
+        step = _expm(float(h.mean()) * self._aug)
         col = np.zeros(n + 1)
         col[n] = 1.0
         cols = np.empty((t.size, n + 1))
@@ -150,4 +260,4 @@ def dense_solution(result: Result) -> DenseSolution:
     steer = result.steer
     dy = np.array([model.rhs(tk, yk, result.params, V_mps=V, delta=None if steer is None else steer(tk))
                    for tk, yk in zip(t, result.y)])
-    return DenseSolution(False, float(t[0]), float(t[-1]), _spline=CubicHermiteSpline(t, result.y, dy, axis=0))
+    return DenseSolution(False, float(t[0]), float(t[-1]), _spline=HermiteSpline(t, result.y, dy))
