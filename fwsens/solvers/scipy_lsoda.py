@@ -12,9 +12,9 @@ made it loop forever without advancing.
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.integrate import LSODA as _LSODA
 
 from fwsens import _core
 from fwsens.errors import SolverError
@@ -27,6 +27,9 @@ from fwsens.solvers.base import (
     check_finite,
     segments,
 )
+
+if TYPE_CHECKING:
+    from scipy.integrate import LSODA as _LSODA
 
 #: Steps in a row that leave t where it was before lsoda is given up (its step size underflows; each
 #: such step is cheap, and without this the budget would be spent on nothing).
@@ -42,6 +45,10 @@ def _failure(solver: _LSODA, message: str | None) -> str:
 
 def solve(problem: Problem) -> Solution:
     """``lsoda`` on the compiled coupled RHS and Jacobian, restarted at input breakpoints."""
+    # imported here, not with the module: the backend table imports every backend, and scipy.integrate
+    # costs ~0.5 s of CPU that only a run with this backend needs
+    from scipy.integrate import LSODA as _LSODA
+
     sys = _core.CompiledSystem(problem.model.capsule(), problem.b, problem.c,
                                problem.input_times, problem.input_values)
     t = problem.t

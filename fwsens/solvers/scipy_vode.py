@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.integrate import ode
 
 from fwsens import _core
 from fwsens._validation import Integer
@@ -26,6 +26,9 @@ from fwsens.solvers.base import (
     option,
     segments,
 )
+
+if TYPE_CHECKING:
+    from scipy.integrate import ode
 
 #: Steps VODE may take in one call (its MXSTEP, fixed when it starts): the step budget of the run is
 #: checked after every call, so a run stops at most this many steps past it. A call stopped here is
@@ -73,6 +76,10 @@ def _integrate(r: ode, tk: float, used: int, budget: int, t_end: float) -> tuple
 
 def solve(problem: Problem) -> Solution:
     """``vode-adams`` on the compiled coupled RHS, restarted at input breakpoints."""
+    # imported here, not with the module: the backend table imports every backend, and scipy.integrate
+    # costs ~0.5 s of CPU that only a run with this backend needs
+    from scipy.integrate import ode
+
     sys = _core.CompiledSystem(problem.model.capsule(), problem.b, problem.c,
                                problem.input_times, problem.input_values)
     opts = problem.options_as(VodeOptions)
