@@ -112,20 +112,21 @@ class HermiteSpline:
         self.x = np.ascontiguousarray(xa, dtype=np.float64)
         self._knots = self.x.tolist()  # the interval search of a scalar, on Python floats (C doubles)
         self._flat = self.c.reshape(self.c.shape[0], self.c.shape[1], -1)
+        # (m, 4, ...): one interval's coefficients, lowest power first (the order of scipy's sum)
+        self._rows = np.ascontiguousarray(np.moveaxis(self._flat, 1, 0)[:, ::-1])
+        self._column = (-1, 1)  # a vector over the powers, broadcast over the components
+        self._factor_cache: dict[int, np.ndarray] = {}
 
     def __call__(self, x: ArrayLike, nu: int = 0) -> np.ndarray:
         """The ``nu``-th derivative at ``x`` (scalar or array): shape ``x.shape + y.shape[1:]``."""
         nu = operator.index(nu)
         if nu < 0:
             raise ValueError("Order of derivative cannot be negative")
+        if isinstance(x, float):  # a Python or numpy float: the events' root finding, one time at a time
+            return self._at(x, nu)
         xq = np.asarray(x)
-        if xq.ndim == 0:  # the events' root finding calls with one time at a time: no array search
-            xval = float(xq)
-            k = min(max(bisect.bisect_right(self._knots, xval) - 1, 0), len(self._knots) - 2)
-            out = self._poly(self._flat[:, k, :], xval - self._knots[k], nu)
-            if xval != xval:
-                out[...] = np.nan
-            return out.reshape(self.c.shape[2:])
+        if xq.ndim == 0:
+            return self._at(float(xq), nu)
         flat = np.ascontiguousarray(xq.ravel(), dtype=np.float64)
         # the interval with x_i <= x < x_i+1, the last one for x at or beyond the end, the first below it (scipy's
         # find_interval, whose binary search finds the same interval of increasing knots)
@@ -133,6 +134,41 @@ class HermiteSpline:
         out = self._poly(self._flat[:, ks, :], (flat - self.x[ks])[:, None], nu)
         out[np.isnan(flat)] = np.nan
         return out.reshape(xq.shape + self.c.shape[2:])
+
+    def _at(self, xval: float, nu: int) -> np.ndarray:
+        """:meth:`__call__` at one time: :meth:`_poly`'s terms formed in two array products and summed in its
+        order (fewer numpy calls than term by term, the same bits)."""
+        knots = self._knots
+        k = min(max(bisect.bisect_right(knots, xval) - 1, 0), len(knots) - 2)
+        s = xval - knots[k]
+        n = self.c.shape[0]
+        if nu >= n:
+            out = np.zeros(self._rows.shape[2:])
+        else:
+            z = [1.0]  # the powers of s as scipy accumulates them: z *= s after each term
+            for _ in range(n - nu - 1):
+                z.append(z[-1] * s)
+            terms = self._rows[k, nu:] * np.array(z).reshape(self._column)  # c[n-1-kp] z_kp for kp >= nu
+            if nu:  # the derivative's factors, after the power (scipy's order; a factor 1 changes no bit)
+                terms *= self._factors(nu)
+            out = terms[0] + 0.0  # scipy's sum starts from 0.0: a -0.0 first term becomes 0.0
+            for j in range(1, n - nu):
+                out += terms[j]
+        if xval != xval:
+            out[...] = np.nan
+        return out if self.c.ndim == 3 else out.reshape(self.c.shape[2:])
+
+    def _factors(self, nu: int) -> np.ndarray:
+        """``kp (kp-1) ... (kp-nu+1)`` for ``kp = nu .. 3``, multiplied up from 1.0 as scipy does (a column)."""
+        if nu not in self._factor_cache:
+            out = []
+            for kp in range(nu, self.c.shape[0]):
+                prefactor = 1.0
+                for i in range(kp, kp - nu, -1):
+                    prefactor *= i
+                out.append(prefactor)
+            self._factor_cache[nu] = np.array(out).reshape(self._column)
+        return self._factor_cache[nu]
 
     @staticmethod
     def _poly(c: np.ndarray, s: float | np.ndarray, nu: int) -> np.ndarray:

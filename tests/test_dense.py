@@ -60,7 +60,7 @@ def test_coefficients_and_values_are_scipys(seed, n, trailing, spread):
         assert_bits(ours(q, nu), theirs(q, nu))  # an array of times
         assert_bits(ours(q[:6].reshape(2, 3), nu), theirs(q[:6].reshape(2, 3), nu))  # any shape of times
     for xq in q[:: max(1, len(q) // 25)].tolist() + [float(x[0]), float(x[-1]), float("nan")]:
-        for nu in (0, 1, 2):  # one time, as a float and as a numpy scalar: the events' calls
+        for nu in range(5):  # one time, as a float and as a numpy scalar: the events' calls
             assert_bits(ours(xq, nu), theirs(xq, nu))
             assert_bits(ours(np.float64(xq), nu), theirs(np.float64(xq), nu))
 
