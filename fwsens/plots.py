@@ -777,11 +777,11 @@ _JOBS: Sequence[FigureJob] = ()  # the jobs of write_jobs, inherited by its fork
 _WORKER_RENDERER: Renderer | None = None
 
 
-def _worker_init(pooled: bool = False, warm: Any = None) -> None:
+def _worker_init(pooled: bool = False, warm: bool = False) -> None:
     """Workers leave signals to the parent, which stops the pool and removes the partial output (``pooled``: also
-    SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork);
-    ``warm``: a lock, held while this worker pays what its first figure costs beyond the others (:func:`_warm_up`):
-    one worker at a time, so that the caller keeps a core."""
+    SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork, and the
+    worker dies with its parent); ``warm``: pay what the first figure costs beyond the others now
+    (:func:`_warm_up`)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -790,12 +790,11 @@ def _worker_init(pooled: bool = False, warm: Any = None) -> None:
             signal.signal(getattr(signal, name), signal.SIG_IGN)
     if pooled:
         _die_with_parent()
-    if warm is not None:
-        with warm:
-            try:
-                _warm_up()
-            except Exception:  # noqa: BLE001 (only a head start: the first real figure meets any such error itself)
-                pass
+    if warm:
+        try:
+            _warm_up()
+        except Exception:  # noqa: BLE001 (only a head start: the first real figure meets any such error itself)
+            pass
 
 
 def _die_with_parent() -> None:
@@ -896,17 +895,22 @@ def write_jobs(jobs: Sequence[FigureJob], formats: Sequence[str], progress: Call
 class FigurePool:
     """Figures written by worker processes while the caller computes what comes next.
 
-    :meth:`submit` hands the workers jobs as they become known (pickled) and returns at once; :meth:`wait` blocks
-    until every job submitted is written and re-raises a worker's error. Leaving the ``with`` block on an exception
-    (an interrupt) drops the jobs not started and waits for those being written, so that no worker writes into a
-    directory the caller removes next. With ``workers`` <= 1 (:func:`figure_workers`: not Linux) the jobs are
-    written in this process by :meth:`wait`. Every file is the same as :func:`write_figures` writes.
+    :meth:`submit` hands the workers jobs as they become known (pickled) and returns at once; :meth:`wait` says no
+    more jobs come, blocks until every job submitted is written and re-raises a worker's error (a pool takes no jobs
+    after it). Leaving the ``with`` block on an exception (an interrupt) drops the jobs not started and waits for
+    those being written, so that no worker writes into a directory the caller removes next. A worker that dies (the
+    OOM killer) is an error, never a wait for ever: the others are killed. With ``workers`` <= 1
+    (:func:`figure_workers`: not Linux) the jobs are written in this process by :meth:`wait`. Every file is the same
+    as :func:`write_figures` writes.
 
-    ``warm``: the workers are forked on entering the block, before the caller has imported what it computes with,
-    and each imports the drawing modules and pays its first figure's extra cost (:func:`_warm_up`) on a core the
-    caller leaves idle meanwhile; the caller never imports them. Without it they are imported here and the workers
-    forked on entering with them loaded (the right choice when the figures' data is already computed).
-    ``progress`` is called with each figure's name as :meth:`wait` collects it (it may be set after entering).
+    The workers: one process forked on entering the block (the leader), which forks the others from itself once
+    it is ready, and then writes figures beside them. ``warm``: the leader is forked before the caller has imported
+    what it computes with; it imports the drawing modules and pays the first figure's extra cost
+    (:func:`_warm_up`) on a core the caller leaves idle meanwhile, and the others inherit all of it by the fork
+    (~1 s of CPU paid once instead of once per worker); the caller never imports the drawing modules. Without it
+    they are imported here before the fork (the right choice when the figures' data is already computed).
+    ``progress`` is called with each figure's name, in the order submitted, as :meth:`wait` collects it (it may be
+    set after entering).
     """
 
     def __init__(self, formats: Sequence[str], progress: Callable[[str], None] | None = None,
@@ -915,61 +919,246 @@ class FigurePool:
         self.progress = progress
         self.workers = figure_workers() if workers is None else workers
         self.warm = warm
-        self._pool: Any = None
-        self._futures: list[Any] = []
+        self._leader: Any = None
+        self._followers: list[int] = []  # the pids of the workers the leader forked (known once it says them)
+        self._submitted = 0
+        self._collected = 0
+        self._done: dict[int, str] = {}
+        self._closed = False
+        self._broken: str | None = None  # why the workers cannot finish (one died)
         self._serial: list[FigureJob] = []
 
     def __enter__(self) -> FigurePool:
         if self.workers > 1:
             import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
 
             if not self.warm:
-                # the drawing modules imported once, before the fork: imported by each worker after it (while this
-                # process computes), they took ~0.35 s of CPU in each for ~0.3 s less here before the first figure
+                # the drawing modules imported once, before the fork: imported by the workers after it (while this
+                # process computes), they took ~0.35 s of CPU there for ~0.3 s less here before the first figure
                 _drawing()
             context = multiprocessing.get_context("fork")
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_worker_init,
-                                             initargs=(True, context.Lock() if self.warm else None))
-            if self.warm:
-                self._pool.submit(int)  # with fork, the first submit starts every worker: now
+            # jobs: a Queue, whose feeder thread lets submit return at once (18 specs are ~300 kB, a pipe holds
+            # 64 kB); results: a SimpleQueue this process alone reads; status: the leader alone writes it (the
+            # workers it forked, and their deaths: a dead worker may hold the queues' locks)
+            self._jobs, self._results = context.Queue(), context.SimpleQueue()
+            self._status, status = context.Pipe(duplex=False)
+            self._cancelled = context.RawValue("b", 0)
+            self._leader = context.Process(target=_lead, name="fwsens-figures", args=(
+                self._jobs, self._results, status, self._cancelled, self.formats, self.workers, self.warm))
+            self._leader.start()
+            status.close()
         return self
 
     def submit(self, jobs: Sequence[FigureJob]) -> None:
-        if self._pool is None:
+        if self._closed:
+            raise RuntimeError("FigurePool.submit: the pool was waited for; it takes no more jobs")
+        if self._leader is None:
             self._serial += jobs
             return
-        self._futures += [self._pool.submit(_write_spec, spec, directory, suptitle, self.formats)
-                          for spec, directory, suptitle in jobs]
+        for spec, directory, suptitle in jobs:
+            self._jobs.put((self._submitted, spec, directory, suptitle))
+            self._submitted += 1
+
+    def processes(self) -> list[int]:
+        """The pids of the worker processes known so far (the leader, then those it forked)."""
+        leader = [] if self._leader is None or self._leader.pid is None else [self._leader.pid]
+        return leader + self._followers
 
     def wait(self) -> None:
         if self._serial:
             jobs, self._serial = self._serial, []
             write_jobs(jobs, self.formats, self.progress, workers=1)
-        while self._futures:
-            name = self._futures.pop(0).result()
-            if self.progress:
-                self.progress(name)
+        self._close()
+        while self._collected < self._submitted:
+            if not self._receive(block=True):
+                missing = self._submitted - self._collected - len(self._done)
+                raise RuntimeError(f"figure workers ended (exit code {self._leader.exitcode}) with {missing} "
+                                   "figure(s) not written")
+            while self._collected in self._done:
+                name = self._done.pop(self._collected)
+                self._collected += 1
+                if self.progress:
+                    self.progress(name)
 
     def abandon(self) -> None:
         """Stop as on an error: jobs not started are dropped, those being written waited for; with none submitted,
         the workers are killed at once (a command that fails before its first figure)."""
         self.__exit__(RuntimeError)
 
+    def _close(self) -> None:
+        """No more jobs: each worker leaves once it finds the queue empty."""
+        if not self._closed and self._leader is not None:
+            for _ in range(self.workers):
+                self._jobs.put(None)
+        self._closed = True
+
+    def _receive(self, block: bool) -> bool:
+        """Take one message of the workers; False when none is waiting (``block``: and the leader has ended). A
+        worker's error is raised here, and so is a worker's death."""
+        from multiprocessing.connection import wait
+
+        reader = self._results._reader  # type: ignore[attr-defined]
+        ready = wait([self._status, reader, self._leader.sentinel], None if block else 0)
+        if self._status in ready:
+            try:
+                said = self._status.recv()
+            except EOFError:  # the leader has ended: its sentinel says how
+                ready.remove(self._status)
+            else:
+                if isinstance(said, list):
+                    self._followers += said
+                    return True
+                self._broken = f"a figure worker (pid {said[0]}) ended with exit code {said[1]}"
+                raise RuntimeError(self._broken)
+        if reader in ready and reader.poll():
+            k, value, error = self._results.get()
+            if error is not None:
+                raise error[0] from _RemoteTraceback(error[1])
+            self._done[k] = value
+            return True
+        if block or self._leader.exitcode is not None:
+            self._leader.join()
+            code = self._leader.exitcode
+            if code and self._broken is None:  # said once
+                self._broken = f"the figure worker (pid {self._leader.pid}) ended with exit code {code}"
+                if not self._cancelled.value:
+                    raise RuntimeError(self._broken)
+        return False
+
     def __exit__(self, exc_type: object, *rest: object) -> None:
-        if self._pool is not None:
-            pool, self._pool = self._pool, None
-            if exc_type is not None and not self._futures:
-                # nothing submitted (an interrupt while the caller imports or computes its first run): the workers
-                # have nothing to finish, so they are killed (they ignore SIGTERM) instead of waited for through
-                # their warm-up (~1 s)
-                stop = getattr(pool, "kill_workers", None)  # Python 3.14
-                if stop is not None:
-                    stop()
-                else:
-                    for process in list((getattr(pool, "_processes", None) or {}).values()):
-                        process.kill()
-            pool.shutdown(wait=True, cancel_futures=exc_type is not None)
+        if self._leader is None:
+            return
+        leader, failed, said = self._leader, exc_type is not None, self._broken is not None
+        if failed:
+            self._cancelled.value = 1  # jobs not started are dropped: a worker takes them off the queue unread
+        if (failed and not self._submitted) or said:
+            # nothing submitted (an interrupt while the caller imports or computes its first run): the workers have
+            # nothing to finish, so they are killed (they ignore SIGTERM) instead of waited for through the warm-up
+            # (~1 s); a worker died (raised already): the others may wait for ever on a lock it held. Those the
+            # leader forked die with it (PR_SET_PDEATHSIG).
+            leader.kill()
+            self._closed = True
+        error: Exception | None = None
+        try:
+            self._close()
+            while True:  # what the workers still say, until the leader has ended
+                try:
+                    if not self._receive(block=True):
+                        break
+                except Exception as e:  # noqa: BLE001 (raised once the workers have ended, unless leaving on one)
+                    error = error or e
+                    if self._broken and leader.exitcode is None:
+                        leader.kill()
+            missing = self._submitted - self._collected - len(self._done)
+            if not error and missing and not self._cancelled.value:
+                error = RuntimeError(f"figure workers ended (exit code {leader.exitcode}) with {missing} figure(s) "
+                                     "not written")
+        finally:
+            self._leader = None
+            self._jobs.cancel_join_thread()  # the workers are gone: what was not read will not be
+            self._jobs.close()
+            self._status.close()
+            for pid in self._followers:  # ended with the leader: it waits for them, or they die with it
+                _reap(pid)
+        if error is not None and not failed and not said:
+            raise error
+
+
+def _reap(pid: int) -> None:
+    """Wait until process ``pid`` (a worker the leader forked, not a child of this process) has ended (at most
+    ~1 s: it ends with the leader)."""
+    import time
+
+    for _ in range(200):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X"):
+                    return
+        except OSError:  # gone
+            return
+        time.sleep(0.005)
+
+
+def _lead(jobs: Any, results: Any, status: Any, cancelled: Any, formats: Sequence[str], workers: int,
+          warm: bool) -> None:
+    """The leader of a :class:`FigurePool`: warms up (``warm``), forks the other workers, says their pids, watches
+    them (a death goes to ``status``), writes figures beside them, then waits for them."""
+    import multiprocessing
+    import threading
+
+    _worker_init(pooled=True, warm=warm)
+    context = multiprocessing.get_context("fork")
+    followers = [context.Process(target=_follow, name="fwsens-figures", args=(jobs, results, cancelled, formats))
+                 for _ in range(workers - 1)]
+    for process in followers:
+        process.start()
+    status.send([p.pid for p in followers])
+    threading.Thread(target=_watch, args=(followers, status), daemon=True).start()
+    _serve(jobs, results, cancelled, formats)
+    for process in followers:
+        process.join()
+
+
+def _watch(followers: list[Any], status: Any) -> None:
+    """A thread of the leader: say each worker it forked that ends other than by leaving the queue (a kill)."""
+    from multiprocessing.connection import wait
+
+    running = {p.sentinel: p for p in followers}
+    while running:
+        for sentinel in wait(list(running)):
+            process = running.pop(sentinel)  # type: ignore[call-overload]
+            process.join()
+            if process.exitcode:
+                status.send((process.pid, process.exitcode))
+
+
+def _follow(jobs: Any, results: Any, cancelled: Any, formats: Sequence[str]) -> None:
+    _die_with_parent()  # with the leader
+    _forget_fonts()
+    _serve(jobs, results, cancelled, formats)
+
+
+def _serve(jobs: Any, results: Any, cancelled: Any, formats: Sequence[str]) -> None:
+    """Write the jobs of ``jobs`` until its end (None); each one's name, or its error, goes to ``results``."""
+    import traceback
+
+    while (job := jobs.get()) is not None:
+        k, spec, directory, suptitle = job
+        if cancelled.value:
+            continue
+        try:
+            results.put((k, _write_spec(spec, directory, suptitle, formats), None))
+        except BaseException as e:  # noqa: BLE001 (every error goes to the caller, which decides)
+            text = "".join(traceback.format_exception(e))  # a pickled error loses its traceback: sent beside it
+            try:
+                results.put((k, None, (e, text)))
+            except Exception:  # noqa: BLE001 (an error that does not pickle: its text does)
+                results.put((k, None, (RuntimeError(f"figure {spec.filename}: {e!r}"), text)))
+
+
+class _RemoteTraceback(Exception):
+    """A worker's traceback, the cause of the error :meth:`FigurePool.wait` re-raises."""
+
+    def __init__(self, text: str) -> None:
+        super().__init__(text)
+        self.text = text
+
+    def __str__(self) -> str:
+        return f"\n(in the figure worker)\n{self.text}"
+
+
+def _forget_fonts() -> None:
+    """In a process forked from one that has drawn text: drop the fonts it inherited. An open font shares its file
+    offset with the parent's, which reads glyphs through it at the same time (FreeType then fails with "invalid
+    outline", or draws the wrong glyph). matplotlib's own font cache is cleared at every fork
+    (``os.register_at_fork``); the mathtext parses cached by the warm-up (matplotlib's and the Renderer's own cache)
+    hold fonts too. What the warm-up paid for stays: the modules, the mathtext grammar, the canvases."""
+    from matplotlib.mathtext import MathTextParser
+
+    MathTextParser._parse_cached.cache_clear()  # type: ignore[attr-defined]
+    parser = None if _WORKER_RENDERER is None else _WORKER_RENDERER._mathtext
+    if parser is not None and "_parse_cached" in vars(parser):  # the Renderer's own cache (_share_mathtext)
+        parser._parse_cached.cache_clear()
 
 
 def bode(response: FrequencyResponse, title: str, units: Mapping[str, str]) -> Figure:

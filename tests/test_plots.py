@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import signal
 import time
 from pathlib import Path
 
@@ -338,9 +339,19 @@ def test_a_replay_figure_parses_no_label_the_derived_one_parsed(specs):
     assert bytes(fig.canvas.buffer_rgba()) == bytes(fresh.canvas.buffer_rgba())
 
 
+def _alive(pid: int) -> bool:
+    """Process ``pid`` exists and has not ended (a zombie has)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except OSError:
+        return False
+
+
 @pytest.mark.parametrize("warm", [False, True])
 def test_a_figure_pool_writes_what_one_process_writes_and_stops_its_workers_on_an_error(specs, tmp_path, warm):
-    """Also when its workers warmed up first by drawing a made-up figure on the canvases they then reuse."""
+    """Also when its workers warmed up first by drawing a made-up figure on the canvases they then reuse, the leader
+    alone, the other worker forked from it afterwards."""
     one, pooled, dropped = (tmp_path / n for n in ("one", "pooled", "dropped"))
     for d in (one, pooled, dropped):
         d.mkdir()
@@ -351,30 +362,78 @@ def test_a_figure_pool_writes_what_one_process_writes_and_stops_its_workers_on_a
         pool.submit([(s, pooled, "banner") for s in chosen[:2]])
         pool.submit([(s, pooled, "banner") for s in chosen[2:]])
         pool.wait()
+        assert len(pool.processes()) == 2
+        with pytest.raises(RuntimeError, match="takes no more jobs"):
+            pool.submit([(chosen[0], pooled, None)])
     assert done == [s.filename for s in chosen]
     for name in names:
         assert (one / name).read_bytes() == (pooled / name).read_bytes(), name
     with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2) as pool:
         pool.submit([(s, dropped, None) for s in specs * 4])
-        workers = list(pool._pool._processes.values())
+        while len(pool.processes()) < 2:  # the leader says which worker it forked with the first message
+            pool._receive(block=True)
+        workers = pool.processes()
         raise KeyboardInterrupt
-    assert len(workers) == 2 and not any(p.is_alive() for p in workers)  # none left writing into the folder
+    assert len(workers) == 2 and not any(_alive(p) for p in workers)  # none left writing into the folder
     written = set(dropped.iterdir())
     time.sleep(0.3)
     assert len(written) < 8 and set(dropped.iterdir()) == written  # of 4 x len(specs): those not started dropped
 
 
-def test_an_interrupt_before_any_figure_kills_the_warming_workers_instead_of_waiting_for_them():
-    """A warm pool left on an error before any job was submitted (SIGTERM while the command imports): its workers
-    have nothing to finish and are killed, not waited for through their warm-up (~1 s each, one after the other: the
-    second is still waiting for the first when the block is left at once)."""
+def test_warm_workers_draw_the_same_mathtext_figures_side_by_side(specs, tmp_path):
+    """The second worker is forked from the first after it has drawn: the fonts it inherited share their file
+    offsets with the first's, so both reading glyphs at the same time made FreeType fail ("invalid outline", "too
+    many hints") or draw another glyph, in one study of three. Each must draw with fonts of its own: many figures
+    with mathtext labels, drawn by both at once, are those one process draws."""
+    one, pooled = tmp_path / "one", tmp_path / "pooled"
+    one.mkdir()
+    pooled.mkdir()
+    chosen = [dataclasses.replace(s, slug=f"{s.slug}-{k}") for k in range(3) for s in specs]
+    assert all(s.math is not None for s in chosen)
+    plots.write_figures(chosen, one, ["png"])
+    with plots.FigurePool(["png"], workers=2, warm=True) as pool:
+        pool.submit([(s, pooled, None) for s in chosen])
+        pool.wait()
+    for s in chosen:
+        name = f"{s.filename}.png"
+        assert (one / name).read_bytes() == (pooled / name).read_bytes(), name
+
+
+def test_a_worker_that_dies_is_an_error_not_a_wait_forever(specs, tmp_path):
+    """A figure worker killed from outside (the OOM killer) while the command waits for its figure: wait() raises
+    instead of waiting for a figure that never comes, for the leader and for the worker it forked."""
+    import os
     import signal
 
+    for victim in (0, 1):
+        with plots.FigurePool(["png"], workers=2) as pool:
+            while len(pool.processes()) < 2:
+                pool._receive(block=True)
+            os.kill(pool.processes()[victim], signal.SIGKILL)
+            pool.submit([(s, tmp_path, None) for s in specs[:3]])
+            with pytest.raises(RuntimeError, match="figure worker"):
+                pool.wait()
+            workers = pool.processes()
+        assert not any(_alive(p) for p in workers), victim
+
+
+def test_a_workers_error_reaches_the_caller_with_its_traceback(specs, tmp_path):
+    bad = dataclasses.replace(specs[0], t=specs[0].t[:3])  # curves longer than their times: drawing fails
+    with pytest.raises(IndexError) as info, plots.FigurePool(["png"], workers=2) as pool:
+        pool.submit([(s, tmp_path, None) for s in (specs[1], bad, specs[2])])
+        pool.wait()
+    assert "in the figure worker" in str(info.value.__cause__) and "Traceback" in str(info.value.__cause__)
+
+
+def test_an_interrupt_before_any_figure_kills_the_warming_workers_instead_of_waiting_for_them():
+    """A warm pool left on an error before any job was submitted (SIGTERM while the command imports): the leader
+    has nothing to finish and is killed, not waited for through its warm-up (~1 s), before it forks the other."""
+    t0 = time.monotonic()
     with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2, warm=True) as pool:
-        workers = list(pool._pool._processes.values())
+        leader = pool._leader
         raise KeyboardInterrupt
-    assert len(workers) == 2 and not any(p.is_alive() for p in workers)
-    assert -signal.SIGKILL in [p.exitcode for p in workers]
+    assert not leader.is_alive() and leader.exitcode == -signal.SIGKILL
+    assert pool.processes() == [] and time.monotonic() - t0 < 0.5
 
 
 def test_a_study_writer_stops_a_pool_it_was_given_on_an_error_before_the_directory_goes(specs, tmp_path):
@@ -385,9 +444,11 @@ def test_a_study_writer_stops_a_pool_it_was_given_on_an_error_before_the_directo
     with plots.FigurePool(["png"], workers=2) as pool:
         with pytest.raises(KeyboardInterrupt), StudyWriter(tmp_path, "png", pool=pool) as writer:
             writer.pool.submit([(s, tmp_path, None) for s in specs * 2])
-            workers = list(pool._pool._processes.values())
+            while len(pool.processes()) < 2:
+                pool._receive(block=True)
+            workers = pool.processes()
             raise KeyboardInterrupt
-        assert pool._pool is None and not any(p.is_alive() for p in workers)
+        assert pool._leader is None and not any(_alive(p) for p in workers)
         written = set(tmp_path.iterdir())
         time.sleep(0.3)
         assert set(tmp_path.iterdir()) == written  # nothing more is written once the writer is left
