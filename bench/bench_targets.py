@@ -99,13 +99,13 @@ def interleaved(paths: dict[Any, Callable[[], object]], repeat: int) -> dict[Any
     return {k: (statistics.median(cpu[k]), statistics.median(wall[k])) for k in paths}
 
 
-def child(cmd: list[str], cwd: Path, repeat: int) -> tuple[float, float]:
+def child(cmd: list[str], cwd: Path, repeat: int, env: dict[str, str] | None = None) -> tuple[float, float]:
     """Median CPU (user + system of the child) and wall seconds of a command."""
     cpu, wall = [], []
     for _ in range(repeat):
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         w = time.perf_counter()
-        subprocess.run(cmd, cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(cmd, cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         wall.append(time.perf_counter() - w)
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
@@ -237,12 +237,17 @@ def nonlinear_batches(n: int) -> None:
 
 
 def study(repeat: int) -> None:
+    """As a user's Python runs the command: with its bytecode cached (one untimed run first writes the caches; where
+    PYTHONDONTWRITEBYTECODE is set, as on some CI machines, every run would compile fwsens' modules again, ~0.3 s)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     with tempfile.TemporaryDirectory() as tmp:
         for args, target in ((["--no-replays"], 2.5), ([], None)):
-            cpu, wall = child([sys.executable, "-m", "fwsens", "study", *args, "--out", tmp, "--force"], ROOT, repeat)
+            cmd = [sys.executable, "-m", "fwsens", "study", *args, "--out", tmp, "--force"]
+            subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+            cpu, wall = child(cmd, ROOT, repeat, env=env)
             what = "fwsens study --no-replays (derived only)" if args else "fwsens study (with the replays)"
             add(what, f"{wall:.2f} s wall", f"< {target:g} s" if target else "-",
-                None if target is None else wall < target, f"(CPU {cpu:.2f} s)")
+                None if target is None else wall < target, f"(CPU {cpu:.2f} s; median of {repeat}, bytecode cached)")
 
 
 def generate() -> None:
