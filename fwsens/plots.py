@@ -704,6 +704,87 @@ def _cache_font_heights(agg: Any) -> None:
     agg._get_font_height_metrics = metrics
 
 
+#: matplotlib versions whose Agg text drawing :func:`_cache_glyphs` mirrors (glyph by glyph, since 3.11); on others
+#: the figures are drawn without the cache (the same figures, ~25 % more CPU).
+GLYPH_CACHE_MATPLOTLIB = ("3.11",)
+
+
+def _cache_glyphs(agg: Any) -> bool:
+    """Give an Agg renderer caches of what it computes again for every text of every figure: the layout of a string
+    (the shaping of its glyphs, ``FT2Font._layout``, ~0.4 ms a string) and the bitmap of a glyph at a sub-pixel
+    offset (``FT2Font._render_glyph``). Tick labels, legend entries and axis labels repeat across the figures,
+    mostly at the same places, so most of their glyphs are drawn from the cache (~25 % of a figure's CPU).
+
+    A glyph's bitmap depends on its font, size, resolution, rotation, rendering mode and the fractional part of its
+    position in 1/64 pixel (FreeType's 26.6 units): moved by whole pixels it is the same bitmap, moved (the
+    rasteriser works relative to the outline's pixel box). The glyphs are drawn as matplotlib 3.11 draws them
+    (``RendererAgg._draw_text_glyphs_and_boxes``), boxes (mathtext's rules) by matplotlib itself. A test compares
+    the pixels of every study figure with a renderer without the caches. False where the matplotlib version is not
+    one whose drawing this mirrors (:data:`GLYPH_CACHE_MATPLOTLIB`)."""
+    import math
+
+    from matplotlib.backends import backend_agg
+    from matplotlib.ft2font import RenderMode
+
+    version = ".".join(matplotlib.__version__.split(".")[:2])
+    if version not in GLYPH_CACHE_MATPLOTLIB or "_draw_text_glyphs_and_boxes" in vars(agg):
+        return False
+    original_text, original_glyphs = agg.draw_text, agg._draw_text_glyphs_and_boxes
+    layouts: dict[Any, Any] = {}
+    bitmaps: dict[Any, tuple[Any, int, int]] = {}
+
+    def draw_text(gc: Any, x: float, y: float, s: str, prop: Any, angle: float, ismath: Any = False,
+                  mtext: Any = None) -> None:
+        if ismath:
+            return original_text(gc, x, y, s, prop, angle, ismath, mtext)
+        flags = backend_agg.get_hinting_flag()
+        features = mtext.get_fontfeatures() if mtext is not None else None
+        language = mtext.get_language() if mtext is not None else None
+        key = (s, prop.copy(), flags, None if features is None else tuple(features), language, agg.dpi)
+        items = layouts.get(key)
+        if items is None:
+            font = agg._prepare_font(prop)
+            items = layouts[key] = tuple((item.ft_object, item.glyph_index, item.x, item.y) for item in font._layout(
+                s, flags=flags, features=features, language=language))
+        size = prop.get_size_in_points()
+        glyphs_and_boxes(gc, x, y, angle, ((font, size, index, 0, 1, dx, dy) for font, index, dx, dy in items), [])
+        return None
+
+    def glyphs_and_boxes(gc: Any, x: float, y: float, angle: float, glyphs: Any, boxes: Any) -> None:
+        cos = math.cos(math.radians(angle))
+        sin = math.sin(math.radians(angle))
+        flags = backend_agg.get_hinting_flag()
+        antialiased = gc.get_antialiased()
+        height = agg.height
+        for font, size, glyph_index, slant, extend, dx, dy in glyphs:  # dy is upwards
+            matrix = (0x10000 * np.array([[cos, -sin], [sin, cos]]) @ [[extend, extend * slant], [0, 1]]
+                      ).round().astype(int)
+            tx = round(0x40 * (x + dx * cos - dy * sin))
+            ty = round(0x40 * (height - y + dx * sin + dy * cos))  # FreeType's y is upwards
+            key = (font, size, agg.dpi, glyph_index, flags, antialiased, matrix.tobytes(), tx & 63, ty & 63)
+            hit = bitmaps.get(key)
+            if hit is None:
+                font.set_size(size, agg.dpi)
+                font._set_transform(matrix, [tx, ty])
+                bitmap = font._render_glyph(glyph_index, flags, RenderMode.NORMAL if antialiased else RenderMode.MONO)
+                buffer = bitmap.buffer
+                if not antialiased:
+                    buffer *= 0xff
+                hit = bitmaps[key] = (buffer, bitmap.left - (tx >> 6), bitmap.top - (ty >> 6))
+            buffer, left, top = hit
+            # draw_text_image's y is downwards and the bitmap's bottom side
+            agg._renderer.draw_text_image(buffer, left + (tx >> 6), int(height) - (top + (ty >> 6)) + buffer.shape[0],
+                                          0, gc)
+        boxes = list(boxes)
+        if boxes:
+            original_glyphs(gc, x, y, angle, (), boxes)
+
+    agg.draw_text = draw_text
+    agg._draw_text_glyphs_and_boxes = glyphs_and_boxes
+    agg.fwsens_text_caches = (layouts, bitmaps)  # they hold fonts: a forked process clears them (_forget_fonts)
+    return True
+
+
 class Renderer:
     """Draws specs on reused canvases, one per shape (second panel or not, banner lines).
 
@@ -711,9 +792,10 @@ class Renderer:
     canvases keep the parsed mathtext and text metrics of the labels they have drawn.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, glyph_cache: bool = True) -> None:
         self._canvases: dict[tuple[bool, int], _Canvas] = {}
         self._mathtext: Any = None
+        self.glyph_cache = glyph_cache  # False: matplotlib lays out and renders every glyph itself (the same pixels)
 
     def _share_mathtext(self, canvas: _Canvas) -> None:
         """One mathtext parser (and cache) for every canvas: a replay's figure, on a canvas with a banner, has the
@@ -743,6 +825,8 @@ class Renderer:
             canvas = self._canvases[shape] = _Canvas(*shape)
             self._share_mathtext(canvas)
             _cache_font_heights(canvas.fig.canvas.get_renderer())  # type: ignore[attr-defined]
+            if self.glyph_cache:
+                _cache_glyphs(canvas.fig.canvas.get_renderer())  # type: ignore[attr-defined]
         return canvas
 
 
@@ -823,16 +907,21 @@ def _warm_up() -> None:
     labels on each. A figure does not depend on what was drawn before it (``tests/test_plots.py`` compares the bytes
     of figures drawn on a reused canvas with those of a new one), so neither does it on this."""
     renderer = _worker_renderer()
+    for spec in _warm_up_specs():
+        fig = renderer.render(spec)
+        fig.canvas.draw()  # type: ignore[attr-defined]
+        png_bytes(np.asarray(fig.canvas.buffer_rgba()), fig.dpi)  # type: ignore[attr-defined]
+
+
+def _warm_up_specs() -> list[FigureSpec]:
+    """The made-up figures of :func:`_warm_up`: every kind of mark, a legend, mathtext labels, either shape."""
     t = np.linspace(0.0, 3.0, 31)
     curves = {f"{v} km/h": (np.sin((k + 1) * t) * 10.0 ** -k, speed_color(v)) for k, v in enumerate((20, 60, 120))}
     marks = tuple(Mark(key, 0.3 * (k + 1), kind) for k, key in enumerate(curves) for kind in MARK_KINDS)
     math = Mathtext(r"sensitivity $\partial \beta/\partial K_{f}$", r"$\partial r/\partial m$ [deg/s]",
                     r"speed $v$")
-    for zoom in (None, Zoom(tuple(curves)[1:], "smaller curves")):
-        spec = FigureSpec(0, "warm-up", "warm-up", "y", t, curves, "speed", math=math, marks=marks, zoom=zoom)
-        fig = renderer.render(spec)
-        fig.canvas.draw()  # type: ignore[attr-defined]
-        png_bytes(np.asarray(fig.canvas.buffer_rgba()), fig.dpi)  # type: ignore[attr-defined]
+    return [FigureSpec(0, "warm-up", "warm-up", "y", t, curves, "speed", math=math, marks=marks, zoom=zoom)
+            for zoom in (None, Zoom(tuple(curves)[1:], "smaller curves"))]
 
 
 def _worker_renderer() -> Renderer:
@@ -1152,13 +1241,19 @@ def _forget_fonts() -> None:
     offset with the parent's, which reads glyphs through it at the same time (FreeType then fails with "invalid
     outline", or draws the wrong glyph). matplotlib's own font cache is cleared at every fork
     (``os.register_at_fork``); the mathtext parses cached by the warm-up (matplotlib's and the Renderer's own cache)
-    hold fonts too. What the warm-up paid for stays: the modules, the mathtext grammar, the canvases."""
+    and the glyph caches of its canvases (:func:`_cache_glyphs`) hold fonts too. What the warm-up paid for stays:
+    the modules, the mathtext grammar, the canvases."""
     from matplotlib.mathtext import MathTextParser
 
     MathTextParser._parse_cached.cache_clear()  # type: ignore[attr-defined]
-    parser = None if _WORKER_RENDERER is None else _WORKER_RENDERER._mathtext
+    if _WORKER_RENDERER is None:
+        return
+    parser = _WORKER_RENDERER._mathtext
     if parser is not None and "_parse_cached" in vars(parser):  # the Renderer's own cache (_share_mathtext)
         parser._parse_cached.cache_clear()
+    for canvas in _WORKER_RENDERER._canvases.values():  # the glyph caches (_cache_glyphs)
+        for cache in getattr(canvas.fig.canvas.get_renderer(), "fwsens_text_caches", ()):  # type: ignore[attr-defined]
+            cache.clear()
 
 
 def bode(response: FrequencyResponse, title: str, units: Mapping[str, str]) -> Figure:

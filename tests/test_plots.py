@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import matplotlib
 import pytest
 from matplotlib.collections import PathCollection
 
@@ -472,6 +473,25 @@ def test_cached_font_heights_lay_text_out_as_matplotlib_does(specs):
             assert bytes(fig.canvas.buffer_rgba()) == cached, (spec.slug, banner)
         finally:
             plots._cache_font_heights(agg)
+
+
+def test_cached_glyphs_draw_the_pixels_matplotlib_draws(specs):
+    """The glyph and layout caches (:func:`fwsens.plots._cache_glyphs`) draw every study figure, with and without a
+    banner, and the warm-up's made-up one (rotated labels, mathtext with rules, every mark), pixel for pixel as
+    matplotlib does; most glyphs come from the cache by the last figure."""
+    if not plots._cache_glyphs(plots.Renderer(glyph_cache=False).canvas((False, 0)).fig.canvas.get_renderer()):
+        pytest.skip(f"matplotlib {matplotlib.__version__}: drawn without the cache")
+    cached, plain = plots.Renderer(), plots.Renderer(glyph_cache=False)
+    chosen = [*specs, dataclasses.replace(spec_of(specs, "dr_dKf"), notes=("a note", "and a second one")),
+              *plots._warm_up_specs()]
+    for spec, banner in [(s, b) for b in (None, "AS PRINTED replay") for s in chosen]:
+        figures = [r.render(spec, banner) for r in (cached, plain)]
+        for fig in figures:
+            fig.canvas.draw()
+        assert bytes(figures[0].canvas.buffer_rgba()) == bytes(figures[1].canvas.buffer_rgba()), (spec.slug, banner)
+    agg = cached.canvas((False, 0)).fig.canvas.get_renderer()
+    assert "_draw_text_glyphs_and_boxes" in vars(agg) and "_draw_text_glyphs_and_boxes" not in vars(
+        plain.canvas((False, 0)).fig.canvas.get_renderer())
 
 
 def test_a_png_holds_exactly_the_drawn_pixels_and_the_resolution(specs, tmp_path):
