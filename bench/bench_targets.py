@@ -265,7 +265,7 @@ def generate() -> None:
 def make_setup(measure: bool) -> None:
     figure = "make setup in a fresh clone and virtual environment"
     if not measure:
-        skip(figure, "< 60 s", "pass --setup: it downloads and builds everything, about 1.5 min")
+        skip(figure, "< 60 s", "pass --setup: it downloads and builds everything, about 40 s")
         return
     with tempfile.TemporaryDirectory() as tmp:
         clone, venv = Path(tmp) / "clone", Path(tmp) / "venv"
