@@ -896,7 +896,11 @@ def _die_with_parent() -> None:
         libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         return
-    if os.getppid() == 1:  # the parent died before the call: nobody would send it
+    import multiprocessing
+
+    parent = multiprocessing.parent_process()
+    # the parent died before the call: nobody would send it (an orphan's new parent is init or a subreaper)
+    if parent is not None and os.getppid() != parent.pid:
         os._exit(1)
 
 
@@ -1015,6 +1019,7 @@ class FigurePool:
         self._done: dict[int, str] = {}
         self._closed = False
         self._broken: str | None = None  # why the workers cannot finish (one died)
+        self._ended: set[Any] = set()  # the pipes whose writers have all closed
         self._serial: list[FigureJob] = []
 
     def __enter__(self) -> FigurePool:
@@ -1034,18 +1039,32 @@ class FigurePool:
             self._cancelled = context.RawValue("b", 0)
             self._leader = context.Process(target=_lead, name="fwsens-figures", args=(
                 self._jobs, self._results, status, self._cancelled, self.formats, self.workers, self.warm))
-            self._leader.start()
+            import signal
+
+            # a signal during the fork would run the caller's handler in the leader before it ignores signals
+            # (or in the fork hooks of this process): held until the leader is started, in both
+            held = signal.pthread_sigmask(signal.SIG_BLOCK, _pool_signals())
+            try:
+                self._leader.start()
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, held)
             status.close()
+            # the workers' ends only: a worker killed in the middle of a result then ends the read (EOF)
+            self._results._writer.close()  # type: ignore[attr-defined]
+            self._leader_end = _process_end(self._leader)
         return self
 
     def submit(self, jobs: Sequence[FigureJob]) -> None:
+        import pickle
+
         if self._closed:
-            raise RuntimeError("FigurePool.submit: the pool was waited for; it takes no more jobs")
+            raise RuntimeError("FigurePool.submit: the pool was waited for or stopped; it takes no more jobs")
         if self._leader is None:
             self._serial += jobs
             return
         for spec, directory, suptitle in jobs:
-            self._jobs.put((self._submitted, spec, directory, suptitle))
+            # pickled here: a job that does not pickle is this call's error (the queue's thread would only print it)
+            self._jobs.put(pickle.dumps((self._submitted, spec, directory, suptitle), pickle.HIGHEST_PROTOCOL))
             self._submitted += 1
 
     def processes(self) -> list[int]:
@@ -1058,6 +1077,9 @@ class FigurePool:
             jobs, self._serial = self._serial, []
             write_jobs(jobs, self.formats, self.progress, workers=1)
         self._close()
+        if self._leader is None and self._collected < self._submitted:
+            raise RuntimeError(f"FigurePool.wait: the pool was stopped with {self._submitted - self._collected} "
+                               "figure(s) not written")
         while self._collected < self._submitted:
             if not self._receive(block=True):
                 missing = self._submitted - self._collected - len(self._done)
@@ -1087,24 +1109,35 @@ class FigurePool:
         from multiprocessing.connection import wait
 
         reader = self._results._reader  # type: ignore[attr-defined]
-        ready = wait([self._status, reader, self._leader.sentinel], None if block else 0)
+        ready = wait([c for c in (self._status, reader) if c not in self._ended] + [self._leader_end],
+                     None if block else 0)
         if self._status in ready:
             try:
                 said = self._status.recv()
-            except EOFError:  # the leader has ended: its sentinel says how
-                ready.remove(self._status)
+            except EOFError:  # the leader has ended: its end of the pipe closed
+                self._ended.add(self._status)
             else:
                 if isinstance(said, list):
                     self._followers += said
                     return True
                 self._broken = f"a figure worker (pid {said[0]}) ended with exit code {said[1]}"
                 raise RuntimeError(self._broken)
-        if reader in ready and reader.poll():
-            k, value, error = self._results.get()
-            if error is not None:
-                raise error[0] from _RemoteTraceback(error[1])
-            self._done[k] = value
-            return True
+        if reader in ready:
+            try:
+                k, value, error = self._results.get()
+            except EOFError:  # every worker has ended: nothing more comes
+                self._ended.add(reader)
+                block = True  # the leader has ended, or ends now: how, below
+            except OSError:  # every worker has ended, one in the middle of a result
+                self._ended.add(reader)
+                self._leader.join()
+                self._broken = f"figure workers ended (exit code {self._leader.exitcode}) in the middle of a result"
+                raise RuntimeError(self._broken) from None
+            else:
+                if error is not None:
+                    raise _unpickled(*error)
+                self._done[k] = value
+                return True
         if block or self._leader.exitcode is not None:
             self._leader.join()
             code = self._leader.exitcode
@@ -1114,8 +1147,24 @@ class FigurePool:
                     raise RuntimeError(self._broken)
         return False
 
+    def _kill(self) -> None:
+        """Kill the workers: the leader, and those it forked (they would die with it, PR_SET_PDEATHSIG, but the kill
+        does not depend on that)."""
+        import os
+        import signal
+
+        self._leader.kill()
+        self._leader.join()
+        for pid in self._followers:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:  # gone
+                pass
+
     def __exit__(self, exc_type: object, *rest: object) -> None:
         if self._leader is None:
+            if exc_type is not None:  # one process: the jobs not written are dropped
+                self._serial, self._closed = [], True
             return
         leader, failed, said = self._leader, exc_type is not None, self._broken is not None
         if failed:
@@ -1125,7 +1174,7 @@ class FigurePool:
             # nothing to finish, so they are killed (they ignore SIGTERM) instead of waited for through the warm-up
             # (~1 s); a worker died (raised already): the others may wait for ever on a lock it held. Those the
             # leader forked die with it (PR_SET_PDEATHSIG).
-            leader.kill()
+            self._kill()
             self._closed = True
         error: Exception | None = None
         try:
@@ -1136,8 +1185,10 @@ class FigurePool:
                         break
                 except Exception as e:  # noqa: BLE001 (raised once the workers have ended, unless leaving on one)
                     error = error or e
-                    if self._broken and leader.exitcode is None:
-                        leader.kill()
+                    if leader.exitcode is not None:  # what more it said does not change the outcome
+                        break
+                    if self._broken:
+                        self._kill()
             missing = self._submitted - self._collected - len(self._done)
             if not error and missing and not self._cancelled.value:
                 error = RuntimeError(f"figure workers ended (exit code {leader.exitcode}) with {missing} figure(s) "
@@ -1146,7 +1197,12 @@ class FigurePool:
             self._leader = None
             self._jobs.cancel_join_thread()  # the workers are gone: what was not read will not be
             self._jobs.close()
+            self._results.close()
             self._status.close()
+            if isinstance(self._leader_end, int):
+                import os
+
+                os.close(self._leader_end)
             for pid in self._followers:  # ended with the leader: it waits for them, or they die with it
                 _reap(pid)
         if error is not None and not failed and not said:
@@ -1173,9 +1229,15 @@ def _lead(jobs: Any, results: Any, status: Any, cancelled: Any, formats: Sequenc
     """The leader of a :class:`FigurePool`: warms up (``warm``), forks the other workers, says their pids, watches
     them (a death goes to ``status``), writes figures beside them, then waits for them."""
     import multiprocessing
+    import signal
     import threading
 
-    _worker_init(pooled=True, warm=warm)
+    _worker_init(pooled=True)  # the signals the caller held during the fork are ignored here before they arrive
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _pool_signals())
+    if warm:
+        _worker_init(warm=True)
+    if cancelled.value:  # left on an error while this warmed up: nothing to write, no one to fork
+        return
     context = multiprocessing.get_context("fork")
     followers = [context.Process(target=_follow, name="fwsens-figures", args=(jobs, results, cancelled, formats))
                  for _ in range(workers - 1)]
@@ -1199,6 +1261,12 @@ def _watch(followers: list[Any], status: Any) -> None:
             process.join()
             if process.exitcode:
                 status.send((process.pid, process.exitcode))
+                # the others may wait for ever on a lock it held, or the caller on the rest of its result: the
+                # leader ends, and those it forked with it (their ends of the queues close)
+                import os
+                import signal
+
+                os.kill(os.getpid(), signal.SIGKILL)
 
 
 def _follow(jobs: Any, results: Any, cancelled: Any, formats: Sequence[str]) -> None:
@@ -1209,20 +1277,23 @@ def _follow(jobs: Any, results: Any, cancelled: Any, formats: Sequence[str]) -> 
 
 def _serve(jobs: Any, results: Any, cancelled: Any, formats: Sequence[str]) -> None:
     """Write the jobs of ``jobs`` until its end (None); each one's name, or its error, goes to ``results``."""
+    import pickle
     import traceback
 
     while (job := jobs.get()) is not None:
-        k, spec, directory, suptitle = job
-        if cancelled.value:
+        if cancelled.value:  # dropped unread
             continue
+        k, spec, directory, suptitle = pickle.loads(job)
         try:
             results.put((k, _write_spec(spec, directory, suptitle, formats), None))
         except BaseException as e:  # noqa: BLE001 (every error goes to the caller, which decides)
             text = "".join(traceback.format_exception(e))  # a pickled error loses its traceback: sent beside it
             try:
-                results.put((k, None, (e, text)))
-            except Exception:  # noqa: BLE001 (an error that does not pickle: its text does)
-                results.put((k, None, (RuntimeError(f"figure {spec.filename}: {e!r}"), text)))
+                sent = pickle.dumps(e, pickle.HIGHEST_PROTOCOL)
+                pickle.loads(sent)  # an error may pickle and then not unpickle (an __init__ of other arguments)
+            except Exception:  # noqa: BLE001 (an error that does not round-trip: its text does)
+                sent = pickle.dumps(RuntimeError(f"figure {spec.filename}: {e!r}"))
+            results.put((k, None, (sent, text)))
 
 
 class _RemoteTraceback(Exception):
@@ -1234,6 +1305,33 @@ class _RemoteTraceback(Exception):
 
     def __str__(self) -> str:
         return f"\n(in the figure worker)\n{self.text}"
+
+
+def _unpickled(sent: bytes, text: str) -> BaseException:
+    """A worker's error (pickled, and checked to unpickle), with its traceback as the cause."""
+    import pickle
+
+    error: BaseException = pickle.loads(sent)
+    error.__cause__ = _RemoteTraceback(text)
+    return error
+
+
+def _pool_signals() -> set[Any]:
+    """The signals held while the leader is forked (:meth:`FigurePool.__enter__`) and that the workers ignore."""
+    import signal
+
+    return {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+
+
+def _process_end(process: Any) -> Any:
+    """What becomes readable when ``process`` has ended: a pidfd (Linux 5.3+), which, unlike its sentinel, the
+    processes it forked do not hold open; else the sentinel."""
+    import os
+
+    try:
+        return os.pidfd_open(process.pid)
+    except (AttributeError, OSError):
+        return process.sentinel
 
 
 def _forget_fonts() -> None:

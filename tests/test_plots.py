@@ -7,9 +7,9 @@ import signal
 import time
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import pandas as pd
-import matplotlib
 import pytest
 from matplotlib.collections import PathCollection
 
@@ -424,6 +424,41 @@ def test_a_workers_error_reaches_the_caller_with_its_traceback(specs, tmp_path):
         pool.submit([(s, tmp_path, None) for s in (specs[1], bad, specs[2])])
         pool.wait()
     assert "in the figure worker" in str(info.value.__cause__) and "Traceback" in str(info.value.__cause__)
+
+
+class _TwoArguments(Exception):
+    def __init__(self, a: str, b: str) -> None:
+        super().__init__(f"{a}: {b}")  # pickles with one argument, so it does not unpickle
+
+
+def test_a_job_or_an_error_that_does_not_pickle_is_said_as_itself(specs, tmp_path, monkeypatch):
+    """A job that does not pickle is the error of submit (not a worker's end without a word); a worker's error
+    that pickles but does not unpickle reaches the caller as a RuntimeError naming the figure; a stopped pool says
+    so when waited for."""
+    import pickle
+
+    with plots.FigurePool(["png"], workers=2) as pool:
+        with pytest.raises((pickle.PicklingError, AttributeError, TypeError)):
+            pool.submit([(dataclasses.replace(specs[0], t=lambda: 0), tmp_path, None)])
+        pool.submit([(specs[0], tmp_path, None)])
+        pool.wait()
+
+    def fails(*args: object) -> str:
+        raise _TwoArguments("1", "2")
+
+    monkeypatch.setattr(plots, "_write_spec", fails)  # inherited by the workers forked below
+    with pytest.raises(RuntimeError, match=r"figure fig\d\d_\w+: _TwoArguments"), \
+            plots.FigurePool(["png"], workers=2) as pool:
+        pool.submit([(specs[0], tmp_path, None)])
+        pool.wait()
+    pool = plots.FigurePool(["png"], workers=2)
+    with pool:
+        pool.submit([(s, tmp_path, None) for s in specs[:3]])
+        pool.abandon()
+        with pytest.raises(RuntimeError, match="stopped with 3 figure"):
+            pool.wait()
+        with pytest.raises(RuntimeError, match="takes no more jobs"):
+            pool.submit([(specs[0], tmp_path, None)])
 
 
 def test_an_interrupt_before_any_figure_kills_the_warming_workers_instead_of_waiting_for_them():
