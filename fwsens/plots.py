@@ -861,11 +861,10 @@ _JOBS: Sequence[FigureJob] = ()  # the jobs of write_jobs, inherited by its fork
 _WORKER_RENDERER: Renderer | None = None
 
 
-def _worker_init(pooled: bool = False, warm: bool = False) -> None:
+def _worker_init(pooled: bool = False) -> None:
     """Workers leave signals to the parent, which stops the pool and removes the partial output (``pooled``: also
     SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork, and the
-    worker dies with its parent); ``warm``: pay what the first figure costs beyond the others now
-    (:func:`_warm_up`)."""
+    worker dies with its parent)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -874,11 +873,6 @@ def _worker_init(pooled: bool = False, warm: bool = False) -> None:
             signal.signal(getattr(signal, name), signal.SIG_IGN)
     if pooled:
         _die_with_parent()
-    if warm:
-        try:
-            _warm_up()
-        except Exception:  # noqa: BLE001 (only a head start: the first real figure meets any such error itself)
-            pass
 
 
 def _die_with_parent() -> None:
@@ -1235,7 +1229,10 @@ def _lead(jobs: Any, results: Any, status: Any, cancelled: Any, formats: Sequenc
     _worker_init(pooled=True)  # the signals the caller held during the fork are ignored here before they arrive
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _pool_signals())
     if warm:
-        _worker_init(warm=True)
+        try:
+            _warm_up()
+        except Exception:  # noqa: BLE001 (only a head start: the first real figure meets any such error itself)
+            pass
     if cancelled.value:  # left on an error while this warmed up: nothing to write, no one to fork
         return
     context = multiprocessing.get_context("fork")
