@@ -17,8 +17,8 @@ import time
 import numpy as np
 
 import fwsens
-from fwsens import adjoint as ad
-from fwsens.maneuvers import StepSteer
+from fwsens.analysis import adjoint as ad
+from fwsens.model.inputs import StepSteer
 
 
 def timed(fn, repeat: int):

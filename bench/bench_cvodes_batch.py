@@ -46,8 +46,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # this checkout's fwsens, not whichever one is installed
 
 import fwsens  # noqa: E402
-from fwsens.maneuvers import StepSteer  # noqa: E402
-from fwsens.simulation import threads_used  # noqa: E402
+from fwsens.model.inputs import StepSteer  # noqa: E402
+from fwsens.simulation.core import threads_used  # noqa: E402
 from fwsens.solvers import cvodes  # noqa: E402
 
 MODEL = "bicycle_nonlinear"

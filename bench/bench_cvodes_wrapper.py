@@ -44,8 +44,8 @@ sys.path[:0] = [str(HERE.parent), str(HERE)]
 from cvodes_driver import HandDriver  # noqa: E402
 
 import fwsens  # noqa: E402
-from fwsens.maneuvers import StepSteer  # noqa: E402
-from fwsens.simulation import _validate  # noqa: E402
+from fwsens.model.inputs import StepSteer  # noqa: E402
+from fwsens.simulation.core import _validate  # noqa: E402
 from fwsens.solvers import cvodes  # noqa: E402
 
 MODEL = "bicycle_fws"

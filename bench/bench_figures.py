@@ -28,7 +28,9 @@ from pathlib import Path  # noqa: E402
 
 from matplotlib.figure import Figure  # noqa: E402
 
-from fwsens import plots, products, study  # noqa: E402
+from fwsens.app.products import figures as plots
+from fwsens.app.products import tables as products
+from fwsens.app.study import study# noqa: E402
 
 
 def old_render(spec: plots.FigureSpec) -> Figure:

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import fwsens
-from fwsens.maneuvers import StepSteer
+from fwsens.model.inputs import StepSteer
 
 SPEED = 80.0
 STEER = StepSteer(steering_wheel_deg=60, ratio=15)

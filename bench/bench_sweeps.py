@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 import fwsens
-from fwsens.distributed import final_yaw_rate, sweep
-from fwsens.maneuvers import StepSteer
+from fwsens.analysis.distributed import final_yaw_rate, sweep
+from fwsens.model.inputs import StepSteer
 
 
 def peak_mb() -> float:

@@ -40,7 +40,7 @@ sys.path[:0] = [str(ROOT), str(HERE)]  # this checkout's fwsens, and the helpers
 
 import fwsens  # noqa: E402
 from fwsens import _core  # noqa: E402
-from fwsens.maneuvers import StepSteer  # noqa: E402
+from fwsens.model.inputs import StepSteer  # noqa: E402
 from fwsens.solvers import METHODS, cvodes  # noqa: E402
 from fwsens.solvers import exact as exact_backend  # noqa: E402
 
@@ -127,7 +127,7 @@ def cvodes_vs_hand_driver(repeat: int) -> None:
         return
     from cvodes_driver import HandDriver
 
-    from fwsens.simulation import _validate
+    from fwsens.simulation.core import _validate
 
     model = fwsens.load_model("bicycle_fws")
     problem = _validate(model, None, 80.0, STEER, T, n_out=301, z0=None, rtol=RTOL, atol=ATOL, method="cvodes",

@@ -40,7 +40,7 @@ sys.path[:0] = [str(HERE.parent), str(HERE)]  # this checkout's fwsens, and the 
 
 import fwsens  # noqa: E402
 import fwsens.solvers.cvodes  # noqa: E402
-from fwsens.maneuvers import StepSteer  # noqa: E402
+from fwsens.model.inputs import StepSteer  # noqa: E402
 
 STEER = StepSteer(steering_wheel_deg=60, ratio=15)
 RTOLS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
@@ -71,7 +71,7 @@ def reference_cases(model: fwsens.Model, speed: float, driver: object) -> list[t
     from bench_solvers import baseline_rhs
     from scipy.integrate import solve_ivp
 
-    from fwsens.simulation import _validate
+    from fwsens.simulation.core import _validate
 
     b = np.array([model.nominal[n] for n in model.parameter_names])
     rhs = baseline_rhs(b, speed / 3.6, STEER.front_wheel_rad)

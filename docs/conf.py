@@ -44,7 +44,7 @@ autosummary_generate = False
 autodoc_member_order = "bysource"
 autodoc_typehints = "signature"
 # the aliases of the annotations, not their expansions (numpy's ArrayLike is a union of a dozen types)
-autodoc_type_aliases = {"ArrayLike": "numpy.typing.ArrayLike", "ParamsLike": "fwsens.models.ParamsLike"}
+autodoc_type_aliases = {"ArrayLike": "numpy.typing.ArrayLike", "ParamsLike": "fwsens.model.core.ParamsLike"}
 python_maximum_signature_line_length = 88  # longer signatures get one parameter per line
 # numpydoc's per-class "Methods"/"Attributes" tables would need one stub page per member; the pages
 # document the members in place instead.

@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING, Any
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 if TYPE_CHECKING:
-    from fwsens import maneuvers
+    from fwsens.model import inputs as maneuvers
     from fwsens.errors import BatchSolverError, ModelBuildError, SolverError
-    from fwsens.models import Model, available_models, load_model
+    from fwsens.model import Model, available_models, load_model
     from fwsens.simulation import BatchResult, Result, iter_batch, simulate, simulate_batch
 
 __version__ = "0.1.0"
@@ -34,13 +34,13 @@ __version__ = "0.1.0"
 _LAZY = {
     "BatchResult": "fwsens.simulation",
     "BatchSolverError": "fwsens.errors",
-    "Model": "fwsens.models",
+    "Model": "fwsens.model",
     "ModelBuildError": "fwsens.errors",
     "Result": "fwsens.simulation",
     "SolverError": "fwsens.errors",
-    "available_models": "fwsens.models",
+    "available_models": "fwsens.model",
     "iter_batch": "fwsens.simulation",
-    "load_model": "fwsens.models",
+    "load_model": "fwsens.model",
     "simulate": "fwsens.simulation",
     "simulate_batch": "fwsens.simulation",
 }

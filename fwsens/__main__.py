@@ -1,5 +1,5 @@
 """``python -m fwsens ...`` is the ``fwsens`` command."""
 
-from fwsens.cli import main
+from fwsens.app.cli.main import main
 
 raise SystemExit(main())

@@ -49,7 +49,7 @@ def pytest_terminal_summary(terminalreporter) -> None:  # noqa: ANN001
 def run_examples() -> list[Path]:
     """The shipped examples that are ``fwsens run`` configurations (examples/ also holds synth, fit and
     optimize files, told apart by their own tables)."""
-    from fwsens.config import tomllib
+    from fwsens.app.io.config import tomllib
 
     folder = Path(__file__).resolve().parents[1] / "examples"
     other = ("synth", "fit", "optimize", "data")

@@ -49,7 +49,7 @@ CHECK = '''
 import importlib.util, json, sys
 import numpy as np
 import fwsens
-from fwsens.maneuvers import StepSteer
+from fwsens.model.inputs import StepSteer
 
 # point fwsens.generated at the copy (the editable install of the test runner maps it to the original tree)
 spec = importlib.util.spec_from_file_location("fwsens.generated", sys.argv[1] + "/generated/__init__.py",
@@ -65,7 +65,7 @@ for method in ("exact", "cvodes", "lsoda"):
     res = fwsens.simulate(m, speed_kmh=72, steer=steer, t=t, method=method)
     out[method] = res.sensitivities[:, 0, :].tolist()
     out[method + "_r"] = res.states[:, 0].tolist()
-from fwsens import analysis
+from fwsens.analysis import histories as analysis
 res = fwsens.simulate(m, speed_kmh=72, steer=steer, t=t, method="exact")
 out["rank"] = [x.parameter for x in analysis.rank(t, res.normalized()[:, 0, :], m.parameter_names, "peak")]
 print(json.dumps(out))

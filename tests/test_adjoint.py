@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import adjoint as ad
-from fwsens.maneuvers import StepSteer, Tabulated
+from fwsens.analysis import adjoint as ad
+from fwsens.model.inputs import StepSteer, Tabulated
 
 STEER = StepSteer()
 W_R = np.diag([0.0, 1.0])

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from fwsens import analysis
+from fwsens.analysis import histories as analysis
 
 
 def test_zero_points_interpolated():

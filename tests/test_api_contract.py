@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens.maneuvers import StepSteer
-from fwsens.simulation import BatchResult
+from fwsens.model.inputs import StepSteer
+from fwsens.simulation.core import BatchResult
 from fwsens.solvers import INTEGRATORS
 
 STUDY = StepSteer(steering_wheel_deg=60, ratio=15)
@@ -186,7 +186,7 @@ def test_reduce_buffer_is_reused_when_results_are_copies(model, nominal, monkeyp
             allocations.append(shape)
         return real_empty(shape, *args, **kwargs)
 
-    monkeypatch.setattr(fwsens.simulation.np, "empty", counting_empty)
+    monkeypatch.setattr(fwsens.simulation.core.np, "empty", counting_empty)
     P = np.tile(nominal, (10, 1))
     fwsens.simulate_batch(model, P, 80, STUDY, chunk_size=2, reduce=lambda c: c.states[:, -1, 1].copy())
     assert allocations == [(2, 301, 14)]
@@ -224,7 +224,7 @@ def test_batch_non_finite_row_is_named(model, P_bad, method, how):
     ({"bounds": {"m": (True, 2000.0)}}, r"^bounds\['m'\]\[0\] = True is not a number"),
 ])
 def test_global_problem_refuses_non_numbers(model, kwargs, match):
-    from fwsens import global_sensitivity as gs
+    from fwsens.analysis import global_sensitivity as gs
 
     one_line_value_error(lambda: gs.problem(model, **kwargs), match)
 
@@ -237,7 +237,7 @@ def test_global_problem_refuses_non_numbers(model, kwargs, match):
     ([13.0], r"^std = \[13.0\]: accepted a mapping"),
 ])
 def test_global_propagate_refuses_bad_std(model, std, match):
-    from fwsens import global_sensitivity as gs
+    from fwsens.analysis import global_sensitivity as gs
 
     one_line_value_error(lambda: gs.propagate(model, None, std, speed_kmh=80, steer=STUDY), match)
 
@@ -251,6 +251,6 @@ def test_global_propagate_refuses_bad_std(model, std, match):
 ])
 def test_global_indices_refuse_bad_counts(model, call, match):
     pytest.importorskip("SALib")
-    from fwsens import global_sensitivity as gs
+    from fwsens.analysis import global_sensitivity as gs
 
     one_line_value_error(lambda: call(gs, model, gs.problem(model)), match)

@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import cli, study
-from fwsens.config import load_config
+from fwsens.app.cli import main as cli
+from fwsens.app.study import study
+from fwsens.app.io.config import load_config
 from fwsens.errors import SolverError
-from fwsens.maneuvers import StepSteer
-from fwsens.run import provenance
+from fwsens.model.inputs import StepSteer
+from fwsens.app.cli.run import provenance
 from fwsens.solvers import METHODS, cvodes, method_choices, resolve_method
 
 LINEAR = ("bicycle_fws", "bicycle_4ws", "bicycle_4ws_speed", "bicycle_rws")
@@ -253,7 +254,7 @@ def test_reason_of_a_wrapper_that_does_not_load(monkeypatch):
 
 def test_fd_differences_what_auto_picks_when_cvodes_is_not_built(monkeypatch):
     import fwsens
-    from fwsens.maneuvers import StepSteer
+    from fwsens.model.inputs import StepSteer
     from fwsens.solvers import cvodes
 
     monkeypatch.setattr(cvodes, "available", lambda: False)

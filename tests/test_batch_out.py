@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens.maneuvers import SineSteer, StepSteer
+from fwsens.model.inputs import SineSteer, StepSteer
 
 STUDY = StepSteer()
 SINE = SineSteer(30, 0.7, 15)

@@ -6,7 +6,7 @@ import numpy as np
 
 import fwsens
 from fwsens import _core
-from fwsens.maneuvers import StepSteer
+from fwsens.model.inputs import StepSteer
 
 STUDY = StepSteer(steering_wheel_deg=60, ratio=15)
 

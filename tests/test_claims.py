@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import claims, study
-from fwsens.maneuvers import StepSteer
+from fwsens.app.study import claims
+from fwsens.app.study import study
+from fwsens.model.inputs import StepSteer
 
 
 @pytest.fixture(scope="module")

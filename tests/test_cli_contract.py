@@ -10,8 +10,11 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import cli, outputs, products, run
-from fwsens.maneuvers import StepSteer
+from fwsens.app.cli import main as cli
+from fwsens.app.io import outputs
+from fwsens.app.products import tables as products
+from fwsens.app.cli import run
+from fwsens.model.inputs import StepSteer
 
 CONFIG = """\
 model = "bicycle_fws"

@@ -12,7 +12,9 @@ import textwrap
 import pytest
 
 import fwsens
-from fwsens import cli, report, study
+from fwsens.app.cli import main as cli
+from fwsens.app.study import report
+from fwsens.app.study import study
 from fwsens.solvers import method_choices
 
 HEAVY = ("scipy", "matplotlib")
@@ -27,9 +29,9 @@ def loaded_after(code: str) -> list[str]:
 
 @pytest.mark.parametrize("code", [
     "import fwsens",
-    "import fwsens.cli; fwsens.cli.parser()",
-    "import fwsens.cli\ntry:\n    fwsens.cli.main(['--help'])\nexcept SystemExit:\n    pass",
-    "import fwsens.cli\ntry:\n    fwsens.cli.main(['run', '--help'])\nexcept SystemExit:\n    pass",
+    "import fwsens.app.cli.main; fwsens.app.cli.main.parser()",
+    "import fwsens.app.cli.main\ntry:\n    fwsens.app.cli.main.main(['--help'])\nexcept SystemExit:\n    pass",
+    "import fwsens.app.cli.main\ntry:\n    fwsens.app.cli.main.main(['run', '--help'])\nexcept SystemExit:\n    pass",
 ], ids=["import", "parser", "help", "run-help"])
 def test_help_imports_neither_scipy_nor_matplotlib(code):
     assert loaded_after(code) == []
@@ -39,7 +41,7 @@ def test_lazy_package_keeps_its_names():
     from fwsens import Model, Result, SolverError, load_model, simulate
 
     assert fwsens.simulate is simulate and fwsens.load_model is load_model
-    assert Result.__module__ == "fwsens.simulation" and Model.__module__ == "fwsens.models"
+    assert Result.__module__ == "fwsens.simulation.core" and Model.__module__ == "fwsens.model.core"
     assert issubclass(SolverError, Exception)
     assert fwsens.maneuvers.StepSteer().describe()
     assert set(fwsens.__all__) <= set(dir(fwsens))
@@ -72,7 +74,7 @@ def test_every_option_has_help_with_its_default():
     ("study", "--format", study.FORMATS),
     ("freq", "--format", study.FORMATS),
     ("freq", "--model", tuple(fwsens.available_models())),
-    ("study", "--as-printed", tuple(fwsens.models.load_study_data()["replay_variants"])),
+    ("study", "--as-printed", tuple(fwsens.model.load_study_data()["replay_variants"])),
 ])
 def test_finite_options_declare_their_choices(command, flag, expected):
     [action] = [a for p, _, a in _actions(cli.parser()) if p == f"fwsens {command}" and flag in a.option_strings]

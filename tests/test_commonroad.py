@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import cli
-from fwsens.commonroad import VEHICLES, G, from_commonroad, preset_toml, vehicle_id
-from fwsens.config import load_presets, preset_values
-from fwsens.linear import from_model
-from fwsens.maneuvers import Tabulated
+from fwsens.app.cli import main as cli
+from fwsens.app.io.commonroad import VEHICLES, G, from_commonroad, preset_toml, vehicle_id
+from fwsens.app.io.config import load_presets, preset_values
+from fwsens.analysis.linear import from_model
+from fwsens.model.inputs import Tabulated
 
 PRESETS = {k: f"{short}-commonroad" for k, (short, _) in VEHICLES.items()}
 IDS = [PRESETS[k] for k in PRESETS]

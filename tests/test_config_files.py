@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from fwsens import cli, config
-from fwsens.config import ConfigError, load_config
+from fwsens.app.cli import main as cli
+from fwsens.app.io import config
+from fwsens.app.io.config import ConfigError, load_config
 
 BASE = """\
 model = "bicycle_fws"
@@ -89,7 +90,7 @@ def test_non_regular_files_are_refused_without_reading(tmp_path, special):
         os.mkfifo(path)
     else:
         path = tmp_path if special == "directory" else Path(special)
-    msg = read_in_child("from fwsens.config import load_config; load_config(PATH)", path)
+    msg = read_in_child("from fwsens.app.io.config import load_config; load_config(PATH)", path)
     assert msg.startswith(f"{path}: cannot be read (") and "accepted a regular file" in msg, msg
 
 

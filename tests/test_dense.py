@@ -1,4 +1,4 @@
-"""fwsens.dense.HermiteSpline is scipy's CubicHermiteSpline(x, y, dydx, axis=0) bit for bit: its coefficients, its
+"""fwsens.analysis.dense.HermiteSpline is scipy's CubicHermiteSpline(x, y, dydx, axis=0) bit for bit: its coefficients, its
 values and derivatives at knots, between them, at the ends and beyond (scipy stays a dependency; the spline only
 saves importing scipy.interpolate on the study's path)."""
 
@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from scipy.interpolate import CubicHermiteSpline
 
 import fwsens
-from fwsens.dense import HermiteSpline, dense_solution
-from fwsens.maneuvers import SineSteer, StepSteer
+from fwsens.analysis.dense import HermiteSpline, dense_solution
+from fwsens.model.inputs import SineSteer, StepSteer
 from fwsens.units import kmh_to_ms
 
 SETTINGS = settings(max_examples=200, deadline=None, derandomize=True, database=None)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens.distributed import final_yaw_rate, sweep
+from fwsens.analysis.distributed import final_yaw_rate, sweep
 from fwsens.errors import BatchSolverError
-from fwsens.maneuvers import StepSteer
+from fwsens.model.inputs import StepSteer
 
 pytest.importorskip("dask.distributed")
 

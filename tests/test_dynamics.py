@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import dynamics
-from fwsens.dense import dense_solution
-from fwsens.maneuvers import SineSteer, StepSteer
+from fwsens.analysis import dynamics, metrics
+from fwsens.analysis.dense import dense_solution
+from fwsens.model.inputs import SineSteer, StepSteer
 
 SPEEDS = (20.0, 60.0, 120.0)
 
@@ -75,7 +75,7 @@ def test_sideslip_sign_change_speed_is_the_closed_form(model, nominal):
         dn[name] -= h
         fd = (closed(up) - closed(dn)) / (2 * h)
         assert v0.gradient[j] == pytest.approx(fd, rel=1e-6, abs=1e-9), name
-    beta = [fwsens.metrics.steady_state(model, None, (v0.value + d) * 3.6, 1.0).z[0] for d in (-0.01, 0.01)]
+    beta = [metrics.steady_state(model, None, (v0.value + d) * 3.6, 1.0).z[0] for d in (-0.01, 0.01)]
     assert beta[0] > 0 > beta[1]
 
 
@@ -115,7 +115,7 @@ def test_the_generated_closed_form_is_the_computed_root(model, nominal):
     """study.json's closed form (sympy at generation) evaluated here equals the root found at run time."""
     import sympy as sp
 
-    from fwsens.models import load_study_data
+    from fwsens.model.core import load_study_data
 
     form = load_study_data()["sideslip_zero_speed"]
     p = dict(zip(model.parameter_names, nominal))

@@ -14,7 +14,7 @@ import pytest
 
 import fwsens
 from fwsens import _core
-from fwsens.maneuvers import SineWithDwell, StepSteer, Tabulated
+from fwsens.model.inputs import SineWithDwell, StepSteer, Tabulated
 from fwsens.solvers import exact
 
 AVX = _core.exact_avx()  # as imported: where the processor has AVX, its versions run

@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from fwsens import fitting
-from fwsens.cli import main
+from fwsens.app.cli import fit as fitting
+from fwsens.app.cli.main import main
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "synth.toml"
 

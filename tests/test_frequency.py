@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import metrics
-from fwsens.frequency import frequency_response, yaw_resonance
-from fwsens.maneuvers import Tabulated
+from fwsens.analysis import metrics
+from fwsens.analysis.frequency import frequency_response, yaw_resonance
+from fwsens.model.inputs import Tabulated
 
 W = np.array([0.0, 0.7, 3.0, 8.0, 25.0])
 
@@ -97,7 +97,7 @@ def test_nonlinear_model_refused():
 
 
 def test_freq_cli_writes_tables_and_bode(tmp_path):
-    from fwsens import cli
+    from fwsens.app.cli import main as cli
 
     out = tmp_path / "f"
     assert cli.main(["freq", "--out", str(out), "--speeds", "60", "120", "--quiet"]) == 0

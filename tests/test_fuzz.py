@@ -19,9 +19,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import fwsens
-from fwsens import cli
+from fwsens.app.cli import main as cli
 from fwsens.errors import SolverError
-from fwsens.maneuvers import RampSteer, SineSteer, SineWithDwell, StepSteer, Tabulated
+from fwsens.model.inputs import RampSteer, SineSteer, SineWithDwell, StepSteer, Tabulated
 
 #: outcome counts per fuzz target, printed by the terminal summary hook in conftest.py
 OUTCOMES: dict[str, Counter[str]] = {"config": Counter(), "table": Counter(), "api": Counter()}

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import global_sensitivity as gs
-from fwsens.maneuvers import StepSteer
+from fwsens.analysis import global_sensitivity as gs
+from fwsens.model.inputs import StepSteer
 
 pytest.importorskip("SALib")
 STEER = StepSteer()

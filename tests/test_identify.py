@@ -10,9 +10,9 @@ import pytest
 from scipy import special, stats
 
 import fwsens
-from fwsens import identify as ID
-from fwsens import measurements as M
-from fwsens.maneuvers import StepSteer
+from fwsens.inference import identify as ID
+from fwsens.inference import measurements as M
+from fwsens.model.inputs import StepSteer
 
 STEP = StepSteer(steering_wheel_deg=40, ratio=16, rate_deg_s=200)
 NOISE = {"r": 0.002, "a_y": 0.05}  # rad/s, m/s^2: a good gyro and accelerometer
@@ -515,7 +515,7 @@ def test_profile_threshold_matches_the_t_interval_with_estimated_noise(model):
 
 
 def test_a_run_without_steering_says_so(model):
-    from fwsens.maneuvers import Tabulated
+    from fwsens.model.inputs import Tabulated
 
     still = Tabulated([0.0, 3.0], [0.0, 0.0])
     found = ID.identifiability(model, [planned(80, steer=still)], free=["Kf", "Kr"])

@@ -23,9 +23,9 @@ def test_the_study_modules_import_no_scipy():
     assert scipy_loaded("import fwsens, fwsens.study, fwsens.report, fwsens.cli, fwsens.simulation") == []
 
 
-@pytest.mark.parametrize("module", ["fwsens.analysis", "fwsens.metrics", "fwsens.dynamics", "fwsens.standards",
-                                    "fwsens.dense", "fwsens.solvers", "fwsens.claims", "fwsens.equilibrium",
-                                    "fwsens.products", "fwsens.roots"])
+@pytest.mark.parametrize("module", ["fwsens.analysis.histories", "fwsens.analysis.metrics", "fwsens.analysis.dynamics", "fwsens.analysis.standards",
+                                    "fwsens.analysis.dense", "fwsens.solvers", "fwsens.app.study.claims", "fwsens.analysis.equilibrium",
+                                    "fwsens.app.products.tables", "fwsens.analysis.roots"])
 def test_no_study_module_imports_scipy(module):
     assert scipy_loaded(f"import {module}") == []
 

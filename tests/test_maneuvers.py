@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens.maneuvers import (
+from fwsens.model.inputs import (
     MAX_SAMPLES,
     Maneuver,
     RampSteer,
@@ -467,7 +467,7 @@ def test_from_csv_refuses_non_regular_files_without_reading(tmp_path, special):
 
 
 def test_from_csv_size_limit(tmp_path, monkeypatch):
-    from fwsens import maneuvers
+    from fwsens.model import inputs as maneuvers
 
     p = tmp_path / "long.csv"
     p.write_text("0,0\n" * 100)
@@ -494,7 +494,7 @@ def test_sampled_inputs_refuse_a_start_their_lattice_cannot_represent(make):
     lambda: Tabulated([0.0, 1.0, 1.0, 2.0], [0.0, 0.05, 0.0, 0.0]),
 ])
 def test_input_arrays_are_the_table_computed_once_read_only_and_do_not_change_equality(make):
-    from fwsens.maneuvers import input_arrays
+    from fwsens.model.inputs import input_arrays
 
     m = make()
     arrays = input_arrays(m)
@@ -514,7 +514,7 @@ def test_a_subclass_table_is_read_at_every_run():
         def table(self):
             return np.array([0.0]), np.array([[self.__dict__.get("level", 0.01)]])
 
-    from fwsens.maneuvers import input_arrays
+    from fwsens.model.inputs import input_arrays
 
     m = Adjustable()
     assert input_arrays(m) is None

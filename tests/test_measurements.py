@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import measurements as M
-from fwsens.maneuvers import StepSteer, Tabulated
+from fwsens.inference import measurements as M
+from fwsens.model.inputs import StepSteer, Tabulated
 from fwsens.units import DEG
 
 STEP = StepSteer(steering_wheel_deg=40, ratio=16, rate_deg_s=200)

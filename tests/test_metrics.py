@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import metrics
-from fwsens.maneuvers import StepSteer
-from fwsens.study import replay_variant
+from fwsens.analysis import metrics
+from fwsens.model.inputs import StepSteer
+from fwsens.app.study.study import replay_variant
 
 STEER = StepSteer(steering_wheel_deg=60, ratio=15)
 DELTA = STEER.front_wheel_rad
@@ -354,7 +354,7 @@ def test_no_understeer_gradient_where_the_yaw_gain_vanishes():
     import math
 
     import fwsens
-    from fwsens.metrics import steady_state_metrics
+    from fwsens.analysis.metrics import steady_state_metrics
 
     model = fwsens.load_model("bicycle_4ws")
     m = steady_state_metrics(model, {"k_r": 1.0}, 80)

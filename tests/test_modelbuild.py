@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import modelbuild
-from fwsens.maneuvers import StepSteer
+from fwsens.model import build as modelbuild
+from fwsens.model.inputs import StepSteer
 from tests.test_add_model import MODEL as CHECKOUT_MODEL
 
 pytest.importorskip("sympy")
@@ -163,7 +163,7 @@ def test_cli_lists_model_files_and_says_its_version(tmp_path, cache):
 
 
 def test_run_headers_name_the_user_models_own_units(tmp_path, cache):
-    from fwsens import run
+    from fwsens.app.cli import run
 
     write_model(tmp_path)
     assert run._units(str(tmp_path / "yaw_lag.py")) == ["rad/s", "m", "s"]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import models as models_mod
+from fwsens.model import core as models_mod
 
 
 def test_public_contract(model):

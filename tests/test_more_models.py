@@ -10,7 +10,7 @@ import sympy as sp
 from scipy.integrate import solve_ivp
 
 import fwsens
-from fwsens.maneuvers import StepSteer
+from fwsens.model.inputs import StepSteer
 
 NEW = ["bicycle_4ws", "bicycle_4ws_speed", "bicycle_rws", "bicycle_nonlinear"]
 RTOL, ATOL = 1e-8, 1e-10
@@ -123,7 +123,7 @@ def test_exact_is_refused_for_the_nonlinear_model():
 
 
 def test_models_command_lists_every_model(capsys):
-    from fwsens import cli
+    from fwsens.app.cli import main as cli
 
     assert cli.main(["models"]) == 0
     out = capsys.readouterr().out

@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import adjoint as ad
-from fwsens import frequency, metrics
-from fwsens.datasets import to_dataset
-from fwsens.global_sensitivity import propagate
-from fwsens.maneuvers import StepSteer
+from fwsens.analysis import adjoint as ad
+from fwsens.analysis import frequency
+from fwsens.analysis import metrics
+from fwsens.simulation.results import to_dataset
+from fwsens.analysis.global_sensitivity import propagate
+from fwsens.model.inputs import StepSteer
 
 matplotlib.use("Agg")
 STEER = StepSteer()
@@ -189,7 +190,7 @@ def test_global_indices_are_salib_results(model):
     pytest.importorskip("SALib")
     from SALib.util.results import ResultDict
 
-    from fwsens import global_sensitivity as gs
+    from fwsens.analysis import global_sensitivity as gs
 
     prob = gs.problem(model)
     mor = gs.morris(model, prob, speed_kmh=80, steer=STEER, trajectories=10)

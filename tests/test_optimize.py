@@ -1,4 +1,4 @@
-"""fwsens.optimize and fwsens optimize: exact gradients of the discrete objective and of the constraints,
+"""fwsens.inference.optimize and fwsens optimize: exact gradients of the discrete objective and of the constraints,
 stationarity checked here (not from scipy's message), a closed-form optimum, the work budget against a
 gradient-free optimiser, and the command's files and refusals."""
 
@@ -13,9 +13,9 @@ import pytest
 import scipy.optimize
 
 import fwsens
-from fwsens import metrics
-from fwsens.maneuvers import StepSteer
-from fwsens.optimize import (
+from fwsens.analysis import metrics
+from fwsens.model.inputs import StepSteer
+from fwsens.inference.optimize import (
     FinalState,
     MetricBound,
     MetricTerm,
@@ -306,7 +306,7 @@ def active_set_residual(p: _Problem, x: np.ndarray, J: float) -> float:
 
 @pytest.fixture(scope="module")
 def example():
-    from fwsens.optimize_cli import execute, load_optimize_config
+    from fwsens.app.cli.optimize import execute, load_optimize_config
 
     cfg = load_optimize_config(EXAMPLE)
     return cfg, execute(cfg)
@@ -435,8 +435,8 @@ def example_with(old: str, new: str) -> str:
     ('[output]', '[output]\ncolour = "red"', "[output] unknown key 'colour'"),
 ])
 def test_bad_config_is_one_line_naming_the_field(tmp_path, old, new, field):
-    from fwsens.config import ConfigError
-    from fwsens.optimize_cli import load_optimize_config
+    from fwsens.app.io.config import ConfigError
+    from fwsens.app.cli.optimize import load_optimize_config
 
     path = write_config(tmp_path, example_with(old, new))
     with pytest.raises(ConfigError) as info:
@@ -446,7 +446,7 @@ def test_bad_config_is_one_line_naming_the_field(tmp_path, old, new, field):
 
 
 def test_config_forms_give_the_same_problem(tmp_path):
-    from fwsens.optimize_cli import load_optimize_config
+    from fwsens.app.cli.optimize import load_optimize_config
 
     text = """model = "bicycle_4ws_speed"
 [vehicle]
@@ -472,7 +472,7 @@ stability_margin = 0.5
 
 
 def cli_parser() -> argparse.ArgumentParser:
-    from fwsens.optimize_cli import add_parser
+    from fwsens.app.cli.optimize import add_parser
 
     p = argparse.ArgumentParser(prog="fwsens")
     add_parser(p.add_subparsers(dest="command", required=True))
@@ -485,12 +485,12 @@ def cli_wired() -> bool:
 
 @pytest.fixture
 def cli_main(monkeypatch):
-    """fwsens.cli.main with the optimize command: as wired in fwsens/cli.py, or added to its parser here."""
-    import fwsens.cli
-    from fwsens.optimize_cli import add_parser
+    """fwsens.app.cli.main.main with the optimize command: as wired in fwsens/cli.py, or added to its parser here."""
+    import fwsens.app.cli.main
+    from fwsens.app.cli.optimize import add_parser
 
     if not cli_wired():
-        original = fwsens.cli.parser
+        original = fwsens.app.cli.main.parser
 
         def parser() -> argparse.ArgumentParser:
             p = original()
@@ -498,15 +498,15 @@ def cli_main(monkeypatch):
             add_parser(sub)
             return p
 
-        monkeypatch.setattr(fwsens.cli, "parser", parser)
-    return fwsens.cli.main
+        monkeypatch.setattr(fwsens.app.cli.main, "parser", parser)
+    return fwsens.app.cli.main.main
 
 
 OUTPUT_FILES = ["history.csv", "optimum.csv", "sensitivities.csv", "constraints.csv", "responses.csv",
                 "figures/convergence.png", "figures/responses.png", "optimize.toml", "summary.md"]
 
 
-@pytest.mark.parametrize("path", ["own parser", "fwsens.cli.main"])
+@pytest.mark.parametrize("path", ["own parser", "fwsens.app.cli.main.main"])
 def test_cli_writes_every_file(tmp_path, path, capsys, cli_main):
     import pandas as pd
 
@@ -532,9 +532,9 @@ def test_cli_writes_every_file(tmp_path, path, capsys, cli_main):
     assert "fwsens optimize: k_r0 = " in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("path", ["own parser", "fwsens.cli.main"])
+@pytest.mark.parametrize("path", ["own parser", "fwsens.app.cli.main.main"])
 def test_cli_refuses_bad_input_with_exit_2(tmp_path, path, capsys, cli_main):
-    from fwsens.config import ConfigError
+    from fwsens.app.io.config import ConfigError
 
     bad = write_config(tmp_path, example_with('method = "SLSQP"', 'method = "BFGS"'))
     out = tmp_path / "out"
@@ -587,7 +587,7 @@ def test_cli_warns_of_a_violated_constraint(tmp_path, cli_main, capsys):
 
 
 def test_cli_does_not_warn_of_a_feasible_optimum(tmp_path, example):
-    from fwsens.optimize_cli import provenance, summary_markdown
+    from fwsens.app.cli.optimize import provenance, summary_markdown
 
     cfg, res = example
     prov = provenance(cfg, res)

@@ -20,8 +20,10 @@ from pathlib import Path
 
 import pytest
 
-from fwsens import cli, outputs, run
-from fwsens.outputs import MARKER, OutputConflict, atomic_directory
+from fwsens.app.cli import main as cli
+from fwsens.app.io import outputs
+from fwsens.app.cli import run
+from fwsens.app.io.outputs import MARKER, OutputConflict, atomic_directory
 
 CONFIG = """
 model = "bicycle_fws"

@@ -14,8 +14,9 @@ import pytest
 from matplotlib.collections import PathCollection
 
 import fwsens
-from fwsens import plots, products
-from fwsens.maneuvers import StepSteer
+from fwsens.app.products import figures as plots
+from fwsens.app.products import tables as products
+from fwsens.model.inputs import StepSteer
 
 STEER = StepSteer(steering_wheel_deg=60, ratio=15)
 SPEEDS = (20.0, 40.0, 120.0)
@@ -229,7 +230,7 @@ def test_a_png_has_no_metadata_and_the_figure_size(specs, tmp_path):
 
 
 def test_bode_still_draws(tmp_path: Path):
-    from fwsens.frequency import frequency_response
+    from fwsens.analysis.frequency import frequency_response
 
     fr = frequency_response(fwsens.load_model("bicycle_fws"), None, 80.0, np.logspace(-1, 2, 50))
     plots.save(plots.bode(fr, "test", {out: "-" for out in fr.outputs}), tmp_path / "b.png", "png")
@@ -475,7 +476,7 @@ def test_an_interrupt_before_any_figure_kills_the_warming_workers_instead_of_wai
 def test_a_study_writer_stops_a_pool_it_was_given_on_an_error_before_the_directory_goes(specs, tmp_path):
     """fwsens study hands its writer a pool started earlier; on an error inside the writer's block the workers are
     stopped when the writer is left, before the enclosing atomic directory removes the folder they write into."""
-    from fwsens.report import StudyWriter
+    from fwsens.app.study.report import StudyWriter
 
     with plots.FigurePool(["png"], workers=2) as pool:
         with pytest.raises(KeyboardInterrupt), StudyWriter(tmp_path, "png", pool=pool) as writer:

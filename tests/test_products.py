@@ -12,9 +12,15 @@ import pandas as pd
 import pytest
 
 import fwsens
-from fwsens import analysis, metrics, outputs, products, report, run, study
-from fwsens.config import load_config
-from fwsens.maneuvers import StepSteer
+from fwsens.analysis import histories as analysis
+from fwsens.analysis import metrics
+from fwsens.app.io import outputs
+from fwsens.app.products import tables as products
+from fwsens.app.study import report
+from fwsens.app.cli import run
+from fwsens.app.study import study
+from fwsens.app.io.config import load_config
+from fwsens.model.inputs import StepSteer
 from fwsens.units import DEG
 
 STEER = StepSteer(steering_wheel_deg=60, ratio=15)
@@ -239,7 +245,7 @@ def test_text_and_markdown_tables():
 
 
 def test_frequency_products_and_writer(model, tmp_path):
-    from fwsens.frequency import frequency_products, frequency_response
+    from fwsens.analysis.frequency import frequency_products, frequency_response
 
     omega = np.array([0.0, 1.0, 10.0])
     fp = frequency_products(model, None, [60.0], omega)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from fwsens.htmlreport import render
+from fwsens.app.io.htmlreport import render
 
 EQUATIONS_TEX = resources.files("fwsens.generated").joinpath("bicycle_fws", "equations.tex").read_text()
 ENVIRONMENTS = re.findall(r"\\begin\{(?:equation|align)\}.*?\\end\{(?:equation|align)\}", EQUATIONS_TEX, re.S)
@@ -275,7 +275,7 @@ def test_in_a_headless_browser(tmp_path):
 
 
 def test_prepared_before_its_images_exist_the_page_is_the_rendered_one(tmp_path):
-    from fwsens.htmlreport import prepare
+    from fwsens.app.io.htmlreport import prepare
 
     text = ("> **This is not the corrected analysis.** x\n\n| a | b |\n|---|---|\n| 1 | $x_1$ |\n\n"
             "![Fig. 2](figures/f.png)\n\n![gone](figures/missing.png)\n")

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import _core, _validation, simulation
-from fwsens.maneuvers import SineSteer, SineWithDwell, StepSteer, Tabulated
+from fwsens import _core, _validation
+from fwsens.simulation import core as simulation
+from fwsens.model.inputs import SineSteer, SineWithDwell, StepSteer, Tabulated
 from fwsens.solvers import INTEGRATORS, exact
 from fwsens.solvers.base import snap_to_outputs
 
@@ -89,7 +90,7 @@ def test_exact_propagate_clamps_threads_to_the_machine(model, nominal):
         "import numpy as np, fwsens\n"
         "from fwsens import _core\n"
         "from fwsens.solvers import exact\n"
-        "from fwsens.maneuvers import StepSteer\n"
+        "from fwsens.model.inputs import StepSteer\n"
         "m = fwsens.load_model('bicycle_fws')\n"
         "b = np.tile([m.nominal[n] for n in m.parameter_names], (2000, 1))\n"
         "p = exact.plan(np.linspace(0, 1, 3), *StepSteer().table())\n"

@@ -1,4 +1,4 @@
-"""fwsens.roots.brentq is scipy.optimize.brentq to the last bit: the same points evaluated, the same root, the
+"""fwsens.analysis.roots.brentq is scipy.optimize.brentq to the last bit: the same points evaluated, the same root, the
 same errors (scipy stays a dependency; the port only saves importing scipy.optimize)."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq as scipy_brentq
 
-from fwsens.roots import RTOL, XTOL, brentq
+from fwsens.analysis.roots import RTOL, XTOL, brentq
 
 EPS = sys.float_info.epsilon
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import cli, run
-from fwsens.config import ConfigError, load_config, load_presets
+from fwsens.app.cli import main as cli
+from fwsens.app.cli import run
+from fwsens.app.io.config import ConfigError, load_config, load_presets
 from tests.conftest import run_examples
 
 BASE = """
@@ -247,7 +248,7 @@ def test_load_config_defaults(tmp_path):
 
 
 def test_dataset_api(model):
-    from fwsens.datasets import to_dataset
+    from fwsens.simulation.results import to_dataset
 
     runs = [fwsens.simulate(model, speed_kmh=v, steer=fwsens.maneuvers.StepSteer(), method="exact") for v in (20, 60)]
     ds = to_dataset(runs)

@@ -7,8 +7,8 @@ import pytest
 from scipy.integrate import cumulative_trapezoid, trapezoid
 
 import fwsens
-from fwsens.maneuvers import SineWithDwell, StepSteer
-from fwsens.standards import FMVSS126_LIMITS, fmvss126
+from fwsens.model.inputs import SineWithDwell, StepSteer
+from fwsens.analysis.standards import FMVSS126_LIMITS, fmvss126
 
 SWD = SineWithDwell(90, 16)
 NAMES = ("yaw_rate_ratio_1s", "yaw_rate_ratio_1_75s", "lateral_displacement")
@@ -126,7 +126,7 @@ def _central(fun, b, rel=1e-6):
 
 
 def test_iso7401_frequency_measures_and_their_derivatives(model, nominal):
-    from fwsens.standards import iso7401_frequency
+    from fwsens.analysis.standards import iso7401_frequency
 
     got = iso7401_frequency(model, nominal, 80)
     # independent: the transfer function of the 2x2 system written out at s = 0 and s = 2 pi i
@@ -149,8 +149,8 @@ def test_iso7401_frequency_measures_and_their_derivatives(model, nominal):
 
 
 def test_tb_factor_and_its_derivative(model, nominal):
-    from fwsens.metrics import transient_metrics
-    from fwsens.standards import tb_factor
+    from fwsens.analysis.metrics import transient_metrics
+    from fwsens.analysis.standards import tb_factor
 
     def tb(b):
         return tb_factor(fwsens.simulate(model, b, speed_kmh=80, steer=StepSteer(), method="exact"))

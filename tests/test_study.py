@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import cli, report
-from fwsens.maneuvers import StepSteer
+from fwsens.app.cli import main as cli
+from fwsens.app.study import report
+from fwsens.model.inputs import StepSteer
 
 STUDY = StepSteer(steering_wheel_deg=60, ratio=15)
 RTOL, ATOL = 1e-8, 1e-10
@@ -104,7 +105,7 @@ def test_timeseries_columns_and_values(out, model):
 @pytest.mark.parametrize("speed, state, criterion", [(40.0, "beta", "settled"), (80.0, "r", "end"),
                                                      (80.0, "r", "peak"), (40.0, "r", "rms")])
 def test_rankings_recomputed(out, model, nominal, speed, state, criterion):
-    from fwsens.equilibrium import steady_state
+    from fwsens.analysis.equilibrium import steady_state
 
     rows = [r for r in read_csv(out / "rankings.csv")
             if float(r["speed_kmh"]) == speed and r["state"] == state and r["criterion"] == criterion]
@@ -218,7 +219,7 @@ def test_interrupted_run_leaves_nothing(tmp_path, monkeypatch, capsys):
 
 
 def test_each_run_is_handed_on_as_soon_as_it_is_finished():
-    from fwsens import study
+    from fwsens.app.study import study
 
     seen = []
     s = study.run(replays=["A.5", "8"], sweep_step_kmh=None, speeds=(40.0, 80.0),

@@ -10,8 +10,8 @@ import pytest
 import sympy as sp
 
 import fwsens
-from fwsens.maneuvers import SineWithDwell, StepSteer
-from fwsens.standards import fmvss126
+from fwsens.model.inputs import SineWithDwell, StepSteer
+from fwsens.analysis.standards import fmvss126
 from tests.test_more_models import T, complex_step
 
 NAME = "bicycle_transient"
@@ -69,7 +69,7 @@ def test_a_longer_relaxation_length_delays_the_yaw_response(transient):
 
 
 def test_it_runs_through_the_standards_and_the_validity_check(transient):
-    from fwsens import validity
+    from fwsens.analysis import validity
 
     res = fwsens.simulate(transient, speed_kmh=80, steer=SineWithDwell(30, 16), t=4.0, method="cvodes")
     rated = fmvss126(res)

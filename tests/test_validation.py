@@ -12,7 +12,7 @@ import pytest
 import fwsens
 from fwsens import _validation
 from fwsens._validation import Choice, Integer, Interval, OrNone, Text, check_bool, check_keys, real_array
-from fwsens.maneuvers import StepSteer
+from fwsens.model.inputs import StepSteer
 from fwsens.solvers import INTEGRATORS, METHODS, base, exact
 from fwsens.solvers.base import Backend, IntegratorOptions, Options, option
 
@@ -251,7 +251,7 @@ def test_a_new_backend_is_one_record(model, monkeypatch):
 # ---- the speed: one quantity, one range -----------------------------------------------------------
 
 def test_speed_range_comes_from_the_model(model):
-    from fwsens.simulation import speed_range
+    from fwsens.model.core import speed_range
 
     V = next(q for q in model.fixed if q.name == "V")
     assert str(speed_range(model)) == f"(0, {V.upper * 3.6:g}] km/h" == "(0, 540] km/h"
@@ -287,7 +287,7 @@ def test_api_messages(field, value, message):
     (["latex", "nope"], "model = 'nope' is unknown; accepted 'bicycle_4ws', "),
 ], ids=["speed", "w-max", "preset", "latex-model"])
 def test_cli_bad_input_exits_2_naming_the_flag(tmp_path, capsys, argv, message):
-    from fwsens import cli
+    from fwsens.app.cli import main as cli
 
     out = ["--out", str(tmp_path / "o")] if argv[0] == "freq" else []
     assert cli.main(argv + out) == 2

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import cli, validity
-from fwsens.config import load_config
-from fwsens.maneuvers import SineWithDwell, StepSteer
+from fwsens.app.cli import main as cli
+from fwsens.analysis import validity
+from fwsens.app.io.config import load_config
+from fwsens.model.inputs import SineWithDwell, StepSteer
 from tests.conftest import run_examples
 
 EXAMPLES = run_examples()

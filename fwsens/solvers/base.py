@@ -50,7 +50,7 @@ import numpy as np
 
 from fwsens._validation import Integer, Interval, OrNone, Validator, check_keys
 from fwsens.errors import SolverError
-from fwsens.models import Model
+from fwsens.model.core import Model
 
 #: Integrators run their local error test this much tighter than the delivered-error targets.
 DEFAULT_LOCAL_SAFETY = 0.1
@@ -214,6 +214,13 @@ class Backend:
     options: type[Options] = Options
     integrates: bool = False
     batch: BatchSolve | None = None
+    #: what ``method="auto"`` picks this backend for: "linear", "nonlinear", "nonlinear-fallback" (when no
+    #: "nonlinear" backend can run here) or "" (never)
+    auto_for: str = ""
+    #: why it cannot run here ("" when it can)
+    unavailable: Callable[[], str] = field(default=lambda: "", compare=False)
+    #: called once ``auto`` falls back from this backend, with what it uses instead (says so on stderr)
+    on_fallback: Callable[[str], None] | None = field(default=None, compare=False)
 
     def parse_options(self, options: Mapping[str, Any]) -> Options:
         """This backend's options from keyword arguments, validated."""

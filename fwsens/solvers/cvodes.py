@@ -200,5 +200,7 @@ def batch_sens(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray |
     return run_batch(problem, b, c, mode="sens", out=out, n_threads=n_threads, first_row=first_row)[0]
 
 
-CVODES: Backend = Backend("cvodes", solve, CvodesOptions, integrates=True, batch=batch)
-CVODES_SENS: Backend = Backend("cvodes-sens", solve_sens, CvodesOptions, integrates=True, batch=batch_sens)
+CVODES: Backend = Backend("cvodes", solve, CvodesOptions, integrates=True, batch=batch, auto_for="nonlinear",
+                          unavailable=unavailable_reason, on_fallback=notice)
+CVODES_SENS: Backend = Backend("cvodes-sens", solve_sens, CvodesOptions, integrates=True, batch=batch_sens,
+                               unavailable=unavailable_reason)

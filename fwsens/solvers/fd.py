@@ -20,6 +20,7 @@ import numpy as np
 
 from fwsens._validation import Choice, Interval, OrNone
 from fwsens.solvers import cvodes, exact, scipy_lsoda, scipy_vode
+from fwsens.solvers._registry import resolve_method
 from fwsens.solvers.base import Backend, Options, Problem, Solution, check_finite, option
 
 #: Backends fd can difference.
@@ -60,8 +61,6 @@ def solve(problem: Problem) -> Solution:
     """Sensitivities by central differences of ``1 + 2 n_b`` solves of the base backend."""
     model = problem.model
     opts = problem.options_as(FdOptions)
-    from fwsens.solvers import resolve_method  # the package imports this module
-
     base = BASES[opts.fd_base or resolve_method("auto", model)]
     step = opts.fd_step
     if step is None:

@@ -94,4 +94,4 @@ def solve(problem: Problem) -> Solution:
                                                "jac_evals": njev, "max_steps": budget})
 
 
-LSODA: Backend = Backend("lsoda", solve, IntegratorOptions, integrates=True)
+LSODA: Backend = Backend("lsoda", solve, IntegratorOptions, integrates=True, auto_for="nonlinear-fallback")

@@ -12,7 +12,7 @@ from scipy.integrate import solve_ivp
 
 import fwsens
 from fwsens import _core
-from fwsens.maneuvers import StepSteer, Tabulated
+from fwsens.model.inputs import StepSteer, Tabulated
 from fwsens.solvers import INTEGRATORS
 
 SPEEDS = [20, 40, 60, 80, 100, 120]

@@ -15,8 +15,8 @@ import pytest
 
 import fwsens
 from fwsens.errors import BatchSolverError
-from fwsens.maneuvers import SineWithDwell, StepSteer
-from fwsens.simulation import _validate
+from fwsens.model.inputs import SineWithDwell, StepSteer
+from fwsens.simulation.core import _validate
 from fwsens.solvers import METHODS, cvodes
 
 C = pytest.importorskip("fwsens.solvers._cvodes")

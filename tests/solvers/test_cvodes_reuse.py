@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens.maneuvers import RampSteer, SineWithDwell, StepSteer
-from fwsens.simulation import _validate
+from fwsens.model.inputs import RampSteer, SineWithDwell, StepSteer
+from fwsens.simulation.core import _validate
 from fwsens.solvers import cvodes
 
 C = pytest.importorskip("fwsens.solvers._cvodes")

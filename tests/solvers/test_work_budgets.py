@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens.maneuvers import SineWithDwell, StepSteer
+from fwsens.model.inputs import SineWithDwell, StepSteer
 from fwsens.solvers import cvodes
 
 RTOL, ATOL = 1e-8, 1e-10

@@ -12,20 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from fwsens.roots import brentq
+from fwsens.analysis.roots import brentq
+from fwsens.simulation.results import normalized
 
 #: Ranking criteria: the settled value (steady state; linear stable models), the value at the end of the run,
 #: the peak (largest magnitude) and the rms over the run (signed like the peak).
 CRITERIA = ("settled", "end", "peak", "rms")
 SETTLING_BAND = 0.02
 
-
-def normalized(sensitivities: ArrayLike, params: ArrayLike, fraction: float = 0.01) -> np.ndarray:
-    """``fraction * b_j * dz_i/db_j``: the state change for a ``fraction`` change of b_j.
-
-    ``sensitivities`` has the design variables on its last axis.
-    """
-    return fraction * np.asarray(sensitivities) * np.asarray(params, dtype=float)
 
 
 def peak(t: np.ndarray, x: np.ndarray) -> tuple[float, float]:
@@ -126,7 +120,7 @@ def zero_points(t: np.ndarray, x: np.ndarray, *, accuracy: float = 0.0, dense: D
     Examples
     --------
     >>> import numpy as np
-    >>> from fwsens.analysis import zero_points
+    >>> from fwsens.analysis.histories import zero_points
     >>> t = np.linspace(0, 3, 31)
     >>> def x(u):
     ...     return np.sin(2 * u) * np.exp(-u)
@@ -226,7 +220,7 @@ def extrema(x: np.ndarray, accuracy: float = 0.0) -> list[int]:
     Examples
     --------
     >>> import numpy as np
-    >>> from fwsens.analysis import extrema
+    >>> from fwsens.analysis.histories import extrema
     >>> extrema(np.array([0.0, 1.0, 0.5, 0.7, 0.7]))
     [1, 2]
     """
@@ -273,7 +267,7 @@ def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, *, accurac
     Examples
     --------
     >>> import numpy as np
-    >>> from fwsens.analysis import events
+    >>> from fwsens.analysis.histories import events
     >>> t = np.linspace(0, 3, 301)
     >>> [e.kind for e in events(t, 1 - np.exp(-3 * t), "x", 1.0)]      # monotone: no peak
     ['settling']

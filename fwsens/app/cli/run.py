@@ -17,13 +17,15 @@ import numpy as np
 import pandas as pd
 
 import fwsens
-from fwsens import plots, products, validity
-from fwsens.config import RunConfig
-from fwsens.maneuvers import StepSteer
-from fwsens.models import Model, load_model
-from fwsens.outputs import naming, text_table, write_parquet, write_table
-from fwsens.products import Provenance
-from fwsens.simulation import Result, simulate
+from fwsens.app.products import figures as plots
+from fwsens.app.products import tables as products
+from fwsens.analysis import validity
+from fwsens.app.io.config import RunConfig
+from fwsens.model.inputs import StepSteer
+from fwsens.model.core import Model, load_model
+from fwsens.app.io.outputs import naming, text_table, write_parquet, write_table
+from fwsens.app.products.tables import Provenance
+from fwsens.simulation.core import Result, simulate
 from fwsens.solvers import AUTO
 
 Progress = Callable[[str], None]
@@ -165,7 +167,7 @@ def write_outputs(out: RunOutcome, directory: Path, progress: Progress | None = 
             write_parquet(directory / f"{name}.parquet", frame, comments)
             written.append(f"{name}.parquet")
     if "netcdf" in cfg.formats:
-        from fwsens.datasets import to_dataset
+        from fwsens.simulation.results import to_dataset
 
         ds = to_dataset(list(out.results.values()), {"provenance": out.provenance.text()})
         with naming(directory / "results.nc"):

@@ -37,7 +37,7 @@ import numpy as np
 if TYPE_CHECKING:
     import pandas as pd
 
-    from fwsens.frequency import FrequencyProducts
+    from fwsens.analysis.frequency import FrequencyProducts
 
 #: Left in every output directory: --force replaces only directories that have it.
 MARKER = ".fwsens-output"
@@ -471,7 +471,7 @@ def atomic_directory(target: str | Path, *, force: bool = False, run: str = "") 
     --------
     >>> import tempfile
     >>> from pathlib import Path
-    >>> from fwsens.outputs import atomic_directory
+    >>> from fwsens.app.io.outputs import atomic_directory
     >>> root = Path(tempfile.mkdtemp())
     >>> with atomic_directory(root / "out") as tmp:
     ...     _ = (tmp / "a.txt").write_text("done")
@@ -674,9 +674,9 @@ def text_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str
 
 def write_frequency(directory: Path, freq: FrequencyProducts, fmt: str = "png") -> list[str]:
     """``fwsens freq``: one Bode figure per speed, ``frequency.csv`` and ``resonance.csv``; returns the names."""
-    from fwsens import plots
-    from fwsens.frequency import OUTPUT_UNITS, RESONANCE_NOTE
-    from fwsens.products import speed_labels
+    from fwsens.app.products import figures as plots
+    from fwsens.analysis.frequency import OUTPUT_UNITS, RESONANCE_NOTE
+    from fwsens.app.products.tables import speed_labels
 
     files = []
     label = speed_labels(freq.responses)

@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from fwsens.frequency import FrequencyResponse
+    from fwsens.analysis.frequency import FrequencyResponse
 
 # Figure objects, never pyplot: no backend or global state is touched. The drawing modules (axes, figure, Agg;
 # ~0.3 s) are imported where a figure is drawn or a FigurePool starts (:func:`_drawing`), not with this module: a
@@ -379,7 +379,7 @@ def png_bytes(rgba: np.ndarray, dpi: float) -> bytes:
 
 def save(fig: Figure, path: Path, fmt: str) -> None:
     """Write ``fig`` deterministically: no dates or software stamps, fixed SVG ids."""
-    from fwsens.outputs import naming
+    from fwsens.app.io.outputs import naming
 
     if fmt == "png":
         agg = _drawing().FigureCanvasAgg

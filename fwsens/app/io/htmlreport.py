@@ -88,7 +88,7 @@ def render(markdown_text: str, base: Path, *, title: str) -> str:
     Examples
     --------
     >>> from pathlib import Path
-    >>> from fwsens.htmlreport import render
+    >>> from fwsens.app.io.htmlreport import render
     >>> page = render("Yaw rate $r_{1}$ of d<state>_d<parameter>, $5 each.", Path("."), title="demo")
     >>> "<msub><mi>r</mi>" in page, "d&lt;state&gt;_d&lt;parameter&gt;, $5 each." in page
     (True, True)

@@ -54,7 +54,7 @@ import numpy as np
 
 import fwsens
 from fwsens._validation import Choice, Integer, Interval, check_bool
-from fwsens.config import (
+from fwsens.app.io.config import (
     MAX_N_OUT,
     MAX_SAMPLES,
     MAX_T_END,
@@ -67,15 +67,15 @@ from fwsens.config import (
     preset_values,
     vehicle_of,
 )
-from fwsens.maneuvers import Maneuver
+from fwsens.model.inputs import Maneuver
 
 # fwsens.optimize (scipy, pandas) and the figures (matplotlib) load when the command runs, not when fwsens's
 # parser adds this subcommand: `fwsens --help` stays fast (tests/test_cli_polish.py)
 if TYPE_CHECKING:
     import pandas as pd
 
-    from fwsens.optimize import MetricBound, OptimizationResult, Run
-    from fwsens.products import Provenance
+    from fwsens.inference.optimize import MetricBound, OptimizationResult, Run
+    from fwsens.app.products.tables import Provenance
 
 FIGURE_FORMATS = ("png", "svg", "pdf")
 OBJECTIVE_KINDS = ("rms", "tracking", "final", "metric")
@@ -84,7 +84,7 @@ OBJECTIVE_NAMES = ("sideslip-rms", "yaw-rate-rms", "final-sideslip")
 
 
 def _shorthand(name: str) -> Any:
-    from fwsens.optimize import FinalState, StateRMS
+    from fwsens.inference.optimize import FinalState, StateRMS
 
     return {"sideslip-rms": StateRMS("beta"), "yaw-rate-rms": StateRMS("r"), "final-sideslip": FinalState()}[name]
 
@@ -118,7 +118,7 @@ class OptimizeConfig:
 
 def load_optimize_config(path: str | Path) -> OptimizeConfig:
     """Read and validate an optimisation file (a regular file of at most 4 MiB of UTF-8 TOML)."""
-    from fwsens.config import read_toml
+    from fwsens.app.io.config import read_toml
 
     path = Path(path)
     data, text = read_toml(path)
@@ -128,9 +128,10 @@ def load_optimize_config(path: str | Path) -> OptimizeConfig:
 
 def parse_optimize_config(data: dict[str, Any], *, fname: str = "config", base: Path | None = None) -> OptimizeConfig:
     """Validate a parsed TOML document (see the module docstring)."""
-    from fwsens import metrics
-    from fwsens.optimize import GRADIENTS, METHODS, MetricTerm, Stability
-    from fwsens.simulation import check_tolerances, speed_range
+    from fwsens.analysis import metrics
+    from fwsens.inference.optimize import GRADIENTS, METHODS, MetricTerm, Stability
+    from fwsens.simulation.core import check_tolerances
+    from fwsens.model.core import speed_range
     from fwsens.solvers import AUTO, method_choices, resolve_method
 
     base = base or Path.cwd()
@@ -249,14 +250,14 @@ class _Entry:
 
 
 def _is_step(steer: Maneuver) -> bool:
-    from fwsens.maneuvers import StepSteer
+    from fwsens.model.inputs import StepSteer
 
     return isinstance(steer, StepSteer)
 
 
 def _objective(opt: _Section, model: Any, params: dict[str, float], fname: str) -> tuple[Any, ...]:
-    from fwsens import metrics
-    from fwsens.optimize import FinalState, MetricTerm, StateRMS, Tracking
+    from fwsens.analysis import metrics
+    from fwsens.inference.optimize import FinalState, MetricTerm, StateRMS, Tracking
 
     raw = opt.data.get("objective", "sideslip-rms")
     if isinstance(raw, str):
@@ -294,7 +295,7 @@ def _objective(opt: _Section, model: Any, params: dict[str, float], fname: str) 
 
 
 def _reference(sec: _Section, model: Any, params: dict[str, float], fname: str) -> Any:
-    from fwsens.models import available_models, load_model
+    from fwsens.model.core import available_models, load_model
 
     if "reference_times" in sec.data or "reference_values" in sec.data:
         if "reference" in sec.data or "reference_model" in sec.data:
@@ -332,7 +333,7 @@ def _reference(sec: _Section, model: Any, params: dict[str, float], fname: str) 
 
 
 def _metric_bound(sec: _Section, name: str, speed: Interval) -> MetricBound:
-    from fwsens.optimize import MetricBound
+    from fwsens.inference.optimize import MetricBound
     sec.check_keys(("lower", "upper", "speeds_kmh"))
     lo = sec.value("lower", Interval(), None)
     hi = sec.value("upper", Interval(), None)
@@ -345,7 +346,7 @@ def _metric_bound(sec: _Section, name: str, speed: Interval) -> MetricBound:
 
 
 def _runs(data: dict[str, Any], model: Any, speed: Interval, fname: str, base: Path) -> tuple[Run, ...]:
-    from fwsens.optimize import Run
+    from fwsens.inference.optimize import Run
     raw = data.get("run", {})
     t_range = Interval(0, MAX_T_END, upper_open=False, unit="s")
     n_range = Integer(2, MAX_N_OUT)
@@ -385,7 +386,7 @@ def _runs(data: dict[str, Any], model: Any, speed: Interval, fname: str, base: P
 # ---- the command -------------------------------------------------------------------------------------------
 def execute(cfg: OptimizeConfig) -> OptimizationResult:
     """Run the optimisation of a validated configuration."""
-    from fwsens.optimize import optimize
+    from fwsens.inference.optimize import optimize
     return optimize(cfg.model, free=cfg.free, objective=cfg.objective, runs=cfg.runs, bounds=cfg.bounds,
                     constraints=cfg.constraints, start=cfg.start, params=cfg.params, method=cfg.method,
                     gradient=cfg.gradient, fixed_wheelbase=cfg.fixed_wheelbase, max_iter=cfg.max_iter, tol=cfg.tol,
@@ -396,8 +397,8 @@ def provenance(cfg: OptimizeConfig, res: OptimizationResult) -> Provenance:
     """Header lines of every file: version, file, model, method, objective, result; warnings where the optimiser
     did not converge, the result violates a constraint (whatever scipy's message says), or a baseline or optimum
     run leaves the model's range of validity."""
-    from fwsens import validity
-    from fwsens.products import Provenance
+    from fwsens.analysis import validity
+    from fwsens.app.products.tables import Provenance
 
     warnings = [] if res.success else [f"the optimiser did not converge: {res.message}"]
     kkt = res.kkt()
@@ -456,7 +457,7 @@ def tables(res: OptimizationResult) -> dict[str, pd.DataFrame]:
 
 def write_outputs(cfg: OptimizeConfig, res: OptimizationResult, directory: Path) -> list[str]:
     """Write the tables, figures, the configuration and ``summary.md`` into ``directory`` (new and empty)."""
-    from fwsens.outputs import naming, write_table
+    from fwsens.app.io.outputs import naming, write_table
 
     prov = provenance(cfg, res)
     written = []
@@ -469,7 +470,7 @@ def write_outputs(cfg: OptimizeConfig, res: OptimizationResult, directory: Path)
         for fmt in figure_formats:
             for name, fig in (("convergence", convergence_figure(res, prov)),
                               ("responses", responses_figure(res, prov))):
-                from fwsens import plots
+                from fwsens.app.products import figures as plots
 
                 plots.save(fig, directory / "figures" / f"{name}.{fmt}", fmt)
                 written.append(f"figures/{name}.{fmt}")
@@ -569,7 +570,7 @@ def summary_markdown(cfg: OptimizeConfig, res: OptimizationResult, prov: Provena
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``optimize`` subcommand (``--out``, ``--force``, ``--quiet`` as ``fwsens run``)."""
-    from fwsens.cli import config_command
+    from fwsens.app.cli.main import config_command
 
     return config_command(subparsers, "optimize", cmd_optimize, help="design optimisation from a configuration file",
                           description="Design optimisation with exact gradients. Example:\n"
@@ -584,7 +585,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
 
     Bad input raises :class:`~fwsens.config.ConfigError` (``fwsens.cli.main`` exits 2 with its one line).
     """
-    from fwsens.outputs import atomic_directory
+    from fwsens.app.io.outputs import atomic_directory
 
     if args.out == "":
         raise ValueError("--out '' is empty; accepted a directory name")

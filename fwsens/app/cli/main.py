@@ -38,7 +38,7 @@ from typing import Any, NoReturn
 if "numpy" not in sys.modules:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from fwsens import outputs  # noqa: E402 (after the thread setting, before numpy loads)
+from fwsens.app.io import outputs# noqa: E402 (after the thread setting, before numpy loads)
 from fwsens.errors import ModelBuildError, SolverError  # noqa: E402
 
 EXIT_USAGE = 2
@@ -53,7 +53,7 @@ SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP"
 
 
 def _one_line(text: str) -> str:
-    from fwsens.config import shorten
+    from fwsens.app.io.config import shorten
 
     return shorten(text.replace("\r", "\\r").replace("\n", "\\n"))
 
@@ -106,7 +106,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     _out(args.out)  # what can be refused without the study's modules is refused before the workers start
     if args.no_replays and args.as_printed:
         return _fail("--no-replays and --as-printed: accepted one of them")
-    from fwsens.plots import FigurePool
+    from fwsens.app.products.figures import FigurePool
     # the figure workers start first: they import the drawing modules and warm up on the second core while this
     # process imports the study's modules and computes its first run (~1 s less before the last figure)
     with FigurePool([args.format], warm=True) as pool:
@@ -121,8 +121,9 @@ def _study(args: argparse.Namespace, pool: Any) -> int:
 
     tqdm.monitor_interval = 0  # no monitor thread: the figures are written by forked processes
 
-    from fwsens import report, study
-    from fwsens.outputs import atomic_directory
+    from fwsens.app.study import report
+    from fwsens.app.study import study
+    from fwsens.app.io.outputs import atomic_directory
     from fwsens.solvers import method_choices
 
     choices = method_choices()
@@ -163,9 +164,9 @@ def _study(args: argparse.Namespace, pool: Any) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from fwsens.config import load_config
-    from fwsens.outputs import atomic_directory
-    from fwsens.run import SUMMARY_HEADER, execute, planned_steps, summary_rows, write_outputs
+    from fwsens.app.io.config import load_config
+    from fwsens.app.io.outputs import atomic_directory
+    from fwsens.app.cli.run import SUMMARY_HEADER, execute, planned_steps, summary_rows, write_outputs
 
     out_dir = None if args.out is None else _out(args.out)
     cfg = load_config(args.config)
@@ -192,8 +193,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
-    from fwsens.fitting import load_synth_config, write_synth
-    from fwsens.outputs import atomic_directory
+    from fwsens.app.cli.fit import load_synth_config, write_synth
+    from fwsens.app.io.outputs import atomic_directory
 
     cfg = load_synth_config(args.config)
     out_dir = cfg.out_dir if args.out is None else _out(args.out)
@@ -207,8 +208,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    from fwsens.fitting import execute_fit, load_fit_config, write_fit
-    from fwsens.outputs import atomic_directory
+    from fwsens.app.cli.fit import execute_fit, load_fit_config, write_fit
+    from fwsens.app.io.outputs import atomic_directory
 
     cfg = load_fit_config(args.config)
     out_dir = cfg.out_dir if args.out is None else _out(args.out)
@@ -257,11 +258,11 @@ def cmd_freq(args: argparse.Namespace) -> int:
     import numpy as np
 
     from fwsens._validation import Choice, Interval
-    from fwsens.config import preset_values
-    from fwsens.frequency import frequency_products
-    from fwsens.models import available_models, load_model
-    from fwsens.outputs import atomic_directory, write_frequency
-    from fwsens.simulation import speed_range
+    from fwsens.app.io.config import preset_values
+    from fwsens.analysis.frequency import frequency_products
+    from fwsens.model.core import available_models, load_model
+    from fwsens.app.io.outputs import atomic_directory, write_frequency
+    from fwsens.model.core import speed_range
 
     model = load_model(Choice(available_models()).check(args.model, "--model"))
     params = preset_values(args.preset, model.parameter_names, "--preset") if args.preset else None
@@ -280,7 +281,7 @@ def cmd_freq(args: argparse.Namespace) -> int:
 
 
 def cmd_presets(args: argparse.Namespace) -> int:
-    from fwsens.config import load_presets
+    from fwsens.app.io.config import load_presets
 
     for name, p in load_presets().items():
         values = ", ".join(f"{k}={v:g}" for k, v in p.items() if isinstance(v, (int, float)))
@@ -289,7 +290,7 @@ def cmd_presets(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    from fwsens.models import load_study_data
+    from fwsens.model.core import load_study_data
 
     data = load_study_data()
     rows = data["checked"] if args.all else data["errata"]
@@ -307,10 +308,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 def cmd_latex(args: argparse.Namespace) -> int:
     from fwsens._validation import Choice
-    from fwsens.models import available_models, user_models
+    from fwsens.model.core import available_models, user_models
 
     if str(args.model).endswith(".py") or str(args.model) in user_models():
-        from fwsens import modelbuild
+        from fwsens.model import build as modelbuild
 
         path = user_models().get(args.model) or args.model
         sys.stdout.write((modelbuild.build_model(path) / "equations.tex").read_text())
@@ -327,7 +328,7 @@ def _describe(name: str, m: Any) -> str:
 
 
 def cmd_models(args: argparse.Namespace) -> int:
-    from fwsens.models import available_models, load_model, user_models
+    from fwsens.model.core import available_models, load_model, user_models
 
     for name in available_models():
         print(_describe(name, load_model(name)))
@@ -338,8 +339,8 @@ def cmd_models(args: argparse.Namespace) -> int:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from fwsens import modelbuild
-    from fwsens.models import load_model
+    from fwsens.model import build as modelbuild
+    from fwsens.model.core import load_model
 
     t0 = time.perf_counter()
     folder = modelbuild.build_model(args.file, force=args.force, quiet=args.quiet)
@@ -356,8 +357,8 @@ def info_lines() -> list[str]:
     from importlib.metadata import PackageNotFoundError, version
 
     import fwsens
-    from fwsens import modelbuild
-    from fwsens.models import available_models
+    from fwsens.model import build as modelbuild
+    from fwsens.model.core import available_models
     from fwsens.solvers import FALLBACK, METHODS, cvodes, status
 
     def dist(name: str) -> str:
@@ -428,7 +429,7 @@ def _version() -> str:
 
 def parser() -> argparse.ArgumentParser:
     """The argument parser (imports neither scipy nor matplotlib: ``fwsens --help`` is fast)."""
-    from fwsens.models import available_models, load_study_data
+    from fwsens.model.core import available_models, load_study_data
 
     p = _ArgumentParser(prog="fwsens", description=__doc__.split("\n\n")[0],
                         epilog=__doc__.split("Examples\n--------\n")[1],
@@ -468,7 +469,7 @@ def parser() -> argparse.ArgumentParser:
                    description=lambda: _fitting_help("fit"),
                    config="TOML file: model, [vehicle] (start and fixed values), [fit], [[data]], [output]",
                    quiet="no summary table (default: print it)", formatter_class=argparse.RawDescriptionHelpFormatter)
-    from fwsens import optimize_cli
+    from fwsens.app.cli import optimize as optimize_cli
 
     optimize_cli.add_parser(sub)
     fq = sub.add_parser("freq", help="frequency response and its sensitivities (linear models)",
@@ -533,13 +534,13 @@ def config_command(sub: Any, name: str, func: Any, *, help: str, description: st
 
 
 def _fitting_help(command: str) -> str:
-    from fwsens import fitting  # numpy and the config readers only (no scipy or matplotlib): --help stays fast
+    from fwsens.app.cli import fit as fitting# numpy and the config readers only (no scipy or matplotlib): --help stays fast
 
     return fitting.help_text(command)
 
 
 def _run_help() -> str:
-    from fwsens import config
+    from fwsens.app.io import config
 
     return "Run a configuration file. Example:\n" + config.__doc__.split("Example ``run.toml``::")[1].split(
         "Every problem")[0]

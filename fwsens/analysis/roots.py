@@ -20,7 +20,7 @@ wide, tolerances from 1e-300 to 1), so a scipy release that changes its method f
 
 Examples
 --------
->>> from fwsens.roots import brentq
+>>> from fwsens.analysis.roots import brentq
 >>> brentq(lambda x: x**2 - 1, 0.0, 2.0)
 1.0
 >>> brentq(lambda x: x - 3.0, 0.0, 1.0)
@@ -80,7 +80,7 @@ def brentq(f: Callable[[float], SupportsFloat], a: SupportsFloat, b: SupportsFlo
     Examples
     --------
     >>> import math
-    >>> from fwsens.roots import brentq
+    >>> from fwsens.analysis.roots import brentq
     >>> x = brentq(math.cos, 1.0, 2.0, xtol=1e-15)
     >>> abs(x - math.pi / 2) < 1e-15
     True

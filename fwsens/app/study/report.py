@@ -17,16 +17,18 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
-from fwsens import analysis, claims, plots
-from fwsens.models import load_study_data
-from fwsens.outputs import markdown_table, write_table
-from fwsens.products import EVENTS_NOTE, RANKINGS_NOTE
-from fwsens.study import NORMALISED_FIGURES, STEER, Study, StudyRun, replay_deviation
+from fwsens.analysis import histories as analysis
+from fwsens.app.study import claims
+from fwsens.app.products import figures as plots
+from fwsens.model.core import load_study_data
+from fwsens.app.io.outputs import markdown_table, write_table
+from fwsens.app.products.tables import EVENTS_NOTE, RANKINGS_NOTE
+from fwsens.app.study.study import NORMALISED_FIGURES, STEER, Study, StudyRun, replay_deviation
 from fwsens.units import KMH
 
 if TYPE_CHECKING:
-    from fwsens.htmlreport import Page
-    from fwsens.metrics import Metric
+    from fwsens.app.io.htmlreport import Page
+    from fwsens.analysis.metrics import Metric
 
 Progress = Callable[[str], None]
 
@@ -519,7 +521,7 @@ def report_markdown(study: Study, run: StudyRun, figures: Sequence[str]) -> str:
 
 def report_html(markdown_text: str, out: Path, title: str = "fwsens study") -> str:
     """The self-contained report.html of ``markdown_text`` (figures read from ``out``; :mod:`fwsens.htmlreport`)."""
-    from fwsens.htmlreport import render
+    from fwsens.app.io.htmlreport import render
 
     return render(markdown_text, out, title=title)
 
@@ -532,7 +534,7 @@ def write_report(study: Study, run: StudyRun, out: Path, figures: Sequence[str],
                  prepared: tuple[str, Page] | None = None) -> None:
     """report.md and report.html of one run (its figures already written: the HTML embeds them); ``prepared``: its
     Markdown and HTML page made while the figures were drawn (:func:`fwsens.htmlreport.prepare`)."""
-    from fwsens.htmlreport import prepare
+    from fwsens.app.io.htmlreport import prepare
 
     if prepared is None:
         md = report_markdown(study, run, figures)
@@ -588,7 +590,7 @@ class StudyWriter:
 
     def finish(self, study: Study) -> None:
         """Tables and reports of every run of ``study`` (each added, or added now), once its figures are written."""
-        from fwsens.htmlreport import prepare
+        from fwsens.app.io.htmlreport import prepare
 
         for run in study.runs:
             if all(run is not r for r, *_ in self.plans):

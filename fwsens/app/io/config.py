@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from fwsens._validation import Choice, Integer, Interval, Text, Validator, check_keys, show
-from fwsens.maneuvers import Maneuver, read_text_file
+from fwsens.model.inputs import Maneuver, read_text_file
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -70,7 +70,7 @@ def shorten(text: str, limit: int = MAX_MESSAGE) -> str:
 
     Examples
     --------
-    >>> from fwsens.config import shorten
+    >>> from fwsens.app.io.config import shorten
     >>> shorten("preset = '" + "a" * 1000 + "' is unknown; accepted 'study'", limit=100)
     "preset = 'aaaaaaaaaaaaaaaaa ... [980 characters left out] ... aaa' is unknown; accepted 'study'"
     """
@@ -99,7 +99,7 @@ def preset_values(name: str, parameter_names: tuple[str, ...], what: str = "pres
 
     Examples
     --------
-    >>> from fwsens.config import preset_values
+    >>> from fwsens.app.io.config import preset_values
     >>> preset_values("study", ("m", "I"))
     {'m': 1300.0, 'I': 2100.0}
     """
@@ -210,7 +210,7 @@ def _speeds(sec: _Section, speed: Interval) -> tuple[float, ...]:
 
 
 def _maneuver(sec: _Section, base: Path) -> Maneuver:
-    from fwsens import maneuvers
+    from fwsens.model import inputs as maneuvers
 
     d = dict(sec.data)
     kind = d.get("kind", "step")
@@ -234,7 +234,8 @@ def _maneuver(sec: _Section, base: Path) -> Maneuver:
 
 def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | None = None) -> RunConfig:
     """Validate a parsed TOML document (see the module docstring)."""
-    from fwsens.simulation import check_tolerances, speed_range
+    from fwsens.simulation.core import check_tolerances
+    from fwsens.model.core import speed_range
     from fwsens.solvers import AUTO, INTEGRATORS, method_choices, resolve_method
 
     base = base or Path.cwd()
@@ -278,7 +279,7 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
 
 def model_of(top: _Section, data: dict[str, Any], base: Path) -> tuple[str, Any]:
     """The ``model`` key: a shipped or user model's name, or a model file beside the configuration."""
-    from fwsens.models import available_models, load_model, user_models
+    from fwsens.model.core import available_models, load_model, user_models
 
     raw_model = data.get("model", "bicycle_fws")
     if isinstance(raw_model, str) and raw_model.endswith(".py"):  # your own model file, beside the config

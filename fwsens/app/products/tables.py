@@ -29,11 +29,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
-from fwsens import analysis
+from fwsens.analysis import histories as analysis
 
 if TYPE_CHECKING:
-    from fwsens.plots import FigureSpec
-    from fwsens.simulation import Result
+    from fwsens.app.products.figures import FigureSpec
+    from fwsens.simulation.core import Result
 
 RANKING_COLUMNS = ("speed_kmh", "state", "criterion", "rank", "parameter", "value")
 EVENT_COLUMNS = ("speed_kmh", "quantity", "kind", "t", "value", "relative")
@@ -139,7 +139,7 @@ def outputs_table(results: Mapping[float, Result], fraction: float = 0.01) -> pd
     outputs (slip angles, lateral acceleration; :mod:`fwsens.validity`): one row per speed, time, output and
     design variable, ``value`` repeated along the design variables; ``normalized`` is ``fraction * b_j * d
     output/d b_j``. Empty for a model without outputs."""
-    from fwsens import validity
+    from fwsens.analysis import validity
 
     model = _first(results).model
     columns = ["speed_kmh", "t", "output", "unit", "parameter", "value", "sensitivity", "normalized"]
@@ -243,7 +243,7 @@ EXACT_ACCURACY = 1e-10
 def _component(solution: Any, k: int, order: int) -> Callable[[float], float]:
     """Component ``k`` of a continuous solution (order 0) or of its derivative (1): a
     :class:`fwsens.dense.DenseSolution` (``solution(t) -> (y, y')``) or a scipy spline (``spline(t, nu)``)."""
-    from fwsens.dense import DenseSolution
+    from fwsens.analysis.dense import DenseSolution
 
     if isinstance(solution, DenseSolution):
         return lambda u: float(solution(u)[order][k])
@@ -264,14 +264,14 @@ def events(results: Mapping[float, Result], steady: Mapping[float, np.ndarray] |
     Returns
     -------
     pandas.DataFrame
-        Columns :data:`EVENT_COLUMNS` (:func:`fwsens.analysis.events`). Where the run has a
+        Columns :data:`EVENT_COLUMNS` (:func:`fwsens.analysis.histories`). Where the run has a
         closed-form solution (:func:`fwsens.dense.dense_solution`: a linear model under a step
         from rest) the events are those of that exact solution, at the run's sample times for
         the brackets and by root finding for the times, with an accuracy of
         :data:`EXACT_ACCURACY` of each history's own scale; otherwise of the run's samples with
         its tolerances (:func:`fwsens.analysis.noise_floor`) and a Hermite interpolant.
     """
-    from fwsens.dense import dense_solution
+    from fwsens.analysis.dense import dense_solution
 
     steady = steady or {}
     rows = []
@@ -314,7 +314,7 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
         Columns :data:`METRIC_COLUMNS`, one row per speed, metric and design variable; and,
         by speed, a warning for each speed whose metrics could not be computed.
     """
-    from fwsens import metrics as m
+    from fwsens.analysis import metrics as m
 
     skip = set(skip)
     rows, warnings = [], {}
@@ -322,7 +322,7 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
         model = r.model
         found: dict[str, m.Metric] = {}
         if v not in skip and model.linear and {"lf", "lr"} <= set(model.parameter_names):
-            from fwsens.standards import iso7401_frequency, tb_factor
+            from fwsens.analysis.standards import iso7401_frequency, tb_factor
 
             try:
                 found |= m.steady_state_metrics(model, r.params, r.speed_kmh)
@@ -345,8 +345,8 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
 def fmvss126_of(result: Result) -> Any:
     """The FMVSS 126 rating (:func:`fwsens.standards.fmvss126`) of a sine-with-dwell run, None for another
     manoeuvre, or why it cannot be rated (a string: a run too short, a model without a_y)."""
-    from fwsens.maneuvers import SineWithDwell
-    from fwsens.standards import fmvss126
+    from fwsens.model.inputs import SineWithDwell
+    from fwsens.analysis.standards import fmvss126
 
     if not isinstance(result.steer, SineWithDwell):
         return None
@@ -407,7 +407,7 @@ def speed_labels(speeds: Iterable[float]) -> dict[float, str]:
 
     Examples
     --------
-    >>> from fwsens.products import speed_labels
+    >>> from fwsens.app.products.tables import speed_labels
     >>> speed_labels([40.0, 80.0])
     {40.0: '40', 80.0: '80'}
     >>> speed_labels([40.0, 40.0000001])
@@ -422,7 +422,7 @@ def speed_labels(speeds: Iterable[float]) -> dict[float, str]:
 
 
 if TYPE_CHECKING:
-    from fwsens.plots import Zoom
+    from fwsens.app.products.figures import Zoom
 
 
 def _compound(unit: str) -> str:
@@ -431,21 +431,21 @@ def _compound(unit: str) -> str:
 
 def _math(text: str, fallback: str) -> str:
     """``text`` (mathtext) if matplotlib can draw it, else the plain ``fallback``, shown literally."""
-    from fwsens import plots
+    from fwsens.app.products import figures as plots
 
     return text if plots.drawable(text) else plots.plain(fallback)
 
 
 def _symbol(latex: str) -> str:
     """A quantity's LaTeX for a mathtext label, or ``""`` when it cannot be one (the label falls back)."""
-    from fwsens import plots
+    from fwsens.app.products import figures as plots
 
     return plots.math_symbol(latex)
 
 
 def _marks(events: pd.DataFrame | None) -> dict[tuple[float, str], list[tuple[float, str]]]:
     """(time, kind) of the marked events by (speed, quantity); unknown kinds and t = nan left out."""
-    from fwsens import plots
+    from fwsens.app.products import figures as plots
 
     found: dict[tuple[float, str], list[tuple[float, str]]] = {}
     if events is None or events.empty:
@@ -513,7 +513,7 @@ def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] |
     """
     from dataclasses import replace
 
-    from fwsens import plots  # matplotlib: only where figures are wanted
+    from fwsens.app.products import figures as plots# matplotlib: only where figures are wanted
 
     r0 = _first(results)
     model, t = r0.model, r0.t

@@ -1,0 +1,662 @@
+"""``fwsens synth CONFIG`` and ``fwsens fit CONFIG``: synthetic test data, and identification with its report.
+
+``synth.toml`` (the truth, the runs to drive, the sensors)::
+
+    model = "bicycle_fws"
+    [vehicle]                        # the "true" design variables (preset, then values)
+    preset = "study"
+    Kf = 42000
+    [synth]
+    seed = 1
+    sample_rate_hz = 100
+    t_end = 3.0
+    channels = { r = { noise = 0.1, unit = "deg/s" }, a_y = { noise = 0.05, unit = "m/s^2" } }
+    [[run]]                          # one table per run: its speed and manoeuvre (as in fwsens run)
+    speed_kmh = 60
+    maneuver = { kind = "step", steering_wheel_deg = 40, ratio = 16, rate_deg_s = 200 }
+    [[run]]
+    speed_kmh = 100
+    maneuver = { kind = "step", steering_wheel_deg = 40, ratio = 16, rate_deg_s = 200 }
+    [fit]                            # optional: the [fit] table of the fit.toml written beside the data
+    free = ["I", "Kf", "Kr", "lf", "lr"]
+    [output]
+    dir = "synth-out"
+
+writes ``run-1.csv``, ``run-1.json`` (sidecar), ... , ``truth.json`` and a ready ``fit.toml`` into the
+directory. ``fit.toml``::
+
+    model = "bicycle_fws"
+    [vehicle]                        # start values of the free variables, values of the fixed ones
+    preset = "study"
+    [fit]
+    free = ["I", "Kf", "Kr", "lf", "lr"]
+    bounds = { Kf = [10000, 200000] }  # optional; each variable's physical range applies as well
+    profile = ["Kr"]                 # optional: profile-likelihood intervals
+    confidence = 0.95
+    method = "auto"                  # exact (linear model) or cvodes; rtol, atol
+    [[data]]
+    file = "run-1.csv"               # relative to this file; CSV or Parquet (fwsens.measurements)
+    speed_kmh = 60                   # unless the sidecar gives it
+    noise = { r = 0.1 }              # in the column's unit, unless the sidecar gives it; else estimated
+    # steering_ratio = 16            # for a steering_wheel column, unless the sidecar gives it
+    [design]                         # optional: which further run would help most (after the fit)
+    criterion = "target"             # D (log det of the information), A (sum of variances) or target
+    target = "Kr"
+    [[design.candidates]]            # one table per candidate run
+    speed_kmh = 120
+    maneuver = { kind = "sine", steering_wheel_deg = 30, ratio = 16, frequency_hz = 1.0 }
+    [[design.candidates]]
+    speed_kmh = 40                   # no maneuver: the first run's input
+    [output]
+    dir = "fit-out"
+    formats = ["csv", "png"]
+
+``fwsens fit`` writes ``estimates.csv`` (estimates, standard errors, intervals), ``covariance.csv``,
+``correlation.csv``, ``residuals.csv`` (measured, fitted, residual per sample), ``channels.csv`` (residual
+statistics), ``identifiability.txt`` (before and after the fit), ``profiles.csv``, ``design.csv`` (the
+candidates ranked, measured like the first run: its channels, noise, sample rate and duration), ``summary.md``
+and the figures (measured and fitted signals with residuals per run, the correlation matrix, the profiles). When the
+data cannot determine the free variables it refuses (exit 2) with the combination and what to fix.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fwsens.inference import measurements
+from fwsens._validation import Choice, Integer, Interval, Text
+from fwsens.app.io.config import ConfigError, _maneuver, _Section, model_of, output_of, read_toml, vehicle_of
+from fwsens.inference.measurements import UNITS, DataError, Experiment, Run
+
+Progress = Callable[[str], None]
+FIGURE_FORMATS = ("png", "svg", "pdf")
+FIT_FORMATS = ("csv", *FIGURE_FORMATS)
+MAX_RUNS = 1000
+
+
+def help_text(command: str) -> str:
+    """The ``--help`` description of ``fwsens synth`` / ``fwsens fit``: what it does and its example file."""
+    if command == "synth":
+        head = ("Write measured-run files (CSV + JSON sidecar) from a model with chosen true design variables, "
+                "manoeuvres, sample rate and seeded noise, and a fit.toml to identify them again.")
+        block = __doc__.split("the sensors)::")[1].split("writes ``run")[0]
+    else:
+        head = ("Fit design variables to measured runs by weighted least squares with the exact DDM Jacobian: "
+                "estimates, standard errors, covariance, intervals, identifiability, residuals and figures.")
+        block = __doc__.split("``fit.toml``::")[1].split("``fwsens fit`` writes")[0]
+    from textwrap import fill
+
+    tail = ("The measured-run format (CSV or Parquet, units in the column names, a JSON sidecar): python -m pydoc "
+            "fwsens.inference.measurements; both files: python -m pydoc fwsens.fitting.")
+    return f"{fill(head, 80)}\n\nExample:\n{block.rstrip()}\n\n{fill(tail, 80)}"
+
+
+def _opened(path: Path, tables: tuple[str, ...],
+            speed_key: str) -> tuple[dict[str, Any], str, str, Any, dict[str, float], str | None]:
+    """A configuration read, its top-level keys checked (model, vehicle, output and ``tables``), its model
+    loaded and its [vehicle] validated: (data, text, model name, model, design variables, preset)."""
+    data, text = read_toml(path)
+    top = _Section("", data, str(path))
+    top.check_keys(("model", "vehicle", *tables, "output"))
+    model_name, model = model_of(top, data, path.parent)
+    _, params, preset, _ = vehicle_of(data, str(path), model, speed_key)
+    return data, text, model_name, model, params, preset
+
+
+def _names(sec: _Section, key: str, accepted: Sequence[str], default: Any = None) -> tuple[str, ...]:
+    v = sec.data.get(key, default)
+    if v is None:
+        raise ConfigError(f"{sec.prefix} {key} is missing; accepted a list of {Choice(tuple(accepted))}")
+    if isinstance(v, str):
+        v = [v]
+    if not isinstance(v, list):
+        raise sec.fail(key, v, f"a list of {Choice(tuple(accepted))}", ": wrong type")
+    try:
+        out = tuple(Choice(tuple(accepted)).check(x, f"{key}[{k}]") for k, x in enumerate(v))
+    except ValueError as exc:
+        raise sec.error(exc) from None
+    if len(set(out)) != len(out):
+        raise sec.fail(key, v, "each entry once", ": repeated entry")
+    return out
+
+
+def _tables(data: dict[str, Any], key: str, fname: str) -> list[_Section]:
+    v = data.get(key)
+    if not isinstance(v, list) or not v or not all(isinstance(x, dict) for x in v):
+        raise ConfigError(f"{fname}: [[{key}]] is missing or not a list of tables; accepted one [[{key}]] table "
+                          "per run")
+    if len(v) > MAX_RUNS:
+        raise ConfigError(f"{fname}: {len(v)} [[{key}]] tables; accepted at most {MAX_RUNS}")
+    return [_Section(f"[[{key}]] {k + 1}", x, fname) for k, x in enumerate(v)]
+
+
+def _method(sec: _Section, model: Any) -> tuple[str, float, float]:
+    from fwsens.simulation.core import check_tolerances
+    from fwsens.solvers import AUTO, INTEGRATORS, method_choices, resolve_method
+
+    method = resolve_method(sec.value("method", Choice(method_choices()), AUTO), model)
+    if method == "exact" and not model.linear:
+        raise sec.fail("method", method, f"an integrator ({', '.join(INTEGRATORS)}) for the nonlinear model "
+                       f"{model.name}", ": needs a linear model")
+    if method == "fd":
+        raise sec.fail("method", method, "a backend that integrates (fd differentiates another)")
+    try:
+        rtol, atol = check_tolerances(sec.data.get("rtol", 1e-10), sec.data.get("atol", 1e-12))
+    except ValueError as exc:
+        raise sec.error(exc) from None
+    return method, rtol, atol
+
+
+# ---- fwsens synth ------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SynthConfig:
+    model: str
+    params: dict[str, float]
+    preset: str | None
+    experiments: tuple[Experiment, ...]
+    labels: tuple[str, ...]
+    seed: int
+    method: str
+    fit: dict[str, Any]
+    out_dir: Path
+    source: str = ""
+    text: str = field(default="", repr=False)
+
+
+def load_synth_config(path: str | Path) -> SynthConfig:
+    """Read and validate a ``synth.toml`` (see the module docstring); every problem is one ConfigError line."""
+    path = Path(path)
+    data, text, model_name, model, params, preset = _opened(path, ("synth", "run", "fit"), "[[run]] speed_kmh")
+    fname, base = str(path), path.parent
+    syn = _Section("[synth]", data.get("synth", {}), fname)
+    syn.check_keys(("seed", "sample_rate_hz", "t_end", "channels", "method", "rtol", "atol"))
+    seed = syn.value("seed", Integer(0, 2**63 - 1), 0)
+    rate = syn.value("sample_rate_hz", Interval(0, 1e5, upper_open=False, unit="Hz"), 100.0)
+    t_end = syn.value("t_end", Interval(0, 3600, upper_open=False, unit="s"), 3.0)
+    if int(t_end * rate) + 1 > 2_000_000:
+        raise syn.fail("t_end", t_end, "at most 2,000,000 samples per run", f" at {rate:g} Hz")
+    if int(t_end * rate) + 1 < 3:
+        raise syn.fail("t_end", t_end, "at least 3 samples per run", f" at {rate:g} Hz")
+    method, _, _ = _method(syn, model)
+    kinds = measurements.channel_kinds(model)
+    ch = _Section("[synth] channels", syn.data.get("channels", {"r": {"noise": 0.002}}), fname)
+    if not ch.data:
+        raise ConfigError(f"{fname}: [synth] channels is empty; accepted channels of {', '.join(kinds)}")
+    noise: dict[str, float] = {}
+    units: dict[str, str] = {}
+    for given in ch.data:
+        name = measurements.channel_name(model, given)
+        if name is None:
+            raise ConfigError(f"{fname}: [synth] channels {given!r}: model {model.name} cannot produce it; accepted "
+                              f"{', '.join(kinds)} (or the aliases {', '.join(measurements.ALIASES)})")
+        if name in noise:
+            raise ConfigError(f"{fname}: [synth] channels {given!r}: {name} appears twice; accepted each channel once")
+        sec = _Section(f"[synth] channels.{given}", ch.data[given], fname)
+        sec.check_keys(("noise", "unit"))
+        unit = sec.value("unit", Choice(tuple(UNITS[kinds[name]])), kinds[name])
+        noise[name] = sec.value("noise", Interval(0, unit=unit))
+        units[name] = unit
+    experiments, labels = [], []
+    for k, sec in enumerate(_tables(data, "run", fname)):
+        sec.check_keys(("speed_kmh", "maneuver", "label"))
+        from fwsens.model.core import speed_range
+
+        speed = sec.value("speed_kmh", speed_range(model))
+        man = _maneuver(_Section(f"{sec.where} maneuver", sec.data.get("maneuver", {}), fname), base)
+        label = sec.value("label", Text(), f"run-{k + 1}")
+        if not label or any(c in label for c in "/\\\0") or label.startswith("."):
+            raise sec.fail("label", label, "a file name without /, \\ or a leading dot")
+        experiments.append(Experiment.planned(speed, man, t_end=t_end, sample_rate_hz=rate, noise=noise, units=units,
+                                              source=f"{label}: {speed:g} km/h, {man.describe()}"))
+        labels.append(label)
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"{fname}: [[run]] label: {labels!r} repeats a label; accepted each label once")
+    fit = data.get("fit", {})
+    if not isinstance(fit, dict):
+        raise ConfigError(f"{fname}: [fit] must be a table, got {type(fit).__name__}")
+    out_dir, _ = output_of(data, fname, base, "synth-out", ("csv",), ("csv",))
+    return SynthConfig(model_name, params, preset, tuple(experiments), tuple(labels), seed, method, dict(fit),
+                       out_dir, fname, text)
+
+
+def write_synth(cfg: SynthConfig, directory: Path) -> list[str]:
+    """Synthesize every run of ``cfg`` and write the data, ``truth.json`` and ``fit.toml`` into ``directory``."""
+    import fwsens
+
+    runs = measurements.synthesize(cfg.model, cfg.params, cfg.experiments, seed=cfg.seed, method=cfg.method)
+    written = []
+    head = (f"fwsens {fwsens.__version__} synth of {Path(cfg.source).name}: model {Path(cfg.model).name}, seed "
+            f"{cfg.seed}")
+    for label, run in zip(cfg.labels, runs):
+        for p in measurements.write_run(run, directory / f"{label}.csv", comment=f"{head}\n{run.source}"):
+            written.append(p.name)
+    (directory / "truth.json").write_text(json.dumps({"model": cfg.model, "params": cfg.params, "seed": cfg.seed},
+                                                     indent=2) + "\n")
+    (directory / "synth.toml").write_text(cfg.text)
+    (directory / "fit.toml").write_text(_fit_toml(cfg))
+    return written + ["truth.json", "synth.toml", "fit.toml"]
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"{v!r}")  # pragma: no cover - TOML from tomllib has no other types
+
+
+def _fit_toml(cfg: SynthConfig) -> str:
+    """A fit configuration for the synthesized data: start from the preset (or nominal) vehicle, fit [fit] free
+    (default every design variable but the mass, which lateral data cannot separate from I, Kf and Kr)."""
+    from fwsens.model.core import load_model
+
+    model = load_model(cfg.model)
+    fit = dict(cfg.fit)
+    fit.setdefault("free", [n for n in model.parameter_names if n != "m"])
+    lines = [f"# fit of the runs written by fwsens synth {Path(cfg.source).name}; the truth is in truth.json",
+             f"model = {_toml_value(cfg.model)}", "", "[vehicle]  # start values of the free variables, values of "
+             "the fixed ones"]
+    if cfg.preset:
+        lines.append(f"preset = {_toml_value(cfg.preset)}")
+    free = fit["free"] if isinstance(fit["free"], list) else [fit["free"]]
+    for n in model.parameter_names:  # the fixed ones at their true values (a user would measure them)
+        if n not in free:
+            lines.append(f"{n} = {_toml_value(cfg.params[n])}")
+    lines += ["", "[fit]"] + [f"{k} = {_toml_value(v)}" for k, v in fit.items()]
+    for label in cfg.labels:
+        lines += ["", "[[data]]", f"file = {_toml_value(label + '.csv')}"]
+    lines += ["", "[output]", 'dir = "fit-out"', ""]
+    return "\n".join(lines)
+
+
+# ---- fwsens fit --------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FitConfig:
+    model: str
+    params: dict[str, float]
+    preset: str | None
+    free: tuple[str, ...]
+    bounds: dict[str, tuple[float, float]]
+    profile: tuple[str, ...]
+    confidence: float
+    method: str
+    rtol: float
+    atol: float
+    runs: tuple[Run, ...]
+    out_dir: Path
+    formats: tuple[str, ...]
+    source: str = ""
+    text: str = field(default="", repr=False)
+    design: DesignConfig | None = None
+
+
+@dataclass(frozen=True)
+class DesignConfig:
+    criterion: str
+    target: str | None
+    candidates: tuple[tuple[float, Any], ...]  # (speed, manoeuvre or None for the first run's input)
+
+
+def _design(data: dict[str, Any], fname: str, base: Path, model: Any, free: Sequence[str]) -> DesignConfig | None:
+    if "design" not in data:
+        return None
+    from fwsens.model.core import speed_range
+
+    sec = _Section("[design]", data["design"], fname)
+    sec.check_keys(("criterion", "target", "candidates"))
+    criterion = sec.value("criterion", Choice(("D", "A", "target")), "D")
+    target = sec.value("target", Choice(tuple(free)), None)
+    if criterion == "target" and target is None:
+        raise ConfigError(f"{fname}: [design] target is missing for criterion = 'target'; accepted one of "
+                          f"{Choice(tuple(free))}")
+    cands = sec.data.get("candidates")
+    if not isinstance(cands, list) or not cands or not all(isinstance(c, dict) for c in cands):
+        raise sec.fail("candidates", cands, "[[design.candidates]] tables of speed_kmh and maneuver", ": wrong type")
+    if len(cands) > MAX_RUNS:
+        raise sec.fail("candidates", f"{len(cands)} candidates", f"at most {MAX_RUNS}")
+    out = []
+    for k, c in enumerate(cands):
+        cs = _Section(f"[design] candidates[{k}]", c, fname)
+        cs.check_keys(("speed_kmh", "maneuver"))
+        speed = cs.value("speed_kmh", speed_range(model))
+        man = (_maneuver(_Section(f"{cs.where} maneuver", c["maneuver"], fname), base) if "maneuver" in c
+               else None)
+        out.append((float(speed), man))
+    return DesignConfig(criterion, target, tuple(out))
+
+
+def load_fit_config(path: str | Path) -> FitConfig:
+    """Read and validate a ``fit.toml`` and its data files (see the module docstring); every problem is one
+    line naming the file, the field or column, and the line of a data file (exit 2 on the command line)."""
+    path = Path(path)
+    data, text, model_name, model, params, preset = _opened(path, ("fit", "data", "design"), "[[data]] speed_kmh")
+    fname, base = str(path), path.parent
+    fit = _Section("[fit]", data.get("fit", {}), fname)
+    fit.check_keys(("free", "bounds", "profile", "confidence", "method", "rtol", "atol"))
+    names = model.parameter_names
+    free = _names(fit, "free", names)
+    for k, n in enumerate(fit.data.get("profile", []) if isinstance(fit.data.get("profile"), list) else []):
+        if n in names and n not in free:
+            raise fit.fail(f"profile[{k}]", n, f"a free variable ({', '.join(free)})", ": not in free")
+    profile = _names(fit, "profile", free, [])
+    confidence = fit.value("confidence", Interval(0.5, 1, lower_open=False), 0.95)
+    method, rtol, atol = _method(fit, model)
+    bsec = _Section("[fit] bounds", fit.data.get("bounds", {}), fname)
+    bounds: dict[str, tuple[float, float]] = {}
+    for n, pair in bsec.data.items():
+        if n not in free:
+            raise bsec.fail(n, pair, f"bounds of free variables ({', '.join(free)})", ": not free")
+        if (not isinstance(pair, list) or len(pair) != 2
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in pair)):
+            raise bsec.fail(n, pair, "[lower, upper]", ": wrong type")
+        lo, hi = (float(x) for x in pair)
+        q = next(q for q in model.parameters if q.name == n)
+        if not lo < hi:
+            raise bsec.fail(n, pair, "lower < upper")
+        try:
+            q.interval.check(min(max(params[n], lo), hi), n)
+        except ValueError:
+            raise bsec.fail(n, pair, f"a range overlapping {q.interval}") from None
+        if not lo <= params[n] <= hi:
+            raise bsec.fail(n, pair, f"a range containing the start {n} = {params[n]:g} ([vehicle])")
+        bounds[n] = (lo, hi)
+    runs = []
+    files: dict[Path, str] = {}
+    for sec in _tables(data, "data", fname):
+        sec.check_keys(("file", "speed_kmh", "noise", "steering_ratio"))
+        file = sec.value("file", Text())
+        if not file:
+            raise sec.fail("file", file, "a CSV or Parquet file", " is empty")
+        p = Path(file).expanduser()
+        p = p if p.is_absolute() else base / p
+        key = p.resolve()
+        if key in files:
+            raise sec.fail("file", file, "each data file once", f": the same file as {files[key]}")
+        files[key] = sec.where
+        noise = sec.data.get("noise")
+        if noise is not None and not isinstance(noise, dict):
+            raise sec.fail("noise", noise, "a table of noise levels by column, in the column's unit", ": wrong type")
+        speed = sec.data.get("speed_kmh")
+        if speed is not None and (isinstance(speed, bool) or not isinstance(speed, (int, float))):
+            raise sec.fail("speed_kmh", speed, "a speed in km/h", ": wrong type")
+        try:
+            runs.append(measurements.read_run(p, model, speed_kmh=speed, noise=noise,
+                                              steering_ratio=sec.data.get("steering_ratio")))
+        except DataError:
+            raise
+        except ValueError as exc:
+            raise ConfigError(f"{sec.prefix} {exc}") from None
+    design = _design(data, fname, base, model, free)
+    out_dir, formats = output_of(data, fname, base, "fit-out", FIT_FORMATS, ("csv", "png"))
+    return FitConfig(model_name, params, preset, free, bounds, profile, float(confidence), method, rtol, atol,
+                     tuple(runs), out_dir, formats, fname, text, design)
+
+
+@dataclass(frozen=True, eq=False)
+class FitOutcome:
+    """A finished ``fwsens fit``: the identification and, when asked, the ranked design candidates."""
+
+    fit: Any  # fwsens.identify.Identification
+    design: tuple[Any, ...] = ()  # fwsens.identify.DesignChoice, best first
+
+
+def execute_fit(cfg: FitConfig) -> FitOutcome:
+    """The identification of ``cfg`` and its [design] ranking; raises :class:`fwsens.identify.Unidentifiable`
+    with its explanation when the data cannot determine ``free``."""
+    from fwsens.inference import identify
+
+    fit = identify.identify(cfg.model, list(cfg.runs), free=list(cfg.free), params=cfg.params, bounds=cfg.bounds,
+                            profile=list(cfg.profile), confidence=cfg.confidence, method=cfg.method,
+                            rtol=cfg.rtol, atol=cfg.atol)
+    if cfg.design is None:
+        return FitOutcome(fit)
+    first = cfg.runs[0]
+    noise = {c.channel: c.sigma for c in fit.channels if c.run == (first.source or "run 1")}
+    rate = (len(first.t) - 1) / float(first.t[-1])
+    cands, labels = [], []
+    for speed, man in cfg.design.candidates:
+        steer = first.steer if man is None else man
+        what = "the first run's input" if man is None else man.describe()
+        e = Experiment.planned(speed, steer, t_end=float(first.t[-1]), sample_rate_hz=rate, noise=noise,
+                               source=f"{speed:g} km/h, {what}")
+        cands.append(e)
+        labels.append(e.source)
+    ranked = identify.design(fit.model, cands, free=list(fit.free), current=list(cfg.runs), params=fit.params,
+                             criterion=cfg.design.criterion, target=cfg.design.target, labels=labels,
+                             method=cfg.method, rtol=cfg.rtol, atol=cfg.atol)
+    return FitOutcome(fit, tuple(ranked))
+
+
+def labels(runs: Sequence[Experiment]) -> list[str]:
+    """A distinct file-name label per run: the file's stem, or more of its path where stems repeat."""
+    stems = [Path(r.source).stem if r.source else f"run-{k + 1}" for k, r in enumerate(runs)]
+    out = []
+    for run, stem in zip(runs, stems):
+        if stems.count(stem) > 1 and run.source:
+            parts = Path(run.source).with_suffix("").parts[-3:]
+            stem = "_".join(p for p in parts if p not in ("/", ".", ".."))
+        out.append(stem)
+    return [f"{lab}-{k + 1}" if out.count(lab) > 1 else lab for k, lab in enumerate(out)]
+
+
+def write_fit(outcome: FitOutcome, cfg: FitConfig, directory: Path) -> list[str]:
+    """Write the identification's tables, figures and summary into ``directory`` (new and empty)."""
+    import pandas as pd
+
+    fit = outcome.fit
+    import fwsens
+    from fwsens.app.io.outputs import naming, write_table
+
+    head = [f"fwsens {fwsens.__version__} fit of {Path(cfg.source).name}: model {fit.model.name}, method "
+            f"{cfg.method}, rtol {cfg.rtol:g}, atol {cfg.atol:g}",
+            f"free: {', '.join(fit.free)}; fixed: "
+            + ", ".join(f"{n}={v:g}" for n, v in fit.params.items() if n not in fit.free),
+            "units: SI (kg, kg m^2, N/rad, m, rad, rad/s, m/s^2, s)"]
+    written = []
+
+    def table(name: str, frame: pd.DataFrame) -> None:
+        write_table(directory / f"{name}.csv", frame, head)
+        written.append(f"{name}.csv")
+
+    if "csv" in cfg.formats:
+        table("estimates", fit.table())
+        names = list(fit.free)
+        table("covariance", pd.DataFrame(fit.covariance, columns=names).assign(parameter=names)[["parameter",
+                                                                                                 *names]])
+        table("correlation", pd.DataFrame(fit.correlation, columns=names).assign(parameter=names)[["parameter",
+                                                                                                   *names]])
+        table("residuals", residuals_table(fit))
+        table("channels", pd.DataFrame([vars(c) for c in fit.channels]))
+        if fit.profiles:
+            table("profiles", pd.DataFrame([{"parameter": p.name, "value": v, "chi2": c, "threshold": p.threshold}
+                                            for p in fit.profiles.values() for v, c in zip(p.values, p.chi2)]))
+        if outcome.design:
+            table("design", design_table(outcome, cfg))
+    with naming(directory / "identifiability.txt"):
+        (directory / "identifiability.txt").write_text(
+            f"before the fit (at the start values):\n{fit.before.describe()}\n\n"
+            f"after the fit (at the estimates):\n{fit.after.describe()}\n")
+    written.append("identifiability.txt")
+    figure_formats = [f for f in cfg.formats if f in FIGURE_FORMATS]
+    if figure_formats:
+        (directory / "figures").mkdir()
+        written += [f"figures/{n}" for n in write_fit_figures(fit, directory / "figures", figure_formats)]
+    with naming(directory / "summary.md"):
+        (directory / "summary.md").write_text("\n".join(summary_lines(fit, head) + design_lines(outcome, cfg)) + "\n")
+    (directory / "fit.toml").write_text(cfg.text)
+    return written + ["summary.md", "fit.toml"]
+
+
+def design_table(outcome: FitOutcome, cfg: FitConfig) -> Any:
+    """The candidates, best first: criterion value and every free variable's relative 95 % half-width."""
+    import pandas as pd
+
+    fit = outcome.fit
+    now = {n: 1.96 * fit.std_errors[n] / abs(fit.estimates[n]) for n in fit.free}
+    rows = [{"rank": 0, "candidate": "(the runs fitted)", "criterion": math.nan,
+             **{f"half_width_{n}": now[n] for n in fit.free}}]
+    for k, c in enumerate(outcome.design, start=1):
+        rows.append({"rank": k, "candidate": c.label, "criterion": c.criterion,
+                     **{f"half_width_{n}": c.half_width[n] for n in fit.free}})
+    return pd.DataFrame(rows)
+
+
+def design_lines(outcome: FitOutcome, cfg: FitConfig) -> list[str]:
+    if not outcome.design or cfg.design is None:
+        return []
+    fit, d = outcome.fit, cfg.design
+    what = {"D": "the determinant of the Fisher information (D-optimal)", "A": "the sum of the relative variances "
+            "(A-optimal)", "target": f"the confidence interval of {d.target}"}[d.criterion]
+    out = ["", "## Which run to add", "", f"Candidates ranked by {what}, each measured like the first run; relative "
+           "95 % half-widths with it added (first row: the runs fitted):", "",
+           "| rank | candidate | " + " | ".join(fit.free) + " |", "|---|---|" + "---|" * len(fit.free)]
+    frame = design_table(outcome, cfg)
+    for row in frame.to_dict("records"):
+        out.append(f"| {row['rank'] or '-'} | {row['candidate']} | "
+                   + " | ".join(f"{100 * row[f'half_width_{n}']:.3g} %" for n in fit.free) + " |")
+    return out
+
+
+def residuals_table(fit: Any) -> Any:
+    """One row per sample of every channel of every run: measured, fitted, residual and residual / noise."""
+    import pandas as pd
+
+    frames = []
+    names = labels(fit.runs)
+    for k, (run, pred) in enumerate(zip(fit.runs, fit.predicted)):
+        stats = {c.channel: c for c in fit.channels if c.run == (run.source or f"run {k + 1}")}
+        for c in run.channel_names:
+            e = pred[c] - run.channels[c]
+            frames.append(pd.DataFrame({"run": names[k], "speed_kmh": run.speed_kmh, "channel": c, "t": run.t,
+                                        "measured": run.channels[c], "fitted": pred[c], "residual": e,
+                                        "normalized": e / stats[c].sigma}))
+    return pd.concat(frames, ignore_index=True)
+
+
+def summary_lines(fit: Any, head: Sequence[str]) -> list[str]:
+    """``summary.md``: the estimates with intervals, the fit's quality, identifiability, correlations."""
+    units = {q.name: q.unit for q in fit.model.parameters}
+    pct = f"{100 * fit.confidence:g} %"
+    out = [f"# Identification: {fit.model.name}", "", *(f"- {h}" for h in head), "",
+           f"{len(fit.runs)} runs, {sum(len(r.t) * len(r.channel_names) for r in fit.runs)} samples; "
+           f"chi2 = {fit.chi2:.6g} for {fit.dof} degrees of freedom (chi2/dof = {fit.reduced_chi2:.4g}); "
+           f"{fit.solves} model solves ({fit.nfev} residual and {fit.njev} Jacobian evaluations, Jacobian from "
+           f"{'the exact DDM sensitivities' if fit.jacobian == 'ddm' else 'finite differences'}); "
+           f"{'converged' if fit.success else 'NOT converged'}: {fit.message}", "",
+           f"| parameter | unit | start | estimate | std. error | {pct} interval"
+           + (" | profile interval |" if fit.profiles else " |"),
+           "|---|---|---|---|---|---|" + ("---|" if fit.profiles else "")]
+    for n in fit.free:
+        p = fit.profiles.get(n)
+        row = (f"| {n} | {units[n]} | {fit.start[n]:.6g} | {fit.estimates[n]:.6g} | {fit.std_errors[n]:.3g} "
+               f"({100 * fit.std_errors[n] / abs(fit.estimates[n]):.3g} %) | [{fit.ci_lower[n]:.6g}, "
+               f"{fit.ci_upper[n]:.6g}] |")
+        if fit.profiles:
+            row += f" [{p.lower:.6g}, {p.upper:.6g}] |" if p else " - |"
+        out.append(row)
+    limited = [f"{n} in [{lo:.6g}, {hi:.6g}]" for n, (lo, hi) in fit.bounds.items()
+               if math.isfinite(hi) or lo > 1e-6 * abs(fit.start[n])]
+    out += ["", "Bounds used (the given ones within each variable's physical range): "
+            + (", ".join(limited) if limited else "only the physical ranges") + "."]
+    noise = ("estimated from the residuals (intervals from Student's t)" if fit.noise_estimated
+             else "as given (intervals from the normal distribution)")
+    out += ["", f"Noise levels {noise}.", "", "## Residuals", "",
+            "| run | channel | unit | n | mean | rms | noise | rms / noise | lag-1 autocorrelation |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    shown = {(r.source or f"run {k + 1}", c): r.units.get(c, "") for k, r in enumerate(fit.runs) for c in r.units}
+    for c in fit.channels:
+        unit = shown.get((c.run, c.channel)) or measurements.si_unit(fit.model, c.channel)
+        f = measurements.unit_factor(unit)
+        est = " (estimated)" if c.sigma_estimated else ""
+        out.append(f"| {c.run} | {c.channel} | {unit} | {c.n} | {c.mean / f:.3g} | {c.rms / f:.3g} | "
+                   f"{c.sigma / f:.3g}{est} | {c.normalized_rms:.3g} | {c.autocorrelation:.3g} |")
+    strong = [(a, b, fit.correlation[i, j]) for i, a in enumerate(fit.free) for j, b in enumerate(fit.free)
+              if i < j and abs(fit.correlation[i, j]) >= 0.9]
+    out += ["", "## Identifiability", "", f"Before the fit: {fit.before.describe()}.", "",
+            f"At the estimates: {fit.after.describe()}.", ""]
+    if strong:
+        out.append("Strongly correlated estimates (|correlation| >= 0.9): "
+                   + ", ".join(f"{a}-{b} {r:+.3f}" for a, b, r in strong) + ".")
+    if fit.warnings:
+        out += [""] + [f"WARNING: {w}." for w in fit.warnings]
+    return out
+
+
+def write_fit_figures(fit: Any, directory: Path, formats: Sequence[str]) -> list[str]:
+    """Measured and fitted signals with the residuals (one figure per run), the correlation heat map and the
+    profile likelihoods."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = []
+
+    def save(fig: Any, stem: str) -> None:
+        for f in formats:
+            fig.savefig(directory / f"{stem}.{f}", dpi=110, metadata={"Software": None} if f == "png" else
+                        {"Creator": None, "Producer": None, "CreationDate": None} if f == "pdf" else {"Date": None})
+            names.append(f"{stem}.{f}")
+        plt.close(fig)
+
+    run_names = labels(fit.runs)
+    for k, (run, pred) in enumerate(zip(fit.runs, fit.predicted)):
+        chans = run.channel_names
+        fig, axes = plt.subplots(2, len(chans), figsize=(4.2 * len(chans), 5.2), squeeze=False, sharex=True,
+                                 gridspec_kw={"height_ratios": [3, 1.3]})
+        for j, c in enumerate(chans):
+            unit = run.units.get(c) or measurements.si_unit(fit.model, c)
+            f = measurements.unit_factor(unit)
+            ax, axr = axes[0, j], axes[1, j]
+            ax.plot(run.t, run.channels[c] / f, ".", ms=2.5, color="0.55", label="measured")
+            ax.plot(run.t, pred[c] / f, "-", lw=1.4, color="C0", label="fitted")
+            ax.set_ylabel(f"{c} [{unit}]")
+            ax.legend(loc="best", fontsize=8)
+            axr.plot(run.t, (pred[c] - run.channels[c]) / f, ".", ms=2, color="C3")
+            axr.axhline(0, color="0.3", lw=0.8)
+            axr.set_ylabel("fitted - measured")
+            axr.set_xlabel("t [s]")
+        fig.suptitle(f"{run_names[k]}: {run.speed_kmh:g} km/h", fontsize=10)
+        fig.tight_layout()
+        save(fig, f"fit_{run_names[k]}")
+    n = len(fit.free)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.8 * n, 0.6 + 0.8 * n))
+    im = ax.imshow(fit.correlation, vmin=-1, vmax=1, cmap="RdBu_r")
+    ax.set_xticks(range(n), fit.free)
+    ax.set_yticks(range(n), fit.free)
+    for i in range(n):
+        for j in range(n):
+            ax.text(j, i, f"{fit.correlation[i, j]:.2f}", ha="center", va="center", fontsize=8,
+                    color="white" if abs(fit.correlation[i, j]) > 0.6 else "black")
+    fig.colorbar(im, ax=ax, shrink=0.8, label="correlation of the estimates")
+    fig.tight_layout()
+    save(fig, "correlation")
+    for p in fit.profiles.values():
+        fig, ax = plt.subplots(figsize=(5, 3.4))
+        ax.plot(p.values, p.chi2 - np.min(p.chi2), "o-", ms=3)
+        ax.axhline(p.threshold, color="C3", lw=0.9, label=f"{100 * fit.confidence:g} % threshold")
+        for x in (p.lower, p.upper):
+            if math.isfinite(x):
+                ax.axvline(x, color="C3", ls=":", lw=0.9)
+        ax.axvline(fit.estimates[p.name], color="0.3", lw=0.8)
+        ax.set_xlabel(p.name)
+        ax.set_ylabel("chi2 - minimum")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        save(fig, f"profile_{p.name}")
+    return names
