@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING, Any
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 if TYPE_CHECKING:
-    from fwsens.model import inputs as maneuvers
     from fwsens.errors import BatchSolverError, ModelBuildError, SolverError
     from fwsens.model import Model, available_models, load_model
+    from fwsens.model import inputs as maneuvers
     from fwsens.simulation import BatchResult, Result, iter_batch, simulate, simulate_batch
 
 __version__ = "0.1.0"

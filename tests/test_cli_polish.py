@@ -13,6 +13,7 @@ import pytest
 
 import fwsens
 from fwsens.app.cli import main as cli
+from fwsens.app.cli import run
 from fwsens.app.study import report
 from fwsens.app.study import study
 from fwsens.solvers import method_choices
@@ -41,7 +42,7 @@ def test_lazy_package_keeps_its_names():
     from fwsens import Model, Result, SolverError, load_model, simulate
 
     assert fwsens.simulate is simulate and fwsens.load_model is load_model
-    assert Result.__module__ == "fwsens.simulation.core" and Model.__module__ == "fwsens.model.core"
+    assert Result.__module__ == "fwsens.simulation.results" and Model.__module__ == "fwsens.model.core"
     assert issubclass(SolverError, Exception)
     assert fwsens.maneuvers.StepSteer().describe()
     assert set(fwsens.__all__) <= set(dir(fwsens))
@@ -133,7 +134,7 @@ def test_summary_table_escapes_markup():
                 return "step [deg]"
 
     console = Console(record=True, width=200, file=io.StringIO())
-    console.print(cli.summary_table(Cfg, ["a [km/h]", "b"], [["[red]1[/red]", "stable"]]))
+    console.print(run.summary_table(Cfg, ["a [km/h]", "b"], [["[red]1[/red]", "stable"]]))
     text = " ".join(console.export_text().split())  # the title wraps at the table's width
     assert "m [bold]x[/bold]: step [deg] (method exact)" in text and "a [km/h]" in text and "[red]1[/red]" in text
 

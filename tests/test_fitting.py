@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 
 from fwsens.app.cli import fit as fitting
+from fwsens.app.cli import texts
 from fwsens.app.cli.main import main
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "synth.toml"
@@ -226,10 +227,8 @@ def test_the_nonlinear_example_and_its_local_minimum(tmp_path: Path, steering_wh
 
 
 def test_the_documented_fit_toml_is_valid(synthesized: Path, tmp_path: Path) -> None:
-    """The fit.toml of fwsens.fitting's docstring (what `python -m pydoc fwsens.fitting` shows) loads as it is."""
-    doc = fitting.__doc__ or ""
-    block = doc.split("``fit.toml``::")[1].split("``fwsens fit`` writes")[0]
-    text = "\n".join(line[4:] for line in block.splitlines())
+    """The example fit.toml (what `fwsens fit --help` and the docs show) loads as it is."""
+    text = texts.FIT_EXAMPLE
     for k in (1, 2):
         for ext in ("csv", "json"):
             (tmp_path / f"run-{k}.{ext}").write_text((synthesized / f"run-{k}.{ext}").read_text())

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from fwsens import _display
 from fwsens.analysis.linear import LinearSystem, from_model
 from fwsens.model.inputs import Maneuver, evaluate_table
 
@@ -96,7 +97,6 @@ class AdjointResult:
         str
             The summary (no gradient array).
         """
-        from fwsens import _display
 
         return (f"<fwsens AdjointResult: J = {_display.num(self.value)}, gradient over {len(self.gradient)} "
                 f"design variables ({_display.names(self.names, 4)}), {self.checkpoints} checkpoints>")
@@ -109,7 +109,6 @@ class AdjointResult:
         str
             HTML (escaped).
         """
-        from fwsens import _display
 
         body = [(n, _display.num(g)) for n, g in list(zip(self.names, self.gradient, strict=False))[:20]]
         return _display.table("AdjointResult", [("J", _display.num(self.value)), ("checkpoints", self.checkpoints),

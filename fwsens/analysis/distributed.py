@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from fwsens._validation import check_bool, show
+from fwsens.model.core import Model, load_model
 from fwsens.model.inputs import Maneuver
-from fwsens.model.core import Model
 from fwsens.simulation.core import DEFAULT_N_OUT, BatchResult, _reduced, _validate_batch
 
 
@@ -41,7 +41,6 @@ def _solve_chunk(model_name: str, variant: str, P: np.ndarray, speeds: np.ndarra
                  first_row: int = 0) -> list[Any]:
     # runs on a worker: models are loaded there (the compiled kernel is not picklable); rows are named
     # in errors as rows of the whole sweep (first_row on)
-    from fwsens.model.core import load_model
 
     model = load_model(model_name, variant)
     req, chunk_size, threads = _validate_batch(model, P, speeds, steer, t, method, len(P), 1, variant="",

@@ -20,9 +20,10 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
 
+from fwsens import _display
 from fwsens.analysis.linear import from_model
 from fwsens.model.core import Model, ParamsLike
-from fwsens.app.products.tables import Provenance
+from fwsens.provenance import Provenance
 from fwsens.units import kmh_to_ms
 
 OUTPUTS = ("beta", "r", "a_y")
@@ -67,7 +68,6 @@ class FrequencyResponse:
         str
             The summary (no arrays).
         """
-        from fwsens import _display
 
         return (f"<fwsens FrequencyResponse: {len(self.omega)} frequencies in {_display.span(self.omega, 'rad/s')}, "
                 f"outputs ({_display.names(self.outputs)}), design variables ({_display.names(self.parameter_names)})>")
@@ -80,7 +80,6 @@ class FrequencyResponse:
         str
             HTML (escaped).
         """
-        from fwsens import _display
 
         rows = [("frequencies", f"{len(self.omega)} in {_display.span(self.omega, 'rad/s')}"),
                 ("design variables", _display.names(self.parameter_names))]
@@ -171,7 +170,6 @@ class YawResonance:
         str
             The summary (no arrays).
         """
-        from fwsens import _display
 
         return (f"<fwsens YawResonance: peak {_display.num(self.peak_gain)} 1/s at {_display.num(self.peak_omega)} "
                 f"rad/s, bandwidth {_display.num(self.bandwidth)} rad/s, derivatives over {len(self.d_peak_omega)} "
@@ -185,7 +183,6 @@ class YawResonance:
         str
             HTML (escaped).
         """
-        from fwsens import _display
 
         body = [(j, _display.num(a), _display.num(b), _display.num(c))
                 for j, (a, b, c) in enumerate(zip(self.d_peak_omega, self.d_peak_gain, self.d_bandwidth, strict=True))]
@@ -278,7 +275,6 @@ class FrequencyProducts:
         str
             The summary (no tables).
         """
-        from fwsens import _display
 
         return (f"<fwsens FrequencyProducts {self.model}: speeds ({_display.names(map(_display.num, self.responses))}) "
                 f"km/h, table {len(self.table)} rows, resonance {len(self.resonance)} rows>")
@@ -291,7 +287,6 @@ class FrequencyProducts:
         str
             HTML (escaped).
         """
-        from fwsens import _display
 
         return _display.table(f"FrequencyProducts {self.model}",
                               [("speeds", _display.names(map(_display.num, self.responses)) + " km/h"),

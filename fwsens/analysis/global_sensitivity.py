@@ -17,10 +17,12 @@ from typing import Any
 
 import numpy as np
 
+from fwsens import _core, _display
 from fwsens._validation import Choice, Integer, Interval, check_keys, show
-from fwsens.model.inputs import Maneuver
 from fwsens.model.core import Model, ParamsLike
+from fwsens.model.inputs import Maneuver
 from fwsens.simulation.core import BatchResult, simulate, simulate_batch
+from fwsens.units import KMH
 
 SPREAD = Interval(0, 1)
 STD = Interval(0, lower_open=False)
@@ -71,8 +73,6 @@ UNSTABLE = ("fail", "exclude", "keep")
 def unstable_samples(model: Model, P: np.ndarray, speed_kmh: float) -> np.ndarray:
     """Mask of the rows of ``P`` (vehicles, (N, n_b)) whose system matrix at rest has an eigenvalue with real
     part >= 0 at ``speed_kmh`` (not asymptotically stable; for a nonlinear model: its linearisation at rest)."""
-    from fwsens import _core
-    from fwsens.units import KMH
 
     capsule, y, u = model.capsule(), np.zeros(model.n_y), np.zeros(len(model.inputs))
     c = np.array([speed_kmh * KMH])
@@ -238,7 +238,6 @@ class Indices:
         str
             HTML (escaped).
         """
-        from fwsens import _display
 
         keys = [k for k, v in self.values.items() if np.ndim(v) == 1 and len(v) == len(self.names)]
         body = [(n, *(_display.num(self.values[k][j]) for k in keys)) for j, n in enumerate(self.names)]
@@ -342,7 +341,6 @@ class Propagated:
         str
             The summary (no arrays).
         """
-        from fwsens import _display
 
         n_t, n_z, n_b = self.contributions.shape
         return (f"<fwsens Propagated: n_t {n_t}, t {_display.span(self.t)}, {n_z} states, "
@@ -356,7 +354,6 @@ class Propagated:
         str
             HTML (escaped).
         """
-        from fwsens import _display
 
         body = [(i, _display.num(np.max(self.std[:, i])) if len(self.t) else "") for i in range(self.std.shape[1])]
         return _display.table("Propagated", [("time", f"{_display.span(self.t)}, {len(self.t)} points")],

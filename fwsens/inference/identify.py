@@ -49,7 +49,8 @@ from typing import Any
 
 import numpy as np
 
-from fwsens.inference.measurements import Experiment, Run, estimate_noise, predict
+from fwsens.errors import SolverError
+from fwsens.inference.measurements import Experiment, Run, channel_kinds, estimate_noise, predict
 from fwsens.model.core import Model, load_model
 
 #: A singular value of the scaled, weighted Jacobian below this fraction of the largest is a direction the
@@ -129,7 +130,6 @@ def _runs(data: Run | Experiment | Sequence[Experiment], model: Model) -> list[E
     runs = [data] if isinstance(data, Experiment) else list(data)
     if not runs:
         raise ValueError("data: no run; accepted one or more runs (fwsens.measurements.read_run / synthesize)")
-    from fwsens.inference.measurements import channel_kinds
 
     kinds = channel_kinds(model)
     for k, run in enumerate(runs):
@@ -762,7 +762,6 @@ def _profile(names: Sequence[str], name: str, est: np.ndarray, se: np.ndarray, c
              width: float = 4.0) -> Profile:
     """chi2 minimised over the other free variables with ``name`` held on a grid of +-``width`` standard errors,
     cut at its bounds; ``scale`` is the one ``solve`` works in (each refit starts from its neighbour)."""
-    from fwsens.errors import SolverError
 
     j = list(names).index(name)
     keep = np.ones(len(names), bool)

@@ -60,7 +60,10 @@ from typing import Any
 
 import numpy as np
 
+from fwsens.analysis import validity
+from fwsens.model.core import load_model, speed_range
 from fwsens.model.inputs import Maneuver, Tabulated
+from fwsens.simulation.core import simulate
 from fwsens.units import DEG
 
 #: Largest table file [bytes] (a 10-minute run at 1 kHz with 10 channels is about 60 MB).
@@ -312,8 +315,6 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
     sidecar unless given here; giving one in both places is refused when they differ. Every problem is a
     :class:`DataError` (a ValueError) of one line naming the file, the column and the line (CSV) or row (Parquet).
     """
-    from fwsens.model.core import load_model
-    from fwsens.model.core import speed_range
 
     model = load_model(model) if isinstance(model, (str, Path)) else model
     path = Path(path)
@@ -490,8 +491,6 @@ def predict(model: Any, params: Any, experiment: Experiment, *, method: str = "a
     States come straight from the DDM solution; outputs (``a_y``, ...) through their derived derivatives
     (:func:`fwsens.validity.outputs`). SI units.
     """
-    from fwsens.analysis import validity
-    from fwsens.simulation.core import simulate
 
     res = simulate(model, params, speed_kmh=experiment.speed_kmh, steer=experiment.steer, t=experiment.t,
                    method=method, rtol=rtol, atol=atol)
@@ -518,7 +517,6 @@ def synthesize(model: Any, params: Any, experiments: Sequence[Experiment], *, se
 
     The steering input is the experiment's (sampled) input, noise-free: what the model sees is what is written.
     """
-    from fwsens.model.core import load_model
 
     model = load_model(model) if isinstance(model, (str, Path)) else model
     rng = np.random.default_rng(seed)

@@ -49,12 +49,13 @@ import pandas as pd
 import scipy.linalg
 import scipy.optimize
 
-from fwsens.analysis import metrics as _metrics
+from fwsens import _display
 from fwsens._validation import Choice, Integer, Interval, check_bool, show
+from fwsens.analysis import adjoint
+from fwsens.analysis import metrics as _metrics
+from fwsens.model.core import Model, ParamsLike, load_model, speed_range
 from fwsens.model.inputs import Maneuver, StepSteer
-from fwsens.model.core import Model, ParamsLike, load_model
 from fwsens.simulation.core import Result, check_tolerances, simulate
-from fwsens.model.core import speed_range
 
 __all__ = ["ADJOINT_FROM", "GRADIENTS", "METHODS", "FinalState", "MetricBound", "MetricTerm", "OptimizationResult",
            "Run", "Stability", "StateRMS", "Tracking", "optimize", "stability", "stability_gradient"]
@@ -531,8 +532,6 @@ class _Problem:
         return float(z[-1] ** 2), 2 * z[-1] * S[-1]
 
     def _adjoint_term(self, m: int, term: Term, k: int, run: Run, b: np.ndarray, i: int) -> tuple[float, np.ndarray]:
-        from fwsens.analysis import adjoint
-
         W = np.zeros((self.model.n_z, self.model.n_z))
         W[i, i] = 1.0
         ref = None
@@ -682,7 +681,6 @@ class OptimizationResult:
         str
             The summary line.
         """
-        from fwsens import _display
 
         xs = ", ".join(f"{n} = {_display.num(v)}" for n, v in self.x.items())
         return (f"<fwsens OptimizationResult {self.model.name}: {xs}, J = {_display.num(self.objective)} "

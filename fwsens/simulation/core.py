@@ -7,7 +7,7 @@ import dataclasses
 import math
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, overload
 
 import numpy as np
@@ -17,11 +17,11 @@ from fwsens._validation import Choice, Integer, Interval, real_array, show
 from fwsens.errors import SolverError
 from fwsens.model.core import Model, ParamsLike, load_model, speed_range
 from fwsens.model.inputs import Maneuver, input_arrays
+from fwsens.simulation.results import BatchResult, Result
 from fwsens.solvers import METHODS, Backend, Problem, method_choices, resolve_method
 from fwsens.solvers import exact as _exact
-from fwsens.simulation.results import BatchResult, Result
 from fwsens.solvers.base import check_finite, snap_to_outputs
-from fwsens.units import KMH, ms_to_kmh
+from fwsens.units import KMH
 
 DEFAULT_N_OUT = 301
 #: rtol [0, 1); atol (0, 1): the sensitivities start at 0, where a purely relative error test is undefined.

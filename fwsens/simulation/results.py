@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from fwsens import _display
-from fwsens._validation import Choice
+from fwsens._validation import Choice, Interval
 from fwsens.model.core import Model
 from fwsens.model.inputs import Maneuver
 

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fwsens import _core
-from fwsens.model.inputs import evaluate_table
 from fwsens.model.core import Model
+from fwsens.model.inputs import evaluate_table
 from fwsens.solvers.base import Backend, Options, Problem, Solution, check_finite, snap_to_outputs
 
 #: Bytes of stored propagators per thread; above it, propagators are computed when a step needs them.

@@ -1,55 +1,9 @@
 """``fwsens synth CONFIG`` and ``fwsens fit CONFIG``: synthetic test data, and identification with its report.
 
-``synth.toml`` (the truth, the runs to drive, the sensors)::
-
-    model = "bicycle_fws"
-    [vehicle]                        # the "true" design variables (preset, then values)
-    preset = "study"
-    Kf = 42000
-    [synth]
-    seed = 1
-    sample_rate_hz = 100
-    t_end = 3.0
-    channels = { r = { noise = 0.1, unit = "deg/s" }, a_y = { noise = 0.05, unit = "m/s^2" } }
-    [[run]]                          # one table per run: its speed and manoeuvre (as in fwsens run)
-    speed_kmh = 60
-    maneuver = { kind = "step", steering_wheel_deg = 40, ratio = 16, rate_deg_s = 200 }
-    [[run]]
-    speed_kmh = 100
-    maneuver = { kind = "step", steering_wheel_deg = 40, ratio = 16, rate_deg_s = 200 }
-    [fit]                            # optional: the [fit] table of the fit.toml written beside the data
-    free = ["I", "Kf", "Kr", "lf", "lr"]
-    [output]
-    dir = "synth-out"
-
-writes ``run-1.csv``, ``run-1.json`` (sidecar), ... , ``truth.json`` and a ready ``fit.toml`` into the
-directory. ``fit.toml``::
-
-    model = "bicycle_fws"
-    [vehicle]                        # start values of the free variables, values of the fixed ones
-    preset = "study"
-    [fit]
-    free = ["I", "Kf", "Kr", "lf", "lr"]
-    bounds = { Kf = [10000, 200000] }  # optional; each variable's physical range applies as well
-    profile = ["Kr"]                 # optional: profile-likelihood intervals
-    confidence = 0.95
-    method = "auto"                  # exact (linear model) or cvodes; rtol, atol
-    [[data]]
-    file = "run-1.csv"               # relative to this file; CSV or Parquet (fwsens.measurements)
-    speed_kmh = 60                   # unless the sidecar gives it
-    noise = { r = 0.1 }              # in the column's unit, unless the sidecar gives it; else estimated
-    # steering_ratio = 16            # for a steering_wheel column, unless the sidecar gives it
-    [design]                         # optional: which further run would help most (after the fit)
-    criterion = "target"             # D (log det of the information), A (sum of variances) or target
-    target = "Kr"
-    [[design.candidates]]            # one table per candidate run
-    speed_kmh = 120
-    maneuver = { kind = "sine", steering_wheel_deg = 30, ratio = 16, frequency_hz = 1.0 }
-    [[design.candidates]]
-    speed_kmh = 40                   # no maneuver: the first run's input
-    [output]
-    dir = "fit-out"
-    formats = ["csv", "png"]
+``synth.toml`` (the truth, the runs to drive, the sensors): :data:`fwsens.app.cli.texts.SYNTH_EXAMPLE`; it writes
+``run-1.csv``, ``run-1.json`` (sidecar), ... , ``truth.json`` and a ready ``fit.toml``
+(:data:`fwsens.app.cli.texts.FIT_EXAMPLE`) into the directory (``fwsens synth --help`` and
+``fwsens fit --help`` print both).
 
 ``fwsens fit`` writes ``estimates.csv`` (estimates, standard errors, intervals), ``covariance.csv``,
 ``correlation.csv``, ``residuals.csv`` (measured, fitted, residual per sample), ``channels.csv`` (residual
@@ -61,8 +15,11 @@ data cannot determine the free variables it refuses (exit 2) with the combinatio
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
+import sys
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,32 +27,22 @@ from typing import Any
 
 import numpy as np
 
-from fwsens.inference import measurements
+import fwsens
 from fwsens._validation import Choice, Integer, Interval, Text
+from fwsens.app.cli.runner import out_path, reported_warnings
 from fwsens.app.io.config import ConfigError, _maneuver, _Section, model_of, output_of, read_toml, vehicle_of
+from fwsens.app.io.outputs import atomic_directory, naming, write_table
+from fwsens.inference import identify, measurements
 from fwsens.inference.measurements import UNITS, DataError, Experiment, Run
+from fwsens.model.core import load_model, speed_range
+from fwsens.simulation.core import check_tolerances
+from fwsens.solvers import AUTO, INTEGRATORS, method_choices, resolve_method
 
 Progress = Callable[[str], None]
 FIGURE_FORMATS = ("png", "svg", "pdf")
 FIT_FORMATS = ("csv", *FIGURE_FORMATS)
 MAX_RUNS = 1000
 
-
-def help_text(command: str) -> str:
-    """The ``--help`` description of ``fwsens synth`` / ``fwsens fit``: what it does and its example file."""
-    if command == "synth":
-        head = ("Write measured-run files (CSV + JSON sidecar) from a model with chosen true design variables, "
-                "manoeuvres, sample rate and seeded noise, and a fit.toml to identify them again.")
-        block = __doc__.split("the sensors)::")[1].split("writes ``run")[0]
-    else:
-        head = ("Fit design variables to measured runs by weighted least squares with the exact DDM Jacobian: "
-                "estimates, standard errors, covariance, intervals, identifiability, residuals and figures.")
-        block = __doc__.split("``fit.toml``::")[1].split("``fwsens fit`` writes")[0]
-    from textwrap import fill
-
-    tail = ("The measured-run format (CSV or Parquet, units in the column names, a JSON sidecar): python -m pydoc "
-            "fwsens.inference.measurements; both files: python -m pydoc fwsens.fitting.")
-    return f"{fill(head, 80)}\n\nExample:\n{block.rstrip()}\n\n{fill(tail, 80)}"
 
 
 def _opened(path: Path, tables: tuple[str, ...],
@@ -138,9 +85,6 @@ def _tables(data: dict[str, Any], key: str, fname: str) -> list[_Section]:
 
 
 def _method(sec: _Section, model: Any) -> tuple[str, float, float]:
-    from fwsens.simulation.core import check_tolerances
-    from fwsens.solvers import AUTO, INTEGRATORS, method_choices, resolve_method
-
     method = resolve_method(sec.value("method", Choice(method_choices()), AUTO), model)
     if method == "exact" and not model.linear:
         raise sec.fail("method", method, f"an integrator ({', '.join(INTEGRATORS)}) for the nonlinear model "
@@ -207,7 +151,6 @@ def load_synth_config(path: str | Path) -> SynthConfig:
     experiments, labels = [], []
     for k, sec in enumerate(_tables(data, "run", fname)):
         sec.check_keys(("speed_kmh", "maneuver", "label"))
-        from fwsens.model.core import speed_range
 
         speed = sec.value("speed_kmh", speed_range(model))
         man = _maneuver(_Section(f"{sec.where} maneuver", sec.data.get("maneuver", {}), fname), base)
@@ -229,7 +172,6 @@ def load_synth_config(path: str | Path) -> SynthConfig:
 
 def write_synth(cfg: SynthConfig, directory: Path) -> list[str]:
     """Synthesize every run of ``cfg`` and write the data, ``truth.json`` and ``fit.toml`` into ``directory``."""
-    import fwsens
 
     runs = measurements.synthesize(cfg.model, cfg.params, cfg.experiments, seed=cfg.seed, method=cfg.method)
     written = []
@@ -262,7 +204,6 @@ def _toml_value(v: Any) -> str:
 def _fit_toml(cfg: SynthConfig) -> str:
     """A fit configuration for the synthesized data: start from the preset (or nominal) vehicle, fit [fit] free
     (default every design variable but the mass, which lateral data cannot separate from I, Kf and Kr)."""
-    from fwsens.model.core import load_model
 
     model = load_model(cfg.model)
     fit = dict(cfg.fit)
@@ -315,7 +256,6 @@ class DesignConfig:
 def _design(data: dict[str, Any], fname: str, base: Path, model: Any, free: Sequence[str]) -> DesignConfig | None:
     if "design" not in data:
         return None
-    from fwsens.model.core import speed_range
 
     sec = _Section("[design]", data["design"], fname)
     sec.check_keys(("criterion", "target", "candidates"))
@@ -418,7 +358,6 @@ class FitOutcome:
 def execute_fit(cfg: FitConfig) -> FitOutcome:
     """The identification of ``cfg`` and its [design] ranking; raises :class:`fwsens.identify.Unidentifiable`
     with its explanation when the data cannot determine ``free``."""
-    from fwsens.inference import identify
 
     fit = identify.identify(cfg.model, list(cfg.runs), free=list(cfg.free), params=cfg.params, bounds=cfg.bounds,
                             profile=list(cfg.profile), confidence=cfg.confidence, method=cfg.method,
@@ -459,8 +398,6 @@ def write_fit(outcome: FitOutcome, cfg: FitConfig, directory: Path) -> list[str]
     import pandas as pd
 
     fit = outcome.fit
-    import fwsens
-    from fwsens.app.io.outputs import naming, write_table
 
     head = [f"fwsens {fwsens.__version__} fit of {Path(cfg.source).name}: model {fit.model.name}, method "
             f"{cfg.method}, rtol {cfg.rtol:g}, atol {cfg.atol:g}",
@@ -660,3 +597,46 @@ def write_fit_figures(fit: Any, directory: Path, formats: Sequence[str]) -> list
         fig.tight_layout()
         save(fig, f"profile_{p.name}")
     return names
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    cfg = load_synth_config(args.config)
+    out_dir = cfg.out_dir if args.out is None else out_path(args.out)
+    t0 = time.perf_counter()
+    with atomic_directory(out_dir, force=args.force, run=f"fwsens synth {Path(args.config).name}") as tmp:
+        files = write_synth(cfg, tmp)
+    if not args.quiet:
+        print(f"fwsens synth: wrote {len(cfg.experiments)} runs ({len(files)} files, fit.toml to fit them) to "
+              f"{out_dir}/ in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    cfg = load_fit_config(args.config)
+    out_dir = cfg.out_dir if args.out is None else out_path(args.out)
+    t0 = time.perf_counter()
+    with reported_warnings(cfg.method), \
+            atomic_directory(out_dir, force=args.force, run=f"fwsens fit {Path(args.config).name}") as tmp:
+        outcome = execute_fit(cfg)
+        files = write_fit(outcome, cfg, tmp)
+    fit = outcome.fit
+    for w in fit.warnings:
+        print(f"fwsens: warning: {w}", file=sys.stderr)
+    if not args.quiet:
+        from rich.console import Console
+        from rich.markup import escape
+        from rich.table import Table
+
+        units = {q.name: q.unit for q in fit.model.parameters}
+        table = Table(title=escape(f"fwsens fit {Path(args.config).name}: {fit.model.name}, "
+                                   f"chi2/dof = {fit.reduced_chi2:.3g}"))
+        for h in ("parameter", "estimate", "std. error", f"{100 * fit.confidence:g} % interval"):
+            table.add_column(escape(h))
+        for n in fit.free:
+            table.add_row(escape(f"{n} [{units[n]}]"), f"{fit.estimates[n]:.6g}",
+                          f"{fit.std_errors[n]:.3g} ({100 * fit.std_errors[n] / abs(fit.estimates[n]):.2g} %)",
+                          f"[{fit.ci_lower[n]:.6g}, {fit.ci_upper[n]:.6g}]")
+        Console().print(table)
+        print(f"fwsens fit: wrote {len(files)} files to {out_dir}/ in {time.perf_counter() - t0:.1f} s "
+              f"({fit.solves} model solves)")
+    return 0

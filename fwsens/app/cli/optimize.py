@@ -1,40 +1,6 @@
 """``fwsens optimize CONFIG``: design optimisation from a TOML file; convergence, optimum, sensitivities, figures.
 
-Example ``optimize.toml``::
-
-    model = "bicycle_4ws_speed"
-    [vehicle]                           # the vehicle; missing = preset or nominal
-    preset = "study"
-    [optimize]
-    free = ["k_r0", "k_r1"]             # the design variables to choose
-    start = { k_r0 = 0.0, k_r1 = 0.0 }  # default: the vehicle's values
-    bounds = { k_r0 = [-0.5, 0.5], k_r1 = [-0.05, 0.05] }
-    objective = "sideslip-rms"          # yaw-rate-rms | final-sideslip, or [[optimize.objective]] (below)
-    method = "SLSQP"                    # trust-constr | L-BFGS-B | Nelder-Mead | Powell
-    gradient = "auto"                   # ddm | adjoint | fd
-    fixed_wheelbase = false             # true: lf free, lr = L - lf
-    max_iter = 200
-    tol = 1e-10
-    [maneuver]                          # as fwsens run
-    kind = "step"
-    steering_wheel_deg = 30
-    ratio = 16
-    [run]                               # or [[run]] tables with speed_kmh, weight, t_end, n_out, maneuver
-    speeds_kmh = [40, 80, 120]
-    weights = [1, 1, 1]                 # default 1 each
-    t_end = 3.0
-    n_out = 301
-    [constraints]
-    yaw_rate_gain = { lower = 3.0 }     # any steady metric: { lower, upper, speeds_kmh }, at every run speed
-    stability_margin = 0.5              # max Re(eig A) <= -0.5 1/s at every run speed
-    [output]
-    dir = "out-optimize"
-    formats = ["csv", "png"]            # csv is always written; figures png | svg | pdf
-
-An objective table: ``kind = "rms" | "tracking" | "final" | "metric"`` with ``state`` (default beta,
-r for tracking), ``weight``; a metric's ``name``, ``target`` or ``square``; a tracking term's
-``reference`` (design variables of a reference vehicle of the same model, ``preset`` allowed, or
-of ``reference_model``) or ``reference_times`` / ``reference_values`` (the state in SI units).
+Example ``optimize.toml``: :data:`fwsens.app.cli.texts.OPTIMIZE_EXAMPLE` (``fwsens optimize --help`` prints it).
 
 Every problem raises :class:`fwsens.config.ConfigError` of one line naming the file, the field,
 the value and what is accepted; the command exits with code 2 for it.
@@ -54,6 +20,7 @@ import numpy as np
 
 import fwsens
 from fwsens._validation import Choice, Integer, Interval, check_bool
+from fwsens.analysis import metrics, validity
 from fwsens.app.io.config import (
     MAX_N_OUT,
     MAX_SAMPLES,
@@ -65,9 +32,28 @@ from fwsens.app.io.config import (
     model_of,
     output_of,
     preset_values,
+    read_toml,
     vehicle_of,
 )
-from fwsens.model.inputs import Maneuver
+from fwsens.app.io.outputs import atomic_directory, naming, write_table
+from fwsens.app.products import figures as plots
+from fwsens.inference.optimize import (
+    GRADIENTS,
+    METHODS,
+    FinalState,
+    MetricBound,
+    MetricTerm,
+    Run,
+    Stability,
+    StateRMS,
+    Tracking,
+    optimize,
+)
+from fwsens.model.core import available_models, load_model, speed_range
+from fwsens.model.inputs import Maneuver, StepSteer
+from fwsens.provenance import Provenance
+from fwsens.simulation.core import check_tolerances
+from fwsens.solvers import AUTO, method_choices, resolve_method
 
 # fwsens.optimize (scipy, pandas) and the figures (matplotlib) load when the command runs, not when fwsens's
 # parser adds this subcommand: `fwsens --help` stays fast (tests/test_cli_polish.py)
@@ -75,7 +61,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
     from fwsens.inference.optimize import MetricBound, OptimizationResult, Run
-    from fwsens.app.products.tables import Provenance
+    from fwsens.provenance import Provenance
 
 FIGURE_FORMATS = ("png", "svg", "pdf")
 OBJECTIVE_KINDS = ("rms", "tracking", "final", "metric")
@@ -84,8 +70,6 @@ OBJECTIVE_NAMES = ("sideslip-rms", "yaw-rate-rms", "final-sideslip")
 
 
 def _shorthand(name: str) -> Any:
-    from fwsens.inference.optimize import FinalState, StateRMS
-
     return {"sideslip-rms": StateRMS("beta"), "yaw-rate-rms": StateRMS("r"), "final-sideslip": FinalState()}[name]
 
 
@@ -118,7 +102,6 @@ class OptimizeConfig:
 
 def load_optimize_config(path: str | Path) -> OptimizeConfig:
     """Read and validate an optimisation file (a regular file of at most 4 MiB of UTF-8 TOML)."""
-    from fwsens.app.io.config import read_toml
 
     path = Path(path)
     data, text = read_toml(path)
@@ -128,11 +111,6 @@ def load_optimize_config(path: str | Path) -> OptimizeConfig:
 
 def parse_optimize_config(data: dict[str, Any], *, fname: str = "config", base: Path | None = None) -> OptimizeConfig:
     """Validate a parsed TOML document (see the module docstring)."""
-    from fwsens.analysis import metrics
-    from fwsens.inference.optimize import GRADIENTS, METHODS, MetricTerm, Stability
-    from fwsens.simulation.core import check_tolerances
-    from fwsens.model.core import speed_range
-    from fwsens.solvers import AUTO, method_choices, resolve_method
 
     base = base or Path.cwd()
     top = _Section("", data, fname)
@@ -250,15 +228,10 @@ class _Entry:
 
 
 def _is_step(steer: Maneuver) -> bool:
-    from fwsens.model.inputs import StepSteer
-
     return isinstance(steer, StepSteer)
 
 
 def _objective(opt: _Section, model: Any, params: dict[str, float], fname: str) -> tuple[Any, ...]:
-    from fwsens.analysis import metrics
-    from fwsens.inference.optimize import FinalState, MetricTerm, StateRMS, Tracking
-
     raw = opt.data.get("objective", "sideslip-rms")
     if isinstance(raw, str):
         if raw not in OBJECTIVE_NAMES:
@@ -295,8 +268,6 @@ def _objective(opt: _Section, model: Any, params: dict[str, float], fname: str) 
 
 
 def _reference(sec: _Section, model: Any, params: dict[str, float], fname: str) -> Any:
-    from fwsens.model.core import available_models, load_model
-
     if "reference_times" in sec.data or "reference_values" in sec.data:
         if "reference" in sec.data or "reference_model" in sec.data:
             raise sec.fail("reference", sec.data.get("reference"), "either reference (a vehicle) or "
@@ -333,7 +304,6 @@ def _reference(sec: _Section, model: Any, params: dict[str, float], fname: str) 
 
 
 def _metric_bound(sec: _Section, name: str, speed: Interval) -> MetricBound:
-    from fwsens.inference.optimize import MetricBound
     sec.check_keys(("lower", "upper", "speeds_kmh"))
     lo = sec.value("lower", Interval(), None)
     hi = sec.value("upper", Interval(), None)
@@ -346,7 +316,6 @@ def _metric_bound(sec: _Section, name: str, speed: Interval) -> MetricBound:
 
 
 def _runs(data: dict[str, Any], model: Any, speed: Interval, fname: str, base: Path) -> tuple[Run, ...]:
-    from fwsens.inference.optimize import Run
     raw = data.get("run", {})
     t_range = Interval(0, MAX_T_END, upper_open=False, unit="s")
     n_range = Integer(2, MAX_N_OUT)
@@ -386,7 +355,6 @@ def _runs(data: dict[str, Any], model: Any, speed: Interval, fname: str, base: P
 # ---- the command -------------------------------------------------------------------------------------------
 def execute(cfg: OptimizeConfig) -> OptimizationResult:
     """Run the optimisation of a validated configuration."""
-    from fwsens.inference.optimize import optimize
     return optimize(cfg.model, free=cfg.free, objective=cfg.objective, runs=cfg.runs, bounds=cfg.bounds,
                     constraints=cfg.constraints, start=cfg.start, params=cfg.params, method=cfg.method,
                     gradient=cfg.gradient, fixed_wheelbase=cfg.fixed_wheelbase, max_iter=cfg.max_iter, tol=cfg.tol,
@@ -397,8 +365,6 @@ def provenance(cfg: OptimizeConfig, res: OptimizationResult) -> Provenance:
     """Header lines of every file: version, file, model, method, objective, result; warnings where the optimiser
     did not converge, the result violates a constraint (whatever scipy's message says), or a baseline or optimum
     run leaves the model's range of validity."""
-    from fwsens.analysis import validity
-    from fwsens.app.products.tables import Provenance
 
     warnings = [] if res.success else [f"the optimiser did not converge: {res.message}"]
     kkt = res.kkt()
@@ -457,7 +423,6 @@ def tables(res: OptimizationResult) -> dict[str, pd.DataFrame]:
 
 def write_outputs(cfg: OptimizeConfig, res: OptimizationResult, directory: Path) -> list[str]:
     """Write the tables, figures, the configuration and ``summary.md`` into ``directory`` (new and empty)."""
-    from fwsens.app.io.outputs import naming, write_table
 
     prov = provenance(cfg, res)
     written = []
@@ -470,8 +435,6 @@ def write_outputs(cfg: OptimizeConfig, res: OptimizationResult, directory: Path)
         for fmt in figure_formats:
             for name, fig in (("convergence", convergence_figure(res, prov)),
                               ("responses", responses_figure(res, prov))):
-                from fwsens.app.products import figures as plots
-
                 plots.save(fig, directory / "figures" / f"{name}.{fmt}", fmt)
                 written.append(f"figures/{name}.{fmt}")
     with naming(directory / "optimize.toml"):
@@ -568,24 +531,12 @@ def summary_markdown(cfg: OptimizeConfig, res: OptimizationResult, prov: Provena
     return "\n".join(lines) + "\n"
 
 
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the ``optimize`` subcommand (``--out``, ``--force``, ``--quiet`` as ``fwsens run``)."""
-    from fwsens.app.cli.main import config_command
-
-    return config_command(subparsers, "optimize", cmd_optimize, help="design optimisation from a configuration file",
-                          description="Design optimisation with exact gradients. Example:\n"
-                          + __doc__.split("Example ``optimize.toml``::")[1].split("Every problem")[0],
-                          config="TOML configuration file (the example above)",
-                          quiet="no summary line (default: print it)",
-                          formatter_class=argparse.RawDescriptionHelpFormatter)
-
 
 def cmd_optimize(args: argparse.Namespace) -> int:
     """``fwsens optimize CONFIG``: validate, optimise, write the output directory atomically; 0 on success.
 
     Bad input raises :class:`~fwsens.config.ConfigError` (``fwsens.cli.main`` exits 2 with its one line).
     """
-    from fwsens.app.io.outputs import atomic_directory
 
     if args.out == "":
         raise ValueError("--out '' is empty; accepted a directory name")

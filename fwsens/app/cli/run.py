@@ -8,6 +8,9 @@ directory. Outputs carry no timestamps: the same configuration gives identical f
 
 from __future__ import annotations
 
+import argparse
+import sys
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,17 +18,20 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 import fwsens
+from fwsens.analysis import validity
+from fwsens.app.cli.runner import out_path, reported_warnings
+from fwsens.app.io.config import RunConfig, load_config
+from fwsens.app.io.outputs import atomic_directory, naming, text_table, write_parquet, write_table
 from fwsens.app.products import figures as plots
 from fwsens.app.products import tables as products
-from fwsens.analysis import validity
-from fwsens.app.io.config import RunConfig
-from fwsens.model.inputs import StepSteer
 from fwsens.model.core import Model, load_model
-from fwsens.app.io.outputs import naming, text_table, write_parquet, write_table
-from fwsens.app.products.tables import Provenance
+from fwsens.model.inputs import StepSteer
+from fwsens.provenance import Provenance
 from fwsens.simulation.core import Result, simulate
+from fwsens.simulation.results import to_dataset
 from fwsens.solvers import AUTO
 
 Progress = Callable[[str], None]
@@ -167,8 +173,6 @@ def write_outputs(out: RunOutcome, directory: Path, progress: Progress | None = 
             write_parquet(directory / f"{name}.parquet", frame, comments)
             written.append(f"{name}.parquet")
     if "netcdf" in cfg.formats:
-        from fwsens.simulation.results import to_dataset
-
         ds = to_dataset(list(out.results.values()), {"provenance": out.provenance.text()})
         with naming(directory / "results.nc"):
             ds.to_netcdf(directory / "results.nc", engine="scipy")
@@ -225,3 +229,41 @@ def summary_lines(out: RunOutcome) -> list[str]:
                           "rating of at most 3,500 kg; its test conditions are the run's):"]
             lines += ["  " + line for line in rated.lines()]
     return lines
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    out_dir = None if args.out is None else out_path(args.out)
+    cfg = load_config(args.config)
+    out_dir = cfg.out_dir if out_dir is None else out_dir
+    t0 = time.perf_counter()
+    with tqdm(total=planned_steps(cfg), desc="fwsens run", unit="step", disable=args.quiet or None,
+              leave=False) as bar:
+        def progress(what: str) -> None:
+            bar.set_postfix_str(what, refresh=False)
+            bar.update()
+
+        with (reported_warnings(cfg.method),
+              atomic_directory(out_dir, force=args.force, run=f"fwsens run {Path(args.config).name}") as tmp):
+            outcome = execute(cfg, progress)
+            files = write_outputs(outcome, tmp, progress)
+    for w in outcome.warnings:
+        print(f"fwsens: warning: {w}", file=sys.stderr)
+    if not args.quiet:
+        from rich.console import Console
+
+        Console().print(summary_table(cfg, SUMMARY_HEADER, summary_rows(outcome)))
+        print(f"fwsens run: wrote {len(files)} files to {out_dir}/ in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def summary_table(cfg: Any, header: Sequence[str], rows: Sequence[Sequence[str]]) -> Any:
+    """The rich table of ``fwsens run``; every text is escaped (``[km/h]`` is a unit, not rich markup)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    table = Table(title=escape(f"{cfg.model}: {cfg.maneuver.describe()} (method {cfg.method})"), title_justify="left")
+    for h in header:
+        table.add_column(escape(h))
+    for row in rows:
+        table.add_row(*(escape(c) for c in row), style="bold red" if row[1] == "UNSTABLE" else None)
+    return table

@@ -1,24 +1,6 @@
 """Run configuration files (TOML) and vehicle presets, validated with precise one-line messages.
 
-Example ``run.toml``::
-
-    model = "bicycle_fws"
-    [vehicle]                       # any design variable; missing = preset or nominal
-    preset = "study"
-    m = 1650
-    [maneuver]
-    kind = "sine-with-dwell"        # step | ramp | sine | sine-with-dwell | table
-    steering_wheel_deg = 90
-    ratio = 16
-    [run]
-    speeds_kmh = [40, 80, 120]      # or { start = 20, stop = 140, step = 10 }
-    t_end = 5.0
-    n_out = 501
-    method = "auto"                 # exact (linear model) or cvodes; or a backend's name
-    design_variables = ["m", "Kf", "Kr"]
-    [output]
-    dir = "out"
-    formats = ["csv", "netcdf", "png"]
+Example ``run.toml``: :data:`fwsens.app.cli.texts.RUN_EXAMPLE` (``fwsens run --help`` prints it).
 
 Every problem raises :class:`ConfigError` (a ValueError) of one line naming the
 file, the field, the value and what is accepted (long values shortened,
@@ -43,7 +25,11 @@ from typing import Any
 import numpy as np
 
 from fwsens._validation import Choice, Integer, Interval, Text, Validator, check_keys, show
+from fwsens.model import inputs as maneuvers
+from fwsens.model.core import available_models, load_model, speed_range, user_models
 from fwsens.model.inputs import Maneuver, read_text_file
+from fwsens.simulation.core import check_tolerances
+from fwsens.solvers import AUTO, INTEGRATORS, method_choices, resolve_method
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -210,8 +196,6 @@ def _speeds(sec: _Section, speed: Interval) -> tuple[float, ...]:
 
 
 def _maneuver(sec: _Section, base: Path) -> Maneuver:
-    from fwsens.model import inputs as maneuvers
-
     d = dict(sec.data)
     kind = d.get("kind", "step")
     # a config names the amplitude of a sine like the angle of a step
@@ -234,9 +218,6 @@ def _maneuver(sec: _Section, base: Path) -> Maneuver:
 
 def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | None = None) -> RunConfig:
     """Validate a parsed TOML document (see the module docstring)."""
-    from fwsens.simulation.core import check_tolerances
-    from fwsens.model.core import speed_range
-    from fwsens.solvers import AUTO, INTEGRATORS, method_choices, resolve_method
 
     base = base or Path.cwd()
     top = _Section("", data, fname)
@@ -279,7 +260,6 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
 
 def model_of(top: _Section, data: dict[str, Any], base: Path) -> tuple[str, Any]:
     """The ``model`` key: a shipped or user model's name, or a model file beside the configuration."""
-    from fwsens.model.core import available_models, load_model, user_models
 
     raw_model = data.get("model", "bicycle_fws")
     if isinstance(raw_model, str) and raw_model.endswith(".py"):  # your own model file, beside the config

@@ -30,6 +30,12 @@ import numpy as np
 import pandas as pd
 
 from fwsens.analysis import histories as analysis
+from fwsens.analysis import metrics as m
+from fwsens.analysis import validity
+from fwsens.analysis.dense import DenseSolution, dense_solution
+from fwsens.analysis.standards import fmvss126, iso7401_frequency, tb_factor
+from fwsens.app.products import figures as plots
+from fwsens.model.inputs import SineWithDwell
 
 if TYPE_CHECKING:
     from fwsens.app.products.figures import FigureSpec
@@ -55,31 +61,6 @@ EVENTS_NOTE = ("t in s, value in SI units of the quantity; kinds: zero (sign cha
                "t = nan when not settled by the end of the run)")
 
 
-@dataclass(frozen=True)
-class Provenance:
-    """What produced a set of outputs; every file header, attribute and title repeats it.
-
-    Attributes
-    ----------
-    title
-        The first line: program, version and what was computed (figures show it).
-    facts
-        Further lines (model, method, input, units), most important first.
-    warnings
-        Problems found while computing; each is written as ``WARNING: ...`` after the facts.
-    """
-
-    title: str
-    facts: tuple[str, ...] = ()
-    warnings: tuple[str, ...] = ()
-
-    def lines(self, *notes: str) -> list[str]:
-        """The header lines: title, facts, warnings, then ``notes`` about one particular file."""
-        return [self.title, *self.facts, *(f"WARNING: {w}" for w in self.warnings), *notes]
-
-    def text(self) -> str:
-        """:meth:`lines` joined by newlines (NetCDF and Parquet attributes)."""
-        return "\n".join(self.lines())
 
 
 def _first(results: Mapping[float, Result]) -> Result:
@@ -139,7 +120,6 @@ def outputs_table(results: Mapping[float, Result], fraction: float = 0.01) -> pd
     outputs (slip angles, lateral acceleration; :mod:`fwsens.validity`): one row per speed, time, output and
     design variable, ``value`` repeated along the design variables; ``normalized`` is ``fraction * b_j * d
     output/d b_j``. Empty for a model without outputs."""
-    from fwsens.analysis import validity
 
     model = _first(results).model
     columns = ["speed_kmh", "t", "output", "unit", "parameter", "value", "sensitivity", "normalized"]
@@ -243,7 +223,6 @@ EXACT_ACCURACY = 1e-10
 def _component(solution: Any, k: int, order: int) -> Callable[[float], float]:
     """Component ``k`` of a continuous solution (order 0) or of its derivative (1): a
     :class:`fwsens.dense.DenseSolution` (``solution(t) -> (y, y')``) or a scipy spline (``spline(t, nu)``)."""
-    from fwsens.analysis.dense import DenseSolution
 
     if isinstance(solution, DenseSolution):
         return lambda u: float(solution(u)[order][k])
@@ -271,7 +250,6 @@ def events(results: Mapping[float, Result], steady: Mapping[float, np.ndarray] |
         :data:`EXACT_ACCURACY` of each history's own scale; otherwise of the run's samples with
         its tolerances (:func:`fwsens.analysis.noise_floor`) and a Hermite interpolant.
     """
-    from fwsens.analysis.dense import dense_solution
 
     steady = steady or {}
     rows = []
@@ -314,7 +292,6 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
         Columns :data:`METRIC_COLUMNS`, one row per speed, metric and design variable; and,
         by speed, a warning for each speed whose metrics could not be computed.
     """
-    from fwsens.analysis import metrics as m
 
     skip = set(skip)
     rows, warnings = [], {}
@@ -322,8 +299,6 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
         model = r.model
         found: dict[str, m.Metric] = {}
         if v not in skip and model.linear and {"lf", "lr"} <= set(model.parameter_names):
-            from fwsens.analysis.standards import iso7401_frequency, tb_factor
-
             try:
                 found |= m.steady_state_metrics(model, r.params, r.speed_kmh)
                 found |= {f"iso7401_{k}": x for k, x in iso7401_frequency(model, r.params, r.speed_kmh).items()}
@@ -345,8 +320,6 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
 def fmvss126_of(result: Result) -> Any:
     """The FMVSS 126 rating (:func:`fwsens.standards.fmvss126`) of a sine-with-dwell run, None for another
     manoeuvre, or why it cannot be rated (a string: a run too short, a model without a_y)."""
-    from fwsens.model.inputs import SineWithDwell
-    from fwsens.analysis.standards import fmvss126
 
     if not isinstance(result.steer, SineWithDwell):
         return None
@@ -431,21 +404,18 @@ def _compound(unit: str) -> str:
 
 def _math(text: str, fallback: str) -> str:
     """``text`` (mathtext) if matplotlib can draw it, else the plain ``fallback``, shown literally."""
-    from fwsens.app.products import figures as plots
 
     return text if plots.drawable(text) else plots.plain(fallback)
 
 
 def _symbol(latex: str) -> str:
     """A quantity's LaTeX for a mathtext label, or ``""`` when it cannot be one (the label falls back)."""
-    from fwsens.app.products import figures as plots
 
     return plots.math_symbol(latex)
 
 
 def _marks(events: pd.DataFrame | None) -> dict[tuple[float, str], list[tuple[float, str]]]:
     """(time, kind) of the marked events by (speed, quantity); unknown kinds and t = nan left out."""
-    from fwsens.app.products import figures as plots
 
     found: dict[tuple[float, str], list[tuple[float, str]]] = {}
     if events is None or events.empty:
@@ -513,7 +483,6 @@ def figure_specs(results: Mapping[float, Result], *, parameters: Sequence[str] |
     """
     from dataclasses import replace
 
-    from fwsens.app.products import figures as plots# matplotlib: only where figures are wanted
 
     r0 = _first(results)
     model, t = r0.model, r0.t

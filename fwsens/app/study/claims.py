@@ -20,21 +20,22 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from fwsens.analysis import histories as analysis
-from fwsens.app.products.tables import EXACT_ACCURACY
+from fwsens.analysis.equilibrium import steady_state
+from fwsens.app.products.tables import EXACT_ACCURACY, RANKING_COLUMNS
+from fwsens.app.study.record import StudyRun
+from fwsens.simulation.core import simulate_batch
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover (Python 3.10)
     import tomli as tomllib
 
-if TYPE_CHECKING:
-    from fwsens.app.study.study import StudyRun
 
 REPRODUCED, PARTLY, NOT, NOT_TESTED = "reproduced", "partly", "not reproduced", "not tested"
 #: An overshoot or hump is visible in a figure when it exceeds the final value by this fraction.
@@ -878,8 +879,6 @@ def finite_rankings(model: Any, params: Mapping[str, float], speeds: Sequence[fl
     misprints in the sensitivity equations do not enter them. Columns as
     :func:`fwsens.products.rankings`, plus ``reading``.
     """
-    from fwsens.analysis.equilibrium import steady_state
-    from fwsens.simulation.core import simulate_batch
 
     derived = model.with_variant("") if model.variant else model
     b = np.array([params[n] for n in derived.parameter_names])
@@ -902,7 +901,6 @@ def finite_rankings(model: Any, params: Mapping[str, float], speeds: Sequence[fl
                     ranked = analysis.rank(t, hist[:, i, :], derived.parameter_names, crit, ds[:, i])
                     rows += [(float(v), state, crit, item.rank, item.parameter, item.value, reading)
                              for item in ranked]
-    from fwsens.app.products.tables import RANKING_COLUMNS
 
     return pd.DataFrame(rows, columns=[*RANKING_COLUMNS, "reading"])
 

@@ -18,17 +18,18 @@ import numpy as np
 import pandas as pd
 
 from fwsens.analysis import histories as analysis
-from fwsens.app.study import claims
-from fwsens.app.products import figures as plots
-from fwsens.model.core import load_study_data
+from fwsens.app.io.htmlreport import prepare, render
 from fwsens.app.io.outputs import markdown_table, write_table
+from fwsens.app.products import figures as plots
 from fwsens.app.products.tables import EVENTS_NOTE, RANKINGS_NOTE
+from fwsens.app.study import claims
 from fwsens.app.study.study import NORMALISED_FIGURES, STEER, Study, StudyRun, replay_deviation
+from fwsens.model.core import load_study_data
 from fwsens.units import KMH
 
 if TYPE_CHECKING:
-    from fwsens.app.io.htmlreport import Page
     from fwsens.analysis.metrics import Metric
+    from fwsens.app.io.htmlreport import Page
 
 Progress = Callable[[str], None]
 
@@ -521,7 +522,6 @@ def report_markdown(study: Study, run: StudyRun, figures: Sequence[str]) -> str:
 
 def report_html(markdown_text: str, out: Path, title: str = "fwsens study") -> str:
     """The self-contained report.html of ``markdown_text`` (figures read from ``out``; :mod:`fwsens.htmlreport`)."""
-    from fwsens.app.io.htmlreport import render
 
     return render(markdown_text, out, title=title)
 
@@ -534,7 +534,6 @@ def write_report(study: Study, run: StudyRun, out: Path, figures: Sequence[str],
                  prepared: tuple[str, Page] | None = None) -> None:
     """report.md and report.html of one run (its figures already written: the HTML embeds them); ``prepared``: its
     Markdown and HTML page made while the figures were drawn (:func:`fwsens.htmlreport.prepare`)."""
-    from fwsens.app.io.htmlreport import prepare
 
     if prepared is None:
         md = report_markdown(study, run, figures)
@@ -590,7 +589,6 @@ class StudyWriter:
 
     def finish(self, study: Study) -> None:
         """Tables and reports of every run of ``study`` (each added, or added now), once its figures are written."""
-        from fwsens.app.io.htmlreport import prepare
 
         for run in study.runs:
             if all(run is not r for r, *_ in self.plans):

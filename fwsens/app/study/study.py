@@ -17,14 +17,20 @@ import numpy as np
 import pandas as pd
 
 import fwsens
+from fwsens.analysis import dynamics
 from fwsens.analysis import histories as analysis
-from fwsens.app.products import tables as products
 from fwsens.analysis.equilibrium import coupled_steady_state
-from fwsens.model.inputs import StepSteer
 from fwsens.analysis.metrics import Metric
+from fwsens.app.products import tables as products
+from fwsens.app.products.figures import Zoom
+from fwsens.app.study import claims
+from fwsens.app.study.claims import NEAR_TIE, near_ties, swap_speed
+from fwsens.app.study.record import RankChange, StudyRun, label_of
 from fwsens.model.core import Model, load_model, load_study_data
-from fwsens.app.products.tables import Provenance
+from fwsens.model.inputs import StepSteer
+from fwsens.provenance import Provenance
 from fwsens.simulation.core import Result, simulate, simulate_batch
+from fwsens.solvers import AUTO, cvodes
 
 if TYPE_CHECKING:
     from fwsens.app.products.figures import FigureSpec
@@ -49,89 +55,6 @@ FALLBACK_NOTE = f" (in place of the study's {STUDY_METHOD}, not built here)"
 Progress = Callable[[str], None]
 
 
-@dataclass(frozen=True)
-class RankChange:
-    state: str
-    criterion: str
-    speed_kmh: float  # interpolated speed where the two swap
-    faster: str  # the design variable that overtakes (larger above the speed)
-    slower: str
-    ranks: tuple[int, int]  # the two ranks exchanged
-
-
-@dataclass(frozen=True, eq=False)
-class StudyRun:
-    """A finished study run: the runs and every product computed from them.
-
-    Attributes
-    ----------
-    results
-        Runs by speed [km/h].
-    replay
-        The printed equation substituted (``--as-printed``), or None.
-    reference_error
-        By speed, the largest error against the exact solution in units of the tolerance.
-    steady
-        By speed, the steady state of the integrated coupled system where it is stable
-        (:func:`fwsens.metrics.coupled_steady_state`).
-    timeseries, rankings, events
-        Tidy tables (:mod:`fwsens.products`).
-    sweep_speeds, rank_changes
-        The fine speed sweep (exact backend; empty for nonlinear models) and the speeds in it
-        where two design variables swap places (:func:`rank_changes`).
-    figures
-        Figs. 2-19.
-    provenance
-        The header of every file and the footer of the report.
-    growth
-        By speed, the largest real part of the eigenvalues of the integrated coupled system's
-        Jacobian [1/s]: negative where it is stable; positive (a replayed misprint can make it so)
-        means sensitivities that grow without bound, whose rankings mean nothing.
-    """
-
-    model: Model
-    method: str
-    rtol: float
-    atol: float
-    results: dict[float, Result]
-    replay: str | None
-    reference_error: dict[float, float]
-    steady: dict[float, np.ndarray]
-    timeseries: pd.DataFrame
-    rankings: pd.DataFrame
-    events: pd.DataFrame
-    sweep_speeds: np.ndarray
-    rank_changes: tuple[RankChange, ...]
-    figures: tuple[FigureSpec, ...]
-    provenance: Provenance
-    growth: dict[float, float]
-
-    @property
-    def speeds(self) -> tuple[float, ...]:
-        return tuple(self.results)
-
-    @property
-    def t(self) -> np.ndarray:
-        return next(iter(self.results.values())).t
-
-    @property
-    def label(self) -> str:
-        return _label(self.replay)
-
-    def final(self, speed: float, k: int) -> float:
-        """Final value of coupled component k: the steady state if known, else the value at the end."""
-        return float(products.final_values(self.results[speed], self.steady.get(speed))[k])
-
-    @property
-    def unstable_speeds(self) -> tuple[float, ...]:
-        """Speeds at which the integrated coupled system is unstable (:attr:`growth` >= 0)."""
-        return tuple(v for v, g in self.growth.items() if g >= 0)
-
-
-def _label(replay: str | None) -> str:
-    return f"AS PRINTED replay of Eq. ({replay})" if replay else "as derived"
-
-
 def replay_variant(equation: str, model_name: str = MODEL) -> str:
     """Kernel variant that replays printed equation ``equation`` ("" if it is printed correctly)."""
     replay = load_study_data(model_name)["replay_variants"]
@@ -150,7 +73,6 @@ def study_method(method: str = "auto") -> str:
     >>> study_method("exact")
     'exact'
     """
-    from fwsens.solvers import AUTO, cvodes
 
     if method != AUTO:
         return method
@@ -257,7 +179,7 @@ def provenance(model: Model, method: str, rtol: float, atol: float, replay: str 
         warnings.append("UNSTABLE: the integrated sensitivity system has an eigenvalue with positive real part at "
                         + ", ".join(f"{v:g} km/h (+{g:.3g} 1/s)" for v, g in unstable.items())
                         + "; its sensitivities grow without bound, so their rankings and events mean nothing")
-    return Provenance(f"fwsens {fwsens.__version__} study reproduction, {_label(replay)}", tuple(facts),
+    return Provenance(f"fwsens {fwsens.__version__} study reproduction, {label_of(replay)}", tuple(facts),
                       tuple(warnings))
 
 
@@ -266,7 +188,6 @@ def figure_specs(results: Mapping[float, Result], *, events: pd.DataFrame | None
                  flag: str | None = None) -> list[FigureSpec]:
     """The study's Figs. 2-19 (those of Figs. 16-19 whose speed was run), in order, with ``events`` marked,
     ``notes`` by figure number, a replay's ``reference`` (the derived run's results) and ``flag`` on every figure."""
-    from fwsens.app.products.figures import Zoom
 
     normalised = [(n, state, v) for n, (state, v) in NORMALISED_FIGURES.items() if v in results]
     # P44: I and Kf matter at 40 km/h through their transients in the first 0.5 s, too small on the main axis
@@ -279,7 +200,6 @@ def figure_specs(results: Mapping[float, Result], *, events: pd.DataFrame | None
 def near_tie_notes(rankings: pd.DataFrame, changes: Sequence[RankChange]) -> dict[int, list[str]]:
     """For each of Figs. 16-19: adjacent design variables within :data:`fwsens.claims.NEAR_TIE` of each other under
     the settled (else end) criterion, with the speed where they swap, as a sentence for the figure."""
-    from fwsens.app.study.claims import NEAR_TIE, near_ties, swap_speed
 
     out: dict[int, list[str]] = {}
     for n, (state, v) in NORMALISED_FIGURES.items():
@@ -420,8 +340,6 @@ def run(*, method: str = "auto", replays: Sequence[str] | None = None, progress:
     >>> sorted(set(s.claims.verdict))
     ['not reproduced', 'not tested', 'partly', 'reproduced']
     """
-    from fwsens.app.study import claims
-    from fwsens.analysis import dynamics
 
     equations = replays_that_differ() if replays is None else tuple(dict.fromkeys(replays))
     for eq in equations:

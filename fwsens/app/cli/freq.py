@@ -1,0 +1,47 @@
+"""``fwsens freq``: Bode figures, ``frequency.csv`` and ``resonance.csv`` of a linear model."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from fwsens._validation import Choice, Interval
+from fwsens.analysis.frequency import OUTPUT_UNITS, RESONANCE_NOTE, FrequencyProducts, frequency_products
+from fwsens.app.cli.runner import out_path, reported_warnings
+from fwsens.app.io.config import preset_values
+from fwsens.app.io.outputs import atomic_directory, write_table
+from fwsens.app.products import figures as plots
+from fwsens.app.products.tables import speed_labels
+from fwsens.model import available_models, load_model
+
+
+def cmd_freq(args: argparse.Namespace) -> int:
+    model = load_model(Choice(available_models()).check(args.model, "--model"))
+    params = preset_values(args.preset, model.parameter_names, "--preset") if args.preset else None
+    model.speed_range.check_array(args.speeds, "--speeds")
+    repeated = [v for k, v in enumerate(args.speeds) if v in args.speeds[:k]]
+    if repeated:
+        raise ValueError(f"--speeds {repeated[0]:g} is repeated; accepted each speed once")
+    Interval(0, unit="rad/s").check(args.w_max, "--w-max")
+    omega = np.concatenate([[0.0], np.logspace(-1, np.log10(args.w_max), 200)])
+    out = out_path(args.out)
+    with reported_warnings("freq"), atomic_directory(out, force=args.force, run="fwsens freq") as tmp:
+        files = write_frequency(tmp, frequency_products(model, params, args.speeds, omega), args.format)
+    if not args.quiet:
+        print(f"fwsens freq: wrote {len(files)} files to {args.out}/")
+    return 0
+
+def write_frequency(directory: Path, freq: FrequencyProducts, fmt: str = "png") -> list[str]:
+    """``fwsens freq``: one Bode figure per speed, ``frequency.csv`` and ``resonance.csv``; returns the names."""
+    files = []
+    label = speed_labels(freq.responses)
+    for v, fr in freq.responses.items():
+        name = f"bode_{label[v]}kmh.{fmt}"
+        title = f"{freq.model} at {label[v]} km/h: steer -> output (per rad of front wheel angle)"
+        plots.save(plots.bode(fr, title, OUTPUT_UNITS), directory / name, fmt)
+        files.append(name)
+    write_table(directory / "frequency.csv", freq.table, freq.provenance.lines())
+    write_table(directory / "resonance.csv", freq.resonance, freq.provenance.lines(RESONANCE_NOTE))
+    return files + ["frequency.csv", "resonance.csv"]
