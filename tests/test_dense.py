@@ -1,141 +1,148 @@
-"""fwsens.analysis.dense.HermiteSpline is scipy's CubicHermiteSpline(x, y, dydx, axis=0) bit for bit: its coefficients, its
-values and derivatives at knots, between them, at the ends and beyond (scipy stays a dependency; the spline only
-saves importing scipy.interpolate on the study's path)."""
+"""fwsens.analysis.dense: the solution of a run between its samples, to the accuracy the events need.
+
+The contract, as tolerances against the exact solution of the integrated ODE (the ``exact`` backend at the
+query times): a step from rest is the closed form to rounding at any time, before and after its samples are
+propagated; any other run is a cubic Hermite interpolant through the samples and the kernel's RHS there,
+fourth order in the output step, and off the exact solution by the solver's error plus that interpolation
+error; event times located on the closed form are its roots to ~1e-12 s.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from scipy.interpolate import CubicHermiteSpline
 
 import fwsens
-from fwsens.analysis.dense import HermiteSpline, dense_solution
+from fwsens.analysis import histories
+from fwsens.analysis.dense import dense_solution
 from fwsens.model.inputs import SineSteer, StepSteer
 from fwsens.units import kmh_to_ms
 
-SETTINGS = settings(max_examples=200, deadline=None, derandomize=True, database=None)
+SPEED = 80.0
+#: Five whole cycles, longer than the 3 s runs: the input is smooth over every run (no kink at its end).
+SINE = SineSteer(amplitude_deg=30, frequency_hz=0.7, ratio=15, cycles=5)
+#: Query times between the samples (none on a knot of the output grids below).
+QUERIES = np.sort(np.random.default_rng(1).uniform(0.001, 2.999, 200))
 
 
-def assert_bits(ours, theirs) -> None:
-    """Same shape, dtype and bytes: -0.0 is not 0.0, every NaN is the same NaN."""
-    ours, theirs = np.asarray(ours), np.asarray(theirs)
-    assert (ours.shape, ours.dtype) == (theirs.shape, theirs.dtype)
-    assert ours.tobytes() == theirs.tobytes()
+def exact_at(model, steer, times: np.ndarray) -> np.ndarray:
+    """The exact solution of the coupled system at ``times`` (n, n_y)."""
+    return fwsens.simulate(model, speed_kmh=SPEED, steer=steer, t=np.r_[0.0, times], method="exact").y[1:]
 
 
-def queries(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Every knot, midpoints, points a few ulps either side of the knots, random points, and beyond both ends."""
-    span = x[-1] - x[0]
-    return np.concatenate([
-        x, (x[1:] + x[:-1]) / 2, np.nextafter(x, -np.inf), np.nextafter(x, np.inf),
-        rng.uniform(x[0], x[-1], 50), [x[0] - 0.3 * span, x[-1] + 0.3 * span, x[0] - 1e-300, -0.0, 0.0, np.nan],
-    ])
+def rhs_at(model, res, steer, times: np.ndarray, y: np.ndarray) -> np.ndarray:
+    V = kmh_to_ms(SPEED)
+    return np.array([model.rhs(tk, yk, res.params, V_mps=V, delta=steer(tk)) for tk, yk in zip(times, y)])
 
 
-def random_data(seed: int, n: int, trailing: tuple[int, ...], spread: float):
-    rng = np.random.default_rng(seed)
-    # uneven steps over several decades, a start anywhere
-    dx = 10.0 ** rng.uniform(-spread, spread, n - 1)
-    x = rng.normal() * 10 + np.concatenate([[0.0], np.cumsum(dx)])
-    y = rng.normal(size=(n, *trailing)) * 10.0 ** rng.uniform(-3, 3)
-    dydx = rng.normal(size=(n, *trailing)) * 10.0 ** rng.uniform(-3, 3)
-    if y.size > 3:
-        y.flat[:2] = [0.0, -0.0]  # signed zeros through the arithmetic
-        dydx.flat[1:3] = [-0.0, 0.0]
-    return rng, x, y, dydx
+def dense_values(sol, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    pairs = [sol(float(tk)) for tk in times]
+    return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
 
 
-@SETTINGS
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 40),
-       trailing=st.sampled_from([(), (1,), (3,), (18,), (2, 3)]), spread=st.floats(0.0, 4.0))
-def test_coefficients_and_values_are_scipys(seed, n, trailing, spread):
-    rng, x, y, dydx = random_data(seed, n, trailing, spread)
-    ours, theirs = HermiteSpline(x, y, dydx), CubicHermiteSpline(x, y, dydx, axis=0)
-    assert_bits(ours.c, theirs.c)
-    assert_bits(ours.x, theirs.x)
-    q = queries(x, rng)
-    for nu in range(5):
-        assert_bits(ours(q, nu), theirs(q, nu))  # an array of times
-        assert_bits(ours(q[:6].reshape(2, 3), nu), theirs(q[:6].reshape(2, 3), nu))  # any shape of times
-    for xq in q[:: max(1, len(q) // 25)].tolist() + [float(x[0]), float(x[-1]), float("nan")]:
-        for nu in range(5):  # one time, as a float and as a numpy scalar: the events' calls
-            assert_bits(ours(xq, nu), theirs(xq, nu))
-            assert_bits(ours(np.float64(xq), nu), theirs(np.float64(xq), nu))
+@pytest.fixture(scope="module")
+def sine_reference(model) -> np.ndarray:
+    return exact_at(model, SINE, QUERIES)
 
 
-@pytest.mark.parametrize("shape", [(2,), (5,), (301, 18), (7, 2, 3)])
-def test_default_is_the_value(shape):
-    rng, x, y, dydx = random_data(7, shape[0], shape[1:], 1.0)
-    ours, theirs = HermiteSpline(x, y, dydx), CubicHermiteSpline(x, y, dydx, axis=0)
-    q = queries(x, rng)
-    assert_bits(ours(q), theirs(q))
-    assert_bits(ours(float(q[3])), theirs(float(q[3])))
+# --- a step from rest: the closed form ------------------------------------------------------------------------
 
 
-def test_it_interpolates():
-    x = np.array([0.0, 1.0, 3.0])
-    y, dydx = np.array([1.0, 2.0, 0.0]), np.array([0.0, -1.0, 4.0])
-    s = HermiteSpline(x, y, dydx)
-    assert s(x).tolist() == y.tolist() and s(x, 1).tolist() == dydx.tolist()
-
-
-@pytest.mark.parametrize("x, y, dydx", [
-    ([0.0, 1.0, 1.0], [0.0, 1.0, 2.0], [0.0, 0.0, 0.0]),  # not increasing
-    ([1.0, 0.0], [0.0, 1.0], [0.0, 0.0]),
-    ([0.0], [1.0], [0.0]),  # one point
-    ([0.0, 1.0], [0.0, np.inf], [0.0, 0.0]),  # not finite
-    ([0.0, 1.0], [0.0, 1.0], [np.nan, 0.0]),
-    ([0.0, np.nan], [0.0, 1.0], [0.0, 0.0]),
-    ([0.0, 1.0], [0.0, 1.0], [0.0, 0.0, 1.0]),  # shapes
-    ([0.0, 1.0, 2.0], [0.0, 1.0], [0.0, 0.0]),
-    ([[0.0, 1.0]], [[0.0, 1.0]], [[0.0, 0.0]]),
-])
-def test_refuses_what_scipy_refuses(x, y, dydx):
-    with pytest.raises(ValueError) as theirs:
-        CubicHermiteSpline(np.array(x), np.array(y), np.array(dydx), axis=0)
-    with pytest.raises(ValueError) as ours:
-        HermiteSpline(np.array(x), np.array(y), np.array(dydx))
-    assert str(ours.value) == str(theirs.value)
-
-
-def test_negative_derivative_order_is_refused():
-    with pytest.raises(ValueError, match="cannot be negative"):
-        HermiteSpline([0.0, 1.0], [0.0, 1.0], [0.0, 0.0])(0.5, -1)
-
-
-@pytest.mark.parametrize("method", ["exact", "cvodes", "lsoda"])
-def test_dense_solution_of_a_sine_is_scipys_spline(model, method):
-    """A run that is not a step from rest: the dense solution is the Hermite spline through the samples and the
-    kernel's RHS there, as scipy built it."""
-    steer = SineSteer(amplitude_deg=30, frequency_hz=0.7, ratio=15)
-    res = fwsens.simulate(model, speed_kmh=80, steer=steer, t=3.0, n_out=301, method=method)
-    sol = dense_solution(res)
-    assert not sol.exact
-    V = kmh_to_ms(80)
-    dy = np.array([model.rhs(tk, yk, res.params, V_mps=V, delta=steer(tk)) for tk, yk in zip(res.t, res.y)])
-    ref = CubicHermiteSpline(res.t, res.y, dy, axis=0)
-    for tk in [0.0, 0.0123, float(res.t[57]), 1.23456, 2.999, 3.0]:
-        y, dydt = sol(tk)
-        assert_bits(y, ref(tk))
-        assert_bits(dydt, ref(tk, 1))
-    assert sol.interpolant(res.t) is sol.interpolant(res.t)
-
-
-def test_interpolant_of_the_exact_solution_is_scipys_spline(model):
-    """A step from rest (closed form): the interpolant, the events' first guess, through the exact samples."""
-    res = fwsens.simulate(model, speed_kmh=80, steer=StepSteer(), method="exact")
+@pytest.mark.parametrize("propagated", [False, True], ids=["matrix-exponential", "taylor-from-sample"])
+def test_step_from_rest_is_the_closed_form_at_any_time(model, propagated):
+    """Both ways of evaluating it (a matrix exponential per time; the series from the nearest propagated sample,
+    once ``samples`` ran, as the events do) agree with the exact backend to rounding, and ``y'`` is the RHS."""
+    res = fwsens.simulate(model, speed_kmh=SPEED, steer=StepSteer(), method="exact")
     sol = dense_solution(res)
     assert sol.exact
+    if propagated:
+        np.testing.assert_allclose(sol.samples(res.t), res.y, rtol=1e-11, atol=1e-15)
+    y, dy = dense_values(sol, QUERIES)
+    ref = exact_at(model, StepSteer(), QUERIES)
+    scale = np.abs(res.y).max(axis=0)
+    assert (np.abs(y - ref) / scale).max() < 1e-12
+    f = rhs_at(model, res, StepSteer(), QUERIES, ref)
+    assert (np.abs(dy - f) / np.abs(f).max(axis=0)).max() < 1e-11
+
+
+def test_interpolant_of_the_closed_form_is_a_close_first_guess(model):
+    """The events' first guess: through the exact samples and the RHS there, within the fourth-order
+    interpolation error of the 10 ms step between them."""
+    res = fwsens.simulate(model, speed_kmh=SPEED, steer=StepSteer(), method="exact")
+    sol = dense_solution(res)
     y = sol.samples(res.t)
-    aug = sol._aug
-    n = aug.shape[0] - 1
-    ref = CubicHermiteSpline(res.t, y, y @ aug[:n, :n].T + aug[:n, n], axis=0)
     spline = sol.interpolant(res.t)
-    rng = np.random.default_rng(3)
-    q = queries(res.t, rng)
-    for nu in (0, 1):
-        assert_bits(spline(q, nu), ref(q, nu))
-        for tq in q[::17].tolist():
-            assert_bits(spline(tq, nu), ref(tq, nu))
+    f = rhs_at(model, res, StepSteer(), res.t, y)
+    np.testing.assert_allclose(spline(res.t), y, rtol=1e-14, atol=1e-300)
+    np.testing.assert_allclose(spline(res.t, 1), f, rtol=1e-12, atol=1e-14 * np.abs(f).max())
+    ref = exact_at(model, StepSteer(), QUERIES)
+    scale = np.abs(y).max(axis=0)
+    err = np.abs(spline(QUERIES) - ref) / scale
+    assert 1e-13 < err.max() < 1e-6  # an interpolant (not the closed form), and a close one
+    assert spline(float(QUERIES[0])).shape == spline(float(QUERIES[0]), 1).shape == (y.shape[1],)  # one time
+
+
+@pytest.mark.parametrize("component", ["beta", "dbeta_dI", "dbeta_dKf", "dr_dI"])
+def test_zero_points_are_roots_of_the_closed_form(model, component):
+    """Zero points located as the events locate them (root finding on the closed form, narrowed by the
+    interpolant) are its roots to 1e-12 s: far inside the 10 ms samples and the interpolant's error."""
+    res = fwsens.simulate(model, speed_kmh=SPEED, steer=StepSteer(), method="exact")
+    sol = dense_solution(res)
+    k = res.model.coupled_names.index(component)
+    x = sol.samples(res.t)[:, k]
+    spline = sol.interpolant(res.t)
+    zeros = histories.zero_points(res.t, x, accuracy=1e-10 * np.abs(x).max(), dense=lambda u: float(sol(u)[0][k]),
+                                  guess=lambda u: float(spline(u)[k]))
+    assert zeros
+    times = np.array([tz for tz, _ in zeros])
+    ref = exact_at(model, StepSteer(), times)
+    slope = rhs_at(model, res, StepSteer(), times, ref)[:, k]
+    assert np.all(np.abs(ref[:, k]) <= 1e-12 * np.abs(slope) + 1e-14 * np.abs(x).max())
+
+
+# --- any other run: the Hermite interpolant -------------------------------------------------------------------
+
+
+def test_hermite_dense_solution_is_fourth_order_in_the_output_step(model, sine_reference):
+    """On exact samples the error is the interpolation's alone: at least ~8x smaller per halved step
+    (16x for a cubic; linear interpolation, or derivatives from the wrong sample, would give 4x or less)."""
+    scale = np.abs(sine_reference).max(axis=0)
+    errors = []
+    for n_out in (76, 151, 301, 601):
+        res = fwsens.simulate(model, speed_kmh=SPEED, steer=SINE, t=3.0, n_out=n_out, method="exact")
+        sol = dense_solution(res)
+        assert not sol.exact
+        errors.append((np.abs(dense_values(sol, QUERIES)[0] - sine_reference) / scale).max())
+    ratios = np.array(errors[:-1]) / np.array(errors[1:])
+    assert np.all(ratios > 8), ratios
+    assert errors[-1] < 1e-7
+
+
+@pytest.mark.parametrize("method", ["exact", "cvodes", "vode-adams"])
+def test_hermite_dense_solution_is_the_run_between_its_samples(model, method, sine_reference):
+    """Through the run's samples and the kernel's RHS there; between them off the exact solution by the
+    interpolation error (that of the exact samples) plus the solver's, a few tolerances."""
+    res = fwsens.simulate(model, speed_kmh=SPEED, steer=SINE, t=3.0, n_out=301, method=method)
+    sol = dense_solution(res)
+    assert not sol.exact
+    y, dy = dense_values(sol, res.t)
+    np.testing.assert_allclose(y, res.y, rtol=1e-15, atol=0)
+    f = rhs_at(model, res, SINE, res.t, res.y)
+    np.testing.assert_allclose(dy, f, rtol=1e-13, atol=1e-15 * np.abs(f).max())
+
+    exact_run = fwsens.simulate(model, speed_kmh=SPEED, steer=SINE, t=3.0, n_out=301, method="exact")
+    interpolation = np.abs(dense_values(dense_solution(exact_run), QUERIES)[0] - sine_reference)
+    err = np.abs(dense_values(sol, QUERIES)[0] - sine_reference)
+    e = (err - interpolation) / (res.atol + res.rtol * np.abs(sine_reference))
+    assert e.max() < 10
+    assert sol.interpolant(res.t) is sol.interpolant(res.t)  # the spline itself, built once
+
+
+@pytest.mark.parametrize("steer", [StepSteer(), SINE], ids=["closed-form", "hermite"])
+def test_times_outside_the_run_are_refused(model, steer):
+    res = fwsens.simulate(model, speed_kmh=SPEED, steer=steer, t=3.0, method="exact")
+    sol = dense_solution(res)
+    sol(0.0), sol(3.0)
+    for t in (-1e-9, 3.0 + 1e-9, float("nan")):
+        with pytest.raises(ValueError, match=r"accepted \[0, 3\] s"):
+            sol(t)

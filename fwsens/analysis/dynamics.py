@@ -32,12 +32,12 @@ from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
+from scipy.optimize import brentq
 
 from fwsens.analysis import linear
 from fwsens.analysis import metrics
 from fwsens.analysis.metrics import Metric
 from fwsens.model.core import Model, ParamsLike
-from fwsens.analysis.roots import brentq
 from fwsens.units import DEG, kmh_to_ms
 
 #: Standard gravity [m/s^2]: the understeer gradient in deg/g.

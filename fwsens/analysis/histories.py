@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.optimize import brentq
 
-from fwsens.analysis.roots import brentq
 from fwsens.simulation.results import normalized
 
 #: Ranking criteria: the settled value (steady state; linear stable models), the value at the end of the run,

@@ -28,12 +28,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import brentq
 
 from fwsens.analysis import histories as analysis
 from fwsens.analysis.equilibrium import SINGULAR_COND, SteadyState, coupled_steady_state, speed_ms, steady_state
 from fwsens.model.inputs import evaluate_table
 from fwsens.model.core import Model, ParamsLike
-from fwsens.analysis.roots import brentq
 from fwsens.simulation.core import Result
 from fwsens.units import KMH
 

@@ -35,12 +35,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import brentq
 
 from fwsens import _core
 from fwsens.model.inputs import SineWithDwell
 from fwsens.analysis.metrics import Metric, _Trajectory
 from fwsens.model.core import Model, ParamsLike
-from fwsens.analysis.roots import brentq
 from fwsens.simulation.core import Result
 from fwsens.units import KMH
 
