@@ -21,6 +21,21 @@ bad = [n for n in zipfile.ZipFile(sys.argv[1]).namelist() if n.endswith((".pyx",
 sys.exit(f"smoke-install: the wheel ships Cython sources {bad}" if bad else 0)
 PY
 "$VPY" -m pip install -q "$WHEEL[codegen]"   # codegen: to build your own model file below
+# the layer contracts against the installed package, where fwsens.codegen and fwsens.generated exist
+"$VPY" -m pip install -q "import-linter>=2.1"
+"$VPY" - "$ROOT/pyproject.toml" "$ROOT/scripts/importlinter-installed.toml" "$WORK/importlinter.toml" <<'PY'
+import sys
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+import tomli_w
+base, extra, out = sys.argv[1:]
+cfg = tomllib.load(open(base, "rb"))["tool"]["importlinter"]
+cfg["contracts"] += tomllib.load(open(extra, "rb"))["tool"]["importlinter"]["contracts"]
+open(out, "wb").write(tomli_w.dumps({"tool": {"importlinter": cfg}}).encode())
+PY
+(cd "$WORK" && "$WORK/venv/bin/lint-imports" "$WORK/importlinter.toml" | tail -8)
 mkdir -p "$WORK/elsewhere"
 cp "$ROOT/docs/guide/models/bicycle_relax.py" "$WORK/elsewhere/"
 cd "$WORK/elsewhere"

@@ -14,11 +14,11 @@ import pytest
 
 import fwsens
 from fwsens.app.cli import main as cli
-from fwsens.app.study import study
+from fwsens.app.cli.run import provenance
 from fwsens.app.io.config import load_config
+from fwsens.app.study import study
 from fwsens.errors import SolverError
 from fwsens.model.inputs import StepSteer
-from fwsens.app.cli.run import provenance
 from fwsens.solvers import METHODS, cvodes, method_choices, resolve_method
 
 LINEAR = ("bicycle_fws", "bicycle_4ws", "bicycle_4ws_speed", "bicycle_rws")

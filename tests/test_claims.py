@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens.app.study import claims
-from fwsens.app.study import study
+from fwsens.app.study import claims, study
 from fwsens.model.inputs import StepSteer
 
 

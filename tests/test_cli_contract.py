@@ -11,9 +11,9 @@ import pytest
 
 import fwsens
 from fwsens.app.cli import main as cli
+from fwsens.app.cli import run
 from fwsens.app.io import outputs
 from fwsens.app.products import tables as products
-from fwsens.app.cli import run
 from fwsens.model.inputs import StepSteer
 
 CONFIG = """\

@@ -14,8 +14,7 @@ import pytest
 import fwsens
 from fwsens.app.cli import main as cli
 from fwsens.app.cli import run
-from fwsens.app.study import report
-from fwsens.app.study import study
+from fwsens.app.study import report, study
 from fwsens.solvers import method_choices
 
 HEAVY = ("scipy", "matplotlib")

@@ -14,8 +14,8 @@ import pytest
 
 import fwsens
 from fwsens.analysis import metrics
-from fwsens.model.inputs import StepSteer
 from fwsens.app.study.study import replay_variant
+from fwsens.model.inputs import StepSteer
 
 STEER = StepSteer(steering_wheel_deg=60, ratio=15)
 DELTA = STEER.front_wheel_rad

@@ -11,11 +11,10 @@ import pytest
 
 import fwsens
 from fwsens.analysis import adjoint as ad
-from fwsens.analysis import frequency
-from fwsens.analysis import metrics
-from fwsens.simulation.results import to_dataset
+from fwsens.analysis import frequency, metrics
 from fwsens.analysis.global_sensitivity import propagate
 from fwsens.model.inputs import StepSteer
+from fwsens.simulation.results import to_dataset
 
 matplotlib.use("Agg")
 STEER = StepSteer()

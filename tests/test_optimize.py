@@ -14,7 +14,6 @@ import scipy.optimize
 
 import fwsens
 from fwsens.analysis import metrics
-from fwsens.model.inputs import StepSteer
 from fwsens.inference.optimize import (
     FinalState,
     MetricBound,
@@ -30,6 +29,7 @@ from fwsens.inference.optimize import (
     stability,
     stability_gradient,
 )
+from fwsens.model.inputs import StepSteer
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "optimize-4ws.toml"
@@ -435,8 +435,8 @@ def example_with(old: str, new: str) -> str:
     ('[output]', '[output]\ncolour = "red"', "[output] unknown key 'colour'"),
 ])
 def test_bad_config_is_one_line_naming_the_field(tmp_path, old, new, field):
-    from fwsens.app.io.config import ConfigError
     from fwsens.app.cli.optimize import load_optimize_config
+    from fwsens.app.io.config import ConfigError
 
     path = write_config(tmp_path, example_with(old, new))
     with pytest.raises(ConfigError) as info:

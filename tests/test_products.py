@@ -14,12 +14,11 @@ import pytest
 import fwsens
 from fwsens.analysis import histories as analysis
 from fwsens.analysis import metrics
-from fwsens.app.io import outputs
-from fwsens.app.products import tables as products
-from fwsens.app.study import report
 from fwsens.app.cli import run
-from fwsens.app.study import study
+from fwsens.app.io import outputs
 from fwsens.app.io.config import load_config
+from fwsens.app.products import tables as products
+from fwsens.app.study import report, study
 from fwsens.model.inputs import StepSteer
 from fwsens.units import DEG
 

@@ -12,8 +12,8 @@ import pytest
 
 import fwsens
 from fwsens import _core, _validation
-from fwsens.simulation import core as simulation
 from fwsens.model.inputs import SineSteer, SineWithDwell, StepSteer, Tabulated
+from fwsens.simulation import core as simulation
 from fwsens.solvers import INTEGRATORS, exact
 from fwsens.solvers.base import snap_to_outputs
 

@@ -7,8 +7,8 @@ import pytest
 from scipy.integrate import cumulative_trapezoid, trapezoid
 
 import fwsens
-from fwsens.model.inputs import SineWithDwell, StepSteer
 from fwsens.analysis.standards import FMVSS126_LIMITS, fmvss126
+from fwsens.model.inputs import SineWithDwell, StepSteer
 
 SWD = SineWithDwell(90, 16)
 NAMES = ("yaw_rate_ratio_1s", "yaw_rate_ratio_1_75s", "lateral_displacement")

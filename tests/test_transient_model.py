@@ -10,8 +10,8 @@ import pytest
 import sympy as sp
 
 import fwsens
-from fwsens.model.inputs import SineWithDwell, StepSteer
 from fwsens.analysis.standards import fmvss126
+from fwsens.model.inputs import SineWithDwell, StepSteer
 from tests.test_more_models import T, complex_step
 
 NAME = "bicycle_transient"

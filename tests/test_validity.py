@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens.app.cli import main as cli
 from fwsens.analysis import validity
+from fwsens.app.cli import main as cli
 from fwsens.app.io.config import load_config
 from fwsens.model.inputs import SineWithDwell, StepSteer
 from tests.conftest import run_examples

@@ -34,8 +34,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import brentq
 
-from fwsens.analysis import linear
-from fwsens.analysis import metrics
+from fwsens.analysis import linear, metrics
 from fwsens.analysis.metrics import Metric
 from fwsens.model.core import Model, ParamsLike
 from fwsens.units import DEG, kmh_to_ms

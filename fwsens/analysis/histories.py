@@ -13,8 +13,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.optimize import brentq
 
-from fwsens.simulation.results import normalized
-
 #: Ranking criteria: the settled value (steady state; linear stable models), the value at the end of the run,
 #: the peak (largest magnitude) and the rms over the run (signed like the peak).
 CRITERIA = ("settled", "end", "peak", "rms")

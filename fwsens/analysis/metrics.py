@@ -30,10 +30,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
+from fwsens import _display
 from fwsens.analysis import histories as analysis
 from fwsens.analysis.equilibrium import SINGULAR_COND, SteadyState, coupled_steady_state, speed_ms, steady_state
-from fwsens.model.inputs import evaluate_table
 from fwsens.model.core import Model, ParamsLike
+from fwsens.model.inputs import evaluate_table
 from fwsens.simulation.core import Result
 from fwsens.units import KMH
 
@@ -95,7 +96,6 @@ class Metric:
         str
             E.g. ``<fwsens Metric r_gain = 5.29 1/s, gradient d/d(m, I, Kf, Kr, lf, lr)>``.
         """
-        from fwsens import _display
 
         return (f"<fwsens Metric {self.name} = {_display.num(self.value)} {self.unit}, "
                 f"gradient d/d({_display.names(self.parameter_names)})>")
@@ -108,7 +108,6 @@ class Metric:
         str
             HTML (escaped).
         """
-        from fwsens import _display
 
         return _display.table(f"Metric {self.name}", [("value", f"{_display.num(self.value)} {self.unit}"),
                                                       ("description", self.description)],

@@ -38,9 +38,10 @@ import numpy as np
 from scipy.optimize import brentq
 
 from fwsens import _core
-from fwsens.model.inputs import SineWithDwell
-from fwsens.analysis.metrics import Metric, _Trajectory
+from fwsens.analysis.frequency import OUTPUT_UNITS, frequency_response, yaw_resonance
+from fwsens.analysis.metrics import Metric, _Trajectory, steady_state_metrics, transient_metrics
 from fwsens.model.core import Model, ParamsLike
+from fwsens.model.inputs import SineWithDwell
 from fwsens.simulation.core import Result
 from fwsens.units import KMH
 
@@ -199,7 +200,6 @@ def iso7401_frequency(model: Model, params: ParamsLike, speed_kmh: float, *, out
     yaw-rate gain relative to its steady state, Hz; NaN where it never drops that far) from
     :func:`fwsens.frequency.yaw_resonance`. Linear models.
     """
-    from fwsens.analysis.frequency import OUTPUT_UNITS, frequency_response, yaw_resonance
 
     fr = frequency_response(model, params, speed_kmh, np.array([0.0, 2 * np.pi]))
     k = fr.output(output)
@@ -229,7 +229,6 @@ def tb_factor(result: Result) -> Metric:
     t_peak d|beta_ss|/db`` from :func:`fwsens.metrics.transient_metrics` and the steady state. NaN when the yaw
     rate has no peak.
     """
-    from fwsens.analysis.metrics import steady_state_metrics, transient_metrics
 
     model = result.model
     tm = transient_metrics(result, state="r")

@@ -30,6 +30,7 @@ from fwsens.model.core import Model, load_model, load_study_data
 from fwsens.model.inputs import StepSteer
 from fwsens.provenance import Provenance
 from fwsens.simulation.core import Result, simulate, simulate_batch
+from fwsens.simulation.results import normalized
 from fwsens.solvers import AUTO, cvodes
 
 if TYPE_CHECKING:
@@ -262,7 +263,7 @@ def rank_changes(model: Model, params: Mapping[str, float], lo_kmh: float, hi_km
     speeds = np.arange(lo_kmh, hi_kmh + step / 2, step)
     b = np.array([params[n] for n in model.parameter_names])
     batch = simulate_batch(model, np.tile(b, (len(speeds), 1)), speeds, STEER, T_END, n_out=N_OUT)
-    norm = analysis.normalized(batch.sensitivities, b)  # (n_speed, n_t, n_z, n_b)
+    norm = normalized(batch.sensitivities, b)  # (n_speed, n_t, n_z, n_b)
     t = batch.t
     changes: list[RankChange] = []
     names = model.parameter_names
