@@ -14,11 +14,17 @@ import numpy as np
 import pytest
 
 import fwsens
+from fwsens.analysis.linear import from_model
 from fwsens.app.cli import main as cli
+from fwsens.app.io import commonroad
 from fwsens.app.io.commonroad import VEHICLES, G, from_commonroad, preset_toml, vehicle_id
 from fwsens.app.io.config import load_presets, preset_values
-from fwsens.analysis.linear import from_model
 from fwsens.model.inputs import Tabulated
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:
+    import tomli as tomllib
 
 PRESETS = {k: f"{short}-commonroad" for k, (short, _) in VEHICLES.items()}
 IDS = [PRESETS[k] for k in PRESETS]
@@ -123,6 +129,19 @@ def test_importer_without_the_package_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "vehiclemodels.parameters_vehicle2", None)
     with pytest.raises(ImportError, match=r'pip install "fwsens\[commonroad\]"'):
         from_commonroad("bmw-320i")
+
+
+def test_preset_toml_reads_back_whatever_its_text_holds(monkeypatch):
+    nasty = 'v1 "quoted" C:\\path\\n\\" and\na newline, a tab\t, a bell\x07, a DEL\x7f, \u00e9'
+    values = {"m": 1225.8878467253344, "I": 1538.85, "Kf": 0.1 + 0.2, "Kr": 4.8e4, "lf": 0.88392, "lr": 1.50876}
+    monkeypatch.setattr(commonroad, "package_version", lambda: nasty)
+    monkeypatch.setattr(commonroad, "from_commonroad", lambda k: dict(values))
+    text = preset_toml(2)
+    assert text.startswith("[bmw-320i-commonroad]\n") and text.count("\n") == 9  # one line a key
+    table = tomllib.loads(text)["bmw-320i-commonroad"]
+    assert f"{commonroad.PACKAGE} {nasty}, vehiclemodels.parameters_vehicle2()" in table["source"]
+    assert {name: table[name] for name in values} == values  # floats exactly
+    assert list(table) == ["description", "source", *values]
 
 
 # ---- with the package -----------------------------------------------------------------------------

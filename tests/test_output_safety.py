@@ -1,10 +1,9 @@
 """Output safety (issue 16.1): nothing lost, nothing stranded, whatever happens to the target meanwhile.
 
-`fwsens.outputs.atomic_directory` builds a run's output under a hidden partial name beside
-the target and publishes it with one atomic rename that cannot replace what appeared
-meanwhile (``renameat2(RENAME_NOREPLACE)``, or a re-check under a lock where that is
-unavailable: both are tested through the ``publish`` fixture). The ``--force`` rules are
-applied to what is at the target when the output is published.
+`fwsens.app.io.outputs.atomic_directory` builds a run's output under a hidden partial name
+beside the target and publishes it by ``rename`` under a lock beside the target, after
+checking again what is there. The ``--force`` rules are applied to what is at the target
+when the output is published.
 """
 
 from __future__ import annotations
@@ -21,8 +20,8 @@ from pathlib import Path
 import pytest
 
 from fwsens.app.cli import main as cli
-from fwsens.app.io import outputs
 from fwsens.app.cli import run
+from fwsens.app.io import outputs
 from fwsens.app.io.outputs import MARKER, OutputConflict, atomic_directory
 
 CONFIG = """
@@ -57,18 +56,8 @@ def one_line(err: str) -> str:
     return err
 
 
-@pytest.fixture(params=["renameat2", "lock"])
-def publish(request, monkeypatch) -> str:
-    """Both ways of publishing: the atomic renameat2 and the fallback re-check under a lock."""
-    if request.param == "lock":
-        monkeypatch.setattr(outputs, "_RENAMEAT2", None)
-    else:
-        assert outputs._RENAMEAT2 is not None, "renameat2 is available on this Linux (glibc >= 2.28)"
-    return request.param
-
-
 # ---- the target is resolved once ----------------------------------------------------------------------
-def test_dotdot_target_with_force_replaces_in_place(tmp_path, monkeypatch, capsys, publish):
+def test_dotdot_target_with_force_replaces_in_place(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     cfg = config(tmp_path)
     assert cli.main(["run", str(cfg), "--quiet", "--out", "res"]) == 0
@@ -78,7 +67,7 @@ def test_dotdot_target_with_force_replaces_in_place(tmp_path, monkeypatch, capsy
     assert hidden(tmp_path) == []
 
 
-def test_dotdot_output_dir_in_config(tmp_path, capsys, publish):
+def test_dotdot_output_dir_in_config(tmp_path, capsys):
     cfg = config(tmp_path, out="out/../out")
     assert cli.main(["run", str(cfg), "--quiet"]) == 0, capsys.readouterr().err
     assert (tmp_path / "out" / "states.csv").is_file()
@@ -149,7 +138,7 @@ def _thesis(target: Path) -> None:
 
 
 @pytest.mark.parametrize("force", [False, True], ids=["no-force", "force"])
-def test_directory_appearing_during_the_run_is_kept(tmp_path, monkeypatch, capsys, publish, force):
+def test_directory_appearing_during_the_run_is_kept(tmp_path, monkeypatch, capsys, force):
     cfg = config(tmp_path, out="results")
     target = tmp_path / "results"
     _appear_during_run(monkeypatch, target, _thesis)
@@ -176,7 +165,7 @@ def _swapped(target: Path) -> None:
 
 @pytest.mark.parametrize("change, kept", [(_taken_over, ["thesis.tex"]), (_swapped, ["thesis.tex"])],
                          ids=["marker-removed", "swapped"])
-def test_force_rules_apply_at_publication(tmp_path, monkeypatch, capsys, publish, change, kept):
+def test_force_rules_apply_at_publication(tmp_path, monkeypatch, capsys, change, kept):
     cfg = config(tmp_path, out="results")
     assert cli.main(["run", str(cfg), "--quiet"]) == 0
     target = tmp_path / "results"
@@ -191,7 +180,65 @@ def test_force_rules_apply_at_publication(tmp_path, monkeypatch, capsys, publish
 
 
 @pytest.mark.parametrize("force", [False, True], ids=["no-force", "force"])
-def test_interleaved_runs_never_delete_the_earlier_output(tmp_path, publish, force):
+def test_an_empty_directory_appearing_during_the_run_is_kept(tmp_path, force):
+    target = tmp_path / "res"
+    with pytest.raises(OutputConflict, match="appeared during the run"):
+        with atomic_directory(target, force=force) as tmp:
+            target.mkdir()  # somebody's, about to be filled: not replaced although rename could
+            (tmp / "who").write_text("run")
+    assert target.is_dir() and list(target.iterdir()) == []
+    assert (tmp_path / "res.new" / "who").read_text() == "run"
+    assert hidden(tmp_path) == []
+
+
+def _change_right_after_the_check(monkeypatch, target: Path, refill: bool) -> None:
+    """The check of the target passes, then somebody takes the directory over before it is moved aside
+    (and, with ``refill``, puts a new one at the target once it was moved)."""
+    real = outputs._why_not_now
+
+    def why_not_now(path, st, before, shown):
+        reason = real(path, st, before, shown)
+        if path.name == target.name:
+            _taken_over(path)
+        elif refill and path.name.startswith(f".{target.name}.old-"):
+            target.mkdir()
+            (target / "late.txt").write_text("written meanwhile")
+        return reason
+
+    monkeypatch.setattr(outputs, "_why_not_now", why_not_now)
+
+
+def test_a_change_right_before_the_replacement_is_put_back(tmp_path, monkeypatch):
+    target = tmp_path / "res"
+    with atomic_directory(target) as tmp:
+        (tmp / "who").write_text("first")
+    _change_right_after_the_check(monkeypatch, target, refill=False)
+    with pytest.raises(OutputConflict, match="not fwsens's any more") as info:
+        with atomic_directory(target, force=True) as tmp:
+            (tmp / "who").write_text("second")
+    assert (target / "thesis.tex").read_text() == "years of work" and (target / "who").read_text() == "first"
+    assert info.value.kept == tmp_path / "res.new" and (info.value.kept / "who").read_text() == "second"
+    assert hidden(tmp_path) == []
+
+
+def test_a_change_that_cannot_be_put_back_is_kept_and_named(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    target = tmp_path / "res"
+    with atomic_directory(target) as tmp:
+        (tmp / "who").write_text("first")
+    _change_right_after_the_check(monkeypatch, target, refill=True)
+    with pytest.raises(OutputConflict, match="what was at the target is in ") as info:
+        with atomic_directory(target, force=True) as tmp:
+            (tmp / "who").write_text("second")
+    moved = tmp_path / str(info.value).rsplit(" is in ", 1)[1]
+    assert moved.name.startswith(".res.old-") and (moved / "thesis.tex").read_text() == "years of work"
+    assert (target / "late.txt").read_text() == "written meanwhile"
+    assert (info.value.kept / "who").read_text() == "second"
+    assert hidden(tmp_path) == [moved.name]
+
+
+@pytest.mark.parametrize("force", [False, True], ids=["no-force", "force"])
+def test_interleaved_runs_never_delete_the_earlier_output(tmp_path, force):
     target = tmp_path / "res"
     with pytest.raises(OutputConflict, match="appeared during the run") as info:
         with atomic_directory(target, force=force) as later:
@@ -204,7 +251,7 @@ def test_interleaved_runs_never_delete_the_earlier_output(tmp_path, publish, for
     assert hidden(tmp_path) == []
 
 
-def test_concurrent_threads_to_one_target(tmp_path, publish):
+def test_concurrent_threads_to_one_target(tmp_path):
     target = tmp_path / "res"
     both_started = threading.Barrier(2, timeout=10)
     conflicts: list[OutputConflict] = []

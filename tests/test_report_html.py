@@ -104,6 +104,21 @@ def test_math_in_a_list_continuation_is_math():
     assert "<math>" in out
 
 
+def test_math_inside_tables_quotes_and_lists():
+    out = body("| state | value |\n|---|---|\n| $\\beta$ | 1 |\n\n"
+               "> quoted\n>\n> $$\n> \\frac{a}{b}\n> $$\n\n"
+               "A list right after a line:\n- one $x$\n- two\n")
+    assert re.search(r"<td><math><semantics>.*?\\beta</annotation></semantics></math></td>", out)
+    quote = out.split("<blockquote>", 1)[1].split("</blockquote>", 1)[0]
+    assert quote.count('<math display="block">') == 1 and "<mfrac>" in quote and "&gt;" not in quote
+    assert re.search(r"<ul>\n<li>one <math>.*?</math></li>\n<li>two</li>\n</ul>", out)
+
+
+def test_a_one_line_display_formula():
+    out = body("Before.\n\n$$x^2$$\n\nAfter.")
+    assert out.count('<math display="block">') == 1 and "<msup><mi>x</mi><mn>2</mn></msup>" in out
+
+
 def test_a_formula_that_cannot_be_converted_is_shown_as_latex_with_a_note():
     out = body("Before $\\nosuchcommand{x}$ inline.\n\n$$\n\\frac{a}{\n$$\n\n$$\n\\frac{a}{b}\n$$\n")
     assert out.count('class="note"') == 2

@@ -36,6 +36,8 @@ import math
 from importlib import metadata
 from typing import Any
 
+import tomli_w
+
 #: Gravity [m/s^2] as CommonRoad's ``vehicle_dynamics_st`` sets it (``g = 9.81``).
 G = 9.81
 
@@ -191,8 +193,8 @@ def preset_toml(vehicle: int | str) -> str:
     """The table of ``fwsens/data/presets.toml`` for a CommonRoad vehicle, from the installed package.
 
     The shipped presets ``ford-escort-commonroad``, ``bmw-320i-commonroad`` and
-    ``vw-vanagon-commonroad`` were written by this function (values with
-    ``repr``, which round-trips every float exactly); needs the package.
+    ``vw-vanagon-commonroad`` were written by this function (TOML by tomli-w,
+    floats in their shortest form that reads back exactly); needs the package.
     """
     k = vehicle_id(vehicle)
     short, car = VEHICLES[k]
@@ -206,11 +208,4 @@ def preset_toml(vehicle: int | str) -> str:
               "mapped by fwsens.commonroad.from_commonroad: m = m, I = I_z, lf = a, lr = b, "
               "Kf = mu C_Sf m g lr / (2 L), Kr = mu C_Sr m g lf / (2 L), L = a + b, g = 9.81 m/s^2, "
               "mu = tire.p_dy1, C_Sf = C_Sr = -tire.p_ky1 / tire.p_dy1 (as vehicle_dynamics_st)")
-    lines = [f"[{short}-commonroad]", f"description = {_toml_string(description)}",
-             f"source = {_toml_string(source)}"]
-    lines += [f"{name} = {x!r}" for name, x in values.items()]
-    return "\n".join(lines) + "\n"
-
-
-def _toml_string(text: str) -> str:
-    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return tomli_w.dumps({f"{short}-commonroad": {"description": description, "source": source, **values}})

@@ -5,13 +5,14 @@ network), every image is a ``data:`` URI, and a Content-Security-Policy forbids 
 Links to other local files (CSV tables, a replay's folder) stay relative: they are data next to the report, not
 part of it.
 
-Math conventions of the Markdown (the same text reads well on GitHub, which renders them itself):
+The Markdown is CommonMark with GitHub's tables, parsed by markdown-it-py; math is its ``dollarmath`` plugin
+(mdit-py-plugins), so the same text reads well on GitHub, which renders the math itself:
 
-- display math is a block between two lines that contain only ``$$``; it may hold LaTeX ``%`` comments and
-  several ``equation``/``align`` environments, each becomes its own formula;
-- inline math is ``$...$`` on one line, the opening ``$`` followed and the closing ``$`` preceded by a non-space
-  and not followed by a digit, so ``$5 and $10`` stays text; ``\\$`` is a literal dollar;
-- code spans and code blocks are never math.
+- display math is a block between two lines of ``$$``; it may hold LaTeX ``%`` comments and several
+  ``equation``/``align`` environments, each becomes its own formula;
+- inline math is ``$...$``, the opening ``$`` followed and the closing ``$`` preceded by a non-space, neither
+  touching a digit outside, so ``$5 and $10`` stays text; ``\\$`` is a literal dollar;
+- code spans and code blocks are never math, nor is an image's alt text (it stays the LaTeX source).
 """
 
 from __future__ import annotations
@@ -20,9 +21,16 @@ import base64
 import html
 import re
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from urllib.parse import unquote
+
+from latex2mathml.converter import convert
+from markdown_it import MarkdownIt
+from markdown_it.rules_core import StateCore
+from markdown_it.token import Token
+from markdown_it.utils import EnvType, OptionsDict
+from mdit_py_plugins.dollarmath import dollarmath_plugin
 
 CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'; base-uri 'none'; form-action 'none'"
 
@@ -117,121 +125,45 @@ class Page:
 def prepare(markdown_text: str, *, title: str) -> Page:
     """Everything of :func:`render` but reading the images: the Markdown converted while its figures are still
     being drawn. ``prepare(text, title=t).html(base) == render(text, base, title=t)``."""
-    text, formulas = _protect_math(markdown_text)
-    body = _markdown(text)
-    body = _restore_math(body, formulas)
+    body = _MARKDOWN.render(markdown_text).rstrip("\n")
     # before the images: the tables and warnings it marks are the same with them (base64 holds no '<')
     return Page(_decorate(body), title)
 
 
-def _markdown(text: str) -> str:
-    """Markdown without raw HTML: ``d<state>_d<parameter>`` is text, so every ``<`` outside the syntax is escaped."""
-    import markdown
+# ---- Markdown: CommonMark, tables, math ----------------------------------------------------------------------
 
-    md = markdown.Markdown(extensions=["tables", "fenced_code"])
-    md.preprocessors.deregister("html_block")  # raw HTML blocks
-    md.inlinePatterns.deregister("html")  # inline tags
-    return str(md.convert(text))
+def _render_inline_math(self: object, tokens: Sequence[Token], idx: int, options: OptionsDict, env: EnvType) -> str:
+    return _inline_html(tokens[idx].content)
 
 
-# ---- math: protected from Markdown by placeholders, converted to MathML -------------------------------------
-
-class _Formula:
-    """One ``$$`` block or one inline ``$...$``, with its source and its HTML."""
-
-    def __init__(self, tex: str, display: bool) -> None:
-        self.tex, self.display = tex, display
-        self.html = _display_html(tex) if display else _inline_html(tex)
+def _render_display_math(self: object, tokens: Sequence[Token], idx: int, options: OptionsDict, env: EnvType) -> str:
+    return _display_html(tokens[idx].content) + "\n"
 
 
-_Token = Callable[[str, bool], str]  # (LaTeX, display) -> the placeholder that stands for it
-_FENCE = re.compile(r"^\s{0,3}(`{3,}|~{3,})")
-_LIST_ITEM = re.compile(r"^\s{0,3}([-*+]|\d+[.)])\s")
-_CODE_SPAN = re.compile(r"(?<!`)(`+)(?!`).+?(?<!`)\1(?!`)")
-_INLINE = re.compile(r"(?<![\\$])\$(?=[^\s$])((?:\\.|[^\\$\n])+?)(?<=[^\s\\])\$(?!\d)")
+def _alt_text_keeps_latex(state: StateCore) -> None:
+    """An image's alt text is plain text: a formula in it stays its source (``$r$``), not dropped."""
+    for block in state.tokens:
+        for token in block.children or ():
+            if token.type == "image":
+                for child in token.children or ():
+                    if child.type == "math_inline":
+                        child.type, child.content = "text", f"${child.content}$"
 
 
-def _token_prefix(text: str) -> str:
-    # letters only: Markdown leaves them alone (no `_`, `*`, entity or link syntax); never one the text contains
-    prefix = "fwsensmath"
-    while prefix in text:
-        prefix += "x"
-    return prefix
+def _markdown_it() -> MarkdownIt:
+    # html off: raw HTML is text, so `d<state>_d<parameter>` is escaped like every `<` outside the syntax
+    md = MarkdownIt("commonmark", {"html": False}).enable("table")
+    md.use(dollarmath_plugin, allow_labels=False, allow_space=False, allow_digits=False)
+    md.add_render_rule("math_inline", _render_inline_math)
+    md.add_render_rule("math_block", _render_display_math)
+    md.core.ruler.push("alt_text_keeps_latex", _alt_text_keeps_latex)
+    return md
 
 
-def _protect_math(text: str) -> tuple[str, dict[str, _Formula]]:
-    """The text with every formula replaced by a placeholder, and the formulas by placeholder."""
-    prefix = _token_prefix(text)
-    formulas: dict[str, _Formula] = {}
-
-    def token(tex: str, display: bool) -> str:
-        key = f"{prefix}{len(formulas)}q"
-        formulas[key] = _Formula(tex, display)
-        return key
-
-    lines, out, i = text.split("\n"), [], 0
-    fence, indented_code, last_block = "", False, ""
-    while i < len(lines):
-        line = lines[i]
-        m = _FENCE.match(line)
-        if fence:
-            if line.strip().startswith(fence) and set(line.strip()) == {fence[0]}:
-                fence = ""
-            out.append(line)
-        elif m:
-            fence = m.group(1)
-            out.append(line)
-        elif not line.strip():
-            out.append(line)
-        elif (line.startswith("    ") or line.startswith("\t")) and (indented_code or not out or not out[-1].strip()) \
-                and not _LIST_ITEM.match(last_block):
-            indented_code = True  # an indented code block: never math
-            out.append(line)
-            i += 1
-            continue
-        elif line.strip() == "$$" and any(s.strip() == "$$" for s in lines[i + 1:]):
-            end = next(j for j in range(i + 1, len(lines)) if lines[j].strip() == "$$")
-            indent = line[:len(line) - len(line.lstrip())]
-            out += ["", indent + token("\n".join(lines[i + 1:end]), True), ""]
-            i = end
-        else:
-            out.append(_protect_inline(line, token))
-        if line.strip():
-            indented_code = False
-            if not line.startswith(" "):
-                last_block = line
-        i += 1
-    return "\n".join(out), formulas
+_MARKDOWN = _markdown_it()
 
 
-def _protect_inline(line: str, token: _Token) -> str:
-    pieces, pos = [], 0
-    for code in _CODE_SPAN.finditer(line):
-        pieces += [_inline_math(line[pos:code.start()], token), code.group(0)]
-        pos = code.end()
-    return "".join([*pieces, _inline_math(line[pos:], token)])
-
-
-def _inline_math(text: str, token: _Token) -> str:
-    text = _INLINE.sub(lambda m: token(m.group(1), False), text)
-    return text.replace("\\$", "$")  # as on GitHub; Markdown itself would keep the backslash
-
-
-def _restore_math(body: str, formulas: dict[str, _Formula]) -> str:
-    if not formulas:
-        return body
-    key = re.compile("|".join(map(re.escape, formulas)))  # every key ends in "q": none is a prefix of another
-
-    def source(m: re.Match[str]) -> str:
-        f = formulas[m.group(0)]
-        return html.escape(f"$${f.tex}$$" if f.display else f"${f.tex}$")
-
-    # inside a tag (an image's alt text) or in code, a formula stays its LaTeX source
-    body = re.sub(r"<[^>]*>", lambda t: key.sub(source, t.group(0)), body)
-    body = re.sub(r"<code\b.*?</code>", lambda c: key.sub(source, c.group(0)), body, flags=re.S)
-    body = re.sub(f"<p>({key.pattern})</p>", lambda m: formulas[m.group(1)].html, body)
-    return key.sub(lambda m: formulas[m.group(0)].html, body)
-
+# ---- math: LaTeX to MathML ------------------------------------------------------------------------------------
 
 _DISPLAY_ENVS = {"equation", "equation*", "align", "align*", "gather", "gather*", "displaymath"}
 _ENV = re.compile(r"\\(begin|end)\{([^{}]*)\}")
@@ -288,8 +220,6 @@ def _normalise(tex: str) -> str:
 
 def _mathml(tex: str, display: bool) -> str:
     """``<math>`` of one formula with its source as annotation; raises _Unconvertible."""
-    from latex2mathml.converter import convert
-
     try:
         out = convert(_normalise(tex), display="block" if display else "inline")
         root = ET.fromstring(out)

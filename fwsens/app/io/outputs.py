@@ -1,13 +1,14 @@
 """Writing outputs: a run either leaves a complete output directory or none; tables in three formats.
 
 Output directories (:func:`atomic_directory`) are built under a hidden partial name beside
-the target and published with one atomic rename that cannot replace what appeared at the
-target meanwhile (Linux ``renameat2(RENAME_NOREPLACE)``; elsewhere a re-check and
-``rename`` under a lock file beside the target). ``force`` rules are applied to what is
-at the target at that moment: an fwsens output directory that was there when the run
-started (the same directory, its :data:`MARKER` still fwsens's) or an empty one is
-replaced, anything else is kept and this run's output is moved to ``<target>.new``
-(:class:`OutputConflict`).
+the target and published by ``rename`` under an exclusive lock file beside the target
+(``fcntl.flock``: runs publishing to one target take turns), after a re-check of what is
+at the target then. ``force`` rules are applied to what is at the target at that moment:
+an fwsens output directory that was there when the run started (the same directory, its
+:data:`MARKER` still fwsens's) or an empty one is replaced, anything else is kept and this
+run's output is moved to ``<target>.new`` (:class:`OutputConflict`). A directory to be
+replaced is first moved aside and checked again there: what changed at the target in the
+instant before is put back, not removed.
 
 Writers only format what they are given: tidy tables (:mod:`fwsens.products`)
 as CSV or Parquet with the provenance lines first, as Markdown (the report)
@@ -18,12 +19,12 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import ctypes
-import ctypes.util
 import errno
+import fcntl
 import io
 import os
 import shutil
+import signal
 import socket
 import stat
 import tempfile
@@ -37,8 +38,6 @@ import numpy as np
 if TYPE_CHECKING:
     import pandas as pd
 
-    from fwsens.analysis.frequency import FrequencyProducts
-
 #: Left in every output directory: --force replaces only directories that have it.
 MARKER = ".fwsens-output"
 #: First line of every marker fwsens writes.
@@ -47,7 +46,7 @@ MARKER_SIGNATURE = "fwsens-output 1"
 _LEGACY_MARKER = "written by fwsens; `--force` may replace this directory\n"
 _MAX_MARKER_BYTES = 4096
 _PARTIAL = ".partial-"  # .<name>.partial-<random>: an output being written (or a replaced one being removed)
-_OLD = ".old-"  # .<name>.old-<random>: a replaced output being removed (publishing without renameat2)
+_OLD = ".old-"  # .<name>.old-<random>: a replaced output being checked, then removed
 
 
 class OutputConflict(FileExistsError):
@@ -62,8 +61,6 @@ class Interrupted(KeyboardInterrupt):
     """A run stopped by a signal (SIGINT, SIGTERM, SIGHUP); ``signum`` is the signal."""
 
     def __init__(self, signum: int) -> None:
-        import signal
-
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
 
@@ -187,50 +184,10 @@ def _clean_stale(dest: Path) -> None:
             _remove_tree(Path(entry.path))
 
 
-# ---- renameat2 (Linux) -----------------------------------------------------------------------------------
-_RENAME_NOREPLACE, _RENAME_EXCHANGE = 1, 2
-_AT_FDCWD = -100
-
-
-def _load_renameat2() -> Callable[..., int] | None:
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
-        fn = libc.renameat2  # glibc >= 2.28
-    except (OSError, AttributeError):
-        return None
-    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
-    fn.restype = ctypes.c_int
-    return fn  # type: ignore[no-any-return]
-
-
-#: ``renameat2`` from libc, or None (then publishing re-checks under a lock).
-_RENAMEAT2 = _load_renameat2()
-
-
-class _Unsupported(Exception):
-    """renameat2 is missing, or the file system does not support its flags."""
-
-
-def _rename2(src: Path, dst: Path, flags: int) -> bool:
-    """``renameat2(src, dst, flags)``: True if done, False if ``dst`` exists (NOREPLACE)."""
-    fn = _RENAMEAT2
-    if fn is None:
-        raise _Unsupported
-    if fn(_AT_FDCWD, os.fsencode(src), _AT_FDCWD, os.fsencode(dst), flags) == 0:
-        return True
-    err = ctypes.get_errno()
-    if err in (errno.EEXIST, errno.ENOTEMPTY) and flags == _RENAME_NOREPLACE:
-        return False
-    if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP):
-        raise _Unsupported
-    raise OSError(err, os.strerror(err), str(src), None, str(dst))
-
-
+# ---- publishing: one run at a time per target -------------------------------------------------------------
 @contextlib.contextmanager
 def _lock(dest: Path) -> Iterator[None]:
     """An exclusive flock on ``.<name>.lock`` beside ``dest``, removed on release (re-opened if another removed it)."""
-    import fcntl
-
     path = dest.parent / f".{dest.name}.lock"
     while True:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
@@ -351,22 +308,28 @@ def _why_not_now(dest: Path, st: os.stat_result, before: tuple[int, int] | None,
     return None
 
 
+def _rename_unless_taken(src: Path, dst: Path) -> bool:
+    """``rename(src, dst)`` if nothing is at ``dst``; False if something is.
+
+    ``rename`` replaces no file, link or non-empty directory (it fails); the check before it keeps an empty
+    directory too, but for one that appears in the instant between the two.
+    """
+    if os.path.lexists(dst):
+        return False
+    try:
+        os.rename(src, dst)
+    except OSError as exc:
+        if exc.errno not in (errno.EEXIST, errno.ENOTEMPTY, errno.ENOTDIR, errno.EISDIR):
+            raise
+        return False
+    return True
+
+
 def _keep(tmp: Path, dest: Path, reason: str) -> OutputConflict:
     """Move this run's output to ``<dest>.new`` (``.new-2``, ...) and return the error saying so."""
     for k in range(1, 1000):
         kept = dest.with_name(f"{dest.name}.new" if k == 1 else f"{dest.name}.new-{k}")
-        try:
-            done = _rename2(tmp, kept, _RENAME_NOREPLACE)
-        except _Unsupported:
-            done = not os.path.lexists(kept)
-            if done:
-                try:
-                    os.rename(tmp, kept)  # an empty directory that appeared this instant is all it can replace
-                except OSError as exc:
-                    if exc.errno not in (errno.EEXIST, errno.ENOTEMPTY, errno.ENOTDIR, errno.EISDIR):
-                        raise
-                    done = False
-        if done:
+        if _rename_unless_taken(tmp, kept):
             return OutputConflict(f"{reason} and was not replaced; this run's output is in {_shown(kept)}", kept)
     raise OSError(errno.EEXIST, f"{reason}; no free name for this run's output beside it", str(tmp))
 
@@ -378,65 +341,44 @@ def _dispose(old: Path) -> None:
 
 
 def _publish(tmp: Path, dest: Path, before: tuple[int, int] | None, shown: str) -> Path | None:
-    """Move ``tmp`` to ``dest`` if the rules allow; returns the replaced directory's new place (to remove) or None."""
-    try:
-        return _publish_renameat2(tmp, dest, before, shown)
-    except _Unsupported:
-        with _lock(dest):
-            return _publish_locked(tmp, dest, before, shown)
+    """Move ``tmp`` to ``dest`` if the rules allow; returns the replaced directory's new place (to remove) or None.
 
-
-def _publish_renameat2(tmp: Path, dest: Path, before: tuple[int, int] | None, shown: str) -> Path | None:
-    for _ in range(10):  # a target that disappears between two steps: start again
-        if _rename2(tmp, dest, _RENAME_NOREPLACE):
-            return None
-        try:
-            st = os.lstat(dest)
-        except FileNotFoundError:
-            continue
-        reason = _why_not_now(dest, st, before, shown)
-        if reason:
-            raise _keep(tmp, dest, reason)
-        try:
-            _rename2(tmp, dest, _RENAME_EXCHANGE)  # atomically: dest is ours, tmp holds what was there
-        except FileNotFoundError:
-            continue
-        now = os.lstat(tmp)
-        if (now.st_dev, now.st_ino) != (st.st_dev, st.st_ino) or _why_not_now(tmp, now, before, shown):
-            _rename2(tmp, dest, _RENAME_EXCHANGE)  # changed in the instant between: put it back
-            raise _keep(tmp, dest, f"output directory {shown!r} was replaced during the run")
-        return tmp
-    raise _keep(tmp, dest, f"output directory {shown!r} kept changing during the run")
-
-
-def _publish_locked(tmp: Path, dest: Path, before: tuple[int, int] | None, shown: str) -> Path | None:
-    try:
-        st = os.lstat(dest)
-    except FileNotFoundError:
-        try:
-            os.rename(tmp, dest)  # fails on anything but an empty directory that appeared meanwhile
-            return None
-        except OSError as exc:
-            if exc.errno not in (errno.EEXIST, errno.ENOTEMPTY, errno.ENOTDIR, errno.EISDIR):
+    The lock keeps other runs of fwsens from publishing to ``dest`` meanwhile; what anything else does there is
+    caught by checking again after each step.
+    """
+    with _lock(dest):
+        for _ in range(10):  # a target that disappears between two steps: start again
+            try:
+                st = os.lstat(dest)
+            except FileNotFoundError:
+                if _rename_unless_taken(tmp, dest):
+                    return None
+                continue  # something appeared this instant: the rules decide on it
+            reason = _why_not_now(dest, st, before, shown)
+            if reason:
+                raise _keep(tmp, dest, reason)
+            old = Path(tempfile.mkdtemp(prefix=f".{dest.name}{_OLD}", dir=dest.parent))
+            try:
+                os.rename(dest, old)  # onto the empty placeholder
+            except OSError as exc:
+                os.rmdir(old)
+                if isinstance(exc, FileNotFoundError):
+                    continue
                 raise
-            raise _keep(tmp, dest, f"output directory {shown!r} appeared during the run") from None
-    reason = _why_not_now(dest, st, before, shown)
-    if reason:
-        raise _keep(tmp, dest, reason)
-    old = Path(tempfile.mkdtemp(prefix=f".{dest.name}{_OLD}", dir=dest.parent))
-    os.rename(dest, old)  # onto the empty placeholder
-    now = os.lstat(old)
-    if (now.st_dev, now.st_ino) != (st.st_dev, st.st_ino):
-        os.rename(old, dest)
-        raise _keep(tmp, dest, f"output directory {shown!r} was replaced during the run")
-    try:
-        os.rename(tmp, dest)
-    except OSError as exc:
-        if exc.errno not in (errno.EEXIST, errno.ENOTEMPTY, errno.ENOTDIR, errno.EISDIR):
-            raise
-        conflict = _keep(tmp, dest, f"output directory {shown!r} appeared while it was being replaced")
-        raise OutputConflict(f"{conflict}; the replaced output is in {_shown(old)}", conflict.kept) from None
-    return old
+            now = os.lstat(old)
+            reason = (_why_not_now(old, now, before, shown) if os.path.samestat(now, st)
+                      else f"output directory {shown!r} was replaced during the run")
+            if reason:  # it changed in the instant between the check and the move: put it back
+                if not _rename_unless_taken(old, dest):
+                    conflict = _keep(tmp, dest, reason)
+                    raise OutputConflict(f"{conflict}; what was at the target is in {_shown(old)}",
+                                         conflict.kept) from None
+                raise _keep(tmp, dest, reason)
+            if not _rename_unless_taken(tmp, dest):
+                conflict = _keep(tmp, dest, f"output directory {shown!r} appeared while it was being replaced")
+                raise OutputConflict(f"{conflict}; the replaced output is in {_shown(old)}", conflict.kept) from None
+            return old
+        raise _keep(tmp, dest, f"output directory {shown!r} kept changing during the run")
 
 
 @contextlib.contextmanager
@@ -671,20 +613,3 @@ def text_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str
     widths = [max(len(r[k]) for r in table) for k in range(len(header))]
     return ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in table]
 
-
-def write_frequency(directory: Path, freq: FrequencyProducts, fmt: str = "png") -> list[str]:
-    """``fwsens freq``: one Bode figure per speed, ``frequency.csv`` and ``resonance.csv``; returns the names."""
-    from fwsens.app.products import figures as plots
-    from fwsens.analysis.frequency import OUTPUT_UNITS, RESONANCE_NOTE
-    from fwsens.app.products.tables import speed_labels
-
-    files = []
-    label = speed_labels(freq.responses)
-    for v, fr in freq.responses.items():
-        name = f"bode_{label[v]}kmh.{fmt}"
-        title = f"{freq.model} at {label[v]} km/h: steer -> output (per rad of front wheel angle)"
-        plots.save(plots.bode(fr, title, OUTPUT_UNITS), directory / name, fmt)
-        files.append(name)
-    write_table(directory / "frequency.csv", freq.table, freq.provenance.lines())
-    write_table(directory / "resonance.csv", freq.resonance, freq.provenance.lines(RESONANCE_NOTE))
-    return files + ["frequency.csv", "resonance.csv"]
