@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 import numbers
-import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -397,49 +396,6 @@ def check_keys(keys: Iterable[str], accepted: Sequence[str], *, where: str, noun
 
 # ---- memory -----------------------------------------------------------------------------------------
 
-#: Allocations below this many bytes are not checked against the available memory (reading it costs time).
-MEMORY_CHECK_FROM = 64 * 2 ** 20
-
-
-def _cgroup_headroom() -> int | None:
-    """Bytes the cgroup (v2) of this process may still allocate, None without a limit."""
-    try:
-        with open("/sys/fs/cgroup/memory.max") as f:
-            limit = f.read().strip()
-        if limit == "max":
-            return None
-        with open("/sys/fs/cgroup/memory.current") as f:
-            return max(0, int(limit) - int(f.read().strip()))
-    except (OSError, ValueError):
-        return None
-
-
-def available_memory() -> int | None:
-    """Bytes of memory a new allocation can use without swapping, None where unknown.
-
-    ``MemAvailable`` of ``/proc/meminfo`` (else the free physical pages from ``os.sysconf``), and at most
-    the headroom of the process's cgroup.
-    """
-    avail: int | None = None
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    avail = int(line.split()[1]) * 1024
-                    break
-    except (OSError, ValueError, IndexError):
-        pass
-    if avail is None:
-        try:
-            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-        except (ValueError, OSError, AttributeError):
-            avail = None
-    headroom = _cgroup_headroom()
-    if headroom is not None:
-        avail = headroom if avail is None else min(avail, headroom)
-    return avail
-
-
 def format_bytes(n: float) -> str:
     """``n`` bytes in decimal units, 3 significant digits.
 
@@ -453,14 +409,3 @@ def format_bytes(n: float) -> str:
         if n >= size or unit == "MB":
             return f"{n / size:.3g} {unit}"
     raise AssertionError("unreachable")
-
-
-def check_memory(nbytes: int, what: str, hint: str) -> None:
-    """ValueError if ``nbytes`` exceed the available memory: ``"{what} needs X, more than the Y of memory
-    available; {hint}"``. Small sizes (below MEMORY_CHECK_FROM) and an unknown availability pass."""
-    if nbytes < MEMORY_CHECK_FROM:
-        return
-    avail = available_memory()
-    if avail is not None and nbytes > avail:
-        raise ValueError(f"{what} needs {format_bytes(nbytes)}, more than the {format_bytes(avail)} of memory "
-                         f"available; {hint}")

@@ -145,7 +145,7 @@ def test_reduce_results_are_never_overwritten_by_later_chunks(model, nominal, re
 
 @dataclasses.dataclass
 class _Holder:
-    """A user object holding a view (not a container fwsens knows): the buffer is then not reused."""
+    """A dataclass of the user holding a view: its arrays are copied too."""
 
     final: np.ndarray
 
@@ -174,6 +174,25 @@ def _expected(leaf, want, full, k):
         if c.shape == flat.shape and np.array_equal(c, flat):
             return c
     return full.y[rows].reshape(len(want), -1)[:, : flat.shape[1]]
+
+
+class _Opaque:
+    """Not a container or dataclass: the documented case where the reduction must copy what it keeps."""
+
+    def __init__(self, final: np.ndarray) -> None:
+        self.final = final
+
+
+def test_reduce_chunk_is_valid_during_the_call_only(model, nominal):
+    """The documented contract: a view kept in an object fwsens does not know is overwritten by the next chunk
+    (the buffer is reused), and the same reduction with a copy keeps every chunk's values."""
+    P = nominal * np.linspace(0.8, 1.2, 4)[:, None]
+    full = fwsens.simulate_batch(model, P, 80, STUDY)
+    views = fwsens.simulate_batch(model, P, 80, STUDY, chunk_size=2, reduce=lambda c: _Opaque(c.states[:, -1]))
+    copies = fwsens.simulate_batch(model, P, 80, STUDY, chunk_size=2,
+                                   reduce=lambda c: _Opaque(c.states[:, -1].copy()))
+    assert np.array_equal(np.concatenate([o.final for o in copies]), full.states[:, -1])
+    assert np.array_equal(views[0].final, views[1].final)  # one buffer: the first chunk's view shows the last
 
 
 def test_reduce_buffer_is_reused_when_results_are_copies(model, nominal, monkeypatch):

@@ -4,7 +4,6 @@ gradient-free optimiser, and the command's files and refusals."""
 
 from __future__ import annotations
 
-import argparse
 import math
 from pathlib import Path
 
@@ -14,6 +13,7 @@ import scipy.optimize
 
 import fwsens
 from fwsens.analysis import metrics
+from fwsens.app.cli import main as cli
 from fwsens.inference.optimize import (
     FinalState,
     MetricBound,
@@ -471,52 +471,15 @@ stability_margin = 0.5
     assert a.bounds == b.bounds and a.start == b.start and a.free == b.free
 
 
-def cli_parser() -> argparse.ArgumentParser:
-    from fwsens.app.cli.optimize import add_parser
-
-    p = argparse.ArgumentParser(prog="fwsens")
-    add_parser(p.add_subparsers(dest="command", required=True))
-    return p
-
-
-def cli_wired() -> bool:
-    return "optimize_cli" in (ROOT / "fwsens" / "cli.py").read_text()
-
-
-@pytest.fixture
-def cli_main(monkeypatch):
-    """fwsens.app.cli.main.main with the optimize command: as wired in fwsens/cli.py, or added to its parser here."""
-    import fwsens.app.cli.main
-    from fwsens.app.cli.optimize import add_parser
-
-    if not cli_wired():
-        original = fwsens.app.cli.main.parser
-
-        def parser() -> argparse.ArgumentParser:
-            p = original()
-            sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
-            add_parser(sub)
-            return p
-
-        monkeypatch.setattr(fwsens.app.cli.main, "parser", parser)
-    return fwsens.app.cli.main.main
-
-
 OUTPUT_FILES = ["history.csv", "optimum.csv", "sensitivities.csv", "constraints.csv", "responses.csv",
                 "figures/convergence.png", "figures/responses.png", "optimize.toml", "summary.md"]
 
 
-@pytest.mark.parametrize("path", ["own parser", "fwsens.app.cli.main.main"])
-def test_cli_writes_every_file(tmp_path, path, capsys, cli_main):
+def test_cli_writes_every_file(tmp_path, capsys):
     import pandas as pd
 
     out = tmp_path / "out"
-    argv = ["optimize", str(EXAMPLE), "--out", str(out)]
-    if path == "own parser":
-        args = cli_parser().parse_args(argv)
-        assert args.func(args) == 0
-    else:
-        assert cli_main(argv) == 0
+    assert cli.main(["optimize", str(EXAMPLE), "--out", str(out)]) == 0
     for name in OUTPUT_FILES:
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     opt = pd.read_csv(out / "optimum.csv", comment="#")
@@ -532,50 +495,30 @@ def test_cli_writes_every_file(tmp_path, path, capsys, cli_main):
     assert "fwsens optimize: k_r0 = " in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("path", ["own parser", "fwsens.app.cli.main.main"])
-def test_cli_refuses_bad_input_with_exit_2(tmp_path, path, capsys, cli_main):
-    from fwsens.app.io.config import ConfigError
-
+def test_cli_refuses_bad_input_with_exit_2(tmp_path, capsys):
     bad = write_config(tmp_path, example_with('method = "SLSQP"', 'method = "BFGS"'))
     out = tmp_path / "out"
-    argv = ["optimize", str(bad), "--out", str(out)]
-    if path == "own parser":
-        args = cli_parser().parse_args(argv)
-        with pytest.raises(ConfigError, match="method = 'BFGS' is unknown"):
-            args.func(args)  # fwsens.cli.main turns a ValueError into exit 2 with its line
-    else:
-        assert cli_main(argv) == 2
-        err = capsys.readouterr().err.strip()
-        assert err.startswith("fwsens: error: ") and "method = 'BFGS'" in err and "\n" not in err
+    assert cli.main(["optimize", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("fwsens: error: ") and "method = 'BFGS' is unknown" in err and "\n" not in err
     assert not out.exists()
 
 
-def test_cli_refuses_an_existing_output_without_force(tmp_path, cli_main, capsys):
+def test_cli_refuses_an_existing_output_without_force(tmp_path, capsys):
     out = tmp_path / "out"
     out.mkdir()
     (out / "mine.txt").write_text("not fwsens's")
-    assert cli_main(["optimize", str(EXAMPLE), "--out", str(out), "--quiet"]) == 2
+    assert cli.main(["optimize", str(EXAMPLE), "--out", str(out), "--quiet"]) == 2
     assert (out / "mine.txt").read_text() == "not fwsens's"
 
 
-def test_adding_the_subcommand_imports_neither_scipy_nor_matplotlib():
-    # fwsens --help builds every subparser: it must stay free of the heavy modules (tests/test_cli_polish.py)
-    import subprocess
-    import sys
 
-    probe = ("import argparse, sys\nfrom fwsens.optimize_cli import add_parser\n"
-             "add_parser(argparse.ArgumentParser().add_subparsers())\n"
-             "print(sorted(m for m in ('scipy', 'matplotlib') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "[]"
-
-
-def test_cli_warns_of_a_violated_constraint(tmp_path, cli_main, capsys):
+def test_cli_warns_of_a_violated_constraint(tmp_path, capsys):
     # the only warning was scipy's success=False; a violated constraint is reported as such, on stderr and in the
     # provenance of every file, and summary.md does not call the point first-order optimal
     bad = write_config(tmp_path, example_with("yaw_rate_gain = { lower = 3.0 }", "yaw_rate_gain = { lower = 50.0 }"))
     out = tmp_path / "out"
-    assert cli_main(["optimize", str(bad), "--out", str(out), "--quiet"]) == 0
+    assert cli.main(["optimize", str(bad), "--out", str(out), "--quiet"]) == 0
     err = capsys.readouterr().err
     line = next(w for w in err.splitlines() if "constraint violated" in w)
     assert line.startswith("fwsens: warning: constraint violated")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import _core, _validation
+from fwsens import _core, _resources
 from fwsens.model.inputs import SineSteer, SineWithDwell, StepSteer, Tabulated
 from fwsens.simulation import core as simulation
 from fwsens.solvers import INTEGRATORS, exact
@@ -226,8 +226,8 @@ def test_n_threads_above_the_cores_is_clamped(model, nominal):
 
 def test_batch_output_larger_than_memory_is_refused(model, nominal, monkeypatch):
     """simulate_batch allocated N x n_t x n_y doubles whatever the memory (then the OOM killer)."""
-    monkeypatch.setattr(_validation, "available_memory", lambda: 4 * 2 ** 20)
-    monkeypatch.setattr(_validation, "MEMORY_CHECK_FROM", 0)
+    monkeypatch.setattr(_resources, "available_memory", lambda: 4 * 2 ** 20)
+    monkeypatch.setattr(_resources, "MEMORY_CHECK_FROM", 0)
     P = np.tile(nominal, (200, 1))  # 200 x 301 x 14 doubles: 6.7 MB
     with pytest.raises(ValueError, match=r"^simulate_batch: the output of 200 vehicles .* needs 6.74 MB, more "
                                          r"than the 4.19 MB of memory available; pass reduce="):
@@ -245,5 +245,5 @@ def test_output_times_larger_than_memory_are_refused(model, n_out):
 
 
 def test_available_memory_is_read_from_the_system():
-    avail = _validation.available_memory()
+    avail = _resources.available_memory()
     assert avail is None or 0 < avail < 2 ** 60

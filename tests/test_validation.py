@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import fwsens
-from fwsens import _validation
+from fwsens import _resources, _validation
 from fwsens._validation import Choice, Integer, Interval, OrNone, Text, check_bool, check_keys, real_array
 from fwsens.model.inputs import StepSteer
 from fwsens.solvers import INTEGRATORS, METHODS, base, exact
@@ -122,12 +122,12 @@ def test_interval_check_refuses_integers_beyond_the_float_range():
 
 
 def test_check_memory(monkeypatch):
-    monkeypatch.setattr(_validation, "available_memory", lambda: 10 ** 9)
-    _validation.check_memory(10 ** 9, "x", "hint")
+    monkeypatch.setattr(_resources, "available_memory", lambda: 10 ** 9)
+    _resources.check_memory(10 ** 9, "x", "hint")
     with pytest.raises(ValueError, match=r"^x needs 2.5 GB, more than the 1 GB of memory available; hint$"):
-        _validation.check_memory(25 * 10 ** 8, "x", "hint")
-    monkeypatch.setattr(_validation, "available_memory", lambda: None)
-    _validation.check_memory(10 ** 15, "x", "hint")  # unknown: not refused
+        _resources.check_memory(25 * 10 ** 8, "x", "hint")
+    monkeypatch.setattr(_resources, "available_memory", lambda: None)
+    _resources.check_memory(10 ** 15, "x", "hint")  # unknown: not refused
 
 
 def test_check_array_label_and_result():

@@ -25,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from fwsens._resources import usable_cpus
 from fwsens._validation import check_bool, show
 from fwsens.model.core import Model, load_model
 from fwsens.model.inputs import Maneuver
-from fwsens.simulation.core import DEFAULT_N_OUT, BatchResult, _reduced, _validate_batch
+from fwsens.simulation.core import DEFAULT_N_OUT, BatchResult, reduce_chunks, validate_batch
 
 
 def final_yaw_rate(chunk: BatchResult) -> np.ndarray:
@@ -43,13 +44,13 @@ def _solve_chunk(model_name: str, variant: str, P: np.ndarray, speeds: np.ndarra
     # in errors as rows of the whole sweep (first_row on)
 
     model = load_model(model_name, variant)
-    req, chunk_size, threads = _validate_batch(model, P, speeds, steer, t, method, len(P), 1, variant="",
+    req, chunk_size, threads = validate_batch(model, P, speeds, steer, t, method, len(P), 1, variant="",
                                                **kwargs)
-    return _reduced(req, chunk_size, threads, reduce, first_row)
+    return reduce_chunks(req, chunk_size, threads, reduce, first_row)
 
 
 def _batch_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
-    """``kwargs`` of sweep as _validate_batch takes them: rtol, atol, n_out and the backend's options."""
+    """``kwargs`` of sweep as validate_batch takes them: rtol, atol, n_out and the backend's options."""
     for name in ("n_threads", "chunk_size", "variant", "reduce", "method"):
         if name in kwargs:
             raise ValueError(f"{name}: not an option of sweep's kwargs (chunks run one thread each on the workers; "
@@ -76,7 +77,7 @@ def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 
     from tqdm import tqdm
 
     batch_kwargs = _batch_kwargs(kwargs)
-    req, chunk_size, _ = _validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, 1,
+    req, chunk_size, _ = validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, 1,
                                          variant="", **batch_kwargs)
     if not callable(reduce):
         raise ValueError(f"reduce = {show(reduce)} is not callable; accepted a function of a BatchResult")
@@ -97,9 +98,8 @@ def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 
 
         own = None
         if client is None:
-            import os
 
-            n = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+            n = usable_cpus()
             own = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
             client = Client(own)
         elif isinstance(client, str):

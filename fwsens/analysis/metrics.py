@@ -277,7 +277,7 @@ def _constant_understeer(model: Model, b: np.ndarray, speed_kmh: float, K: float
 
 
 # ---- transient metrics -----------------------------------------------------------------------------------
-class _Trajectory:
+class Trajectory:
     """Cubic Hermite interpolant of the coupled solution ``y = [z, vec(S)]`` of a Result.
 
     The node slopes are the coupled RHS ``[f; A S + f_b]`` at the stored samples (input at its
@@ -415,7 +415,7 @@ def transient_metrics(result: Result, *, state: str = "r", floor: float | None =
     >>> round(m["overshoot"].value, 4), m["overshoot"].gradient.shape
     (0.0269, (6,))
     """
-    traj = _Trajectory(result)
+    traj = Trajectory(result)
     model = traj.model
     names = model.parameter_names
     i = _index(model.state_names, state, "state", model)
@@ -478,7 +478,7 @@ def transient_metrics(result: Result, *, state: str = "r", floor: float | None =
     return out
 
 
-def _locate_peak(traj: _Trajectory, i: int, sgn: float) -> tuple[float, np.ndarray] | None:
+def _locate_peak(traj: Trajectory, i: int, sgn: float) -> tuple[float, np.ndarray] | None:
     """(t_p, y(t_p)) of the largest ``sgn * x_i`` inside the run, or None if it is at an end."""
     t, x = traj.t, sgn * traj.y[:, i]
     n = len(t)

@@ -39,7 +39,7 @@ from scipy.optimize import brentq
 
 from fwsens import _core
 from fwsens.analysis.frequency import OUTPUT_UNITS, frequency_response, yaw_resonance
-from fwsens.analysis.metrics import Metric, _Trajectory, steady_state_metrics, transient_metrics
+from fwsens.analysis.metrics import Metric, Trajectory, steady_state_metrics, transient_metrics
 from fwsens.model.core import Model, ParamsLike
 from fwsens.model.inputs import SineWithDwell
 from fwsens.simulation.core import Result
@@ -84,7 +84,7 @@ def _interval(t: np.ndarray, tq: float) -> int:
     return min(max(k, 0), len(t) - 2)
 
 
-def _first_peak_after(traj: _Trajectory, i: int, t_from: float, sgn: float) -> float:
+def _first_peak_after(traj: Trajectory, i: int, t_from: float, sgn: float) -> float:
     """Time of the first local maximum of ``sgn * z_i`` after ``t_from`` (located as a zero of z_i')."""
     t = traj.t
 
@@ -128,7 +128,7 @@ def fmvss126(result: Result, *, heavy: bool = False) -> Rated:
     if result.t[-1] < cos + 1.75 or result.t[0] > bos:
         raise ValueError(f"the run covers [{result.t[0]:g}, {result.t[-1]:g}] s; FMVSS 126 needs [BOS, COS + 1.75 s]"
                          f" = [{bos:g}, {cos + 1.75:g}] s")
-    traj = _Trajectory(result)
+    traj = Trajectory(result)
     i = model.state_names.index("r")
     reversal = steer.t0 + 0.5 / steer.frequency_hz  # the steering wheel angle changes sign
     sgn = -float(np.sign(steer.amplitude_deg))  # the second lobe turns the other way
@@ -163,7 +163,7 @@ def fmvss126(result: Result, *, heavy: bool = False) -> Rated:
     return Rated(metrics, limits, verdicts, decisive, {"BOS": bos, "COS": cos, "yaw_rate_peak": tp})
 
 
-def _displacement(traj: _Trajectory, result: Result, t0: float, T: float, sign: float) -> Metric:
+def _displacement(traj: Trajectory, result: Result, t0: float, T: float, sign: float) -> Metric:
     """``Y(T) = int_t0^T (T - s) a_y(s) ds`` in the direction of the first steer, and its gradient."""
     model = result.model
     cap, b = model.capsule(), traj.b

@@ -5,14 +5,13 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, overload
 
 import numpy as np
 
-from fwsens import _validation
+from fwsens._resources import check_memory
 from fwsens._validation import Choice, Integer, Interval, real_array, show
 from fwsens.errors import SolverError
 from fwsens.model.core import Model, ParamsLike, load_model, speed_range
@@ -39,7 +38,7 @@ MAX_FRONT_WHEEL = np.pi / 2
 
 
 def _check_output_memory(n_t: int, n_y: int, what: str, hint: str) -> None:
-    _validation.check_memory(8 * n_t * n_y, f"{what}: the output of {n_t} times x {n_y} values", hint)
+    check_memory(8 * n_t * n_y, f"{what}: the output of {n_t} times x {n_y} values", hint)
 
 
 #: Generated output grids by (end time, n_out), checked (a run asks for the same few again and again).
@@ -358,20 +357,13 @@ def _detach(obj: Any, buf: np.ndarray) -> Any:
     return obj
 
 
-def _still_referenced(buf: np.ndarray) -> bool:
-    """True if anything but the caller's one name holds ``buf`` (a view kept by a reduction, in any object)."""
-    if not hasattr(sys, "getrefcount"):  # not CPython: assume it is
-        return True
-    return sys.getrefcount(buf) > 3  # the caller's name, this function's argument, getrefcount's argument
-
-
-def _reduced(req: _Request, chunk_size: int, n_threads: int, reduce: Callable[[BatchResult], Any],
+def reduce_chunks(req: _Request, chunk_size: int, n_threads: int, reduce: Callable[[BatchResult], Any],
              first_row: int = 0) -> list[Any]:
     """``reduce`` of each chunk of a validated batch; rows are named from ``first_row`` in errors.
 
-    Results never change when later chunks are solved: arrays that may share memory with the chunk
-    buffer are copied (inside dicts, lists, tuples and dataclasses too), and when a result holds the
-    buffer in any other way (a user object around a view) the next chunk gets a new buffer.
+    The chunk is valid during the call only: its buffer is reused for the next chunk. Arrays of the result that
+    may share memory with it are copied (inside dicts, lists, tuples and dataclasses too); see
+    :func:`simulate_batch` for what a reduction must copy itself.
     """
     n = req.params.shape[0]
     parts = []
@@ -382,9 +374,6 @@ def _reduced(req: _Request, chunk_size: int, n_threads: int, reduce: Callable[[B
             buf = np.empty((min(chunk_size, n), len(req.problem.t), req.model.n_y))
         chunk = _solve_rows(req, rows, buf[: rows.stop - start], n_threads, first_row)
         result = _detach(reduce(chunk), buf)
-        del chunk
-        if _still_referenced(buf):
-            buf = None
         parts.append(result)
     return parts
 
@@ -394,7 +383,7 @@ def threads_used(n_threads: int) -> int:
     return max(1, min(n_threads, _exact.default_threads()))
 
 
-def _validate_batch(model: Model | str, params: Any, speeds_kmh: Any, steer: Any, t: Any, method: Any,
+def validate_batch(model: Model | str, params: Any, speeds_kmh: Any, steer: Any, t: Any, method: Any,
                     chunk_size: Any, n_threads: Any, rtol: Any, atol: Any, n_out: Any, variant: str,
                     options: Mapping[str, Any], *, whole: bool = False) -> tuple[_Request, int, int]:
     """The validated batch, chunk size and threads; ``whole``: the whole output is allocated (memory checked)."""
@@ -407,11 +396,11 @@ def _validate_batch(model: Model | str, params: Any, speeds_kmh: Any, steer: Any
         threads = threads_used(Integer(1, MAX_THREADS).check(n_threads, "n_threads"))
     n, n_t, n_y = req.params.shape[0], len(req.problem.t), req.model.n_y
     if whole:
-        _validation.check_memory(8 * n * n_t * n_y, f"simulate_batch: the output of {n} vehicles x {n_t} times x "
+        check_memory(8 * n * n_t * n_y, f"simulate_batch: the output of {n} vehicles x {n_t} times x "
                                  f"{n_y} values", "pass reduce= (memory bounded by one chunk) or use iter_batch")
     else:
         rows = min(chunk_size, n)
-        _validation.check_memory(8 * rows * n_t * n_y, f"chunk_size = {chunk_size}: one chunk of {rows} vehicles x "
+        check_memory(8 * rows * n_t * n_y, f"chunk_size = {chunk_size}: one chunk of {rows} vehicles x "
                                  f"{n_t} times x {n_y} values", "lower chunk_size")
     return req, chunk_size, threads
 
@@ -457,7 +446,7 @@ def iter_batch(
     >>> [rows.stop for rows, _ in fwsens.iter_batch(m, P, 80, StepSteer(), chunk_size=2)]
     [2, 3]
     """
-    req, chunk_size, threads = _validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, n_threads,
+    req, chunk_size, threads = validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, n_threads,
                                                rtol, atol, n_out, variant, options)
     return _chunks(req, chunk_size, threads)
 
@@ -538,11 +527,12 @@ def simulate_batch(
     unspecified, but for a :class:`fwsens.BatchSolverError` (cvodes): its
     ``rows`` are NaN and every other row is solved. With ``reduce`` calls it on each
     chunk and returns the list of its results, so memory stays bounded by one
-    chunk. A result is never changed by later chunks: arrays that share memory
-    with the chunk are copied, inside dicts, lists, tuples and dataclasses
-    too, and a result that keeps the chunk's buffer in any other way (an
-    object around a view) makes the next chunk use a new buffer. Arguments as
-    for :func:`iter_batch`.
+    chunk. The chunk is valid during the call only (its buffer is reused for
+    the next chunk): arrays in what ``reduce`` returns that share memory with
+    the chunk are copied, inside dicts, lists, tuples, named tuples and
+    dataclasses too; a reduction that keeps a view of the chunk in any other
+    object (a class of your own that is not a dataclass) must copy it itself.
+    Arguments as for :func:`iter_batch`.
 
     Examples
     --------
@@ -553,7 +543,7 @@ def simulate_batch(
     >>> fwsens.simulate_batch(m, P, [20, 40, 60, 80], StepSteer(), 3.0).sensitivities.shape
     (4, 301, 2, 6)
     """
-    req, chunk_size, threads = _validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, n_threads,
+    req, chunk_size, threads = validate_batch(model, params, speeds_kmh, steer, t, method, chunk_size, n_threads,
                                                rtol, atol, n_out, variant, options,
                                                whole=reduce is None and out is None)
     if reduce is not None:
@@ -561,7 +551,7 @@ def simulate_batch(
             raise ValueError("out: accepted only without reduce (with reduce, memory is one reused chunk buffer)")
         if not callable(reduce):
             raise ValueError(f"reduce = {show(reduce)} is not callable; accepted a function of a BatchResult or None")
-        return _reduced(req, chunk_size, threads, reduce)
+        return reduce_chunks(req, chunk_size, threads, reduce)
     n, shape = req.params.shape[0], (req.params.shape[0], len(req.problem.t), req.model.n_y)
     if out is None:
         out = np.empty(shape)

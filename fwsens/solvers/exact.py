@@ -15,13 +15,13 @@ propagator computed when it is taken - the same numbers, more time.
 
 from __future__ import annotations
 
-import os
 import threading
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from fwsens import _core
+from fwsens._resources import usable_cpus
 from fwsens.model.core import Model
 from fwsens.model.inputs import evaluate_table
 from fwsens.solvers.base import Backend, Options, Problem, Solution, check_finite, snap_to_outputs
@@ -111,7 +111,7 @@ def _make_plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray)
 
 def default_threads() -> int:
     """The CPUs this process may run on (its affinity mask), at least 1."""
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+    return usable_cpus()
 
 
 _PROPAGATOR_BYTES: dict[tuple[int, int, int], int] = {}  # by (n_z, n_b, n_u): the bytes of one stored propagator

@@ -30,7 +30,7 @@ import numpy as np
 import fwsens
 from fwsens._validation import Choice, Integer, Interval, Text
 from fwsens.app.cli.runner import out_path, reported_warnings
-from fwsens.app.io.config import ConfigError, _maneuver, _Section, model_of, output_of, read_toml, vehicle_of
+from fwsens.app.io.config import ConfigError, Section, maneuver_of, model_of, output_of, read_toml, vehicle_of
 from fwsens.app.io.outputs import atomic_directory, naming, write_table
 from fwsens.inference import identify, measurements
 from fwsens.inference.measurements import UNITS, DataError, Experiment, Run
@@ -50,14 +50,14 @@ def _opened(path: Path, tables: tuple[str, ...],
     """A configuration read, its top-level keys checked (model, vehicle, output and ``tables``), its model
     loaded and its [vehicle] validated: (data, text, model name, model, design variables, preset)."""
     data, text = read_toml(path)
-    top = _Section("", data, str(path))
+    top = Section("", data, str(path))
     top.check_keys(("model", "vehicle", *tables, "output"))
     model_name, model = model_of(top, data, path.parent)
     _, params, preset, _ = vehicle_of(data, str(path), model, speed_key)
     return data, text, model_name, model, params, preset
 
 
-def _names(sec: _Section, key: str, accepted: Sequence[str], default: Any = None) -> tuple[str, ...]:
+def _names(sec: Section, key: str, accepted: Sequence[str], default: Any = None) -> tuple[str, ...]:
     v = sec.data.get(key, default)
     if v is None:
         raise ConfigError(f"{sec.prefix} {key} is missing; accepted a list of {Choice(tuple(accepted))}")
@@ -74,17 +74,17 @@ def _names(sec: _Section, key: str, accepted: Sequence[str], default: Any = None
     return out
 
 
-def _tables(data: dict[str, Any], key: str, fname: str) -> list[_Section]:
+def _tables(data: dict[str, Any], key: str, fname: str) -> list[Section]:
     v = data.get(key)
     if not isinstance(v, list) or not v or not all(isinstance(x, dict) for x in v):
         raise ConfigError(f"{fname}: [[{key}]] is missing or not a list of tables; accepted one [[{key}]] table "
                           "per run")
     if len(v) > MAX_RUNS:
         raise ConfigError(f"{fname}: {len(v)} [[{key}]] tables; accepted at most {MAX_RUNS}")
-    return [_Section(f"[[{key}]] {k + 1}", x, fname) for k, x in enumerate(v)]
+    return [Section(f"[[{key}]] {k + 1}", x, fname) for k, x in enumerate(v)]
 
 
-def _method(sec: _Section, model: Any) -> tuple[str, float, float]:
+def _method(sec: Section, model: Any) -> tuple[str, float, float]:
     method = resolve_method(sec.value("method", Choice(method_choices()), AUTO), model)
     if method == "exact" and not model.linear:
         raise sec.fail("method", method, f"an integrator ({', '.join(INTEGRATORS)}) for the nonlinear model "
@@ -120,7 +120,7 @@ def load_synth_config(path: str | Path) -> SynthConfig:
     path = Path(path)
     data, text, model_name, model, params, preset = _opened(path, ("synth", "run", "fit"), "[[run]] speed_kmh")
     fname, base = str(path), path.parent
-    syn = _Section("[synth]", data.get("synth", {}), fname)
+    syn = Section("[synth]", data.get("synth", {}), fname)
     syn.check_keys(("seed", "sample_rate_hz", "t_end", "channels", "method", "rtol", "atol"))
     seed = syn.value("seed", Integer(0, 2**63 - 1), 0)
     rate = syn.value("sample_rate_hz", Interval(0, 1e5, upper_open=False, unit="Hz"), 100.0)
@@ -131,7 +131,7 @@ def load_synth_config(path: str | Path) -> SynthConfig:
         raise syn.fail("t_end", t_end, "at least 3 samples per run", f" at {rate:g} Hz")
     method, _, _ = _method(syn, model)
     kinds = measurements.channel_kinds(model)
-    ch = _Section("[synth] channels", syn.data.get("channels", {"r": {"noise": 0.002}}), fname)
+    ch = Section("[synth] channels", syn.data.get("channels", {"r": {"noise": 0.002}}), fname)
     if not ch.data:
         raise ConfigError(f"{fname}: [synth] channels is empty; accepted channels of {', '.join(kinds)}")
     noise: dict[str, float] = {}
@@ -143,7 +143,7 @@ def load_synth_config(path: str | Path) -> SynthConfig:
                               f"{', '.join(kinds)} (or the aliases {', '.join(measurements.ALIASES)})")
         if name in noise:
             raise ConfigError(f"{fname}: [synth] channels {given!r}: {name} appears twice; accepted each channel once")
-        sec = _Section(f"[synth] channels.{given}", ch.data[given], fname)
+        sec = Section(f"[synth] channels.{given}", ch.data[given], fname)
         sec.check_keys(("noise", "unit"))
         unit = sec.value("unit", Choice(tuple(UNITS[kinds[name]])), kinds[name])
         noise[name] = sec.value("noise", Interval(0, unit=unit))
@@ -153,7 +153,7 @@ def load_synth_config(path: str | Path) -> SynthConfig:
         sec.check_keys(("speed_kmh", "maneuver", "label"))
 
         speed = sec.value("speed_kmh", speed_range(model))
-        man = _maneuver(_Section(f"{sec.where} maneuver", sec.data.get("maneuver", {}), fname), base)
+        man = maneuver_of(Section(f"{sec.where} maneuver", sec.data.get("maneuver", {}), fname), base)
         label = sec.value("label", Text(), f"run-{k + 1}")
         if not label or any(c in label for c in "/\\\0") or label.startswith("."):
             raise sec.fail("label", label, "a file name without /, \\ or a leading dot")
@@ -257,7 +257,7 @@ def _design(data: dict[str, Any], fname: str, base: Path, model: Any, free: Sequ
     if "design" not in data:
         return None
 
-    sec = _Section("[design]", data["design"], fname)
+    sec = Section("[design]", data["design"], fname)
     sec.check_keys(("criterion", "target", "candidates"))
     criterion = sec.value("criterion", Choice(("D", "A", "target")), "D")
     target = sec.value("target", Choice(tuple(free)), None)
@@ -271,10 +271,10 @@ def _design(data: dict[str, Any], fname: str, base: Path, model: Any, free: Sequ
         raise sec.fail("candidates", f"{len(cands)} candidates", f"at most {MAX_RUNS}")
     out = []
     for k, c in enumerate(cands):
-        cs = _Section(f"[design] candidates[{k}]", c, fname)
+        cs = Section(f"[design] candidates[{k}]", c, fname)
         cs.check_keys(("speed_kmh", "maneuver"))
         speed = cs.value("speed_kmh", speed_range(model))
-        man = (_maneuver(_Section(f"{cs.where} maneuver", c["maneuver"], fname), base) if "maneuver" in c
+        man = (maneuver_of(Section(f"{cs.where} maneuver", c["maneuver"], fname), base) if "maneuver" in c
                else None)
         out.append((float(speed), man))
     return DesignConfig(criterion, target, tuple(out))
@@ -286,7 +286,7 @@ def load_fit_config(path: str | Path) -> FitConfig:
     path = Path(path)
     data, text, model_name, model, params, preset = _opened(path, ("fit", "data", "design"), "[[data]] speed_kmh")
     fname, base = str(path), path.parent
-    fit = _Section("[fit]", data.get("fit", {}), fname)
+    fit = Section("[fit]", data.get("fit", {}), fname)
     fit.check_keys(("free", "bounds", "profile", "confidence", "method", "rtol", "atol"))
     names = model.parameter_names
     free = _names(fit, "free", names)
@@ -296,7 +296,7 @@ def load_fit_config(path: str | Path) -> FitConfig:
     profile = _names(fit, "profile", free, [])
     confidence = fit.value("confidence", Interval(0.5, 1, lower_open=False), 0.95)
     method, rtol, atol = _method(fit, model)
-    bsec = _Section("[fit] bounds", fit.data.get("bounds", {}), fname)
+    bsec = Section("[fit] bounds", fit.data.get("bounds", {}), fname)
     bounds: dict[str, tuple[float, float]] = {}
     for n, pair in bsec.data.items():
         if n not in free:

@@ -26,9 +26,9 @@ from fwsens.app.io.config import (
     MAX_SAMPLES,
     MAX_T_END,
     ConfigError,
-    _maneuver,
-    _Section,
+    Section,
     _speeds,
+    maneuver_of,
     model_of,
     output_of,
     preset_values,
@@ -113,13 +113,13 @@ def parse_optimize_config(data: dict[str, Any], *, fname: str = "config", base: 
     """Validate a parsed TOML document (see the module docstring)."""
 
     base = base or Path.cwd()
-    top = _Section("", data, fname)
+    top = Section("", data, fname)
     top.check_keys(("model", "vehicle", "optimize", "maneuver", "run", "constraints", "output"))
     model_name, model = model_of(top, data, base)  # as fwsens run: a shipped model, or a model file
     names = model.parameter_names
     _, params, preset, _ = vehicle_of(data, fname, model, "[run] speeds_kmh or [[run]] speed_kmh")
 
-    opt = _Section("[optimize]", data.get("optimize", {}), fname)
+    opt = Section("[optimize]", data.get("optimize", {}), fname)
     opt.check_keys(("free", "start", "bounds", "objective", "method", "gradient", "fixed_wheelbase", "max_iter",
                     "tol"))
     if "free" not in opt.data:
@@ -131,11 +131,11 @@ def parse_optimize_config(data: dict[str, Any], *, fname: str = "config", base: 
                        f" with free = {list(free)}")
     start = None
     if "start" in opt.data:
-        st = _Section("[optimize] start", opt.data["start"], fname)
+        st = Section("[optimize] start", opt.data["start"], fname)
         st.check_keys(free)
         start = {n: st.value(n, model.parameters[names.index(n)].interval) for n in st.data}
     bounds: dict[str, tuple[float, float]] = {}
-    bd = _Section("[optimize] bounds", opt.data.get("bounds", {}), fname)
+    bd = Section("[optimize] bounds", opt.data.get("bounds", {}), fname)
     bd.check_keys(free)
     for n in free:
         q = model.parameters[names.index(n)]
@@ -172,7 +172,7 @@ def parse_optimize_config(data: dict[str, Any], *, fname: str = "config", base: 
     objective = _objective(opt, model, params, fname)
 
     runs = _runs(data, model, speed_range(model), fname, base)
-    run_sec = _Section("[run]", data["run"], fname) if isinstance(data.get("run"), dict) else None
+    run_sec = Section("[run]", data["run"], fname) if isinstance(data.get("run"), dict) else None
     sim = run_sec.data if run_sec is not None else {}
     sim_method = resolve_method(run_sec.value("method", Choice(method_choices()), AUTO) if run_sec else AUTO, model)
     try:
@@ -186,14 +186,14 @@ def parse_optimize_config(data: dict[str, Any], *, fname: str = "config", base: 
                 raise ConfigError(f"{fname}: [optimize] objective[{k}] name = {t.name!r} is a transient metric of "
                                   f"a step steer; accepted step-steer runs, got {bad.steer.describe()}")
 
-    cons_sec = _Section("[constraints]", data.get("constraints", {}), fname)
+    cons_sec = Section("[constraints]", data.get("constraints", {}), fname)
     cons_sec.check_keys(("stability_margin",) + metrics.STEADY_METRICS)
     constraints: list[Any] = []
     if "stability_margin" in cons_sec.data:
         constraints.append(Stability(cons_sec.value("stability_margin", Interval(0, lower_open=False, unit="1/s"))))
     for name in metrics.STEADY_METRICS:
         if name in cons_sec.data:
-            constraints.append(_metric_bound(_Section(f"[constraints] {name}", cons_sec.data[name], fname), name,
+            constraints.append(_metric_bound(Section(f"[constraints] {name}", cons_sec.data[name], fname), name,
                                              speed_range(model)))
     if constraints and method not in ("SLSQP", "trust-constr"):
         raise opt.fail("method", method, "'SLSQP' or 'trust-constr' with [constraints]", " handles bounds only")
@@ -231,7 +231,7 @@ def _is_step(steer: Maneuver) -> bool:
     return isinstance(steer, StepSteer)
 
 
-def _objective(opt: _Section, model: Any, params: dict[str, float], fname: str) -> tuple[Any, ...]:
+def _objective(opt: Section, model: Any, params: dict[str, float], fname: str) -> tuple[Any, ...]:
     raw = opt.data.get("objective", "sideslip-rms")
     if isinstance(raw, str):
         if raw not in OBJECTIVE_NAMES:
@@ -244,7 +244,7 @@ def _objective(opt: _Section, model: Any, params: dict[str, float], fname: str) 
     terms: list[Any] = []
     states = Choice(model.state_names)
     for k, entry in enumerate(raw):
-        sec = _Section(f"[optimize] objective[{k}]", entry, fname)
+        sec = Section(f"[optimize] objective[{k}]", entry, fname)
         kind = sec.value("kind", Choice(OBJECTIVE_KINDS))
         weight = sec.value("weight", Interval(0), 1.0)
         if kind == "rms":
@@ -267,7 +267,7 @@ def _objective(opt: _Section, model: Any, params: dict[str, float], fname: str) 
     return tuple(terms)
 
 
-def _reference(sec: _Section, model: Any, params: dict[str, float], fname: str) -> Any:
+def _reference(sec: Section, model: Any, params: dict[str, float], fname: str) -> Any:
     if "reference_times" in sec.data or "reference_values" in sec.data:
         if "reference" in sec.data or "reference_model" in sec.data:
             raise sec.fail("reference", sec.data.get("reference"), "either reference (a vehicle) or "
@@ -289,7 +289,7 @@ def _reference(sec: _Section, model: Any, params: dict[str, float], fname: str) 
         if other.state_names != model.state_names:
             raise sec.fail("reference_model", other.name, f"a model with states {', '.join(model.state_names)}",
                            f" has states {', '.join(other.state_names)}")
-    ref = _Section(f"{sec.where} reference", sec.data.get("reference", {}), fname)
+    ref = Section(f"{sec.where} reference", sec.data.get("reference", {}), fname)
     ref.check_keys(("preset",) + other.parameter_names)
     values = {k: v for k, v in params.items() if k in other.parameter_names} if other is model else dict(other.nominal)
     if "preset" in ref.data:
@@ -303,7 +303,7 @@ def _reference(sec: _Section, model: Any, params: dict[str, float], fname: str) 
     return values if other is model else (other, values)
 
 
-def _metric_bound(sec: _Section, name: str, speed: Interval) -> MetricBound:
+def _metric_bound(sec: Section, name: str, speed: Interval) -> MetricBound:
     sec.check_keys(("lower", "upper", "speeds_kmh"))
     lo = sec.value("lower", Interval(), None)
     hi = sec.value("upper", Interval(), None)
@@ -324,14 +324,14 @@ def _runs(data: dict[str, Any], model: Any, speed: Interval, fname: str, base: P
             raise ConfigError(f"{fname}: [[run]] is empty; accepted at least one run")
         runs = []
         for k, entry in enumerate(raw):
-            sec = _Section(f"[[run]] {k}", entry, fname)
+            sec = Section(f"[[run]] {k}", entry, fname)
             sec.check_keys(("speed_kmh", "weight", "t_end", "n_out", "maneuver"))
-            msec = _Section(f"[[run]] {k} maneuver", entry.get("maneuver", data.get("maneuver", {})), fname)
-            runs.append(Run(sec.value("speed_kmh", speed), _maneuver(msec, base), sec.value("t_end", t_range, 3.0),
+            msec = Section(f"[[run]] {k} maneuver", entry.get("maneuver", data.get("maneuver", {})), fname)
+            runs.append(Run(sec.value("speed_kmh", speed), maneuver_of(msec, base), sec.value("t_end", t_range, 3.0),
                             sec.value("n_out", n_range, 301), sec.value("weight", Interval(0), 1.0)))
         samples = sum(r.n_out for r in runs)
     else:
-        sec = _Section("[run]", raw, fname)
+        sec = Section("[run]", raw, fname)
         sec.check_keys(("speeds_kmh", "weights", "t_end", "n_out", "method", "rtol", "atol"))
         speeds = _speeds(sec, speed)
         t_end = sec.value("t_end", t_range, 3.0)
@@ -344,7 +344,7 @@ def _runs(data: dict[str, Any], model: Any, speed: Interval, fname: str, base: P
             w = [Interval(0).check(x, f"weights[{k}]") for k, x in enumerate(weights)]
         except ValueError as exc:
             raise sec.error(exc) from None
-        man = _maneuver(_Section("[maneuver]", data.get("maneuver", {}), fname), base)
+        man = maneuver_of(Section("[maneuver]", data.get("maneuver", {}), fname), base)
         runs = [Run(v, man, t_end, n_out, wk) for v, wk in zip(speeds, w)]
         samples = n_out * len(runs)
     if samples > MAX_SAMPLES:

@@ -118,7 +118,7 @@ class RunConfig:
 _MISSING = object()
 
 
-class _Section:
+class Section:
     """One table of the file; its values are checked by the validators of :mod:`fwsens._validation`."""
 
     def __init__(self, where: str, data: Any, fname: str):
@@ -164,11 +164,11 @@ class _Section:
         return entries
 
 
-def _speeds(sec: _Section, speed: Interval) -> tuple[float, ...]:
+def _speeds(sec: Section, speed: Interval) -> tuple[float, ...]:
     key = "speeds_kmh"
     v = sec.data.get(key, [20, 40, 60, 80, 100, 120])
     if isinstance(v, dict):
-        sub = _Section(f"{sec.where} speeds_kmh", v, sec.fname)
+        sub = Section(f"{sec.where} speeds_kmh", v, sec.fname)
         sub.check_keys(("start", "stop", "step"))
         start = sub.value("start", speed)
         stop = sub.value("stop", speed)
@@ -195,7 +195,7 @@ def _speeds(sec: _Section, speed: Interval) -> tuple[float, ...]:
     return tuple(out)
 
 
-def _maneuver(sec: _Section, base: Path) -> Maneuver:
+def maneuver_of(sec: Section, base: Path) -> Maneuver:
     d = dict(sec.data)
     kind = d.get("kind", "step")
     # a config names the amplitude of a sine like the angle of a step
@@ -220,14 +220,14 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
     """Validate a parsed TOML document (see the module docstring)."""
 
     base = base or Path.cwd()
-    top = _Section("", data, fname)
+    top = Section("", data, fname)
     top.check_keys(("model", "vehicle", "maneuver", "run", "output"))
     model_name, model = model_of(top, data, base)
     veh, params, preset, base_params = vehicle_of(data, fname, model, "[run] speeds_kmh")
 
-    man = _maneuver(_Section("[maneuver]", data.get("maneuver", {}), fname), base)
+    man = maneuver_of(Section("[maneuver]", data.get("maneuver", {}), fname), base)
 
-    run = _Section("[run]", data.get("run", {}), fname)
+    run = Section("[run]", data.get("run", {}), fname)
     run.check_keys(("speeds_kmh", "t_end", "n_out", "method", "design_variables", "rtol", "atol"))
     try:
         speed = speed_range(model)
@@ -258,7 +258,7 @@ def parse_config(data: dict[str, Any], *, fname: str = "config", base: Path | No
                      out_dir, formats, fname, data)
 
 
-def model_of(top: _Section, data: dict[str, Any], base: Path) -> tuple[str, Any]:
+def model_of(top: Section, data: dict[str, Any], base: Path) -> tuple[str, Any]:
     """The ``model`` key: a shipped or user model's name, or a model file beside the configuration."""
 
     raw_model = data.get("model", "bicycle_fws")
@@ -276,9 +276,9 @@ def model_of(top: _Section, data: dict[str, Any], base: Path) -> tuple[str, Any]
 
 
 def vehicle_of(data: dict[str, Any], fname: str, model: Any,
-               speed_key: str) -> tuple[_Section, dict[str, float], str | None, dict[str, float]]:
+               speed_key: str) -> tuple[Section, dict[str, float], str | None, dict[str, float]]:
     """The ``[vehicle]`` table: (section, design variables, preset, the preset's values before the table's)."""
-    veh = _Section("[vehicle]", data.get("vehicle", {}), fname)
+    veh = Section("[vehicle]", data.get("vehicle", {}), fname)
     names = model.parameter_names
     if "V" in veh.data:
         raise ConfigError(f"{fname}: [vehicle] V: the speed is set by {speed_key}")
@@ -300,7 +300,7 @@ def vehicle_of(data: dict[str, Any], fname: str, model: Any,
 def output_of(data: dict[str, Any], fname: str, base: Path, default_dir: str, accepted: tuple[str, ...],
               default_formats: tuple[str, ...]) -> tuple[Path, tuple[str, ...]]:
     """The ``[output]`` table: the directory (relative to the configuration) and the formats."""
-    out = _Section("[output]", data.get("output", {}), fname)
+    out = Section("[output]", data.get("output", {}), fname)
     out.check_keys(("dir", "formats"))
     out_name = out.value("dir", Text(), default_dir)
     if not out_name:
@@ -311,7 +311,7 @@ def output_of(data: dict[str, Any], fname: str, base: Path, default_dir: str, ac
     return out_dir, out.string_list("formats", default_formats, accepted)
 
 
-def _check_finite_vehicle(veh: _Section, model: Any, params: dict[str, float], base: dict[str, float],
+def _check_finite_vehicle(veh: Section, model: Any, params: dict[str, float], base: dict[str, float],
                           speeds: tuple[float, ...]) -> None:
     """The vehicle's matrices are finite at every speed; else the design variable that makes them overflow."""
 

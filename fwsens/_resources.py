@@ -1,0 +1,69 @@
+"""What this machine gives a computation: the CPUs this process may use and the memory a new allocation can
+take (cgroup limits included); the checks that refuse a request larger than the memory."""
+
+from __future__ import annotations
+
+import os
+
+from fwsens._validation import format_bytes
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask, else the machine's count), at least 1."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+#: Allocations below this many bytes are not checked against the available memory (reading it costs time).
+MEMORY_CHECK_FROM = 64 * 2 ** 20
+
+
+def _cgroup_headroom() -> int | None:
+    """Bytes the cgroup (v2) of this process may still allocate, None without a limit."""
+    try:
+        with open("/sys/fs/cgroup/memory.max") as f:
+            limit = f.read().strip()
+        if limit == "max":
+            return None
+        with open("/sys/fs/cgroup/memory.current") as f:
+            return max(0, int(limit) - int(f.read().strip()))
+    except (OSError, ValueError):
+        return None
+
+
+def available_memory() -> int | None:
+    """Bytes of memory a new allocation can use without swapping, None where unknown.
+
+    ``MemAvailable`` of ``/proc/meminfo`` (else the free physical pages from ``os.sysconf``), and at most
+    the headroom of the process's cgroup.
+    """
+    avail: int | None = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            avail = None
+    headroom = _cgroup_headroom()
+    if headroom is not None:
+        avail = headroom if avail is None else min(avail, headroom)
+    return avail
+
+
+def check_memory(nbytes: int, what: str, hint: str) -> None:
+    """ValueError if ``nbytes`` exceed the available memory: ``"{what} needs X, more than the Y of memory
+    available; {hint}"``. Small sizes (below MEMORY_CHECK_FROM) and an unknown availability pass."""
+    if nbytes < MEMORY_CHECK_FROM:
+        return
+    avail = available_memory()
+    if avail is not None and nbytes > avail:
+        raise ValueError(f"{what} needs {format_bytes(nbytes)}, more than the {format_bytes(avail)} of memory "
+                         f"available; {hint}")
