@@ -26,12 +26,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 import fwsens
 from fwsens._validation import Choice, Integer, Interval, Text
 from fwsens.app.cli.runner import out_path, reported_warnings
 from fwsens.app.io.config import ConfigError, Section, maneuver_of, model_of, output_of, read_toml, vehicle_of
-from fwsens.app.io.outputs import atomic_directory, naming, write_table
+from fwsens.app.io.outputs import atomic_directory, markdown_table, naming, write_table
 from fwsens.inference import identify, measurements
 from fwsens.inference.measurements import UNITS, DataError, Experiment, Run
 from fwsens.model.core import load_model, speed_range
@@ -187,41 +188,20 @@ def write_synth(cfg: SynthConfig, directory: Path) -> list[str]:
     return written + ["truth.json", "synth.toml", "fit.toml"]
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(f"{v!r}")  # pragma: no cover - TOML from tomllib has no other types
-
-
 def _fit_toml(cfg: SynthConfig) -> str:
     """A fit configuration for the synthesized data: start from the preset (or nominal) vehicle, fit [fit] free
     (default every design variable but the mass, which lateral data cannot separate from I, Kf and Kr)."""
-
     model = load_model(cfg.model)
     fit = dict(cfg.fit)
     fit.setdefault("free", [n for n in model.parameter_names if n != "m"])
-    lines = [f"# fit of the runs written by fwsens synth {Path(cfg.source).name}; the truth is in truth.json",
-             f"model = {_toml_value(cfg.model)}", "", "[vehicle]  # start values of the free variables, values of "
-             "the fixed ones"]
-    if cfg.preset:
-        lines.append(f"preset = {_toml_value(cfg.preset)}")
     free = fit["free"] if isinstance(fit["free"], list) else [fit["free"]]
-    for n in model.parameter_names:  # the fixed ones at their true values (a user would measure them)
-        if n not in free:
-            lines.append(f"{n} = {_toml_value(cfg.params[n])}")
-    lines += ["", "[fit]"] + [f"{k} = {_toml_value(v)}" for k, v in fit.items()]
-    for label in cfg.labels:
-        lines += ["", "[[data]]", f"file = {_toml_value(label + '.csv')}"]
-    lines += ["", "[output]", 'dir = "fit-out"', ""]
-    return "\n".join(lines)
+    vehicle: dict[str, Any] = {"preset": cfg.preset} if cfg.preset else {}
+    # the fixed ones at their true values (a user would measure them)
+    vehicle.update({n: cfg.params[n] for n in model.parameter_names if n not in free})
+    doc = {"model": cfg.model, "vehicle": vehicle, "fit": fit, "data": [{"file": f"{label}.csv"} for label in cfg.labels],
+           "output": {"dir": "fit-out"}}
+    return (f"# fit of the runs written by fwsens synth {Path(cfg.source).name}; the truth is in truth.json\n"
+            "# [vehicle]: start values of the free variables, values of the fixed ones\n" + tomli_w.dumps(doc))
 
 
 # ---- fwsens fit --------------------------------------------------------------------------------------------------
@@ -461,12 +441,10 @@ def design_lines(outcome: FitOutcome, cfg: FitConfig) -> list[str]:
             "(A-optimal)", "target": f"the confidence interval of {d.target}"}[d.criterion]
     out = ["", "## Which run to add", "", f"Candidates ranked by {what}, each measured like the first run; relative "
            "95 % half-widths with it added (first row: the runs fitted):", "",
-           "| rank | candidate | " + " | ".join(fit.free) + " |", "|---|---|" + "---|" * len(fit.free)]
-    frame = design_table(outcome, cfg)
-    for row in frame.to_dict("records"):
-        out.append(f"| {row['rank'] or '-'} | {row['candidate']} | "
-                   + " | ".join(f"{100 * row[f'half_width_{n}']:.3g} %" for n in fit.free) + " |")
-    return out
+           ]
+    rows = [[row["rank"] or "-", row["candidate"], *(f"{100 * row[f'half_width_{n}']:.3g} %" for n in fit.free)]
+            for row in design_table(outcome, cfg).to_dict("records")]
+    return out + markdown_table(["rank", "candidate", *fit.free], rows).splitlines()
 
 
 def residuals_table(fit: Any) -> Any:
@@ -494,34 +472,33 @@ def summary_lines(fit: Any, head: Sequence[str]) -> list[str]:
            f"chi2 = {fit.chi2:.6g} for {fit.dof} degrees of freedom (chi2/dof = {fit.reduced_chi2:.4g}); "
            f"{fit.solves} model solves ({fit.nfev} residual and {fit.njev} Jacobian evaluations, Jacobian from "
            f"{'the exact DDM sensitivities' if fit.jacobian == 'ddm' else 'finite differences'}); "
-           f"{'converged' if fit.success else 'NOT converged'}: {fit.message}", "",
-           f"| parameter | unit | start | estimate | std. error | {pct} interval"
-           + (" | profile interval |" if fit.profiles else " |"),
-           "|---|---|---|---|---|---|" + ("---|" if fit.profiles else "")]
+           f"{'converged' if fit.success else 'NOT converged'}: {fit.message}", ""]
+    rows = []
     for n in fit.free:
         p = fit.profiles.get(n)
-        row = (f"| {n} | {units[n]} | {fit.start[n]:.6g} | {fit.estimates[n]:.6g} | {fit.std_errors[n]:.3g} "
-               f"({100 * fit.std_errors[n] / abs(fit.estimates[n]):.3g} %) | [{fit.ci_lower[n]:.6g}, "
-               f"{fit.ci_upper[n]:.6g}] |")
-        if fit.profiles:
-            row += f" [{p.lower:.6g}, {p.upper:.6g}] |" if p else " - |"
-        out.append(row)
+        rows.append([n, units[n], f"{fit.start[n]:.6g}", f"{fit.estimates[n]:.6g}",
+                     f"{fit.std_errors[n]:.3g} ({100 * fit.std_errors[n] / abs(fit.estimates[n]):.3g} %)",
+                     f"[{fit.ci_lower[n]:.6g}, {fit.ci_upper[n]:.6g}]"]
+                    + ([f"[{p.lower:.6g}, {p.upper:.6g}]" if p else "-"] if fit.profiles else []))
+    out += markdown_table(["parameter", "unit", "start", "estimate", "std. error", f"{pct} interval"]
+                          + (["profile interval"] if fit.profiles else []), rows).splitlines()
     limited = [f"{n} in [{lo:.6g}, {hi:.6g}]" for n, (lo, hi) in fit.bounds.items()
                if math.isfinite(hi) or lo > 1e-6 * abs(fit.start[n])]
     out += ["", "Bounds used (the given ones within each variable's physical range): "
             + (", ".join(limited) if limited else "only the physical ranges") + "."]
     noise = ("estimated from the residuals (intervals from Student's t)" if fit.noise_estimated
              else "as given (intervals from the normal distribution)")
-    out += ["", f"Noise levels {noise}.", "", "## Residuals", "",
-            "| run | channel | unit | n | mean | rms | noise | rms / noise | lag-1 autocorrelation |",
-            "|---|---|---|---|---|---|---|---|---|"]
+    out += ["", f"Noise levels {noise}.", "", "## Residuals", ""]
     shown = {(r.source or f"run {k + 1}", c): r.units.get(c, "") for k, r in enumerate(fit.runs) for c in r.units}
+    rows = []
     for c in fit.channels:
         unit = shown.get((c.run, c.channel)) or measurements.si_unit(fit.model, c.channel)
         f = measurements.unit_factor(unit)
         est = " (estimated)" if c.sigma_estimated else ""
-        out.append(f"| {c.run} | {c.channel} | {unit} | {c.n} | {c.mean / f:.3g} | {c.rms / f:.3g} | "
-                   f"{c.sigma / f:.3g}{est} | {c.normalized_rms:.3g} | {c.autocorrelation:.3g} |")
+        rows.append([c.run, c.channel, unit, c.n, f"{c.mean / f:.3g}", f"{c.rms / f:.3g}", f"{c.sigma / f:.3g}{est}",
+                     f"{c.normalized_rms:.3g}", f"{c.autocorrelation:.3g}"])
+    out += markdown_table(["run", "channel", "unit", "n", "mean", "rms", "noise", "rms / noise",
+                           "lag-1 autocorrelation"], rows).splitlines()
     strong = [(a, b, fit.correlation[i, j]) for i, a in enumerate(fit.free) for j, b in enumerate(fit.free)
               if i < j and abs(fit.correlation[i, j]) >= 0.9]
     out += ["", "## Identifiability", "", f"Before the fit: {fit.before.describe()}.", "",

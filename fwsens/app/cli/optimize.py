@@ -35,7 +35,7 @@ from fwsens.app.io.config import (
     read_toml,
     vehicle_of,
 )
-from fwsens.app.io.outputs import atomic_directory, naming, write_table
+from fwsens.app.io.outputs import atomic_directory, markdown_table, naming, write_table
 from fwsens.app.products import figures as plots
 from fwsens.inference.optimize import (
     GRADIENTS,
@@ -499,11 +499,10 @@ def summary_markdown(cfg: OptimizeConfig, res: OptimizationResult, prov: Provena
     """``summary.md``: the problem, the optimum, the active constraints, the sensitivities, the files."""
     kkt = res.kkt()
     lines = [f"# fwsens optimize: {Path(cfg.source).name}", ""] + [f"- {line}" for line in prov.lines()] + [""]
-    lines += ["## Optimum", "", "| variable | unit | start | optimum | lower | upper | dJ/dx |",
-              "|---|---|---|---|---|---|---|"]
-    for _, r in tables(res)["optimum"].iterrows():
-        lines.append(f"| {r.variable} | {r.unit} | {r.start:.6g} | {r.optimum:.6g} | {r.lower:.6g} | {r.upper:.6g} "
-                     f"| {r.gradient:.4g} |")
+    lines += ["## Optimum", ""] + markdown_table(
+        ["variable", "unit", "start", "optimum", "lower", "upper", "dJ/dx"],
+        [[r.variable, r.unit, f"{r.start:.6g}", f"{r.optimum:.6g}", f"{r.lower:.6g}", f"{r.upper:.6g}",
+          f"{r.gradient:.4g}"] for _, r in tables(res)["optimum"].iterrows()]).splitlines()
     change = (res.objective / res.objective_start - 1) * 100 if res.objective_start else math.nan
     lines += ["", f"Objective {res.objective_start:.6g} -> {res.objective:.6g} ({change:+.1f} %), "
               f"{res.iterations} iterations, {res.solves} model solves; {res.message}."]
@@ -517,16 +516,14 @@ def summary_markdown(cfg: OptimizeConfig, res: OptimizationResult, prov: Provena
     lines.append("")
     if len(res.constraints):
         where = "optimum" if kkt["feasible"] else "result"
-        lines += [f"## Constraints at the {where}", "", "| constraint | speed [km/h] | value | lower | upper | slack |",
-                  "|---|---|---|---|---|---|"]
-        for _, r in res.constraints.iterrows():
-            lines.append(f"| {r['name']} | {r.speed_kmh:g} | {r.value:.6g} | {r.lower:.6g} | {r.upper:.6g} "
-                         f"| {r.slack:.3g} |")
-        lines.append("")
-    lines += ["## Sensitivities of the objective at the optimum", "",
-              "| design variable | unit | value | dJ/db | J change for +1 % |", "|---|---|---|---|---|"]
-    for _, r in res.sensitivities.iterrows():
-        lines.append(f"| {r.parameter} | {r.unit} | {r.value:.6g} | {r.dJ_db:.4g} | {r.normalized:.4g} |")
+        lines += [f"## Constraints at the {where}", ""] + markdown_table(
+            ["constraint", "speed [km/h]", "value", "lower", "upper", "slack"],
+            [[r["name"], f"{r.speed_kmh:g}", f"{r.value:.6g}", f"{r.lower:.6g}", f"{r.upper:.6g}", f"{r.slack:.3g}"]
+             for _, r in res.constraints.iterrows()]).splitlines() + [""]
+    lines += ["## Sensitivities of the objective at the optimum", ""] + markdown_table(
+        ["design variable", "unit", "value", "dJ/db", "J change for +1 %"],
+        [[r.parameter, r.unit, f"{r.value:.6g}", f"{r.dJ_db:.4g}", f"{r.normalized:.4g}"]
+         for _, r in res.sensitivities.iterrows()]).splitlines()
     lines += ["", "## Files", ""] + [f"- `{f}`" for f in files + ["optimize.toml", "summary.md"]]
     return "\n".join(lines) + "\n"
 
