@@ -120,3 +120,32 @@ def test_an_import_inside_a_function_defers_a_heavy_module(module):
     """fwsens's modules import each other at the top; inside a function only the generator (sympy, jinja2)."""
     inner = [(t, line) for t, is_inner, line in GRAPH[module] if is_inner and not t.startswith(HEAVY)]
     assert inner == [], f"{module} imports fwsens modules inside functions (line: module): {inner}"
+
+
+def _shims() -> dict[str, str]:
+    """Top-level re-export modules (``fwsens/metrics.py``): name -> the module they are."""
+    found = {}
+    for p in sorted(PACKAGE.glob("*.py")):
+        tree = ast.parse(p.read_text())
+        if any(isinstance(n, ast.Assign) and ast.unparse(n.targets[0]) == "sys.modules[__name__]" for n in tree.body):
+            [imp] = [n for n in tree.body if isinstance(n, ast.ImportFrom) and n.module.startswith("fwsens")]
+            found[f"fwsens.{p.stem}"] = f"{imp.module}.{imp.names[0].name}"
+    return found
+
+
+SHIMS = _shims()
+
+
+def test_the_names_users_import_are_there():
+    """Every module name of the docs and the README before the layers (the issue's list and more)."""
+    assert {"fwsens.maneuvers", "fwsens.metrics", "fwsens.frequency", "fwsens.standards", "fwsens.identify",
+            "fwsens.measurements", "fwsens.optimize", "fwsens.global_sensitivity", "fwsens.models",
+            "fwsens.datasets", "fwsens.study", "fwsens.claims", "fwsens.plots", "fwsens.products",
+            "fwsens.config", "fwsens.optimize_cli", "fwsens.cli"} <= set(SHIMS)
+
+
+@pytest.mark.parametrize("name", sorted(SHIMS))
+def test_a_re_export_module_is_the_moved_module(name):
+    import importlib
+
+    assert importlib.import_module(name) is importlib.import_module(SHIMS[name])

@@ -35,6 +35,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fwsens import __version__
+
 if TYPE_CHECKING:
     import pandas as pd
 
@@ -70,8 +72,6 @@ def marker_text(run: str = "") -> str:
 
     Nothing in it differs between two runs of one configuration (no time, no process id).
     """
-    from fwsens import __version__
-
     lines = [MARKER_SIGNATURE, f"written by fwsens {__version__}" + (f": {run}" if run else ""),
              "`--force` may replace this directory (fwsens replaces only directories with this file)"]
     return "\n".join(lines) + "\n"
