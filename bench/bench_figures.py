@@ -1,12 +1,13 @@
-"""CPU and wall time per PNG figure of the study's Figs. 2-19: the old way against the new, in one process.
+"""CPU and wall time of the figures of a study run (every run's PNGs, as ``fwsens study`` draws them): in this
+process, and in a :class:`fwsens.app.products.figures.FigurePool` of worker processes.
 
-old   : a new Figure per spec with layout="constrained" (drawn twice to lay out), savefig at the
-        default zlib level 6 - as fwsens.plots.render/save were before the fixed layout.
-new   : fwsens.plots.write_figures with marks, second panels and mathtext labels (fixed layout,
-        one reused Figure per shape, zlib level 1).
-again : the same specs once more on the same Renderer (a replay's figures: labels already parsed).
+serial : every figure in this process, on one Renderer (its canvases reused), after a first figure not counted
+         (the drawing modules imported, the fonts loaded).
+pool   : the same figures by a pool of N workers, started cold (started, warmed up, the figures, stopped); CPU of
+         this process and of the workers (started by spawn here, so that they are this process's children and
+         their CPU is counted; fwsens starts them by the forkserver).
 
-Run: python3 bench/bench_figures.py [--repeat N]
+Run: python3 bench/bench_figures.py [--repeat N] [--workers N]
 
 --compare A B: instead, the largest pixel difference between the PNGs of two output folders (say two `fwsens study
 --out` runs, before and after a change to the figures), every PNG decoded (matplotlib.image.imread) and compared
@@ -21,50 +22,58 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402 - after the thread setting, which must precede numpy
 import gc  # noqa: E402
+import multiprocessing  # noqa: E402
+import resource  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from matplotlib.figure import Figure  # noqa: E402
-
-from fwsens.app.products import figures as plots
-from fwsens.app.products import tables as products
-from fwsens.app.study import study# noqa: E402
+from fwsens.app.products import figures as plots  # noqa: E402
+from fwsens.app.study import report, study  # noqa: E402
 
 
-def old_render(spec: plots.FigureSpec) -> Figure:
-    """The figure as the constrained-layout renderer drew it (plain labels, legend outside)."""
-    fig = Figure(figsize=(7.8, 4.4), dpi=110, layout="constrained")
-    ax = fig.subplots()
-    for label, (y, color) in spec.curves.items():
-        ax.plot(spec.t, y, color=color, lw=1.6, label=label)
-    ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)
-    ax.set_xlim(spec.t[0], spec.t[-1])
-    ax.grid(True, lw=0.4, alpha=0.5)
-    ax.set_title(f"Fig. {spec.number}: {spec.title}")
-    ax.set_xlabel("time t [s]")
-    ax.set_ylabel(spec.ylabel)
-    ax.legend(title=spec.legend_title, fontsize=8, title_fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    return fig
+def cpu() -> float:
+    """CPU seconds of this process and of its children that have ended (and were waited for)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
-def old_write(specs: Sequence[plots.FigureSpec], directory: Path) -> None:
-    for spec in specs:
-        old_render(spec).savefig(directory / f"{spec.filename}.png", format="png", metadata=plots.NO_DATE["png"])
-
-
-def timed(what: str, n: int, run: Callable[[], object], repeat: int) -> float:
+def timed(what: str, n: int, run: Callable[[], object], repeat: int) -> tuple[float, float]:
+    """Best CPU and wall seconds of ``repeat`` calls of ``run``, printed per figure."""
     best_cpu, best_wall = float("inf"), float("inf")
     for _ in range(repeat):
         gc.collect()  # the garbage of the previous way is not charged to this one
-        c0, w0 = time.process_time(), time.perf_counter()
+        c0, w0 = cpu(), time.perf_counter()
         run()
-        best_cpu = min(best_cpu, time.process_time() - c0)
+        best_cpu = min(best_cpu, cpu() - c0)
         best_wall = min(best_wall, time.perf_counter() - w0)
-    print(f"{what:8s} {1e3 * best_cpu / n:7.1f} ms CPU {1e3 * best_wall / n:7.1f} ms wall per figure "
-          f"({n} figures, best of {repeat})")
-    return best_cpu / n
+    print(f"{what:8s} {best_cpu:6.2f} s CPU {best_wall:6.2f} s wall ({1e3 * best_cpu / n:5.1f} / "
+          f"{1e3 * best_wall / n:5.1f} ms a figure; {n} figures, best of {repeat})")
+    return best_cpu, best_wall
+
+
+def jobs_of(out: Path) -> list[plots.FigureJob]:
+    """The figure jobs of the study (the derived run and the replays that differ), writing below ``out``."""
+    computed = study.run(sweep_step_kmh=None)
+    jobs: list[plots.FigureJob] = []
+    for run in computed.runs:
+        where = out / report.folder_of(run) if run.replay else out
+        (where / "figures").mkdir(parents=True, exist_ok=True)
+        jobs += report.figure_plan(run, where, "png")[0]
+    return jobs
+
+
+def serial(jobs: Sequence[plots.FigureJob]) -> None:
+    renderer = plots.Renderer()
+    for spec, directory, suptitle in jobs:
+        plots.write_figures([spec], directory, ["png"], suptitle, renderer=renderer)
+
+
+def pooled(jobs: Sequence[plots.FigureJob], workers: int) -> None:
+    with plots.FigurePool(["png"], workers=workers, warm=True) as pool:
+        pool.submit(jobs)
+        pool.wait()
 
 
 def _pngs(folder: Path) -> dict[str, bytes]:
@@ -102,30 +111,20 @@ def compare(a: Path, b: Path) -> int:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--workers", type=int, default=plots.figure_workers())
     parser.add_argument("--compare", nargs=2, type=Path, metavar=("A", "B"))
     args = parser.parse_args()
     if args.compare:
         raise SystemExit(compare(*args.compare))
-    run = study.run_study(sweep_step_kmh=None)
-    events = products.events(run.results, run.steady)
-    normalised = [(n, s, v) for n, (s, v) in study.NORMALISED_FIGURES.items() if v in run.results]
-    specs = products.figure_specs(run.results, normalised=normalised, first=2, labels=products.STUDY_LABELS,
-                                  speed_range=study.COLOR_RANGE_KMH, events=events)
-    n = len(specs)
+    # workers this process waits for, so that their CPU is counted (fwsens's own pools use the forkserver)
+    plots._pool_context = lambda: multiprocessing.get_context("spawn")
     with tempfile.TemporaryDirectory() as tmp:
-        old_dir, new_dir = Path(tmp, "old"), Path(tmp, "new")
-        old_dir.mkdir()
-        new_dir.mkdir()
-        old = timed("old", n, lambda: old_write(specs, old_dir), args.repeat)
-        # each repeat on a fresh Renderer: the first set of a process, nothing parsed yet
-        new = timed("new", n, lambda: plots.write_figures(specs, new_dir, ["png"]), args.repeat)
-        shared = plots.Renderer()
-        plots.write_figures(specs, new_dir, ["png"], renderer=shared)
-        again = timed("again", n, lambda: plots.write_figures(specs, new_dir, ["png"], renderer=shared), args.repeat)
-        size = sum(p.stat().st_size for p in new_dir.glob("*.png")) / n
-        old_size = sum(p.stat().st_size for p in old_dir.glob("*.png")) / n
-    print(f"old/new CPU {old / new:.2f}x, old/again {old / again:.2f}x; "
-          f"PNG {old_size / 1e3:.0f} kB -> {size / 1e3:.0f} kB per figure")
+        jobs = jobs_of(Path(tmp))
+        n = len(jobs)
+        serial(jobs[:1])  # the first figure of a process: imports and fonts, paid once
+        one_cpu, one_wall = timed("serial", n, lambda: serial(jobs), args.repeat)
+        pool_cpu, pool_wall = timed(f"pool of {args.workers}", n, lambda: pooled(jobs, args.workers), args.repeat)
+    print(f"pool/serial: wall {pool_wall / one_wall:.2f}x, CPU {pool_cpu / one_cpu:.2f}x")
 
 
 if __name__ == "__main__":

@@ -35,8 +35,10 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's fwsens
 
 import fwsens  # noqa: E402
-from fwsens.inference import identify
-from fwsens.inference import measurements# noqa: E402
+from fwsens.inference import (
+    identify,
+    measurements,  # noqa: E402
+)
 from fwsens.model.inputs import StepSteer  # noqa: E402
 
 TRUTH = {"I": 2200.0, "Kf": 42000.0, "Kr": 31000.0, "lf": 1.05, "lr": 1.62}

@@ -21,8 +21,8 @@ import statistics  # noqa: E402
 import time  # noqa: E402
 
 import fwsens  # noqa: E402
-from fwsens.model.inputs import StepSteer  # noqa: E402
 from fwsens.inference.optimize import Run, StateRMS, optimize  # noqa: E402
+from fwsens.model.inputs import StepSteer  # noqa: E402
 
 CASES = {
     "2 variables": {"free": ["k_r0", "k_r1"], "bounds": {"k_r0": (-0.5, 0.5), "k_r1": (-0.05, 0.05)},

@@ -33,25 +33,14 @@ def _cgroup_headroom() -> int | None:
 
 
 def available_memory() -> int | None:
-    """Bytes of memory a new allocation can use without swapping, None where unknown.
+    """Bytes of memory a new allocation can use without swapping, None where unknown: psutil's ``available``
+    (on Linux the kernel's ``MemAvailable``), and at most the headroom of the process's cgroup."""
+    import psutil  # deferred: ~75 ms to import, and only allocations above MEMORY_CHECK_FROM ask
 
-    ``MemAvailable`` of ``/proc/meminfo`` (else the free physical pages from ``os.sysconf``), and at most
-    the headroom of the process's cgroup.
-    """
-    avail: int | None = None
     try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    avail = int(line.split()[1]) * 1024
-                    break
-    except (OSError, ValueError, IndexError):
-        pass
-    if avail is None:
-        try:
-            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-        except (ValueError, OSError, AttributeError):
-            avail = None
+        avail: int | None = int(psutil.virtual_memory().available)
+    except (OSError, RuntimeError, AttributeError):  # a platform psutil cannot read
+        avail = None
     headroom = _cgroup_headroom()
     if headroom is not None:
         avail = headroom if avail is None else min(avail, headroom)

@@ -1,4 +1,5 @@
-"""``fwsens.distributed`` is :mod:`fwsens.analysis.distributed` (the same module object, under the name users import)."""
+"""``fwsens.distributed`` is :mod:`fwsens.analysis.distributed` (the same module object,
+under the name users import)."""
 
 import sys
 

@@ -1,4 +1,5 @@
-"""``fwsens.equilibrium`` is :mod:`fwsens.analysis.equilibrium` (the same module object, under the name users import)."""
+"""``fwsens.equilibrium`` is :mod:`fwsens.analysis.equilibrium` (the same module object,
+under the name users import)."""
 
 import sys
 

@@ -1,4 +1,5 @@
-"""``fwsens.global_sensitivity`` is :mod:`fwsens.analysis.global_sensitivity` (the same module object, under the name users import)."""
+"""``fwsens.global_sensitivity`` is :mod:`fwsens.analysis.global_sensitivity` (the same module object,
+under the name users import)."""
 
 import sys
 

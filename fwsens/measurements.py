@@ -1,4 +1,5 @@
-"""``fwsens.measurements`` is :mod:`fwsens.inference.measurements` (the same module object, under the name users import)."""
+"""``fwsens.measurements`` is :mod:`fwsens.inference.measurements` (the same module object,
+under the name users import)."""
 
 import sys
 

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
+import os
 import signal
+import subprocess
+import sys
 import time
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-import matplotlib
 import numpy as np
 import pandas as pd
 import pytest
@@ -163,6 +167,7 @@ def test_names_with_dollars_are_shown_literally():
     assert plots.drawable(plots.plain("cost in $ and $")) and plots.plain("a$b") == r"a\$b"
     assert plots.drawable(r"$\beta$ [deg]") and plots.drawable(r"$\beta")  # one dollar: plain text
     assert not plots.drawable(r"$\nocommand$")
+    assert not plots.drawable("$" + "{" * 100 + "x" + "}" * 100 + "$")  # too deep for mathtext's parser
 
 
 def test_tick_labels_in_the_units_power_of_ten():
@@ -276,72 +281,165 @@ def test_a_label_is_drawable_when_each_of_its_math_pieces_is_as_when_parsed_whol
     assert plots.drawable(text) is whole
 
 
-def test_mathtext_said_plain_without_parsing_does_parse():
-    """plots._plain_math answers for mathtext without parsing it (the study's labels: ~0.3 s of CPU less before its
-    first figure): every body it accepts, of 40,000 drawn at random from the pieces it knows and some it refuses
-    (nested scripts, blank groups, \\frac, a thin space as a script), parses; every command it knows parses."""
-    import random
-
-    from matplotlib.mathtext import MathTextParser
-
-    parser = MathTextParser("path")
-
-    def parses(body: str) -> bool:
-        try:
-            parser.parse(f"${body}$")
-        except ValueError:
-            return False
-        return True
-
-    pieces = ["a", "K", "1", " ", ",", ".", "/", "+", "-", "(", ")", "\\beta", "\\partial", "\\,", "_", "^", "{", "}",
-              "x", "\\Omega", "{ }", "\\\\", "\\frac", "\\nocommand", "'"]
-    rng = random.Random(7)
-    accepted = [b for b in ("".join(rng.choice(pieces) for _ in range(rng.randint(1, 10))) for _ in range(40_000))
-                if plots._plain_math(b)]
-    assert len(accepted) > 2000  # the check is not vacuous
-    assert [b for b in accepted if not parses(b)] == []
-    assert all(parses(f"\\{c}_{{f}}^2 x") for c in plots.PLAIN_MATH_COMMANDS if c != ",")
-    for refused in ("a_b_c", "x_{}", "_x", "a^", "\\frac{a}{b}", "x^\\,", " ", "\\nocommand",
-                    "{" * 100 + "x" + "}" * 100, "x^{" * 100 + "x" + "}" * 100):  # mathtext's parser recurses
-        assert not plots._plain_math(refused), refused[:20]
-    deep = "{" * plots.PLAIN_MATH_DEPTH + "x" + "}" * plots.PLAIN_MATH_DEPTH
-    assert plots._plain_math(deep) and parses(deep)
-
-
-def test_the_study_labels_need_no_mathtext_parse(model, monkeypatch):
-    """Work budget: deciding that a model's symbols and the study's labels are drawable parses no mathtext."""
-    from matplotlib import mathtext
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("mathtext parsed")
-
-    monkeypatch.setattr(mathtext.MathTextParser, "parse", refuse)
-    plots.drawable.cache_clear()
-    try:
-        runs = {v: fwsens.simulate(model, speed_kmh=v, steer=STEER, method="exact", n_out=31) for v in (40.0, 80.0)}
-        specs = products.figure_specs(runs, labels=products.STUDY_LABELS, first=2)
-        assert specs and all(s.math is not None for s in specs)
-    finally:
-        plots.drawable.cache_clear()
-
-
-def test_a_replay_figure_parses_no_label_the_derived_one_parsed(specs):
-    """Work budget: the canvases of a Renderer share one mathtext parser, so a figure drawn again under a banner
-    (a replay's) parses none of its labels again, and its bytes are those of a fresh Renderer's."""
+def test_a_replay_figure_on_a_reused_renderer_is_that_of_a_fresh_one(specs):
+    """A Renderer reuses its canvases: a figure drawn under a banner (a replay's) after others on the same canvas is,
+    pixel for pixel, the one a new Renderer draws."""
     spec = spec_of(specs, "dbeta_dKf")
     renderer = plots.Renderer()
-    renderer.render(spec).canvas.draw()
-    parse = renderer._mathtext._parse_cached
-    before = parse.cache_info().misses
+    for other in (spec_of(specs, "beta"), spec_of(specs, "dr_dKf")):
+        renderer.render(other, "AS PRINTED replay").canvas.draw()
     fig = renderer.render(spec, "AS PRINTED replay")
     fig.canvas.draw()
-    assert parse.cache_info().misses == before
     fresh = plots.Renderer().render(spec, "AS PRINTED replay")
     fresh.canvas.draw()
     assert bytes(fig.canvas.buffer_rgba()) == bytes(fresh.canvas.buffer_rgba())
 
 
-def _alive(pid: int) -> bool:
+@pytest.mark.parametrize("fmt,magic", [("png", b"\x89PNG\r\n\x1a\n"), ("svg", b"<?xml"), ("pdf", b"%PDF-")])
+def test_every_format_is_written_the_same_twice(specs, tmp_path, fmt, magic):
+    spec = spec_of(specs, "dbeta_dKf")  # mathtext labels, a second panel, marks
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    assert plots.write_figures([spec], a, [fmt], "banner") == [f"{spec.filename}.{fmt}"]
+    plots.write_figures([spec], b, [fmt], "banner")
+    data = (a / f"{spec.filename}.{fmt}").read_bytes()
+    assert data.startswith(magic) and len(data) > 10_000
+    assert data == (b / f"{spec.filename}.{fmt}").read_bytes()  # no dates, no random ids
+
+
+# ---- the figure pool ------------------------------------------------------------------------------------------------
+def _children() -> set[int]:
+    """The pids of this process's child processes that are running (a pool's workers among them)."""
+    return {p.pid for p in multiprocessing.active_children()}
+
+
+def _renamed(specs: list[plots.FigureSpec], copies: int) -> list[plots.FigureSpec]:
+    return [dataclasses.replace(s, slug=f"{s.slug}-{k}") for k in range(copies) for s in specs]
+
+
+def _settled(folder: Path) -> set[Path]:
+    """The files of ``folder``, checked to be all there will be (a worker left writing would add more)."""
+    written = set(folder.iterdir())
+    time.sleep(0.3)
+    assert set(folder.iterdir()) == written
+    return written
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_figure_pool_writes_in_parallel_what_one_process_writes(specs, tmp_path, workers):
+    """Its workers at once (both drawing mathtext labels at the same time: fonts shared between processes corrupt
+    glyphs), each figure's name to ``progress`` in the order submitted, every file that of one process, no job
+    taken after wait(), no worker left after the block; with one worker, all in this process."""
+    chosen = specs if workers > 1 else specs[:4]
+    assert all(s.math is not None for s in chosen)
+    one, pooled = tmp_path / "one", tmp_path / "pooled"
+    one.mkdir()
+    pooled.mkdir()
+    names = plots.write_figures(chosen, one, ["png"], "banner")
+    done: list[str] = []
+    before = _children()
+    with plots.FigurePool(["png"], workers=workers) as pool:
+        pool.progress = done.append  # set after entering, as StudyWriter does
+        pool.submit([(s, pooled, "banner") for s in chosen[:3]])
+        pool.submit([(s, pooled, "banner") for s in chosen[3:]])
+        workers_seen = _children() - before
+        pool.wait()
+        with pytest.raises(RuntimeError, match="takes no more jobs"):
+            pool.submit([(chosen[0], pooled, None)])
+    assert len(workers_seen) == (workers if workers > 1 else 0)
+    assert not _children() & workers_seen
+    assert done == [s.filename for s in chosen]
+    assert sorted(p.name for p in pooled.iterdir()) == sorted(names)
+    for name in names:
+        assert (one / name).read_bytes() == (pooled / name).read_bytes(), name
+
+
+def test_a_pool_writes_every_format(specs, tmp_path):
+    with plots.FigurePool(["png", "svg", "pdf"], workers=2) as pool:
+        pool.submit([(s, tmp_path, None) for s in specs[:2]])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        f"{s.filename}.{fmt}" for s in specs[:2] for fmt in ("png", "svg", "pdf"))  # written: left normally, waited
+
+
+def test_a_workers_error_is_raised_in_the_caller_and_the_jobs_not_started_are_dropped(specs, tmp_path):
+    bad = dataclasses.replace(specs[0], t=specs[0].t[:3])  # curves longer than their times: drawing fails
+    good = _renamed(specs, 3)
+    before = _children()
+    with pytest.raises(IndexError), plots.FigurePool(["png"], workers=2) as pool:
+        pool.submit([(bad, tmp_path, None)] + [(s, tmp_path, None) for s in good])
+        workers = _children() - before
+        pool.wait()
+    assert len(workers) == 2 and not _children() & workers
+    assert len(_settled(tmp_path)) < len(good) // 2
+    with pytest.raises(RuntimeError, match=f"stopped with {1 + len(good)} figure"):
+        pool.wait()
+
+
+def test_an_interrupt_while_waiting_stops_the_workers_and_propagates(specs, tmp_path):
+    """A Ctrl-C (KeyboardInterrupt in the main thread) while the caller waits for the figures: it propagates, the
+    jobs not started are dropped, every worker has ended when the block is left, and none writes on."""
+    jobs = [(s, tmp_path, None) for s in _renamed(specs, 4)]
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    before = _children()
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    try:
+        with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2) as pool:
+            pool.submit(jobs)
+            workers = _children() - before
+            deadline = time.monotonic() + 60
+            while not any(p.suffix == ".png" for p in tmp_path.iterdir()):
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            signal.setitimer(signal.ITIMER_REAL, 0.05)
+            pool.wait()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    assert len(workers) == 2 and not _children() & workers
+    assert len(_settled(tmp_path)) < len(jobs) // 2
+
+
+def test_a_warm_pool_starts_its_workers_on_entering_and_an_interrupt_then_stops_them():
+    """fwsens study enters a warm pool before it imports and computes the study; an interrupt before any figure
+    propagates and leaves no worker."""
+    before = _children()
+    with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2, warm=True):
+        workers = _children() - before
+        raise KeyboardInterrupt
+    assert len(workers) == 2 and not _children() & workers
+
+
+def test_a_worker_that_dies_is_an_error_not_a_wait_forever(specs, tmp_path):
+    """A figure worker killed from outside (the OOM killer): wait() (or submit, if the pool already knows) raises
+    instead of waiting for a figure that never comes, and no worker is left."""
+    before = _children()
+    with plots.FigurePool(["png"], workers=2, warm=True) as pool:
+        workers = _children() - before
+        os.kill(min(workers), signal.SIGKILL)
+        with pytest.raises(BrokenProcessPool):
+            pool.submit([(s, tmp_path, None) for s in specs[:3]])
+            pool.wait()
+    assert len(workers) == 2 and not _children() & workers
+
+
+def test_an_abandoned_pool_says_so_when_waited_for_and_takes_no_jobs(specs, tmp_path):
+    before = _children()
+    with plots.FigurePool(["png"], workers=2) as pool:
+        pool.submit([(s, tmp_path, None) for s in specs[:3]])
+        workers = _children() - before
+        pool.abandon()
+        assert len(workers) == 2 and not _children() & workers  # stopped by abandon, before the block is left
+        with pytest.raises(RuntimeError, match="stopped with 3 figure"):
+            pool.wait()
+        with pytest.raises(RuntimeError, match="takes no more jobs"):
+            pool.submit([(specs[0], tmp_path, None)])
+
+
+def _running(pid: int) -> bool:
     """Process ``pid`` exists and has not ended (a zombie has)."""
     try:
         with open(f"/proc/{pid}/stat") as f:
@@ -350,127 +448,30 @@ def _alive(pid: int) -> bool:
         return False
 
 
-@pytest.mark.parametrize("warm", [False, True])
-def test_a_figure_pool_writes_what_one_process_writes_and_stops_its_workers_on_an_error(specs, tmp_path, warm):
-    """Also when its workers warmed up first by drawing a made-up figure on the canvases they then reuse, the leader
-    alone, the other worker forked from it afterwards."""
-    one, pooled, dropped = (tmp_path / n for n in ("one", "pooled", "dropped"))
-    for d in (one, pooled, dropped):
-        d.mkdir()
-    chosen = specs[:5]
-    names = plots.write_figures(chosen, one, ["png"], "banner")
-    done = []
-    with plots.FigurePool(["png"], done.append, workers=2, warm=warm) as pool:
-        pool.submit([(s, pooled, "banner") for s in chosen[:2]])
-        pool.submit([(s, pooled, "banner") for s in chosen[2:]])
-        pool.wait()
-        assert len(pool.processes()) == 2
-        with pytest.raises(RuntimeError, match="takes no more jobs"):
-            pool.submit([(chosen[0], pooled, None)])
-    assert done == [s.filename for s in chosen]
-    for name in names:
-        assert (one / name).read_bytes() == (pooled / name).read_bytes(), name
-    with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2) as pool:
-        pool.submit([(s, dropped, None) for s in specs * 4])
-        while len(pool.processes()) < 2:  # the leader says which worker it forked with the first message
-            pool._receive(block=True)
-        workers = pool.processes()
-        raise KeyboardInterrupt
-    assert len(workers) == 2 and not any(_alive(p) for p in workers)  # none left writing into the folder
-    written = set(dropped.iterdir())
-    time.sleep(0.3)
-    assert len(written) < 8 and set(dropped.iterdir()) == written  # of 4 x len(specs): those not started dropped
-
-
-def test_warm_workers_draw_the_same_mathtext_figures_side_by_side(specs, tmp_path):
-    """The second worker is forked from the first after it has drawn: the fonts it inherited share their file
-    offsets with the first's, so both reading glyphs at the same time made FreeType fail ("invalid outline", "too
-    many hints") or draw another glyph, in one study of three. Each must draw with fonts of its own: many figures
-    with mathtext labels, drawn by both at once, are those one process draws."""
-    one, pooled = tmp_path / "one", tmp_path / "pooled"
-    one.mkdir()
-    pooled.mkdir()
-    chosen = [dataclasses.replace(s, slug=f"{s.slug}-{k}") for k in range(3) for s in specs]
-    assert all(s.math is not None for s in chosen)
-    plots.write_figures(chosen, one, ["png"])
-    with plots.FigurePool(["png"], workers=2, warm=True) as pool:
-        pool.submit([(s, pooled, None) for s in chosen])
-        pool.wait()
-    for s in chosen:
-        name = f"{s.filename}.png"
-        assert (one / name).read_bytes() == (pooled / name).read_bytes(), name
-
-
-def test_a_worker_that_dies_is_an_error_not_a_wait_forever(specs, tmp_path):
-    """A figure worker killed from outside (the OOM killer) while the command waits for its figure: wait() raises
-    instead of waiting for a figure that never comes, for the leader and for the worker it forked."""
-    import os
-    import signal
-
-    for victim in (0, 1):
-        with plots.FigurePool(["png"], workers=2) as pool:
-            while len(pool.processes()) < 2:
-                pool._receive(block=True)
-            os.kill(pool.processes()[victim], signal.SIGKILL)
-            pool.submit([(s, tmp_path, None) for s in specs[:3]])
-            with pytest.raises(RuntimeError, match="figure worker"):
-                pool.wait()
-            workers = pool.processes()
-        assert not any(_alive(p) for p in workers), victim
-
-
-def test_a_workers_error_reaches_the_caller_with_its_traceback(specs, tmp_path):
-    bad = dataclasses.replace(specs[0], t=specs[0].t[:3])  # curves longer than their times: drawing fails
-    with pytest.raises(IndexError) as info, plots.FigurePool(["png"], workers=2) as pool:
-        pool.submit([(s, tmp_path, None) for s in (specs[1], bad, specs[2])])
-        pool.wait()
-    assert "in the figure worker" in str(info.value.__cause__) and "Traceback" in str(info.value.__cause__)
-
-
-class _TwoArguments(Exception):
-    def __init__(self, a: str, b: str) -> None:
-        super().__init__(f"{a}: {b}")  # pickles with one argument, so it does not unpickle
-
-
-def test_a_job_or_an_error_that_does_not_pickle_is_said_as_itself(specs, tmp_path, monkeypatch):
-    """A job that does not pickle is the error of submit (not a worker's end without a word); a worker's error
-    that pickles but does not unpickle reaches the caller as a RuntimeError naming the figure; a stopped pool says
-    so when waited for."""
-    import pickle
-
-    with plots.FigurePool(["png"], workers=2) as pool:
-        with pytest.raises((pickle.PicklingError, AttributeError, TypeError)):
-            pool.submit([(dataclasses.replace(specs[0], t=lambda: 0), tmp_path, None)])
-        pool.submit([(specs[0], tmp_path, None)])
-        pool.wait()
-
-    def fails(*args: object) -> str:
-        raise _TwoArguments("1", "2")
-
-    monkeypatch.setattr(plots, "_write_spec", fails)  # inherited by the workers forked below
-    with pytest.raises(RuntimeError, match=r"figure fig\d\d_\w+: _TwoArguments"), \
-            plots.FigurePool(["png"], workers=2) as pool:
-        pool.submit([(specs[0], tmp_path, None)])
-        pool.wait()
-    pool = plots.FigurePool(["png"], workers=2)
-    with pool:
-        pool.submit([(s, tmp_path, None) for s in specs[:3]])
-        pool.abandon()
-        with pytest.raises(RuntimeError, match="stopped with 3 figure"):
-            pool.wait()
-        with pytest.raises(RuntimeError, match="takes no more jobs"):
-            pool.submit([(specs[0], tmp_path, None)])
-
-
-def test_an_interrupt_before_any_figure_kills_the_warming_workers_instead_of_waiting_for_them():
-    """A warm pool left on an error before any job was submitted (SIGTERM while the command imports): the leader
-    has nothing to finish and is killed, not waited for through its warm-up (~1 s), before it forks the other."""
-    t0 = time.monotonic()
-    with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2, warm=True) as pool:
-        leader = pool._leader
-        raise KeyboardInterrupt
-    assert not leader.is_alive() and leader.exitcode == -signal.SIGKILL
-    assert pool.processes() == [] and time.monotonic() - t0 < 0.5
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the workers' states from /proc")
+def test_the_workers_end_when_their_caller_is_killed(tmp_path):
+    """A caller killed with SIGKILL cannot stop its pool: the workers end by themselves instead of waiting for jobs
+    for ever."""
+    (tmp_path / "caller.py").write_text(
+        "import multiprocessing, time\n"
+        "from fwsens.app.products import figures as plots\n"
+        "if __name__ == '__main__':\n"
+        "    with plots.FigurePool(['png'], workers=2, warm=True):\n"
+        "        print(*(p.pid for p in multiprocessing.active_children()), flush=True)\n"
+        "        time.sleep(120)\n")
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    proc = subprocess.Popen([sys.executable, str(tmp_path / "caller.py")], stdout=subprocess.PIPE, text=True,
+                            env=env)
+    try:
+        workers = [int(p) for p in proc.stdout.readline().split()]  # type: ignore[union-attr]
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert len(workers) == 2
+    deadline = time.monotonic() + 30
+    while any(_running(p) for p in workers):
+        assert time.monotonic() < deadline, "a worker outlived its caller"
+        time.sleep(0.05)
 
 
 def test_a_study_writer_stops_a_pool_it_was_given_on_an_error_before_the_directory_goes(specs, tmp_path):
@@ -478,56 +479,14 @@ def test_a_study_writer_stops_a_pool_it_was_given_on_an_error_before_the_directo
     stopped when the writer is left, before the enclosing atomic directory removes the folder they write into."""
     from fwsens.app.study.report import StudyWriter
 
-    with plots.FigurePool(["png"], workers=2) as pool:
+    before = _children()
+    with plots.FigurePool(["png"], workers=2, warm=True) as pool:
+        workers = _children() - before
         with pytest.raises(KeyboardInterrupt), StudyWriter(tmp_path, "png", pool=pool) as writer:
-            writer.pool.submit([(s, tmp_path, None) for s in specs * 2])
-            while len(pool.processes()) < 2:
-                pool._receive(block=True)
-            workers = pool.processes()
+            writer.pool.submit([(s, tmp_path, None) for s in _renamed(specs, 2)])
             raise KeyboardInterrupt
-        assert pool._leader is None and not any(_alive(p) for p in workers)
-        written = set(tmp_path.iterdir())
-        time.sleep(0.3)
-        assert set(tmp_path.iterdir()) == written  # nothing more is written once the writer is left
-
-
-def test_cached_font_heights_lay_text_out_as_matplotlib_does(specs):
-    """The Renderer's canvases answer Text._get_layout's font height query from a cache: the pixels are those of
-    an Agg renderer that reads the font's tables itself, for every kind of figure (second panel, banner, notes)."""
-    renderer = plots.Renderer()
-    chosen = [spec_of(specs, "beta"), spec_of(specs, "normalized_beta_40kmh"),
-              dataclasses.replace(spec_of(specs, "dr_dKf"), notes=("a note", "and a second one"))]
-    for spec, banner in [(s, b) for s in chosen for b in (None, "AS PRINTED replay")]:
-        fig = renderer.render(spec, banner)
-        agg = fig.canvas.get_renderer()
-        assert "_get_font_height_metrics" in vars(agg)
-        fig.canvas.draw()
-        cached = bytes(fig.canvas.buffer_rgba())
-        del agg._get_font_height_metrics
-        try:
-            fig.canvas.draw()
-            assert bytes(fig.canvas.buffer_rgba()) == cached, (spec.slug, banner)
-        finally:
-            plots._cache_font_heights(agg)
-
-
-def test_cached_glyphs_draw_the_pixels_matplotlib_draws(specs):
-    """The glyph and layout caches (:func:`fwsens.plots._cache_glyphs`) draw every study figure, with and without a
-    banner, and the warm-up's made-up one (rotated labels, mathtext with rules, every mark), pixel for pixel as
-    matplotlib does; most glyphs come from the cache by the last figure."""
-    if not plots._cache_glyphs(plots.Renderer(glyph_cache=False).canvas((False, 0)).fig.canvas.get_renderer()):
-        pytest.skip(f"matplotlib {matplotlib.__version__}: drawn without the cache")
-    cached, plain = plots.Renderer(), plots.Renderer(glyph_cache=False)
-    chosen = [*specs, dataclasses.replace(spec_of(specs, "dr_dKf"), notes=("a note", "and a second one")),
-              *plots._warm_up_specs()]
-    for spec, banner in [(s, b) for b in (None, "AS PRINTED replay") for s in chosen]:
-        figures = [r.render(spec, banner) for r in (cached, plain)]
-        for fig in figures:
-            fig.canvas.draw()
-        assert bytes(figures[0].canvas.buffer_rgba()) == bytes(figures[1].canvas.buffer_rgba()), (spec.slug, banner)
-    agg = cached.canvas((False, 0)).fig.canvas.get_renderer()
-    assert "_draw_text_glyphs_and_boxes" in vars(agg) and "_draw_text_glyphs_and_boxes" not in vars(
-        plain.canvas((False, 0)).fig.canvas.get_renderer())
+        assert len(workers) == 2 and not _children() & workers
+        assert len(_settled(tmp_path)) < len(specs)
 
 
 def test_a_png_holds_exactly_the_drawn_pixels_and_the_resolution(specs, tmp_path):
@@ -539,3 +498,27 @@ def test_a_png_holds_exactly_the_drawn_pixels_and_the_resolution(specs, tmp_path
     with Image.open(tmp_path / "f.png") as image:
         assert image.mode == "RGB" and image.info["dpi"] == pytest.approx((plots.DPI, plots.DPI), abs=0.01)
         assert np.array_equal(np.asarray(image), drawn[:, :, :3]) and (drawn[:, :, 3] == 255).all()
+
+
+def _ignores_sigint(pid: int) -> bool:
+    with open(f"/proc/{pid}/status") as f:
+        ignored = next(line for line in f if line.startswith("SigIgn:")).split()[1]
+    return bool(int(ignored, 16) & (1 << (signal.SIGINT - 1)))
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads the workers' signal masks from /proc")
+def test_a_ctrl_c_to_the_process_group_leaves_the_workers_to_the_caller(specs, tmp_path):
+    """A Ctrl-C sends SIGINT to every process of the group: the workers, once started, ignore it (the caller decides
+    whether to stop them) and go on writing."""
+    before = _children()
+    with plots.FigurePool(["png"], workers=2, warm=True) as pool:
+        workers = _children() - before
+        deadline = time.monotonic() + 60
+        while not all(_ignores_sigint(p) for p in workers):
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        for pid in workers:
+            os.kill(pid, signal.SIGINT)
+        pool.submit([(s, tmp_path, None) for s in specs[:4]])
+        pool.wait()
+    assert len(workers) == 2 and len(list(tmp_path.iterdir())) == 4

@@ -1,6 +1,6 @@
-"""Layer 4, analyses of results: events and rankings (:mod:`~fwsens.analysis.histories`: zero points, peaks, events, rankings), equilibrium, linear
-systems, dynamics, metrics, test standards, frequency response, adjoint gradients, validity, global
-sensitivity and distributed sweeps, one module each.
+"""Layer 4, analyses of results: events and rankings (:mod:`~fwsens.analysis.histories`: zero points, peaks, events,
+rankings), equilibrium, linear systems, dynamics, metrics, test standards, frequency response, adjoint gradients,
+validity, global sensitivity and distributed sweeps, one module each.
 
 The names of :mod:`fwsens.analysis.histories` are re-exported here, where they were before the analyses
 became a package (``from fwsens import analysis; analysis.rank(...)``).

@@ -198,8 +198,8 @@ def _fit_toml(cfg: SynthConfig) -> str:
     vehicle: dict[str, Any] = {"preset": cfg.preset} if cfg.preset else {}
     # the fixed ones at their true values (a user would measure them)
     vehicle.update({n: cfg.params[n] for n in model.parameter_names if n not in free})
-    doc = {"model": cfg.model, "vehicle": vehicle, "fit": fit, "data": [{"file": f"{label}.csv"} for label in cfg.labels],
-           "output": {"dir": "fit-out"}}
+    data = [{"file": f"{label}.csv"} for label in cfg.labels]
+    doc = {"model": cfg.model, "vehicle": vehicle, "fit": fit, "data": data, "output": {"dir": "fit-out"}}
     return (f"# fit of the runs written by fwsens synth {Path(cfg.source).name}; the truth is in truth.json\n"
             "# [vehicle]: start values of the free variables, values of the fixed ones\n" + tomli_w.dumps(doc))
 

@@ -1,4 +1,5 @@
-"""``fwsens presets``, ``verify``, ``latex``, ``models``, ``build`` and ``info``: what is installed and how the models read."""
+"""``fwsens presets``, ``verify``, ``latex``, ``models``, ``build`` and ``info``: what is installed and how
+the models read."""
 
 from __future__ import annotations
 

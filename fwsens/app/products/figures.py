@@ -16,16 +16,29 @@ for all specs of the same shape, which is what makes ~40 figures cheap.
 from __future__ import annotations
 
 import functools
+import multiprocessing
+import os
+import re
+import signal
+import struct
 import textwrap
+import threading
+import zlib
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
+from multiprocessing.connection import wait as wait_ready
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 import matplotlib
 import matplotlib.ticker
 import numpy as np
+from matplotlib.cbook import is_math_text
 
+from fwsens._resources import usable_cpus
+from fwsens.app.io.outputs import naming
 from fwsens.units import DEG
 
 if TYPE_CHECKING:
@@ -35,8 +48,8 @@ if TYPE_CHECKING:
     from fwsens.analysis.frequency import FrequencyResponse
 
 # Figure objects, never pyplot: no backend or global state is touched. The drawing modules (axes, figure, Agg;
-# ~0.3 s) are imported where a figure is drawn or a FigurePool starts (:func:`_drawing`), not with this module: a
-# command that computes figure data, or none, does not load them.
+# ~0.3 s) are imported where a figure is drawn or a FigurePool worker starts (:func:`_drawing`), not with this
+# module: a command that computes figure data, or none, does not load them.
 
 PARAMETER_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
                     "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
@@ -64,8 +77,7 @@ ZOOM_FRACTION = 0.1
 @functools.cache
 def _drawing() -> Any:
     """matplotlib's drawing classes, imported on first use."""
-    from types import SimpleNamespace
-
+    # deferred: matplotlib's drawing modules are heavy (~0.3 s), and only a command that draws needs them
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.collections import PathCollection
     from matplotlib.figure import Figure
@@ -103,89 +115,17 @@ def drawable(text: str) -> bool:
 
     Mathtext knows only part of LaTeX; an empty string is not drawable (there is nothing to show).
     """
-    from matplotlib.cbook import is_math_text
-
     if not text.strip():
         return False
     if not is_math_text(text):
         return True
-    pieces = [p for p in _split_math(text) if p.startswith("$") and p.endswith("$") and len(p) > 1]
-    if len(pieces) != 1 or pieces[0] != text:
-        # only a $...$ piece can fail, and mathtext parses each on its own (its plain text around it costs
-        # ~0.5 ms a character and cannot fail): the pieces, each parsed once however many labels share it
-        return all(drawable(p) for p in pieces)
-    if _plain_math(text[1:-1]):
-        return True
-    from matplotlib.mathtext import MathTextParser  # ~0.1 s to import: only for what _plain_math cannot tell
+    from matplotlib.mathtext import MathTextParser  # deferred: matplotlib's mathtext (~0.1 s), for math labels only
 
     try:
         MathTextParser("path").parse(text)
-    except ValueError:
+    except (ValueError, RecursionError):  # RecursionError: groups nested too deep for its parser
         return False
     return True
-
-
-#: The commands :func:`_plain_math` accepts: the Greek letters, the partial sign and the thin space, each of which
-#: mathtext knows (a test parses every one).
-PLAIN_MATH_COMMANDS = frozenset((
-    "alpha beta gamma delta epsilon varepsilon zeta eta theta vartheta iota kappa lambda mu nu xi pi rho sigma tau "
-    "upsilon phi varphi chi psi omega Gamma Delta Theta Lambda Xi Pi Sigma Upsilon Phi Psi Omega partial").split()
-    + [","])
-#: Deepest nesting of groups :func:`_plain_math` accepts (mathtext parses 20 and fails on 100).
-PLAIN_MATH_DEPTH = 8
-_PLAIN_MATH_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 ,./+-()")
-
-
-def _plain_math(body: str) -> bool:
-    """True if the mathtext ``body`` (without the dollars) is certain to parse: letters, digits, spaces and
-    ``,./+-()``, the commands of :data:`PLAIN_MATH_COMMANDS`, ``{...}`` groups of the same (not blank, nested at
-    most :data:`PLAIN_MATH_DEPTH` deep), and after a letter, digit, command or group at most one subscript and one
-    superscript, each a letter, digit, command (not the thin space) or group; not blank. False says nothing:
-    :func:`drawable` then asks mathtext (a parse costs ~5 ms, the first ~0.2 s: building its grammar). A model's
-    symbols (``K_{f}``, ``\\partial \\beta/\\partial m``) are of this kind."""
-    n = len(body)
-    depth = [0]  # groups open: mathtext's parser recurses, and fails on deep nesting
-
-    def atom(i: int) -> int:  # the end of the atom at i (a character, command or group), or -1
-        if i >= n:
-            return -1
-        c = body[i]
-        if c == "\\":
-            j = i + 1
-            while j < n and body[j].isascii() and body[j].isalpha():
-                j += 1
-            if j == i + 1 and j < n:  # a one-character command: \,
-                j += 1
-            return j if body[i + 1:j] in PLAIN_MATH_COMMANDS else -1
-        if c == "{":
-            if depth[0] >= PLAIN_MATH_DEPTH:
-                return -1
-            depth[0] += 1
-            j = sequence(i + 1)
-            depth[0] -= 1
-            return j + 1 if j > i + 1 and j < n and body[j] == "}" and body[i + 1:j].strip() else -1
-        return i + 1 if c in _PLAIN_MATH_CHARS else -1
-
-    def sequence(i: int) -> int:  # the end of the items from i (at a closing brace or the end), or -1
-        while i < n and body[i] != "}":
-            scriptable = body[i] not in " ,./+-()" and not body.startswith("\\,", i)
-            j = atom(i)
-            if j < 0:
-                return -1
-            seen = set()
-            while j < n and body[j] in "_^":
-                script = body[j + 1:j + 2]
-                if not scriptable or body[j] in seen or not (script.isalnum() or script == "{"
-                                                            or (script == "\\" and body[j + 2:j + 3].isalpha())):
-                    return -1
-                seen.add(body[j])
-                j = atom(j + 1)
-                if j < 0:
-                    return -1
-            i = j
-        return i
-
-    return bool(body.strip()) and sequence(0) == n
 
 
 def math_symbol(latex: str) -> str:
@@ -207,8 +147,6 @@ def unit_text(unit: str) -> str:
     >>> unit_text("kg m^2"), unit_text("1/s^-1")
     ('kg m²', '1/s⁻¹')
     """
-    import re
-
     return re.sub(r"\^\{?(-?\d+)\}?", lambda m: m.group(1).translate(SUPERSCRIPT), plain(unit))
 
 
@@ -360,9 +298,6 @@ def png_bytes(rgba: np.ndarray, dpi: float) -> bytes:
     Encoded here, not by savefig or Pillow: Pillow tries five row filters per row (adaptive filtering), which made
     it ~14 ms a figure of which ~6 ms are saved, for files ~4% larger; the pixels are the same (a test decodes them).
     """
-    import struct
-    import zlib
-
     h, w = rgba.shape[:2]
     rows = np.empty((h, 1 + 3 * w), dtype=np.uint8)
     rows[:, 0] = 0  # filter type None
@@ -379,8 +314,6 @@ def png_bytes(rgba: np.ndarray, dpi: float) -> bytes:
 
 def save(fig: Figure, path: Path, fmt: str) -> None:
     """Write ``fig`` deterministically: no dates or software stamps, fixed SVG ids."""
-    from fwsens.app.io.outputs import naming
-
     if fmt == "png":
         agg = _drawing().FigureCanvasAgg
         canvas = fig.canvas if isinstance(fig.canvas, agg) else agg(fig)
@@ -448,30 +381,6 @@ class _TickFormat(matplotlib.ticker.Formatter):
         return text.replace("-", "\N{MINUS SIGN}")
 
 
-def _split_math(text: str) -> list[str]:
-    """``text`` cut at its mathtext: plain and ``$...$`` pieces in turn (escaped dollars stay plain)."""
-    pieces, current, math = [], "", False
-    i = 0
-    while i < len(text):
-        c = text[i]
-        if c == "\\" and i + 1 < len(text) and text[i + 1] == "$":
-            current += "\\$"
-            i += 2
-            continue
-        if c == "$":
-            if math:
-                pieces.append(f"${current}$")
-            elif current:
-                pieces.append(current)
-            current, math = "", not math
-        else:
-            current += c
-        i += 1
-    if current:
-        pieces.append(f"${current}$" if math else current)
-    return pieces
-
-
 class _Canvas:
     """One Figure and its axes for every spec of one shape (zoom panel or not, banner lines).
 
@@ -485,9 +394,7 @@ class _Canvas:
         w, h = WIDTH, HEIGHT + banner * BANNER_LINE + ((ZOOM_GAP + ZOOM_HEIGHT) if zoom else 0.0)
         mpl = _drawing()
         self.fig = mpl.Figure(figsize=(w, h), dpi=DPI)
-        # its own Agg canvas: savefig would make a new one per call, and with it a new renderer, whose
-        # caches of text metrics and parsed mathtext would start empty for every figure
-        mpl.FigureCanvasAgg(self.fig)
+        mpl.FigureCanvasAgg(self.fig)  # its own Agg canvas, which :func:`save` draws and reads the pixels of
         self.size = (w, h)
         main_h = HEIGHT - BOTTOM - TOP
         bottom = BOTTOM + ((ZOOM_HEIGHT + ZOOM_GAP) if zoom else 0.0)
@@ -521,6 +428,7 @@ class _Canvas:
             artist.remove()
         self.added.clear()
         for ax in self.axes:
+            ax.set_title("")
             ax.set_title("", loc="left")
             ax.set_xlabel("")
             ax.set_ylabel("")
@@ -575,23 +483,6 @@ def _limits(spec: FigureSpec, ax: Axes, window: tuple[float, float] | None, keys
     return decade(y0 - pad, y1 + pad)
 
 
-def _title(canvas: _Canvas, ax: Axes, text: str) -> None:
-    """The title centred over ``ax``, drawn piece by piece: only its ``$...$`` pieces go through mathtext,
-    which costs ~0.5 ms a character, plain text included."""
-    fig = canvas.fig
-    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
-    pos = ax.get_position()
-    pieces = [fig.text(0, 0, p, fontsize=11, ha="left", va="baseline") for p in _split_math(text)]
-    widths = [p.get_window_extent(renderer).width for p in pieces]
-    w_px, h_px = fig.bbox.width, fig.bbox.height
-    x = (pos.x0 + pos.x1) / 2 * w_px - sum(widths) / 2
-    y = pos.y1 + 7 / 72 * fig.dpi / h_px
-    for piece, width in zip(pieces, widths):
-        piece.set_position((x / w_px, y))
-        canvas.add(piece)
-        x += width
-
-
 def _legend(canvas: _Canvas, spec: FigureSpec, marks: Sequence[Mark]) -> float:
     """The legend in the right margin, entry by entry at fixed steps; returns its bottom [figure fraction]."""
     fig, (w, h) = canvas.fig, canvas.size
@@ -632,7 +523,7 @@ def _draw(canvas: _Canvas, spec: FigureSpec, banner: Sequence[str]) -> None:
     exponent = _limits(spec, ax, None, keys)
     canvas.formats[id(ax)].exponent = exponent
     _plot_curves(canvas, ax, spec, keys, 1.6, main_marks)
-    _title(canvas, ax, f"Fig. {spec.number}: {math.title if math else plain(spec.title)}")
+    ax.set_title(f"Fig. {spec.number}: {math.title if math else plain(spec.title)}", fontsize=11, pad=7)
     ax.set_ylabel(scaled_label(math.ylabel if math else plain(spec.ylabel), exponent))
     bottom_ax = ax
     if zoom is not None and canvas.zoom_ax is not None:
@@ -663,152 +554,15 @@ def _banner(spec: FigureSpec, suptitle: str | None) -> list[str]:
     return [line for line in dict.fromkeys((suptitle, spec.flag)) if line]
 
 
-#: What matplotlib reads from a font's tables for every line of text it lays out (``Text._get_layout``), in its
-#: order of preference: (table, line gap, ascent, descent).
-_FONT_HEIGHT_TABLES = (("OS/2", "sTypoLineGap", "sTypoAscender", "sTypoDescender"),
-                       ("hhea", "lineGap", "ascent", "descent"))
-
-
-def _cache_font_heights(agg: Any) -> None:
-    """Give an Agg renderer the font height metrics that ``Text._get_layout`` asks a renderer for first
-    (``_get_font_height_metrics``, which only the PDF and PS renderers have), computed as it computes them without
-    one but once per font and size: it otherwise looks the font up and reads its tables for every tick label, legend
-    entry and title piece of every figure (~7 ms a figure). The figures are the same (a test compares the pixels with
-    a renderer without it)."""
-    from matplotlib.font_manager import fontManager, get_font
-
-    if hasattr(agg, "_get_font_height_metrics"):
-        return
-    dpi = agg.dpi
-    cache: dict[Any, tuple[float | None, float | None, float | None]] = {}
-
-    def metrics(prop: Any) -> tuple[float | None, float | None, float | None]:
-        key = prop.copy()  # matplotlib keys its own caches by a copy: the properties are mutable
-        found = cache.get(key)
-        if found is None:
-            found = (None, None, None)  # matplotlib then measures "lp" itself
-            font = get_font(fontManager._find_fonts_by_props(prop))
-            for table_name, gap, ascent, descent in _FONT_HEIGHT_TABLES:
-                table: Any = font.get_sfnt_table(table_name)  # type: ignore[call-overload]  # names from a tuple
-                if table is None:
-                    continue
-                head = font.get_sfnt_table("head")
-                if head is None:  # no header table: matplotlib measures the text itself
-                    break
-                scale = 1 / head["unitsPerEm"] * prop.get_size_in_points() * dpi / 72
-                found = (table[ascent] * scale, -table[descent] * scale, table[gap] * scale)
-                break
-            cache[key] = found
-        return found
-
-    agg._get_font_height_metrics = metrics
-
-
-#: matplotlib versions whose Agg text drawing :func:`_cache_glyphs` mirrors (glyph by glyph, since 3.11); on others
-#: the figures are drawn without the cache (the same figures, ~25 % more CPU).
-GLYPH_CACHE_MATPLOTLIB = ("3.11",)
-
-
-def _cache_glyphs(agg: Any) -> bool:
-    """Give an Agg renderer caches of what it computes again for every text of every figure: the layout of a string
-    (the shaping of its glyphs, ``FT2Font._layout``, ~0.4 ms a string) and the bitmap of a glyph at a sub-pixel
-    offset (``FT2Font._render_glyph``). Tick labels, legend entries and axis labels repeat across the figures,
-    mostly at the same places, so most of their glyphs are drawn from the cache (~25 % of a figure's CPU).
-
-    A glyph's bitmap depends on its font, size, resolution, rotation, rendering mode and the fractional part of its
-    position in 1/64 pixel (FreeType's 26.6 units): moved by whole pixels it is the same bitmap, moved (the
-    rasteriser works relative to the outline's pixel box). The glyphs are drawn as matplotlib 3.11 draws them
-    (``RendererAgg._draw_text_glyphs_and_boxes``), boxes (mathtext's rules) by matplotlib itself. A test compares
-    the pixels of every study figure with a renderer without the caches. False where the matplotlib version is not
-    one whose drawing this mirrors (:data:`GLYPH_CACHE_MATPLOTLIB`)."""
-    import math
-
-    from matplotlib.backends import backend_agg
-    from matplotlib.ft2font import RenderMode
-
-    version = ".".join(matplotlib.__version__.split(".")[:2])
-    if version not in GLYPH_CACHE_MATPLOTLIB or "_draw_text_glyphs_and_boxes" in vars(agg):
-        return False
-    original_text, original_glyphs = agg.draw_text, agg._draw_text_glyphs_and_boxes
-    layouts: dict[Any, Any] = {}
-    bitmaps: dict[Any, tuple[Any, int, int]] = {}
-
-    def draw_text(gc: Any, x: float, y: float, s: str, prop: Any, angle: float, ismath: Any = False,
-                  mtext: Any = None) -> None:
-        if ismath:
-            return original_text(gc, x, y, s, prop, angle, ismath, mtext)
-        flags = backend_agg.get_hinting_flag()
-        features = mtext.get_fontfeatures() if mtext is not None else None
-        language = mtext.get_language() if mtext is not None else None
-        key = (s, prop.copy(), flags, None if features is None else tuple(features), language, agg.dpi)
-        items = layouts.get(key)
-        if items is None:
-            font = agg._prepare_font(prop)
-            items = layouts[key] = tuple((item.ft_object, item.glyph_index, item.x, item.y) for item in font._layout(
-                s, flags=flags, features=features, language=language))
-        size = prop.get_size_in_points()
-        glyphs_and_boxes(gc, x, y, angle, ((font, size, index, 0, 1, dx, dy) for font, index, dx, dy in items), [])
-        return None
-
-    def glyphs_and_boxes(gc: Any, x: float, y: float, angle: float, glyphs: Any, boxes: Any) -> None:
-        cos = math.cos(math.radians(angle))
-        sin = math.sin(math.radians(angle))
-        flags = backend_agg.get_hinting_flag()
-        antialiased = gc.get_antialiased()
-        height = agg.height
-        for font, size, glyph_index, slant, extend, dx, dy in glyphs:  # dy is upwards
-            matrix = (0x10000 * np.array([[cos, -sin], [sin, cos]]) @ [[extend, extend * slant], [0, 1]]
-                      ).round().astype(int)
-            tx = round(0x40 * (x + dx * cos - dy * sin))
-            ty = round(0x40 * (height - y + dx * sin + dy * cos))  # FreeType's y is upwards
-            key = (font, size, agg.dpi, glyph_index, flags, antialiased, matrix.tobytes(), tx & 63, ty & 63)
-            hit = bitmaps.get(key)
-            if hit is None:
-                font.set_size(size, agg.dpi)
-                font._set_transform(matrix, [tx, ty])
-                bitmap = font._render_glyph(glyph_index, flags, RenderMode.NORMAL if antialiased else RenderMode.MONO)
-                buffer = bitmap.buffer
-                if not antialiased:
-                    buffer *= 0xff
-                hit = bitmaps[key] = (buffer, bitmap.left - (tx >> 6), bitmap.top - (ty >> 6))
-            buffer, left, top = hit
-            # draw_text_image's y is downwards and the bitmap's bottom side
-            agg._renderer.draw_text_image(buffer, left + (tx >> 6), int(height) - (top + (ty >> 6)) + buffer.shape[0],
-                                          0, gc)
-        boxes = list(boxes)
-        if boxes:
-            original_glyphs(gc, x, y, angle, (), boxes)
-
-    agg.draw_text = draw_text
-    agg._draw_text_glyphs_and_boxes = glyphs_and_boxes
-    agg.fwsens_text_caches = (layouts, bitmaps)  # they hold fonts: a forked process clears them (_forget_fonts)
-    return True
-
-
 class Renderer:
     """Draws specs on reused canvases, one per shape (second panel or not, banner lines).
 
-    Share one between :func:`write_figures` calls (a study's derived run and its replays): its
-    canvases keep the parsed mathtext and text metrics of the labels they have drawn.
+    Share one between :func:`write_figures` calls (a study's derived run and its replays): creating a canvas's
+    axes costs as much as drawing a figure on them.
     """
 
-    def __init__(self, glyph_cache: bool = True) -> None:
+    def __init__(self) -> None:
         self._canvases: dict[tuple[bool, int], _Canvas] = {}
-        self._mathtext: Any = None
-        self.glyph_cache = glyph_cache  # False: matplotlib lays out and renders every glyph itself (the same pixels)
-
-    def _share_mathtext(self, canvas: _Canvas) -> None:
-        """One mathtext parser (and cache) for every canvas: a replay's figure, on a canvas with a banner, has the
-        labels of the derived run's, parsed once (~5 ms each); the parse does not depend on the canvas."""
-        agg = canvas.fig.canvas.get_renderer()  # type: ignore[attr-defined]
-        if not hasattr(agg, "mathtext_parser"):
-            return
-        if self._mathtext is None:
-            self._mathtext = agg.mathtext_parser
-            parse = getattr(type(self._mathtext)._parse_cached, "__wrapped__", None)
-            if parse is not None:  # matplotlib's cache holds 50 parses for all parsers: a figure has ~4 of its own
-                self._mathtext._parse_cached = functools.lru_cache(512)(functools.partial(parse, self._mathtext))
-        agg.mathtext_parser = self._mathtext
 
     def render(self, spec: FigureSpec, suptitle: str | None = None) -> Figure:
         """The figure of ``spec`` (valid until the next call: the Figure is reused)."""
@@ -823,10 +577,6 @@ class Renderer:
         canvas = self._canvases.get(shape)
         if canvas is None:
             canvas = self._canvases[shape] = _Canvas(*shape)
-            self._share_mathtext(canvas)
-            _cache_font_heights(canvas.fig.canvas.get_renderer())  # type: ignore[attr-defined]
-            if self.glyph_cache:
-                _cache_glyphs(canvas.fig.canvas.get_renderer())  # type: ignore[attr-defined]
         return canvas
 
 
@@ -857,147 +607,86 @@ def write_figures(specs: Sequence[FigureSpec], directory: Path, formats: Sequenc
 
 #: One figure to write: its spec, the directory, and the banner over it (or None).
 FigureJob = tuple[FigureSpec, Path, "str | None"]
-_JOBS: Sequence[FigureJob] = ()  # the jobs of write_jobs, inherited by its forked workers (nothing is pickled)
-_WORKER_RENDERER: Renderer | None = None
+_WORKER_RENDERER: Renderer | None = None  # a worker's, reused for every job it is given
 
 
-def _worker_init(pooled: bool = False) -> None:
-    """Workers leave signals to the parent, which stops the pool and removes the partial output (``pooled``: also
-    SIGTERM and SIGHUP, whose handlers a :class:`FigurePool` worker inherits from the command by the fork, and the
-    worker dies with its parent)."""
-    import signal
+def figure_workers() -> int:
+    """Processes a :class:`FigurePool` uses by default: the CPUs this process may run on, at most 4."""
+    return min(4, usable_cpus())
 
+
+def _pool_context() -> Any:
+    """How workers start: multiprocessing's forkserver (spawn where there is none). A worker is a new process that
+    shares nothing with the caller (fork would hand it the caller's open fonts, which two processes reading at once
+    corrupt, and its signal handlers)."""
+    return multiprocessing.get_context("forkserver" if "forkserver" in multiprocessing.get_all_start_methods()
+                                       else "spawn")
+
+
+def _worker_init() -> None:
+    """A worker's start (the pool's ``initializer``): SIGINT, which a Ctrl-C sends the whole process group, is left
+    to the caller, which stops the pool; the worker ends when the caller does, also when it is killed; and it
+    imports matplotlib's drawing modules before its first job."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for name in ("SIGTERM", "SIGHUP") if pooled else ():
-        if hasattr(signal, name):
-            signal.signal(getattr(signal, name), signal.SIG_IGN)
-    if pooled:
-        _die_with_parent()
-
-
-def _die_with_parent() -> None:
-    """Linux: this process is killed when its parent dies (a pooled worker ignores SIGTERM and SIGHUP, and would
-    otherwise wait forever on its queue after the command was killed with SIGKILL)."""
-    import ctypes
-    import os
-    import signal
-    import sys
-
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        return
-    import multiprocessing
-
     parent = multiprocessing.parent_process()
-    # the parent died before the call: nobody would send it (an orphan's new parent is init or a subreaper)
-    if parent is not None and os.getppid() != parent.pid:
-        os._exit(1)
+    if parent is not None:
+        threading.Thread(target=_end_with, args=(parent.sentinel,), name="fwsens-figures-parent", daemon=True).start()
+    _drawing()
 
 
-def _warm_up() -> None:
-    """What a worker's first figure costs beyond the others (~0.5 s of CPU), paid before any job arrives: the drawing
-    modules, the fonts, the mathtext grammar, a canvas of either common shape (with and without the second panel)
-    and the lazy parts of drawing on it, by drawing a made-up figure with every kind of mark, a legend and mathtext
-    labels on each. A figure does not depend on what was drawn before it (``tests/test_plots.py`` compares the bytes
-    of figures drawn on a reused canvas with those of a new one), so neither does it on this."""
-    renderer = _worker_renderer()
-    for spec in _warm_up_specs():
-        fig = renderer.render(spec)
-        fig.canvas.draw()  # type: ignore[attr-defined]
-        png_bytes(np.asarray(fig.canvas.buffer_rgba()), fig.dpi)  # type: ignore[attr-defined]
+def _end_with(sentinel: int) -> None:
+    """Kill this process once ``sentinel`` (its parent's) is ready: the parent has ended without stopping the pool
+    (SIGKILL), and the worker would otherwise wait for jobs for ever."""
+    wait_ready([sentinel])
+    os.kill(os.getpid(), signal.SIGKILL)
 
 
-def _warm_up_specs() -> list[FigureSpec]:
-    """The made-up figures of :func:`_warm_up`: every kind of mark, a legend, mathtext labels, either shape."""
-    t = np.linspace(0.0, 3.0, 31)
-    curves = {f"{v} km/h": (np.sin((k + 1) * t) * 10.0 ** -k, speed_color(v)) for k, v in enumerate((20, 60, 120))}
-    marks = tuple(Mark(key, 0.3 * (k + 1), kind) for k, key in enumerate(curves) for kind in MARK_KINDS)
-    math = Mathtext(r"sensitivity $\partial \beta/\partial K_{f}$", r"$\partial r/\partial m$ [deg/s]",
-                    r"speed $v$")
-    return [FigureSpec(0, "warm-up", "warm-up", "y", t, curves, "speed", math=math, marks=marks, zoom=zoom)
-            for zoom in (None, Zoom(tuple(curves)[1:], "smaller curves"))]
-
-
-def _worker_renderer() -> Renderer:
-    global _WORKER_RENDERER
-    if _WORKER_RENDERER is None:
-        _WORKER_RENDERER = Renderer()
-    return _WORKER_RENDERER
-
-
-def _write_job(k: int, formats: Sequence[str]) -> str:
-    spec, directory, suptitle = _JOBS[k]
-    return _write_spec(spec, directory, suptitle, formats)
+def _ready() -> None:
+    """A job that does nothing: submitted once per worker, it makes the pool start them (:class:`FigurePool`)."""
 
 
 def _write_spec(spec: FigureSpec, directory: Path, suptitle: str | None, formats: Sequence[str]) -> str:
-    fig = _worker_renderer().render(spec, suptitle)
+    """A worker's job: write one figure in every format; returns its name."""
+    global _WORKER_RENDERER
+    if _WORKER_RENDERER is None:
+        _WORKER_RENDERER = Renderer()
+    fig = _WORKER_RENDERER.render(spec, suptitle)
     for fmt in formats:
         save(fig, directory / f"{spec.filename}.{fmt}", fmt)
     return spec.filename
 
 
-def figure_workers() -> int:
-    """Processes :func:`write_jobs` uses: the CPUs this process may run on (at most 4), 1 where fork is unavailable
-    or unsafe (not Linux)."""
-    import os
-    import sys
-
-    if sys.platform != "linux":
-        return 1
-    return max(1, min(4, len(os.sched_getaffinity(0))))
-
-
 def write_jobs(jobs: Sequence[FigureJob], formats: Sequence[str], progress: Callable[[str], None] | None = None,
                workers: int | None = None) -> None:
-    """Write many figures, in ``workers`` processes (default :func:`figure_workers`): rendering is CPU-bound
-    Python, one process per core. Every file is the same as :func:`write_figures` writes (figures do not depend
-    on each other or on the order)."""
-    global _JOBS
-    workers = figure_workers() if workers is None else workers
-    if workers <= 1 or len(jobs) < 4:
-        renderer = Renderer()
-        for spec, directory, suptitle in jobs:
-            write_figures([spec], directory, formats, suptitle, progress, renderer=renderer)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-    from itertools import repeat
-
-    _JOBS = jobs
-    try:
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
-                                 initializer=_worker_init) as pool:
-            for name in pool.map(_write_job, range(len(jobs)), repeat(formats)):
-                if progress:
-                    progress(name)
-    finally:
-        _JOBS = ()
+    """Write many figures, in ``workers`` processes (default :func:`figure_workers`; fewer than 4 figures: in this
+    one). Every file is the same as :func:`write_figures` writes (figures do not depend on each other or on the
+    order)."""
+    with FigurePool(formats, progress, 1 if len(jobs) < 4 else workers) as pool:
+        pool.submit(jobs)
+        pool.wait()
 
 
 class FigurePool:
-    """Figures written by worker processes while the caller computes what comes next.
+    """Figures written by worker processes while the caller computes what comes next: a
+    :class:`concurrent.futures.ProcessPoolExecutor` of ``workers`` processes (default :func:`figure_workers`),
+    started and stopped by the ``with`` block.
 
-    :meth:`submit` hands the workers jobs as they become known (pickled) and returns at once; :meth:`wait` says no
-    more jobs come, blocks until every job submitted is written and re-raises a worker's error (a pool takes no jobs
-    after it). Leaving the ``with`` block on an exception (an interrupt) drops the jobs not started and waits for
-    those being written, so that no worker writes into a directory the caller removes next. A worker that dies (the
-    OOM killer) is an error, never a wait for ever: the others are killed. With ``workers`` <= 1
-    (:func:`figure_workers`: not Linux) the jobs are written in this process by :meth:`wait`. Every file is the same
-    as :func:`write_figures` writes.
+    :meth:`submit` hands the workers jobs as they become known and returns at once; :meth:`wait` says no more jobs
+    come, blocks until every job submitted is written, calling ``progress`` with each figure's name in the order
+    submitted (it may be set after entering), and re-raises the first error of a worker, the jobs not started
+    dropped. A worker that dies (the OOM killer) is such an error (:class:`concurrent.futures.process.
+    BrokenProcessPool`), never a wait for ever. A pool takes no jobs after :meth:`wait` or :meth:`abandon`.
 
-    The workers: one process forked on entering the block (the leader), which forks the others from itself once
-    it is ready, and then writes figures beside them. ``warm``: the leader is forked before the caller has imported
-    what it computes with; it imports the drawing modules and pays the first figure's extra cost
-    (:func:`_warm_up`) on a core the caller leaves idle meanwhile, and the others inherit all of it by the fork
-    (~1 s of CPU paid once instead of once per worker); the caller never imports the drawing modules. Without it
-    they are imported here before the fork (the right choice when the figures' data is already computed).
-    ``progress`` is called with each figure's name, in the order submitted, as :meth:`wait` collects it (it may be
-    set after entering).
+    Leaving the ``with`` block on an exception (an interrupt), or :meth:`abandon`, cancels the jobs not started and
+    waits for those being written, so that no worker writes into a directory the caller removes next; every worker
+    has ended when it returns. Left normally, the block waits for the jobs as :meth:`wait` does.
+
+    With ``workers`` <= 1 the jobs are written in this process by :meth:`wait`. Every file is the same as
+    :func:`write_figures` writes. The workers are new processes (:func:`_pool_context`), so a script that uses a
+    pool needs the guard every multiprocessing program needs (``if __name__ == "__main__":``).
+
+    ``warm``: the workers are started on entering, and import the drawing modules while the caller computes the
+    first figures' data; otherwise they start with the first job.
     """
 
     def __init__(self, formats: Sequence[str], progress: Callable[[str], None] | None = None,
@@ -1006,349 +695,83 @@ class FigurePool:
         self.progress = progress
         self.workers = figure_workers() if workers is None else workers
         self.warm = warm
-        self._leader: Any = None
-        self._followers: list[int] = []  # the pids of the workers the leader forked (known once it says them)
+        self._executor: ProcessPoolExecutor | None = None
+        self._futures: list[Future[str]] = []
+        self._serial: list[FigureJob] = []  # with one worker: the jobs wait() writes here
         self._submitted = 0
         self._collected = 0
-        self._done: dict[int, str] = {}
-        self._closed = False
-        self._broken: str | None = None  # why the workers cannot finish (one died)
-        self._ended: set[Any] = set()  # the pipes whose writers have all closed
-        self._serial: list[FigureJob] = []
+        self._closed = False  # no more jobs: waited for or stopped
+        self._stopped = False
 
     def __enter__(self) -> FigurePool:
         if self.workers > 1:
-            import multiprocessing
-
-            if not self.warm:
-                # the drawing modules imported once, before the fork: imported by the workers after it (while this
-                # process computes), they took ~0.35 s of CPU there for ~0.3 s less here before the first figure
-                _drawing()
-            context = multiprocessing.get_context("fork")
-            # jobs: a Queue, whose feeder thread lets submit return at once (18 specs are ~300 kB, a pipe holds
-            # 64 kB); results: a SimpleQueue this process alone reads; status: the leader alone writes it (the
-            # workers it forked, and their deaths: a dead worker may hold the queues' locks)
-            self._jobs, self._results = context.Queue(), context.SimpleQueue()
-            self._status, status = context.Pipe(duplex=False)
-            self._cancelled = context.RawValue("b", 0)
-            self._leader = context.Process(target=_lead, name="fwsens-figures", args=(
-                self._jobs, self._results, status, self._cancelled, self.formats, self.workers, self.warm))
-            import signal
-
-            # a signal during the fork would run the caller's handler in the leader before it ignores signals
-            # (or in the fork hooks of this process): held until the leader is started, in both
-            held = signal.pthread_sigmask(signal.SIG_BLOCK, _pool_signals())
-            try:
-                self._leader.start()
-            finally:
-                signal.pthread_sigmask(signal.SIG_SETMASK, held)
-            status.close()
-            # the workers' ends only: a worker killed in the middle of a result then ends the read (EOF)
-            self._results._writer.close()  # type: ignore[attr-defined]
-            self._leader_end = _process_end(self._leader)
+            self._executor = ProcessPoolExecutor(self.workers, mp_context=_pool_context(), initializer=_worker_init)
+            if self.warm:
+                for _ in range(self.workers):  # each job not yet taken makes the executor start one more worker
+                    self._executor.submit(_ready)
         return self
 
     def submit(self, jobs: Sequence[FigureJob]) -> None:
-        import pickle
-
         if self._closed:
             raise RuntimeError("FigurePool.submit: the pool was waited for or stopped; it takes no more jobs")
-        if self._leader is None:
+        if self._executor is None:
             self._serial += jobs
+            self._submitted += len(jobs)
             return
-        for spec, directory, suptitle in jobs:
-            # pickled here: a job that does not pickle is this call's error (the queue's thread would only print it)
-            self._jobs.put(pickle.dumps((self._submitted, spec, directory, suptitle), pickle.HIGHEST_PROTOCOL))
-            self._submitted += 1
-
-    def processes(self) -> list[int]:
-        """The pids of the worker processes known so far (the leader, then those it forked)."""
-        leader = [] if self._leader is None or self._leader.pid is None else [self._leader.pid]
-        return leader + self._followers
+        try:
+            for spec, directory, suptitle in jobs:
+                self._futures.append(self._executor.submit(_write_spec, spec, directory, suptitle, self.formats))
+                self._submitted += 1
+        except BaseException:  # a worker died (BrokenProcessPool), or an interrupt: the pool is of no more use
+            self._stop()
+            raise
 
     def wait(self) -> None:
-        if self._serial:
-            jobs, self._serial = self._serial, []
-            write_jobs(jobs, self.formats, self.progress, workers=1)
-        self._close()
-        if self._leader is None and self._collected < self._submitted:
+        """Write (one worker) or wait for every job submitted; no more come. Raises the first error, in the order
+        submitted, after stopping the pool."""
+        if self._stopped and self._collected < self._submitted:
             raise RuntimeError(f"FigurePool.wait: the pool was stopped with {self._submitted - self._collected} "
-                               "figure(s) not written")
-        while self._collected < self._submitted:
-            if not self._receive(block=True):
-                missing = self._submitted - self._collected - len(self._done)
-                raise RuntimeError(f"figure workers ended (exit code {self._leader.exitcode}) with {missing} "
-                                   "figure(s) not written")
-            while self._collected in self._done:
-                name = self._done.pop(self._collected)
-                self._collected += 1
-                if self.progress:
-                    self.progress(name)
+                               "figure(s) not waited for")
+        self._closed = True
+        try:
+            if self._serial:
+                jobs, self._serial = self._serial, []
+                renderer = Renderer()
+                for spec, directory, suptitle in jobs:
+                    write_figures([spec], directory, self.formats, suptitle, renderer=renderer)
+                    self._done(spec.filename)
+            for future in self._futures[self._collected:]:
+                self._done(future.result())
+        except BaseException:  # a worker's error, or an interrupt: the jobs not started are dropped
+            self._stop()
+            raise
 
     def abandon(self) -> None:
-        """Stop as on an error: jobs not started are dropped, those being written waited for; with none submitted,
-        the workers are killed at once (a command that fails before its first figure)."""
-        self.__exit__(RuntimeError)
+        """Stop as on an error: jobs not started are dropped, those being written waited for."""
+        self._stop()
 
-    def _close(self) -> None:
-        """No more jobs: each worker leaves once it finds the queue empty."""
-        if not self._closed and self._leader is not None:
-            for _ in range(self.workers):
-                self._jobs.put(None)
-        self._closed = True
+    def _done(self, name: str) -> None:
+        self._collected += 1
+        if self.progress:
+            self.progress(name)
 
-    def _receive(self, block: bool) -> bool:
-        """Take one message of the workers; False when none is waiting (``block``: and the leader has ended). A
-        worker's error is raised here, and so is a worker's death."""
-        from multiprocessing.connection import wait
-
-        reader = self._results._reader  # type: ignore[attr-defined]
-        ready = wait([c for c in (self._status, reader) if c not in self._ended] + [self._leader_end],
-                     None if block else 0)
-        if self._status in ready:
-            try:
-                said = self._status.recv()
-            except EOFError:  # the leader has ended: its end of the pipe closed
-                self._ended.add(self._status)
-            else:
-                if isinstance(said, list):
-                    self._followers += said
-                    return True
-                self._broken = f"a figure worker (pid {said[0]}) ended with exit code {said[1]}"
-                raise RuntimeError(self._broken)
-        if reader in ready:
-            try:
-                k, value, error = self._results.get()
-            except EOFError:  # every worker has ended: nothing more comes
-                self._ended.add(reader)
-                block = True  # the leader has ended, or ends now: how, below
-            except OSError:  # every worker has ended, one in the middle of a result
-                self._ended.add(reader)
-                self._leader.join()
-                self._broken = f"figure workers ended (exit code {self._leader.exitcode}) in the middle of a result"
-                raise RuntimeError(self._broken) from None
-            else:
-                if error is not None:
-                    raise _unpickled(*error)
-                self._done[k] = value
-                return True
-        if block or self._leader.exitcode is not None:
-            self._leader.join()
-            code = self._leader.exitcode
-            if code and self._broken is None:  # said once
-                self._broken = f"the figure worker (pid {self._leader.pid}) ended with exit code {code}"
-                if not self._cancelled.value:
-                    raise RuntimeError(self._broken)
-        return False
-
-    def _kill(self) -> None:
-        """Kill the workers: the leader, and those it forked (they would die with it, PR_SET_PDEATHSIG, but the kill
-        does not depend on that)."""
-        import os
-        import signal
-
-        self._leader.kill()
-        self._leader.join()
-        for pid in self._followers:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:  # gone
-                pass
+    def _stop(self) -> None:
+        """Drop the jobs not started and wait for those being written (they cannot be cancelled) and the workers'
+        end."""
+        self._closed = self._stopped = True
+        self._serial = []
+        executor, self._executor = self._executor, None
+        if executor is not None:
+            for future in self._futures:
+                future.cancel()
+            executor.shutdown(wait=True, cancel_futures=True)
 
     def __exit__(self, exc_type: object, *rest: object) -> None:
-        if self._leader is None:
-            if exc_type is not None:  # one process: the jobs not written are dropped
-                self._serial, self._closed = [], True
-            return
-        leader, failed, said = self._leader, exc_type is not None, self._broken is not None
-        if failed:
-            self._cancelled.value = 1  # jobs not started are dropped: a worker takes them off the queue unread
-        if (failed and not self._submitted) or said:
-            # nothing submitted (an interrupt while the caller imports or computes its first run): the workers have
-            # nothing to finish, so they are killed (they ignore SIGTERM) instead of waited for through the warm-up
-            # (~1 s); a worker died (raised already): the others may wait for ever on a lock it held. Those the
-            # leader forked die with it (PR_SET_PDEATHSIG).
-            self._kill()
-            self._closed = True
-        error: Exception | None = None
         try:
-            self._close()
-            while True:  # what the workers still say, until the leader has ended
-                try:
-                    if not self._receive(block=True):
-                        break
-                except Exception as e:  # noqa: BLE001 (raised once the workers have ended, unless leaving on one)
-                    error = error or e
-                    if leader.exitcode is not None:  # what more it said does not change the outcome
-                        break
-                    if self._broken:
-                        self._kill()
-            missing = self._submitted - self._collected - len(self._done)
-            if not error and missing and not self._cancelled.value:
-                error = RuntimeError(f"figure workers ended (exit code {leader.exitcode}) with {missing} figure(s) "
-                                     "not written")
+            if exc_type is None and not self._stopped:
+                self.wait()
         finally:
-            self._leader = None
-            self._jobs.cancel_join_thread()  # the workers are gone: what was not read will not be
-            self._jobs.close()
-            self._results.close()
-            self._status.close()
-            if isinstance(self._leader_end, int):
-                import os
-
-                os.close(self._leader_end)
-            for pid in self._followers:  # ended with the leader: it waits for them, or they die with it
-                _reap(pid)
-        if error is not None and not failed and not said:
-            raise error
-
-
-def _reap(pid: int) -> None:
-    """Wait until process ``pid`` (a worker the leader forked, not a child of this process) has ended (at most
-    ~1 s: it ends with the leader)."""
-    import time
-
-    for _ in range(200):
-        try:
-            with open(f"/proc/{pid}/stat") as f:
-                if f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X"):
-                    return
-        except OSError:  # gone
-            return
-        time.sleep(0.005)
-
-
-def _lead(jobs: Any, results: Any, status: Any, cancelled: Any, formats: Sequence[str], workers: int,
-          warm: bool) -> None:
-    """The leader of a :class:`FigurePool`: warms up (``warm``), forks the other workers, says their pids, watches
-    them (a death goes to ``status``), writes figures beside them, then waits for them."""
-    import multiprocessing
-    import signal
-    import threading
-
-    _worker_init(pooled=True)  # the signals the caller held during the fork are ignored here before they arrive
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, _pool_signals())
-    if warm:
-        try:
-            _warm_up()
-        except Exception:  # noqa: BLE001 (only a head start: the first real figure meets any such error itself)
-            pass
-    if cancelled.value:  # left on an error while this warmed up: nothing to write, no one to fork
-        return
-    context = multiprocessing.get_context("fork")
-    followers = [context.Process(target=_follow, name="fwsens-figures", args=(jobs, results, cancelled, formats))
-                 for _ in range(workers - 1)]
-    for process in followers:
-        process.start()
-    status.send([p.pid for p in followers])
-    threading.Thread(target=_watch, args=(followers, status), daemon=True).start()
-    _serve(jobs, results, cancelled, formats)
-    for process in followers:
-        process.join()
-
-
-def _watch(followers: list[Any], status: Any) -> None:
-    """A thread of the leader: say each worker it forked that ends other than by leaving the queue (a kill)."""
-    from multiprocessing.connection import wait
-
-    running = {p.sentinel: p for p in followers}
-    while running:
-        for sentinel in wait(list(running)):
-            process = running.pop(sentinel)  # type: ignore[call-overload]
-            process.join()
-            if process.exitcode:
-                status.send((process.pid, process.exitcode))
-                # the others may wait for ever on a lock it held, or the caller on the rest of its result: the
-                # leader ends, and those it forked with it (their ends of the queues close)
-                import os
-                import signal
-
-                os.kill(os.getpid(), signal.SIGKILL)
-
-
-def _follow(jobs: Any, results: Any, cancelled: Any, formats: Sequence[str]) -> None:
-    _die_with_parent()  # with the leader
-    _forget_fonts()
-    _serve(jobs, results, cancelled, formats)
-
-
-def _serve(jobs: Any, results: Any, cancelled: Any, formats: Sequence[str]) -> None:
-    """Write the jobs of ``jobs`` until its end (None); each one's name, or its error, goes to ``results``."""
-    import pickle
-    import traceback
-
-    while (job := jobs.get()) is not None:
-        if cancelled.value:  # dropped unread
-            continue
-        k, spec, directory, suptitle = pickle.loads(job)
-        try:
-            results.put((k, _write_spec(spec, directory, suptitle, formats), None))
-        except BaseException as e:  # noqa: BLE001 (every error goes to the caller, which decides)
-            text = "".join(traceback.format_exception(e))  # a pickled error loses its traceback: sent beside it
-            try:
-                sent = pickle.dumps(e, pickle.HIGHEST_PROTOCOL)
-                pickle.loads(sent)  # an error may pickle and then not unpickle (an __init__ of other arguments)
-            except Exception:  # noqa: BLE001 (an error that does not round-trip: its text does)
-                sent = pickle.dumps(RuntimeError(f"figure {spec.filename}: {e!r}"))
-            results.put((k, None, (sent, text)))
-
-
-class _RemoteTraceback(Exception):
-    """A worker's traceback, the cause of the error :meth:`FigurePool.wait` re-raises."""
-
-    def __init__(self, text: str) -> None:
-        super().__init__(text)
-        self.text = text
-
-    def __str__(self) -> str:
-        return f"\n(in the figure worker)\n{self.text}"
-
-
-def _unpickled(sent: bytes, text: str) -> BaseException:
-    """A worker's error (pickled, and checked to unpickle), with its traceback as the cause."""
-    import pickle
-
-    error: BaseException = pickle.loads(sent)
-    error.__cause__ = _RemoteTraceback(text)
-    return error
-
-
-def _pool_signals() -> set[Any]:
-    """The signals held while the leader is forked (:meth:`FigurePool.__enter__`) and that the workers ignore."""
-    import signal
-
-    return {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
-
-
-def _process_end(process: Any) -> Any:
-    """What becomes readable when ``process`` has ended: a pidfd (Linux 5.3+), which, unlike its sentinel, the
-    processes it forked do not hold open; else the sentinel."""
-    import os
-
-    try:
-        return os.pidfd_open(process.pid)
-    except (AttributeError, OSError):
-        return process.sentinel
-
-
-def _forget_fonts() -> None:
-    """In a process forked from one that has drawn text: drop the fonts it inherited. An open font shares its file
-    offset with the parent's, which reads glyphs through it at the same time (FreeType then fails with "invalid
-    outline", or draws the wrong glyph). matplotlib's own font cache is cleared at every fork
-    (``os.register_at_fork``); the mathtext parses cached by the warm-up (matplotlib's and the Renderer's own cache)
-    and the glyph caches of its canvases (:func:`_cache_glyphs`) hold fonts too. What the warm-up paid for stays:
-    the modules, the mathtext grammar, the canvases."""
-    from matplotlib.mathtext import MathTextParser
-
-    MathTextParser._parse_cached.cache_clear()  # type: ignore[attr-defined]
-    if _WORKER_RENDERER is None:
-        return
-    parser = _WORKER_RENDERER._mathtext
-    if parser is not None and "_parse_cached" in vars(parser):  # the Renderer's own cache (_share_mathtext)
-        parser._parse_cached.cache_clear()
-    for canvas in _WORKER_RENDERER._canvases.values():  # the glyph caches (_cache_glyphs)
-        for cache in getattr(canvas.fig.canvas.get_renderer(), "fwsens_text_caches", ()):  # type: ignore[attr-defined]
-            cache.clear()
+            self._stop()
 
 
 def bode(response: FrequencyResponse, title: str, units: Mapping[str, str]) -> Figure:
