@@ -15,11 +15,13 @@ import fwsens
 from fwsens.analysis import histories as analysis
 from fwsens.analysis import metrics
 from fwsens.app.cli import run
+from fwsens.app.cli.freq import write_frequency
 from fwsens.app.io import outputs
 from fwsens.app.io.config import load_config
 from fwsens.app.products import tables as products
 from fwsens.app.study import report, study
 from fwsens.model.inputs import StepSteer
+from fwsens.provenance import Provenance
 from fwsens.units import DEG
 
 STEER = StepSteer(steering_wheel_deg=60, ratio=15)
@@ -194,7 +196,7 @@ def test_metrics_skip_speeds_and_report_failures(model):
 
 # ---- provenance and figures -----------------------------------------------------------------------------
 def test_provenance_lines_order():
-    p = products.Provenance("fwsens x", ("model m", "units SI"), ("unstable at 80 km/h",))
+    p = Provenance("fwsens x", ("model m", "units SI"), ("unstable at 80 km/h",))
     assert p.lines("note") == ["fwsens x", "model m", "units SI", "WARNING: unstable at 80 km/h", "note"]
     assert p.text() == "fwsens x\nmodel m\nunits SI\nWARNING: unstable at 80 km/h"
 
@@ -253,6 +255,6 @@ def test_frequency_products_and_writer(model, tmp_path):
     np.testing.assert_array_equal(sel.magnitude.to_numpy(), fr.magnitude[:, 1])
     np.testing.assert_array_equal(sel.d_phase.to_numpy(), fr.d_phase[:, 1, 5])
     assert len(fp.resonance) == 6 and fp.resonance.parameter.tolist() == list(model.parameter_names)
-    files = outputs.write_frequency(tmp_path, fp, "svg")
+    files = write_frequency(tmp_path, fp, "svg")
     assert files == ["bode_60kmh.svg", "frequency.csv", "resonance.csv"]
     assert len(read_rows(tmp_path / "frequency.csv")) == 1 + 3 * 3 * 6

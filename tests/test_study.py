@@ -247,7 +247,14 @@ def test_sigterm_while_figures_are_drawn_leaves_nothing_and_no_worker(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "interrupted by SIGTERM" in err and err.count("\n") == 1
-    time.sleep(0.5)  # a worker left behind would write on
-    assert list(tmp_path.iterdir()) == []
-    with pytest.raises(ProcessLookupError):
-        os.killpg(proc.pid, 0)  # nothing of the command's process group is left
+    # nothing of the command's process group is left: its workers, multiprocessing's forkserver and resource
+    # tracker end with it (they can stay zombies for a moment, until init reaps them)
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        assert time.monotonic() < deadline, "a process of the study's group outlived it by 10 s"
+        time.sleep(0.05)
+    assert list(tmp_path.iterdir()) == []  # and none wrote after the partial output was removed

@@ -196,7 +196,7 @@ def _generate(p: Path, out: Path, quiet: bool) -> None:
 def _compile(package: Path, name: str, quiet: bool) -> None:
     from setuptools import Distribution, Extension
 
-    include = Path(__file__).parent / "include"
+    include = Path(__file__).parents[1] / "include"  # fwsens/include, shipped as package data
     ext = Extension(f"{name}._kernel", [str(package / "module.c"), str(package / "kernel.c")],
                     include_dirs=[str(package), str(include)],
                     extra_compile_args=list(_codegen().KERNEL_CFLAGS))
