@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -28,11 +26,6 @@ def nominal(model) -> np.ndarray:
     return np.array([model.nominal[n] for n in model.parameter_names])
 
 
-def random_vehicle(rng: np.random.Generator, nominal: np.ndarray, spread: float = 0.3) -> np.ndarray:
-    """A plausible vehicle: every design variable within +-spread of the study car."""
-    return nominal * rng.uniform(1 - spread, 1 + spread, size=nominal.shape)
-
-
 def pytest_terminal_summary(terminalreporter) -> None:  # noqa: ANN001
     """The fuzz tests' outcome counts (cases tried, outcomes by kind), for the record."""
     import sys
@@ -46,11 +39,24 @@ def pytest_terminal_summary(terminalreporter) -> None:  # noqa: ANN001
             terminalreporter.write_line(f"fuzz {target}: {sum(counts.values())} cases ({parts})")
 
 
-def run_examples() -> list[Path]:
-    """The shipped examples that are ``fwsens run`` configurations (examples/ also holds synth, fit and
-    optimize files, told apart by their own tables)."""
-    from fwsens.app.io.config import tomllib
+@pytest.fixture(scope="session")
+def full_study(tmp_path_factory):
+    """The full study as ``fwsens study`` runs it (the derived run and every replay, the default sweep), once per
+    session: ``(out, result)``, the command's output directory and the :class:`fwsens.app.study.study.Study` it
+    computed and wrote (taken from its call of ``study.run``)."""
+    from fwsens.app.cli import main as cli
+    from fwsens.app.study import study
 
-    folder = Path(__file__).resolve().parents[1] / "examples"
-    other = ("synth", "fit", "optimize", "data")
-    return [p for p in sorted(folder.glob("*.toml")) if not any(k in tomllib.loads(p.read_text()) for k in other)]
+    computed = []
+    run = study.run
+
+    def recorded(**kwargs):
+        computed.append(run(**kwargs))
+        return computed[-1]
+
+    out = tmp_path_factory.mktemp("study") / "out"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(study, "run", recorded)
+        assert cli.main(["study", "--out", str(out), "--quiet"]) == 0  # the default: every misprint replayed
+    (result,) = computed
+    return out, result

@@ -15,6 +15,7 @@ import re
 from collections import Counter
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -121,6 +122,7 @@ def _run_cli(argv: list[str]) -> tuple[int, str]:
     return rc, err.getvalue()
 
 
+@pytest.mark.slow
 @fuzz(120)
 @given(case=mutated_config())
 def test_config_fuzz(tmp_path_factory, case):
@@ -202,6 +204,7 @@ def api_call(draw: st.DrawFn) -> dict[str, object]:
     return kw
 
 
+@pytest.mark.slow
 @fuzz(400)
 @given(kw=api_call())
 def test_api_fuzz(kw):

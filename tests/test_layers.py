@@ -9,7 +9,9 @@ from pathlib import Path
 
 import pytest
 
-PACKAGE = Path(__file__).resolve().parents[1] / "fwsens"
+from tests.support import ROOT
+
+PACKAGE = ROOT / "fwsens"
 #: Mapped into the installed package from other folders (sympy and jinja2 work: heavy, build time only).
 OUTSIDE = ("fwsens.codegen", "fwsens.generated")
 #: The one module of fwsens that is itself heavy enough to defer (it needs sympy): the generator.

@@ -14,7 +14,7 @@ Written from first principles on the small-angle kinematics of :mod:`codegen.mod
   taken from the quasi-steady lateral acceleration ``a_y ~ V r``, which keeps the equations explicit.
 
 With ``k_s = 0`` the steady state is that of ``bicycle_fws``; the sensitivities are checked against complex
-step in ``tests/test_transient_model.py``. The relative transfers are outputs with a limit of 0.5: at 1 the
+step in ``tests/model/test_transient_model.py``. The relative transfers are outputs with a limit of 0.5: at 1 the
 inner tyre of an axle lifts (about 0.7 g for the nominal car's rear axle), and the quadratic law, whose
 stiffness ``1 - k_s d^2`` then falls toward zero, has long stopped describing a tyre.
 """

@@ -392,7 +392,7 @@ def transient_metrics(result: Result, *, state: str = "r", floor: float | None =
     (``|lambda|^4`` times it, ``|lambda| <= 20.2 1/s`` for the study car). The
     located times move by under 1e-7 s between 0.01 s and 0.001 s sampling and
     agree with a 1e-4 s dense exact run to that run's own interpolation error
-    (tests/test_metrics.py). The gradients are the exact derivatives of the
+    (tests/analysis/test_metrics.py). The gradients are the exact derivatives of the
     metrics evaluated on the interpolant; they match central differences of the
     computed metrics within 3e-7 of their scale at 0.001 s sampling.
 

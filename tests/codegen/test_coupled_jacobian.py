@@ -14,6 +14,7 @@ from codegen.study import printed_A
 
 @pytest.mark.parametrize("build, variant", [(bicycle_fws.build, None), (bicycle_fws.build, "printed_8"),
                                             (bicycle_4ws.build, None), (bicycle_nonlinear.build, None)])
+@pytest.mark.slow
 def test_structural_jacobian_is_the_jacobian(build, variant):
     spec = build()
     d = derive(spec, variant=variant or "", **({"f_z": printed_A(spec)} if variant else {}))

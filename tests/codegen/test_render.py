@@ -12,8 +12,7 @@ import sympy as sp
 from codegen.__main__ import GENERATED, load, study_outputs
 from codegen.render import render_model, write_if_changed
 from fwsens._core import call_kernel
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.support import ROOT
 
 
 def _compile(src: Path, build: Path):

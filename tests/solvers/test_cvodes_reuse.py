@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import importlib.util
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +18,7 @@ import fwsens
 from fwsens.model.inputs import RampSteer, SineWithDwell, StepSteer
 from fwsens.simulation.core import _validate
 from fwsens.solvers import cvodes
+from tests.support import ROOT
 
 C = pytest.importorskip("fwsens.solvers._cvodes")
 
@@ -26,7 +26,6 @@ RTOL, ATOL = 1e-8, 1e-10
 STUDY = StepSteer(steering_wheel_deg=60, ratio=15)
 DWELL = SineWithDwell(amplitude_deg=90, ratio=16)
 MODES = [("coupled", "fixedpoint"), ("coupled", "newton"), ("sens", "fixedpoint"), ("sens", "newton")]
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def problem(model, steer=STUDY, t=3.0, speed=80.0, **options):

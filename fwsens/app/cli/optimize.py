@@ -56,7 +56,7 @@ from fwsens.simulation.core import check_tolerances
 from fwsens.solvers import AUTO, method_choices, resolve_method
 
 # fwsens.optimize (scipy, pandas) and the figures (matplotlib) load when the command runs, not when fwsens's
-# parser adds this subcommand: `fwsens --help` stays fast (tests/test_cli_polish.py)
+# parser adds this subcommand: `fwsens --help` stays fast (tests/app/cli/test_help_and_choices.py)
 if TYPE_CHECKING:
     import pandas as pd
 

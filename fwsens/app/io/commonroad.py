@@ -7,7 +7,7 @@ and 3 (VW Vanagon), from ``vehiclemodels.parameters_vehicleN()``. Their
 single-track model ``vehiclemodels.vehicle_dynamics_st.vehicle_dynamics_st``
 is, at constant speed and without longitudinal acceleration, the linear model
 ``bicycle_fws`` once the parameters are mapped as :func:`from_commonroad` does
-(``tests/test_commonroad.py`` integrates both and compares them).
+(``tests/app/io/test_commonroad.py`` integrates both and compares them).
 
 The mapping, with CommonRoad's names as ``vehicle_dynamics_st`` reads them::
 

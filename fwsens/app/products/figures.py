@@ -387,7 +387,7 @@ class _Canvas:
     Creating the axes (their ticks) costs as much as drawing them, so a canvas is kept and
     cleared between specs: everything a spec adds is removed again, and the axes limits are set
     from the new curves alone. A figure does not depend on the one drawn before it
-    (``tests/test_plots.py`` checks the bytes).
+    (``tests/app/products/test_figures.py`` checks the bytes).
     """
 
     def __init__(self, zoom: bool, banner: int) -> None:

@@ -21,6 +21,7 @@ import fwsens
 from fwsens.app.products import figures as plots
 from fwsens.app.products import tables as products
 from fwsens.model.inputs import StepSteer
+from tests.support import ROOT
 
 STEER = StepSteer(steering_wheel_deg=60, ratio=15)
 SPEEDS = (20.0, 40.0, 120.0)
@@ -459,7 +460,7 @@ def test_the_workers_end_when_their_caller_is_killed(tmp_path):
         "    with plots.FigurePool(['png'], workers=2, warm=True):\n"
         "        print(*(p.pid for p in multiprocessing.active_children()), flush=True)\n"
         "        time.sleep(120)\n")
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, str(tmp_path / "caller.py")], stdout=subprocess.PIPE, text=True,
                             env=env)
     try:

@@ -12,7 +12,7 @@ import sympy as sp
 import fwsens
 from fwsens.analysis.standards import fmvss126
 from fwsens.model.inputs import SineWithDwell, StepSteer
-from tests.test_more_models import T, complex_step
+from tests.model.test_shipped_models import T, complex_step
 
 NAME = "bicycle_transient"
 

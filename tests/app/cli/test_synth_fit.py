@@ -13,8 +13,9 @@ import pytest
 from fwsens.app.cli import fit as fitting
 from fwsens.app.cli import texts
 from fwsens.app.cli.main import main
+from tests.support import ROOT
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "synth.toml"
+EXAMPLE = ROOT / "examples" / "synth.toml"
 
 
 @pytest.fixture(scope="module")

@@ -30,8 +30,8 @@ from fwsens.inference.optimize import (
     stability_gradient,
 )
 from fwsens.model.inputs import StepSteer
+from tests.support import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "optimize-4ws.toml"
 # The exact backend's states are correct to ~1e-13 relative; central differences with relative step
 # h = 6e-6 of the bound width err by h^2 J''' ~ 4e-11 relative and by rounding eps |J| / h ~ 4e-11 relative:

@@ -14,7 +14,7 @@ import fwsens
 from fwsens.app.cli import main as cli
 from fwsens.app.cli import run
 from fwsens.app.io.config import ConfigError, load_config, load_presets
-from tests.conftest import run_examples
+from tests.support import run_examples
 
 BASE = """
 model = "bicycle_fws"
@@ -103,6 +103,7 @@ def test_metrics_have_derivatives(done):
     assert {x["parameter"] for x in m} == {"m", "I", "Kf", "Kr", "lf", "lr"}
 
 
+@pytest.mark.slow
 def test_same_config_gives_identical_files(tmp_path):
     cfg = write(tmp_path, BASE.replace('formats = ["csv", "netcdf", "parquet", "png"]',
                                        'formats = ["csv", "netcdf", "parquet", "png", "svg", "pdf"]'))
@@ -262,6 +263,7 @@ def test_dataset_api(model):
 EXAMPLES = run_examples()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("example", EXAMPLES, ids=lambda p: p.stem)
 def test_shipped_examples_run(tmp_path, example):
     cfg = load_config(example)

@@ -13,6 +13,7 @@ import fwsens
 from fwsens.app.cli import main as cli
 from fwsens.app.study import report
 from fwsens.model.inputs import StepSteer
+from tests.support import ROOT
 
 STUDY = StepSteer(steering_wheel_deg=60, ratio=15)
 RTOL, ATOL = 1e-8, 1e-10
@@ -24,10 +25,8 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 
 
 @pytest.fixture(scope="module")
-def out(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("study") / "out"
-    assert cli.main(["study", "--out", str(d), "--quiet"]) == 0  # the default: every misprint replayed
-    return d
+def out(full_study) -> Path:
+    return full_study[0]  # the session's one full study (conftest.py)
 
 
 def test_all_outputs_exist(out):
@@ -45,7 +44,7 @@ def test_all_outputs_exist(out):
 
 def test_the_report_opens_alone_in_a_headless_browser(out, tmp_path):
     """report.html copied alone into an empty folder: every figure shows, every formula is laid out as MathML."""
-    from tests.test_report_html import inspect_in_browser
+    from tests.app.io.test_htmlreport import inspect_in_browser
 
     text = (out / "report.html").read_text()
     result = inspect_in_browser(text, tmp_path)
@@ -213,7 +212,8 @@ def test_interrupted_run_leaves_nothing(tmp_path, monkeypatch, capsys):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(report, "write_report", boom)
-    assert cli.main(["study", "--out", str(tmp_path / "o"), "--quiet"]) == 130  # 128 + SIGINT, not the bad-input 2
+    # the smallest study (no replays): interrupted while its report is written
+    assert cli.main(["study", "--out", str(tmp_path / "o"), "--quiet", "--no-replays"]) == 130  # 128 + SIGINT, not 2
     assert list(tmp_path.iterdir()) == []
     assert capsys.readouterr().err == "fwsens: interrupted by SIGINT; no output was written\n"
 
@@ -227,6 +227,7 @@ def test_each_run_is_handed_on_as_soon_as_it_is_finished():
     assert seen == [(None, 0), ("A.5", 1), ("8", 2)] and [r.replay for r in s.runs] == [None, "A.5", "8"]
 
 
+@pytest.mark.slow
 def test_sigterm_while_figures_are_drawn_leaves_nothing_and_no_worker(tmp_path):
     """The figure workers run while the study is computed: a SIGTERM then stops them before the partial output is
     removed (none writes into a removed folder) and none outlives the command."""
@@ -236,9 +237,9 @@ def test_sigterm_while_figures_are_drawn_leaves_nothing_and_no_worker(tmp_path):
     import sys
     import time
 
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
-    proc = subprocess.Popen([sys.executable, "-m", "fwsens", "study", "--out", "o", "--quiet"], cwd=tmp_path,
-                            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "fwsens", "study", "--out", "o", "--quiet", "--no-replays"],
+                            cwd=tmp_path, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
     deadline = time.monotonic() + 120
     while not list(tmp_path.glob(".o.partial-*/figures/*.png")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""

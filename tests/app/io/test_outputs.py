@@ -23,6 +23,7 @@ from fwsens.app.cli import main as cli
 from fwsens.app.cli import run
 from fwsens.app.io import outputs
 from fwsens.app.io.outputs import MARKER, OutputConflict, atomic_directory
+from tests.support import ROOT
 
 CONFIG = """
 model = "bicycle_fws"
@@ -363,7 +364,7 @@ formats = ["csv"]
 def test_sigterm_of_a_running_process(tmp_path):
     cfg = tmp_path / "slow.toml"
     cfg.write_text(SLOW)
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "fwsens", "run", str(cfg), "--quiet"], cwd=tmp_path,
                             stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 60

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.support import ROOT
 
 MODEL = '''
 """First-order yaw-rate lag: r' = (V delta / L - r) / tau (a deliberately small model)."""

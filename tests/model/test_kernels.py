@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from tests.conftest import random_vehicle
+from tests.support import random_vehicle
 
 N_POINTS = 50
 

@@ -14,7 +14,7 @@ from fwsens.analysis import validity
 from fwsens.app.cli import main as cli
 from fwsens.app.io.config import load_config
 from fwsens.model.inputs import SineWithDwell, StepSteer
-from tests.conftest import run_examples
+from tests.support import run_examples
 
 EXAMPLES = run_examples()
 SMALL = StepSteer(steering_wheel_deg=7.5, ratio=15)  # 0.5 deg at the front wheels

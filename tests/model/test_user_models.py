@@ -15,7 +15,7 @@ import pytest
 import fwsens
 from fwsens.model import build as modelbuild
 from fwsens.model.inputs import StepSteer
-from tests.test_add_model import MODEL as CHECKOUT_MODEL
+from tests.model.test_add_model import MODEL as CHECKOUT_MODEL
 
 pytest.importorskip("sympy")
 pytest.importorskip("jinja2")
@@ -124,6 +124,7 @@ def _cli(*argv: str) -> tuple[int, str, str]:
     return proc.returncode, proc.stdout, proc.stderr
 
 
+@pytest.mark.slow
 def test_cli_build_then_run_a_config_naming_the_model_file(tmp_path, cache):
     write_model(tmp_path)
     rc, out, err = _cli("build", str(tmp_path / "yaw_lag.py"))

@@ -11,8 +11,8 @@ from fwsens.model.inputs import StepSteer
 
 
 @pytest.fixture(scope="module")
-def full():
-    return study.run(sweep_step_kmh=1.0)
+def full(full_study):
+    return full_study[1]  # what the session's one `fwsens study` computed (conftest.py)
 
 
 def test_every_finding_has_a_predicate_and_back(full):
