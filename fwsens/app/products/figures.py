@@ -176,16 +176,39 @@ class Zoom:
 
 
 @dataclass(frozen=True)
+class Label:
+    """A label drawn as mathtext when matplotlib can parse it (:func:`drawable`), else as ``fallback``, shown
+    literally. Decided where the figure is drawn (:meth:`shown`): the process that builds the specs never runs
+    matplotlib's mathtext parser, the figure workers do (and draw the label with the same parse)."""
+
+    text: str
+    fallback: str
+
+    def shown(self) -> str:
+        return self.text if drawable(self.text) else plain(self.fallback)
+
+
+def _shown(label: str | Label) -> str:
+    return label.shown() if isinstance(label, Label) else label
+
+
+@dataclass(frozen=True)
 class Mathtext:
     """The labels of a figure as matplotlib mathtext (``$...$``); the plain ones stay for text outputs.
 
-    ``curves`` maps a curve's key to its legend text (keys missing: the key, as plain text).
+    ``curves`` maps a curve's key to its legend text (keys missing: the key, as plain text). A :class:`Label`
+    falls back to plain text where mathtext cannot draw it; :meth:`resolved` gives the text drawn.
     """
 
-    title: str
-    ylabel: str
-    legend_title: str
-    curves: Mapping[str, str] = field(default_factory=dict)
+    title: str | Label
+    ylabel: str | Label
+    legend_title: str | Label
+    curves: Mapping[str, str | Label] = field(default_factory=dict)
+
+    def resolved(self) -> Mathtext:
+        """The labels as drawn: each :class:`Label` as its mathtext or its fallback."""
+        return Mathtext(_shown(self.title), _shown(self.ylabel), _shown(self.legend_title),
+                        {k: _shown(v) for k, v in self.curves.items()})
 
 
 @dataclass(frozen=True)
@@ -434,8 +457,8 @@ class _Canvas:
             ax.set_ylabel("")
 
 
-def _curve_label(spec: FigureSpec, key: str) -> str:
-    return spec.math.curves.get(key, plain(key)) if spec.math else plain(key)
+def _curve_label(math: Mathtext | None, key: str) -> str:
+    return _shown(math.curves.get(key, plain(key))) if math else plain(key)
 
 
 def _plot_curves(canvas: _Canvas, ax: Axes, spec: FigureSpec, keys: Sequence[str], lw: float,
@@ -483,7 +506,7 @@ def _limits(spec: FigureSpec, ax: Axes, window: tuple[float, float] | None, keys
     return decade(y0 - pad, y1 + pad)
 
 
-def _legend(canvas: _Canvas, spec: FigureSpec, marks: Sequence[Mark]) -> float:
+def _legend(canvas: _Canvas, spec: FigureSpec, math: Mathtext | None, marks: Sequence[Mark]) -> float:
     """The legend in the right margin, entry by entry at fixed steps; returns its bottom [figure fraction]."""
     fig, (w, h) = canvas.fig, canvas.size
     x0 = (w - RIGHT + 0.12) / w
@@ -493,10 +516,10 @@ def _legend(canvas: _Canvas, spec: FigureSpec, marks: Sequence[Mark]) -> float:
     def text(x: float, line: str) -> None:
         canvas.add(fig.text(x, y - step / 2, line, fontsize=8, va="center", ha="left"))
 
-    title = spec.math.legend_title if spec.math else plain(spec.legend_title)
+    title = _shown(math.legend_title) if math else plain(spec.legend_title)
     text(x0, title)
     entries: list[tuple[str, dict[str, Any]]] = [
-        (_curve_label(spec, k), {"color": c, "lw": 1.6}) for k, (_, c) in spec.curves.items()]
+        (_curve_label(math, k), {"color": c, "lw": 1.6}) for k, (_, c) in spec.curves.items()]
     if spec.reference:
         entries.append((plain(spec.reference_label), {"color": "0.45", "lw": 0.9, "ls": (0, (3, 2))}))
     kinds = {m.kind for m in marks}
@@ -513,7 +536,8 @@ def _legend(canvas: _Canvas, spec: FigureSpec, marks: Sequence[Mark]) -> float:
 
 
 def _draw(canvas: _Canvas, spec: FigureSpec, banner: Sequence[str]) -> None:
-    ax, math, zoom = canvas.ax, spec.math, spec.zoom if canvas.zoom_ax is not None else None
+    ax, zoom = canvas.ax, spec.zoom if canvas.zoom_ax is not None else None
+    math = spec.math.resolved() if spec.math else None
     marks = visible_marks(spec)
     zkeys = [k for k in zoom.curves if k in spec.curves] if zoom else []
     # curves shown again below carry their marks there, where they can be read
@@ -539,7 +563,7 @@ def _draw(canvas: _Canvas, spec: FigureSpec, banner: Sequence[str]) -> None:
     bottom_ax.set_xlabel("time $t$ [s]")
     fig = canvas.fig
     w, _ = canvas.size
-    bottom = _legend(canvas, spec, marks)
+    bottom = _legend(canvas, spec, math, marks)
     if spec.notes:
         note = "\n".join(textwrap.fill(n, NOTE_WRAP) for n in spec.notes)
         canvas.add(fig.text((w - RIGHT + 0.12) / w, bottom - 0.02, plain(note), fontsize=7.5, va="top", ha="left",
@@ -615,12 +639,22 @@ def figure_workers() -> int:
     return min(4, usable_cpus())
 
 
+#: What the fork server imports once, before it forks the first worker: every worker then starts with matplotlib's
+#: drawing modules imported (~0.5 s of CPU each otherwise), and the server does it while the caller computes.
+FORKSERVER_PRELOAD = ("__main__", "matplotlib.backends.backend_agg", "matplotlib.figure", __name__)
+
+
 def _pool_context() -> Any:
-    """How workers start: multiprocessing's forkserver (spawn where there is none). A worker is a new process that
-    shares nothing with the caller (fork would hand it the caller's open fonts, which two processes reading at once
-    corrupt, and its signal handlers)."""
-    return multiprocessing.get_context("forkserver" if "forkserver" in multiprocessing.get_all_start_methods()
-                                       else "spawn")
+    """How workers start: multiprocessing's forkserver (spawn where there is none), with
+    :data:`FORKSERVER_PRELOAD` (it applies when this process's fork server is not started yet). A worker is a
+    new process that shares nothing with the caller (fork would hand it the caller's open fonts, which two
+    processes reading at once corrupt, and its signal handlers); it shares with the server only modules
+    imported, no font opened."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(FORKSERVER_PRELOAD))
+    return context
 
 
 def _worker_init() -> None:
@@ -685,8 +719,9 @@ class FigurePool:
     :func:`write_figures` writes. The workers are new processes (:func:`_pool_context`), so a script that uses a
     pool needs the guard every multiprocessing program needs (``if __name__ == "__main__":``).
 
-    ``warm``: the workers are started on entering, and import the drawing modules while the caller computes the
-    first figures' data; otherwise they start with the first job.
+    ``warm``: the workers are started on entering, from a thread, while the caller computes the first figures'
+    data (the fork server imports the drawing modules once, :data:`FORKSERVER_PRELOAD`, and forks them); otherwise
+    they start with the first job.
     """
 
     def __init__(self, formats: Sequence[str], progress: Callable[[str], None] | None = None,
@@ -702,14 +737,23 @@ class FigurePool:
         self._collected = 0
         self._closed = False  # no more jobs: waited for or stopped
         self._stopped = False
+        self._warming: threading.Thread | None = None
 
     def __enter__(self) -> FigurePool:
         if self.workers > 1:
             self._executor = ProcessPoolExecutor(self.workers, mp_context=_pool_context(), initializer=_worker_init)
-            if self.warm:
-                for _ in range(self.workers):  # each job not yet taken makes the executor start one more worker
-                    self._executor.submit(_ready)
+            if self.warm:  # started from a thread: starting the fork server and the workers waits (~0.5 s)
+                self._warming = threading.Thread(target=self._warm, args=(self._executor,),
+                                                 name="fwsens-figures-warm", daemon=True)
+                self._warming.start()
         return self
+
+    def _warm(self, executor: ProcessPoolExecutor) -> None:
+        try:
+            for _ in range(self.workers):  # each job not yet taken makes the executor start one more worker
+                executor.submit(_ready)
+        except RuntimeError:  # stopped meanwhile, or a worker died (BrokenProcessPool): submit and wait say so
+            pass
 
     def submit(self, jobs: Sequence[FigureJob]) -> None:
         if self._closed:
@@ -760,11 +804,14 @@ class FigurePool:
         end."""
         self._closed = self._stopped = True
         self._serial = []
+        warming, self._warming = self._warming, None
         executor, self._executor = self._executor, None
         if executor is not None:
             for future in self._futures:
                 future.cancel()
             executor.shutdown(wait=True, cancel_futures=True)
+        if warming is not None:  # its submits came before the shutdown (their workers are stopped) or were refused
+            warming.join()
 
     def __exit__(self, exc_type: object, *rest: object) -> None:
         try:

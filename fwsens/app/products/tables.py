@@ -402,16 +402,18 @@ def _compound(unit: str) -> str:
     return f"({unit})" if (" " in unit or "/" in unit) else unit
 
 
-def _math(text: str, fallback: str) -> str:
-    """``text`` (mathtext) if matplotlib can draw it, else the plain ``fallback``, shown literally."""
+def _math(text: str, fallback: str) -> plots.Label:
+    """``text`` (mathtext), drawn if matplotlib can draw it, else the plain ``fallback``, shown literally (decided
+    where the figure is drawn: :class:`fwsens.app.products.figures.Label`)."""
 
-    return text if plots.drawable(text) else plots.plain(fallback)
+    return plots.Label(text, fallback)
 
 
 def _symbol(latex: str) -> str:
-    """A quantity's LaTeX for a mathtext label, or ``""`` when it cannot be one (the label falls back)."""
+    """A quantity's LaTeX for a mathtext label, or ``""`` when it cannot be one (the label falls back). One that
+    mathtext cannot parse makes the label it is in fall back where it is drawn."""
 
-    return plots.math_symbol(latex)
+    return latex if latex.strip() and "$" not in latex else ""
 
 
 def _marks(events: pd.DataFrame | None) -> dict[tuple[float, str], list[tuple[float, str]]]:

@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -141,12 +142,23 @@ def test_an_explicit_zoom_replaces_the_computed_one(runs):
 def test_labels_are_mathtext_from_the_model_latex(specs):
     spec = spec_of(specs, "dbeta_dKf")
     assert spec.math is not None
-    assert r"$\partial \beta/\partial K_{f}$" in spec.math.title and "cornering stiffness" in spec.math.title
-    assert spec.math.ylabel.startswith(r"$\partial \beta/\partial K_{f}$ [")
+    math = spec.math.resolved()
+    assert r"$\partial \beta/\partial K_{f}$" in math.title and "cornering stiffness" in math.title
+    assert math.ylabel.startswith(r"$\partial \beta/\partial K_{f}$ [")
     assert spec.ylabel == "dbeta/dKf [deg/(N/rad)]"  # the plain label stays for text outputs
-    norm = spec_of(specs, "normalized_beta_40kmh")
-    assert norm.math is not None and norm.math.curves["Kf"] == "$K_{f}$" and "$b_j$" in norm.math.legend_title
-    assert "m²" in spec_of(specs, "dbeta_dI").math.ylabel  # units upright, no mathtext
+    norm = spec_of(specs, "normalized_beta_40kmh").math.resolved()
+    assert norm.curves["Kf"] == "$K_{f}$" and "$b_j$" in norm.legend_title
+    assert "m²" in spec_of(specs, "dbeta_dI").math.resolved().ylabel  # units upright, no mathtext
+
+
+def test_building_the_specs_runs_no_mathtext_parse(runs, monkeypatch):
+    """Whether a label parses is decided where the figure is drawn (a worker), not by the caller."""
+    def refuse(text):
+        raise AssertionError(f"mathtext parsed while building specs: {text!r}")
+
+    monkeypatch.setattr(plots, "drawable", refuse)
+    specs = products.figure_specs(runs)
+    assert specs and all(isinstance(s.math.title, plots.Label) for s in specs if s.math)
 
 
 @pytest.mark.parametrize("latex", [r"\notacommand", "x^{", "", "a$b"])
@@ -159,8 +171,8 @@ def test_latex_that_mathtext_cannot_draw_falls_back_to_the_name(runs, latex):
     moved = {v: dataclasses.replace(r, model=odd) for v, r in runs.items()}
     specs = products.figure_specs(moved, parameters=["Kf"])
     spec = spec_of(specs, "dbeta_dKf")
-    assert spec.math is not None and spec.math.title == plots.plain(spec.title)
-    assert specs[-1].math.curves["Kf"] == "Kf"
+    assert spec.math is not None and spec.math.resolved().title == plots.plain(spec.title)
+    assert specs[-1].math.resolved().curves["Kf"] == "Kf"
     plots.render(spec).canvas.draw()  # and it draws
 
 
@@ -315,6 +327,15 @@ def _children() -> set[int]:
     return {p.pid for p in multiprocessing.active_children()}
 
 
+def _started(before: set[int], n: int = 2) -> set[int]:
+    """The ``n`` workers a warm pool starts from a thread on entering, once they are there (at most 60 s)."""
+    deadline = time.monotonic() + 60
+    while len(workers := _children() - before) < n:
+        assert time.monotonic() < deadline, f"{len(workers)} of {n} workers started"
+        time.sleep(0.01)
+    return workers
+
+
 def _renamed(specs: list[plots.FigureSpec], copies: int) -> list[plots.FigureSpec]:
     return [dataclasses.replace(s, slug=f"{s.slug}-{k}") for k in range(copies) for s in specs]
 
@@ -409,9 +430,20 @@ def test_a_warm_pool_starts_its_workers_on_entering_and_an_interrupt_then_stops_
     propagates and leaves no worker."""
     before = _children()
     with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2, warm=True):
-        workers = _children() - before
+        workers = _started(before)
         raise KeyboardInterrupt
     assert len(workers) == 2 and not _children() & workers
+
+
+def test_an_interrupt_while_a_warm_pool_is_still_starting_leaves_no_worker():
+    """The warm-up starts the workers from a thread: a pool left before they are all there still stops every one
+    it started (or refuses the rest)."""
+    before = _children()
+    for _ in range(3):
+        with pytest.raises(KeyboardInterrupt), plots.FigurePool(["png"], workers=2, warm=True):
+            raise KeyboardInterrupt
+        assert not _children() - before
+        assert not [t for t in threading.enumerate() if t.name == "fwsens-figures-warm"]
 
 
 def test_a_worker_that_dies_is_an_error_not_a_wait_forever(specs, tmp_path):
@@ -419,7 +451,7 @@ def test_a_worker_that_dies_is_an_error_not_a_wait_forever(specs, tmp_path):
     instead of waiting for a figure that never comes, and no worker is left."""
     before = _children()
     with plots.FigurePool(["png"], workers=2, warm=True) as pool:
-        workers = _children() - before
+        workers = _started(before)
         os.kill(min(workers), signal.SIGKILL)
         with pytest.raises(BrokenProcessPool):
             pool.submit([(s, tmp_path, None) for s in specs[:3]])
@@ -458,6 +490,8 @@ def test_the_workers_end_when_their_caller_is_killed(tmp_path):
         "from fwsens.app.products import figures as plots\n"
         "if __name__ == '__main__':\n"
         "    with plots.FigurePool(['png'], workers=2, warm=True):\n"
+        "        while len(multiprocessing.active_children()) < 2:\n"
+        "            time.sleep(0.01)\n"
         "        print(*(p.pid for p in multiprocessing.active_children()), flush=True)\n"
         "        time.sleep(120)\n")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -482,7 +516,7 @@ def test_a_study_writer_stops_a_pool_it_was_given_on_an_error_before_the_directo
 
     before = _children()
     with plots.FigurePool(["png"], workers=2, warm=True) as pool:
-        workers = _children() - before
+        workers = _started(before)
         with pytest.raises(KeyboardInterrupt), StudyWriter(tmp_path, "png", pool=pool) as writer:
             writer.pool.submit([(s, tmp_path, None) for s in _renamed(specs, 2)])
             raise KeyboardInterrupt
@@ -513,7 +547,7 @@ def test_a_ctrl_c_to_the_process_group_leaves_the_workers_to_the_caller(specs, t
     whether to stop them) and go on writing."""
     before = _children()
     with plots.FigurePool(["png"], workers=2, warm=True) as pool:
-        workers = _children() - before
+        workers = _started(before)
         deadline = time.monotonic() + 60
         while not all(_ignores_sigint(p) for p in workers):
             assert time.monotonic() < deadline
