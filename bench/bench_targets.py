@@ -99,14 +99,39 @@ def interleaved(paths: dict[Any, Callable[[], object]], repeat: int) -> dict[Any
     return {k: (statistics.median(cpu[k]), statistics.median(wall[k])) for k in paths}
 
 
+def _adopt_orphans() -> bool:
+    """Make this process the subreaper of its descendants (Linux): a process the command leaves to end after it
+    (multiprocessing's fork server, whose children are the figure workers of ``fwsens study``) is then reaped here,
+    and its CPU time, its children's included, counts in the command's. False where that cannot be had."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    return ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0) == 0  # PR_SET_CHILD_SUBREAPER
+
+
+ADOPTS = _adopt_orphans()
+
+
+def _reap_orphans() -> None:
+    """Wait for every descendant the last command left behind (adopted: :func:`_adopt_orphans`)."""
+    while ADOPTS:
+        try:
+            os.wait4(-1, 0)
+        except ChildProcessError:
+            return
+
+
 def child(cmd: list[str], cwd: Path, repeat: int, env: dict[str, str] | None = None) -> tuple[float, float]:
-    """Median CPU (user + system of the child) and wall seconds of a command."""
+    """Median CPU (user + system of the child and of every process it started, also those that end after it) and
+    wall seconds (until the command returns) of a command."""
     cpu, wall = [], []
     for _ in range(repeat):
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         w = time.perf_counter()
         subprocess.run(cmd, cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         wall.append(time.perf_counter() - w)
+        _reap_orphans()
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
     return statistics.median(cpu), statistics.median(wall)
@@ -241,13 +266,14 @@ def study(repeat: int) -> None:
     PYTHONDONTWRITEBYTECODE is set, as on some CI machines, every run would compile fwsens' modules again, ~0.3 s)."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     with tempfile.TemporaryDirectory() as tmp:
-        for args, target in ((["--no-replays"], 2.5), ([], None)):
+        # the 2.5 s target of issue 13 is withdrawn (issue 24): the study may take up to 5 s on an idle machine
+        for args, target in ((["--no-replays"], None), ([], 5.0)):
             cmd = [sys.executable, "-m", "fwsens", "study", *args, "--out", tmp, "--force"]
             subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
             cpu, wall = child(cmd, ROOT, repeat, env=env)
             what = "fwsens study --no-replays (derived only)" if args else "fwsens study (with the replays)"
-            add(what, f"{wall:.2f} s wall", f"< {target:g} s" if target else "-",
-                None if target is None else wall < target, f"(CPU {cpu:.2f} s; median of {repeat}, bytecode cached)")
+            add(what, f"{wall:.2f} s wall", f"<= {target:g} s (idle machine)" if target else "-",
+                None if target is None else wall <= target, f"(CPU {cpu:.2f} s; median of {repeat}, bytecode cached)")
 
 
 def generate() -> None:

@@ -1,67 +1,27 @@
-"""``fwsens study``: reproduce the study into an output directory (report, figures, tables, replays)."""
+"""``fwsens study``: reproduce the study into an output directory (report, figures, tables, replays).
+
+This module starts the figure workers and nothing else: the study itself (:mod:`fwsens.app.cli.study_run`, with
+the study's modules: pandas, scipy, ~1 s of imports) is imported once they are starting.
+"""
 
 from __future__ import annotations
 
 import argparse
-import time
-from pathlib import Path
-from typing import Any
+import importlib
 
-from tqdm import tqdm
-
-from fwsens.app.cli.runner import fail, out_path, reported_warnings
-from fwsens.app.io.outputs import atomic_directory
+from fwsens.app.cli.runner import fail, out_path
 from fwsens.app.products.figures import FigurePool
-from fwsens.app.study import report, study
-from fwsens.solvers import method_choices
 
 
 def cmd_study(args: argparse.Namespace) -> int:
     out_path(args.out)  # what can be refused without the study's modules is refused before the workers start
     if args.no_replays and args.as_printed:
         return fail("--no-replays and --as-printed: accepted one of them")
-    # the figure workers start first: they import the drawing modules and warm up on the second core while this
-    # process imports the study's modules and computes its first run (~1 s less before the last figure)
+    # the figure workers start first: the fork server imports the drawing modules on the second core while this
+    # process imports the study's modules and computes its first run
     with FigurePool([args.format], warm=True) as pool:
-        code = _study(args, pool)
+        # imported now, as the CLI imports every command's module when it runs (main.COMMANDS)
+        code: int = importlib.import_module("fwsens.app.cli.study_run").run_study_command(args, pool)
         if code:  # refused before any figure: the workers are not waited for through their warm-up
             pool.abandon()
         return code
-
-
-def _study(args: argparse.Namespace, pool: Any) -> int:
-    tqdm.monitor_interval = 0  # no monitor thread: the figures are written by forked processes
-
-    choices = method_choices()
-    if args.method not in choices:  # the CLI's flag style, as study.replay_variant words --as-printed
-        return fail(f"--method {args.method!r}: accepted {', '.join(choices)}")
-    method = study.study_method(args.method)  # auto: the study's cvodes, or the same method in scipy
-    out = Path(args.out)  # checked by cmd_study
-    replay_ids = [] if args.no_replays else list(dict.fromkeys(args.as_printed or study.replays_that_differ()))
-    for eq in replay_ids:
-        study.replay_variant(eq)  # validates the ID before any work
-    n_runs = 1 + len(replay_ids)
-    per_run = len(study.SPEEDS_KMH) + 18 + 1
-    t0 = time.perf_counter()
-    with tqdm(total=n_runs * per_run, desc="fwsens study", unit="step", disable=args.quiet or None,
-              leave=False) as bar:
-        def progress(what: str) -> None:
-            bar.set_postfix_str(what, refresh=False)
-            bar.update()
-
-        what = "fwsens study" + ("".join(f" --as-printed {eq}" for eq in replay_ids) if args.as_printed else
-                                 " --no-replays" if args.no_replays else "")
-        # warnings printed only once the output is published: a failure is one line
-        with reported_warnings(method), atomic_directory(out, force=args.force, run=what) as tmp, \
-                report.StudyWriter(tmp, args.format, progress, pool=pool) as writer:  # figures drawn as runs end
-            result = study.run(method=args.method, replays=replay_ids, progress=progress, on_run=writer.add)
-            writer.finish(result)
-    if not args.quiet:
-        fell_back = study.FALLBACK_NOTE if args.method == "auto" and method != study.STUDY_METHOD else ""
-        replays = ", ".join(f"{report.folder_of(r)}/ (Eq. {r.replay}, exact{', UNSTABLE' if r.unstable_speeds else ''})"
-                            for r in result.replays)
-        print(f"fwsens study: wrote {args.out}/ (report.md, report.html, claims.csv, comparison.csv, rankings.csv, "
-              f"events.csv, dynamics.csv, timeseries.csv, figures/"
-              + (f"; replays {replays}" if replays else "") + f") in {time.perf_counter() - t0:.1f} s "
-              f"with method {method}{fell_back}")
-    return 0

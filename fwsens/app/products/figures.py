@@ -547,8 +547,8 @@ def _draw(canvas: _Canvas, spec: FigureSpec, banner: Sequence[str]) -> None:
     exponent = _limits(spec, ax, None, keys)
     canvas.formats[id(ax)].exponent = exponent
     _plot_curves(canvas, ax, spec, keys, 1.6, main_marks)
-    ax.set_title(f"Fig. {spec.number}: {math.title if math else plain(spec.title)}", fontsize=11, pad=7)
-    ax.set_ylabel(scaled_label(math.ylabel if math else plain(spec.ylabel), exponent))
+    ax.set_title(f"Fig. {spec.number}: {_shown(math.title) if math else plain(spec.title)}", fontsize=11, pad=7)
+    ax.set_ylabel(scaled_label(_shown(math.ylabel) if math else plain(spec.ylabel), exponent))
     bottom_ax = ax
     if zoom is not None and canvas.zoom_ax is not None:
         zax = bottom_ax = canvas.zoom_ax
