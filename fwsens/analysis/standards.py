@@ -28,6 +28,8 @@ Examples
 >>> r = fmvss126(res)
 >>> [(m, r.verdicts[m]) for m in r.metrics]
 [('yaw_rate_ratio_1s', 'pass'), ('yaw_rate_ratio_1_75s', 'pass'), ('lateral_displacement', 'pass')]
+>>> r.valid  # 1.3 g: far beyond the linear tyres; the verdicts rate the model (r.lines() says so)
+False
 """
 
 from __future__ import annotations
@@ -40,8 +42,9 @@ from scipy.optimize import brentq
 from fwsens import _core
 from fwsens.analysis.frequency import OUTPUT_UNITS, frequency_response, yaw_resonance
 from fwsens.analysis.metrics import Metric, Trajectory, steady_state_metrics, transient_metrics
+from fwsens.analysis.validity import Excursion, excursions, summary
 from fwsens.model.core import Model, ParamsLike
-from fwsens.model.inputs import SineWithDwell
+from fwsens.model.inputs import Maneuver, SineWithDwell
 from fwsens.simulation.core import Result
 from fwsens.units import KMH
 
@@ -59,16 +62,27 @@ _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(5)
 class Rated:
     """FMVSS 126 measures of one run: ``metrics`` (with gradients), ``limits``, ``verdicts`` ("pass"/"fail") and,
     per measure, the design variable whose +1 % change moves it most (``decisive``: name, change of the measure,
-    "toward" or "away from" the limit). ``times``: BOS, COS and the time of the yaw-rate peak [s]."""
+    "toward" or "away from" the limit). ``times``: BOS, COS and the time of the yaw-rate peak [s].
+
+    ``validity``: where the run leaves its model's range of validity (:func:`fwsens.validity.excursions`; empty
+    inside it). A linear model cannot spin or lose grip, so outside that range its verdicts rate the model, not
+    the vehicle: :attr:`valid` is False and :meth:`lines` says so."""
 
     metrics: dict[str, Metric]
     limits: dict[str, tuple[float, str]]
     verdicts: dict[str, str]
     decisive: dict[str, tuple[str, float, str]]
     times: dict[str, float]
+    validity: tuple[Excursion, ...] = ()
+
+    @property
+    def valid(self) -> bool:
+        """Whether the run stays inside its model's range of validity (the verdicts then rate the vehicle)."""
+        return not self.validity
 
     def lines(self) -> list[str]:
-        """One line per measure: value, limit, verdict and the design variable that moves it most."""
+        """One line per measure: value, limit, verdict and the design variable that moves it most; then, for a run
+        outside its model's range of validity, a line that says so."""
         out = []
         for name, m in self.metrics.items():
             bound, kind = self.limits[name]
@@ -76,6 +90,9 @@ class Rated:
             sign = "<=" if kind == "max" else ">="
             out.append(f"{name} = {m.value:.4g} {m.unit} ({sign} {bound:g}: {self.verdicts[name]}); "
                        f"+1 % {var} moves it by {change:+.3g} {m.unit}, {way} the limit")
+        if self.validity:
+            out.append(f"OUTSIDE THE MODEL'S RANGE OF VALIDITY: {summary(list(self.validity))}; these verdicts rate "
+                       "the model, not a vehicle (a linear model cannot spin)")
         return out
 
 
@@ -160,7 +177,8 @@ def fmvss126(result: Result, *, heavy: bool = False) -> Rated:
         j = int(np.argmax(np.abs(effect)))
         toward = (effect[j] > 0) == (kind == "max")  # up toward a maximum, down toward a minimum
         decisive[name] = (names[j], float(effect[j]), "toward" if toward else "away from")
-    return Rated(metrics, limits, verdicts, decisive, {"BOS": bos, "COS": cos, "yaw_rate_peak": tp})
+    return Rated(metrics, limits, verdicts, decisive, {"BOS": bos, "COS": cos, "yaw_rate_peak": tp},
+                 tuple(excursions(result)))
 
 
 def _displacement(traj: Trajectory, result: Result, t0: float, T: float, sign: float) -> Metric:
@@ -192,52 +210,113 @@ def _displacement(traj: Trajectory, result: Result, t0: float, T: float, sign: f
 
 # ---- ISO 7401 (lateral transient response) --------------------------------------------------------------
 
-def iso7401_frequency(model: Model, params: ParamsLike, speed_kmh: float, *, output: str = "r") -> dict[str, Metric]:
-    """ISO 7401's frequency-response measures of one output per unit front wheel angle, with gradients.
+def iso7401_frequency(model: Model, params: ParamsLike, speed_kmh: float, *, ratio: float | None = None,
+                      output: str = "r") -> dict[str, Metric]:
+    """ISO 7401's frequency-response characteristic values of one output, with gradients (linear models).
 
-    ``gain_0hz`` (the steady-state gain), ``gain_1hz`` and ``phase_lag_1hz`` (the lag of the output behind the
-    steer at 1 Hz, deg, positive when it lags) from the exact transfer function; ``bandwidth`` (-3 dB of the
-    yaw-rate gain relative to its steady state, Hz; NaN where it never drops that far) from
-    :func:`fwsens.frequency.yaw_resonance`. Linear models.
+    ISO 7401:2011, clauses 11-14 (frequency response from sinusoidal, random, pulse or continuous sinusoidal
+    input) characterise the response by its gains per unit *steering-wheel* angle, the yaw-rate resonance
+    frequency and its relative magnitude (peak ratio), and the phase lags at 1 Hz. From the exact transfer
+    function of the front wheel angle:
+
+    ``gain_0hz``, ``gain_1hz``
+        The gain at 0 Hz (steady state) and at 1 Hz per unit steering-wheel angle: the front-wheel gain divided
+        by ``ratio`` (steering-wheel angle per front wheel angle; a manoeuvre's ``ratio``). Only with ``ratio``.
+    ``wheel_gain_0hz``, ``wheel_gain_1hz``
+        The same per unit front wheel angle (not ISO 7401's normalisation, which needs the steering ratio).
+    ``phase_lag_1hz``
+        The lag of the output behind the steer at 1 Hz [deg], positive when it lags.
+    ``resonance_frequency``, ``peak_ratio`` (yaw rate only)
+        The frequency [Hz] of the largest yaw-rate gain and that gain over the gain at 0 Hz
+        (:func:`fwsens.frequency.yaw_resonance`); NaN where the gain has no peak.
+    ``bandwidth_3db`` (yaw rate only)
+        Where the yaw-rate gain has fallen 3 dB below its steady state [Hz]: a common measure, not one of
+        ISO 7401's characteristic values; NaN where it never falls that far.
     """
 
+    if ratio is not None and not (np.isfinite(ratio) and ratio > 0):
+        raise ValueError(f"iso7401_frequency: ratio = {ratio!r}; accepted a steering ratio > 0 (steering-wheel "
+                         "angle per front wheel angle)")
     fr = frequency_response(model, params, speed_kmh, np.array([0.0, 2 * np.pi]))
     k = fr.output(output)
     names = model.parameter_names
     unit = OUTPUT_UNITS[output]
     deg = 180.0 / np.pi
     lag = -fr.phase[1, k] * deg
-    out = {
-        "gain_0hz": Metric("gain_0hz", fr.magnitude[0, k], unit, fr.d_magnitude[0, k],
-                           f"steady-state gain of {output} per unit front wheel angle (ISO 7401)", names),
-        "gain_1hz": Metric("gain_1hz", fr.magnitude[1, k], unit, fr.d_magnitude[1, k],
-                           f"gain of {output} at 1 Hz (ISO 7401)", names),
-        "phase_lag_1hz": Metric("phase_lag_1hz", lag, "deg", -fr.d_phase[1, k] * deg,
-                                f"phase lag of {output} behind the steer at 1 Hz (ISO 7401)", names),
-    }
+    out: dict[str, Metric] = {}
+    for f, i in (("0hz", 0), ("1hz", 1)):
+        when = "steady-state gain" if i == 0 else "gain at 1 Hz"
+        if ratio is not None:
+            out[f"gain_{f}"] = Metric(f"gain_{f}", fr.magnitude[i, k] / ratio, unit, fr.d_magnitude[i, k] / ratio,
+                                      f"{when} of {output} per unit steering-wheel angle, ratio {ratio:g} "
+                                      "(ISO 7401:2011)", names)
+        out[f"wheel_gain_{f}"] = Metric(f"wheel_gain_{f}", fr.magnitude[i, k], unit, fr.d_magnitude[i, k],
+                                        f"{when} of {output} per unit front wheel angle", names)
+    out["phase_lag_1hz"] = Metric("phase_lag_1hz", lag, "deg", -fr.d_phase[1, k] * deg,
+                                  f"phase lag of {output} behind the steer at 1 Hz (ISO 7401:2011)", names)
     if output == "r":
         yr = yaw_resonance(model, params, speed_kmh)
-        out["bandwidth"] = Metric("bandwidth", yr.bandwidth / (2 * np.pi), "Hz", yr.d_bandwidth / (2 * np.pi),
-                                  "-3 dB bandwidth of the yaw-rate gain (ISO 7401)", names)
+        dc, d_dc = fr.magnitude[0, k], fr.d_magnitude[0, k]
+        out["resonance_frequency"] = Metric("resonance_frequency", yr.peak_omega / (2 * np.pi), "Hz",
+                                            yr.d_peak_omega / (2 * np.pi),
+                                            "yaw-rate resonance frequency (ISO 7401:2011)", names)
+        out["peak_ratio"] = Metric("peak_ratio", yr.peak_gain / dc, "-", yr.d_peak_gain / dc - yr.peak_gain * d_dc
+                                   / dc**2, "yaw-rate peak gain over its gain at 0 Hz (ISO 7401:2011's relative "
+                                   "resonance magnitude)", names)
+        out["bandwidth_3db"] = Metric("bandwidth_3db", yr.bandwidth / (2 * np.pi), "Hz", yr.d_bandwidth / (2 * np.pi),
+                                      "-3 dB bandwidth of the yaw-rate gain (not an ISO 7401 value)", names)
     return out
 
 
-def tb_factor(result: Result) -> Metric:
-    """The TB factor of a step steer from rest: peak response time of the yaw rate times the steady side slip.
+def half_steer_time(steer: Maneuver, t_start: float = 0.0) -> float:
+    """The instant the steer first reaches 50 % of its final value [s]: the origin of a step's response times in
+    ISO 7401:2011, clause 10 (step input; the response times are measured from the instant of 50 % of the
+    steering-wheel angle change). ``t_start``: the run's start, where a steer that is at its final value from
+    the beginning (an ideal step at t = 0) reaches it. For a ramp from ``t0`` to ``t1``, ``(t0 + t1) / 2``; for an
+    ideal step at ``t0``, ``t0``; for a table, linear between its points, as the solvers see it.
 
-    ``TB = t_peak(r) * |beta_ss|`` in s deg (smaller is better), with ``d TB/db = dt_peak/db |beta_ss| +
-    t_peak d|beta_ss|/db`` from :func:`fwsens.metrics.transient_metrics` and the steady state. NaN when the yaw
-    rate has no peak.
+    Examples
+    --------
+    >>> from fwsens.maneuvers import StepSteer
+    >>> half_steer_time(StepSteer(40, 16, t0=0.5, rate_deg_s=200))
+    0.6
+    """
+    times, values = steer.table()
+    v = np.asarray(values, dtype=float)[:, 0]
+    final = float(v[-1])
+    if final == 0.0:
+        raise ValueError("half_steer_time: the steer ends at 0; accepted a step to a non-zero angle")
+    w = v * np.sign(final)  # towards the final value: positive
+    k = int(np.argmax(w >= 0.5 * abs(final)))
+    if k == 0:
+        return float(t_start)  # at its final half from the start (tables hold their ends): reached there
+    t0, t1, w0, w1 = float(times[k - 1]), float(times[k]), float(w[k - 1]), float(w[k])
+    return t1 if t1 == t0 else t0 + (0.5 * abs(final) - w0) / (w1 - w0) * (t1 - t0)
+
+
+def tb_factor(result: Result) -> Metric:
+    """ISO 7401's TB factor of a step steer: the yaw rate's peak response time times the steady side slip.
+
+    ``TB = (t_peak(r) - t_50) * |beta_ss|`` in s deg (smaller is better), where ``t_50`` is the instant the
+    steer reaches half its final value (:func:`half_steer_time`; ISO 7401:2011, clause 10: the peak response
+    time is measured from the instant of 50 % of the steering-wheel angle change), so the value is the same for
+    any start time of the step and nearly the same for any ramp rate. ``d TB/db = dt_peak/db |beta_ss| +
+    (t_peak - t_50) d|beta_ss|/db`` from :func:`fwsens.metrics.transient_metrics` and the steady state (``t_50``
+    is the input's). NaN when the yaw rate has no peak.
     """
 
     model = result.model
     tm = transient_metrics(result, state="r")
     tp = tm["peak_response_time"]
-    delta = abs(float(result.steer.table()[1][-1, 0])) if result.steer is not None else np.nan
+    if result.steer is None:
+        raise ValueError("tb_factor: the run has no steer (a step steer); accepted a run of fwsens.simulate")
+    t50 = half_steer_time(result.steer, float(result.t[0]))
+    delta = abs(float(result.steer.table()[1][-1, 0]))
     ss = steady_state_metrics(model, result.params, result.speed_kmh)["sideslip_gain"]
     deg = 180.0 / np.pi
     beta = abs(ss.value) * delta * deg
     dbeta = np.sign(ss.value) * ss.gradient * delta * deg
-    return Metric("tb_factor", tp.value * beta, "s deg", tp.gradient * beta + tp.value * dbeta,
-                  "TB factor: yaw-rate peak response time times the steady side slip (ISO 7401 evaluations)",
-                  model.parameter_names)
+    peak = tp.value - t50
+    return Metric("tb_factor", peak * beta, "s deg", tp.gradient * beta + peak * dbeta,
+                  "TB factor: yaw-rate peak response time from the 50 % steer instant times the steady side slip "
+                  "(ISO 7401:2011, clause 10)", model.parameter_names)

@@ -100,7 +100,23 @@ def test_decisive_variable_is_the_largest_one_percent_effect(model, nominal):
         assert var == model.parameter_names[j] and change == effect[j]
         bound, kind = r.limits[name]
         assert way == ("toward" if (change > 0) == (kind == "max") else "away from")
-    assert len(r.lines()) == 3 and all("\n" not in line for line in r.lines())
+    assert len(r.lines()) == 3 + (not r.valid) and all("\n" not in line for line in r.lines())
+
+
+@pytest.mark.parametrize("amplitude, inside", [(20.0, True), (270.0, False)])
+def test_a_rating_outside_the_linear_range_says_so(model, amplitude, inside):
+    """A linear model cannot spin: far outside its range (270 deg, about 1.4 g here) it "passes"; the rating
+    carries the run's excursions and says that its verdicts rate the model."""
+    from fwsens.analysis.validity import outputs
+
+    res = fwsens.simulate(model, speed_kmh=80, steer=SineWithDwell(amplitude, 16), t=4.0, method="exact")
+    r = fmvss126(res)
+    a_y = np.abs(outputs(res).values[:, model.output_names.index("a_y")]).max() / 9.80665  # independent of validity
+    assert r.valid == inside == (a_y <= 0.4)
+    warned = [line for line in r.lines() if "OUTSIDE THE MODEL'S RANGE OF VALIDITY" in line]
+    assert len(warned) == (0 if inside else 1)
+    if not inside:
+        assert "lateral acceleration" in warned[0] and "rate the model, not a vehicle" in warned[0]
 
 
 def test_heavy_vehicle_limit_and_bad_runs(model):
@@ -126,20 +142,36 @@ def _central(fun, b, rel=1e-6):
 
 
 def test_iso7401_frequency_measures_and_their_derivatives(model, nominal):
+    from scipy.optimize import minimize_scalar
+
     from fwsens.analysis.standards import iso7401_frequency
 
-    got = iso7401_frequency(model, nominal, 80)
+    ratio = 16.0
+    got = iso7401_frequency(model, nominal, 80, ratio=ratio)
     # independent: the transfer function of the 2x2 system written out at s = 0 and s = 2 pi i
     A, B = model.A(nominal, speed_kmh=80), model.B(nominal, speed_kmh=80)
-    for name, s in (("gain_0hz", 0.0), ("gain_1hz", 2j * np.pi)):
-        G = np.linalg.solve(s * np.eye(2) - A, B)[1, 0]
-        assert got[name].value == pytest.approx(abs(G), rel=1e-12)
-    G1 = np.linalg.solve(2j * np.pi * np.eye(2) - A, B)[1, 0]
-    assert got["phase_lag_1hz"].value == pytest.approx(-np.degrees(np.angle(G1)), rel=1e-12)
+
+    def G(s):
+        return np.linalg.solve(s * np.eye(2) - A, B)[1, 0]
+
+    for f, s in (("0hz", 0.0), ("1hz", 2j * np.pi)):
+        assert got[f"wheel_gain_{f}"].value == pytest.approx(abs(G(s)), rel=1e-12)
+        assert got[f"gain_{f}"].value == pytest.approx(abs(G(s)) / ratio, rel=1e-12)  # per steering-wheel angle
+    assert got["phase_lag_1hz"].value == pytest.approx(-np.degrees(np.angle(G(2j * np.pi))), rel=1e-12)
+    # the resonance: the largest |G| over frequency, by a bounded scalar search of its own
+    grid = np.linspace(0.01, 50.0, 5000)
+    k = int(np.argmax([abs(G(1j * w)) for w in grid]))
+    peak = minimize_scalar(lambda w: -abs(G(1j * w)), bracket=(grid[k - 1], grid[k], grid[k + 1]), tol=1e-12)
+    assert got["resonance_frequency"].value == pytest.approx(peak.x / (2 * np.pi), rel=1e-6)
+    assert got["peak_ratio"].value == pytest.approx(-peak.fun / abs(G(0.0)), rel=1e-10)
+    assert set(iso7401_frequency(model, nominal, 80)) == set(got) - {"gain_0hz", "gain_1hz"}  # no ratio: no ISO gain
+    with pytest.raises(ValueError, match="ratio = 0.0; accepted a steering ratio > 0"):
+        iso7401_frequency(model, nominal, 80, ratio=0.0)
     names = list(got)
+
     # every measure from the same perturbed solutions (one evaluation per step, not one per measure)
     def values(b: np.ndarray) -> np.ndarray:
-        measures = iso7401_frequency(model, b, 80)
+        measures = iso7401_frequency(model, b, 80, ratio=ratio)
         return np.array([measures[n].value for n in names])
 
     fd_all = _central(values, nominal)
@@ -163,3 +195,40 @@ def test_tb_factor_and_its_derivative(model, nominal):
     assert m.value == pytest.approx(want, rel=1e-10)
     fd = _central(lambda b: tb(b).value, nominal)
     np.testing.assert_allclose(m.gradient, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+
+
+def _tb(model, b, steer, t):
+    from fwsens.analysis.standards import tb_factor
+
+    return tb_factor(fwsens.simulate(model, b, speed_kmh=80, steer=steer, t=t, method="exact"))
+
+
+def test_tb_factor_is_measured_from_the_half_steer_instant(model, nominal):
+    """ISO 7401:2011 clause 10: the peak response time runs from the instant the steer reaches 50 % of its final
+    value. The same step started 0.5 s later gives the same TB; an ideal step agrees with the closed form."""
+    from scipy.linalg import expm
+    from scipy.optimize import brentq
+
+    from fwsens.analysis.standards import half_steer_time
+
+    ramp = {t0: StepSteer(40, 16, t0=t0, rate_deg_s=200) for t0 in (0.0, 0.5)}
+    assert half_steer_time(ramp[0.0]) == pytest.approx(0.1, abs=1e-15)
+    assert half_steer_time(ramp[0.5]) == pytest.approx(0.6, abs=1e-15)
+    grid = np.linspace(0.0, 3.0, 301)
+    early, late = _tb(model, nominal, ramp[0.0], grid), _tb(model, nominal, ramp[0.5], grid + 0.5)
+    assert late.value == pytest.approx(early.value, abs=1e-9)
+    np.testing.assert_allclose(late.gradient, early.gradient, rtol=1e-7, atol=1e-9 * np.abs(early.gradient).max())
+
+    # an ideal step at t0 = 0.5 s, against the exact solution: r'(t) = [exp(A (t - t0)) B delta]_r = 0 at the peak
+    step = StepSteer(40, 16, t0=0.5)
+    ideal = _tb(model, nominal, step, grid + 0.5)
+    A, B = model.A(nominal, speed_kmh=80), model.B(nominal, speed_kmh=80)[:, 0] * step.front_wheel_rad
+    r = model.state_names.index("r")
+    rdot = lambda tau: (expm(A * tau) @ B)[r]  # noqa: E731
+    taus = np.linspace(1e-3, 3.0, 3000)
+    k = int(np.argmax(np.sign([rdot(x) for x in taus]) != np.sign(rdot(taus[0]))))
+    tau_peak = brentq(rdot, taus[k - 1], taus[k], xtol=1e-14)
+    beta_ss = abs(np.degrees(np.linalg.solve(A, -B)[model.state_names.index("beta")]))
+    assert ideal.value == pytest.approx(tau_peak * beta_ss, rel=1e-8)
+    # a 200 deg/s ramp comes close to the ideal step (ISO 7401's point in measuring from 50 %)
+    assert early.value == pytest.approx(ideal.value, rel=0.05)

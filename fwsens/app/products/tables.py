@@ -301,7 +301,9 @@ def metrics(results: Mapping[float, Result], *, step: bool, skip: Iterable[float
         if v not in skip and model.linear and {"lf", "lr"} <= set(model.parameter_names):
             try:
                 found |= m.steady_state_metrics(model, r.params, r.speed_kmh)
-                found |= {f"iso7401_{k}": x for k, x in iso7401_frequency(model, r.params, r.speed_kmh).items()}
+                ratio = getattr(r.steer, "ratio", None)  # ISO 7401's gains are per steering-wheel angle
+                found |= {f"iso7401_{k}": x for k, x in iso7401_frequency(model, r.params, r.speed_kmh,
+                                                                          ratio=ratio).items()}
                 if step:
                     found |= m.transient_metrics(r)
                     found["iso7401_tb_factor"] = tb_factor(r)

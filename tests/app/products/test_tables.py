@@ -186,7 +186,8 @@ def test_metrics_skip_speeds_and_report_failures(model):
     assert list(frame.columns) == list(products.METRIC_COLUMNS)
     assert set(frame.speed_kmh) == {80.0}
     # the transient metrics need a non-zero step; the steady-state ones and ISO 7401's frequency measures are there
-    iso = {"iso7401_gain_0hz", "iso7401_gain_1hz", "iso7401_phase_lag_1hz", "iso7401_bandwidth"}
+    iso = {f"iso7401_{k}" for k in ("gain_0hz", "gain_1hz", "wheel_gain_0hz", "wheel_gain_1hz", "phase_lag_1hz",
+                                      "resonance_frequency", "peak_ratio", "bandwidth_3db")}
     assert set(frame.metric) == set(metrics.STEADY_METRICS) | iso
     assert list(warnings) == [80.0] and "steady state of r is 0" in warnings[80.0][0]
     nonlinear = {40.0: fwsens.simulate("bicycle_nonlinear", speed_kmh=40.0, steer=STEER, method="cvodes")}
