@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from fwsens.errors import SolverError
-from fwsens.inference.measurements import Experiment, Run, channel_kinds, estimate_noise, predict
+from fwsens.inference.measurements import Experiment, Run, channel_kinds, estimate_noise, out_of_range, predict
 from fwsens.model.core import Model, load_model
 
 #: A singular value of the scaled, weighted Jacobian below this fraction of the largest is a direction the
@@ -226,7 +226,8 @@ class Direction:
             what = (f"the combination {self.combination()} of {listed} is poorly determined: its 95 % interval is "
                     f"+-{100 * self.half_width:.3g} %")
         if self.signal_change is not None:
-            what += f" (a 1 % step along it changes the signals by {self.signal_change:.2g} noise standard deviations"
+            what += (f" (a 1 % step along it changes the signals by an rms of {self.signal_change:.2g} noise standard "
+                     "deviations per sample")
             what += (f", against {self.reference_change:.2g} along the best-determined direction)"
                      if self.reference_change else ")")
         return what
@@ -679,6 +680,12 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
     lower, upper = est - q * se, est + q * se
     warnings = _fit_warnings(runs, names, est, lo, hi, m, lower, upper, chi2, dof, noise_estimated,
                              _channel_stats(problem, r, estimated), sol)
+    for k, run in enumerate(runs):  # a linear model fitted outside its range: biased, and the intervals hide it
+        outside = out_of_range(m, b_full, run, method=method, rtol=rtol, atol=atol)
+        if outside:
+            out_name = f"data[{k}]" + (f" ({run.source})" if getattr(run, "source", None) else "")
+            warnings.append(f"{out_name} leaves the model's range of validity: {'; '.join(outside)}; the estimates "
+                            "are biased by what the model leaves out there, and the intervals do not show it")
     profiles: dict[str, Profile] = {}
     threshold = q * q  # chi2 of one degree of freedom (F(1, dof) with estimated noise, as the t interval)
     for n in profile:

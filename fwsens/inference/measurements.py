@@ -510,6 +510,37 @@ def predict(model: Any, params: Any, experiment: Experiment, *, method: str = "a
     return values, sens
 
 
+def out_of_range(model: Any, params: Any, experiment: Experiment, *, method: str = "auto", rtol: float = 1e-10,
+                 atol: float = 1e-12) -> list[str]:
+    """Where ``experiment`` leaves the model's range of validity, one sentence each (empty inside it): the
+    model's response with ``params`` (:func:`fwsens.validity.excursions`), and every measured channel that is an
+    output with a limit (a measured lateral acceleration beyond 0.4 g of a linear model), in SI units.
+
+    A model fitted to a run outside its range gives biased estimates with intervals that do not show it.
+    """
+
+    model = load_model(model) if isinstance(model, (str, Path)) else model
+    res = simulate(model, params, speed_kmh=experiment.speed_kmh, steer=experiment.steer, t=experiment.t,
+                   method=method, rtol=rtol, atol=atol)
+    found = []
+    predicted = validity.excursions(res)
+    if predicted:
+        found.append(f"the predicted response {validity.summary(predicted)}")
+    if isinstance(experiment, Run):
+        for meta in model.outputs:
+            name, lim = meta["name"], meta.get("limit")
+            if lim is None or name not in experiment.channels:
+                continue
+            values = np.asarray(experiment.channels[name], dtype=float)
+            k = int(np.argmax(np.abs(values)))
+            if abs(values[k]) > lim:
+                f, unit = float(meta.get("display_factor", 1.0)), meta.get("display_unit", meta["unit"])
+                found.append(f"the measured {meta['description']} reaches {abs(values[k]) / f:.3g} {unit} at "
+                             f"t = {experiment.t[k]:.3g} s ({abs(values[k]) / lim:.2g}x its limit {lim / f:.3g} "
+                             f"{unit}{'; ' + meta['limit_note'] if meta.get('limit_note') else ''})")
+    return found
+
+
 def synthesize(model: Any, params: Any, experiments: Sequence[Experiment], *, seed: int = 0,
                method: str = "auto") -> list[Run]:
     """Measured runs from ``model`` with design variables ``params`` (the truth): each experiment's channels

@@ -20,7 +20,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -171,15 +171,30 @@ def load_synth_config(path: str | Path) -> SynthConfig:
                        out_dir, fname, text)
 
 
-def write_synth(cfg: SynthConfig, directory: Path) -> list[str]:
-    """Synthesize every run of ``cfg`` and write the data, ``truth.json`` and ``fit.toml`` into ``directory``."""
+def synth_warnings(cfg: SynthConfig) -> dict[str, list[str]]:
+    """By run label: where the truth's response leaves the model's range of validity
+    (:func:`fwsens.measurements.out_of_range`), one sentence each; runs inside it are left out."""
+
+    found = {}
+    for label, e in zip(cfg.labels, cfg.experiments):
+        outside = measurements.out_of_range(cfg.model, cfg.params, e, method=cfg.method)
+        if outside:
+            found[label] = [f"{label} ({e.speed_kmh:g} km/h) leaves the model's range of validity: {w}; a fit of "
+                            "this model to it is biased" for w in outside]
+    return found
+
+
+def write_synth(cfg: SynthConfig, directory: Path, warnings: Mapping[str, Sequence[str]] | None = None) -> list[str]:
+    """Synthesize every run of ``cfg`` and write the data, ``truth.json`` and ``fit.toml`` into ``directory``;
+    ``warnings`` (:func:`synth_warnings`) head the files of their runs."""
 
     runs = measurements.synthesize(cfg.model, cfg.params, cfg.experiments, seed=cfg.seed, method=cfg.method)
     written = []
     head = (f"fwsens {fwsens.__version__} synth of {Path(cfg.source).name}: model {Path(cfg.model).name}, seed "
             f"{cfg.seed}")
     for label, run in zip(cfg.labels, runs):
-        for p in measurements.write_run(run, directory / f"{label}.csv", comment=f"{head}\n{run.source}"):
+        notes = "".join(f"\nWARNING: {w}" for w in (warnings or {}).get(label, ()))
+        for p in measurements.write_run(run, directory / f"{label}.csv", comment=f"{head}{notes}\n{run.source}"):
             written.append(p.name)
     (directory / "truth.json").write_text(json.dumps({"model": cfg.model, "params": cfg.params, "seed": cfg.seed},
                                                      indent=2) + "\n")
@@ -580,8 +595,11 @@ def cmd_synth(args: argparse.Namespace) -> int:
     cfg = load_synth_config(args.config)
     out_dir = cfg.out_dir if args.out is None else out_path(args.out)
     t0 = time.perf_counter()
+    warnings = synth_warnings(cfg)
     with atomic_directory(out_dir, force=args.force, run=f"fwsens synth {Path(args.config).name}") as tmp:
-        files = write_synth(cfg, tmp)
+        files = write_synth(cfg, tmp, warnings)
+    for w in (w for ws in warnings.values() for w in ws):
+        print(f"fwsens: warning: {w}", file=sys.stderr)
     if not args.quiet:
         print(f"fwsens synth: wrote {len(cfg.experiments)} runs ({len(files)} files, fit.toml to fit them) to "
               f"{out_dir}/ in {time.perf_counter() - t0:.1f} s")

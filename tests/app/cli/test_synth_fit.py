@@ -36,13 +36,15 @@ def test_synth_writes_runs_truth_and_a_fit_config(synthesized: Path) -> None:
     frame = pd.read_csv(synthesized / "run-1.csv", comment="#")
     assert list(frame.columns) == ["t [s]", "delta_f [deg]", "r [deg/s]", "a_y [m/s^2]"]
     assert len(frame) == 151 and frame["t [s]"].iloc[-1] == 3.0
-    # the steering is the manoeuvre's: 40 deg / 16 at the front wheels once the ramp is done
-    assert frame["delta_f [deg]"].iloc[-1] == pytest.approx(2.5, abs=1e-12)
+    # the steering is the manoeuvre's: 30 deg / 16 at the front wheels once the ramp is done
+    assert frame["delta_f [deg]"].iloc[-1] == pytest.approx(30 / 16, abs=1e-12)
 
 
 def test_fit_recovers_the_truth_and_writes_its_report(synthesized: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["fit", str(synthesized / "fit.toml")]) == 0
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
+    assert "range of validity" not in captured.err  # both runs inside the linear range: no warning
     assert "Kf [N/rad]" in printed and "model solves" in printed
     out = synthesized / "fit-out"
     for name in ("estimates.csv", "covariance.csv", "correlation.csv", "residuals.csv", "channels.csv",
@@ -270,3 +272,32 @@ def test_summary_lists_the_bounds_used(synthesized: Path, tmp_path: Path) -> Non
     assert main(["fit", str(synthesized / "fit.toml"), "--quiet", "--out", str(tmp_path / "o")]) == 0
     summary = (tmp_path / "o" / "summary.md").read_text()
     assert "Bounds used (the given ones within each variable's physical range): only the physical ranges." in summary
+
+
+def test_the_shipped_example_stays_inside_the_linear_range(synthesized: Path) -> None:
+    """Measured lateral acceleration and the truth's response of both runs within 0.4 g (and no warning)."""
+    for run in ("run-1", "run-2"):
+        frame = pd.read_csv(synthesized / f"{run}.csv", comment="#")
+        assert frame["a_y [m/s^2]"].abs().max() < 0.4 * 9.80665, run
+        assert "WARNING" not in (synthesized / f"{run}.csv").read_text()
+
+
+def test_synth_and_fit_warn_about_runs_beyond_the_linear_range(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """A 40 deg step at 100 km/h asks 0.88 g of the linear tyres: synth says so on stderr and in the run's file,
+    and fit says so on stderr, in its summary and in the returned warnings; the 60 km/h run stays quiet."""
+    text = EXAMPLE.read_text().replace("steering_wheel_deg = 15,", "steering_wheel_deg = 40,")
+    assert "steering_wheel_deg = 40," in text
+    (tmp_path / "synth.toml").write_text(text)
+    assert main(["synth", str(tmp_path / "synth.toml"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("leaves the model's range of validity") == 1 and "run-2 (100 km/h)" in err
+    assert "lateral acceleration 0.8" in err
+    assert "WARNING: run-2 (100 km/h) leaves" in (tmp_path / "synth-out" / "run-2.csv").read_text()
+    assert "WARNING" not in (tmp_path / "synth-out" / "run-1.csv").read_text()
+    assert main(["fit", str(tmp_path / "synth-out" / "fit.toml"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "data[1] (" in err and "leaves the model's range of validity" in err and "data[0]" not in err
+    assert "the measured lateral acceleration reaches" in err  # the data themselves, beside the prediction
+    summary = (tmp_path / "synth-out" / "fit-out" / "summary.md").read_text()
+    assert "WARNING: data[1]" in summary and "range of validity" in summary
