@@ -44,6 +44,19 @@ VISIBLE = 0.01
 NEAR_TIE = 0.05
 #: Orders are compared under these readings of the study's "1 % normalisation".
 READINGS = ("derivative", "finite +1%", "finite -1%")
+#: How every finding is read (the report prints these): the study's sentence, no more and no less.
+RULES = (
+    "A finding that names no speed (P10, P14) holds when the figures show it at a study speed; one that places "
+    "an effect at some speeds (P24 'at about 120 km/h', P26 and P32 'above 100 km/h') is tested at those speeds "
+    "and says nothing about the others.",
+    "The study does not name its ranking criterion (settled value, peak, rms): every ranking finding (P38-P47, "
+    "P49, P50) is reproduced when it holds under every criterion, partly when it holds under some (named), and "
+    "not reproduced under none.",
+    "A published order (P39-P42) holds under a criterion when it is the computed order exactly; how close the "
+    "closest computed order comes is its Kendall distance (pairs in the other order), beside what an order drawn "
+    "at random gives.",
+    "A two-part finding (P49: lr and lf) holds in part when one part holds.",
+)
 
 
 @cache
@@ -264,21 +277,19 @@ def _no_zero(ev: Evidence, q: str) -> Verdict:
 
 
 def _overshoot_at(ev: Evidence, q: str, where: Callable[[float], bool], words: str) -> Verdict:
+    """A visible overshoot at the speeds the finding names (``where``); the other speeds are reported, not tested."""
     exc = [ev.excess(q, v) for v in ev.speeds]
-    visible = [e > VISIBLE for e in exc]
-    expected = [where(v) for v in ev.speeds]
     value = "overshoot beyond the settled value " + _speeds(ev, [100 * e for e in exc], "%")
     humps = [v for v in ev.speeds if len(ev.events(q, v, "hump"))]
     if humps:
         value += "; humps (not overshoots) at " + ", ".join(f"{v:g}" for v in humps) + " km/h"
-    agree = [a == b for a, b in zip(visible, expected)]
-    out = _count(agree, "speeds that agree")
-    why = (f"reading: a visible overshoot (beyond the settled value by more than {100 * VISIBLE:g}%) {words}, "
-           "none at the other speeds")
-    if out.verdict == PARTLY and all(visible[k] for k, e in enumerate(expected) if e):
-        why += "; present where claimed, but also at " + ", ".join(
-            f"{v:g}" for v, vis, e in zip(ev.speeds, visible, expected) if vis and not e) + " km/h"
-    return Verdict(out.verdict, value, why)
+    named = [k for k, v in enumerate(ev.speeds) if where(v)]
+    if not named:
+        return Verdict(NOT_TESTED, value, f"no speed {words} was run")
+    out = _count([exc[k] > VISIBLE for k in named], f"speeds {words} with a visible overshoot")
+    return Verdict(out.verdict, value,
+                   f"reading: a visible overshoot (beyond the settled value by more than {100 * VISIBLE:g}%) {words}: "
+                   f"{out.value}; the other speeds are not part of the finding")
 
 
 def _settling(ev: Evidence, q: str) -> list[float]:
@@ -396,10 +407,11 @@ def _p9(ev: Evidence) -> Verdict:
 @finding("P10")
 def _p10(ev: Evidence) -> Verdict:
     z = {v: ev.zeros("dbeta_dI", v) for v in ev.speeds}
-    out = _count([bool(z[v]) for v in ev.speeds], "speeds with a zero point")
-    return Verdict(out.verdict, "first zero point " + ", ".join(
+    found = [v for v in ev.speeds if z[v]]
+    return Verdict(REPRODUCED if found else NOT, "first zero point " + ", ".join(
         f"{z[v][0]:.3f} s at {v:g}" if z[v] else f"none at {v:g}" for v in ev.speeds) + " km/h",
-        f"reading: a sign change swinging beyond {100 * analysis.COUNT_SWING:g}% of the peak, at every speed")
+        f"reading: a sign change swinging beyond {100 * analysis.COUNT_SWING:g}% of the peak at a study speed "
+        f"(the study names none); found at {len(found)} of {len(ev.speeds)} speeds")
 
 
 def _extremum_times(ev: Evidence, q: str, v: float, kind: str | None = None) -> list[float]:
@@ -466,10 +478,12 @@ def _p13(ev: Evidence) -> Verdict:
 def _p14(ev: Evidence) -> Verdict:
     z = [ev.zeros("dr_dI", v) for v in ev.speeds]
     first = [x[0] if x else float("nan") for x in z]
-    ok = [0.6 <= f <= 0.8 for f in first]
-    out = _count(ok, "speeds with the first zero point in 0.6-0.8 s")
-    return Verdict(out.verdict, "first zero point " + _speeds(ev, first, " s"),
-                   "reading: 'about 0.7 s' = within 0.1 s of it")
+    found = [f for f in first if not np.isnan(f)]
+    near = [f for f in found if 0.6 <= f <= 0.8]
+    verdict = NOT if not near else REPRODUCED if len(near) == len(found) else PARTLY
+    return Verdict(verdict, "first zero point " + _speeds(ev, first, " s"),
+                   f"reading: the zero points of dr/dI lie at 'about 0.7 s' (0.6-0.8 s); the study names no speed, "
+                   f"so speeds without a zero point do not count; {len(near)} of {len(found)} zero points in range")
 
 
 @finding("P15")
@@ -512,12 +526,20 @@ def _p18(ev: Evidence) -> Verdict:
 
 @finding("P19")
 def _p19(ev: Evidence) -> Verdict:
+    # "every curve" follows P17 (the 0-40 km/h curves stay positive) and P18 (above 40 km/h they turn negative):
+    # the curves that change sign, those above 40 km/h; the literal reading (every speed) is reported beside it
     z = {v: ev.zeros("dbeta_dKf", v, swing=0.0) for v in ev.speeds}
-    ok = [any(t < 0.5 for t in z[v]) for v in ev.speeds]
-    out = _count(ok, "speeds with a zero point before 0.5 s")
+    early = {v: any(t < 0.5 for t in z[v]) for v in ev.speeds}
+    high = [v for v in ev.speeds if v > 40]
+    if not high:
+        return Verdict(NOT_TESTED, "-", "no speed above 40 km/h was run (the curves that turn negative, P18)")
+    out = _count([early[v] for v in high], "speeds above 40 km/h with a zero point before 0.5 s")
+    literal = _count([early[v] for v in ev.speeds], "speeds")
     return Verdict(out.verdict, "zero points " + ", ".join(
         (", ".join(f"{t:.3f} s" for t in z[v]) or "none") + f" at {v:g}" for v in ev.speeds) + " km/h",
-        "reading: a sign change in 0-0.5 s at every speed")
+        "reading: every curve that turns negative (above 40 km/h, P18; the 0-40 km/h ones stay positive, P17) "
+        f"changes sign in 0-0.5 s: {out.value}; read as every speed it would be '{literal.verdict}' "
+        f"({literal.value})")
 
 
 @finding("P20")
@@ -595,19 +617,18 @@ def _p30(ev: Evidence) -> Verdict:
 
 @finding("P31")
 def _p31(ev: Evidence) -> Verdict:
-    rows, ok = [], []
-    for v in ev.speeds:
-        a, b = ev.history("dbeta_dlf", v), ev.history("dr_dlf", v)
-        corr = float(np.corrcoef(np.abs(a), np.abs(b))[0, 1])
-        hump = len(ev.events("dr_dlf", v, "hump")) + len(ev.zeros("dr_dlf", v, 0.0))
-        hump_b = len(ev.events("dbeta_dlf", v, "hump")) + len(ev.zeros("dbeta_dlf", v, 0.0))
-        different = corr < 0.9 or hump != hump_b
-        ok.append(different)
-        rows.append(f"{v:g} km/h: shape correlation {corr:.2f}, humps or zero points {hump} vs {hump_b}")
-    out = _count(ok, "speeds with different shapes")
-    return Verdict(out.verdict, "; ".join(rows),
-                   "reading: 'quite differently' = magnitude shapes correlated below 0.9, or a hump or zero point "
-                   "in one and not the other")
+    # the study's point: dr/dlf rises positively with speed while dbeta/dlf grows negatively (P29, P30)
+    r_f = [ev.final("dr_dlf", v) for v in ev.speeds]
+    b_f = [ev.final("dbeta_dlf", v) for v in ev.speeds]
+    ok = [x > 0 > y for x, y in zip(r_f, b_f)]
+    out = _count(ok, "speeds where dr/dlf settles positive and dbeta/dlf negative")
+    grow = _monotone(np.abs(r_f)) and _monotone(np.abs(b_f))
+    value = (f"settled dr/dlf {', '.join(_v(x) for x in r_f)}; dbeta/dlf {', '.join(_v(y) for y in b_f)} at "
+             f"{', '.join(f'{v:g}' for v in ev.speeds)} km/h; both magnitudes {'rise' if grow else 'do not both rise'}"
+             " with speed")
+    return Verdict(out.verdict, value,
+                   "reading: the direction of the trends differs: dr/dlf positive, dbeta/dlf negative, at every "
+                   f"speed ({out.value})")
 
 
 @finding("P32")
@@ -665,26 +686,65 @@ def _p38(ev: Evidence) -> Verdict:
                                                  "speed, for both states")
 
 
+def kendall_distance(a: Sequence[str], b: Sequence[str]) -> int:
+    """The number of pairs that ``a`` and ``b`` (orders of the same names) put the other way round: 0 for the same
+    order, ``n (n - 1) / 2`` for the reverse.
+
+    Examples
+    --------
+    >>> kendall_distance(["a", "b", "c"], ["a", "b", "c"]), kendall_distance(["a", "b", "c"], ["c", "b", "a"])
+    (0, 3)
+    """
+    if sorted(a) != sorted(b):
+        raise ValueError(f"kendall_distance: {list(a)} and {list(b)} are not orders of the same names")
+    pos = {x: i for i, x in enumerate(b)}
+    r = [pos[x] for x in a]
+    return sum(1 for i in range(len(r)) for j in range(i + 1, len(r)) if r[i] > r[j])
+
+
+def random_kendall(n: int) -> np.ndarray:
+    """The distribution of the Kendall distance of an order of ``n`` drawn at random from a given one: element k is
+    the probability of distance k (the Mahonian numbers over n!)."""
+    counts = np.array([1.0])
+    for m in range(2, n + 1):  # inserting the m-th element adds 0 .. m-1 inversions
+        counts = np.convolve(counts, np.ones(m))
+    return counts / counts.sum()
+
+
+def _unranked(ev: Evidence, cases: Sequence[tuple[str, float]]) -> Verdict | None:
+    """NOT_TESTED when a (state, speed) the finding ranks was not run or has no ranking (an unstable speed)."""
+    if (missing := _missing(ev, sorted({v for _, v in cases}))) is not None:
+        return missing
+    empty = sorted({v for state, v in cases for c in ev.criteria() if not ev.order(state, v, c)})
+    if empty or not ev.criteria():
+        where = ", ".join(f"{v:g}" for v in empty) or "any speed"
+        unstable = [v for v in empty if v in ev.run.unstable_speeds]
+        return Verdict(NOT_TESTED, "-", f"no ranking at {where} km/h"
+                       + (" (the vehicle is unstable there)" if unstable else ""))
+    return None
+
+
 @finding("P39", "P40", "P41", "P42")
 def _published_order(ev: Evidence) -> Verdict:
     fig = next(n for n, r in _published().items() if r["finding"] == ev.finding_id)
     pub = _published()[fig]
-    if (missing := _missing(ev, [pub["speed_kmh"]])) is not None:
-        return missing
-    matches, rows = [], []
+    state, v, published = pub["state"], float(pub["speed_kmh"]), list(pub["order"])
+    if (untested := _unranked(ev, [(state, v)])) is not None:
+        return untested
+    rows, dist = [], {}
     for crit in ev.criteria():
-        got = _names(ev.order(pub["state"], pub["speed_kmh"], crit))
-        if got == list(pub["order"]):
-            matches.append(crit)
-        rows.append(f"{crit}: {' > '.join(got)}")
-    if matches:
-        return Verdict(REPRODUCED, "; ".join(rows), "the published order under " + ", ".join(matches))
-    best = max(ev.criteria(), key=lambda c: _agreement(_names(ev.order(pub["state"], pub["speed_kmh"], c)),
-                                                       list(pub["order"])))
-    got = _names(ev.order(pub["state"], pub["speed_kmh"], best))
-    k = _agreement(got, list(pub["order"]))
-    return Verdict(PARTLY if k >= 3 else NOT, "; ".join(rows),
-                   f"no criterion gives the published order; the closest ({best}) agrees on {k} of 6 places")
+        got = _names(ev.order(state, v, crit))
+        dist[crit] = kendall_distance(got, published)
+        rows.append(f"{crit}: {' > '.join(got)} (Kendall distance {dist[crit]})")
+    out = _count([d == 0 for d in dist.values()], "criteria give the published order")
+    n = len(published)
+    best = min(dist.values())
+    chance = random_kendall(n)
+    closeness = (f"closest: {best} of {n * (n - 1) // 2} pairs the other way round; an order drawn at random: "
+                 f"{float(np.arange(len(chance)) @ chance):.1f} on average, {best} or fewer with probability "
+                 f"{float(chance[:best + 1].sum()):.3g}")
+    return Verdict(out.verdict, "; ".join(rows) + "; " + closeness,
+                   f"reading: the published order exactly, under each criterion ({out.value})")
 
 
 def _agreement(a: Sequence[str], b: Sequence[str]) -> int:
@@ -708,7 +768,7 @@ def _under_criteria(ev: Evidence, ok: Sequence[bool], what: str, ranks: str, rea
 
 @finding("P43")
 def _p43(ev: Evidence) -> Verdict:
-    if (missing := _missing(ev, [40.0])) is not None:
+    if (missing := _unranked(ev, [("beta", 40.0)])) is not None:
         return missing
     r = _ranks(ev, "beta", 40.0, ["Kf", "I"])
     ok = [a >= 5 and b >= 5 for a, b in zip(r["Kf"], r["I"])]
@@ -735,7 +795,7 @@ def _p44(ev: Evidence) -> Verdict:
 
 @finding("P45")
 def _p45(ev: Evidence) -> Verdict:
-    if (missing := _missing(ev, [40.0])) is not None:
+    if (missing := _unranked(ev, [("r", 40.0)])) is not None:
         return missing
     r = _ranks(ev, "r", 40.0, ["I"])
     ok = [x == 6 for x in r["I"]]
@@ -744,7 +804,7 @@ def _p45(ev: Evidence) -> Verdict:
 
 @finding("P46")
 def _p46(ev: Evidence) -> Verdict:
-    if (missing := _missing(ev, sorted({p["speed_kmh"] for p in _published().values()}))) is not None:
+    if (missing := _unranked(ev, [(p["state"], float(p["speed_kmh"])) for p in _published().values()])) is not None:
         return missing
     ok, rows = [], []
     for crit in ev.criteria():
@@ -764,13 +824,13 @@ def _p47(ev: Evidence) -> Verdict:
                                                      "sweep_step_kmh=None)")
     rows, ok = [], []
     for crit in ev.criteria():
-        sp = [c.speed_kmh for c in run.rank_changes if c.criterion == crit and 40 <= c.speed_kmh <= 80]
-        ok.append(bool(sp) and all(s <= 65 for s in sp))
-        rows.append(f"{crit}: swaps between 40 and 80 km/h at {', '.join(f'{s:.1f}' for s in sorted(sp)) or 'none'}")
+        sp = sorted(c.speed_kmh for c in run.rank_changes if c.criterion == crit and 40 <= c.speed_kmh <= 80)
+        ok.append(any(35 <= s <= 65 for s in sp))
+        rows.append(f"{crit}: swaps between 40 and 80 km/h at {', '.join(f'{s:.1f}' for s in sp) or 'none'}")
     out = _count(ok, "criteria")
     return Verdict(out.verdict, "; ".join(rows) + " km/h",
-                   "reading: every swap of two design variables between the speeds of Figs. 16/17 (40 km/h) and "
-                   f"18/19 (80 km/h) lies at 'about 40-60 km/h' (up to 65 km/h), under {out.value}")
+                   "reading: the order changes at 'about 40-60 km/h' (a swap of two design variables at 35-65 "
+                   f"km/h) on the way from Figs. 16/17 (40 km/h) to 18/19 (80 km/h), under {out.value}")
 
 
 @finding("P48")
@@ -798,20 +858,23 @@ def _mean_ranks(ev: Evidence, crit: str) -> dict[str, float]:
 @finding("P49", "P50")
 def _p49(ev: Evidence) -> Verdict:
     # P49: lr and lf lead; P50: Kf and Kr lead the rest (the "second" group, whatever P49's verdict)
-    lead, among = ({"lr", "lf"}, None) if ev.finding_id == "P49" else ({"Kf", "Kr"}, {"lr", "lf"})
-    if (missing := _missing(ev, sorted({p["speed_kmh"] for p in _published().values()}))) is not None:
+    lead, among = (("lr", "lf"), None) if ev.finding_id == "P49" else (("Kf", "Kr"), {"lr", "lf"})
+    if (missing := _unranked(ev, [(p["state"], float(p["speed_kmh"])) for p in _published().values()])) is not None:
         return missing
-    ok, rows = [], []
+    held, rows = [], []
     for crit in ev.criteria():
         mr = _mean_ranks(ev, crit)
         order = [n for n in sorted(mr, key=mr.__getitem__) if among is None or n not in among]
-        ok.append(set(order[:2]) == lead)
+        held.append(sum(n in order[:2] for n in lead))
         rows.append(f"{crit}: " + ", ".join(f"{n} {mr[n]:.2f}" for n in sorted(mr, key=mr.__getitem__)))
-    out = _count(ok, "criteria")
+    parts = len(lead) if ev.finding_id == "P49" else 1  # P49 holds in part with one of the two; P50 is one group
+    full = [h == len(lead) for h in held]
+    some = [h >= len(lead) - parts + 1 for h in held]
+    verdict = REPRODUCED if all(full) else PARTLY if any(some) else NOT
     where = "the first two places" if among is None else "the first two places after lr and lf"
-    return Verdict(out.verdict, "mean rank over Figs. 16-19: " + "; ".join(rows),
-                   f"reading: {' and '.join(sorted(lead))} take {where} of the mean rank over the four "
-                   f"figures, under {out.value}")
+    got = ", ".join(f"{c}: {h} of {len(lead)}" for c, h in zip(ev.criteria(), held))
+    return Verdict(verdict, "mean rank over Figs. 16-19: " + "; ".join(rows),
+                   f"reading: {' and '.join(lead)} take {where} of the mean rank over the four figures ({got})")
 
 
 @finding("P51")
@@ -849,15 +912,46 @@ def evaluate(run: StudyRun, finite: pd.DataFrame, dynamics: pd.DataFrame | None 
     from dataclasses import replace
 
     texts = findings()["findings"]
+    unstable = set(run.unstable_speeds)
+    stable = [v for v in run.speeds if v not in unstable]
+    # unstable at some speeds only (another vehicle): the findings about sensitivities are read at the stable
+    # speeds; one about an unstable speed is not tested, and says so
+    partial = bool(unstable) and bool(stable)
     base = Evidence(run, finite, dynamics)
+    sens_base = Evidence(_at_speeds(run, stable), finite, dynamics) if partial else base
     rows = []
     for fid in texts:
-        v = PREDICATES[fid](replace(base, finding_id=fid))
-        if run.unstable_speeds and v.verdict != NOT_TESTED and _reads_sensitivities(fid):
+        v = PREDICATES[fid](replace(sens_base if _reads_sensitivities(fid) else base, finding_id=fid))
+        if not _reads_sensitivities(fid) or v.verdict == NOT_TESTED and not partial:
+            pass
+        elif partial:
+            why = v.why.replace("which this run does not include", "where the vehicle is UNSTABLE (its "
+                                "sensitivities grow without bound)")
+            v = Verdict(v.verdict, v.value, f"{why}; read at the stable speeds: "
+                        + ", ".join(f"{x:g}" for x in sorted(unstable)) + " km/h are UNSTABLE and left out")
+        elif unstable:
             v = Verdict(NOT_TESTED, v.value, "not meaningful: the sensitivity system is UNSTABLE (its "
                                              f"sensitivities grow without bound); would be '{v.verdict}' ({v.why})")
         rows.append((fid, texts[fid], run.label, v.verdict, v.value, v.why))
     return pd.DataFrame(rows, columns=list(CLAIM_COLUMNS))
+
+
+def _at_speeds(run: StudyRun, speeds: Sequence[float]) -> StudyRun:
+    """``run`` restricted to ``speeds`` (results, steady states, tables, and the sweep between the lowest and the
+    highest of them)."""
+    from dataclasses import replace
+
+    keep = set(speeds)
+    lo, hi = min(keep), max(keep)
+    sweep = np.asarray(run.sweep_speeds, dtype=float)
+    return replace(run, results={v: r for v, r in run.results.items() if v in keep},
+                   steady={v: x for v, x in run.steady.items() if v in keep},
+                   growth={v: g for v, g in run.growth.items() if v in keep},
+                   reference_error={v: e for v, e in run.reference_error.items() if v in keep},
+                   rankings=run.rankings[run.rankings.speed_kmh.isin(keep)],
+                   events=run.events[run.events.speed_kmh.isin(keep)],
+                   sweep_speeds=sweep[(sweep >= lo) & (sweep <= hi)],
+                   rank_changes=tuple(c for c in run.rank_changes if lo <= c.speed_kmh <= hi))
 
 
 def _reads_sensitivities(fid: str) -> bool:

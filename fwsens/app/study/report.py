@@ -237,7 +237,9 @@ def _claims_section(study: Study, run: StudyRun) -> list[str]:
     lines = ["## The study's findings, checked", "",
              "Each finding of the study (paraphrased, numbered P1-P51) is a predicate over the computed results "
              "(`fwsens/claims.py`); the verdicts below are computed, and each names the reading of the study's "
-             "words it tests. Full values: `claims.csv`.", ""]
+             "words it tests. Full values: `claims.csv`.", "",
+             "How the findings are read (one rule each, for every finding):", "",
+             *[f"- {rule}" for rule in claims.RULES], ""]
     header = ["#", "finding", *(_short(lbl) for lbl in labels), "computed (derived equations)" if len(labels) > 1
               else "computed", "why"]
     rows = []

@@ -26,7 +26,7 @@ from fwsens.app.products.figures import Zoom
 from fwsens.app.study import claims
 from fwsens.app.study.claims import NEAR_TIE, near_ties, swap_speed
 from fwsens.app.study.record import RankChange, StudyRun, label_of
-from fwsens.model.core import Model, load_model, load_study_data
+from fwsens.model.core import Model, ParamsLike, load_model, load_study_data
 from fwsens.model.inputs import StepSteer
 from fwsens.provenance import Provenance
 from fwsens.simulation.core import Result, simulate, simulate_batch
@@ -106,6 +106,8 @@ def run_study(
     sweep_step_kmh: float | None = SWEEP_STEP_KMH,
     progress: Progress | None = None,
     reference: StudyRun | None = None,
+    params: ParamsLike = None,
+    steer: StepSteer = STEER,
 ) -> StudyRun:
     """Simulate the study vehicle at every speed (checked against the exact solution) and compute its products.
 
@@ -115,7 +117,8 @@ def run_study(
     make the system unstable, where an integrator takes ever more steps).
     ``sweep_step_kmh``: speed step of the rank-change sweep between the lowest and highest
     speed (:func:`rank_changes`); None for no sweep. ``reference``: the derived run, whose curves a
-    replay's figures show beside its own.
+    replay's figures show beside its own. ``params``: the vehicle (default the study's car: the model's nominal
+    values; a mapping overrides some); ``steer``: a step steer (default the study's 60 deg / 15).
     """
     model = load_model(MODEL)
     if as_printed is not None:
@@ -129,12 +132,13 @@ def run_study(
     method = chosen
     results, errors, steady, growth = {}, {}, {}, {}
     for v in speeds:
-        res = simulate(model, speed_kmh=v, steer=STEER, t=T_END, n_out=N_OUT, method=method, rtol=rtol, atol=atol)
+        res = simulate(model, params, speed_kmh=v, steer=steer, t=T_END, n_out=N_OUT, method=method, rtol=rtol,
+                       atol=atol)
         results[float(v)] = res
         if model.linear and method != "exact":
-            ref = simulate(model, speed_kmh=v, steer=STEER, t=T_END, n_out=N_OUT, method="exact")
+            ref = simulate(model, params, speed_kmh=v, steer=steer, t=T_END, n_out=N_OUT, method="exact")
             errors[float(v)] = float((np.abs(res.y - ref.y) / (atol + rtol * np.abs(ref.y))).max())
-        ss = coupled_steady_state(model, res.params, v, STEER.front_wheel_rad)
+        ss = coupled_steady_state(model, res.params, v, steer.front_wheel_rad)
         if ss is not None:
             steady[float(v)] = ss
         growth[float(v)] = growth_rate(model, res.params, v)
@@ -143,11 +147,11 @@ def run_study(
     params = next(iter(results.values())).params
     sweep, changes = np.array([]), list[RankChange]()
     if sweep_step_kmh is not None:
-        sweep, changes = rank_changes(model, params, min(results), max(results), sweep_step_kmh)
+        sweep, changes = rank_changes(model, params, min(results), max(results), sweep_step_kmh, steer=steer)
     events = products.events(results, steady)
     rankings = products.rankings(results, steady=steady)
     unstable = {v: g for v, g in growth.items() if g >= 0}
-    prov = provenance(model, method, rtol, atol, as_printed, fell_back=fell_back, unstable=unstable)
+    prov = provenance(model, method, rtol, atol, as_printed, fell_back=fell_back, unstable=unstable, steer=steer)
     flag = "UNSTABLE: a positive eigenvalue, the sensitivities grow without bound" if unstable else None
     # an unstable replay's events (settling to a value that is not final, ...) are not marked: they mean nothing
     figures = figure_specs(results, events=None if unstable else events, notes=near_tie_notes(rankings, changes),
@@ -160,7 +164,8 @@ def run_study(
 
 
 def provenance(model: Model, method: str, rtol: float, atol: float, replay: str | None = None, *,
-               fell_back: bool = False, unstable: Mapping[float, float] | None = None) -> Provenance:
+               fell_back: bool = False, unstable: Mapping[float, float] | None = None,
+               steer: StepSteer = STEER) -> Provenance:
     """Header of the study's files: version, model source, kernel variant, method and input; ``fell_back``:
     ``method`` replaces the study's cvodes, which is not built here; ``unstable``: growth rate [1/s] by
     speed where the integrated system is unstable."""
@@ -168,7 +173,7 @@ def provenance(model: Model, method: str, rtol: float, atol: float, replay: str 
     tolerances = "" if method == "exact" else f", rtol {rtol:g}, atol {atol:g}"
     facts = [f"model {model.name} (source sha256 {model.meta['source_sha256'][:16]}, "
              f"codegen {model.meta['generator_version']}){variant}",
-             f"method {method}{FALLBACK_NOTE if fell_back else ''}{tolerances}; {STEER.describe()}",
+             f"method {method}{FALLBACK_NOTE if fell_back else ''}{tolerances}; {steer.describe()}",
              "units: " + ", ".join(f"{q.name} [{q.unit}]" for q in (*model.states, *model.parameters))
              + "; sensitivity d<state>_d<parameter> in [state unit]/[parameter unit]; speed_kmh in km/h, t in s"]
     warnings = []
@@ -217,12 +222,13 @@ def near_tie_notes(rankings: pd.DataFrame, changes: Sequence[RankChange]) -> dic
     return out
 
 
-def _settled_sweep(model: Model, b: np.ndarray, speeds: np.ndarray, peaks: np.ndarray) -> np.ndarray | None:
+def _settled_sweep(model: Model, b: np.ndarray, speeds: np.ndarray, peaks: np.ndarray, angle: float
+                   ) -> np.ndarray | None:
     """``0.01 b_j dz_i/db_j`` of the coupled steady state at every sweep speed (n_speed, n_z, n_b); None if some
     speed has none (unstable). ``peaks``: the largest magnitude of each sensitivity history (same shape)."""
     rows = []
     for v in speeds:
-        ss = coupled_steady_state(model, b, float(v), STEER.front_wheel_rad)
+        ss = coupled_steady_state(model, b, float(v), angle)
         if ss is None:
             return None
         rows.append(ss[model.n_z:].reshape(model.n_z, model.n_b))
@@ -250,7 +256,7 @@ def _criterion_values(t: np.ndarray, norm: np.ndarray, settled: np.ndarray | Non
 
 
 def rank_changes(model: Model, params: Mapping[str, float], lo_kmh: float, hi_kmh: float,
-                 step: float = SWEEP_STEP_KMH) -> tuple[np.ndarray, list[RankChange]]:
+                 step: float = SWEEP_STEP_KMH, *, steer: StepSteer = STEER) -> tuple[np.ndarray, list[RankChange]]:
     """Speeds where two design variables swap places in a ranking, from a fine sweep (exact backend).
 
     For each state and criterion (:data:`fwsens.analysis.CRITERIA`; ``settled`` where every sweep
@@ -262,12 +268,12 @@ def rank_changes(model: Model, params: Mapping[str, float], lo_kmh: float, hi_km
         return np.array([]), []
     speeds = np.arange(lo_kmh, hi_kmh + step / 2, step)
     b = np.array([params[n] for n in model.parameter_names])
-    batch = simulate_batch(model, np.tile(b, (len(speeds), 1)), speeds, STEER, T_END, n_out=N_OUT)
+    batch = simulate_batch(model, np.tile(b, (len(speeds), 1)), speeds, steer, T_END, n_out=N_OUT)
     norm = normalized(batch.sensitivities, b)  # (n_speed, n_t, n_z, n_b)
     t = batch.t
     changes: list[RankChange] = []
     names = model.parameter_names
-    settled = _settled_sweep(model, b, speeds, np.abs(batch.sensitivities).max(axis=1))
+    settled = _settled_sweep(model, b, speeds, np.abs(batch.sensitivities).max(axis=1), steer.front_wheel_rad)
     for i, state in enumerate(model.state_names):
         for crit in analysis.CRITERIA:
             vals = _criterion_values(t, norm, settled, i, crit)
@@ -325,12 +331,14 @@ class Study:
 
 def run(*, method: str = "auto", replays: Sequence[str] | None = None, progress: Progress | None = None,
         sweep_step_kmh: float | None = SWEEP_STEP_KMH, speeds: Sequence[float] = SPEEDS_KMH,
-        on_run: Callable[[StudyRun], None] | None = None) -> Study:
+        on_run: Callable[[StudyRun], None] | None = None, params: ParamsLike = None,
+        steer: StepSteer = STEER) -> Study:
     """The derived study, the replay of every printed equation in ``replays`` (default: each that differs from the
     derivation; ``()`` for none), and their comparison with the published findings. ``speeds``: the study's by
     default (findings about particular speeds need 40 and 80 km/h among them). ``on_run``: called with each run
     (the derived one first) as soon as it is finished, before the comparison (e.g. to start drawing its figures:
-    :class:`fwsens.report.StudyWriter`).
+    :class:`fwsens.report.StudyWriter`). ``params`` and ``steer``: another vehicle (a mapping overrides the study
+    car's values) or step steer; every finding is then evaluated for it, or says why it is not tested.
 
     Examples
     --------
@@ -350,13 +358,15 @@ def run(*, method: str = "auto", replays: Sequence[str] | None = None, progress:
             on_run(r)
         return r
 
-    derived = finished(run_study(method=method, progress=progress, sweep_step_kmh=sweep_step_kmh, speeds=speeds))
+    derived = finished(run_study(method=method, progress=progress, sweep_step_kmh=sweep_step_kmh, speeds=speeds,
+                                 params=params, steer=steer))
     reps = tuple(finished(run_study(method=method, as_printed=eq, progress=progress, sweep_step_kmh=sweep_step_kmh,
-                                    reference=derived, speeds=speeds)) for eq in equations)
+                                    reference=derived, speeds=speeds, params=params, steer=steer))
+                 for eq in equations)
     params = next(iter(derived.results.values())).params
     base = derived.model
     fig_speeds = sorted({v for _, v in NORMALISED_FIGURES.values() if v in derived.results})
-    finite = claims.finite_rankings(base, params, fig_speeds, STEER, T_END, N_OUT)
+    finite = claims.finite_rankings(base, params, fig_speeds, steer, T_END, N_OUT)
     runs = (derived, *reps)
     dyn = dynamics.summary(base, params, derived.speeds) if base.linear else pd.DataFrame()
     return Study(derived, reps,

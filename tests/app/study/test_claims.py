@@ -65,16 +65,17 @@ def _evaluate(run):
     return claims.evaluate(run, fin).set_index("finding").verdict
 
 
-def test_predicates_turn_when_the_signs_turn(monkeypatch):
-    """Steering the other way flips every state and sensitivity: each finding about a sign must then fail."""
+def test_predicates_turn_when_the_signs_turn():
+    """Steering the other way flips every state and sensitivity: each finding about a sign must then fail, those
+    about sizes, shapes and rankings stay."""
     usual = _evaluate(study.run_study(sweep_step_kmh=None, method="exact"))
-    monkeypatch.setattr(study, "STEER", StepSteer(steering_wheel_deg=-60, ratio=15))
-    flipped = _evaluate(study.run_study(sweep_step_kmh=None, method="exact"))
+    flipped = _evaluate(study.run_study(sweep_step_kmh=None, method="exact", steer=StepSteer(-60, 15)))
     for fid in ("P12", "P17", "P20"):  # only a sign (P12: a signed peak that rises)
         assert usual[fid] == claims.REPRODUCED and flipped[fid] == claims.NOT, fid
     for fid in ("P4", "P6", "P22", "P25", "P29", "P33", "P35"):  # a sign and a growth: the growth still holds
         assert usual[fid] == claims.REPRODUCED and flipped[fid] == claims.PARTLY, fid
-    for fid in ("P5", "P7", "P16", "P23", "P34", "P36", "P43", "P45", "P46"):  # about sizes and shapes: unchanged
+    for fid in ("P5", "P7", "P16", "P21", "P23", "P34", "P36", "P38", "P39", "P40", "P41", "P42", "P43", "P45",
+                "P46", "P49", "P50"):  # about sizes, shapes and rankings: unchanged
         assert flipped[fid] == usual[fid], fid
 
 
@@ -113,3 +114,49 @@ def test_the_ranking_sentence_is_derived_from_the_table(full):
     assert not unstable[eq8].meaningful.any() and unstable[~eq8].meaningful.all()
     unstable.loc[eq8, "matches"] = True
     assert claims.ranking_sentence(unstable) == sentence
+
+
+def test_kendall_distance_and_its_random_baseline_against_every_permutation():
+    import itertools
+
+    names = ["a", "b", "c", "d", "e"]
+    counts = np.zeros(11)
+    for perm in itertools.permutations(names):
+        # independent: count the discordant pairs by position
+        d = sum(1 for i in range(5) for j in range(i + 1, 5) if names.index(perm[i]) > names.index(perm[j]))
+        assert claims.kendall_distance(list(perm), names) == d
+        counts[d] += 1
+    np.testing.assert_allclose(claims.random_kendall(5), counts / counts.sum(), rtol=1e-15)
+    with pytest.raises(ValueError, match="not orders of the same names"):
+        claims.kendall_distance(["a", "b"], ["a", "c"])
+
+
+def test_a_published_order_is_reproduced_or_not_with_its_closeness(full):
+    c = full.claims[full.claims.equations == full.derived.label].set_index("finding")
+    for fid in ("P39", "P40", "P41", "P42"):
+        assert c.loc[fid, "verdict"] in (claims.REPRODUCED, claims.NOT, claims.PARTLY)
+        assert "Kendall distance" in c.loc[fid, "value"] and "drawn at random: 7.5 on average" in c.loc[fid, "value"]
+
+
+def test_the_findings_follow_the_study_s_words(full):
+    """No added quantifiers: P10 and P14 name no speed, P24/P26/P32 only the high speeds; P17 and P19 can both hold;
+    P49 holds in part when one of its two design variables leads."""
+    c = full.claims[full.claims.equations == full.derived.label].set_index("finding")
+    for fid in ("P10", "P14", "P17", "P19", "P24", "P26", "P32"):
+        assert c.loc[fid, "verdict"] == claims.REPRODUCED, (fid, c.loc[fid, "why"])
+    assert "read as every speed it would be" in c.loc["P19", "why"]  # the other reading, beside
+    assert "the other speeds are not part of the finding" in c.loc["P26", "why"]
+    assert c.loc["P49", "verdict"] == claims.PARTLY and "1 of 2" in c.loc["P49", "why"]
+
+
+def test_another_vehicle_unstable_at_high_speed_is_read_at_its_stable_speeds():
+    """The study car with lf and lr swapped oversteers: unstable at 100 and 120 km/h. Every finding evaluates or
+    says why not (none raises); those about the high speeds are not tested, naming the instability."""
+    s = study.run(params={"lf": 1.5, "lr": 1.16}, replays=(), sweep_step_kmh=1.0)
+    assert s.derived.unstable_speeds == (100.0, 120.0)
+    c = s.claims.set_index("finding")
+    assert len(c) == 51 and c.loc["P3", "verdict"] == claims.NOT  # not an understeering, stable vehicle
+    for fid in ("P24", "P26", "P32"):
+        assert c.loc[fid, "verdict"] == claims.NOT_TESTED and "UNSTABLE" in c.loc[fid, "why"], fid
+    tested = c[c.verdict != claims.NOT_TESTED]
+    assert len(tested) > 40 and tested.why.str.contains("read at the stable speeds").sum() >= 30
