@@ -18,12 +18,13 @@ import numpy as np
 import pandas as pd
 
 from fwsens.analysis import histories as analysis
+from fwsens.analysis import validity
 from fwsens.app.io.htmlreport import prepare, render
 from fwsens.app.io.outputs import markdown_table, write_table
 from fwsens.app.products import figures as plots
 from fwsens.app.products.tables import EVENTS_NOTE, RANKINGS_NOTE
 from fwsens.app.study import claims
-from fwsens.app.study.study import NORMALISED_FIGURES, STEER, Study, StudyRun, replay_deviation
+from fwsens.app.study.study import NORMALISED_FIGURES, Study, StudyRun, replay_deviation
 from fwsens.model.core import load_study_data
 from fwsens.units import KMH
 
@@ -104,6 +105,11 @@ def _summary(study: Study, run: StudyRun) -> list[str]:
         flag = " - its sensitivity system is UNSTABLE" if r.unstable_speeds else ""
         out.append(f"- **{r.label}**{flag}: of {sum(c.values())} findings of the study, {_counts_text(c)}.")
     out.append(f"- Rankings (Figs. 16-19): {claims.ranking_sentence(study.comparison)}")
+    outside = [v for v, _, exc in validity_rows(run) if exc]
+    if outside:
+        out.append("- The study's step leaves the linear model's range of validity at "
+                   f"{', '.join(f'{v:g}' for v in outside)} km/h (Range of validity, below): findings resting on "
+                   "those runs describe the model there.")
     v0 = study.sideslip_zero
     if np.isfinite(v0.value):
         v = v0.value / KMH
@@ -122,7 +128,7 @@ def _setup(run: StudyRun) -> list[str]:
             markdown_table(["design variable", "value", "unit", "meaning"],
                            [[f"${p.latex}$" if p.latex else p.name, f"{p0[p.name]:g}", p.unit, p.description]
                             for p in m.parameters]), "",
-            f"Input: {STEER.describe()}. Speeds: {', '.join(f'{v:g}' for v in run.speeds)} km/h. "
+            f"Input: {_steer(run).describe()}. Speeds: {', '.join(f'{v:g}' for v in run.speeds)} km/h. "
             f"Time 0-{run.t[-1]:g} s, {len(run.t)} outputs. Initial state z = 0: the car runs straight ahead at "
             "its speed (no side slip, no yaw rate), with the wheels already turned at t = 0; sensitivities start "
             "at zero.", "",
@@ -130,6 +136,45 @@ def _setup(run: StudyRun) -> list[str]:
             f"(exists where it is stable), **end** = the value at the end of the run ({run.t[-1]:g} s). Every number "
             "is in SI units unless a unit is given (figures and the tables of 0.01 b_j dz/db_j: deg and deg/s).",
             ""]
+
+
+def _steer(run: StudyRun) -> Any:
+    return next(iter(run.results.values())).steer
+
+
+def validity_rows(run: StudyRun) -> list[tuple[float, dict[str, float], list[validity.Excursion]]]:
+    """Per speed: the largest magnitude of each output of the model with a limit (display units: deg, g) and the
+    excursions beyond the model's range of validity (:func:`fwsens.validity.excursions`)."""
+    rows = []
+    for v, r in run.results.items():
+        out = validity.outputs(r)
+        peaks = {}
+        for j, meta in enumerate(run.model.outputs):
+            if meta.get("limit") is not None:
+                peaks[meta["name"]] = float(np.abs(out.values[:, j]).max()) / float(meta.get("display_factor", 1.0))
+        rows.append((v, peaks, validity.excursions(r)))
+    return rows
+
+
+def _validity_section(run: StudyRun) -> list[str]:
+    rows = validity_rows(run)
+    limited = [m for m in run.model.outputs if m.get("limit") is not None]
+    if not limited:
+        return []
+    header = ["speed [km/h]", *(f"largest {m['name']} [{m.get('display_unit', m['unit'])}] (limit "
+                                f"{m['limit'] / float(m.get('display_factor', 1.0)):g})" for m in limited),
+              "inside the range"]
+    table = [[f"{v:g}", *(f"{peaks[m['name']]:.3g}" for m in limited), "yes" if not exc else "**no**"]
+             for v, peaks, exc in rows]
+    outside = [v for v, _, exc in rows if exc]
+    notes = list(dict.fromkeys(m.get("limit_note", "") for m in limited if m.get("limit_note")))
+    lines = ["## Range of validity of the runs", "",
+             f"The model holds within its outputs' limits ({'; '.join(notes) or 'as declared by the model'}). "
+             f"The study's step ({_steer(run).describe()}) at each speed:", "", markdown_table(header, table), ""]
+    if outside:
+        lines += [f"At {', '.join(f'{v:g}' for v in outside)} km/h the runs leave that range: what the findings "
+                  "and rankings say there describes the linear model, not a vehicle (whose tyres saturate).", ""]
+    return lines
 
 
 def _verification(run: StudyRun) -> list[str]:
@@ -508,7 +553,7 @@ def report_markdown(study: Study, run: StudyRun, figures: Sequence[str]) -> str:
                      "study speed): its sensitivities grow without bound, and their rankings and events mean "
                      "nothing." if run.unstable_speeds else ""), ""]
     lines += ["## Summary", "", *_summary(study, run), ""]
-    lines += _setup(run) + _verification(run)
+    lines += _setup(run) + _validity_section(run) + _verification(run)
     if run is study.derived:
         lines += _dynamics(study)
     lines += _claims_section(study, run) + _rankings_section(study, run) + _sweep_section(run)

@@ -259,3 +259,25 @@ def test_sigterm_while_figures_are_drawn_leaves_nothing_and_no_worker(tmp_path):
         assert time.monotonic() < deadline, "a process of the study's group outlived it by 10 s"
         time.sleep(0.05)
     assert list(tmp_path.iterdir()) == []  # and none wrote after the partial output was removed
+
+
+def test_the_report_says_per_speed_whether_the_study_s_step_stays_linear(out):
+    """The run table of the range of validity: the largest lateral acceleration, recomputed here from the states as
+    a_y = V (beta' + r) with beta' from the model's A and B, and the verdict against 0.4 g."""
+    text = (out / "report.md").read_text()
+    section = text.split("## Range of validity of the runs")[1].split("\n## ")[0]
+    rows = [line.split("|")[1:-1] for line in section.splitlines() if line.startswith("| 1") or line.startswith("| 2")
+            or line.startswith("| 4") or line.startswith("| 6") or line.startswith("| 8")]
+    assert [float(r[0]) for r in rows] == [20.0, 40.0, 60.0, 80.0, 100.0, 120.0]
+    model = fwsens.load_model("bicycle_fws")
+    b = model.nominal
+    for r in rows:
+        v = float(r[0])
+        res = fwsens.simulate(model, speed_kmh=v, steer=STUDY, method="exact")
+        A, B = model.A(b, speed_kmh=v), model.B(b, speed_kmh=v)[:, 0]
+        beta_dot = res.states @ A[0] + B[0] * STUDY.front_wheel_rad
+        a_y = v / 3.6 * (beta_dot + res.states[:, 1])
+        g = float(np.abs(a_y).max()) / 9.80665
+        assert r[3].strip() == f"{g:.3g}"  # as the table rounds it
+        assert (r[4].strip() == "yes") == (g <= 0.4 and float(r[1]) <= 4 and float(r[2]) <= 4)
+    assert "leaves the linear model's range of validity at" in text.split("## Set-up")[0]
