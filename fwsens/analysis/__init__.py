@@ -9,8 +9,10 @@ became a package (``from fwsens import analysis; analysis.rank(...)``).
 from fwsens.analysis.histories import (
     COUNT_SWING,
     CRITERIA,
+    EVENT_DEFINITIONS,
     HUMP_EXCESS,
     SETTLING_BAND,
+    VISIBLE,
     ZERO_FINAL,
     Event,
     Ranked,
@@ -29,6 +31,7 @@ from fwsens.analysis.histories import (
 )
 from fwsens.simulation.results import normalized
 
-__all__ = ["COUNT_SWING", "CRITERIA", "HUMP_EXCESS", "SETTLING_BAND", "ZERO_FINAL", "Event", "Ranked",
+__all__ = ["COUNT_SWING", "CRITERIA", "EVENT_DEFINITIONS", "HUMP_EXCESS", "SETTLING_BAND", "VISIBLE", "ZERO_FINAL",
+           "Event", "Ranked",
            "criterion_value", "crossing_speed", "events", "extrema", "is_zero_final", "noise_floor", "normalized",
            "overshoot", "peak", "rank", "rms", "settling_time", "zero_points"]

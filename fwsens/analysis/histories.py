@@ -73,9 +73,13 @@ def rank(t: np.ndarray, normalized_histories: np.ndarray, names: Sequence[str], 
 #: Smallest swing of a zero point that the study's counts include, relative to the signal's own peak:
 #: with complex eigenvalues a sensitivity that settles at zero crosses it indefinitely, ever smaller.
 COUNT_SWING = 1e-3
-#: An excursion beyond the final value by more than this fraction of it is a hump, even if the history then
-#: swings back: an overshoot belongs to the approach to the final value, not to an early transient ten times it.
+#: An excursion beyond the final value by more than this fraction of it is a hump, not an overshoot: an overshoot
+#: belongs to the approach to the final value, not to an early transient ten times it.
 HUMP_EXCESS = 1.0
+#: An excursion (beyond the final value, or the wrong way) is visible, and an event, when it exceeds this fraction
+#: of the curve's own largest magnitude (what a figure of the curve shows): smaller ones are neither overshoots
+#: nor humps.
+VISIBLE = 0.01
 #: A settled value below this fraction of the signal's own peak is zero (rounding of the steady-state
 #: solve is ~1e-15 of it here; a genuine settled value is not 1e9 times smaller than its transient).
 ZERO_FINAL = 1e-9
@@ -250,13 +254,12 @@ def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, *, accurac
 
     - ``zero``: every sign change (:func:`zero_points`), ``relative`` = its swing.
     - ``peak``: the largest magnitude when it is an interior extremum; a monotone history has none.
-    - ``overshoot`` / ``hump``: the largest extremum beyond the final value on its side is an overshoot when
-      the history then swings back beyond the final value by at least :data:`COUNT_SWING` of the excursion
-      (within the run) and the excursion is at most :data:`HUMP_EXCESS` of the final value; else a hump: a
-      transient that returns without swinging back (as a zero of the dynamics makes it), or an early one that
-      dwarfs the final value (a peak ten times the final value is not an overshoot of the approach to it). The
-      largest extremum of the
-      opposite sign to the final value (an excursion the wrong way, before a zero point) is a hump too.
+    - ``overshoot`` / ``hump``: the largest extremum beyond the final value on its side, when the excursion is
+      visible (more than :data:`VISIBLE` of the curve's largest magnitude), is an overshoot when it exceeds the
+      final value by at most :data:`HUMP_EXCESS` of it, else a hump (an early transient that dwarfs the final
+      value is not an overshoot of the approach to it). The largest extremum of the opposite sign to the final
+      value (an excursion the wrong way, before a zero point), when visible, is a hump too. These are the
+      definitions the events tables print (:data:`EVENT_DEFINITIONS`).
     - ``settling``: the 2% band about the final value (about zero, 2% of the peak, when the final
       value is zero); NaN when not settled by the end of the run.
 
@@ -270,7 +273,11 @@ def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, *, accurac
     >>> [e.kind for e in events(t, 1 - np.exp(-3 * t), "x", 1.0)]      # monotone: no peak
     ['settling']
     >>> [(e.kind, round(e.relative, 2)) for e in events(t, 1 - np.exp(-10 * t) + 4 * t * np.exp(-3 * t), "x", 1.0)]
-    [('peak', 1.46), ('hump', 1.46), ('settling', 0.02)]
+    [('peak', 1.46), ('overshoot', 0.46), ('settling', 0.02)]
+    >>> [(e.kind, round(e.relative, 2)) for e in events(t, 1 - np.exp(-10 * t) + 12 * t * np.exp(-3 * t), "x", 1.0)]
+    [('peak', 2.44), ('hump', 2.44), ('settling', 0.02)]
+    >>> [e.kind for e in events(t, 1 - np.exp(-10 * t) + 0.005 * np.sin(3 * t) * np.exp(-t), "x", 1.0)]  # 0.1 %
+    ['peak', 'settling']
     >>> wobble = 1 - np.exp(-2 * t) * (np.cos(6 * t) + np.sin(6 * t) / 3)   # damping ratio 0.32: it oscillates
     >>> [(e.kind, round(e.relative, 3)) for e in events(t, wobble, "x", 1.0)]
     [('peak', 1.351), ('overshoot', 0.351), ('settling', 0.02)]
@@ -295,19 +302,16 @@ def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, *, accurac
         tp, vp = located(k)
         out.append(Event(quantity, "peak", tp, vp, vp / final if final else float("nan")))
     if final:
-        beyond = [j for j in turns if (x[j] - final) * np.sign(final) > 0]
-        if beyond:  # the largest excursion beyond the final value, on its side
+        visible = max(VISIBLE * scale, accuracy)
+        beyond = [j for j in turns if (x[j] - final) * np.sign(final) > visible]
+        if beyond:  # the largest visible excursion beyond the final value, on its side
             j = max(beyond, key=lambda j: (x[j] - final) * np.sign(final))
-            excursion = float((x[j] - final) * np.sign(final))
-            # an overshoot swings back beyond the final value (by COUNT_SWING of the excursion at least) within the
-            # run; a hump returns without doing so (creeps in from its side, or crosses by a trace)
-            back = zero_points(t[j:], x[j:] - final, accuracy=accuracy)
-            oscillates = bool(back) and back[0][1] >= COUNT_SWING and excursion <= HUMP_EXCESS * abs(final)
             tj, vj = located(j)
-            kind, rel = ("overshoot", vj / final - 1) if oscillates else ("hump", vj / final)
+            excess = (vj - final) / final
+            kind, rel = ("overshoot", excess) if excess <= HUMP_EXCESS else ("hump", vj / final)
             out.append(Event(quantity, kind, tj, vj, rel))
-        opposite = [j for j in turns if np.sign(x[j]) != np.sign(final)]
-        if opposite:  # an early excursion the wrong way (before a zero point)
+        opposite = [j for j in turns if np.sign(x[j]) != np.sign(final) and abs(x[j]) > visible]
+        if opposite:  # a visible early excursion the wrong way (before a zero point)
             tj, vj = located(max(opposite, key=lambda j: abs(x[j])))
             out.append(Event(quantity, "hump", tj, vj, vj / final))
     if final == 0.0:
@@ -316,6 +320,19 @@ def events(t: np.ndarray, x: np.ndarray, quantity: str, final: float, *, accurac
         ts = settling_time(t, x, final, dense=dense, guess=gx)
     out.append(Event(quantity, "settling", float("nan") if ts is None else ts, final, SETTLING_BAND))
     return out
+
+
+#: The event kinds as every events table states them (its header) and :func:`events` finds them.
+EVENT_DEFINITIONS = (
+    "zero (sign change; t = root of the solution; relative = swing: the smaller largest magnitude on either side "
+    "over the signal's own largest magnitude), peak (largest magnitude, an interior extremum; none for a monotone "
+    f"history; relative = value/final), overshoot (the largest extremum beyond the final value on its side, beyond "
+    f"it by more than {100 * VISIBLE:g}% of the curve's largest magnitude and by at most {100 * HUMP_EXCESS:g}% of "
+    f"the final value; relative = value/final - 1), hump (such an extremum beyond the final value by more than "
+    f"{100 * HUMP_EXCESS:g}% of it, or the largest extremum of the opposite sign to the final value larger than "
+    f"{100 * VISIBLE:g}% of the curve's largest magnitude; relative = value/final), settling (last entry into the "
+    f"{100 * SETTLING_BAND:g}% band about the final value, or about zero with {100 * SETTLING_BAND:g}% of the peak "
+    "when the final value is zero)")
 
 
 def crossing_speed(speeds: np.ndarray, a: np.ndarray, b: np.ndarray) -> list[float]:

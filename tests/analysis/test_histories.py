@@ -49,29 +49,34 @@ def test_events_do_not_depend_on_units(scale):
     assert [e.value for e in got] == pytest.approx([scale * e.value for e in ref], rel=1e-12)
 
 
-def test_monotone_history_has_no_peak_and_a_hump_is_not_an_overshoot():
-    """An overshoot is the excursion of an oscillating approach; a transient that returns without oscillating is a
-    hump, however large."""
+def test_overshoot_and_hump_as_the_events_tables_define_them():
+    """The definitions the tables print (EVENT_DEFINITIONS): beyond the final value by at most 100 % of it is an
+    overshoot, by more a hump, the wrong way a hump; an excursion within 1 % of the curve's largest magnitude is
+    neither, whether or not the history swings back."""
     t = np.linspace(0, 3, 301)
     assert [e.kind for e in analysis.events(t, 1 - np.exp(-3 * t), "x", 1.0)] == ["settling"]
-    for size in (0.5, 4.0, 40.0):  # 3%, 46% and 490% beyond the final value, returning from above: humps
-        hump = 1 - np.exp(-10 * t) + size * t * np.exp(-3 * t)
-        kinds = {e.kind: e for e in analysis.events(t, hump, "x", 1.0)}
-        assert "hump" in kinds and "overshoot" not in kinds, size
-        assert kinds["hump"].relative == pytest.approx(hump.max(), rel=1e-12)
-    # past the final value and back beyond it by more than a trace (0.1% of the excursion): an overshoot
-    swing_back = 1 - np.exp(-3 * t) + 30 * t * np.exp(-8 * t)
-    assert "overshoot" in {e.kind for e in analysis.events(t, swing_back, "x", 1.0)}
-    # ... unless the excursion dwarfs the final value (390% here): an early transient, not the approach's overshoot
-    early = 1 - np.exp(-3 * t) + 100 * t * np.exp(-8 * t)
-    assert {"hump"} == {e.kind for e in analysis.events(t, early, "x", 1.0)} & {"hump", "overshoot"}
+    for size, kind in ((0.5, "overshoot"), (4.0, "overshoot"), (12.0, "hump"), (40.0, "hump")):
+        x = 1 - np.exp(-10 * t) + size * t * np.exp(-3 * t)  # returns from above without swinging back
+        found = {e.kind: e for e in analysis.events(t, x, "x", 1.0)}
+        other = {"overshoot": "hump", "hump": "overshoot"}[kind]
+        assert kind in found and other not in found, size
+        excess = x.max() - 1.0
+        assert (excess <= analysis.HUMP_EXCESS) == (kind == "overshoot")
+        want = x.max() - 1 if kind == "overshoot" else x.max()
+        assert found[kind].relative == pytest.approx(want, rel=1e-12)
     over = 1 - np.exp(-2 * t) * (np.cos(6 * t) + np.sin(6 * t) / 3)  # damping ratio 0.32: oscillates, 35% beyond
     kinds = {e.kind: e for e in analysis.events(t, over, "x", 1.0)}
     assert "overshoot" in kinds and "hump" not in kinds
     assert kinds["overshoot"].relative == pytest.approx(over.max() - 1, rel=1e-12)
-    wrong_way = -5 * t * np.exp(-20 * t) + 1 - np.exp(-t)  # dips below zero first
+    # too small to see (0.5 % and 0.9 % of the curve): neither, although it swings back
+    for trace in (0.005, 0.009):
+        tiny = 1 - np.exp(-10 * t) + trace * np.sin(3 * t) * np.exp(-t)
+        assert not {"hump", "overshoot"} & {e.kind for e in analysis.events(t, tiny, "x", 1.0)}, trace
+    wrong_way = -5 * t * np.exp(-20 * t) + 1 - np.exp(-t)  # dips below zero first, by 9 % of the curve
     kinds = [e.kind for e in analysis.events(t, wrong_way, "x", 1.0)]
     assert "hump" in kinds and "zero" in kinds
+    faint = -0.05 * t * np.exp(-20 * t) + 1 - np.exp(-t)  # the same dip at 0.1 % of the curve: no hump
+    assert "hump" not in [e.kind for e in analysis.events(t, faint, "x", 1.0)]
 
 
 def test_settling_about_zero_uses_the_peak():

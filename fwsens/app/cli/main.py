@@ -10,6 +10,7 @@ Examples
     fwsens presets                             # vehicle presets usable as [vehicle] preset = "..."
     fwsens freq --out freq-out --speeds 40 80  # Bode plots and frequency-domain sensitivities
     fwsens study --out o --as-printed A.5      # replay only printed Eq. A.5 (--no-replays: none)
+    fwsens study --out o --set lf=1.5 --set lr=1.16   # the study's findings for another car (--preset, --steer-deg)
     fwsens verify                              # the study's errata table
     fwsens latex                               # the model equations as LaTeX
     fwsens models                              # generated models
@@ -100,6 +101,17 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--no-replays", action="store_true",
                    help="only the derived study, no as-printed replays (default: replay every misprint)")
     s.add_argument("--format", default="png", choices=FIGURE_FORMATS, help="figure format (default: %(default)s)")
+    s.add_argument("--preset", metavar="NAME",
+                   help="another vehicle: a preset of `fwsens presets` (default: the study's car); every finding is "
+                        "then evaluated for it, or says why it is not tested")
+    s.add_argument("--set", metavar="NAME=VALUE", action="append", default=[], dest="values",
+                   help="a design variable of the vehicle, SI units (repeatable; e.g. --set lf=1.5 --set lr=1.16; "
+                        "default: the preset's values)")
+    s.add_argument("--steer-deg", type=float, metavar="DEG",
+                   help="another step: its steering-wheel angle [deg] (default: the study's 60; negative: to the "
+                        "right)")
+    s.add_argument("--ratio", type=float, metavar="R",
+                   help="steering ratio of that step (default: the study's 15)")
     s.add_argument("--force", action="store_true",
                    help="replace an existing output directory written by fwsens (default: refuse)")
     s.add_argument("--quiet", action="store_true", help="no progress bar or summary (default: both)")

@@ -50,15 +50,9 @@ RANKINGS_NOTE = ("value: signed 0.01 * b_j * d state/d b_j (SI units of the stat
                  "steady state (linear, stable models), end = at the end of the run, peak = largest magnitude, "
                  "rms = root mean square over the run with the sign of the peak")
 #: What the kinds of an events table mean (a note for file headers).
-EVENTS_NOTE = ("t in s, value in SI units of the quantity; kinds: zero (sign change; t = root of the solution; "
-               "relative = swing: the smaller largest magnitude on either side over the signal's own largest "
-               "magnitude), peak (largest magnitude, an interior extremum; none for a monotone history; "
-               "relative = value/final), overshoot (the peak beyond the final value by at most 100% of it; "
-               "relative = value/final - 1), hump (a peak beyond the final value by more than 100% of it, or "
-               "of the opposite sign; relative = value/final), settling (last entry into the 2% band about "
-               "the final value, or about zero with 2% of the peak when the final value is zero; value = the "
-               "final value: the steady state where the linear system is stable, else the value at the end; "
-               "t = nan when not settled by the end of the run)")
+EVENTS_NOTE = ("t in s, value in SI units of the quantity; kinds: " + analysis.EVENT_DEFINITIONS
+               + "; value of settling = the final value: the steady state where the linear system is stable, else "
+               "the value at the end; t = nan when not settled by the end of the run")
 
 
 

@@ -38,8 +38,9 @@ else:  # pragma: no cover (Python 3.10)
 
 
 REPRODUCED, PARTLY, NOT, NOT_TESTED = "reproduced", "partly", "not reproduced", "not tested"
-#: An overshoot or hump is visible in a figure when it exceeds the final value by this fraction.
-VISIBLE = 0.01
+#: An overshoot or hump is visible in a figure when it exceeds this fraction of the curve's largest magnitude (the
+#: events' own threshold: smaller excursions are no event).
+VISIBLE = analysis.VISIBLE
 #: Two design variables are a near-tie when their magnitudes differ by less than this fraction.
 NEAR_TIE = 0.05
 #: Orders are compared under these readings of the study's "1 % normalisation".
@@ -285,10 +286,11 @@ def _overshoot_at(ev: Evidence, q: str, where: Callable[[float], bool], words: s
         value += "; humps (not overshoots) at " + ", ".join(f"{v:g}" for v in humps) + " km/h"
     named = [k for k, v in enumerate(ev.speeds) if where(v)]
     if not named:
-        return Verdict(NOT_TESTED, value, f"no speed {words} was run")
-    out = _count([exc[k] > VISIBLE for k in named], f"speeds {words} with a visible overshoot")
+        return Verdict(NOT_TESTED, value, f"no speed {words} among the speeds read")
+    out = _count([exc[k] > 0 for k in named], f"speeds {words} with a visible overshoot")
     return Verdict(out.verdict, value,
-                   f"reading: a visible overshoot (beyond the settled value by more than {100 * VISIBLE:g}%) {words}: "
+                   f"reading: a visible overshoot (beyond the settled value by more than {100 * VISIBLE:g}% of the "
+                   f"curve's largest magnitude) {words}: "
                    f"{out.value}; the other speeds are not part of the finding")
 
 
@@ -585,7 +587,7 @@ def _p26(ev: Evidence) -> Verdict:
 
 @finding("P27")
 def _p27(ev: Evidence) -> Verdict:
-    speeds = [v for v in ev.speeds if ev.excess("dr_dKr", v) > VISIBLE]
+    speeds = [v for v in ev.speeds if ev.excess("dr_dKr", v) > 0]  # overshoots are visible ones
     if not speeds:
         return Verdict(NOT, "no visible overshoot of dr/dKr at any speed", "the claim presupposes an overshoot")
     ok, rows = [], []

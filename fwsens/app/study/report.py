@@ -420,13 +420,13 @@ def _events_section(run: StudyRun) -> list[str]:
     for q in m.coupled_names:
         for v in run.speeds:
             for t, rel in sel(q, v, "overshoot"):
-                if rel >= claims.VISIBLE:
-                    shape.append([q, f"{v:g}", "overshoot", f"{t:.3f}", f"{100 * rel:.3g}% beyond settled"])
+                shape.append([q, f"{v:g}", "overshoot", f"{t:.3f}", f"{100 * rel:.3g}% beyond settled"])
             for t, rel in sel(q, v, "hump"):
                 shape.append([q, f"{v:g}", "hump", f"{t:.3f}", f"{rel:.3g} x settled"])
-    lines += [f"Overshoots beyond the settled value of more than {100 * claims.VISIBLE:g}% (smaller ones in "
-              "`events.csv`) and humps (an early extremum more than twice the settled value, or of the opposite "
-              "sign):", "",
+    lines += [f"Overshoots (an extremum beyond the settled value by more than {100 * analysis.VISIBLE:g}% of the "
+              f"curve's largest magnitude and at most {100 * analysis.HUMP_EXCESS:g}% of the settled value) and humps "
+              f"(beyond it by more than {100 * analysis.HUMP_EXCESS:g}%, or an extremum of the opposite sign larger "
+              f"than {100 * analysis.VISIBLE:g}% of the curve; the definitions of `events.csv`):", "",
               markdown_table(["quantity", "speed [km/h]", "kind", "t [s]", "size"], shape) if shape else "none", ""]
     rows = []
     for q in m.coupled_names:

@@ -281,3 +281,61 @@ def test_the_report_says_per_speed_whether_the_study_s_step_stays_linear(out):
         assert r[3].strip() == f"{g:.3g}"  # as the table rounds it
         assert (r[4].strip() == "yes") == (g <= 0.4 and float(r[1]) <= 4 and float(r[2]) <= 4)
     assert "leaves the linear model's range of validity at" in text.split("## Set-up")[0]
+
+
+def test_every_overshoot_and_hump_of_events_csv_satisfies_the_definition_in_its_header(out):
+    """events.csv prints its definitions; each overshoot and hump row is checked against them, with the curve's
+    largest magnitude and final value taken from timeseries.csv and the settling rows."""
+    from fwsens.analysis import histories
+
+    for folder in (out, out / "as-printed-A5"):
+        text = (folder / "events.csv").read_text()
+        header = " ".join(line[2:] for line in text.splitlines() if line.startswith("#"))
+        assert histories.EVENT_DEFINITIONS in header
+        ev = read_csv(folder / "events.csv")
+        series = read_csv(folder / "timeseries.csv")
+        finals = {(e["speed_kmh"], e["quantity"]): float(e["value"]) for e in ev if e["kind"] == "settling"}
+        checked = 0
+        for e in ev:
+            if e["kind"] not in ("overshoot", "hump"):
+                continue
+            q, v = e["quantity"], e["speed_kmh"]
+            scale = max(abs(float(row[q])) for row in series if row["speed_kmh"] == v)
+            final, value = finals[(v, q)], float(e["value"])
+            visible = histories.VISIBLE * scale
+            beyond = (value - final) * np.sign(final)
+            if e["kind"] == "overshoot":
+                assert beyond > visible and beyond <= histories.HUMP_EXCESS * abs(final), e
+            elif np.sign(value) == np.sign(final):
+                assert beyond > histories.HUMP_EXCESS * abs(final) and beyond > visible, e
+            else:
+                assert abs(value) > visible, e  # the wrong way, visibly
+            checked += 1
+        assert checked > 5
+
+
+def test_the_study_of_another_vehicle_and_step_from_the_command_line(tmp_path, capsys):
+    """--set/--preset and --steer-deg/--ratio: the claims are evaluated for that vehicle and step; bad values are one
+    line and exit 2 before anything is written."""
+    out = tmp_path / "swapped"
+    assert cli.main(["study", "--out", str(out), "--quiet", "--no-replays", "--set", "lf=1.5", "--set", "lr=1.16",
+                     "--steer-deg", "-40", "--ratio", "16"]) == 0
+    claims_rows = read_csv(out / "claims.csv")
+    assert len(claims_rows) == 51
+    by = {r["finding"]: r for r in claims_rows}
+    assert by["P24"]["verdict"] == "not tested" and "UNSTABLE" in by["P24"]["why"]
+    text = (out / "report.md").read_text()
+    assert "lf | 1.5 |" in text.replace("$l_{f}$", "lf") and "step steer -40 deg at the steering wheel / ratio 16" in text
+    suv = tmp_path / "suv"
+    assert cli.main(["study", "--out", str(suv), "--quiet", "--no-replays", "--preset", "suv"]) == 0
+    assert len(read_csv(suv / "claims.csv")) == 51
+    capsys.readouterr()
+    for flags, message in ((["--set", "zz=1"], "unknown design variable(s) ['zz']"),
+                           (["--set", "lf=-1"], "params['lf'] = -1.0 is out of range"),
+                           (["--preset", "tank"], "--preset = 'tank' is unknown"),
+                           (["--steer-deg", "0"], "--steer-deg 0: accepted a non-zero"),
+                           (["--set", "lf"], "--set 'lf': accepted NAME=VALUE")):
+        assert cli.main(["study", "--out", str(tmp_path / "bad"), *flags]) == 2, flags
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+        assert not (tmp_path / "bad").exists()
