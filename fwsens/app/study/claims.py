@@ -431,9 +431,8 @@ def _coincide(ev: Evidence, zero_q: str, state: str, kind: Callable[[float], str
         z = ev.zeros(zero_q, v)
         k = kind(v)
         ext = _extremum_times(ev, state, v, k)
-        if not z:
+        if not z:  # the finding is about "that zero point": a speed without one is not part of it
             rows.append(f"no zero point at {v:g}")
-            ok.append(False)
             continue
         if not ext:
             rows.append(f"zero {z[0]:.3f} s, no interior {k}imum of {state} at {v:g}")
@@ -442,9 +441,12 @@ def _coincide(ev: Evidence, zero_q: str, state: str, kind: Callable[[float], str
         near = min(ext, key=lambda te: abs(te - z[0]))
         rows.append(f"zero {z[0]:.3f} s vs {state} {k}imum {near:.2f} s at {v:g}")
         ok.append(abs(near - z[0]) <= 0.1 * z[0])
-    out = _count(ok, "speeds where they coincide")
+    if not ok:
+        return Verdict(NOT_TESTED, "; ".join(rows) + " km/h", f"{zero_q} has no zero point at any speed read")
+    out = _count(ok, "speeds with a zero point where they coincide")
     return Verdict(out.verdict, "; ".join(rows) + " km/h",
-                   f"reading: an interior extremum of {state} within 10% of the first zero time of {zero_q}")
+                   f"reading: an interior extremum of {state} within 10% of the first zero time of {zero_q}, at the "
+                   f"speeds where it has one ({out.value})")
 
 
 @finding("P11")

@@ -285,6 +285,11 @@ def _claims_section(study: Study, run: StudyRun) -> list[str]:
              "words it tests. Full values: `claims.csv`.", "",
              "How the findings are read (one rule each, for every finding):", "",
              *[f"- {rule}" for rule in claims.RULES], ""]
+    outside = [v for v, _, exc in validity_rows(run) if exc]
+    if outside:
+        lines += [f"**Outside the linear range:** the runs at {', '.join(f'{v:g}' for v in outside)} km/h leave the "
+                  "model's range of validity (Range of validity, above); every verdict that rests on them is about "
+                  "the linear model there, not about a vehicle.", ""]
     header = ["#", "finding", *(_short(lbl) for lbl in labels), "computed (derived equations)" if len(labels) > 1
               else "computed", "why"]
     rows = []
