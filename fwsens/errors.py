@@ -9,6 +9,10 @@ class ModelBuildError(RuntimeError):
     """A generated model cannot be used as compiled (stale or missing build)."""
 
 
+class MissingDependencyError(ModelBuildError):
+    """What the task needs is not installed; the message names the command that installs it (the CLI: exit 2)."""
+
+
 class SolverError(RuntimeError):
     """An integrator failed; the message says what the integrator reported."""
 

@@ -19,9 +19,11 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import hashlib
+import importlib.metadata
 import importlib.util
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -32,7 +34,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from fwsens.errors import ModelBuildError
+from fwsens.errors import MissingDependencyError, ModelBuildError
 
 #: Marker of a complete cache entry (written last, before the atomic rename).
 COMPLETE = "build.json"
@@ -46,8 +48,26 @@ def cache_root() -> Path:
     return base / "fwsens"
 
 
-def _codegen() -> ModuleType:
-    """The build-time generator: ``fwsens.codegen`` when installed, ``codegen`` in a checkout."""
+def codegen_requirements() -> list[str]:
+    """The requirements of the ``codegen`` extra as installed (``sympy>=1.12``, ``jinja2>=3.1``): a command
+    built from them works for a wheel, an sdist or a checkout alike, with no package index that knows fwsens."""
+    try:
+        reqs = importlib.metadata.requires("fwsens") or []
+    except importlib.metadata.PackageNotFoundError:  # a checkout on sys.path, not installed
+        reqs = []
+    found = [r.split(";")[0].strip() for r in reqs if re.search(r"""extra\s*==\s*["']codegen["']""", r)]
+    return found or ["sympy>=1.12", "jinja2>=3.1"]
+
+
+def _codegen(generate: bool = True) -> ModuleType:
+    """The build-time generator: ``fwsens.codegen`` when installed, ``codegen`` in a checkout. With ``generate``
+    its dependencies (sympy, jinja2) are checked first, so that a missing one is one line naming the command that
+    installs it; without (hashing a model file: the standard library only) they need not be there."""
+    missing = [name for name in ("sympy", "jinja2") if generate and importlib.util.find_spec(name) is None]
+    if missing:
+        command = "pip install " + " ".join(f'"{r}"' for r in codegen_requirements())
+        raise MissingDependencyError(f"building a model needs {' and '.join(missing)} (not installed); install "
+                                     f"them with `{command}`")
     try:
         import fwsens.codegen as codegen
     except ImportError:
@@ -55,8 +75,7 @@ def _codegen() -> ModuleType:
             import codegen  # type: ignore[no-redef]
         except ImportError as exc:
             raise ModelBuildError(
-                f"building a model needs the code generator and its dependencies ({exc}); "
-                "install them with `pip install 'fwsens[codegen]'`"
+                f"building a model needs the code generator ({exc}): reinstall fwsens from its wheel or sdist"
             ) from None
     return codegen
 
@@ -86,7 +105,7 @@ def model_file(path: str | os.PathLike[str]) -> Path:
 def build_key(path: str | os.PathLike[str]) -> str:
     """The cache key of a model file: sha256 over its sources, the generator, the compiler and the Python ABI."""
     p = model_file(path)
-    hashing = importlib.import_module(_codegen().__name__ + ".hashing")  # standard library only
+    hashing = importlib.import_module(_codegen(generate=False).__name__ + ".hashing")  # standard library only
     h = hashlib.sha256()
     h.update(hashing.source_sha256(p).encode())  # the model file, its _*.py helpers and the generator
     h.update(_compiler_id().encode())

@@ -169,3 +169,24 @@ def test_run_headers_name_the_user_models_own_units(tmp_path, cache):
     write_model(tmp_path)
     assert run._units(str(tmp_path / "yaw_lag.py")) == ["rad/s", "m", "s"]
     assert run._units("bicycle_fws") == ["rad", "rad/s", "kg", "kg m^2", "N/rad", "m", "s"]
+
+
+@pytest.mark.parametrize("command", [["build", "{file}"], ["latex", "{file}"], ["run", "{config}"]],
+                         ids=["build", "latex", "run"])
+def test_without_sympy_and_jinja2_a_model_file_is_one_line_naming_a_working_command(tmp_path, cache, command):
+    """A wheel installed without the codegen extra: building a model file says, in one line, which command installs
+    what is missing (one that needs no package index that knows fwsens), exit 2."""
+    from fwsens.model.build import codegen_requirements
+
+    write_model(tmp_path)
+    config = tmp_path / "run.toml"
+    config.write_text('model = "yaw_lag.py"\n[maneuver]\nkind = "step"\n[run]\nspeeds_kmh = [72]\n')
+    args = [a.format(file=tmp_path / "yaw_lag.py", config=config) for a in command]
+    script = ("import sys; sys.modules['sympy'] = None; sys.modules['jinja2'] = None  # not installed\n"
+              "from fwsens.app.cli.main import main\nsys.exit(main(sys.argv[1:]))\n")
+    proc = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(Path(fwsens.__file__).parents[1])})
+    assert proc.returncode == 2, proc.stderr
+    want = "pip install " + " ".join(f'"{r}"' for r in codegen_requirements())
+    assert proc.stderr.count("\n") == 1 and "needs sympy and jinja2 (not installed)" in proc.stderr, proc.stderr
+    assert want in proc.stderr and "Traceback" not in proc.stderr

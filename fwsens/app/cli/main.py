@@ -49,7 +49,7 @@ from fwsens.app.cli.runner import (  # noqa: E402 (after the thread setting, bef
     version_text,
 )
 from fwsens.app.cli.texts import FIT_HELP, OPTIMIZE_HELP, RUN_HELP, SYNTH_HELP  # noqa: E402
-from fwsens.errors import ModelBuildError, SolverError  # noqa: E402
+from fwsens.errors import MissingDependencyError, ModelBuildError, SolverError  # noqa: E402
 from fwsens.model import available_models, load_study_data  # noqa: E402
 
 #: Every command's function, as ``module:function``: the module of the command that runs is imported then, so
@@ -197,6 +197,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             except OSError as exc:  # unwritable output directory, full disk, ...
                 text = f"{exc.strerror or exc}: {exc.filename}" if exc.filename else str(exc)
                 return fail("; ".join([text, *(getattr(exc, "__notes__", None) or [])]))
+            except MissingDependencyError as exc:  # the user's to fix, with the command it names: as bad input
+                return fail(one_line(message(exc)))
             except (SolverError, ModelBuildError) as exc:
                 print(f"fwsens: error: {one_line(message(exc))}", file=sys.stderr)
                 return 1
