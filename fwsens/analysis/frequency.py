@@ -14,7 +14,7 @@ follow from ``d|G|/db = Re(conj(G) dG/db) / |G|`` and ``dphase/db = Im(dG/db / G
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -39,6 +39,8 @@ class FrequencyResponse:
     parameter_names: tuple[str, ...]
     G: np.ndarray
     dG: np.ndarray
+    #: each output's unit per rad of the input (:func:`response_outputs`)
+    units: dict[str, str] = field(default_factory=dict)
 
     @property
     def magnitude(self) -> np.ndarray:
@@ -84,7 +86,7 @@ class FrequencyResponse:
         rows = [("frequencies", f"{len(self.omega)} in {_display.span(self.omega, 'rad/s')}"),
                 ("design variables", _display.names(self.parameter_names))]
         mag = self.magnitude
-        body = [(o, OUTPUT_UNITS.get(o, ""), _display.num(mag[0, k]) if len(mag) else "",
+        body = [(o, self.units.get(o, OUTPUT_UNITS.get(o, "")), _display.num(mag[0, k]) if len(mag) else "",
                  _display.num(mag[-1, k]) if len(mag) else "") for k, o in enumerate(self.outputs)]
         return _display.table("FrequencyResponse", rows, ("output", "unit", "|G| first", "|G| last"), body)
 
@@ -94,17 +96,27 @@ class FrequencyResponse:
         return self.outputs.index(name)
 
 
+def response_outputs(model: Model) -> dict[str, str]:
+    """The outputs of a model's frequency response and their units (per rad of the input): beta, r and the lateral
+    acceleration ``a_y = V (beta' + r)`` for a vehicle model with states beta and r (:data:`OUTPUTS`), else every
+    state of the model (a user's model with other states)."""
+    if {"beta", "r"} <= set(model.state_names):
+        return dict(OUTPUT_UNITS)
+    return {q.name: f"{q.unit}/rad" for q in model.states}
+
+
 def system_matrices(model: Model, params: ParamsLike, speed_kmh: float):  # noqa: ANN201
-    """A, B, C, D and their derivatives dA (n_b, n_z, n_z), dB, dC, dD for the outputs beta, r, a_y."""
-    for s in ("beta", "r"):
-        if s not in model.state_names:
-            raise ValueError(f"model {model.name}: the frequency response needs states beta and r")
+    """A, B, C, D and their derivatives dA (n_b, n_z, n_z), dB, dC, dD for the outputs of
+    :func:`response_outputs` (beta, r, a_y; or every state)."""
     if len(model.inputs) != 1:
-        raise ValueError(f"model {model.name}: the frequency response needs a single steer input")
+        raise ValueError(f"model {model.name}: the frequency response needs a single steer input, the model has "
+                         f"{len(model.inputs)}")
     sys = from_model(model, params, speed_kmh, "the frequency response")
     A, B, dA, dB = sys.A, sys.B, sys.dA, sys.dB
-    V = kmh_to_ms(speed_kmh)
     nz, nb = model.n_z, model.n_b
+    if list(response_outputs(model)) != list(OUTPUTS):  # every state, as it is
+        return (A, B, np.eye(nz), np.zeros((nz, 1)), dA, dB, np.zeros((nb, nz, nz)), np.zeros((nb, nz, 1)))
+    V = kmh_to_ms(speed_kmh)
     ib, ir = model.state_names.index("beta"), model.state_names.index("r")
     # a_y = V (beta' + r) = V (A[beta] z + B[beta] u + r)
     C = np.zeros((3, nz))
@@ -122,7 +134,8 @@ def system_matrices(model: Model, params: ParamsLike, speed_kmh: float):  # noqa
 
 
 def frequency_response(model: Model, params: ParamsLike, speed_kmh: float, omega: ArrayLike) -> FrequencyResponse:
-    """Transfer functions from front-wheel steer to beta, r, a_y and their exact parameter derivatives.
+    """Transfer functions from front-wheel steer to beta, r, a_y (or, for a model without those states, to every
+    state: :func:`response_outputs`) and their exact parameter derivatives.
 
     Examples
     --------
@@ -136,10 +149,10 @@ def frequency_response(model: Model, params: ParamsLike, speed_kmh: float, omega
     if w.size == 0 or not np.all(np.isfinite(w)) or np.any(w < 0):
         raise ValueError("omega: accepted a non-empty array of finite frequencies >= 0 rad/s")
     A, B, C, D, dA, dB, dC, dD = system_matrices(model, params, speed_kmh)
-    nz = A.shape[0]
+    nz, n_out = A.shape[0], C.shape[0]
     eye = np.eye(nz)
-    G = np.empty((len(w), 3), dtype=complex)
-    dG = np.empty((len(w), 3, model.n_b), dtype=complex)
+    G = np.empty((len(w), n_out), dtype=complex)
+    dG = np.empty((len(w), n_out, model.n_b), dtype=complex)
     for k, wk in enumerate(w):
         M = 1j * wk * eye - A
         X = np.linalg.solve(M, B)  # (n_z, 1)
@@ -148,7 +161,8 @@ def frequency_response(model: Model, params: ParamsLike, speed_kmh: float, omega
         rhs = np.einsum("jab,bc->jac", dA, X) + dB  # (n_b, n_z, 1)
         RX = np.linalg.solve(M[None], rhs)  # (n_b, n_z, 1)
         dG[k] = (np.einsum("oa,jac->joc", C, RX) + np.einsum("joa,ac->joc", dC, X) + dD)[:, :, 0].T
-    return FrequencyResponse(w, OUTPUTS, model.parameter_names, G, dG)
+    units = response_outputs(model)
+    return FrequencyResponse(w, tuple(units), model.parameter_names, G, dG, units)
 
 
 @dataclass(frozen=True)
@@ -210,7 +224,8 @@ def yaw_resonance(model: Model, params: ParamsLike, speed_kmh: float, *, w_max: 
         return float(abs(G) ** 2), 2 * np.real(np.conj(G) * fr.dG[0, i])  # |G|^2 and d|G|^2/db
 
     grid = np.linspace(0, w_max, 4001)
-    mags = frequency_response(model, b, speed_kmh, grid).magnitude[:, 1] ** 2
+    grid_response = frequency_response(model, b, speed_kmh, grid)
+    mags = grid_response.magnitude[:, grid_response.output("r")] ** 2
     h = 1e-4
     k = int(np.argmax(mags))
     nan = np.full(model.n_b, np.nan)
@@ -326,6 +341,8 @@ def frequency_products(model: Model, params: ParamsLike, speeds_kmh: Sequence[fl
             "d_magnitude": fr.d_magnitude.ravel(),
             "d_phase": fr.d_phase.ravel(),
         }))
+        if "r" not in fr.outputs:  # no yaw rate: no yaw resonance
+            continue
         yr = yaw_resonance(model, b, v)
         res_rows += [(v, yr.peak_omega, yr.peak_gain, yr.bandwidth, p, float(yr.d_peak_omega[j]),
                       float(yr.d_peak_gain[j]), float(yr.d_bandwidth[j])) for j, p in enumerate(model.parameter_names)]

@@ -40,7 +40,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from fwsens import _core
-from fwsens.analysis.frequency import OUTPUT_UNITS, frequency_response, yaw_resonance
+from fwsens.analysis.frequency import frequency_response, yaw_resonance
 from fwsens.analysis.metrics import Metric, Trajectory, steady_state_metrics, transient_metrics
 from fwsens.analysis.validity import Excursion, excursions, summary
 from fwsens.model.core import Model, ParamsLike
@@ -240,7 +240,7 @@ def iso7401_frequency(model: Model, params: ParamsLike, speed_kmh: float, *, rat
     fr = frequency_response(model, params, speed_kmh, np.array([0.0, 2 * np.pi]))
     k = fr.output(output)
     names = model.parameter_names
-    unit = OUTPUT_UNITS[output]
+    unit = fr.units[output]
     deg = 180.0 / np.pi
     lag = -fr.phase[1, k] * deg
     out: dict[str, Metric] = {}

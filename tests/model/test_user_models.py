@@ -190,3 +190,30 @@ def test_without_sympy_and_jinja2_a_model_file_is_one_line_naming_a_working_comm
     want = "pip install " + " ".join(f'"{r}"' for r in codegen_requirements())
     assert proc.stderr.count("\n") == 1 and "needs sympy and jinja2 (not installed)" in proc.stderr, proc.stderr
     assert want in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_freq_takes_a_model_file_and_gives_its_closed_form(tmp_path, cache):
+    """fwsens freq --model yaw_lag.py: r/delta = (V/L) / (1 + j w tau), its derivatives by hand, no yaw resonance
+    (a first-order lag is monotone) and a -3 dB bandwidth at w = 1/tau."""
+    import pandas as pd
+
+    write_model(tmp_path)
+    rc, _, err = _cli("freq", "--model", str(tmp_path / "yaw_lag.py"), "--speeds", "72", "--out",
+                      str(tmp_path / "fq"), "--quiet")
+    assert rc == 0, err
+    table = pd.read_csv(tmp_path / "fq" / "frequency.csv", comment="#")
+    assert set(table.output) == {"r"}
+    V, L, tau = 20.0, 2.66, 0.15
+    for p, rows in table.groupby("parameter"):
+        w = rows.omega.to_numpy()
+        G = (V / L) / (1 + 1j * w * tau)
+        np.testing.assert_allclose(rows.magnitude, np.abs(G), rtol=1e-12)
+        np.testing.assert_allclose(rows.phase, np.angle(G), rtol=1e-12, atol=1e-15)
+        dG = -G / L if p == "L" else -G * 1j * w / (1 + 1j * w * tau)
+        np.testing.assert_allclose(rows.d_magnitude, np.real(np.conj(G) * dG) / np.abs(G), rtol=1e-9, atol=1e-12)
+    res = pd.read_csv(tmp_path / "fq" / "resonance.csv", comment="#")
+    assert res.peak_omega.isna().all() and res.bandwidth.to_numpy() == pytest.approx(1 / tau, rel=1e-9)
+    rc, _, err = _cli("freq", "--model", "bicycle_nonlinear", "--out", str(tmp_path / "nl"))
+    assert rc == 2 and "is nonlinear; fwsens freq needs a linear model" in err and not (tmp_path / "nl").exists()
+    rc, _, err = _cli("freq", "--model", "tank", "--out", str(tmp_path / "nl"))
+    assert rc == 2 and "--model 'tank' is unknown; accepted a shipped model" in err

@@ -7,18 +7,26 @@ from pathlib import Path
 
 import numpy as np
 
-from fwsens._validation import Choice, Interval
-from fwsens.analysis.frequency import OUTPUT_UNITS, RESONANCE_NOTE, FrequencyProducts, frequency_products
+from fwsens._validation import Interval
+from fwsens.analysis.frequency import RESONANCE_NOTE, FrequencyProducts, frequency_products
 from fwsens.app.cli.runner import out_path, reported_warnings
 from fwsens.app.io.config import preset_values
 from fwsens.app.io.outputs import atomic_directory, write_table
 from fwsens.app.products import figures as plots
 from fwsens.app.products.tables import speed_labels
-from fwsens.model import available_models, load_model
+from fwsens.model import available_models, load_model, user_models
 
 
 def cmd_freq(args: argparse.Namespace) -> int:
-    model = load_model(Choice(available_models()).check(args.model, "--model"))
+    name = args.model
+    if not (str(name).endswith(".py") or name in available_models() or name in user_models()):
+        mine = f" ({', '.join(user_models())})" if user_models() else ""
+        raise ValueError(f"--model {name!r} is unknown; accepted a shipped model ({', '.join(available_models())}),"
+                         f" a model file in --models DIR{mine}, or the path of a model file my_model.py")
+    model = load_model(name)
+    if not model.linear:
+        raise ValueError(f"--model {name}: {model.name} is nonlinear; fwsens freq needs a linear model (the "
+                         "transfer function of a linearisation is not offered yet)")
     params = preset_values(args.preset, model.parameter_names, "--preset") if args.preset else None
     model.speed_range.check_array(args.speeds, "--speeds")
     repeated = [v for k, v in enumerate(args.speeds) if v in args.speeds[:k]]
@@ -40,7 +48,7 @@ def write_frequency(directory: Path, freq: FrequencyProducts, fmt: str = "png") 
     for v, fr in freq.responses.items():
         name = f"bode_{label[v]}kmh.{fmt}"
         title = f"{freq.model} at {label[v]} km/h: steer -> output (per rad of front wheel angle)"
-        plots.save(plots.bode(fr, title, OUTPUT_UNITS), directory / name, fmt)
+        plots.save(plots.bode(fr, title, fr.units), directory / name, fmt)
         files.append(name)
     write_table(directory / "frequency.csv", freq.table, freq.provenance.lines())
     write_table(directory / "resonance.csv", freq.resonance, freq.provenance.lines(RESONANCE_NOTE))

@@ -50,7 +50,7 @@ from fwsens.app.cli.runner import (  # noqa: E402 (after the thread setting, bef
 )
 from fwsens.app.cli.texts import FIT_HELP, OPTIMIZE_HELP, RUN_HELP, SYNTH_HELP  # noqa: E402
 from fwsens.errors import MissingDependencyError, ModelBuildError, SolverError  # noqa: E402
-from fwsens.model import available_models, load_study_data  # noqa: E402
+from fwsens.model import load_study_data  # noqa: E402
 
 #: Every command's function, as ``module:function``: the module of the command that runs is imported then, so
 #: that a command (and ``--help``) never loads what only another one needs (the study's figures and report:
@@ -132,8 +132,9 @@ def parser() -> argparse.ArgumentParser:
                    formatter_class=argparse.RawDescriptionHelpFormatter)
     fq = sub.add_parser("freq", help="frequency response and its sensitivities (linear models)",
                         description="Bode figures, frequency.csv and resonance.csv of a linear model.")
-    fq.add_argument("--model", default="bicycle_fws", choices=available_models(),
-                    help="a shipped model, one of %(choices)s (default: %(default)s)")
+    fq.add_argument("--model", default="bicycle_fws", metavar="MODEL",
+                    help="a linear model: a shipped one (fwsens models), one of your model files in --models DIR, "
+                         "or the path of a model file my_model.py (default: %(default)s)")
     fq.add_argument("--preset", help="vehicle preset, see fwsens presets (default: the model's nominal values)")
     fq.add_argument("--speeds", nargs="+", type=float, default=[40.0, 80.0, 120.0], metavar="KMH",
                     help="forward speeds [km/h], one figure each (default: 40 80 120)")
