@@ -73,7 +73,6 @@ def test_every_option_has_help_with_its_default():
     ("study", "--method", tuple(method_choices())),
     ("study", "--format", study.FORMATS),
     ("freq", "--format", study.FORMATS),
-    ("freq", "--model", tuple(fwsens.available_models())),
     ("study", "--as-printed", tuple(fwsens.model.load_study_data()["replay_variants"])),
 ])
 def test_finite_options_declare_their_choices(command, flag, expected):

@@ -325,7 +325,8 @@ def test_the_study_of_another_vehicle_and_step_from_the_command_line(tmp_path, c
     by = {r["finding"]: r for r in claims_rows}
     assert by["P24"]["verdict"] == "not tested" and "UNSTABLE" in by["P24"]["why"]
     text = (out / "report.md").read_text()
-    assert "lf | 1.5 |" in text.replace("$l_{f}$", "lf") and "step steer -40 deg at the steering wheel / ratio 16" in text
+    assert "lf | 1.5 |" in text.replace("$l_{f}$", "lf")
+    assert "step steer -40 deg at the steering wheel / ratio 16" in text
     suv = tmp_path / "suv"
     assert cli.main(["study", "--out", str(suv), "--quiet", "--no-replays", "--preset", "suv"]) == 0
     assert len(read_csv(suv / "claims.csv")) == 51
