@@ -10,6 +10,7 @@ through one shared accessor, :func:`fwsens._core.call_kernel`.
 
 from __future__ import annotations
 
+import ast
 import importlib
 import json
 import math
@@ -444,13 +445,23 @@ def model_dirs() -> tuple[Path, ...]:
     return tuple(Path(d).expanduser() for d in os.environ.get("FWSENS_MODELS", "").split(os.pathsep) if d)
 
 
+def defines_model(path: Path) -> bool:
+    """Whether the Python file ``path`` defines a model: a top-level ``def build(...)`` (read, not run)."""
+    try:
+        tree = ast.parse(path.read_text(encoding="utf-8", errors="replace"), filename=str(path))
+    except (SyntaxError, ValueError, OSError):
+        return False
+    return any(isinstance(n, ast.FunctionDef) and n.name == "build" for n in tree.body)
+
+
 def user_models() -> dict[str, Path]:
-    """User model files found in :func:`model_dirs`, by name (shipped names take precedence)."""
+    """User model files found in :func:`model_dirs`, by name (shipped names take precedence): the ``.py`` files
+    that define a model (:func:`defines_model`; helpers and other scripts in the folder are not models)."""
     found: dict[str, Path] = {}
     for d in model_dirs():
         for p in sorted(d.glob("*.py")) if d.is_dir() else []:
-            if p.stem.isidentifier() and not p.stem.startswith("_"):
-                found.setdefault(p.stem, p)
+            if p.stem.isidentifier() and not p.stem.startswith("_") and p.stem not in found and defines_model(p):
+                found[p.stem] = p
     return found
 
 

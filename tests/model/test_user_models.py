@@ -217,3 +217,17 @@ def test_freq_takes_a_model_file_and_gives_its_closed_form(tmp_path, cache):
     assert rc == 2 and "is nonlinear; fwsens freq needs a linear model" in err and not (tmp_path / "nl").exists()
     rc, _, err = _cli("freq", "--model", "tank", "--out", str(tmp_path / "nl"))
     assert rc == 2 and "--model 'tank' is unknown; accepted a shipped model" in err
+
+
+def test_model_listings_show_only_model_files_and_a_cache_hit_says_so(tmp_path, cache):
+    write_model(tmp_path, name="lag_four")
+    (tmp_path / "plot_results.py").write_text("import matplotlib\nprint('a script, not a model')\n")
+    (tmp_path / "half_written.py").write_text("def build(:\n")  # not Python
+    (tmp_path / "notes_build.py").write_text("build = 3  # a name, not a function\n")
+    rc, out, _ = _cli("--models", str(tmp_path), "models")
+    assert rc == 0 and "lag_four: model file" in out
+    assert not any(n in out for n in ("plot_results", "half_written", "notes_build"))
+    rc, out, err = _cli("build", str(tmp_path / "lag_four.py"))
+    assert rc == 0 and "built in " in out and "up to date" not in out, err
+    rc, out, err = _cli("build", str(tmp_path / "lag_four.py"))
+    assert rc == 0 and "up to date in the cache, not built again" in out and "built in" not in out, err

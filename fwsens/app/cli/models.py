@@ -71,11 +71,15 @@ def cmd_models(args: argparse.Namespace) -> int:
 
 def cmd_build(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    folder = modelbuild.build_model(args.file, force=args.force, quiet=args.quiet)
-    model = load_model(args.file)
+    path = modelbuild.model_file(args.file)
+    cached = not args.force and (modelbuild.entry_dir(path) / modelbuild.COMPLETE).is_file()
+    folder = modelbuild.build_model(path, force=args.force, quiet=args.quiet)
+    model = load_model(path)
     print(_describe(model.name, model))
-    print(f"built in {folder} ({time.perf_counter() - t0:.1f} s); use it as load_model({str(args.file)!r}) "
-          f"or model = {str(args.file)!r} in a run configuration")
+    how = "up to date in the cache, not built again (--force builds it anew):" if cached else \
+        f"built in {time.perf_counter() - t0:.1f} s into"
+    print(f"{how} {folder}; use it as load_model({str(args.file)!r}) or model = {str(args.file)!r} in a run "
+          "configuration")
     return 0
 
 
