@@ -129,7 +129,8 @@ def latex_document(base: Derivation) -> str:
 
     ctx = latex_context(base)
     return environment().get_template("equations.tex.j2").render(
-        **ctx, generator_version="", source=f"codegen/models/{base.spec.name}.py", sha256="", model=base.spec.name
+        **ctx, generator_version="", source=f"codegen/models/{base.spec.name}.py", sha256="", model=base.spec.name,
+        shipped=True, study=base.spec.name == study.MODEL,
     )
 
 

@@ -231,3 +231,15 @@ def test_model_listings_show_only_model_files_and_a_cache_hit_says_so(tmp_path, 
     assert rc == 0 and "built in " in out and "up to date" not in out, err
     rc, out, err = _cli("build", str(tmp_path / "lag_four.py"))
     assert rc == 0 and "up to date in the cache, not built again" in out and "built in" not in out, err
+
+
+def test_latex_of_a_user_model_names_neither_the_study_nor_make_generate(tmp_path, cache):
+    write_model(tmp_path)
+    rc, out, err = _cli("latex", str(tmp_path / "yaw_lag.py"))
+    assert rc == 0, err
+    assert "\\dot{r}" in out and "the study" not in out and "make generate" not in out
+    assert "build it again (fwsens build" in out  # how a user regenerates it
+    rc, out, _ = _cli("latex", "bicycle_fws")
+    assert rc == 0 and "(the study's Eq. 3)" in out  # the study's model keeps the study's names
+    rc, out, _ = _cli("latex", "bicycle_4ws")
+    assert rc == 0 and "the study's" not in out  # another shipped model: not the study's equations
