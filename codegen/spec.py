@@ -103,3 +103,43 @@ class ModelSpec:
 
     def all_quantities(self) -> tuple[Quantity, ...]:
         return self.states + self.design_variables + self.inputs + self.fixed
+
+
+def solve_derivatives(balances: list[sp.Expr] | tuple[sp.Expr, ...], derivatives: list[sp.Symbol] |
+                      tuple[sp.Symbol, ...]) -> tuple[sp.Expr, ...]:
+    """The balances (expressions equal to zero, e.g. ``m V (beta' + r) - F_f - F_r``) solved for the
+    ``derivatives``, in their order: the right-hand side of a :class:`ModelSpec`.
+
+    Balances linear in the derivatives (every mechanical model written from forces and moments) are solved as the
+    linear system they are; one that does not determine every derivative (a singular system: a balance missing,
+    or two that say the same) raises ValueError naming the derivatives it leaves free. Balances nonlinear in the
+    derivatives go to ``sympy.solve``; none or several solutions raise ValueError.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> x_dot, x, k = sp.symbols("x_dot x k")
+    >>> solve_derivatives([x_dot + k * x], [x_dot])
+    (-k*x,)
+    """
+    eqs, unknowns = [sp.sympify(b) for b in balances], list(derivatives)
+    if len(eqs) != len(unknowns):
+        raise ValueError(f"solve_derivatives: {len(eqs)} balance(s) for {len(unknowns)} derivative(s) "
+                         f"({', '.join(map(str, unknowns))}); accepted one balance per derivative")
+    try:
+        M, rhs = sp.linear_eq_to_matrix(eqs, unknowns)
+    except sp.solvers.solveset.NonlinearError:
+        found = sp.solve(eqs, unknowns, dict=True)
+        if len(found) != 1 or set(found[0]) != set(unknowns):
+            raise ValueError(f"solve_derivatives: the balances have {len(found)} solution(s) for "
+                             f"{', '.join(map(str, unknowns))} (sympy.solve); accepted balances with exactly one"
+                             ) from None
+        return tuple(found[0][u] for u in unknowns)
+    rank = M.rank(simplify=True)
+    if rank < len(unknowns):
+        free = [str(unknowns[j]) for j in range(len(unknowns))
+                if j not in M.rref(simplify=True)[1]]
+        raise ValueError(f"solve_derivatives: the balances are singular (rank {rank} of {len(unknowns)}): they do "
+                         f"not determine {', '.join(free)}; each derivative needs a balance of its own")
+    solution = M.LUsolve(rhs)
+    return tuple(sp.cancel(e) for e in solution)

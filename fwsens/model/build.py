@@ -194,11 +194,33 @@ def _load_spec(p: Path) -> Any:
     try:
         model_spec = module.build()
     except Exception as exc:
-        raise ValueError(f"model file {p}: build() failed: {type(exc).__name__}: {exc}") from None
+        raise ValueError(f"model file {p}: build() failed{_where(exc, p.parent)}: {type(exc).__name__}: {exc}"
+                         + _hint(exc)) from None
     if getattr(model_spec, "name", None) != p.stem:
         raise ValueError(f"model file {p}: build() returns a model named {getattr(model_spec, 'name', None)!r}; "
                          f"accepted {p.stem!r} (the file's name)")
     return model_spec
+
+
+def _where(exc: BaseException, folder: Path) -> str:
+    """`` at FILE line N (`source`)``: the innermost frame of the traceback in the model's folder (the model file
+    or a helper beside it); empty if none."""
+    import traceback
+
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if Path(f.filename).parent == folder]
+    if not frames:
+        return ""
+    f = frames[-1]
+    return f" at {Path(f.filename).name} line {f.lineno}" + (f" (`{f.line.strip()}`)" if f.line else "")
+
+
+def _hint(exc: BaseException) -> str:
+    """What a failure of a model's build() most likely means, where it says too little itself."""
+    if isinstance(exc, (IndexError, KeyError)):
+        return ("; if this takes the solution of the balances (sympy.solve(...)[0] or [derivative]), they cannot be "
+                "solved for the derivatives: fwsens.codegen.spec.solve_derivatives(balances, derivatives) says why "
+                "(a singular system names the derivatives it leaves free)")
+    return ""
 
 
 def _generate(p: Path, out: Path, quiet: bool) -> None:

@@ -243,3 +243,55 @@ def test_latex_of_a_user_model_names_neither_the_study_nor_make_generate(tmp_pat
     assert rc == 0 and "(the study's Eq. 3)" in out  # the study's model keeps the study's names
     rc, out, _ = _cli("latex", "bicycle_4ws")
     assert rc == 0 and "the study's" not in out  # another shipped model: not the study's equations
+
+
+SINGULAR = '''
+import sympy as sp
+from fwsens.codegen.spec import ModelSpec, Quantity, solve_derivatives
+
+
+def build():
+    b, r, bd, rd, d, V = sp.symbols("beta r beta_dot r_dot delta_f V", real=True)
+    k = sp.Symbol("k", positive=True)
+    balances = [bd + rd - k * d, 2 * bd + 2 * rd - 2 * k * d]  # the same balance twice: r' is not determined
+    rhs = {how}
+    return ModelSpec(name="{name}", title="t", description="d",
+                     states=(Quantity(b, "beta", "rad", "side slip"), Quantity(r, "r", "rad/s", "yaw rate")),
+                     design_variables=(Quantity(k, "k", "1/s", "gain", 1.0, lower=0.0),),
+                     inputs=(Quantity(d, "delta_f", "rad", "steer"),),
+                     fixed=(Quantity(V, "V", "m/s", "speed", 20.0, lower=0.0, upper=100.0),), rhs=rhs)
+'''
+
+
+@pytest.mark.parametrize("how, want", [
+    ("tuple(sp.solve(balances, [bd, rd], dict=True)[0][x] for x in (bd, rd))",
+     ["build() failed at singular_a.py line", "sp.solve(balances", "KeyError", "solve_derivatives"]),
+    ("solve_derivatives(balances, [bd, rd])",
+     ["build() failed at singular_b.py line", "the balances are singular (rank 1 of 2): they do not determine "
+      "r_dot"]),
+], ids=["sympy-solve", "solve_derivatives"])
+def test_balances_that_cannot_be_solved_say_where_and_why(tmp_path, cache, how, want):
+    name = "singular_a" if "sp.solve" in how else "singular_b"
+    (tmp_path / f"{name}.py").write_text(SINGULAR.format(how=how, name=name))
+    rc, _, err = _cli("build", str(tmp_path / f"{name}.py"), "--quiet")
+    assert rc == 2 and err.count("\n") == 1, err
+    for w in want:
+        assert w in err, (w, err)
+
+
+def test_solve_derivatives_gives_the_study_models_right_hand_side():
+    """Against sympy.solve (the shipped helper's way): the bicycle balances solved as a linear system."""
+    import sympy as sp
+
+    from codegen.models import _bicycle
+    from codegen.spec import solve_derivatives
+
+    s = _bicycle.symbols()
+    delta = sp.Symbol("delta_f", real=True)
+    alpha_f = s["beta"] + s["lf"] * s["r"] / s["V"] - delta
+    alpha_r = s["beta"] - s["lr"] * s["r"] / s["V"]
+    want = _bicycle.linear_balances(s, alpha_f, alpha_r)
+    F_f, F_r = -2 * s["Kf"] * alpha_f, -2 * s["Kr"] * alpha_r
+    got = solve_derivatives([s["m"] * s["V"] * (s["beta_dot"] + s["r"]) - F_f - F_r,
+                             s["I"] * s["r_dot"] - s["lf"] * F_f + s["lr"] * F_r], [s["beta_dot"], s["r_dot"]])
+    assert all(sp.simplify(g - w) == 0 for g, w in zip(got, want, strict=True))
