@@ -3,7 +3,8 @@
 * :func:`sobol` and :func:`morris`: SALib's samplers and estimators (SALib problem
   definition: names, bounds, optional distributions) driven by the batched
   solver (``method="auto"``: exact for a linear model, the CVODES batch in C
-  for a nonlinear one), for scalar quantities of the response (:data:`QUANTITIES`).
+  for a nonlinear one), for a scalar quantity of the response: any state or output reduced to one number, or a
+  callable (:func:`quantity_function`).
 * :func:`propagate`: the variance of every state from independent parameter
   variances through the DDM sensitivities, ``var z_i(t) = sum_j (dz_i/db_j)^2 sigma_j^2``
   (first order), checked against Monte Carlo in the tests.
@@ -20,21 +21,92 @@ import numpy as np
 from fwsens import _core, _display
 from fwsens._validation import Choice, Integer, Interval, check_keys, show
 from fwsens.model.core import Model, ParamsLike
-from fwsens.model.inputs import Maneuver
+from fwsens.model.inputs import Maneuver, evaluate_table
 from fwsens.simulation.core import BatchResult, simulate, simulate_batch
 from fwsens.units import KMH
 
 SPREAD = Interval(0, 1)
 STD = Interval(0, lower_open=False)
 
-#: Scalar quantities of a response (N vehicles at once): name -> function of a BatchResult.
-#: Each returns a new array: the batch solver reuses its chunk buffer.
-QUANTITIES: dict[str, Callable[[BatchResult], np.ndarray]] = {
-    "r_final": lambda b: b.states[:, -1, 1].copy(),
-    "beta_final": lambda b: b.states[:, -1, 0].copy(),
-    "r_peak": lambda b: b.states[np.arange(len(b.y)), np.argmax(np.abs(b.states[:, :, 1]), axis=1), 1],
-    "r_rms": lambda b: np.sqrt(np.trapezoid(b.states[:, :, 1] ** 2, b.t, axis=1) / (b.t[-1] - b.t[0])),
-}
+#: Reductions of a state's or output's history to one number per vehicle (``"<name>_<reduction>"``; a time:
+#: ``"<name>@<t>"``, linear between the output times).
+REDUCTIONS = ("final", "peak", "rms")
+#: Quantities of the study's model by their historic names (any state or output of any model works the same way).
+QUANTITIES = ("r_final", "beta_final", "r_peak", "r_rms")
+
+
+def _reduce(x: np.ndarray, t: np.ndarray, how: str) -> np.ndarray:
+    """One number per row of ``x`` (N, n_t): the final value, the signed peak (largest magnitude), or the rms."""
+    if how == "final":
+        return x[:, -1].copy()
+    if how == "peak":
+        return x[np.arange(len(x)), np.argmax(np.abs(x), axis=1)]
+    return np.sqrt(np.trapezoid(x**2, t, axis=1) / (t[-1] - t[0]))
+
+
+def quantity_function(model: Model, quantity: str | Callable[[BatchResult], Any], steer: Maneuver | None = None
+                      ) -> tuple[str, Callable[[BatchResult], np.ndarray]]:
+    """``(label, reduce)``: the scalar quantity of the response that global indices are computed for, as a function
+    of a batch (N vehicles at once; :func:`fwsens.simulate_batch`'s ``reduce=``).
+
+    ``quantity`` is ``"<name>_<reduction>"`` with ``name`` a state (``"r"``, ``"phi"``) or an output (``"a_y"``,
+    ``"alpha_f"``) of the model and a reduction of :data:`REDUCTIONS` (``"phi_peak"``, ``"a_y_rms"``), or
+    ``"<name>@<t>"`` (the value at ``t`` seconds, linear between the output times), or a callable of a
+    :class:`fwsens.BatchResult` that returns one finite number per vehicle (it must not keep the batch's
+    arrays). Outputs are evaluated from the generated output kernel along every solution (slower than a state).
+    """
+    if callable(quantity):
+        label = getattr(quantity, "__name__", "quantity")
+
+        def custom(b: BatchResult) -> np.ndarray:
+            out = np.array(quantity(b), dtype=float)  # a copy: the chunk's buffer is reused
+            if out.shape != (len(b.y),):
+                raise ValueError(f"quantity {label}: returned shape {out.shape}; accepted one number per vehicle "
+                                 f"({len(b.y)},)")
+            return out
+        return label, custom
+    if not isinstance(quantity, str):
+        raise ValueError(f"quantity = {quantity!r}: accepted '<state or output>_<{'|'.join(REDUCTIONS)}>', "
+                         "'<state or output>@<t>' or a callable of a BatchResult")
+    names = (*model.state_names, *model.output_names)
+    at: float | None = None
+    if "@" in quantity:
+        name, _, when = quantity.partition("@")
+        try:
+            at = float(when)
+        except ValueError:
+            raise ValueError(f"quantity = {quantity!r}: {when!r} is not a time in s") from None
+        how = "at"
+    else:
+        name, _, how = quantity.rpartition("_")
+    if name not in names or (how not in REDUCTIONS and at is None):
+        raise ValueError(f"quantity = {quantity!r}: accepted '<name>_<{'|'.join(REDUCTIONS)}>' or '<name>@<t>' with "
+                         f"name one of {', '.join(names)} (model {model.name}), or a callable of a BatchResult")
+
+    def history(b: BatchResult) -> np.ndarray:
+        if name in model.state_names:
+            return b.states[:, :, model.state_names.index(name)]
+        if steer is None:
+            raise ValueError(f"quantity {quantity!r}: an output needs the manoeuvre")
+        j = model.output_names.index(name)
+        times, values = steer.table()
+        u = evaluate_table(times, values, b.t)
+        cap = model.capsule()
+        out = np.empty((len(b.y), len(b.t)))
+        for i in range(len(b.y)):
+            c = np.array([b.speeds_kmh[i] * KMH])
+            for k, tk in enumerate(b.t):
+                out[i, k] = _core.call_kernel(cap, "out", float(tk), b.states[i, k], b.params[i], c, u[k])[j]
+        return out
+
+    def reduce(b: BatchResult) -> np.ndarray:
+        x = history(b)
+        if at is None:
+            return _reduce(x, b.t, how)
+        if not (b.t[0] <= at <= b.t[-1]):
+            raise ValueError(f"quantity = {quantity!r}: t = {at:g} s is outside the run [{b.t[0]:g}, {b.t[-1]:g}] s")
+        return np.array([np.interp(at, b.t, row) for row in x])
+    return quantity, reduce
 
 
 def problem(model: Model, *, spread: float = 0.1, bounds: Mapping[str, tuple[float, float]] | None = None,
@@ -99,10 +171,11 @@ class _Evaluated:
 
 
 def _evaluate(model: Model, prob: dict[str, Any], X: np.ndarray, speed_kmh: float, steer: Maneuver, t: Any,
-              quantity: str, base: ParamsLike, method: str, unstable: str, group: int, what: str,
+              quantity: str | Callable[[BatchResult], Any], base: ParamsLike, method: str, unstable: str, group: int,
+              what: str,
               unit: str) -> _Evaluated:
     """Solve the samples ``X``; ``group``: rows of one estimator ``unit`` (a Saltelli block, a Morris trajectory)."""
-    Choice(QUANTITIES).check(quantity, "quantity")
+    _, reduce = quantity_function(model, quantity, steer)
     unstable = Choice(UNSTABLE).check(unstable, "unstable")
     b0 = model.params_vector(base)
     P = np.tile(b0, (len(X), 1))
@@ -125,7 +198,7 @@ def _evaluate(model: Model, prob: dict[str, Any], X: np.ndarray, speed_kmh: floa
             raise ValueError(f"{what}: every {unit} holds an unstable vehicle at {speed_kmh:g} km/h "
                              f"({n_bad} of {len(P)} samples); accepted: narrower bounds or another speed")
         P, X = P[~drop], X[~drop]
-    parts = simulate_batch(model, P, speed_kmh, steer, t, method=method, reduce=QUANTITIES[quantity])
+    parts = simulate_batch(model, P, speed_kmh, steer, t, method=method, reduce=reduce)
     return _Evaluated(X, np.concatenate(parts), n_bad, excluded)
 
 
@@ -145,7 +218,8 @@ class Indices:
     method
         ``"sobol"`` or ``"morris"``.
     quantity
-        The response quantity (a key of :data:`QUANTITIES`).
+        The response quantity (:func:`quantity_function`: ``"r_final"``, ``"phi_peak"``, ``"a_y@1.5"``, or the
+        label of a callable).
     unstable
         Samples of the design that were unstable at the speed (see :data:`UNSTABLE`).
     excluded
@@ -248,8 +322,8 @@ class Indices:
 
 
 def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuver, t: Any = 3.0,
-          quantity: str = "r_final", n_base: int = 1024, seed: int = 0, base: ParamsLike = None,
-          method: str = "auto", unstable: str = "fail") -> Indices:
+          quantity: str | Callable[[BatchResult], Any] = "r_final", n_base: int = 1024, seed: int = 0,
+          base: ParamsLike = None, method: str = "auto", unstable: str = "fail") -> Indices:
     """First-order and total Sobol indices (Saltelli sampling, n_base (2 d + 2) solves).
 
     The solves are one :func:`fwsens.simulate_batch` with ``method`` (as there; ``auto``: exact for a
@@ -278,6 +352,7 @@ def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuv
     from SALib.sample import sobol as sample
 
     _check_groups(prob, "sobol")
+    label, _ = quantity_function(model, quantity, steer)  # refused before any sample
     n_base = Integer(1).check(n_base, "n_base")
     seed = Integer(0).check(seed, "seed")
     X = sample.sample(prob, n_base, calc_second_order=True, seed=seed)
@@ -285,13 +360,13 @@ def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuv
                    2 * prob["num_vars"] + 2, "sobol", "Saltelli block")
     r = analyze.analyze(prob, ev.Y, calc_second_order=True, seed=seed)
     keys = ("S1", "S1_conf", "ST", "ST_conf")
-    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(ev.Y), "sobol", quantity, r,
+    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(ev.Y), "sobol", label, r,
                    ev.unstable, ev.excluded)
 
 
 def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuver, t: Any = 3.0,
-           quantity: str = "r_final", trajectories: int = 200, levels: int = 4, seed: int = 0,
-           base: ParamsLike = None, method: str = "auto", unstable: str = "fail") -> Indices:
+           quantity: str | Callable[[BatchResult], Any] = "r_final", trajectories: int = 200, levels: int = 4,
+           seed: int = 0, base: ParamsLike = None, method: str = "auto", unstable: str = "fail") -> Indices:
     """Morris elementary effects: mu_star (importance) and sigma (interaction / nonlinearity).
 
     The solves are one :func:`fwsens.simulate_batch` with ``method``, unstable samples handled as by
@@ -314,6 +389,7 @@ def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneu
     from SALib.sample import morris as sample
 
     _check_groups(prob, "morris")
+    label, _ = quantity_function(model, quantity, steer)  # refused before any sample
     trajectories = Integer(2).check(trajectories, "trajectories")
     levels = Integer(2).check(levels, "levels")
     seed = Integer(0).check(seed, "seed")
@@ -322,7 +398,7 @@ def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneu
                    "morris", "trajectory")
     r = analyze.analyze(prob, ev.X, ev.Y, num_levels=levels, seed=seed)
     keys = ("mu", "mu_star", "sigma", "mu_star_conf")
-    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(ev.Y), "morris", quantity, r,
+    return Indices(tuple(prob["names"]), {k: np.asarray(r[k]) for k in keys}, len(ev.Y), "morris", label, r,
                    ev.unstable, ev.excluded)
 
 

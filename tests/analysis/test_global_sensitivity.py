@@ -179,3 +179,48 @@ def test_problem_groups_are_refused(model):
     prob = dict(gs.problem(model), groups=["a", "a", "b", "b", "c", "c"])
     with pytest.raises(ValueError, match=r"^sobol: problem 'groups' are not supported"):
         gs.sobol(model, prob, speed_kmh=80, steer=STEER, n_base=8)
+
+
+def test_any_state_or_output_by_name_or_a_callable_against_single_solves():
+    """The quantity of the indices, for a state (alpha_f of the transient model, its third state), an output (a_y)
+    and a time, equals what single solves give; a callable is taken as it is."""
+    from fwsens.analysis.validity import outputs
+
+    model = fwsens.load_model("bicycle_transient")
+    rng = np.random.default_rng(3)
+    b0 = model.params_vector(None)
+    P = b0 * rng.uniform(0.95, 1.05, (4, model.n_b))
+    steer = StepSteer(20, 16)  # inside what the transient model's tyres take
+    batch = fwsens.simulate_batch(model, P, 60.0, steer, 2.0, n_out=201)
+    singles = [fwsens.simulate(model, p, speed_kmh=60.0, steer=steer, t=np.linspace(0, 2, 201)) for p in P]
+    k = model.state_names.index("alpha_f")
+    cases = {
+        "alpha_f_peak": [s.states[np.argmax(np.abs(s.states[:, k])), k] for s in singles],
+        "r_final": [s.states[-1, model.state_names.index("r")] for s in singles],
+        "a_y_rms": [np.sqrt(np.trapezoid(outputs(s).values[:, 2] ** 2, s.t) / 2.0) for s in singles],
+        "beta@0.73": [np.interp(0.73, s.t, s.states[:, 0]) for s in singles],
+    }
+    for name, want in cases.items():
+        label, f = gs.quantity_function(model, name, steer)
+        assert label == name
+        np.testing.assert_allclose(f(batch), want, rtol=1e-9, err_msg=name)
+    label, f = gs.quantity_function(model, lambda b: b.states[:, -1, 2] * 2, steer)
+    np.testing.assert_allclose(f(batch), [2 * s.states[-1, 2] for s in singles], rtol=1e-9)
+    for bad, message in (("phi_peak", "name one of beta, r, alpha_f, alpha_r, slip_f"),
+                         ("r_median", "accepted '<name>_<final|peak|rms>'"), ("r@soon", "'soon' is not a time"),
+                         (3, "or a callable of a BatchResult")):
+        with pytest.raises(ValueError, match=message):
+            gs.quantity_function(model, bad, STEER)
+    with pytest.raises(ValueError, match="returned shape"):
+        gs.quantity_function(model, lambda b: b.states[:, -1], STEER)[1](batch)
+    with pytest.raises(ValueError, match="outside the run"):
+        gs.quantity_function(model, "r@9", STEER)[1](batch)
+
+
+def test_sobol_of_a_state_that_is_not_column_one():
+    """The historic names mean the state so named: r_final of a model whose r is not its second state."""
+    model = fwsens.load_model("bicycle_transient")
+    prob = gs.problem(model, spread=0.05)
+    a = gs.sobol(model, prob, speed_kmh=60, steer=StepSteer(20, 16), t=2.0, quantity="alpha_r_final", n_base=64)
+    assert a.quantity == "alpha_r_final" and a.evaluations == 64 * (2 * model.n_b + 2)
+    assert np.isfinite(a.values["S1"]).all()
