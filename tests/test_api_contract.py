@@ -266,7 +266,7 @@ def test_global_propagate_refuses_bad_std(model, std, match):
     (lambda gs, m, p: gs.sobol(m, p, speed_kmh=80, steer=STUDY, n_base=True), r"^n_base = True is not an integer"),
     (lambda gs, m, p: gs.morris(m, p, speed_kmh=80, steer=STUDY, levels=1.5), r"^levels = 1.5 is not an integer"),
     (lambda gs, m, p: gs.sobol(m, p, speed_kmh=80, steer=STUDY, quantity="r_max", n_base=8),
-     r"^quantity = 'r_max' is unknown; accepted 'r_final', "),
+     r"^quantity = 'r_max': accepted '<name>_<final\|peak\|rms>' or '<name>@<t>' with name one of beta, r, "),
 ])
 def test_global_indices_refuse_bad_counts(model, call, match):
     pytest.importorskip("SALib")

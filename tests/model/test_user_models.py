@@ -98,7 +98,8 @@ def test_user_model_pickles_and_loads_by_name_from_fwsens_models(tmp_path, cache
 
 @pytest.mark.parametrize(("text", "match"), [
     ("x = 1\n", "defines no build"),
-    ("def build():\n    raise RuntimeError('boom')\n", "build\\(\\) failed: RuntimeError: boom"),
+    ("def build():\n    raise RuntimeError('boom')\n",
+     "build\\(\\) failed at [a-z_]+\\.py line 2 \\(`raise RuntimeError\\('boom'\\)`\\): RuntimeError: boom"),
     ("import nonexistent_module_xyz\n", "importing it failed: ModuleNotFoundError"),
 ])
 def test_bad_model_files_give_one_line(tmp_path, cache, text, match):
