@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from Cython.Build import cythonize
-from setuptools import Extension, setup
+from setuptools import find_namespace_packages, Extension, setup
 from setuptools.command.build_ext import build_ext as _build_ext
 
 try:
@@ -121,9 +121,15 @@ else:
           "(apt-get install libsundials-dev, or set SUNDIALS_DIR)", file=sys.stderr)
 
 cython_extensions = [e for e in extensions if any(s.endswith(".pyx") for s in e.sources)]
+# every package, data-only folders (fwsens.include, fwsens.data, the templates, the examples) included, so that
+# setuptools ships nothing as a stray data file of a parent package (it warns about those, and will refuse them)
+PACKAGES = sorted({*find_namespace_packages(include=["fwsens", "fwsens.*"], exclude=["*.__pycache__"]),
+                   "fwsens.generated", "fwsens.codegen", "fwsens.codegen.models", "fwsens.codegen.templates",
+                   "fwsens.examples",
+                   *(f"fwsens.generated.{e.name.split('.')[2]}" for e in extensions
+                     if e.name.startswith("fwsens.generated."))})
 setup(
-    packages=["fwsens", "fwsens.solvers", "fwsens.generated", "fwsens.codegen", "fwsens.codegen.models"]
-    + [f"fwsens.generated.{e.name.split('.')[2]}" for e in extensions if e.name.startswith("fwsens.generated.")],
+    packages=PACKAGES,
     ext_modules=[e for e in extensions if e not in cython_extensions]
     + cythonize(cython_extensions, language_level=3, compiler_directives={"embedsignature": True}, nthreads=CPUS),
     cmdclass={"build_ext": build_ext},

@@ -4,7 +4,7 @@ Examples
 --------
     fwsens study --out study-out               # reproduce the study and replay its misprints (report, figures)
     fwsens run my-car.toml                     # your vehicle, manoeuvre and speeds (see fwsens run --help)
-    fwsens synth synth.toml                    # synthetic test data from a model with known parameters
+    fwsens examples ex && fwsens synth ex/synth.toml   # the shipped examples; synthetic test data from them
     fwsens fit examples/synth-out/fit.toml     # identify design variables from measured runs, with intervals
     fwsens optimize examples/optimize-4ws.toml # choose design variables: least side slip, within constraints
     fwsens presets                             # vehicle presets usable as [vehicle] preset = "..."
@@ -68,6 +68,7 @@ COMMANDS = {
     "models": "fwsens.app.cli.models:cmd_models",
     "build": "fwsens.app.cli.models:cmd_build",
     "info": "fwsens.app.cli.models:cmd_info",
+    "examples": "fwsens.app.cli.models:cmd_examples",
 }
 
 
@@ -163,6 +164,14 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--force", action="store_true",
                    help="build again even if an up-to-date build is cached (default: reuse it)")
     b.add_argument("--quiet", action="store_true", help="do not say what is being built (default: say it)")
+    ex = sub.add_parser("examples", help="copy the shipped example configurations into a folder",
+                        description="The example configurations of run, synth, fit and optimize (examples/ of the "
+                                    "repository, shipped in the wheel) copied into DIR, to run or edit.")
+    ex.add_argument("out", metavar="DIR", nargs="?", default="fwsens-examples",
+                    help="the folder to write (default: %(default)s)")
+    ex.add_argument("--force", action="store_true",
+                    help="replace an existing folder written by fwsens (default: refuse)")
+    ex.add_argument("--quiet", action="store_true", help="no summary (default: one line)")
     sub.add_parser("info", help="versions, which backends are built (and why not), the model cache",
                        description="Versions of fwsens, Python, numpy, scipy and SUNDIALS; every backend and "
                                    "whether it is built here (if not, why and how to get it); what method "

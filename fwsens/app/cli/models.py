@@ -15,8 +15,9 @@ from typing import Any
 
 import fwsens
 from fwsens._validation import Choice
-from fwsens.app.cli.runner import version_text
+from fwsens.app.cli.runner import out_path, version_text
 from fwsens.app.io.config import load_presets
+from fwsens.app.io.outputs import atomic_directory
 from fwsens.model import available_models, load_model, load_study_data, user_models
 from fwsens.model import build as modelbuild
 from fwsens.solvers import FALLBACK, METHODS, cvodes, status
@@ -110,4 +111,23 @@ def info_lines() -> list[str]:
 
 def cmd_info(args: argparse.Namespace) -> int:
     print("\n".join(info_lines()))
+    return 0
+
+
+def shipped_examples() -> dict[str, str]:
+    """The example configurations shipped with fwsens (``examples/`` of the repository, the package
+    ``fwsens.examples`` of a wheel): file name -> text."""
+    folder = resources.files("fwsens.examples")
+    return {f.name: f.read_text() for f in sorted(folder.iterdir(), key=lambda f: f.name) if f.name.endswith(".toml")}
+
+
+def cmd_examples(args: argparse.Namespace) -> int:
+    out = out_path(args.out)
+    found = shipped_examples()
+    with atomic_directory(out, force=args.force, run="fwsens examples") as tmp:
+        for name, text in found.items():
+            (tmp / name).write_text(text)
+    if not args.quiet:
+        print(f"fwsens examples: wrote {len(found)} configurations to {args.out}/ ({', '.join(found)}); e.g. "
+              f"fwsens run {args.out}/step-sweep.toml, fwsens synth {args.out}/synth.toml")
     return 0
