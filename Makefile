@@ -2,7 +2,7 @@
 PYTHON ?= python3
 OUT ?= study-out
 
-.PHONY: setup setup-dev generate build test study bench latex check-generated clean
+.PHONY: setup setup-dev generate build test study bench latex check-generated clean wheel
 
 # setup: the build requirements (pyproject.toml's [build-system]) go into the environment itself, once, instead of
 # into an isolated copy the installer makes and throws away (11 s here); scripts/pip-install.sh installs through uv
@@ -31,6 +31,9 @@ build:            ## recompile the kernels and solvers in place after `make gene
 
 test:
 	$(PYTHON) -m pytest -q
+
+wheel:            ## dist/fwsens-*-manylinux_*.whl: the wheel with SUNDIALS' CVODES bundled by auditwheel (lint extra)
+	PYTHON=$(PYTHON) bash scripts/wheel.sh dist
 
 study:            ## reproduce the study into $(OUT)/
 	$(PYTHON) -m fwsens study --out $(OUT) --force

@@ -20,6 +20,15 @@ import sys, zipfile
 bad = [n for n in zipfile.ZipFile(sys.argv[1]).namelist() if n.endswith((".pyx", "/_core.c", "/_cvodes.c"))]
 sys.exit(f"smoke-install: the wheel ships Cython sources {bad}" if bad else 0)
 PY
+# the wheel a user gets: auditwheel copies SUNDIALS' CVODES (and the OpenMP runtime) into it, with their licences
+WHEEL="$(PYTHON="$PY" bash "$ROOT/scripts/wheel.sh" "$WORK/repaired" "$WHEEL")"
+"$VPY" - "$WHEEL" <<'PY'
+import sys, zipfile
+names = zipfile.ZipFile(sys.argv[1]).namelist()
+libs = [n for n in names if n.startswith("fwsens.libs/libsundials_cvodes")]
+assert libs and "fwsens.libs/LICENSE-libsundials_cvodes.txt" in names, names
+print(f"smoke-install: {sys.argv[1].rsplit('/', 1)[-1]} carries {libs[0]} and its licence")
+PY
 "$VPY" -m pip install -q "$WHEEL[codegen]"   # codegen: to build your own model file below
 # the layer contracts against the installed package, where fwsens.codegen and fwsens.generated exist
 "$VPY" -m pip install -q "import-linter>=2.1"
@@ -55,6 +64,23 @@ err = abs(res.y - ref.y).max() / abs(res.y).max()
 assert err < 1e-6, err
 print(f"smoke-install: simulate from {fwsens.__file__}: exact vs cvodes {err:.1e}")
 PY
+# cvodes runs with the bundled library: the one the process maps, also with the system's hidden (a private mount
+# namespace, where that can be had)
+cat > "$WORK/maps.py" <<'PY'
+import fwsens
+from fwsens.maneuvers import StepSteer
+
+fwsens.simulate("bicycle_nonlinear", speed_kmh=60, steer=StepSteer(20, 15), method="cvodes")
+mapped = sorted({line.split()[-1] for line in open("/proc/self/maps") if "libsundials_cvodes" in line})
+assert mapped and all("fwsens.libs/" in m for m in mapped), mapped
+print("smoke-install: cvodes maps", mapped[0].rsplit("/", 2)[-2] + "/" + mapped[0].rsplit("/", 1)[-1])
+PY
+"$VPY" "$WORK/maps.py"
+SYSLIB="$("$PY" -c 'import glob; print((sorted(glob.glob("/usr/lib/*/libsundials_cvodes.so.*.*")) or [""])[-1])')"
+if [ -n "$SYSLIB" ] && unshare -m true 2>/dev/null; then
+    unshare -m sh -c "mount --bind /dev/null '$SYSLIB' && '$VPY' '$WORK/maps.py'"
+    echo "smoke-install: ... and with the system's $SYSLIB hidden" >&2
+fi
 "$WORK/venv/bin/fwsens" study --out study-out --quiet
 test -f study-out/report.md && test -f study-out/rankings.csv
 echo "smoke-install: fwsens study wrote $(ls study-out/figures | wc -l) figures" >&2
