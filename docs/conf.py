@@ -26,7 +26,6 @@ version = release
 extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
-    "sphinx.ext.mathjax",
     "sphinx.ext.viewcode",
     "numpydoc",
     "myst_nb",
@@ -71,6 +70,9 @@ _jupyter = DOCS / "_build" / "jupyter"
 os.environ["JUPYTER_PATH"] = os.pathsep.join(filter(None, [str(_jupyter), os.environ.get("JUPYTER_PATH")]))
 
 myst_enable_extensions = ["colon_fence", "dollarmath", "amsmath", "deflist"]
+# math as MathML, converted at build time (fwsens_docs: latex2mathml, as report.html): no MathJax from a CDN, so
+# the pages show their equations offline and behind a proxy
+html_math_renderer = "mathml"
 myst_heading_anchors = 3
 
 # -- HTML --------------------------------------------------------------------------------------------------

@@ -17,6 +17,8 @@ from docutils.statemachine import StringList
 from sphinx.application import Sphinx
 from sphinx.util.docutils import SphinxDirective
 
+from fwsens.app.io.htmlreport import math_html
+
 
 def _cell(text: str) -> str:
     # one line of a list-table cell; a backslash or a pipe would be read as markup
@@ -78,6 +80,19 @@ class BackendsDirective(SphinxDirective):
         return list(container.children)
 
 
+def _visit_math(self: Any, node: Any) -> None:
+    """Inline math as MathML, converted at build time: the pages need no script or network to show it."""
+    self.body.append(math_html(node.astext(), display=False))
+    raise nodes.SkipNode
+
+
+def _visit_displaymath(self: Any, node: Any) -> None:
+    number = f'<span class="eqno">({node["number"]})</span>' if node.get("number") else ""
+    self.body.append(f'<div class="math-block">{number}{math_html(node.astext(), display=True)}</div>')
+    raise nodes.SkipNode
+
+
 def setup(app: Sphinx) -> dict[str, Any]:
     app.add_directive("fwsens-backends", BackendsDirective)
+    app.add_html_math_renderer("mathml", (_visit_math, None), (_visit_displaymath, None))
     return {"version": "1", "parallel_read_safe": True, "parallel_write_safe": True}

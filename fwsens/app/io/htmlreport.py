@@ -259,6 +259,13 @@ def _inline_html(tex: str) -> str:
                 f' <span class="note">(formula not converted: {html.escape(str(e))})</span>')
 
 
+def math_html(tex: str, *, display: bool) -> str:
+    """HTML of one formula as the report shows it: MathML through latex2mathml, which a browser lays out with no
+    script, style sheet, font or network; a formula it cannot convert shows its LaTeX source with a note. Also
+    the documentation's math renderer (``docs/_ext/fwsens_docs.py``)."""
+    return _display_html(tex) if display else _inline_html(tex)
+
+
 # ---- images, tables, warnings ---------------------------------------------------------------------------------
 
 def _embed_images(body: str, base: Path) -> str:
