@@ -296,3 +296,37 @@ def test_solve_derivatives_gives_the_study_models_right_hand_side():
     got = solve_derivatives([s["m"] * s["V"] * (s["beta_dot"] + s["r"]) - F_f - F_r,
                              s["I"] * s["r_dot"] - s["lf"] * F_f + s["lr"] * F_r], [s["beta_dot"], s["r_dot"]])
     assert all(sp.simplify(g - w) == 0 for g, w in zip(got, want, strict=True))
+
+
+def test_the_guides_template_has_outputs_checked_against_independent_computations(tmp_path, cache):
+    """docs/guide/models/bicycle_relax.py, the README's template: a_y = V (beta' + r) against a finite difference
+    of the solution in time, and the outputs' sensitivities against central differences in the design variables."""
+    from fwsens.analysis.validity import outputs
+    from tests.support import ROOT
+
+    path = tmp_path / "bicycle_relax.py"
+    path.write_text((ROOT / "docs" / "guide" / "models" / "bicycle_relax.py").read_text())
+    model = fwsens.load_model(path)
+    assert model.output_names == ("alpha_f", "alpha_r", "a_y")
+    steer, t = StepSteer(20, 15), np.linspace(0.0, 2.0, 4001)
+    res = fwsens.simulate(model, speed_kmh=80, steer=steer, t=t, method="exact")
+    out = outputs(res)
+    V = 80 / 3.6
+    beta_dot = np.gradient(res.states[:, 0], t)
+    a_y = V * (beta_dot + res.states[:, 1])
+    inner = slice(100, -10)  # central differences, after the first 0.05 s (the ideal step makes beta''' large there)
+    np.testing.assert_allclose(out.values[inner, 2], a_y[inner], rtol=1e-4, atol=1e-5 * np.abs(a_y).max())
+    b = model.params_vector(None)
+    j = model.parameter_names.index("sigma_f")
+
+    def central(h: float) -> np.ndarray:
+        up, down = b.copy(), b.copy()
+        up[j] += h
+        down[j] -= h
+        def values(p: np.ndarray) -> np.ndarray:
+            return outputs(fwsens.simulate(model, p, speed_kmh=80, steer=steer, t=t, method="exact")).values
+
+        return (values(up) - values(down)) / (2 * h)
+
+    fd = central(1e-3 * b[j])  # truncation ~1e-6 of the values, rounding of the solutions ~1e-7 (the suite's 1e-5)
+    np.testing.assert_allclose(out.sensitivities[:, :, j], fd, rtol=1e-5, atol=1e-5 * np.abs(fd).max())

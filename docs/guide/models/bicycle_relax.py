@@ -13,10 +13,11 @@ and moment balances are the study's. As sigma -> 0 this is the study's Eq. (3).
 from __future__ import annotations
 
 import sympy as sp
-
-from fwsens.codegen.spec import ModelSpec, Quantity
+from fwsens.codegen.spec import ModelSpec, Output, Quantity, solve_derivatives
 
 POSITIVE = {"lower": 0.0}  # open lower bound 0: every value must be > 0
+DEG = sp.pi / 180  # exact: a float here (0.0174...) would print as a decimal in the model's LaTeX
+G0 = 9.80665  # standard gravity [m/s^2]: the unit g of the lateral acceleration's display only
 
 
 def build() -> ModelSpec:
@@ -28,12 +29,10 @@ def build() -> ModelSpec:
     # small-angle slip angles of the front and rear axle
     alpha_f = beta + lf * r / V - delta_f
     alpha_r = beta - lr * r / V
-    # force and moment balances, solved for the state derivatives
-    balances = [
-        sp.Eq(m * V * (beta_dot + r), Ff + Fr),
-        sp.Eq(I * r_dot, lf * Ff - lr * Fr),
-    ]
-    sol = sp.solve(balances, [beta_dot, r_dot], dict=True)[0]
+    # force and moment balances (each = 0), solved for the state derivatives; balances that do not determine
+    # them (a singular system) are refused with a line naming what they leave free
+    beta_d, r_d = solve_derivatives([m * V * (beta_dot + r) - Ff - Fr,
+                                     I * r_dot - lf * Ff + lr * Fr], [beta_dot, r_dot])
     # first-order lag of each axle force towards its linear-tyre value
     Ff_dot = V / sf * (-2 * Kf * alpha_f - Ff)
     Fr_dot = V / sr * (-2 * Kr * alpha_r - Fr)
@@ -76,6 +75,16 @@ def build() -> ModelSpec:
             Quantity(V, "V", "m/s", "forward speed", 80.0 / 3.6, lower=0.0,
                      upper=150.0),
         ),
-        rhs=(sol[beta_dot], sol[r_dot], Ff_dot, Fr_dot),
+        rhs=(beta_d, r_d, Ff_dot, Fr_dot),
+        # outputs: computed from the states with their sensitivities (outputs.csv, accelerometer data, FMVSS 126);
+        # a limit is the model's range of validity (fwsens run and fit warn beyond it)
+        outputs=(
+            Output(alpha_f, "alpha_f", "rad", "front axle slip angle", r"\alpha_f",
+                   limit=float(4 * DEG), limit_note="linear tyres", display=("deg", float(DEG))),
+            Output(alpha_r, "alpha_r", "rad", "rear axle slip angle", r"\alpha_r",
+                   limit=float(4 * DEG), limit_note="linear tyres", display=("deg", float(DEG))),
+            Output(V * (beta_d + r), "a_y", "m/s^2", "lateral acceleration", "a_y",
+                   limit=0.4 * G0, limit_note="linear tyres", display=("g", G0)),
+        ),
         reference="the study's Eq. (3) with first-order tyre force lag",
     )
