@@ -13,6 +13,19 @@ class MissingDependencyError(ModelBuildError):
     """What the task needs is not installed; the message names the command that installs it (the CLI: exit 2)."""
 
 
+class FwsensWarning(UserWarning):
+    """A result computed as asked that may not be what was meant; the message says why and what to do."""
+
+
+class UnstableRunWarning(FwsensWarning):
+    """The vehicle is unstable at the run's speed (beyond its critical speed): its states and sensitivities grow
+    without bound, and the numbers describe no car that drives (the CLI flags the same runs)."""
+
+
+class TimeSpanWarning(FwsensWarning):
+    """``t=(t0, t1)`` asks for outputs at those two times only, not for a span as scipy's ``t_span`` means."""
+
+
 class SolverError(RuntimeError):
     """An integrator failed; the message says what the integrator reported."""
 

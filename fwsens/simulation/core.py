@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, overload
@@ -13,7 +14,7 @@ import numpy as np
 
 from fwsens._resources import check_memory
 from fwsens._validation import Choice, Integer, Interval, real_array, show
-from fwsens.errors import SolverError
+from fwsens.errors import SolverError, TimeSpanWarning, UnstableRunWarning
 from fwsens.model.core import Model, ParamsLike, load_model, speed_range
 from fwsens.model.inputs import Maneuver, input_arrays
 from fwsens.simulation.results import BatchResult, Result
@@ -301,12 +302,33 @@ def simulate(
     >>> res.sensitivities.shape
     (301, 2, 6)
     """
+    if isinstance(t, tuple) and len(t) == 2:
+        warnings.warn(f"t = {show(t)} gives outputs at these two times only; for a span with outputs between, pass "
+                      f"the end time (t={t[1]!r}, n_out=...) or an array of output times", TimeSpanWarning,
+                      stacklevel=2)
     req = _validate(model, params, speed_kmh, steer, t, n_out=n_out, z0=z0, rtol=rtol, atol=atol, method=method,
                     options=options, variant=variant, batch=False)
+    _warn_if_unstable(req)
     sol = req.backend.solve(req.problem)
     p = req.problem
     return Result(p.t, sol.y, req.model, dict(zip(req.model.parameter_names, p.b.tolist())),
                   float(req.speeds_kmh[0]), req.backend.name, p.rtol, p.atol, sol.stats, steer)
+
+
+def _warn_if_unstable(req: _Request) -> None:
+    """An :class:`UnstableRunWarning` when the run starts from a state where the model is unstable (an eigenvalue
+    of ``df/dz`` there with a positive real part; for a linear model: beyond its critical speed)."""
+    p = req.problem
+    try:
+        A = req.model.A(p.b, V_mps=float(p.c[0]) if len(p.c) else None, z=p.y0[: req.model.n_z])
+    except (TypeError, ValueError):  # a model whose speed is not its first fixed quantity: no check
+        return
+    grow = float(np.max(np.linalg.eigvals(A).real)) if A.size else -1.0
+    if grow > 0:
+        warnings.warn(f"{req.model.name} is unstable at {float(req.speeds_kmh[0]):g} km/h (an eigenvalue of df/dz "
+                      f"with real part +{grow:.3g} 1/s): its states and sensitivities grow without bound, e^({grow:.3g}"
+                      " t); beyond the critical speed the numbers describe no car that drives", UnstableRunWarning,
+                      stacklevel=3)
 
 
 def _solve_rows(req: _Request, rows: slice, target: np.ndarray, n_threads: int, first_row: int) -> BatchResult:
