@@ -165,9 +165,11 @@ def test_ddm_vs_complex_step_and_fd(model, nominal, complex_solution, scale, spe
         # exact DDM vs complex step: both exact up to rounding
         assert (np.abs(ddm.sensitivities[:, :, j] - cs) / scale_j).max() < 1e-9
         # central FD with relative step s = eps^(1/3): truncation ~ s^2 of the sensitivity, rounding
-        # ~ eps |z| / (s b_j) - which dominates for sensitivities much smaller than |z|/b_j (dr/dI)
+        # ~ k eps |z| / (s b_j) - which dominates for sensitivities much smaller than |z|/b_j (dr/dI); the exact
+        # propagator applies one step's matrix per output interval, so its rounding grows with their number
+        # (k = len(t) - 1 = 30; a fixed k = 10 was exceeded by 2 % for a vehicle hypothesis found)
         s = np.cbrt(np.finfo(float).eps)
-        rounding = 10 * np.finfo(float).eps / s * np.abs(ddm.states).max(axis=0) / b[j]
+        rounding = (len(t) - 1) * np.finfo(float).eps / s * np.abs(ddm.states).max(axis=0) / b[j]
         assert np.all(np.abs(fd.sensitivities[:, :, j] - cs) <= 1e-7 * scale_j + rounding)
         # the integrator within its tolerance
         assert normalized_error(cvodes.sensitivities[:, :, j], cs).max() < 5
