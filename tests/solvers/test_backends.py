@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import sympy as sp
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
@@ -148,6 +148,8 @@ vehicles = st.tuples(*[st.floats(0.7, 1.3) for _ in range(6)])
 
 @settings(max_examples=15, deadline=None)
 @given(scale=vehicles, speed=st.floats(10, 140))
+@example(scale=(0.99999, 1.113129811176477, 0.908203125, 1.0918690307985506, 0.9284258881906395,
+                1.1868906546035503), speed=24.5)  # found by hypothesis in CI: beyond the former rounding bound
 def test_ddm_vs_complex_step_and_fd(model, nominal, complex_solution, scale, speed):
     b = nominal * np.array(scale)
     t = np.linspace(0, 3, 31)
