@@ -114,10 +114,12 @@ class Excursion:
                 + (f", beyond it from t = {self.t_first:.3g} s" if self.t_first < self.t_peak else ""))
 
 
-def excursions(result: Result, limits: Mapping[str, float | None] | None = None) -> list[Excursion]:
+def excursions(result: Result, limits: Mapping[str, float | None] | None = None, *,
+               computed: Outputs | None = None) -> list[Excursion]:
     """The outputs of ``result`` that leave the model's range of validity, in the model's output order.
 
-    ``limits`` overrides the model's limits by output name (SI units; None: no limit for that output).
+    ``limits`` overrides the model's limits by output name (SI units; None: no limit for that output);
+    ``computed``: ``outputs(result)`` when the caller has it already (it is not computed again).
     """
     model = result.model
     limits = dict(limits or {})
@@ -130,7 +132,7 @@ def excursions(result: Result, limits: Mapping[str, float | None] | None = None)
             raise ValueError(f"limits[{name!r}] = {lim!r}: accepted a positive number (SI units) or None")
     if not any(v is not None for v in wanted.values()):
         return []
-    out = outputs(result)
+    out = outputs(result) if computed is None else computed
     found = []
     for j, meta in enumerate(model.outputs):
         lim = wanted[meta["name"]]

@@ -98,14 +98,14 @@ def _counts_text(c: dict[str, int]) -> str:
             + (f", {c[claims.NOT_TESTED]} not tested" if c[claims.NOT_TESTED] else ""))
 
 
-def _summary(study: Study, run: StudyRun) -> list[str]:
+def _summary(study: Study, run: StudyRun, valid: ValidityRows) -> list[str]:
     out = []
     for r in study.runs if run is study.derived else (run,):
         c = claims.counts(study.claims[study.claims.equations == r.label])
         flag = " - its sensitivity system is UNSTABLE" if r.unstable_speeds else ""
         out.append(f"- **{r.label}**{flag}: of {sum(c.values())} findings of the study, {_counts_text(c)}.")
     out.append(f"- Rankings (Figs. 16-19): {claims.ranking_sentence(study.comparison)}")
-    outside = [v for v, _, exc in validity_rows(run) if exc]
+    outside = [v for v, _, exc in valid if exc]
     if outside:
         out.append("- The study's step leaves the linear model's range of validity at "
                    f"{', '.join(f'{v:g}' for v in outside)} km/h (Range of validity, below): findings resting on "
@@ -142,7 +142,7 @@ def _steer(run: StudyRun) -> Any:
     return next(iter(run.results.values())).steer
 
 
-def validity_rows(run: StudyRun) -> list[tuple[float, dict[str, float], list[validity.Excursion]]]:
+def validity_rows(run: StudyRun) -> ValidityRows:
     """Per speed: the largest magnitude of each output of the model with a limit (display units: deg, g) and the
     excursions beyond the model's range of validity (:func:`fwsens.validity.excursions`)."""
     rows = []
@@ -152,12 +152,14 @@ def validity_rows(run: StudyRun) -> list[tuple[float, dict[str, float], list[val
         for j, meta in enumerate(run.model.outputs):
             if meta.get("limit") is not None:
                 peaks[meta["name"]] = float(np.abs(out.values[:, j]).max()) / float(meta.get("display_factor", 1.0))
-        rows.append((v, peaks, validity.excursions(r)))
+        rows.append((v, peaks, validity.excursions(r, computed=out)))
     return rows
 
 
-def _validity_section(run: StudyRun) -> list[str]:
-    rows = validity_rows(run)
+ValidityRows = list[tuple[float, dict[str, float], list[validity.Excursion]]]
+
+
+def _validity_section(run: StudyRun, rows: ValidityRows) -> list[str]:
     limited = [m for m in run.model.outputs if m.get("limit") is not None]
     if not limited:
         return []
@@ -276,7 +278,7 @@ def _grad_text_metric(m: Metric, unit: str, params: dict[str, float]) -> str:
     return _derivatives(m.parameter_names, list(m.gradient), m.value, params, unit)
 
 
-def _claims_section(study: Study, run: StudyRun) -> list[str]:
+def _claims_section(study: Study, run: StudyRun, valid: ValidityRows) -> list[str]:
     labels = [r.label for r in (study.runs if run is study.derived else (run,))]
     c = study.claims
     lines = ["## The study's findings, checked", "",
@@ -285,7 +287,7 @@ def _claims_section(study: Study, run: StudyRun) -> list[str]:
              "words it tests. Full values: `claims.csv`.", "",
              "How the findings are read (one rule each, for every finding):", "",
              *[f"- {rule}" for rule in claims.RULES], ""]
-    outside = [v for v, _, exc in validity_rows(run) if exc]
+    outside = [v for v, _, exc in valid if exc]
     if outside:
         lines += [f"**Outside the linear range:** the runs at {', '.join(f'{v:g}' for v in outside)} km/h leave the "
                   "model's range of validity (Range of validity, above); every verdict that rests on them is about "
@@ -557,11 +559,12 @@ def report_markdown(study: Study, run: StudyRun, figures: Sequence[str]) -> str:
                   + (" **The sensitivity system is then UNSTABLE** (an eigenvalue with positive real part at every "
                      "study speed): its sensitivities grow without bound, and their rankings and events mean "
                      "nothing." if run.unstable_speeds else ""), ""]
-    lines += ["## Summary", "", *_summary(study, run), ""]
-    lines += _setup(run) + _validity_section(run) + _verification(run)
+    valid = validity_rows(run)  # computed once: the summary, the section and the claims read it
+    lines += ["## Summary", "", *_summary(study, run, valid), ""]
+    lines += _setup(run) + _validity_section(run, valid) + _verification(run)
     if run is study.derived:
         lines += _dynamics(study)
-    lines += _claims_section(study, run) + _rankings_section(study, run) + _sweep_section(run)
+    lines += _claims_section(study, run, valid) + _rankings_section(study, run) + _sweep_section(run)
     lines += _events_section(run)
     if run.replay:
         lines += _equations_section(run) + _errata_section(run)
