@@ -44,6 +44,7 @@ def full_study(tmp_path_factory):
     """The full study as ``fwsens study`` runs it (the derived run and every replay, the default sweep), once per
     session: ``(out, result)``, the command's output directory and the :class:`fwsens.app.study.study.Study` it
     computed and wrote (taken from its call of ``study.run``)."""
+    # deferred: the study's modules import pandas, scipy and matplotlib; only a session that uses the study needs them
     from fwsens.app.cli import main as cli
     from fwsens.app.study import study
 

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover (Python 3.10)
+    import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[1]  # the checkout: examples/, docs/, codegen/, fwsens/
 
@@ -17,8 +23,6 @@ def random_vehicle(rng: np.random.Generator, nominal: np.ndarray, spread: float 
 def run_examples() -> list[Path]:
     """The shipped examples that are ``fwsens run`` configurations (examples/ also holds synth, fit and
     optimize files, told apart by their own tables)."""
-    from fwsens.app.io.config import tomllib
-
     folder = ROOT / "examples"
     other = ("synth", "fit", "optimize", "data")
     return [p for p in sorted(folder.glob("*.toml")) if not any(k in tomllib.loads(p.read_text()) for k in other)]

@@ -68,7 +68,7 @@ def _codegen(generate: bool = True) -> ModuleType:
         command = "pip install " + " ".join(f'"{r}"' for r in codegen_requirements())
         raise MissingDependencyError(f"building a model needs {' and '.join(missing)} (not installed); install "
                                      f"them with `{command}`")
-    try:
+    try:  # deferred: the generator imports sympy and jinja2 (seconds), which only a model build needs
         import fwsens.codegen as codegen
     except ImportError:
         try:

@@ -7,6 +7,7 @@ import pytest
 
 import fwsens
 from fwsens.analysis import global_sensitivity as gs
+from fwsens.analysis.validity import outputs
 from fwsens.model.inputs import StepSteer
 
 pytest.importorskip("SALib")
@@ -184,7 +185,6 @@ def test_problem_groups_are_refused(model):
 def test_any_state_or_output_by_name_or_a_callable_against_single_solves():
     """The quantity of the indices, for a state (alpha_f of the transient model, its third state), an output (a_y)
     and a time, equals what single solves give; a callable is taken as it is."""
-    from fwsens.analysis.validity import outputs
 
     model = fwsens.load_model("bicycle_transient")
     rng = np.random.default_rng(3)

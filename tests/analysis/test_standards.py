@@ -7,7 +7,9 @@ import pytest
 from scipy.integrate import cumulative_trapezoid, trapezoid
 
 import fwsens
-from fwsens.analysis.standards import FMVSS126_LIMITS, fmvss126
+from fwsens.analysis.metrics import transient_metrics
+from fwsens.analysis.standards import FMVSS126_LIMITS, fmvss126, half_steer_time, iso7401_frequency, tb_factor
+from fwsens.analysis.validity import outputs
 from fwsens.model.inputs import SineWithDwell, StepSteer
 
 SWD = SineWithDwell(90, 16)
@@ -107,7 +109,6 @@ def test_decisive_variable_is_the_largest_one_percent_effect(model, nominal):
 def test_a_rating_outside_the_linear_range_says_so(model, amplitude, inside):
     """A linear model cannot spin: far outside its range (270 deg, about 1.4 g here) it "passes"; the rating
     carries the run's excursions and says that its verdicts rate the model."""
-    from fwsens.analysis.validity import outputs
 
     res = fwsens.simulate(model, speed_kmh=80, steer=SineWithDwell(amplitude, 16), t=4.0, method="exact")
     r = fmvss126(res)
@@ -144,7 +145,6 @@ def _central(fun, b, rel=1e-6):
 def test_iso7401_frequency_measures_and_their_derivatives(model, nominal):
     from scipy.optimize import minimize_scalar
 
-    from fwsens.analysis.standards import iso7401_frequency
 
     ratio = 16.0
     got = iso7401_frequency(model, nominal, 80, ratio=ratio)
@@ -181,9 +181,6 @@ def test_iso7401_frequency_measures_and_their_derivatives(model, nominal):
 
 
 def test_tb_factor_and_its_derivative(model, nominal):
-    from fwsens.analysis.metrics import transient_metrics
-    from fwsens.analysis.standards import tb_factor
-
     def tb(b):
         return tb_factor(fwsens.simulate(model, b, speed_kmh=80, steer=StepSteer(), method="exact"))
 
@@ -198,8 +195,6 @@ def test_tb_factor_and_its_derivative(model, nominal):
 
 
 def _tb(model, b, steer, t):
-    from fwsens.analysis.standards import tb_factor
-
     return tb_factor(fwsens.simulate(model, b, speed_kmh=80, steer=steer, t=t, method="exact"))
 
 
@@ -209,7 +204,6 @@ def test_tb_factor_is_measured_from_the_half_steer_instant(model, nominal):
     from scipy.linalg import expm
     from scipy.optimize import brentq
 
-    from fwsens.analysis.standards import half_steer_time
 
     ramp = {t0: StepSteer(40, 16, t0=t0, rate_deg_s=200) for t0 in (0.0, 0.5)}
     assert half_steer_time(ramp[0.0]) == pytest.approx(0.1, abs=1e-15)

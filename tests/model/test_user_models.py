@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import fwsens
+from fwsens.analysis.validity import outputs
 from fwsens.model import build as modelbuild
 from fwsens.model.inputs import StepSteer
 from tests.model.test_add_model import MODEL as CHECKOUT_MODEL
@@ -177,8 +178,6 @@ def test_run_headers_name_the_user_models_own_units(tmp_path, cache):
 def test_without_sympy_and_jinja2_a_model_file_is_one_line_naming_a_working_command(tmp_path, cache, command):
     """A wheel installed without the codegen extra: building a model file says, in one line, which command installs
     what is missing (one that needs no package index that knows fwsens), exit 2."""
-    from fwsens.model.build import codegen_requirements
-
     write_model(tmp_path)
     config = tmp_path / "run.toml"
     config.write_text('model = "yaw_lag.py"\n[maneuver]\nkind = "step"\n[run]\nspeeds_kmh = [72]\n')
@@ -188,7 +187,7 @@ def test_without_sympy_and_jinja2_a_model_file_is_one_line_naming_a_working_comm
     proc = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, cwd=tmp_path,
                           env={**os.environ, "PYTHONPATH": str(Path(fwsens.__file__).parents[1])})
     assert proc.returncode == 2, proc.stderr
-    want = "pip install " + " ".join(f'"{r}"' for r in codegen_requirements())
+    want = "pip install " + " ".join(f'"{r}"' for r in modelbuild.codegen_requirements())
     assert proc.stderr.count("\n") == 1 and "needs sympy and jinja2 (not installed)" in proc.stderr, proc.stderr
     assert want in proc.stderr and "Traceback" not in proc.stderr
 
@@ -301,7 +300,6 @@ def test_solve_derivatives_gives_the_study_models_right_hand_side():
 def test_the_guides_template_has_outputs_checked_against_independent_computations(tmp_path, cache):
     """docs/guide/models/bicycle_relax.py, the README's template: a_y = V (beta' + r) against a finite difference
     of the solution in time, and the outputs' sensitivities against central differences in the design variables."""
-    from fwsens.analysis.validity import outputs
     from tests.support import ROOT
 
     path = tmp_path / "bicycle_relax.py"

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import fwsens
+from fwsens.analysis import histories
 from fwsens.app.cli import main as cli
 from fwsens.app.study import report
 from fwsens.model.inputs import StepSteer
@@ -286,8 +287,6 @@ def test_the_report_says_per_speed_whether_the_study_s_step_stays_linear(out):
 def test_every_overshoot_and_hump_of_events_csv_satisfies_the_definition_in_its_header(out):
     """events.csv prints its definitions; each overshoot and hump row is checked against them, with the curve's
     largest magnitude and final value taken from timeseries.csv and the settling rows."""
-    from fwsens.analysis import histories
-
     for folder in (out, out / "as-printed-A5"):
         text = (folder / "events.csv").read_text()
         header = " ".join(line[2:] for line in text.splitlines() if line.startswith("#"))
