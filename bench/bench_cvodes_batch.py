@@ -192,11 +192,11 @@ def main() -> None:
 
     def loop() -> np.ndarray:
         return np.array([fwsens.simulate(model, P[i], speed_kmh=V[i], steer=STEER, t=T_END, method="cvodes",
-                                         **common).y for i in range(n)])
+                                         **common).coupled for i in range(n)])
 
     def batch(threads: int) -> Callable[[], np.ndarray]:
         return lambda: fwsens.simulate_batch(model, P, V, STEER, T_END, method="cvodes", n_threads=threads,
-                                             out=out, **common).y
+                                             out=out, **common).coupled
 
     looped = loop()
     same = np.array_equal(batch(2)(), looped) and np.array_equal(batch(1)(), looped)
@@ -222,7 +222,7 @@ def main() -> None:
 
     k = min(ERROR_VEHICLES, n)
     ref = fwsens.simulate_batch(model, P[:k], V[:k], STEER, T_END, method="cvodes", rtol=1e-12, atol=1e-14,
-                                n_out=N_OUT).y
+                                n_out=N_OUT).coupled
     err_cv = delivered_error(batch(2)()[:k], ref)
     c_cv, w_cv = res["batch, 2 threads"]
     print(f"\nJAX {jax.__version__} + diffrax (Tsit5, PID), jit(vmap) over the {n} vehicles, on "

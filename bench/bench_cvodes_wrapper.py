@@ -78,7 +78,7 @@ def main() -> None:
 
     model = fwsens.load_model(MODEL)
     common = dict(speed_kmh=SPEED_KMH, steer=STEER, t=T_END, n_out=N_OUT)
-    exact = fwsens.simulate(model, method="exact", **common).y
+    exact = fwsens.simulate(model, method="exact", **common).coupled
     res = fwsens.simulate(model, method="cvodes", rtol=RTOL, atol=ATOL, **common)
     problem = _validate(model, None, SPEED_KMH, STEER, T_END, n_out=N_OUT, z0=None, rtol=RTOL, atol=ATOL,
                         method="cvodes", options={}, variant="", batch=False).problem
@@ -111,9 +111,9 @@ def main() -> None:
             cpu[name].append(time.process_time() - c0)
             wall[name].append(time.perf_counter() - w0)
 
-    e_fwsens, e_driver = delivered_error(res.y, exact), delivered_error(y_driver, exact)
-    diff = float(np.abs(res.y - y_driver).max())
-    same = "bit-identical" if np.array_equal(res.y, y_driver) else f"max |difference| {diff:.2e}"
+    e_fwsens, e_driver = delivered_error(res.coupled, exact), delivered_error(y_driver, exact)
+    diff = float(np.abs(res.coupled - y_driver).max())
+    same = "bit-identical" if np.array_equal(res.coupled, y_driver) else f"max |difference| {diff:.2e}"
     print(f"\n{MODEL}, {SPEED_KMH:g} km/h, step steer, 0-{T_END:g} s, {N_OUT} outputs, rtol {RTOL:g}, atol {ATOL:g}")
     print(f"delivered error vs exact: fwsens cvodes {e_fwsens:.3e}, hand C driver {e_driver:.3e} ({same}); "
           f"steps {res.stats['steps']} / {steps.value}, RHS evaluations {res.stats['rhs_evals']} / {rhs.value}")

@@ -87,7 +87,7 @@ def main() -> None:
         return solve_ivp(rhs, (0, 3), np.zeros(14), method="LSODA", t_eval=T, rtol=RTOL, atol=ATOL).y.T
 
     t_base, y_base = timed(baseline, args.repeat)
-    rel, e = errors(y_base, exact.y)
+    rel, e = errors(y_base, exact.coupled)
     print(f"{'backend':<28}{'median':>11}{'speed-up':>10}{'max rel err':>13}{'max e':>9}  stats")
     print(f"{'baseline numpy+LSODA':<28}{t_base * 1e3:>9.3f}ms{1.0:>9.1f}x{rel:>13.2e}{e:>9.2f}")
     cases = [("cvodes", {}), ("cvodes", {"nonlinear": "newton"}), ("cvodes-sens", {}),
@@ -98,7 +98,7 @@ def main() -> None:
             return fwsens.simulate(model, speed_kmh=SPEED, steer=STEER, t=T, method=method,
                                    rtol=RTOL, atol=ATOL, **opts)
         t, res = timed(run, args.repeat)
-        rel, e = errors(res.y, exact.y) if method != "exact" else (0.0, 0.0)
+        rel, e = errors(res.coupled, exact.coupled) if method != "exact" else (0.0, 0.0)
         name = method + "".join(f" {v}" for v in opts.values())
         keep = {k: res.stats[k] for k in ("steps", "rhs_evals", "max_order_used") if k in res.stats}
         print(f"{name:<28}{t * 1e3:>9.3f}ms{t_base / t:>9.1f}x{rel:>13.2e}{e:>9.2f}  {keep}")

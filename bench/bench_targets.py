@@ -164,7 +164,7 @@ def cvodes_vs_hand_driver(repeat: int) -> None:
                                           problem.t, problem.y0, rtol=res.stats["local_rtol"],
                                           atol=res.stats["local_atol"], max_order=12)
     got = interleaved({"driver": call, "fwsens": lambda: cvodes.solve(problem)}, repeat)
-    same = "bit-identical outputs" if np.array_equal(res.y, y_driver) else "outputs differ"
+    same = "bit-identical outputs" if np.array_equal(res.coupled, y_driver) else "outputs differ"
     ratio = got["fwsens"][0] / got["driver"][0]
     add(figure, f"{ratio:.3f}x", "<= 1.1x", ratio <= 1.1,
         f"(fwsens {1e6 * got['fwsens'][0]:.0f} us CPU / {1e6 * got['fwsens'][1]:.0f} us wall, driver "

@@ -110,7 +110,7 @@ def measure(model: fwsens.Model, speed: float, repeat: int, driver: object = Non
             def run(method: str = method, opts: dict = opts, rtol: float = rtol) -> tuple:
                 res = fwsens.simulate(model, speed_kmh=speed, steer=STEER, method=method, rtol=rtol,
                                       atol=1e-2 * rtol, **opts)
-                return res.y, res.stats.get("steps"), res.stats.get("rhs_evals")
+                return res.coupled, res.stats.get("steps"), res.stats.get("rhs_evals")
             cases.append((label, rtol, run))
     cases += reference_cases(model, speed, driver)
     times: dict[tuple, list[tuple[float, float]]] = {(label, rtol): [] for label, rtol, _ in cases}
@@ -128,7 +128,7 @@ def measure(model: fwsens.Model, speed: float, repeat: int, driver: object = Non
         y, steps, rhs_evals = results[(label, rtol)]
         cpu = statistics.median(c for c, _ in times[(label, rtol)])
         wall = statistics.median(w for _, w in times[(label, rtol)])
-        rows.append({"speed_kmh": speed, "method": label, "rtol": rtol, "error": delivered_error(y, ref.y),
+        rows.append({"speed_kmh": speed, "method": label, "rtol": rtol, "error": delivered_error(y, ref.coupled),
                      "cpu_ms": 1e3 * cpu, "wall_ms": 1e3 * wall, "steps": steps, "rhs_evals": rhs_evals})
     rows.append({"speed_kmh": speed, "method": "exact", "rtol": float("nan"), "error": 0.0,
                  "cpu_ms": 1e3 * statistics.median(t_exact), "wall_ms": float("nan"), "steps": None,

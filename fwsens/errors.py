@@ -26,6 +26,11 @@ class TimeSpanWarning(FwsensWarning):
     """``t=(t0, t1)`` asks for outputs at those two times only, not for a span as scipy's ``t_span`` means."""
 
 
+class ImplausibleValueWarning(FwsensWarning):
+    """A design variable in the model's range that no road vehicle has (a wheelbase of 100 m, a mass of 10 g):
+    most often a unit slip (:meth:`fwsens.Model.implausible`)."""
+
+
 class SolverError(RuntimeError):
     """An integrator failed; the message says what the integrator reported."""
 

@@ -40,7 +40,7 @@ def test_max_steps_out_of_range(model, method, max_steps):
 def test_z0_must_be_real_numbers(model, z0):
     call = lambda: fwsens.simulate(model, speed_kmh=80, steer=STUDY, method="exact", z0=z0)  # noqa: E731
     if z0 is None:
-        assert np.all(np.isfinite(call().y))
+        assert np.all(np.isfinite(call().coupled))
         return
     one_line_value_error(call, r"^z0.* is not a number; accepted 2 finite values for \['beta', 'r'\]$")
 
@@ -56,7 +56,7 @@ def test_atol_zero_is_refused_with_the_reason(model, method):
 
 def test_rtol_zero_with_a_positive_atol_works(model):
     res = fwsens.simulate(model, speed_kmh=80, steer=STUDY, method="cvodes", rtol=0, atol=1e-10)
-    assert np.all(np.isfinite(res.y))
+    assert np.all(np.isfinite(res.coupled))
 
 
 @pytest.mark.parametrize("params, match", [
@@ -121,7 +121,7 @@ def test_chunk_size_must_be_a_positive_integer(model, P, entry, chunk_size):
     lambda c: c.states[:, -1, 1],
     lambda c: {"r": c.states[:, -1, 1], "beta": c.states[:, -1, 0]},
     lambda c: (c.states[:, -1, 1], c.sensitivities[:, -1]),
-    lambda c: [c.states[:, -1, 1], {"nested": (c.y[:, -1, :2],)}],
+    lambda c: [c.states[:, -1, 1], {"nested": (c.coupled[:, -1, :2],)}],
     lambda c: collections.namedtuple("Final", "r beta")(c.states[:, -1, 1], c.states[:, -1, 0]),
     lambda c: c,
     lambda c: _Holder(c.states[:, -1]),
@@ -133,7 +133,7 @@ def test_reduce_results_are_never_overwritten_by_later_chunks(model, nominal, re
     full = fwsens.simulate_batch(model, P, speeds, STUDY)
     parts = fwsens.simulate_batch(model, P, speeds, STUDY, chunk_size=2, reduce=reduce)
     assert len(parts) == 4
-    final = full.y[:, -1]
+    final = full.coupled[:, -1]
     for k, part in enumerate(parts):
         want = final[2 * k: 2 * k + 2]
         got = _leaves(part)
@@ -154,7 +154,7 @@ def _leaves(obj):
     if isinstance(obj, np.ndarray):
         return [obj]
     if isinstance(obj, BatchResult):
-        return [obj.y]
+        return [obj.coupled]
     if isinstance(obj, _Holder):
         return [obj.final]
     if isinstance(obj, dict):
@@ -168,12 +168,12 @@ def _expected(leaf, want, full, k):
     """What the leaf of chunk k must hold, recomputed from the whole batch."""
     rows = slice(2 * k, 2 * k + len(want))
     flat = leaf.reshape(len(want), -1)
-    for candidate in (full.y[rows], full.y[rows, -1], full.y[rows, -1, :2], full.states[rows, -1, 1],
+    for candidate in (full.coupled[rows], full.coupled[rows, -1], full.coupled[rows, -1, :2], full.states[rows, -1, 1],
                       full.states[rows, -1, 0], full.sensitivities[rows, -1]):
         c = candidate.reshape(len(want), -1)
         if c.shape == flat.shape and np.array_equal(c, flat):
             return c
-    return full.y[rows].reshape(len(want), -1)[:, : flat.shape[1]]
+    return full.coupled[rows].reshape(len(want), -1)[:, : flat.shape[1]]
 
 
 class _Opaque:

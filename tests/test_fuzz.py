@@ -219,8 +219,8 @@ def test_api_fuzz(kw):
         OUTCOMES["api"]["SolverError"] += 1
         return
     OUTCOMES["api"]["ok"] += 1
-    assert np.all(np.isfinite(res.y)), "non-finite result without an error"
-    assert res.y.shape == (len(res.t), 14) and math.isfinite(float(res.t[-1]))
+    assert np.all(np.isfinite(res.coupled)), "non-finite result without an error"
+    assert res.coupled.shape == (len(res.t), 14) and math.isfinite(float(res.t[-1]))
 
 
 def test_outcomes_are_counted():

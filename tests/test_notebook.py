@@ -160,16 +160,21 @@ def test_plot_returns_labelled_axes(result):
 
     axes = result.plot()
     assert isinstance(axes, np.ndarray) and len(axes) == 2
-    assert axes[0].get_ylabel() == "beta (side-slip angle at the centre of gravity) [rad]"
-    assert axes[1].get_xlabel() == "time [s]" and "[rad/s]" in axes[1].get_ylabel()
-    ax = result.plot(kind="sensitivities", states="r", parameters=["m", "I"])
-    assert isinstance(ax, matplotlib.axes.Axes)
+    assert axes[0].get_ylabel() == "beta [rad]"
+    assert axes[0].get_title(loc="left") == "beta: side-slip angle at the centre of gravity"
+    assert axes[0].get_xlabel() == "" and axes[1].get_xlabel() == "time [s]" and "[rad/s]" in axes[1].get_ylabel()
+    ax = result.plot(kind="sensitivities", states="r", parameters=["Kf", "Kr"])  # one unit: SI sensitivities
+    assert isinstance(ax, matplotlib.axes.Axes) and ax.get_ylabel() == "dr/db [rad/s / (N/rad)]"
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert labels == ["dr/dm [rad/s / kg]", "dr/dI [rad/s / (kg m^2)]"]
-    np.testing.assert_array_equal(ax.lines[0].get_ydata(), result.sensitivity("r", "m"))
+    assert labels == ["dr/dKf [rad/s / (N/rad)]", "dr/dKr [rad/s / (N/rad)]"]
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), result.sensitivity("r", "Kf"))
+    mixed = result.plot(kind="sensitivities", states="r", parameters=["m", "I"])  # rad/s/kg beside rad/s/(kg m^2)
+    assert "normalized, the design variables' units differ (kg, kg m^2)" in mixed.get_title(loc="left")
+    np.testing.assert_allclose(mixed.lines[1].get_ydata(), result.normalized()[:, 1, 1], rtol=0, atol=0)
     _, mine = plt.subplots()
     assert result.plot(ax=mine, kind="normalized", states=["beta"]) is mine
-    assert "per +1 % [rad]" in mine.get_ylabel() and len(mine.get_legend().get_texts()) == 6
+    assert mine.get_ylabel() == "change of beta [rad]" and len(mine.get_legend().get_texts()) == 6
+    assert mine.get_xlabel() == "time [s]"  # the caller's own Axes: labelled, nothing else touched
     with pytest.raises(ValueError, match="kind"):
         result.plot(kind="phase")
     with pytest.raises(ValueError, match="states"):
@@ -177,6 +182,44 @@ def test_plot_returns_labelled_axes(result):
     with pytest.raises(ValueError, match="one Axes per state"):
         result.plot(ax=mine)
     plt.close("all")
+
+
+def _overlap(a, b) -> bool:
+    return a.x0 < b.x1 - 0.5 and b.x0 < a.x1 - 0.5 and a.y0 < b.y1 - 0.5 and b.y0 < a.y1 - 0.5
+
+
+@pytest.mark.parametrize("name", ["bicycle_fws", "bicycle_nonlinear", "bicycle_transient"])
+@pytest.mark.parametrize("kind", ["states", "sensitivities", "normalized"])
+def test_plot_labels_fit_their_axes_and_overlap_nothing(name, kind):
+    """Measured on the drawn figure: each y-label within its panel's height, and no two labels, titles or legends
+    (of any panel) share a pixel; the figure holds them all (the failures of the long y-labels before)."""
+    import matplotlib.pyplot as plt
+
+    res = fwsens.simulate(name, speed_kmh=80, steer=StepSteer(), t=1.0, n_out=51)
+    axes = np.atleast_1d(res.plot(kind=kind))
+    fig = axes[0].figure
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    page = fig.bbox
+    boxes = [("suptitle", fig._suptitle.get_window_extent(r))]  # noqa: SLF001 (no public getter)
+    for k, a in enumerate(axes):
+        panel = a.get_window_extent(r)
+        ylabel = a.yaxis.label.get_window_extent(r)
+        assert ylabel.y0 >= panel.y0 - 1 and ylabel.y1 <= panel.y1 + 1, (k, a.get_ylabel())
+        boxes += [(f"ylabel {k}", ylabel), (f"title {k}", a.title.get_window_extent(r)),
+                  (f"title-left {k}", a._left_title.get_window_extent(r))]  # noqa: SLF001
+        if a.get_xlabel():
+            boxes.append((f"xlabel {k}", a.xaxis.label.get_window_extent(r)))
+        if a.get_legend() is not None:
+            boxes.append((f"legend {k}", a.get_legend().get_window_extent(r)))
+        boxes.append((f"panel {k}", panel))
+    boxes = [(what, b) for what, b in boxes if b.width > 0 and b.height > 0]
+    for what, b in boxes:
+        assert b.x0 >= page.x0 - 1 and b.x1 <= page.x1 + 1 and b.y0 >= page.y0 - 1 and b.y1 <= page.y1 + 1, what
+    for i, (wa, a) in enumerate(boxes):
+        for wb, b in boxes[i + 1:]:
+            assert not _overlap(a, b), (wa, wb)
+    plt.close(fig)
 
 
 def test_import_does_not_load_matplotlib():

@@ -240,12 +240,12 @@ def test_a_new_backend_is_one_record(model, monkeypatch):
     monkeypatch.setitem(METHODS, "scaled", Backend("scaled", _scaled, _ScaledOptions))
     ref = fwsens.simulate(model, speed_kmh=80, steer=StepSteer(), method="exact")
     res = fwsens.simulate(model, speed_kmh=80, steer=StepSteer(), method="scaled", scale=2.0)
-    np.testing.assert_array_equal(res.y, 2.0 * ref.y)
+    np.testing.assert_array_equal(res.coupled, 2.0 * ref.coupled)
     with pytest.raises(ValueError, match=r"^scale = -1 is out of range; accepted \(0, inf\) -$"):
         fwsens.simulate(model, speed_kmh=80, steer=StepSteer(), method="scaled", scale=-1)
     batch = fwsens.simulate_batch(model, np.tile(list(model.nominal.values()), (2, 1)), 80, StepSteer(),
                                   method="scaled", scale=3.0)
-    np.testing.assert_array_equal(batch.y[1], 3.0 * ref.y)
+    np.testing.assert_array_equal(batch.coupled[1], 3.0 * ref.coupled)
 
 
 # ---- the speed: one quantity, one range -----------------------------------------------------------

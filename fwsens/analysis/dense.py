@@ -23,7 +23,7 @@ Examples
 >>> sol.exact
 True
 >>> y, dy = sol(res.t[57])
->>> bool(abs(y[0] - res.y[57, 0]) < 1e-14)
+>>> bool(abs(y[0] - res.coupled[57, 0]) < 1e-14)
 True
 """
 
@@ -130,7 +130,7 @@ def _step_from_rest(result: Result) -> float | None:
     steer = result.steer
     if not (isinstance(steer, StepSteer) and steer.t0 == 0.0 and steer.rate_deg_s is None):
         return None
-    if np.any(result.y[0] != 0.0) or len(result.model.inputs) != 1:
+    if np.any(result.coupled[0] != 0.0) or len(result.model.inputs) != 1:
         return None
     return float(steer.front_wheel_rad)
 
@@ -150,5 +150,5 @@ def dense_solution(result: Result) -> DenseSolution:
         return DenseSolution(True, float(t[0]), float(t[-1]), _aug=aug)
     steer = result.steer
     dy = np.array([model.rhs(tk, yk, result.params, V_mps=V, delta=None if steer is None else steer(tk))
-                   for tk, yk in zip(t, result.y)])
-    return DenseSolution(False, float(t[0]), float(t[-1]), _spline=CubicHermiteSpline(t, result.y, dy, axis=0))
+                   for tk, yk in zip(t, result.coupled)])
+    return DenseSolution(False, float(t[0]), float(t[-1]), _spline=CubicHermiteSpline(t, result.coupled, dy, axis=0))

@@ -60,9 +60,9 @@ def quantity_function(model: Model, quantity: str | Callable[[BatchResult], Any]
 
         def custom(b: BatchResult) -> np.ndarray:
             out = np.array(quantity(b), dtype=float)  # a copy: the chunk's buffer is reused
-            if out.shape != (len(b.y),):
+            if out.shape != (len(b.coupled),):
                 raise ValueError(f"quantity {label}: returned shape {out.shape}; accepted one number per vehicle "
-                                 f"({len(b.y)},)")
+                                 f"({len(b.coupled)},)")
             return out
         return label, custom
     if not isinstance(quantity, str):
@@ -92,8 +92,8 @@ def quantity_function(model: Model, quantity: str | Callable[[BatchResult], Any]
         times, values = steer.table()
         u = evaluate_table(times, values, b.t)
         cap = model.capsule()
-        out = np.empty((len(b.y), len(b.t)))
-        for i in range(len(b.y)):
+        out = np.empty((len(b.coupled), len(b.t)))
+        for i in range(len(b.coupled)):
             c = np.array([b.speeds_kmh[i] * KMH])
             for k, tk in enumerate(b.t):
                 out[i, k] = _core.call_kernel(cap, "out", float(tk), b.states[i, k], b.params[i], c, u[k])[j]

@@ -296,7 +296,7 @@ class Trajectory:
         self.b = self.model.params_vector(result.params)
         self.V = speed_ms(self.model, result.speed_kmh)
         self.t = np.asarray(result.t, dtype=float)
-        self.y = np.asarray(result.y, dtype=float)
+        self.y = np.asarray(result.coupled, dtype=float)
         self.times, values = result.steer.table()
         self.values = np.asarray(values, dtype=float).reshape(len(self.times), -1)
         self._slopes: dict[tuple[int, str], np.ndarray] = {}

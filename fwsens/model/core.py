@@ -37,6 +37,18 @@ GENERATOR_VERSION = "2.0"
 ParamsLike = Mapping[str, float] | Sequence[float] | np.ndarray | None
 
 
+#: Values no road vehicle has, by SI unit of a design variable: (lowest, highest) magnitude still plausible, a
+#: factor of about ten beyond the extremes of road vehicles (a 100 kg microcar to a 60 t truck, a 0.2 m wheel
+#: offset to a 12 m wheelbase). A value outside is accepted (it is in the model's range) and warned about
+#: (:meth:`Model.implausible`): most often a unit slip, centimetres typed as metres or tonnes as kilograms.
+PLAUSIBLE: dict[str, tuple[float, float, str]] = {
+    "kg": (10.0, 1e6, "a mass"),
+    "kg m^2": (1.0, 1e7, "a moment of inertia"),
+    "m": (1e-3, 50.0, "a length"),
+    "N/rad": (100.0, 1e8, "a cornering stiffness"),
+}
+
+
 def available_models() -> tuple[str, ...]:
     """Names of the generated models shipped with this installation (a folder with a package in it)."""
     root = resources.files("fwsens.generated")
@@ -289,6 +301,30 @@ class Model:
                 )
         return np.array([q.check(v, f"params[{q.name!r}]") for q, v in zip(self.parameters, values)])
 
+    def implausible(self, params: ParamsLike = None) -> list[str]:
+        """Design variables far outside any road vehicle (:data:`PLAUSIBLE`, by unit), one sentence each.
+
+        Accepted values (in the model's range) that no road vehicle has: most often a unit slip. Zero and the
+        sign are left to the model's range; the magnitude is compared.
+
+        Examples
+        --------
+        >>> import fwsens
+        >>> for line in fwsens.load_model("bicycle_fws").implausible({"lf": 120.0, "m": 0.01}):
+        ...     print(line)
+        m = 0.01 kg is far below a mass of any road vehicle (plausible 10 .. 1e+06 kg)
+        lf = 120 m is far above a length of any road vehicle (plausible 0.001 .. 50 m)
+        """
+        found = []
+        for q, v in zip(self.parameters, self.params_vector(params)):
+            lo, hi, what = PLAUSIBLE.get(q.unit, (0.0, math.inf, ""))
+            size = abs(float(v))
+            if size and not lo <= size <= hi:
+                side = "below" if size < lo else "above"
+                found.append(f"{q.name} = {float(v):g} {q.unit} is far {side} {what} of any road vehicle "
+                             f"(plausible {lo:g} .. {hi:g} {q.unit})")
+        return found
+
     @cached_property
     def _nominal_vector(self) -> np.ndarray:
         """The nominal vehicle, validated like any other (once: every ``simulate`` without params asks for it)."""
@@ -345,6 +381,10 @@ class Model:
         spec = next((f for f in self.meta["kernel_functions"] if f["name"] == name), None)
         if spec is None:
             raise ValueError(f"kernel function {name!r}: accepted {', '.join(self.kernel_functions)}")
+        if isinstance(p, (int, float, np.number)) and not isinstance(p, bool) and self.n_b != 1:
+            raise ValueError(f"{name}(..., {p!r}): the speed is keyword-only, {name}(speed_kmh={p!r}) or "
+                             f"{name}(V_mps=...); the positional argument is the design variables (a mapping by name, "
+                             f"{self.n_b} numbers in the order {list(self.parameter_names)}, or None for nominal)")
         n = self.n_y if spec["reads"] == "n_y" else self.n_z
         sizes = {"n_z": self.n_z, "n_b": self.n_b, "n_u": len(self.inputs), "n_c": len(self.fixed), "n_y": self.n_y,
                  "n_o": len(self.outputs)}

@@ -14,8 +14,8 @@ import numpy as np
 
 from fwsens._resources import check_memory
 from fwsens._validation import Choice, Integer, Interval, real_array, show
-from fwsens.errors import SolverError, TimeSpanWarning, UnstableRunWarning
-from fwsens.model.core import Model, ParamsLike, load_model, speed_range
+from fwsens.errors import ImplausibleValueWarning, SolverError, TimeSpanWarning, UnstableRunWarning
+from fwsens.model.core import PLAUSIBLE, Model, ParamsLike, load_model, speed_range
 from fwsens.model.inputs import Maneuver, input_arrays
 from fwsens.simulation.results import BatchResult, Result
 from fwsens.solvers import METHODS, Backend, Problem, method_choices, resolve_method
@@ -175,7 +175,36 @@ def _breakpoints(steer: Maneuver, hard: np.ndarray | None, tt: np.ndarray) -> np
     return bps
 
 
+def _params_rows(model: Model, params: Any) -> Any:
+    """Batch parameters given by name as an (N, n_b) array (not yet checked): a mapping of names to one value or N
+    values each, or a sequence of mappings (one vehicle each); names left out are nominal. Anything else as
+    given."""
+    def known(names: Any, where: str) -> None:
+        unknown = sorted(set(names) - set(model.parameter_names))
+        if unknown:
+            raise ValueError(f"{where}: unknown design variable(s) {unknown}; accepted {list(model.parameter_names)}")
+
+    nominal = [q.nominal for q in model.parameters]
+    if isinstance(params, Mapping):
+        known(params, "params")
+        cols = {k: real_array(v, f"params[{k!r}]", accepted="a number or a 1-D array of N numbers").ravel()
+                for k, v in params.items()}
+        lengths = sorted({len(c) for c in cols.values()} - {1})
+        if len(lengths) > 1:
+            raise ValueError(f"params: columns of {' and '.join(map(str, lengths))} values; accepted one value or "
+                             "the same N values for each design variable")
+        n = lengths[0] if lengths else 1
+        return np.array([np.broadcast_to(cols[q.name], (n,)) if q.name in cols else np.full(n, nominal[j])
+                         for j, q in enumerate(model.parameters)], dtype=float).T
+    if isinstance(params, (list, tuple)) and params and all(isinstance(r, Mapping) for r in params):
+        for i, row in enumerate(params):
+            known(row, f"params[{i}]")
+        return [[row.get(q.name, nominal[j]) for j, q in enumerate(model.parameters)] for row in params]
+    return params
+
+
 def _check_params_array(model: Model, params: Any) -> np.ndarray:
+    params = _params_rows(model, params)
     shape = f"an array of numbers of shape (N, {model.n_b})"
     ranges = [q.accepted() for q in model.parameters]
 
@@ -199,9 +228,9 @@ def _column_label(j: int, name: str) -> Callable[[tuple[int, ...]], str]:
 
 def _check_speeds(model: Model, P: np.ndarray, speeds_kmh: Any) -> np.ndarray:
     s = speed_range(model).check_array(speeds_kmh, "speeds_kmh")
-    if s.ndim > 1 or (s.ndim == 1 and s.shape[0] not in (1, P.shape[0])):
+    if s.ndim > 1 or (s.ndim == 1 and s.shape[0] not in (1, P.shape[0]) and P.shape[0] != 1):
         raise ValueError(f"speeds_kmh: accepted one speed or {P.shape[0]} (one per row of params), got shape {s.shape}")
-    return np.broadcast_to(s, (P.shape[0],)).copy()
+    return np.broadcast_to(s, (max(P.shape[0], s.size),)).copy()
 
 
 @dataclass(frozen=True)
@@ -224,6 +253,8 @@ def _validate(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: An
     if batch:
         P = _check_params_array(model, params)
         speeds = _check_speeds(model, P, speed_kmh)
+        if P.shape[0] == 1 and speeds.shape[0] > 1:  # one vehicle at each speed
+            P = np.repeat(P, speeds.shape[0], axis=0)
     else:
         P = model.params_vector(params)[None, :]
         speeds = np.array([speed_range(model).check(speed_kmh, "speed_kmh")])
@@ -242,22 +273,42 @@ def _validate(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: An
     bps = _breakpoints(steer, hard, tt)
     C = (speeds * KMH)[:, None]
     problem = Problem(model, P[0], C[0], times, values, bps, tt, y0, rtol, atol, opts)
+    _warn_if_implausible(model, P, stacklevel=5 if batch else 4)
     return _Request(model, chosen, P, speeds, C, problem)
+
+
+def _warn_if_implausible(model: Model, P: np.ndarray, stacklevel: int) -> None:
+    """An :class:`ImplausibleValueWarning` naming the first row of ``P`` with a value no road vehicle has
+    (:meth:`Model.implausible`), and how many rows have one."""
+    bad = np.zeros(P.shape[0], dtype=bool)
+    for j, q in enumerate(model.parameters):
+        if q.unit in PLAUSIBLE:
+            lo, hi, _ = PLAUSIBLE[q.unit]
+            size = np.abs(P[:, j])
+            bad |= (size > 0) & ((size < lo) | (size > hi))
+    rows = np.flatnonzero(bad)
+    if rows.size:
+        where = "" if P.shape[0] == 1 else f" (row {rows[0]} of params; {rows.size} of {P.shape[0]} rows have one)"
+        warnings.warn("; ".join(model.implausible(P[rows[0]])) + where + ": accepted, but check the units (SI: kg, "
+                      "m, kg m^2, N/rad)", ImplausibleValueWarning, stacklevel=stacklevel)
 
 
 def simulate(
     model: Model | str,
     params: ParamsLike = None,
     *,
-    speed_kmh: float,
+    speed_kmh: float | None = None,
     steer: Maneuver,
-    t: Any = 3.0,
+    t: Any = None,
     method: str = "auto",
     rtol: float = 1e-8,
     atol: float = 1e-10,
     n_out: int = DEFAULT_N_OUT,
     z0: Sequence[float] | None = None,
     variant: str = "",
+    t_span: Sequence[float] | None = None,
+    t_eval: Any = None,
+    V_mps: float | None = None,
     **options: Any,
 ) -> Result:
     """Integrate states and their sensitivities to every design variable together.
@@ -270,12 +321,19 @@ def simulate(
         Design variables by name (missing ones nominal), a sequence in
         ``model.parameter_names`` order, or None for the nominal vehicle. SI units.
     speed_kmh
-        Forward speed [km/h], in :func:`speed_range` of the model.
+        Forward speed [km/h], in :func:`speed_range` of the model; or give ``V_mps``.
     steer
         Front-wheel steering input from :mod:`fwsens.maneuvers`.
     t
         Output times [s] (strictly increasing), or an end time for ``n_out``
-        equally spaced outputs from 0.
+        equally spaced outputs from 0 (default 3 s). A tuple ``(t0, t1)`` means those two
+        output times (a :class:`~fwsens.errors.TimeSpanWarning` says so): for a span, use ``t_span``.
+    t_span, t_eval
+        As in :func:`scipy.integrate.solve_ivp`, instead of ``t``: the run starts at ``t_span[0]``
+        from ``z0`` and ends at ``t_span[1]``, with outputs at ``t_eval`` (strictly increasing,
+        starting at ``t_span[0]``) or at ``n_out`` equally spaced times.
+    V_mps
+        Forward speed [m/s] instead of ``speed_kmh`` (as :meth:`Model.A` takes either).
     method
         ``auto`` (the default: ``exact`` for a linear model, ``cvodes`` for a nonlinear one,
         or ``lsoda`` when CVODES is not built; :func:`fwsens.solvers.resolve_method`) or a
@@ -302,10 +360,12 @@ def simulate(
     >>> res.sensitivities.shape
     (301, 2, 6)
     """
-    if isinstance(t, tuple) and len(t) == 2:
+    if isinstance(t, (tuple, list)) and len(t) == 2:
         warnings.warn(f"t = {show(t)} gives outputs at these two times only; for a span with outputs between, pass "
-                      f"the end time (t={t[1]!r}, n_out=...) or an array of output times", TimeSpanWarning,
-                      stacklevel=2)
+                      f"t_span={show(t)} as for scipy's solve_ivp, the end time (t={t[1]!r}, n_out=...) or an array "
+                      "of output times", TimeSpanWarning, stacklevel=2)
+    t = output_times(t, t_span, t_eval, n_out)
+    speed_kmh = _speed_kmh(speed_kmh, V_mps)
     req = _validate(model, params, speed_kmh, steer, t, n_out=n_out, z0=z0, rtol=rtol, atol=atol, method=method,
                     options=options, variant=variant, batch=False)
     _warn_if_unstable(req)
@@ -313,6 +373,48 @@ def simulate(
     p = req.problem
     return Result(p.t, sol.y, req.model, dict(zip(req.model.parameter_names, p.b.tolist())),
                   float(req.speeds_kmh[0]), req.backend.name, p.rtol, p.atol, sol.stats, steer)
+
+
+def _speed_kmh(speed_kmh: Any, V_mps: Any) -> Any:
+    """The speed [km/h] from exactly one of ``speed_kmh`` and ``V_mps`` (checked against the model's range later)."""
+    if (speed_kmh is None) == (V_mps is None):
+        raise ValueError("give the speed once, as speed_kmh= (km/h) or V_mps= (m/s); got "
+                         + ("both" if speed_kmh is not None else "neither"))
+    if speed_kmh is not None:
+        return speed_kmh
+    return Interval(0, unit="m/s").check(V_mps, "V_mps") / KMH
+
+
+def output_times(t: Any, t_span: Any, t_eval: Any, n_out: Any) -> Any:
+    """The ``t`` of a run given as ``t`` (an end time or output times; default 3 s) or as scipy's ``solve_ivp``
+    ``t_span`` / ``t_eval``: the outputs ``t_eval`` (from ``t_span[0]``, by ``t_span[1]``), or ``n_out`` equally
+    spaced times over ``t_span``. The times themselves are checked later (:func:`_check_time`).
+
+    Examples
+    --------
+    >>> output_times(None, (0, 2), None, 5)
+    2.0
+    >>> output_times(None, (1, 2), None, 3)
+    array([1. , 1.5, 2. ])
+    """
+    if t_span is None and t_eval is None:
+        return 3.0 if t is None else t
+    if t is not None:
+        raise ValueError("t together with t_span/t_eval: give the output times one way (t, or t_span and t_eval as "
+                         "for scipy's solve_ivp)")
+    if t_span is None:
+        return t_eval
+    span = real_array(t_span, "t_span", accepted="two times (t0, t1), 0 <= t0 < t1, in s").ravel()
+    if span.shape != (2,) or not (math.isfinite(span[1]) and 0 <= span[0] < span[1]):
+        raise ValueError(f"t_span = {show(t_span)}: accepted two finite times (t0, t1) with 0 <= t0 < t1, in s")
+    t0, t1 = float(span[0]), float(span[1])
+    if t_eval is None:
+        return t1 if t0 == 0 else np.linspace(t0, t1, Integer(2).check(n_out, "n_out"))
+    ev = real_array(t_eval, "t_eval", accepted="increasing times in s").ravel()
+    if ev.size and (ev[0] != t0 or ev[-1] > t1):
+        raise ValueError(f"t_eval from {ev[0]:g} to {ev[-1]:g} s in t_span = ({t0:g}, {t1:g}) s: accepted times "
+                         f"from t_span[0] (the run starts there, from z0, and that is the first output) to t_span[1]")
+    return ev
 
 
 def _warn_if_unstable(req: _Request) -> None:
@@ -535,6 +637,11 @@ def simulate_batch(
 ) -> BatchResult | list[Any]:
     """Solve N vehicles (rows of ``params``, shape (N, n_b)) at ``speeds_kmh`` (N,) or one speed.
 
+    ``params`` may also name the design variables: a mapping of names to one value or N values each,
+    or a list of N mappings (one vehicle each); names left out take their nominal values
+    (``model.nominal``; ``model.params_vector(d)`` gives one row in order). One vehicle and N speeds
+    solve that vehicle at each speed.
+
     Without ``reduce`` returns every solution as one :class:`BatchResult`
     (memory grows with N: ``N * n_t * n_y`` doubles, refused with a ValueError
     when that exceeds the available memory), solved in one OpenMP parallel
@@ -542,7 +649,7 @@ def simulate_batch(
     ``cvodes``, ``cvodes-sens``; ``method`` defaults to ``auto``: ``exact``
     for a linear model, ``cvodes`` for a nonlinear one).
     ``out``, a C-contiguous float64 array of shape ``(N, n_t, n_y)``, receives
-    them instead of a new array (the result's ``y`` is ``out``): a sweep that
+    them instead of a new array (the result's ``coupled`` is ``out``): a sweep that
     solves batch after batch into one array skips allocating and first
     touching the output memory each time, which costs about as much as
     solving into memory already touched. After a SolverError its contents are

@@ -11,6 +11,7 @@ variable per state, one coordinate per design variable) carry a single CF ``unit
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -35,15 +36,23 @@ def normalized(sensitivities: ArrayLike, params: ArrayLike, fraction: float = 0.
     return fraction * np.asarray(sensitivities) * np.asarray(params, dtype=float)
 
 
+def _deprecated_y(coupled: np.ndarray, shape: str, instead: str) -> np.ndarray:
+    warnings.warn(f".y is deprecated and will be removed: it is the coupled vector {shape}, time first, not scipy's "
+                  f"y (states, time); use .coupled for it, .states / .sensitivities, or {instead} for scipy's layout",
+                  FutureWarning, stacklevel=3)
+    return coupled
+
+
 @dataclass(frozen=True)
 class Result:
     """States and sensitivities of one run, SI units.
 
-    ``sensitivities[k, i, j]`` is ``d state_i / d b_j`` at ``t[k]``.
+    ``sensitivities[k, i, j]`` is ``d state_i / d b_j`` at ``t[k]``; ``coupled`` (n_t, n_y) is the coupled
+    vector the integrators solve, the states then ``vec(dz/db)`` row by row (``model.coupled_names``).
     """
 
     t: np.ndarray
-    y: np.ndarray = field(repr=False)
+    coupled: np.ndarray = field(repr=False)
     model: Model = field(repr=False)
     params: dict[str, float]
     speed_kmh: float
@@ -54,14 +63,19 @@ class Result:
     steer: Maneuver | None = field(default=None, repr=False)
 
     @property
+    def y(self) -> np.ndarray:
+        """Deprecated name of :attr:`coupled` (a FutureWarning): scipy's ``y`` is (n_states, n_t), this is not."""
+        return _deprecated_y(self.coupled, "(n_t, n_y)", "res.states.T")
+
+    @property
     def states(self) -> np.ndarray:
         """(n_t, n_z)"""
-        return self.y[:, : self.model.n_z]
+        return self.coupled[:, : self.model.n_z]
 
     @property
     def sensitivities(self) -> np.ndarray:
         """(n_t, n_z, n_b): d state / d design variable."""
-        return self.y[:, self.model.n_z:].reshape(len(self.t), self.model.n_z, self.model.n_b)
+        return self.coupled[:, self.model.n_z:].reshape(len(self.t), self.model.n_z, self.model.n_b)
 
     def state(self, name: str) -> np.ndarray:
         return self.states[:, _index(self.model.state_names, name, "state")]
@@ -195,20 +209,24 @@ class Result:
              parameters: Sequence[str] | str | None = None, fraction: float = 0.01) -> Any:
         """Plot states, sensitivities or normalized sensitivities against time, one panel per state.
 
-        Axis labels and legends carry the units of the model metadata. matplotlib is imported
-        here, not when fwsens is imported.
+        Axis labels and legends carry the units of the model metadata; no axis mixes units. Each label
+        fits its panel: the y-label is the quantity and its unit, the panel title its description, the
+        legend sits beside the panel, the time axis is labelled once, under the lowest panel.
+        matplotlib is imported here, not when fwsens is imported.
 
         Parameters
         ----------
         ax
             A matplotlib Axes (one panel) or a sequence of Axes (one per state); None: a new figure.
         kind
-            ``"states"``, ``"sensitivities"`` (``d state / d b_j``, SI) or ``"normalized"``
-            (``fraction * b_j * d state / d b_j``, in the state's unit).
+            ``"states"``; ``"sensitivities"``: ``d state / d b_j`` in SI units where the design
+            variables shown share one unit, else (rad/kg beside rad/m on one axis compares nothing)
+            the normalized kind, which the panel title says; ``"normalized"``:
+            ``fraction * b_j * d state / d b_j``, in the state's unit, comparable across b_j.
         states, parameters
             Names to show (default all); one name or a sequence.
         fraction
-            Relative change for ``kind="normalized"``.
+            Relative change for the normalized kind.
 
         Returns
         -------
@@ -228,20 +246,32 @@ class Result:
         >>> from fwsens.maneuvers import StepSteer
         >>> res = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), method="exact")
         >>> res.plot(kind="normalized", states="r").get_ylabel()
-        'r (yaw rate) per +1 % [rad/s]'
+        'change of r [rad/s]'
+        >>> res.plot(kind="sensitivities", states="r", parameters=["lf", "lr"]).get_ylabel()
+        'dr/db [rad/s / m]'
         """
         kind = Choice(("states", "sensitivities", "normalized")).check(kind, "kind")
         m = self.model
         sel_s = [m.state_names[_index(m.state_names, s, "states")] for s in _names(states, m.state_names)]
         sel_p = [m.parameter_names[_index(m.parameter_names, p, "parameters")]
                  for p in _names(parameters, m.parameter_names)]
-        if kind == "normalized":
+        qs = {q.name: q for q in m.states}
+        qp = {q.name: q for q in m.parameters}
+        units = list(dict.fromkeys(qp[p].unit for p in sel_p))
+        mixed = kind == "sensitivities" and len(units) > 1
+        if kind == "normalized" or mixed:
             fraction = Interval().check(fraction, "fraction")
         import matplotlib.pyplot as plt
 
         n = len(sel_s)
+        ylabels = {s: _ylabel(s, qs[s].unit, kind, norm_shown=kind == "normalized" or mixed, unit=units[0])
+                   for s in sel_s}
+        # each panel as tall as its legend beside and its y-label (about 0.085 in a character at 10 pt) need
+        panel = max(2.0, 0.5 + 0.19 * len(sel_p) * (kind != "states"),
+                    0.7 + 0.085 * max(len(t) for t in ylabels.values()))
+        fig = None
         if ax is None:
-            fig, axes = plt.subplots(n, 1, sharex=True, squeeze=False, figsize=(6.4, 1.2 + 2.2 * n),
+            fig, axes = plt.subplots(n, 1, sharex=True, squeeze=False, figsize=(7.2, 0.6 + panel * n),
                                      layout="constrained")
             axes = axes[:, 0]
         else:
@@ -249,15 +279,13 @@ class Result:
             if len(axes) != n:
                 raise ValueError(f"ax: {len(axes)} Axes given for {n} state(s) ({', '.join(sel_s)}); "
                                  "accepted one Axes per state")
-        qs = {q.name: q for q in m.states}
-        qp = {q.name: q for q in m.parameters}
-        norm = self.normalized(fraction) if kind == "normalized" else None
+        norm = self.normalized(fraction) if kind == "normalized" or mixed else None
         pct = f"{_num(100 * fraction)} %"
-        for a, s in zip(axes, sel_s, strict=True):
+        for k, (a, s) in enumerate(zip(axes, sel_s, strict=True)):
             i, q = m.state_names.index(s), qs[s]
+            title = f"{s}: {q.description}"
             if kind == "states":
                 a.plot(self.t, self.states[:, i], label=f"{s} [{q.unit}]")
-                a.set_ylabel(f"{s} ({q.description}) [{q.unit}]")
             else:
                 for p in sel_p:
                     j = m.parameter_names.index(p)
@@ -267,32 +295,52 @@ class Result:
                         a.plot(self.t, self.sensitivities[:, i, j],
                                label=f"d{s}/d{p} [{q.unit} / {_paren(qp[p].unit)}]")
                 if norm is not None:
-                    a.set_ylabel(f"{s} ({q.description}) per +{pct} [{q.unit}]")
-                else:
-                    a.set_ylabel(f"d{s}/d b_j [{q.unit} / unit of b_j]")
-                a.legend(fontsize="small", title="b_j: +" + pct if norm is not None else None)
-            a.set_xlabel("time [s]")
-            a.set_title(f"{m.name} at {_num(self.speed_kmh)} km/h ({self.method})", fontsize="medium")
+                    title += (f"; normalized, the design variables' units differ ({', '.join(units)})" if mixed
+                              else f"; change for +{pct} of each design variable")
+                a.legend(fontsize="small", title="b: +" + pct if norm is not None else None, loc="upper left",
+                         bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+            a.set_ylabel(ylabels[s])
+            a.set_title(title, fontsize="medium", loc="left", wrap=True)
+            if fig is None or k == n - 1:  # a shared time axis is labelled once, under the lowest panel
+                a.set_xlabel("time [s]")
+        if fig is not None:
+            fig.suptitle(f"{m.name} at {_num(self.speed_kmh)} km/h ({self.method})", fontsize="medium")
         return axes[0] if n == 1 else axes
+
+
+def _ylabel(state: str, state_unit: str, kind: str, norm_shown: bool, unit: str) -> str:
+    """The y-label of a :meth:`Result.plot` panel: the quantity and its unit only (the title describes it)."""
+    if kind == "states":
+        return f"{state} [{state_unit}]"
+    if norm_shown:
+        return f"change of {state} [{state_unit}]"
+    return f"d{state}/db [{state_unit} / {_paren(unit)}]"
 
 
 @dataclass(frozen=True)
 class BatchResult:
-    """Solutions of N vehicles on one time grid: ``y`` (N, n_t, n_y)."""
+    """Solutions of N vehicles on one time grid: ``coupled`` (N, n_t, n_y), the coupled vector of each."""
 
     t: np.ndarray
-    y: np.ndarray = field(repr=False)
+    coupled: np.ndarray = field(repr=False)
     model: Model = field(repr=False)
     params: np.ndarray
     speeds_kmh: np.ndarray
 
     @property
+    def y(self) -> np.ndarray:
+        """Deprecated name of :attr:`coupled` (a FutureWarning)."""
+        return _deprecated_y(self.coupled, "(N, n_t, n_y)", "batch.states")
+
+    @property
     def states(self) -> np.ndarray:
-        return self.y[..., : self.model.n_z]
+        """(N, n_t, n_z)"""
+        return self.coupled[..., : self.model.n_z]
 
     @property
     def sensitivities(self) -> np.ndarray:
-        return self.y[..., self.model.n_z:].reshape(*self.y.shape[:2], self.model.n_z, self.model.n_b)
+        """(N, n_t, n_z, n_b): d state / d design variable."""
+        return self.coupled[..., self.model.n_z:].reshape(*self.coupled.shape[:2], self.model.n_z, self.model.n_b)
 
     def __repr__(self) -> str:
         """One short line: model, number of vehicles, speed range, grid, states and design variables.
@@ -304,7 +352,7 @@ class BatchResult:
         """
         m = self.model
         variant = f" (variant {m.variant})" if m.variant else ""
-        return (f"<fwsens.BatchResult {m.name}{variant}: {len(self.y)} vehicles, speed "
+        return (f"<fwsens.BatchResult {m.name}{variant}: {len(self.coupled)} vehicles, speed "
                 f"{_display.span(np.asarray(self.speeds_kmh), 'km/h')}, n_t {len(self.t)}, t {_display.span(self.t)}, "
                 f"states ({_display.names(m.state_names)}), design variables ({_display.names(m.parameter_names)})>")
 
@@ -318,7 +366,7 @@ class BatchResult:
         """
         m = self.model
         P = np.asarray(self.params, dtype=float).reshape(-1, m.n_b)
-        rows = [("model", m.name + (f" (variant {m.variant})" if m.variant else "")), ("vehicles", len(self.y)),
+        rows = [("model", m.name + (f" (variant {m.variant})" if m.variant else "")), ("vehicles", len(self.coupled)),
                 ("speed", _display.span(np.asarray(self.speeds_kmh), "km/h")),
                 ("time", f"{_display.span(self.t)}, {len(self.t)} points"),
                 ("states", ", ".join(f"{q.name} [{q.unit}]" for q in m.states))]
@@ -519,7 +567,7 @@ def _batch_dataset(batch: BatchResult, attrs: dict[str, Any] | None) -> xr.Datas
 
     model = batch.model
     P = np.asarray(batch.params, dtype=float)
-    n = len(batch.y)
+    n = len(batch.coupled)
     coords = _coords(model, batch.t) | {
         "sample": ("sample", np.arange(n), {"long_name": "vehicle configuration (row of params)"}),
         "speed_kmh": ("sample", np.broadcast_to(np.asarray(batch.speeds_kmh, dtype=float), (n,)).copy(),

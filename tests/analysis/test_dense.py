@@ -27,7 +27,7 @@ QUERIES = np.sort(np.random.default_rng(1).uniform(0.001, 2.999, 200))
 
 def exact_at(model, steer, times: np.ndarray) -> np.ndarray:
     """The exact solution of the coupled system at ``times`` (n, n_y)."""
-    return fwsens.simulate(model, speed_kmh=SPEED, steer=steer, t=np.r_[0.0, times], method="exact").y[1:]
+    return fwsens.simulate(model, speed_kmh=SPEED, steer=steer, t=np.r_[0.0, times], method="exact").coupled[1:]
 
 
 def rhs_at(model, res, steer, times: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -56,10 +56,10 @@ def test_step_from_rest_is_the_closed_form_at_any_time(model, propagated):
     sol = dense_solution(res)
     assert sol.exact
     if propagated:
-        np.testing.assert_allclose(sol.samples(res.t), res.y, rtol=1e-11, atol=1e-15)
+        np.testing.assert_allclose(sol.samples(res.t), res.coupled, rtol=1e-11, atol=1e-15)
     y, dy = dense_values(sol, QUERIES)
     ref = exact_at(model, StepSteer(), QUERIES)
-    scale = np.abs(res.y).max(axis=0)
+    scale = np.abs(res.coupled).max(axis=0)
     assert (np.abs(y - ref) / scale).max() < 1e-12
     f = rhs_at(model, res, StepSteer(), QUERIES, ref)
     assert (np.abs(dy - f) / np.abs(f).max(axis=0)).max() < 1e-11
@@ -126,8 +126,8 @@ def test_hermite_dense_solution_is_the_run_between_its_samples(model, method, si
     sol = dense_solution(res)
     assert not sol.exact
     y, dy = dense_values(sol, res.t)
-    np.testing.assert_allclose(y, res.y, rtol=1e-15, atol=0)
-    f = rhs_at(model, res, SINE, res.t, res.y)
+    np.testing.assert_allclose(y, res.coupled, rtol=1e-15, atol=0)
+    f = rhs_at(model, res, SINE, res.t, res.coupled)
     np.testing.assert_allclose(dy, f, rtol=1e-13, atol=1e-15 * np.abs(f).max())
 
     exact_run = fwsens.simulate(model, speed_kmh=SPEED, steer=SINE, t=3.0, n_out=301, method="exact")

@@ -92,10 +92,10 @@ def test_dense_solution_is_the_exact_solution_between_samples(model):
     ref = fwsens.simulate(model, speed_kmh=80, steer=StepSteer(), t=times, method="exact")
     for k, tk in enumerate(times):
         y, dy = sol(tk)
-        assert np.allclose(y, ref.y[k], rtol=1e-12, atol=1e-15)
-        assert np.allclose(dy, model.rhs(tk, ref.y[k], None, speed_kmh=80, delta=StepSteer()(tk)), rtol=1e-10,
+        assert np.allclose(y, ref.coupled[k], rtol=1e-12, atol=1e-15)
+        assert np.allclose(dy, model.rhs(tk, ref.coupled[k], None, speed_kmh=80, delta=StepSteer()(tk)), rtol=1e-10,
                            atol=1e-14)
-    assert np.allclose(sol.samples(res.t), res.y, rtol=1e-11, atol=1e-15)
+    assert np.allclose(sol.samples(res.t), res.coupled, rtol=1e-11, atol=1e-15)
     with pytest.raises(ValueError, match=r"accepted \[0, 3\] s"):
         sol(3.5)
 
@@ -106,9 +106,9 @@ def test_dense_solution_of_other_inputs_is_a_hermite_interpolant(model):
     sol = dense_solution(res)
     assert not sol.exact
     fine = np.linspace(0.0011, 2.9, 37)
-    ref = fwsens.simulate(model, speed_kmh=80, steer=steer, t=np.r_[0.0, fine], method="exact").y[1:]
+    ref = fwsens.simulate(model, speed_kmh=80, steer=steer, t=np.r_[0.0, fine], method="exact").coupled[1:]
     err = max(np.abs(sol(tk)[0] - ref[k]).max() for k, tk in enumerate(fine))
-    assert err < 1e-6 * np.abs(res.y).max()  # fourth order in the 5 ms output step
+    assert err < 1e-6 * np.abs(res.coupled).max()  # fourth order in the 5 ms output step
 
 
 def test_the_generated_closed_form_is_the_computed_root(model, nominal):

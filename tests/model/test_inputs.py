@@ -232,7 +232,7 @@ E2E = [
 def test_cvodes_agrees_with_exact(model, m):
     ref = fwsens.simulate(model, speed_kmh=80, steer=m, t=T_OUT, method="exact")
     res = fwsens.simulate(model, speed_kmh=80, steer=m, t=T_OUT, method="cvodes", rtol=RTOL, atol=ATOL)
-    e = delivered_error(res.y, ref.y)                  # states and sensitivities
+    e = delivered_error(res.coupled, ref.coupled)                  # states and sensitivities
     k = np.unravel_index(np.argmax(e), e.shape)
     assert e.max() < 5, f"e = {e.max():.2f} in {model.coupled_names[k[1]]} at t = {res.t[k[0]]}"
     assert res.stats["segments"] == len(m.breakpoints(T_OUT[0], T_OUT[-1])) + 1
@@ -246,8 +246,8 @@ def test_cvodes_error_is_proportional_to_tolerance(model, m):
     err = []
     for rtol in (RTOL, RTOL / 100):
         res = fwsens.simulate(model, speed_kmh=80, steer=m, t=T_OUT, method="cvodes", rtol=rtol, atol=rtol / 100)
-        assert delivered_error(res.y, ref.y, rtol, rtol / 100).max() < 5
-        err.append(np.abs(res.y - ref.y).max())
+        assert delivered_error(res.coupled, ref.coupled, rtol, rtol / 100).max() < 5
+        err.append(np.abs(res.coupled - ref.coupled).max())
     assert err[1] < err[0] / 10, f"max error {err[0]:.2e} at rtol {RTOL:g}, {err[1]:.2e} at {RTOL / 100:g}"
 
 
@@ -506,7 +506,7 @@ def test_input_arrays_are_the_table_computed_once_read_only_and_do_not_change_eq
     assert m == make() and hash(m) == hash(make())
     again = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=m, t=T_OUT, method="exact")
     fresh = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=make(), t=T_OUT, method="exact")
-    assert np.array_equal(again.y, fresh.y)  # bit-identical whether the arrays were cached or not
+    assert np.array_equal(again.coupled, fresh.coupled)  # bit-identical whether the arrays were cached or not
 
 
 def test_a_subclass_table_is_read_at_every_run():

@@ -28,24 +28,24 @@ def test_out_receives_the_batch_bit_for_bit(model, vehicles):
     ref = fwsens.simulate_batch(model, P, v, STUDY)
     out = np.full((len(P), 301, model.n_y), np.nan)
     res = fwsens.simulate_batch(model, P, v, STUDY, out=out)
-    assert res.y is out
-    np.testing.assert_array_equal(out, ref.y)
+    assert res.coupled is out
+    np.testing.assert_array_equal(out, ref.coupled)
     # reused for other vehicles: nothing of the first batch is left
     res2 = fwsens.simulate_batch(model, P[::-1].copy(), v[::-1].copy(), SINE, out=out)
-    np.testing.assert_array_equal(res2.y, fwsens.simulate_batch(model, P[::-1].copy(), v[::-1].copy(), SINE).y)
+    np.testing.assert_array_equal(res2.coupled, fwsens.simulate_batch(model, P[::-1].copy(), v[::-1].copy(), SINE).coupled)
 
 
 def test_threads_batch_and_single_solves_agree_to_the_last_bit(model, vehicles):
     P, v = vehicles
     one = fwsens.simulate_batch(model, P, v, STUDY, n_threads=1)
     two = fwsens.simulate_batch(model, P, v, STUDY, n_threads=2)
-    np.testing.assert_array_equal(one.y, two.y)
+    np.testing.assert_array_equal(one.coupled, two.coupled)
     reduced = np.concatenate(fwsens.simulate_batch(model, P, v, STUDY, n_threads=2, chunk_size=5,
-                                                   reduce=lambda c: c.y.copy()))
-    np.testing.assert_array_equal(reduced, one.y)
+                                                   reduce=lambda c: c.coupled.copy()))
+    np.testing.assert_array_equal(reduced, one.coupled)
     for i in (0, 17, 36):
         single = fwsens.simulate(model, P[i], speed_kmh=v[i], steer=STUDY, method="exact")
-        np.testing.assert_array_equal(single.y, one.y[i])
+        np.testing.assert_array_equal(single.coupled, one.coupled[i])
 
 
 @pytest.mark.parametrize("make, match", [

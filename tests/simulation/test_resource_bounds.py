@@ -56,9 +56,9 @@ def test_propagators_above_the_cap_are_computed_when_needed(model, nominal, monk
     ref = fwsens.simulate_batch(model, P, 80, steer, t)
     monkeypatch.setattr(exact, "PROPAGATOR_MEMORY", cap_bytes)
     capped = fwsens.simulate_batch(model, P, 80, steer, t, n_threads=2)
-    np.testing.assert_array_equal(capped.y, ref.y)
+    np.testing.assert_array_equal(capped.coupled, ref.coupled)
     single = fwsens.simulate(model, P[1], speed_kmh=80, steer=steer, t=t, method="exact")
-    np.testing.assert_array_equal(single.y, ref.y[1])
+    np.testing.assert_array_equal(single.coupled, ref.coupled[1])
     assert single.stats["stored_propagators"] == max(1, cap_bytes // 544) < single.stats["propagators"]
 
 
@@ -174,7 +174,7 @@ def test_max_steps_is_the_budget_of_the_whole_run(model, method):
     steps = full.stats["steps"]
     assert steps > 100
     exact_budget = fwsens.simulate(model, speed_kmh=80, steer=RAMP, method=method, max_steps=steps)
-    np.testing.assert_array_equal(exact_budget.y, full.y)
+    np.testing.assert_array_equal(exact_budget.coupled, full.coupled)
     with pytest.raises(fwsens.SolverError, match=rf"max_steps = {steps - 1} .*whole run"):
         fwsens.simulate(model, speed_kmh=80, steer=RAMP, method=method, max_steps=steps - 1)
 
@@ -195,7 +195,7 @@ def test_hostile_runs_return(model, method, kwargs):
     except fwsens.SolverError as exc:
         assert str(exc)
     else:
-        assert np.all(np.isfinite(res.y))
+        assert np.all(np.isfinite(res.coupled))
     assert time.perf_counter() - start < 10
 
 
@@ -203,7 +203,7 @@ def test_default_budget_allows_restarts_at_every_breakpoint(model):
     """A logged table is a breakpoint per row; each restart costs a few steps, which the default allows."""
     steer = jittered_table(30_000, dt=1e-4)
     res = fwsens.simulate(model, speed_kmh=80, steer=steer, t=2.9, method="cvodes")
-    assert res.stats["steps"] > 100_000 and np.all(np.isfinite(res.y))
+    assert res.stats["steps"] > 100_000 and np.all(np.isfinite(res.coupled))
 
 
 # ---- threads ------------------------------------------------------------------------------------
@@ -218,7 +218,7 @@ def test_n_threads_above_the_cores_is_clamped(model, nominal):
     P = nominal * np.linspace(0.9, 1.1, 9)[:, None]
     ref = fwsens.simulate_batch(model, P, 80, STUDY, n_threads=1)
     many = fwsens.simulate_batch(model, P, 80, STUDY, n_threads=1024)
-    np.testing.assert_array_equal(many.y, ref.y)
+    np.testing.assert_array_equal(many.coupled, ref.coupled)
     assert simulation.threads_used(1024) == exact.default_threads()
 
 

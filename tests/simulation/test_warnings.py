@@ -30,10 +30,43 @@ def test_beyond_the_critical_speed_a_run_warns_with_its_growth_rate():
 
 
 def test_a_two_element_tuple_of_times_is_not_taken_silently_for_a_span():
-    with pytest.warns(TimeSpanWarning, match=r"outputs at these two times only; .* pass the end time \(t=2"):
+    with pytest.warns(TimeSpanWarning, match=r"outputs at these two times only; .* pass t_span=\(0, 2\) .* the end time \(t=2"):
         res = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), t=(0, 2), method="exact")
     assert list(res.t) == [0.0, 2.0]  # still what was asked
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # an array or an end time: no warning
         fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), t=np.array([0.0, 2.0]), method="exact")
         fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), t=2.0, method="exact")
+
+
+@pytest.mark.parametrize(("values", "match"), [
+    ({"lf": 120.0}, r"lf = 120 m is far above a length of any road vehicle"),  # centimetres typed as metres
+    ({"m": 0.01}, r"m = 0.01 kg is far below a mass of any road vehicle"),  # 10 g
+    ({"I": 2.1e9}, r"I = 2.1e\+09 kg m\^2 is far above a moment of inertia"),
+])
+def test_values_no_road_vehicle_has_are_accepted_with_a_warning(values, match):
+    with pytest.warns(fwsens.errors.ImplausibleValueWarning, match=match):
+        res = fwsens.simulate("bicycle_fws", values, speed_kmh=20, steer=StepSteer(), t=0.5, method="exact")
+    assert res.params == {**res.model.nominal, **values}  # computed as asked
+
+
+def test_every_shipped_preset_and_nominal_vehicle_is_plausible():
+    from fwsens.app.io.config import load_presets
+
+    for name in fwsens.available_models():
+        model = fwsens.load_model(name)
+        assert model.implausible() == [], name
+        for preset in load_presets():
+            values = {k: v for k, v in load_presets()[preset].items() if k in model.parameter_names}
+            assert model.implausible(values) == [], (name, preset)
+
+
+def test_a_batch_names_the_first_implausible_row_and_counts_them():
+    model = fwsens.load_model("bicycle_fws")
+    P = np.tile(model.params_vector(), (4, 1))
+    P[2, 4] = P[3, 5] = 150.0
+    with pytest.warns(fwsens.errors.ImplausibleValueWarning, match=r"lf = 150 m .* \(row 2 of params; 2 of 4 rows"):
+        fwsens.simulate_batch(model, P, 60, StepSteer(), 0.5, method="exact")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fwsens.simulate_batch(model, P[:2], 60, StepSteer(), 0.5, method="exact")

@@ -93,7 +93,7 @@ def test_auto_is_accepted_and_listed(model):
 def test_simulate_defaults_to_auto_and_records_the_backend(model):
     res = fwsens.simulate(model, speed_kmh=80, steer=STEER)
     assert res.method == res.stats["method"] == "exact"
-    np.testing.assert_array_equal(res.y, fwsens.simulate(model, speed_kmh=80, steer=STEER, method="exact").y)
+    np.testing.assert_array_equal(res.coupled, fwsens.simulate(model, speed_kmh=80, steer=STEER, method="exact").coupled)
 
 
 @built
@@ -102,7 +102,7 @@ def test_explicit_methods_keep_their_numbers(model):
     res = fwsens.simulate(model, speed_kmh=80, steer=STEER, method="cvodes")
     assert res.method == res.stats["method"] == "cvodes" and res.stats["steps"] > 0
     again = fwsens.simulate(model, speed_kmh=80, steer=STEER, method="cvodes")
-    np.testing.assert_array_equal(res.y, again.y)
+    np.testing.assert_array_equal(res.coupled, again.coupled)
 
 
 @built
@@ -110,14 +110,14 @@ def test_auto_on_a_nonlinear_model_is_cvodes(fresh_notice):
     res = fwsens.simulate(NONLINEAR, speed_kmh=80, steer=STEER, t=0.5, n_out=6)
     ref = fwsens.simulate(NONLINEAR, speed_kmh=80, steer=STEER, t=0.5, n_out=6, method="cvodes")
     assert res.method == res.stats["method"] == "cvodes"
-    np.testing.assert_array_equal(res.y, ref.y)
+    np.testing.assert_array_equal(res.coupled, ref.coupled)
 
 
 def test_without_cvodes_auto_on_a_nonlinear_model_is_lsoda(no_cvodes):
     res = fwsens.simulate(NONLINEAR, speed_kmh=80, steer=STEER, t=0.5, n_out=6)
     ref = fwsens.simulate(NONLINEAR, speed_kmh=80, steer=STEER, t=0.5, n_out=6, method="lsoda")
     assert res.method == res.stats["method"] == "lsoda"
-    np.testing.assert_array_equal(res.y, ref.y)
+    np.testing.assert_array_equal(res.coupled, ref.coupled)
 
 
 @pytest.mark.parametrize("method", ["cvodes", "cvodes-sens"])
@@ -133,9 +133,9 @@ def test_batches_keep_exact_as_default_and_accept_auto(model):
     P = np.tile([model.nominal[n] for n in model.parameter_names], (2, 1))
     default = fwsens.simulate_batch(model, P, 80, STEER, 1.0, n_out=11)
     auto = fwsens.simulate_batch(model, P, 80, STEER, 1.0, n_out=11, method="auto")
-    np.testing.assert_array_equal(default.y, auto.y)
+    np.testing.assert_array_equal(default.coupled, auto.coupled)
     [(rows, chunk)] = list(fwsens.iter_batch(model, P, 80, STEER, 1.0, n_out=11, method="auto"))
-    np.testing.assert_array_equal(chunk.y, default.y)
+    np.testing.assert_array_equal(chunk.coupled, default.coupled)
 
 
 def test_batch_auto_on_a_nonlinear_model_without_cvodes(no_cvodes):
@@ -143,7 +143,7 @@ def test_batch_auto_on_a_nonlinear_model_without_cvodes(no_cvodes):
     P = np.tile([m.nominal[n] for n in m.parameter_names], (2, 1))
     out = fwsens.simulate_batch(m, P, 80, STEER, 0.5, n_out=6, method="auto")
     ref = fwsens.simulate(m, speed_kmh=80, steer=STEER, t=0.5, n_out=6, method="lsoda")
-    np.testing.assert_array_equal(out.y[1], ref.y)
+    np.testing.assert_array_equal(out.coupled[1], ref.coupled)
 
 
 # ---- fwsens run -------------------------------------------------------------------------------------------
@@ -261,4 +261,4 @@ def test_fd_differences_what_auto_picks_when_cvodes_is_not_built(monkeypatch):
     monkeypatch.setattr(cvodes, "_cvodes", None, raising=False)
     res = fwsens.simulate("bicycle_nonlinear", speed_kmh=60, steer=StepSteer(steering_wheel_deg=10, ratio=15),
                           t=0.5, n_out=6, method="fd")
-    assert res.stats["base"] == "lsoda" and np.all(np.isfinite(res.y))
+    assert res.stats["base"] == "lsoda" and np.all(np.isfinite(res.coupled))

@@ -40,7 +40,7 @@ BACKENDS = [(m, {}) for m in INTEGRATORS] + [("cvodes", {"nonlinear": "newton"})
 def test_backend_agrees_with_exact(model, exact_solutions, method, options, speed):
     ref = exact_solutions[speed]
     res = fwsens.simulate(model, speed_kmh=speed, steer=STUDY, method=method, rtol=RTOL, atol=ATOL, **options)
-    e = normalized_error(res.y, ref.y)
+    e = normalized_error(res.coupled, ref.coupled)
     k = np.unravel_index(np.argmax(e), e.shape)
     assert e.max() < 5, f"e = {e.max():.2f} in {model.coupled_names[k[1]]} at t = {res.t[k[0]]}"
     assert res.stats["method"] == method
@@ -52,8 +52,8 @@ def test_exact_agrees_with_tight_dop853(model, nominal, exact_solutions, speed):
     times, values = STUDY.table()
     sys = _core.CompiledSystem(model.capsule(), nominal, [speed / 3.6], times, values)
     sol = solve_ivp(sys.rhs, (0, 3), np.zeros(14), method="DOP853", rtol=1e-13, atol=1e-16, t_eval=ref.t)
-    scale = np.abs(ref.y).max(axis=0)
-    assert (np.abs(sol.y.T - ref.y) / scale).max() < 1e-10
+    scale = np.abs(ref.coupled).max(axis=0)
+    assert (np.abs(sol.y.T - ref.coupled) / scale).max() < 1e-10
 
 
 def test_exact_piecewise_linear_input(model, nominal):
@@ -71,9 +71,9 @@ def test_exact_piecewise_linear_input(model, nominal):
         rows.append(sol.y.T)
         y = sol.sol(b)
     ref = np.vstack(rows)
-    assert (np.abs(res.y - ref) / np.abs(ref).max(axis=0)).max() < 1e-10
+    assert (np.abs(res.coupled - ref) / np.abs(ref).max(axis=0)).max() < 1e-10
     cvodes = fwsens.simulate(model, speed_kmh=70, steer=man, t=t, method="cvodes")
-    assert normalized_error(cvodes.y, res.y).max() < 5
+    assert normalized_error(cvodes.coupled, res.coupled).max() < 5
 
 
 # Inputs with kinks and jumps inside the run: integrators restart at the hard breakpoints (and VODE,
@@ -94,7 +94,7 @@ def test_integrators_across_breakpoints(model, method, steer, speed):
     t = np.linspace(0, 4, 401)
     ref = fwsens.simulate(model, speed_kmh=speed, steer=steer, t=t, method="exact")
     res = fwsens.simulate(model, speed_kmh=speed, steer=steer, t=t, method=method)
-    e = np.abs(res.y - ref.y) / (ATOL + RTOL * np.abs(ref.y).max(axis=0))
+    e = np.abs(res.coupled - ref.coupled) / (ATOL + RTOL * np.abs(ref.coupled).max(axis=0))
     assert e.max() < 5, e.max()
 
 
@@ -121,7 +121,7 @@ def test_replay_that_replaces_df_dz_with_the_other_integrators(model, method, op
     replay = model.with_variant("printed_8")
     ref = fwsens.simulate(replay, speed_kmh=80, steer=STUDY, method="exact")
     res = fwsens.simulate(replay, speed_kmh=80, steer=STUDY, method=method, **options)
-    assert normalized_error(res.y, ref.y).max() < 5
+    assert normalized_error(res.coupled, ref.coupled).max() < 5
 
 
 # ---- sensitivities against independent derivatives -------------------------
@@ -186,7 +186,7 @@ def test_batch_equals_single(model, nominal):
                                    reduce=lambda c: c.sensitivities[:, -1].copy())
     for i in range(7):
         single = fwsens.simulate(model, P[i], speed_kmh=speeds[i], steer=STUDY, method="exact")
-        np.testing.assert_array_equal(batch.y[i], single.y)
+        np.testing.assert_array_equal(batch.coupled[i], single.coupled)
     np.testing.assert_array_equal(np.concatenate(chunks), batch.sensitivities[:, -1])
 
 

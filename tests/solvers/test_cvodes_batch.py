@@ -60,10 +60,10 @@ def test_batch_is_bit_identical_to_single_solves_on_1_and_2_threads(any_model, m
     P, speeds = vehicles(any_model, 7)
     one = fwsens.simulate_batch(any_model, P, speeds, maneuver, t, method=method, n_threads=1)
     two = fwsens.simulate_batch(any_model, P, speeds, maneuver, t, method=method, n_threads=2)
-    assert np.array_equal(one.y, two.y)
+    assert np.array_equal(one.coupled, two.coupled)
     ref = singles(any_model, P, speeds, maneuver, t, method)
     for i, r in enumerate(ref):
-        assert np.array_equal(one.y[i], r.y), f"row {i}"
+        assert np.array_equal(one.coupled[i], r.coupled), f"row {i}"
 
 
 @pytest.mark.parametrize("mode", ["coupled", "sens"])
@@ -120,7 +120,7 @@ def test_a_vehicle_over_its_step_budget_fails_alone(n_threads):
     good = [0, 1, 2, 4, 5, 6]
     ref = singles(model, P[good], speeds[good], DWELL, 5.0, "cvodes", max_steps=budget)
     for k, i in enumerate(good):
-        assert np.array_equal(out[i], ref[k].y), f"row {i}"
+        assert np.array_equal(out[i], ref[k].coupled), f"row {i}"
     with pytest.raises(fwsens.SolverError, match=f"max_steps = {budget} "):
         fwsens.simulate(model, P[3], speed_kmh=speeds[3], steer=DWELL, t=5.0, method="cvodes", max_steps=budget)
 
@@ -147,7 +147,7 @@ def test_blown_up_vehicles_fail_alone_and_are_all_listed(method):
     good = [0, 1, 3, 4, 6, 7]
     ref = singles(model, P[good], speeds[good], STEP, 3.0, method)
     for k, i in enumerate(good):
-        assert np.array_equal(outs[0][i], ref[k].y), f"row {i}"
+        assert np.array_equal(outs[0][i], ref[k].coupled), f"row {i}"
 
 
 def test_failed_row_is_named_in_the_whole_batch_with_reduce():

@@ -48,7 +48,7 @@ def test_repeated_simulate_is_bit_identical(model, method, nonlinear):
     runs = [fwsens.simulate(model, speed_kmh=80, steer=DWELL, t=5.0, method=method, nonlinear=nonlinear)
             for _ in range(3)]
     for r in runs[1:]:
-        assert np.array_equal(r.y, runs[0].y)
+        assert np.array_equal(r.coupled, runs[0].coupled)
         assert r.stats == runs[0].stats
 
 
@@ -106,7 +106,7 @@ def test_solver_equals_backend_and_writes_into_out(model):
         y, stats = s.solve(p.b, p.c, p.y0, out=out[k])
         assert np.shares_memory(y, out[k])
         assert stats["steps"] == res.stats["steps"] and stats["rhs_evals"] == res.stats["rhs_evals"]
-    assert np.array_equal(out, np.broadcast_to(res.y, out.shape))
+    assert np.array_equal(out, np.broadcast_to(res.coupled, out.shape))
 
 
 @pytest.mark.parametrize(
@@ -180,5 +180,5 @@ def test_backend_is_bit_identical_to_the_hand_driver(model, hand_driver, speed, 
     y, steps, rhs = hand_driver.solve(p.b, p.c, p.input_times, p.input_values, p.t, p.y0,
                                       rtol=res.stats["local_rtol"], atol=res.stats["local_atol"],
                                       max_order=max_order)
-    assert np.array_equal(res.y, y)
+    assert np.array_equal(res.coupled, y)
     assert (res.stats["steps"], res.stats["rhs_evals"]) == (steps, rhs)

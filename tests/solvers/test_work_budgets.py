@@ -76,10 +76,10 @@ def test_work_within_budget_at_delivered_accuracy(reference, maneuver, method, n
     assert res.stats["rhs_evals"] <= MARGIN * rhs, res.stats
     if steps is not None:
         assert res.stats["steps"] <= MARGIN * steps, res.stats
-    ref = reference(maneuver, speed).y
+    ref = reference(maneuver, speed).coupled
     # kinks and jumps (sine with dwell): error relative to each component's largest magnitude
     scale = np.abs(ref) if maneuver == "step" else np.abs(ref).max(axis=0)
-    e = np.abs(res.y - ref) / (ATOL + RTOL * scale)
+    e = np.abs(res.coupled - ref) / (ATOL + RTOL * scale)
     assert e.max() < 5, e.max()
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +28,7 @@ from fwsens.app.io.config import RunConfig, load_config
 from fwsens.app.io.outputs import atomic_directory, naming, text_table, write_parquet, write_table
 from fwsens.app.products import figures as plots
 from fwsens.app.products import tables as products
+from fwsens.errors import FwsensWarning
 from fwsens.model.core import Model, load_model
 from fwsens.model.inputs import StepSteer
 from fwsens.provenance import Provenance
@@ -84,9 +86,12 @@ def execute(cfg: RunConfig, progress: Progress | None = None) -> RunOutcome:
     unstable: list[float] = []
     warn: dict[float, list[str]] = {}
     step = isinstance(cfg.maneuver, StepSteer) and cfg.maneuver.t0 == 0 and cfg.maneuver.rate_deg_s is None
+    first = [f"[vehicle] {line}; results computed anyway" for line in model.implausible(cfg.params)]
     for v in cfg.speeds_kmh:
-        results[v] = simulate(model, cfg.params, speed_kmh=v, steer=cfg.maneuver, t=cfg.t_end, n_out=cfg.n_out,
-                              method=cfg.method, rtol=cfg.rtol, atol=cfg.atol)
+        with warnings.catch_warnings():  # what the API warns about (unstable, implausible), this command words
+            warnings.simplefilter("ignore", FwsensWarning)  # itself below, per speed and with the operating point
+            results[v] = simulate(model, cfg.params, speed_kmh=v, steer=cfg.maneuver, t=cfg.t_end, n_out=cfg.n_out,
+                                  method=cfg.method, rtol=cfg.rtol, atol=cfg.atol)
         warn[v] = []
         if model.linear:
             lam, where = stability(model, cfg.params, v), ""
@@ -106,15 +111,15 @@ def execute(cfg: RunConfig, progress: Progress | None = None) -> RunOutcome:
             progress(f"{v:g} km/h")
     ratings = {v: products.fmvss126_of(r) for v, r in results.items()}  # for metrics.csv and the summary
     metrics, skipped = products.metrics(results, step=step, skip=unstable, ratings=ratings)
-    warnings = tuple(w for v in results for w in warn.get(v, []) + skipped.get(v, []))
+    found = tuple(first + [w for v in results for w in warn.get(v, []) + skipped.get(v, [])])
     return RunOutcome(cfg, model, results,
                       states=products.states_table(results),
                       sensitivities=products.sensitivities_table(results),
                       rankings=products.rankings(results, cfg.design_variables),
                       metrics=metrics,
                       figures=tuple(_figure_specs(results, cfg.design_variables)),
-                      provenance=provenance(cfg, warnings),
-                      warnings=warnings, unstable=tuple(unstable),
+                      provenance=provenance(cfg, found),
+                      warnings=found, unstable=tuple(unstable),
                       outputs=products.outputs_table(results), ratings=ratings)
 
 

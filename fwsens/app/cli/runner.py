@@ -17,6 +17,7 @@ from typing import Any, NoReturn
 
 from fwsens.app.io import outputs
 from fwsens.app.io.config import shorten
+from fwsens.errors import FwsensWarning
 
 EXIT_USAGE = 2
 
@@ -73,6 +74,8 @@ def reported_warnings(method: str) -> Iterator[None]:
 
 def _meaning(w: warnings.WarningMessage, method: str) -> str:
     text = str(w.message).strip().split("\n")[0]
+    if issubclass(w.category, FwsensWarning):  # fwsens's own words, already for a user
+        return text
     floor = re.search(r"`(rtol|atol)` is too small\. Setting `\w+ = np\.maximum\(\w+, ([-+0-9.eE]+)\)`", text)
     if floor:
         name, value = floor.group(1), float(floor.group(2))

@@ -148,7 +148,7 @@ def timeseries_table(results: Mapping[float, Result]) -> pd.DataFrame:
     parts = []
     for v, r in results.items():
         cols = {"speed_kmh": np.full(len(r.t), v), "t": np.asarray(r.t, dtype=float)}
-        cols |= {name: r.y[:, k] for k, name in enumerate(model.coupled_names)}
+        cols |= {name: r.coupled[:, k] for k, name in enumerate(model.coupled_names)}
         parts.append(pd.DataFrame(cols))
     return pd.concat(parts, ignore_index=True)
 
@@ -207,7 +207,7 @@ def rankings(results: Mapping[float, Result], parameters: Sequence[str] | None =
 
 def final_values(result: Result, steady: np.ndarray | None) -> np.ndarray:
     """Final value of every coupled component: the steady state where known, else the last sample."""
-    return np.asarray(result.y[-1] if steady is None else steady, dtype=float)
+    return np.asarray(result.coupled[-1] if steady is None else steady, dtype=float)
 
 
 #: Accuracy of a history on the exact solution, relative to its own largest magnitude (rounding, with margin).
@@ -250,7 +250,7 @@ def events(results: Mapping[float, Result], steady: Mapping[float, np.ndarray] |
     for v, r in results.items():
         final = final_values(r, steady.get(v))
         sol = dense_solution(r)
-        y = sol.samples(r.t) if sol.exact else r.y
+        y = sol.samples(r.t) if sol.exact else r.coupled
         spline = sol.interpolant(r.t)
         for k, name in enumerate(r.model.coupled_names):
             x = y[:, k]

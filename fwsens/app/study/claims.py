@@ -142,7 +142,7 @@ class Evidence:
         return self.run.model.coupled_names.index(q)
 
     def history(self, q: str, v: float) -> np.ndarray:
-        return self.run.results[v].y[:, self.index(q)]
+        return self.run.results[v].coupled[:, self.index(q)]
 
     def accuracy(self, x: np.ndarray) -> float:
         """The accuracy the events use for a history (relative to its own peak; see :func:`fwsens.products.events`)."""

@@ -137,7 +137,7 @@ def run_study(
         results[float(v)] = res
         if model.linear and method != "exact":
             ref = simulate(model, params, speed_kmh=v, steer=steer, t=T_END, n_out=N_OUT, method="exact")
-            errors[float(v)] = float((np.abs(res.y - ref.y) / (atol + rtol * np.abs(ref.y))).max())
+            errors[float(v)] = float((np.abs(res.coupled - ref.coupled) / (atol + rtol * np.abs(ref.coupled))).max())
         ss = coupled_steady_state(model, res.params, v, steer.front_wheel_rad)
         if ss is not None:
             steady[float(v)] = ss

@@ -194,7 +194,7 @@ def test_tick_labels_in_the_units_power_of_ten():
 
 # ---- reference curves, notes, banners ----------------------------------------------------------------------------
 def test_reference_curves_are_drawn_dashed_with_one_legend_entry(runs):
-    shifted = {v: dataclasses.replace(r, y=r.y * 1.1) for v, r in runs.items()}
+    shifted = {v: dataclasses.replace(r, coupled=r.coupled * 1.1) for v, r in runs.items()}
     specs = products.figure_specs(runs, reference=shifted, flag="UNSTABLE: a test")
     spec = spec_of(specs, "beta")
     np.testing.assert_allclose(spec.reference["40 km/h"], 1.1 * spec.curves["40 km/h"][0], rtol=1e-12)

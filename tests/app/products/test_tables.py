@@ -150,7 +150,7 @@ def test_states_and_timeseries_tables(runs, model):
     np.testing.assert_array_equal(sel.value.to_numpy(), runs[40.0].state("beta"))
     ts = products.timeseries_table(runs)
     assert list(ts.columns) == ["speed_kmh", "t", *model.coupled_names]
-    np.testing.assert_array_equal(ts[ts.speed_kmh == 80.0].iloc[:, 2:].to_numpy(), runs[80.0].y)
+    np.testing.assert_array_equal(ts[ts.speed_kmh == 80.0].iloc[:, 2:].to_numpy(), runs[80.0].coupled)
 
 
 def test_rankings_of_selected_design_variables(runs):

@@ -98,7 +98,7 @@ def test_timeseries_columns_and_values(out, model):
     assert len(rows) == 6 * 301
     sel = [r for r in rows if float(r["speed_kmh"]) == 60.0]
     y = np.array([[float(r[c]) for c in cols[2:]] for r in sel])
-    ref = fwsens.simulate(model, speed_kmh=60, steer=STUDY, method="exact").y
+    ref = fwsens.simulate(model, speed_kmh=60, steer=STUDY, method="exact").coupled
     assert (np.abs(y - ref) / (ATOL + RTOL * np.abs(ref))).max() < 5
 
 
@@ -132,7 +132,7 @@ def test_rankings_recomputed(out, model, nominal, speed, state, criterion):
 
 
 def _exact_at(model, speed, times):
-    return fwsens.simulate(model, speed_kmh=speed, steer=STUDY, t=np.array([0.0, *times]), method="exact").y[1:]
+    return fwsens.simulate(model, speed_kmh=speed, steer=STUDY, t=np.array([0.0, *times]), method="exact").coupled[1:]
 
 
 def test_every_zero_point_is_a_root_of_the_exact_solution(out, model):
