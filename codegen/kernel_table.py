@@ -80,8 +80,10 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
     KernelFunction("f_bu", ("n_b", "n_z", "n_u"), "n_z",
                    "d f_b[:, j]/du of the sensitivity equations per design variable j (dB/db_j as derived)",
                    lambda d: _f_b_used_by(d, d.u), linear_only=True),
-    KernelFunction("rhs_u", ("n_y", "n_u"), "n_y", "input matrix d rhs/du of the coupled system",
-                   lambda d: _rowmajor(d.coupled.jacobian(d.u)) if d.u else [], linear_only=True),
+    KernelFunction("rhs_u", ("n_y", "n_u"), "n_y",
+                   "input matrix d rhs/du of the coupled system (at an equilibrium with its sensitivities: the "
+                   "total dB/db of a nonlinear model's linearisation, fwsens.analysis.linear.linearised)",
+                   lambda d: _rowmajor(d.coupled.jacobian(d.u)) if d.u else []),
     KernelFunction("out", ("n_o",), "n_z", "the model's outputs g(z, b, u; c) (slip angles, lateral acceleration)",
                    lambda d: list(d.g)),
     KernelFunction("out_z", ("n_o", "n_z"), "n_z", "dg/dz: with S, the outputs' sensitivities g_z S + g_b",

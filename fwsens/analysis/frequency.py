@@ -9,6 +9,11 @@ lateral acceleration ``a_y = V (beta' + r)``):
 with ``dA/db_j``, ``dB/db_j`` read off the generated ``f_b`` kernel (for a linear
 model ``f_b(z, u) = dA/db z + dB/db u``). Magnitude and phase sensitivities
 follow from ``d|G|/db = Re(conj(G) dG/db) / |G|`` and ``dphase/db = Im(dG/db / G)``.
+
+A nonlinear model is linearised at its straight-running equilibrium (steer 0) at each speed
+(:func:`fwsens.analysis.linear.linearised`): its transfer functions are those of small steering
+inputs about straight running, with the total derivatives of the linearisation; the response says
+so (``FrequencyResponse.operating_point``, and a line in the products' provenance).
 """
 
 from __future__ import annotations
@@ -21,11 +26,15 @@ import pandas as pd
 from numpy.typing import ArrayLike
 
 from fwsens import _display
-from fwsens.analysis.linear import from_model
+from fwsens.analysis.linear import LinearSystem, from_model
 from fwsens.model.core import Model, ParamsLike
 from fwsens.provenance import Provenance
 from fwsens.units import kmh_to_ms
 
+#: What the response of a nonlinear model is (the CLI prints it, the provenance carries it).
+LINEARISED = ("{model} is nonlinear: these are the transfer functions of its linearisation at straight running "
+              "(the equilibrium at steer 0, at each speed), for small steering inputs about it; the derivatives are "
+              "those of the linearisation, with its equilibrium's dependence on the design variables")
 OUTPUTS = ("beta", "r", "a_y")
 OUTPUT_UNITS = {"beta": "rad/rad", "r": "1/s", "a_y": "m/s^2/rad"}
 
@@ -41,6 +50,8 @@ class FrequencyResponse:
     dG: np.ndarray
     #: each output's unit per rad of the input (:func:`response_outputs`)
     units: dict[str, str] = field(default_factory=dict)
+    #: None for a linear model; for a nonlinear one the equilibrium (states, steer 0) it is linearised at
+    operating_point: tuple[float, ...] | None = None
 
     @property
     def magnitude(self) -> np.ndarray:
@@ -111,7 +122,11 @@ def system_matrices(model: Model, params: ParamsLike, speed_kmh: float):  # noqa
     if len(model.inputs) != 1:
         raise ValueError(f"model {model.name}: the frequency response needs a single steer input, the model has "
                          f"{len(model.inputs)}")
-    sys = from_model(model, params, speed_kmh, "the frequency response")
+    return _matrices(model, from_model(model, params, speed_kmh, "the frequency response", linearise=True),
+                     speed_kmh)
+
+
+def _matrices(model: Model, sys: LinearSystem, speed_kmh: float):  # noqa: ANN202
     A, B, dA, dB = sys.A, sys.B, sys.dA, sys.dB
     nz, nb = model.n_z, model.n_b
     if list(response_outputs(model)) != list(OUTPUTS):  # every state, as it is
@@ -148,7 +163,11 @@ def frequency_response(model: Model, params: ParamsLike, speed_kmh: float, omega
     w = np.asarray(omega, dtype=float).ravel()
     if w.size == 0 or not np.all(np.isfinite(w)) or np.any(w < 0):
         raise ValueError("omega: accepted a non-empty array of finite frequencies >= 0 rad/s")
-    A, B, C, D, dA, dB, dC, dD = system_matrices(model, params, speed_kmh)
+    if len(model.inputs) != 1:
+        raise ValueError(f"model {model.name}: the frequency response needs a single steer input, the model has "
+                         f"{len(model.inputs)}")
+    sys = from_model(model, params, speed_kmh, "the frequency response", linearise=True)
+    A, B, C, D, dA, dB, dC, dD = _matrices(model, sys, speed_kmh)
     nz, n_out = A.shape[0], C.shape[0]
     eye = np.eye(nz)
     G = np.empty((len(w), n_out), dtype=complex)
@@ -162,7 +181,8 @@ def frequency_response(model: Model, params: ParamsLike, speed_kmh: float, omega
         RX = np.linalg.solve(M[None], rhs)  # (n_b, n_z, 1)
         dG[k] = (np.einsum("oa,jac->joc", C, RX) + np.einsum("joa,ac->joc", dC, X) + dD)[:, :, 0].T
     units = response_outputs(model)
-    return FrequencyResponse(w, tuple(units), model.parameter_names, G, dG, units)
+    at = None if sys.operating_point is None else tuple(float(x) for x in sys.operating_point)
+    return FrequencyResponse(w, tuple(units), model.parameter_names, G, dG, units, at)
 
 
 @dataclass(frozen=True)
@@ -349,5 +369,6 @@ def frequency_products(model: Model, params: ParamsLike, speeds_kmh: Sequence[fl
     resonance = pd.DataFrame(res_rows, columns=["speed_kmh", "peak_omega", "peak_gain", "bandwidth", "parameter",
                                                 "d_peak_omega", "d_peak_gain", "d_bandwidth"])
     provenance = Provenance(f"fwsens frequency response of {model.name}: per rad of front wheel angle; SI units; "
-                            "phase in rad; d_* are derivatives with respect to each design variable")
+                            "phase in rad; d_* are derivatives with respect to each design variable"
+                            + ("" if model.linear else f"; {LINEARISED.format(model=model.name)}"))
     return FrequencyProducts(model.name, responses, pd.concat(tables, ignore_index=True), resonance, provenance)

@@ -213,8 +213,6 @@ def test_freq_takes_a_model_file_and_gives_its_closed_form(tmp_path, cache):
         np.testing.assert_allclose(rows.d_magnitude, np.real(np.conj(G) * dG) / np.abs(G), rtol=1e-9, atol=1e-12)
     res = pd.read_csv(tmp_path / "fq" / "resonance.csv", comment="#")
     assert res.peak_omega.isna().all() and res.bandwidth.to_numpy() == pytest.approx(1 / tau, rel=1e-9)
-    rc, _, err = _cli("freq", "--model", "bicycle_nonlinear", "--out", str(tmp_path / "nl"))
-    assert rc == 2 and "is nonlinear; fwsens freq needs a linear model" in err and not (tmp_path / "nl").exists()
     rc, _, err = _cli("freq", "--model", "tank", "--out", str(tmp_path / "nl"))
     assert rc == 2 and "--model 'tank' is unknown; accepted a shipped model" in err
 

@@ -1,14 +1,16 @@
-"""``fwsens freq``: Bode figures, ``frequency.csv`` and ``resonance.csv`` of a linear model."""
+"""``fwsens freq``: Bode figures, ``frequency.csv`` and ``resonance.csv`` of a linear model, or of a nonlinear
+model's linearisation at straight running."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from fwsens._validation import Interval
-from fwsens.analysis.frequency import RESONANCE_NOTE, FrequencyProducts, frequency_products
+from fwsens.analysis.frequency import LINEARISED, RESONANCE_NOTE, FrequencyProducts, frequency_products
 from fwsens.app.cli.runner import out_path, reported_warnings
 from fwsens.app.io.config import preset_values
 from fwsens.app.io.outputs import atomic_directory, write_table
@@ -24,9 +26,8 @@ def cmd_freq(args: argparse.Namespace) -> int:
         raise ValueError(f"--model {name!r} is unknown; accepted a shipped model ({', '.join(available_models())}),"
                          f" a model file in --models DIR{mine}, or the path of a model file my_model.py")
     model = load_model(name)
-    if not model.linear:
-        raise ValueError(f"--model {name}: {model.name} is nonlinear; fwsens freq needs a linear model (the "
-                         "transfer function of a linearisation is not offered yet)")
+    if not model.linear and not args.quiet:
+        print(f"fwsens freq: {LINEARISED.format(model=model.name)}", file=sys.stderr)
     params = preset_values(args.preset, model.parameter_names, "--preset") if args.preset else None
     model.speed_range.check_array(args.speeds, "--speeds")
     repeated = [v for k, v in enumerate(args.speeds) if v in args.speeds[:k]]

@@ -131,10 +131,12 @@ def parser() -> argparse.ArgumentParser:
     config_command(sub, "optimize", help="design optimisation from a configuration file", description=OPTIMIZE_HELP,
                    config="TOML configuration file (the example above)", quiet="no summary line (default: print it)",
                    formatter_class=argparse.RawDescriptionHelpFormatter)
-    fq = sub.add_parser("freq", help="frequency response and its sensitivities (linear models)",
-                        description="Bode figures, frequency.csv and resonance.csv of a linear model.")
+    fq = sub.add_parser("freq", help="frequency response and its sensitivities",
+                        description="Bode figures, frequency.csv and resonance.csv of a linear model, or of a "
+                                    "nonlinear model's linearisation at straight running (the equilibrium at steer 0, "
+                                    "at each speed; the command says so).")
     fq.add_argument("--model", default="bicycle_fws", metavar="MODEL",
-                    help="a linear model: a shipped one (fwsens models), one of your model files in --models DIR, "
+                    help="a model: a shipped one (fwsens models), one of your model files in --models DIR, "
                          "or the path of a model file my_model.py (default: %(default)s)")
     fq.add_argument("--preset", help="vehicle preset, see fwsens presets (default: the model's nominal values)")
     fq.add_argument("--speeds", nargs="+", type=float, default=[40.0, 80.0, 120.0], metavar="KMH",
@@ -152,7 +154,9 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true", help="print JSON instead of text (default: text)")
     v.add_argument("--all", action="store_true", help="every entry, not only the misprints (default: misprints)")
     latex = sub.add_parser("latex", help="print the model equations as LaTeX",
-                           description="Eq. (3), A, every f_b column and the sensitivity equations as LaTeX.")
+                           description="A model's state equations, A, every f_b column and the sensitivity "
+                                       "equations as LaTeX (for the study's model: its Eq. (3), Eq. (8) and Appendix)."
+                           )
     latex.add_argument("model", nargs="?", default="bicycle_fws",
                        help="a shipped model (fwsens models lists them), a model file my_model.py or the name of "
                             "one in --models / $FWSENS_MODELS (default: %(default)s)")

@@ -109,10 +109,10 @@ OPTIMIZE_EXAMPLE = """\
     dir = "out-optimize"
     formats = ["csv", "png"]            # csv is always written; figures png | svg | pdf
 
-An objective table: ``kind = "rms" | "tracking" | "final" | "metric"`` with ``state`` (default beta,
-r for tracking), ``weight``; a metric's ``name``, ``target`` or ``square``; a tracking term's
-``reference`` (design variables of a reference vehicle of the same model, ``preset`` allowed, or
-of ``reference_model``) or ``reference_times`` / ``reference_values`` (the state in SI units).
+An objective table: kind = "rms" | "tracking" | "final" | "metric" with state (default beta,
+r for tracking), weight; a metric's name, target or square; a tracking term's
+reference (design variables of a reference vehicle of the same model, preset allowed, or
+of reference_model) or reference_times / reference_values (the state in SI units).
 """
 
 def _with_example(head: str, example: str, tail: str = "") -> str:

@@ -161,3 +161,31 @@ def test_a_reader_that_leaves_early_is_not_an_error():
     os.close(w)
     assert proc.returncode == 141, proc.stderr
     assert proc.stderr == ""
+
+
+def _parsers(parser: argparse.ArgumentParser, prog: str = "fwsens"):
+    yield prog, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _parsers(sub, f"{prog} {name}")
+
+
+def test_help_is_plain_text_without_rest_markup():
+    """What --help prints is read in a terminal: no ``literal`` quotes, no :role:`x` (issue 26: the first line of
+    fwsens --help showed ``fwsens``)."""
+    for prog, parser in _parsers(cli.parser()):
+        texts = [parser.format_help()] + [a.help or "" for a in parser._actions]
+        for text in texts:
+            assert "``" not in text and not any(f":{r}:`" in text for r in ("func", "mod", "class", "doc", "data")), \
+                (prog, text[:200])
+
+
+def test_presets_name_sources_a_user_can_read():
+    """No source is a file of the repository's shared folder, which no user has (issue 26: shared/study.md)."""
+    from fwsens.app.io.config import load_presets
+
+    for name, preset in load_presets().items():
+        assert "shared/" not in preset["source"], name
+    assert "Time-domain state sensitivity analysis of a front-wheel-steering vehicle" in \
+        load_presets()["study"]["source"]
