@@ -70,10 +70,15 @@ def test_params_must_be_real_numbers(model, params, match):
     one_line_value_error(lambda: fwsens.simulate(model, params, speed_kmh=80, steer=STUDY, method="exact"), match)
 
 
-@pytest.mark.parametrize("speed", [True, np.bool_(True), 80j, [80], {"v": 80}, None, 10 ** 400])
+@pytest.mark.parametrize("speed", [True, np.bool_(True), 80j, [80], {"v": 80}, 10 ** 400])
 def test_speed_must_be_a_real_number(model, speed):
     one_line_value_error(lambda: fwsens.simulate(model, speed_kmh=speed, steer=STUDY, method="exact"),
                          r"^speed_kmh = .* is (not a number|out of range); accepted \(0, 540\] km/h$")
+
+
+def test_no_speed_is_one_line_naming_both_keywords(model):
+    one_line_value_error(lambda: fwsens.simulate(model, speed_kmh=None, steer=STUDY, method="exact"),
+                         r"^give the speed once, as speed_kmh= \(km/h\) or V_mps= \(m/s\); got neither$")
 
 
 @pytest.mark.parametrize("t", [[0, 1j], [0.0, 1.0 + 0j], [0, True], {"end": 3}, [[0, 1], [2]]],

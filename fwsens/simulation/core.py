@@ -360,14 +360,15 @@ def simulate(
     >>> res.sensitivities.shape
     (301, 2, 6)
     """
-    if isinstance(t, (tuple, list)) and len(t) == 2:
-        warnings.warn(f"t = {show(t)} gives outputs at these two times only; for a span with outputs between, pass "
-                      f"t_span={show(t)} as for scipy's solve_ivp, the end time (t={t[1]!r}, n_out=...) or an array "
-                      "of output times", TimeSpanWarning, stacklevel=2)
+    pair = t if isinstance(t, (tuple, list)) and len(t) == 2 else None
     t = output_times(t, t_span, t_eval, n_out)
     speed_kmh = _speed_kmh(speed_kmh, V_mps)
     req = _validate(model, params, speed_kmh, steer, t, n_out=n_out, z0=z0, rtol=rtol, atol=atol, method=method,
                     options=options, variant=variant, batch=False)
+    if pair is not None and req.problem.t[0] == 0:  # two valid times from 0: perhaps meant as a span
+        warnings.warn(f"t = {show(pair)} gives outputs at these two times only; for a span with outputs between, "
+                      f"pass t_span={show(pair)} as for scipy's solve_ivp, the end time (t={pair[1]!r}, n_out=...) or "
+                      "an array of output times", TimeSpanWarning, stacklevel=2)
     _warn_if_unstable(req)
     sol = req.backend.solve(req.problem)
     p = req.problem

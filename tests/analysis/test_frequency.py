@@ -91,9 +91,11 @@ def test_bad_input(model, kwargs, match):
         frequency_response(model, None, args["speed_kmh"], args["omega"])
 
 
-def test_nonlinear_model_refused():
-    with pytest.raises(ValueError, match="needs a linear model"):
-        frequency_response(fwsens.load_model("bicycle_nonlinear"), None, 80, [1.0])
+def test_nonlinear_model_is_linearised_at_straight_running():
+    """(tests/analysis/test_linearisation.py checks the linearisation against independent computations)"""
+    fr = frequency_response(fwsens.load_model("bicycle_nonlinear"), None, 80, [1.0])
+    assert fr.operating_point == (0.0, 0.0) and np.all(np.isfinite(fr.dG))
+    assert frequency_response(fwsens.load_model("bicycle_fws"), None, 80, [1.0]).operating_point is None
 
 
 def test_freq_cli_writes_tables_and_bode(tmp_path):

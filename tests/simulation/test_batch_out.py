@@ -32,7 +32,8 @@ def test_out_receives_the_batch_bit_for_bit(model, vehicles):
     np.testing.assert_array_equal(out, ref.coupled)
     # reused for other vehicles: nothing of the first batch is left
     res2 = fwsens.simulate_batch(model, P[::-1].copy(), v[::-1].copy(), SINE, out=out)
-    np.testing.assert_array_equal(res2.coupled, fwsens.simulate_batch(model, P[::-1].copy(), v[::-1].copy(), SINE).coupled)
+    again = fwsens.simulate_batch(model, P[::-1].copy(), v[::-1].copy(), SINE)
+    np.testing.assert_array_equal(res2.coupled, again.coupled)
 
 
 def test_threads_batch_and_single_solves_agree_to_the_last_bit(model, vehicles):

@@ -69,7 +69,8 @@ def test_the_speed_keywords_are_the_same_on_model_and_simulate(model):
     assert mps.speed_kmh == 72.0
     np.testing.assert_array_equal(model.A(speed_kmh=72), model.A(V_mps=20.0))
     for kwargs, word in [({"speed_kmh": 72, "V_mps": 20.0}, "both"), ({}, "neither")]:
-        with pytest.raises(ValueError, match=rf"give the speed once, as speed_kmh= \(km/h\) or V_mps= \(m/s\); got {word}"):
+        with pytest.raises(ValueError,
+                           match=rf"give the speed once, as speed_kmh= \(km/h\) or V_mps= \(m/s\); got {word}"):
             fwsens.simulate(model, steer=STEER, **kwargs)
     with pytest.raises(ValueError, match=r"V_mps = -1.0 is out of range; accepted \(0, inf\) m/s"):
         fwsens.simulate(model, V_mps=-1.0, steer=STEER)

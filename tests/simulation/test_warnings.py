@@ -30,7 +30,8 @@ def test_beyond_the_critical_speed_a_run_warns_with_its_growth_rate():
 
 
 def test_a_two_element_tuple_of_times_is_not_taken_silently_for_a_span():
-    with pytest.warns(TimeSpanWarning, match=r"outputs at these two times only; .* pass t_span=\(0, 2\) .* the end time \(t=2"):
+    with pytest.warns(TimeSpanWarning,
+                      match=r"outputs at these two times only; .* pass t_span=\(0, 2\) .* the end time \(t=2"):
         res = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), t=(0, 2), method="exact")
     assert list(res.t) == [0.0, 2.0]  # still what was asked
     with warnings.catch_warnings():

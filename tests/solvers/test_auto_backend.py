@@ -93,7 +93,8 @@ def test_auto_is_accepted_and_listed(model):
 def test_simulate_defaults_to_auto_and_records_the_backend(model):
     res = fwsens.simulate(model, speed_kmh=80, steer=STEER)
     assert res.method == res.stats["method"] == "exact"
-    np.testing.assert_array_equal(res.coupled, fwsens.simulate(model, speed_kmh=80, steer=STEER, method="exact").coupled)
+    exact = fwsens.simulate(model, speed_kmh=80, steer=STEER, method="exact")
+    np.testing.assert_array_equal(res.coupled, exact.coupled)
 
 
 @built

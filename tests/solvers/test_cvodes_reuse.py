@@ -106,7 +106,7 @@ def test_solver_equals_backend_and_writes_into_out(model):
         y, stats = s.solve(p.b, p.c, p.y0, out=out[k])
         assert np.shares_memory(y, out[k])
         assert stats["steps"] == res.stats["steps"] and stats["rhs_evals"] == res.stats["rhs_evals"]
-    assert np.array_equal(out, np.broadcast_to(res.coupled, out.shape))
+    assert np.array_equal(out, np.broadcast_to(res.y, out.shape))
 
 
 @pytest.mark.parametrize(

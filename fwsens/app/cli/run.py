@@ -111,15 +111,15 @@ def execute(cfg: RunConfig, progress: Progress | None = None) -> RunOutcome:
             progress(f"{v:g} km/h")
     ratings = {v: products.fmvss126_of(r) for v, r in results.items()}  # for metrics.csv and the summary
     metrics, skipped = products.metrics(results, step=step, skip=unstable, ratings=ratings)
-    found = tuple(first + [w for v in results for w in warn.get(v, []) + skipped.get(v, [])])
+    lines = tuple(first + [w for v in results for w in warn.get(v, []) + skipped.get(v, [])])
     return RunOutcome(cfg, model, results,
                       states=products.states_table(results),
                       sensitivities=products.sensitivities_table(results),
                       rankings=products.rankings(results, cfg.design_variables),
                       metrics=metrics,
                       figures=tuple(_figure_specs(results, cfg.design_variables)),
-                      provenance=provenance(cfg, found),
-                      warnings=found, unstable=tuple(unstable),
+                      provenance=provenance(cfg, lines),
+                      warnings=lines, unstable=tuple(unstable),
                       outputs=products.outputs_table(results), ratings=ratings)
 
 
