@@ -3,9 +3,13 @@ take (cgroup limits included); the checks that refuse a request larger than the 
 
 from __future__ import annotations
 
+import importlib.metadata
+import importlib.util
 import os
+import re
 
 from fwsens._validation import format_bytes
+from fwsens.errors import MissingDependencyError
 
 
 def usable_cpus() -> int:
@@ -56,3 +60,25 @@ def check_memory(nbytes: int, what: str, hint: str) -> None:
     if avail is not None and nbytes > avail:
         raise ValueError(f"{what} needs {format_bytes(nbytes)}, more than the {format_bytes(avail)} of memory "
                          f"available; {hint}")
+
+
+def extra_requirements(extra: str, fallback: list[str]) -> list[str]:
+    """The requirements of fwsens's extra ``extra`` as installed (e.g. ``sympy>=1.12``): a command built from them
+    works for a wheel, an sdist or a checkout alike, with no package index that knows fwsens (``fallback``: a
+    checkout on sys.path that is not installed)."""
+    try:
+        reqs = importlib.metadata.requires("fwsens") or []
+    except importlib.metadata.PackageNotFoundError:
+        reqs = []
+    found = [r.split(";")[0].strip() for r in reqs if re.search(rf"""extra\s*==\s*["']{re.escape(extra)}["']""", r)]
+    return found or fallback
+
+
+def require_extra(extra: str, modules: tuple[str, ...], task: str, fallback: list[str]) -> None:
+    """A :class:`~fwsens.errors.MissingDependencyError` (one line, the CLI's exit 2) naming the ``pip install``
+    command of the extra's requirements if one of ``modules`` is not installed."""
+    missing = [name for name in modules if importlib.util.find_spec(name) is None]
+    if missing:
+        command = "pip install " + " ".join(f'"{r}"' for r in extra_requirements(extra, fallback))
+        raise MissingDependencyError(f"{task} needs {' and '.join(missing)} (not installed); install "
+                                     f"{'them' if len(missing) > 1 else 'it'} with `{command}`")

@@ -9,8 +9,9 @@ class ModelBuildError(RuntimeError):
     """A generated model cannot be used as compiled (stale or missing build)."""
 
 
-class MissingDependencyError(ModelBuildError):
-    """What the task needs is not installed; the message names the command that installs it (the CLI: exit 2)."""
+class MissingDependencyError(ModelBuildError, ImportError):
+    """What the task needs is not installed; the message names the command that installs it (the CLI: exit 2).
+    An ImportError too, as the failed import it stands for."""
 
 
 class FwsensWarning(UserWarning):

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from fwsens import _core, _display
+from fwsens._resources import require_extra
 from fwsens._validation import Choice, Integer, Interval, check_keys, show
 from fwsens.model.core import Model, ParamsLike
 from fwsens.model.inputs import Maneuver, evaluate_table
@@ -153,6 +154,10 @@ def unstable_samples(model: Model, P: np.ndarray, speed_kmh: float) -> np.ndarra
     return np.linalg.eigvals(A).real.max(axis=1) >= 0
 
 
+def _require_salib() -> None:
+    require_extra("global", ("SALib",), "global sensitivity (Sobol, Morris)", ["SALib>=1.4"])
+
+
 def _check_groups(prob: dict[str, Any], what: str) -> None:
     """Refuse SALib groups that join variables: the estimator units (which unstable='exclude' drops) would be of
     the groups' size. (SALib's Morris sampler writes one group per variable into the problem: that is fine.)"""
@@ -250,10 +255,12 @@ class Indices:
         Raises
         ------
         ImportError
-            If SALib is not installed (the ``[global]`` extra).
+            If SALib is not installed (the ``[global]`` extra): :class:`fwsens.errors.MissingDependencyError`,
+            naming the command that installs it.
         """
         if self.salib is not None:
             return self.salib
+        _require_salib()
         from SALib.util.results import ResultDict
 
         out = ResultDict({k: np.asarray(v) for k, v in self.values.items()})
@@ -346,8 +353,10 @@ def sobol(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneuv
     ValueError
         If a count, the seed or ``quantity`` is invalid.
     ImportError
-        If SALib is not installed (the ``[global]`` extra).
+        If SALib is not installed (the ``[global]`` extra): :class:`fwsens.errors.MissingDependencyError`,
+        naming the command that installs it.
     """
+    _require_salib()
     from SALib.analyze import sobol as analyze
     from SALib.sample import sobol as sample
 
@@ -383,8 +392,10 @@ def morris(model: Model, prob: dict[str, Any], *, speed_kmh: float, steer: Maneu
     ValueError
         If a count, the seed or ``quantity`` is invalid.
     ImportError
-        If SALib is not installed (the ``[global]`` extra).
+        If SALib is not installed (the ``[global]`` extra): :class:`fwsens.errors.MissingDependencyError`,
+        naming the command that installs it.
     """
+    _require_salib()
     from SALib.analyze import morris as analyze
     from SALib.sample import morris as sample
 

@@ -23,7 +23,6 @@ import importlib.metadata
 import importlib.util
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -34,7 +33,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from fwsens.errors import MissingDependencyError, ModelBuildError
+from fwsens._resources import extra_requirements, require_extra
+from fwsens.errors import ModelBuildError
 
 #: Marker of a complete cache entry (written last, before the atomic rename).
 COMPLETE = "build.json"
@@ -49,25 +49,16 @@ def cache_root() -> Path:
 
 
 def codegen_requirements() -> list[str]:
-    """The requirements of the ``codegen`` extra as installed (``sympy>=1.12``, ``jinja2>=3.1``): a command
-    built from them works for a wheel, an sdist or a checkout alike, with no package index that knows fwsens."""
-    try:
-        reqs = importlib.metadata.requires("fwsens") or []
-    except importlib.metadata.PackageNotFoundError:  # a checkout on sys.path, not installed
-        reqs = []
-    found = [r.split(";")[0].strip() for r in reqs if re.search(r"""extra\s*==\s*["']codegen["']""", r)]
-    return found or ["sympy>=1.12", "jinja2>=3.1"]
+    """The requirements of the ``codegen`` extra as installed (``sympy>=1.12``, ``jinja2>=3.1``)."""
+    return extra_requirements("codegen", ["sympy>=1.12", "jinja2>=3.1"])
 
 
 def _codegen(generate: bool = True) -> ModuleType:
     """The build-time generator: ``fwsens.codegen`` when installed, ``codegen`` in a checkout. With ``generate``
     its dependencies (sympy, jinja2) are checked first, so that a missing one is one line naming the command that
     installs it; without (hashing a model file: the standard library only) they need not be there."""
-    missing = [name for name in ("sympy", "jinja2") if generate and importlib.util.find_spec(name) is None]
-    if missing:
-        command = "pip install " + " ".join(f'"{r}"' for r in codegen_requirements())
-        raise MissingDependencyError(f"building a model needs {' and '.join(missing)} (not installed); install "
-                                     f"them with `{command}`")
+    if generate:
+        require_extra("codegen", ("sympy", "jinja2"), "building a model", codegen_requirements())
     try:  # deferred: the generator imports sympy and jinja2 (seconds), which only a model build needs
         import fwsens.codegen as codegen
     except ImportError:

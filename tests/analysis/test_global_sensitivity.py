@@ -224,3 +224,21 @@ def test_sobol_of_a_state_that_is_not_column_one():
     a = gs.sobol(model, prob, speed_kmh=60, steer=StepSteer(20, 16), t=2.0, quantity="alpha_r_final", n_base=64)
     assert a.quantity == "alpha_r_final" and a.evaluations == 64 * (2 * model.n_b + 2)
     assert np.isfinite(a.values["S1"]).all()
+
+
+def test_without_salib_one_line_names_the_command(monkeypatch):
+    """A wheel installed without the [global] extra: the command that installs SALib, not a traceback."""
+    import importlib.util
+
+    from fwsens.errors import MissingDependencyError
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "SALib" else real(name, *a))
+    model = fwsens.load_model("bicycle_fws")
+    prob = gs.problem(model)
+    for run in (gs.sobol, gs.morris):
+        with pytest.raises(MissingDependencyError, match=r'global sensitivity \(Sobol, Morris\) needs SALib \(not '
+                                                         r'installed\); install it with `pip install "SALib>=1\.4"`'):
+            run(model, prob, speed_kmh=80, steer=StepSteer(), n_base=8) if run is gs.sobol else \
+                run(model, prob, speed_kmh=80, steer=StepSteer())
+    assert issubclass(MissingDependencyError, ImportError)
