@@ -157,8 +157,18 @@ def real_array(values: Any, what: str, *, accepted: str, shape: str | None = Non
     return out
 
 
-def _bound(x: float) -> str:
-    return "inf" if x == math.inf else "-inf" if x == -math.inf else f"{x:g}"
+def _bound(x: float, inside: Callable[[float], bool] | None = None) -> str:
+    """A bound in at most 6 significant digits where that is exact or shows a value ``inside`` accepts (a lower
+    bound rounded up, an upper one down); more digits where 6 would show a refused value (0.001 for a lower
+    bound of 0.001000003)."""
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    for digits in (6, 9, 12, 17):
+        text = f"{x:.{digits}g}"
+        v = float(text)
+        if v == x or (inside is not None and inside(v)):
+            return text
+    return repr(float(x))
 
 
 @dataclass(frozen=True)
@@ -199,7 +209,7 @@ class Interval:
     def __str__(self) -> str:
         left = "(" if self.lower_open or math.isinf(self.lower) else "["
         right = ")" if self.upper_open or math.isinf(self.upper) else "]"
-        text = f"{left}{_bound(self.lower)}, {_bound(self.upper)}{right}"
+        text = f"{left}{_bound(self.lower, self.contains)}, {_bound(self.upper, self.contains)}{right}"
         return f"{text} {self.unit}" if self.unit else text
 
     def contains(self, value: float) -> bool:

@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import fwsens
 from fwsens import _resources, _validation
@@ -294,3 +296,22 @@ def test_cli_bad_input_exits_2_naming_the_flag(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err
     assert err.startswith(f"fwsens: error: {message}") and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+@given(st.floats(1e-300, 1e300), st.floats(1e-300, 1e300))
+def test_an_interval_never_shows_a_bound_it_refuses(a, b):
+    """The bounds a message prints are accepted by the interval (issue 27: 'sample_dt = 0.001 is out of range;
+    accepted [0.001, 0.5] s', its computed bound 0.001000003 printed as 0.001)."""
+    lo, hi = min(a, b), max(a, b)
+    iv = Interval(lo, hi, lower_open=False, upper_open=False)
+    shown_lo, shown_hi = (float(x) for x in str(iv)[1:-1].split(", "))
+    assert iv.contains(shown_lo) and iv.contains(shown_hi)
+
+
+def test_a_sine_of_a_million_samples_accepts_the_round_sample_step_it_names():
+    from fwsens.model.inputs import MAX_SAMPLES, SineSteer
+
+    steer = SineSteer(37.5, ratio=15, frequency_hz=0.5, cycles=500, sample_dt=1e-3)  # 1000 s at 1 ms
+    assert len(steer.table()[0]) <= MAX_SAMPLES + 3
+    with pytest.raises(ValueError, match=r"sample_dt = 0.00099999 is out of range; accepted \[0.001, 0.5\] s"):
+        SineSteer(37.5, ratio=15, frequency_hz=0.5, cycles=500, sample_dt=0.99999e-3)

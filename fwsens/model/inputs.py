@@ -121,7 +121,7 @@ def _check_field(obj: object, name: str, interval: Interval, note: str = "") -> 
 def _check_sampling(obj: Any, duration: float, frequency_hz: float) -> None:
     """sample_dt: at most a quarter period (the sine must be resolved) and at most MAX_SAMPLES samples."""
     quarter = 0.25 / frequency_hz
-    finest = duration / (MAX_SAMPLES - 3)  # 3: the lattice points bracketing t0 and the end
+    finest = duration / MAX_SAMPLES  # MAX_SAMPLES intervals (plus the lattice points bracketing t0 and the end)
     note = f"a quarter period at frequency_hz = {frequency_hz:g} at most, {MAX_SAMPLES} samples at most"
     dt = _check_field(obj, "sample_dt", Interval(finest, quarter, lower_open=False, upper_open=False, unit="s"), note)
     # the lattice m * sample_dt must be representable where the input ends: its times one ulp apart

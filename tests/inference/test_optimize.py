@@ -518,8 +518,9 @@ def test_cli_warns_of_a_violated_constraint(tmp_path, capsys):
     # provenance of every file, and summary.md does not call the point first-order optimal
     bad = write_config(tmp_path, example_with("yaw_rate_gain = { lower = 3.0 }", "yaw_rate_gain = { lower = 50.0 }"))
     out = tmp_path / "out"
-    assert cli.main(["optimize", str(bad), "--out", str(out), "--quiet"]) == 0
+    assert cli.main(["optimize", str(bad), "--out", str(out), "--quiet"]) == 3  # not an optimum: scripts see it
     err = capsys.readouterr().err
+    assert "fwsens optimize: not an optimum (exit status 3); the files hold the last point" in err
     line = next(w for w in err.splitlines() if "constraint violated" in w)
     assert line.startswith("fwsens: warning: constraint violated")
     assert "worst yaw_rate_gain lower at 40 km/h" in line and "slack -42.09" in line

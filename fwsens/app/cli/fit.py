@@ -30,7 +30,7 @@ import tomli_w
 
 import fwsens
 from fwsens._validation import Choice, Integer, Interval, Text
-from fwsens.app.cli.runner import out_path, reported_warnings
+from fwsens.app.cli.runner import EXIT_NOT_CONVERGED, out_path, reported_warnings
 from fwsens.app.io.config import ConfigError, Section, maneuver_of, model_of, output_of, read_toml, vehicle_of
 from fwsens.app.io.outputs import atomic_directory, markdown_table, naming, write_table
 from fwsens.inference import identify, measurements
@@ -634,4 +634,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         Console().print(table)
         print(f"fwsens fit: wrote {len(files)} files to {out_dir}/ in {time.perf_counter() - t0:.1f} s "
               f"({fit.solves} model solves)")
+    if not fit.success:
+        print(f"fwsens fit: the fit did not converge (exit status {EXIT_NOT_CONVERGED}): {fit.message}",
+              file=sys.stderr)
+        return EXIT_NOT_CONVERGED
     return 0

@@ -24,6 +24,7 @@ import contextlib
 import importlib
 import os
 import sys
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -36,6 +37,7 @@ if "numpy" not in sys.modules:
 # below: numpy and the configuration readers only (no scipy, pandas or matplotlib), so that `fwsens --help` is fast
 from fwsens.app.cli.runner import (  # noqa: E402 (after the thread setting, before numpy loads)
     EXIT_SIGNAL_BASE,
+    EXIT_STATUS_HELP,
     FIGURE_FORMATS,
     METHOD_CHOICES,
     ArgumentParser,
@@ -81,7 +83,7 @@ def command(name: str):  # noqa: ANN201 (a command function: Namespace -> int)
 def parser() -> argparse.ArgumentParser:
     """The argument parser (imports neither scipy nor matplotlib: ``fwsens --help`` is fast)."""
     p = ArgumentParser(prog="fwsens", description=__doc__.split("\n\n")[0],
-                        epilog=__doc__.split("Examples\n--------\n")[1],
+                        epilog=__doc__.split("Examples\n--------\n")[1] + "\n" + textwrap.fill(EXIT_STATUS_HELP, 79),
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"fwsens {version_text()}",
                    help="print the version of fwsens and exit")

@@ -21,6 +21,7 @@ import numpy as np
 import fwsens
 from fwsens._validation import Choice, Integer, Interval, check_bool
 from fwsens.analysis import metrics, validity
+from fwsens.app.cli.runner import EXIT_NOT_OPTIMUM
 from fwsens.app.io.config import (
     MAX_N_OUT,
     MAX_SAMPLES,
@@ -530,7 +531,8 @@ def summary_markdown(cfg: OptimizeConfig, res: OptimizationResult, prov: Provena
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
-    """``fwsens optimize CONFIG``: validate, optimise, write the output directory atomically; 0 on success.
+    """``fwsens optimize CONFIG``: validate, optimise, write the output directory atomically; 0 for an optimum,
+    :data:`~fwsens.app.cli.runner.EXIT_NOT_OPTIMUM` for a result that is not one (written all the same).
 
     Bad input raises :class:`~fwsens.config.ConfigError` (``fwsens.cli.main`` exits 2 with its one line).
     """
@@ -550,4 +552,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         print(f"fwsens optimize: {xs}; J {res.objective_start:.6g} -> {res.objective:.6g} in {res.iterations} "
               f"iterations, {res.solves} solves; wrote {len(files)} files to {out_dir}/ in "
               f"{time.perf_counter() - t0:.1f} s")
-    return 0
+    optimum = res.success and res.kkt()["feasible"]
+    if not optimum:
+        print(f"fwsens optimize: not an optimum (exit status {EXIT_NOT_OPTIMUM}); the files hold the last point",
+              file=sys.stderr)
+    return 0 if optimum else EXIT_NOT_OPTIMUM

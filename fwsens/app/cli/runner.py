@@ -19,7 +19,23 @@ from fwsens.app.io import outputs
 from fwsens.app.io.config import shorten
 from fwsens.errors import FwsensWarning
 
+#: Exit statuses scripts can rely on (``fwsens --help`` lists them; tests pin them). 0: done as asked.
+EXIT_OK = 0
+#: An integrator or a model build failed (the message says what it reported).
+EXIT_FAILURE = 1
+#: Bad input: a configuration, an argument, data or a missing dependency, in one line naming file and field.
 EXIT_USAGE = 2
+#: ``fwsens optimize``: the result is not an optimum (the optimiser did not converge, or a constraint is violated
+#: at the result); every file is written, with the warning in its header.
+EXIT_NOT_OPTIMUM = 3
+#: ``fwsens fit``: the least-squares fit did not converge; every file is written, with the warning in its header.
+EXIT_NOT_CONVERGED = 4
+#: What ``fwsens --help`` prints about them.
+EXIT_STATUS_HELP = ("exit status: 0 done; 1 an integrator or a model build failed; 2 bad input (configuration, "
+                    "argument, data, a missing dependency); 3 fwsens optimize: the result is not an optimum (did not "
+                    "converge, or a constraint is violated; files written); 4 fwsens fit: the fit did not converge "
+                    "(files written); 128 + N the run was stopped by signal N (130: Ctrl-C), its partial output "
+                    "removed")
 
 
 #: Figure formats of ``study`` and ``freq`` (as :data:`fwsens.study.FORMATS`, not imported: ``--help`` stays fast).

@@ -301,3 +301,40 @@ def test_synth_and_fit_warn_about_runs_beyond_the_linear_range(tmp_path: Path,
     assert "the measured lateral acceleration reaches" in err  # the data themselves, beside the prediction
     summary = (tmp_path / "synth-out" / "fit-out" / "summary.md").read_text()
     assert "WARNING: data[1]" in summary and "range of validity" in summary
+
+
+def test_a_fit_that_did_not_converge_exits_4_with_its_files(synthesized: Path, tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """A script that checks the exit status is not handed an unconverged fit as a result (issue 27, item 5): the
+    least-squares solver stopped by its evaluation budget (scipy's max_nfev, as a hard problem would)."""
+    import dataclasses
+
+    from fwsens.inference import identify
+
+    real = identify.identify
+
+    def stopped(*args, **kwargs):
+        fit = real(*args, **kwargs)
+        return dataclasses.replace(fit, success=False, message="The maximum number of function evaluations is "
+                                                               "exceeded.")
+
+    monkeypatch.setattr(identify, "identify", stopped)
+    out = tmp_path / "fit-out"
+    assert main(["fit", str(synthesized / "fit.toml"), "--out", str(out), "--quiet"]) == 4
+    err = capsys.readouterr().err
+    assert "fwsens fit: the fit did not converge (exit status 4): The maximum number of function evaluations" in err
+    assert (out / "estimates.csv").is_file() and "NOT converged" in (out / "summary.md").read_text()
+
+
+def test_exit_statuses_are_listed_in_the_help(capsys: pytest.CaptureFixture[str]) -> None:
+    from fwsens.app.cli import runner
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for code, what in ((runner.EXIT_OK, "done"), (runner.EXIT_FAILURE, "an integrator or a model build failed"),
+                       (runner.EXIT_USAGE, "bad input"), (runner.EXIT_NOT_OPTIMUM, "fwsens optimize: the result is "
+                                                          "not an optimum"),
+                       (runner.EXIT_NOT_CONVERGED, "fwsens fit: the fit did not converge")):
+        assert f"{code} {what}" in text, code
