@@ -68,6 +68,13 @@ from fwsens.units import DEG
 
 #: Largest table file [bytes] (a 10-minute run at 1 kHz with 10 channels is about 60 MB).
 MAX_RUN_BYTES = 256 << 20
+#: Largest magnitude of a measured value in SI units: its square (over a noise level) must stay finite.
+MAX_MAGNITUDE = 1e100
+#: Largest sidecar JSON file [bytes] and nesting depth of its values (the keys are flat; noise and units one deep).
+MAX_SIDECAR_BYTES = 1 << 20
+MAX_SIDECAR_DEPTH = 8
+#: Longest line of a CSV run [characters] (Python's csv refuses fields beyond 128 KiB with its own error).
+MAX_LINE_CHARS = 65536
 #: Standard gravity [m/s^2], for accelerations in g.
 G = 9.80665
 
@@ -207,11 +214,19 @@ def _read_sidecar(path: Path) -> dict[str, Any]:
     side = path.with_suffix(".json")
     if not side.exists():
         return {}
+    accepted = f"accepted a JSON object with {', '.join(SIDECAR_KEYS)}"
     try:
-        data = json.loads(side.read_text(encoding="utf-8-sig"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{side}: not a readable JSON file ({exc}); accepted a JSON object with "
-                        f"{', '.join(SIDECAR_KEYS)}") from None
+        size = side.stat().st_size
+        if size > MAX_SIDECAR_BYTES:
+            raise DataError(f"{side}: {size} bytes; {accepted}, of at most {MAX_SIDECAR_BYTES} bytes")
+        text = side.read_text(encoding="utf-8-sig")
+        depth = _json_depth(text)
+        if depth > MAX_SIDECAR_DEPTH:
+            raise DataError(f"{side}: values nested {depth} deep; {accepted}, nested at most {MAX_SIDECAR_DEPTH} "
+                            "deep")
+        data = json.loads(text)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise DataError(f"{side}: not a readable JSON file ({type(exc).__name__}: {exc}); {accepted}") from None
     if not isinstance(data, dict):
         raise DataError(f"{side}: a {type(data).__name__}; accepted a JSON object with {', '.join(SIDECAR_KEYS)}")
     unknown = sorted(set(data) - set(SIDECAR_KEYS))
@@ -222,6 +237,29 @@ def _read_sidecar(path: Path) -> dict[str, Any]:
             raise DataError(f"{side}: {key} = {data[key]!r}; accepted an object by column name")
     data["_path"] = str(side)
     return data
+
+
+def _json_depth(text: str) -> int:
+    """The deepest nesting of brackets in JSON ``text`` outside its strings (without parsing it: json.loads of a
+    deep nesting raises RecursionError, or exhausts the C stack)."""
+    depth = deepest = 0
+    inside = escaped = False
+    for ch in text:
+        if inside:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                inside = False
+        elif ch == '"':
+            inside = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
 
 
 def _check_size(path: Path) -> None:
@@ -246,7 +284,14 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
     header: list[str] | None = None
     rows: list[list[float]] = []
     lines: list[int] = []
-    for lineno, cells in enumerate(csv.reader(io.StringIO(text)), start=1):
+    # comment lines are no CSV (a quote in one must not open a field, a long one must not hit the field limit):
+    # each becomes an empty line, so that the line numbers stay those of the file
+    lines_in = [("" if line.lstrip().startswith("#") else line) for line in text.split("\n")]
+    long = next((k for k, line in enumerate(lines_in) if len(line) > MAX_LINE_CHARS), None)
+    if long is not None:
+        raise DataError(f"{path}: line {long + 1} has {len(lines_in[long])} characters; accepted lines of at most "
+                        f"{MAX_LINE_CHARS} (a row of numbers, one per column)")
+    for lineno, cells in enumerate(csv.reader(lines_in), start=1):
         if not cells or (len(cells) == 1 and not cells[0].strip()) or cells[0].lstrip().startswith("#"):
             continue  # a blank line or a comment (a line of separators only is a row of missing values)
         if header is None:
@@ -320,7 +365,7 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
     path = Path(path)
     _check_size(path)
     side = _read_sidecar(path)
-    where = "row" if path.suffix.lower() == ".parquet" else "line"
+    where = place = "row" if path.suffix.lower() == ".parquet" else "line"  # (the noise loop reuses where)
     header, values, lines = (_read_parquet if where == "row" else _read_csv)(path)
     kinds = channel_kinds(model)
     units = side.get("units", {})
@@ -441,6 +486,13 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
             named[ch] = ("in " + said if said == "the sidecar" else said, key, level)
             sigma[ch] = float(level) * cols[ch][2]
     data = {c: values[:, idx[cols[c][0]]] * cols[c][2] for c in channels}
+    for c, column in [(key, delta)] + list(data.items()):  # finite, and their squares too: before any solve
+        big = ~(np.abs(column) <= MAX_MAGNITUDE)
+        if big.any():
+            k = int(np.argmax(big))
+            raise DataError(f"{path}: column {cols[c][0]!r}, {place} {lines[k]}: {values[k, idx[cols[c][0]]]:g}; "
+                            f"accepted values of magnitude at most {MAX_MAGNITUDE:g} in SI units (beyond, the fit's "
+                            "sums of squares overflow; no vehicle measures that)")
     return Run(float(speed), Tabulated(t, delta), t, sigma, {c: cols[c][1] for c in channels}, str(path), data)
 
 

@@ -192,6 +192,12 @@ CELL_ERRORS = [
 ]
 
 
+CELL_ERRORS += [  # finite, but their squares are not (scipy said "Residuals are not finite in the initial point")
+    ("1e308 measured", 2, 2, "1e308", "r [deg/s]", "1e+308; accepted values of magnitude at most 1e+100 in SI units"),
+    ("1e200 steer", 4, 1, "-1e200", "delta_f [deg]", "-1e+200; accepted values of magnitude at most 1e+100"),
+]
+
+
 @pytest.mark.parametrize("what, row, col, value, column, text", CELL_ERRORS, ids=[c[0] for c in CELL_ERRORS])
 def test_bad_cell_names_file_column_and_line(tmp_path, model, what, row, col, value, column, text):
     path = write_csv(tmp_path / "bad.csv", HEADER, _edit(good_rows(), row, col, value), sidecar=SIDECAR)
@@ -495,3 +501,31 @@ def test_runs_have_a_one_line_repr(tmp_path, model):
     assert "\n" not in text and text.startswith(f"<fwsens Run {tmp_path / 'r.csv'}, 80 km/h; 6 samples to 0.05 s")
     plan = M.Experiment.planned(60, STEP, t_end=1.0, sample_rate_hz=10, noise={"r": 0.002})
     assert repr(plan) == f"<fwsens Experiment 60 km/h, {STEP.describe()}; 11 samples to 1 s; channels r +-0.002 (SI)>"
+
+
+def test_a_deeply_nested_sidecar_is_one_line(tmp_path, model):
+    """json.loads of a nesting deeper than the interpreter's recursion raised RecursionError (issue 27)."""
+    path = write_csv(tmp_path / "deep.csv", HEADER, good_rows())
+    path.with_suffix(".json").write_text('{"speed_kmh": 80, "noise": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    _expect(path, model, str(path.with_suffix(".json")), "values nested 100001 deep", "nested at most 8 deep")
+    path.with_suffix(".json").write_text('{"speed_kmh": 80, "units": {"r": "[[[[[[[[[[deg/s"}}')  # in a string
+    _expect(path, model, "units of 'r' = '[[[[[[[[[[deg/s'")  # read, then refused for what it says
+    path.with_suffix(".json").write_text(" " * (M.MAX_SIDECAR_BYTES + 1))
+    _expect(path, model, "bytes; accepted a JSON object", f"of at most {M.MAX_SIDECAR_BYTES} bytes")
+
+
+@pytest.mark.parametrize("where", ["comment", "data"])
+def test_a_line_longer_than_the_limit_is_one_line(tmp_path, model, where):
+    """A comment longer than csv's 128 KiB field limit is skipped like any comment; a data line beyond
+    MAX_LINE_CHARS is refused naming its line (it raised _csv.Error: field larger than field limit)."""
+    rows = good_rows()
+    if where == "comment":
+        path = write_csv(tmp_path / "c.csv", HEADER, rows, comment="# " + "x" * 200_000, sidecar=SIDECAR)
+        assert len(M.read_run(path, model).t) == len(rows)
+        path.write_text(path.read_text().replace("# x", '# "an open quote x', 1))  # no CSV inside a comment
+        assert len(M.read_run(path, model).t) == len(rows)
+    else:
+        rows[2][2] = "1" + "0" * 200_000
+        path = write_csv(tmp_path / "d.csv", HEADER, rows, sidecar=SIDECAR)
+        _expect(path, model, str(path), f"line {FIRST_DATA_LINE + 2} has 200", f"accepted lines of at most "
+                f"{M.MAX_LINE_CHARS}")
