@@ -32,6 +32,10 @@ class ImplausibleValueWarning(FwsensWarning):
     most often a unit slip (:meth:`fwsens.Model.implausible`)."""
 
 
+class CacheRepairWarning(FwsensWarning):
+    """A cached build of a user's model file was broken (a truncated or foreign kernel) and was built again."""
+
+
 class SolverError(RuntimeError):
     """An integrator failed; the message says what the integrator reported."""
 

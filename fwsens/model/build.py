@@ -28,13 +28,14 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 from fwsens._resources import extra_requirements, require_extra
-from fwsens.errors import ModelBuildError
+from fwsens.errors import CacheRepairWarning, ModelBuildError
 
 #: Marker of a complete cache entry (written last, before the atomic rename).
 COMPLETE = "build.json"
@@ -148,16 +149,24 @@ def build_model(path: str | os.PathLike[str], *, force: bool = False, quiet: boo
     p = model_file(path)
     entry = entry_dir(p)
     package = entry / p.stem
-    if (entry / COMPLETE).is_file() and not force:
+    if (entry / COMPLETE).is_file() and not force and _intact(entry, package):
         return package
     with _locked(entry.parent / f".{entry.name}.lock"):
-        if (entry / COMPLETE).is_file() and not force:  # built by a concurrent process meanwhile
-            return package
+        if (entry / COMPLETE).is_file() and not force:  # built by a concurrent process meanwhile, or broken
+            broken = _broken(entry, package)
+            if broken is None:
+                return package
+            notice = f"the cached build of {p} is broken ({broken}); building it again"
+            if quiet:  # the API
+                warnings.warn(notice, CacheRepairWarning, stacklevel=3)
+            else:
+                print(f"fwsens: {notice}", file=sys.stderr)
         tmp = Path(tempfile.mkdtemp(prefix=f".{entry.name}.partial-", dir=entry.parent))
         try:
             _generate(p, tmp / p.stem, quiet)
             _compile(tmp / p.stem, p.stem, quiet)
-            (tmp / COMPLETE).write_text(json.dumps({"source": str(p), "key": build_key(p)}, indent=2) + "\n")
+            record = {"source": str(p), "key": build_key(p), "files": _digests(tmp / p.stem)}
+            (tmp / COMPLETE).write_text(json.dumps(record, indent=2) + "\n")
             if entry.exists():
                 shutil.rmtree(entry)
             os.rename(tmp, entry)
@@ -165,6 +174,34 @@ def build_model(path: str | os.PathLike[str], *, force: bool = False, quiet: boo
             if tmp.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
     return package
+
+
+def _digests(package: Path) -> dict[str, str]:
+    """sha256 of every file of a built package (the compiled kernel above all), recorded when it is complete."""
+    return {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted(package.iterdir()) if f.is_file()}
+
+
+def _broken(entry: Path, package: Path) -> str | None:
+    """What is wrong with a complete cache entry (a file changed or gone since it was built: a truncated kernel
+    would crash the process that loads it), or None. An entry recorded without digests is taken as it is."""
+    try:
+        recorded = json.loads((entry / COMPLETE).read_text()).get("files")
+    except (OSError, ValueError, AttributeError):
+        return f"its record {entry / COMPLETE} is unreadable"
+    if not isinstance(recorded, dict):
+        return None
+    for name, digest in recorded.items():
+        f = package / name
+        try:
+            if hashlib.sha256(f.read_bytes()).hexdigest() != digest:
+                return f"{f} changed since it was built"
+        except OSError:
+            return f"{f} is missing"
+    return None
+
+
+def _intact(entry: Path, package: Path) -> bool:
+    return _broken(entry, package) is None
 
 
 def _load_spec(p: Path) -> Any:
@@ -248,9 +285,14 @@ def _compile(package: Path, name: str, quiet: bool) -> None:
     shutil.rmtree(package.parent / "build", ignore_errors=True)
 
 
+def package_module_name(package: Path) -> str:
+    """The module name of a built model's package folder, private to its cache entry."""
+    return f"fwsens_user_models.{package.name}_{hashlib.sha256(str(package).encode()).hexdigest()[:12]}"
+
+
 def import_package(package: Path) -> ModuleType:
     """Import a built model's package folder under a name private to its cache entry."""
-    name = f"fwsens_user_models.{package.name}_{hashlib.sha256(str(package).encode()).hexdigest()[:12]}"
+    name = package_module_name(package)
     if name in sys.modules:
         return sys.modules[name]
     if "fwsens_user_models" not in sys.modules:

@@ -15,6 +15,8 @@ import importlib
 import json
 import math
 import os
+import sys
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -27,8 +29,8 @@ from numpy.typing import ArrayLike
 
 from fwsens import _core, _display
 from fwsens._validation import Interval
-from fwsens.errors import ModelBuildError
-from fwsens.model.build import build_model, import_package, model_file
+from fwsens.errors import CacheRepairWarning, MissingDependencyError, ModelBuildError
+from fwsens.model.build import build_model, import_package, model_file, package_module_name
 from fwsens.units import kmh_to_ms, ms_to_kmh
 
 #: Version of the generated-code layout this runtime understands (codegen.GENERATOR_VERSION).
@@ -536,14 +538,32 @@ def load_model(name: str | os.PathLike[str], variant: str = "") -> Model:
     if _is_path(name):
         path = model_file(name)
         folder = build_model(path)
-        meta = _read_json(folder / "model.json", path.stem)
-        return _checked(path.stem, meta, import_package(folder), variant, str(path))
+        try:
+            return _load_built(path, folder, variant)
+        except (ModelBuildError, ValueError, OSError) as exc:  # a cache entry broken since it was built
+            if isinstance(exc, MissingDependencyError):
+                raise
+            warnings.warn(f"the cached build of {path} at {folder} is broken ({exc}); building it again",
+                          CacheRepairWarning, stacklevel=2)
+            for module in [m for m in sys.modules if m.startswith(package_module_name(folder))]:
+                del sys.modules[module]
+            folder = build_model(path, force=True)
+            try:
+                return _load_built(path, folder, variant)
+            except (ModelBuildError, ValueError, OSError) as again:
+                raise ModelBuildError(f"model file {path}: its fresh build at {folder} does not load either "
+                                      f"({again}); check the C compiler and `fwsens build {path} --force`") from None
     models = available_models()
     if name not in models:
         extra = f"; or a model file (.py) or a name in $FWSENS_MODELS ({', '.join(user_models()) or 'none'})"
         raise ValueError(f"model {name!r} is unknown; accepted: {', '.join(models)}{extra}")
     meta = _read_meta(str(name), "model.json")
     return _checked(str(name), meta, importlib.import_module(f"fwsens.generated.{name}"), variant, "")
+
+
+def _load_built(path: Path, folder: Path, variant: str) -> Model:
+    meta = _read_json(folder / "model.json", path.stem)
+    return _checked(path.stem, meta, import_package(folder), variant, str(path))
 
 
 def _checked(name: str, meta: dict[str, Any], package: Any, variant: str, source: str) -> Model:

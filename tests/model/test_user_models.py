@@ -326,3 +326,41 @@ def test_the_guides_template_has_outputs_checked_against_independent_computation
 
     fd = central(1e-3 * b[j])  # truncation ~1e-6 of the values, rounding of the solutions ~1e-7 (the suite's 1e-5)
     np.testing.assert_allclose(out.sensitivities[:, :, j], fd, rtol=1e-5, atol=1e-5 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("damage", ["truncate", "remove", "record"])
+def test_a_broken_cache_entry_is_rebuilt_with_a_notice(tmp_path, cache, damage):
+    """A truncated kernel .so crashed the loading process (SIGBUS in dlopen) or was refused with `make build`,
+    which means nothing for a cached user model (issue 27): every file of a complete entry is checked against the
+    digests recorded when it was built, and a broken entry is built again, with a CacheRepairWarning (API) or a
+    line (fwsens build). In a subprocess: a crash must fail the test, not the suite."""
+    path = write_model(tmp_path)
+    want = fwsens.load_model(path).A(speed_kmh=72).tolist()
+    folder = modelbuild.build_model(path)
+    (so,) = folder.glob("_kernel*.so")
+    if damage == "truncate":  # a new inode: this process has the old one mapped, which must stay whole
+        part = so.with_name("part")
+        part.write_bytes(so.read_bytes()[:1000])
+        os.replace(part, so)
+    elif damage == "remove":
+        so.unlink()
+    else:
+        (folder.parent / modelbuild.COMPLETE).write_text("{not json")
+    code = textwrap.dedent(f"""
+        import warnings, fwsens
+        from fwsens.errors import CacheRepairWarning
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            m = fwsens.load_model({str(path)!r})
+        print([str(w.message) for w in caught if issubclass(w.category, CacheRepairWarning)])
+        print(m.A(speed_kmh=72).tolist())
+        """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ))
+    assert proc.returncode == 0, proc.stderr
+    notices, A = proc.stdout.strip().splitlines()
+    assert "is broken (" in notices and "building it again" in notices, notices
+    assert eval(A) == want
+    assert modelbuild._broken(folder.parent, folder) is None  # healed: the next load takes the fast path
+    rc, _, err = _cli("build", str(path), "--quiet")
+    assert rc == 0 and "broken" not in err
