@@ -30,6 +30,7 @@ import stat
 import tempfile
 import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -279,8 +280,42 @@ def _refusal(dest: Path) -> str | None:
     return f"its {MARKER} is {state}"
 
 
-def _check_at_start(dest: Path, shown: str, force: bool) -> tuple[int, int] | None:
-    """Identity (device, inode) of the existing target that --force may replace; None if there is none."""
+@dataclass(frozen=True)
+class _Seen:
+    """The existing target as the run found it: its identity and every entry inside (a change to any of them
+    during the run keeps the target; the output goes to ``<target>.new``)."""
+
+    dev: int
+    ino: int
+    tree: dict[str, tuple[int, int, int, int]]
+
+
+def _tree(root: Path) -> dict[str, tuple[int, int, int, int]]:
+    """Every entry below ``root`` by relative path: (file type, size, mtime in ns, inode), links not followed."""
+    found = {}
+    for folder, dirs, files in os.walk(root):
+        for name in dirs + files:
+            path = os.path.join(folder, name)
+            try:
+                st = os.lstat(path)
+            except FileNotFoundError:  # removed while walking: absent, as it now is
+                continue
+            found[os.path.relpath(path, root)] = (stat.S_IFMT(st.st_mode), st.st_size, st.st_mtime_ns, st.st_ino)
+    return found
+
+
+def _tree_change(then: dict[str, tuple[int, int, int, int]], now: dict[str, tuple[int, int, int, int]]) -> str:
+    """What changed between two trees, in words ('' if nothing): the first added, changed and removed entry."""
+    added = sorted(set(now) - set(then))
+    removed = sorted(set(then) - set(now))
+    changed = sorted(k for k in set(now) & set(then) if now[k] != then[k])
+    parts = [f"{what} {names[0]!r}" + (f" and {len(names) - 1} more" if len(names) > 1 else "")
+             for what, names in (("added", added), ("changed", changed), ("removed", removed)) if names]
+    return ", ".join(parts)
+
+
+def _check_at_start(dest: Path, shown: str, force: bool) -> _Seen | None:
+    """The existing target that --force may replace, as found; None if there is none."""
     try:
         st = os.lstat(dest)
     except FileNotFoundError:
@@ -293,18 +328,21 @@ def _check_at_start(dest: Path, shown: str, force: bool) -> tuple[int, int] | No
     if reason:
         raise FileExistsError(f"output directory {shown!r} was not written by fwsens ({reason}); "
                               "--force replaces only fwsens output directories")
-    return st.st_dev, st.st_ino
+    return _Seen(st.st_dev, st.st_ino, _tree(dest))
 
 
-def _why_not_now(dest: Path, st: os.stat_result, before: tuple[int, int] | None, shown: str) -> str | None:
+def _why_not_now(dest: Path, st: os.stat_result, before: _Seen | None, shown: str) -> str | None:
     """Why what is at ``dest`` now may not be replaced (None if it may): the --force rules at this moment."""
     if before is None:
         return f"output directory {shown!r} appeared during the run"
-    if not stat.S_ISDIR(st.st_mode) or (st.st_dev, st.st_ino) != before:
+    if not stat.S_ISDIR(st.st_mode) or (st.st_dev, st.st_ino) != (before.dev, before.ino):
         return f"output directory {shown!r} was replaced during the run"
     reason = _refusal(dest)
     if reason:
         return f"output directory {shown!r} changed during the run and is not fwsens's any more ({reason})"
+    change = _tree_change(before.tree, _tree(dest))
+    if change:
+        return f"output directory {shown!r} changed during the run ({change})"
     return None
 
 
@@ -340,7 +378,7 @@ def _dispose(old: Path) -> None:
     _remove_tree(old)
 
 
-def _publish(tmp: Path, dest: Path, before: tuple[int, int] | None, shown: str) -> Path | None:
+def _publish(tmp: Path, dest: Path, before: _Seen | None, shown: str) -> Path | None:
     """Move ``tmp`` to ``dest`` if the rules allow; returns the replaced directory's new place (to remove) or None.
 
     The lock keeps other runs of fwsens from publishing to ``dest`` meanwhile; what anything else does there is

@@ -180,6 +180,48 @@ def test_force_rules_apply_at_publication(tmp_path, monkeypatch, capsys, change,
     assert hidden(tmp_path) == []
 
 
+def _added(target: Path) -> None:
+    (target / "notes.txt").write_text("my notes about this run")
+
+
+def _changed(target: Path) -> None:
+    (target / "states.csv").write_text("edited by hand")
+
+
+def _removed(target: Path) -> None:
+    (target / "states.csv").unlink()
+
+
+@pytest.mark.parametrize("change, what", [(_added, "added 'notes.txt'"), (_changed, "changed 'states.csv'"),
+                                          (_removed, "removed 'states.csv'")], ids=["added", "changed", "removed"])
+def test_a_change_inside_the_target_during_a_force_run_keeps_it(tmp_path, monkeypatch, capsys, change, what):
+    """A file written into (or changed in, or removed from) an fwsens directory while a --force run goes was
+    deleted without a word (issue 27): only a changed inode or marker counted. Now any change keeps the target and
+    the output goes to DIR.new, as the README promises."""
+    cfg = config(tmp_path, out="results")
+    assert cli.main(["run", str(cfg), "--quiet"]) == 0
+    target = tmp_path / "results"
+    before = sorted(p.name for p in target.iterdir())
+    _appear_during_run(monkeypatch, target, change)
+    assert cli.main(["run", str(cfg), "--quiet", "--force"]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert f"changed during the run ({what})" in err and "results.new" in err, err
+    if change is _added:
+        assert (target / "notes.txt").read_text() == "my notes about this run"
+        assert sorted(p.name for p in target.iterdir()) == sorted(before + ["notes.txt"])
+    if change is _changed:
+        assert (target / "states.csv").read_text() == "edited by hand"
+    assert (tmp_path / "results.new" / "states.csv").is_file()
+    assert hidden(tmp_path) == []
+
+
+def test_an_unchanged_target_is_replaced_by_force(tmp_path, capsys):
+    cfg = config(tmp_path, out="results")
+    assert cli.main(["run", str(cfg), "--quiet"]) == 0
+    assert cli.main(["run", str(cfg), "--quiet", "--force"]) == 0
+    assert not (tmp_path / "results.new").exists() and hidden(tmp_path) == []
+
+
 @pytest.mark.parametrize("force", [False, True], ids=["no-force", "force"])
 def test_an_empty_directory_appearing_during_the_run_is_kept(tmp_path, force):
     target = tmp_path / "res"
