@@ -7,6 +7,7 @@ import importlib.metadata
 import importlib.util
 import os
 import re
+import sys
 
 from fwsens._validation import format_bytes
 from fwsens.errors import MissingDependencyError
@@ -74,11 +75,19 @@ def extra_requirements(extra: str, fallback: list[str]) -> list[str]:
     return found or fallback
 
 
+def install_command(requirements: list[str]) -> str:
+    """``<this Python> -m pip install "req" ...``: the pip of the environment fwsens runs in (a bare ``pip`` may be
+    another environment's when a venv is not activated)."""
+    python = sys.executable or "python3"
+    shown = python if " " not in python else f'"{python}"'
+    return f"{shown} -m pip install " + " ".join(f'"{r}"' for r in requirements)
+
+
 def require_extra(extra: str, modules: tuple[str, ...], task: str, fallback: list[str]) -> None:
     """A :class:`~fwsens.errors.MissingDependencyError` (one line, the CLI's exit 2) naming the ``pip install``
     command of the extra's requirements if one of ``modules`` is not installed."""
     missing = [name for name in modules if importlib.util.find_spec(name) is None]
     if missing:
-        command = "pip install " + " ".join(f'"{r}"' for r in extra_requirements(extra, fallback))
+        command = install_command(extra_requirements(extra, fallback))
         raise MissingDependencyError(f"{task} needs {' and '.join(missing)} (not installed); install "
                                      f"{'them' if len(missing) > 1 else 'it'} with `{command}`")

@@ -64,14 +64,17 @@ class FrequencyResponse:
 
     @property
     def d_magnitude(self) -> np.ndarray:
-        """d|G|/db (n_w, n_out, n_b)."""
-        G = self.G[..., None]
-        return np.real(np.conj(G) * self.dG) / np.abs(G)
+        """d|G|/db (n_w, n_out, n_b); NaN where G = 0 (|G| has no derivative there: a roll rate at w = 0)."""
+        G = np.broadcast_to(self.G[..., None], self.dG.shape)
+        out = np.full(self.dG.shape, np.nan)
+        return np.divide(np.real(np.conj(G) * self.dG), np.abs(G), out=out, where=G != 0)
 
     @property
     def d_phase(self) -> np.ndarray:
-        """d(phase)/db [rad per unit of b] (n_w, n_out, n_b)."""
-        return np.imag(self.dG / self.G[..., None])
+        """d(phase)/db [rad per unit of b] (n_w, n_out, n_b); NaN where G = 0 (no phase there)."""
+        G = np.broadcast_to(self.G[..., None], self.dG.shape)
+        out = np.full(self.dG.shape, complex(np.nan, np.nan))
+        return np.imag(np.divide(self.dG, G, out=out, where=G != 0))
 
     def __repr__(self) -> str:
         """One line: number of frequencies, their range, outputs and design variables.
@@ -109,11 +112,13 @@ class FrequencyResponse:
 
 def response_outputs(model: Model) -> dict[str, str]:
     """The outputs of a model's frequency response and their units (per rad of the input): beta, r and the lateral
-    acceleration ``a_y = V (beta' + r)`` for a vehicle model with states beta and r (:data:`OUTPUTS`), else every
+    acceleration ``a_y = V (beta' + r)`` for a vehicle model with states beta and r (:data:`OUTPUTS`), then its other
+    states; else every
     state of the model (a user's model with other states)."""
-    if {"beta", "r"} <= set(model.state_names):
-        return dict(OUTPUT_UNITS)
-    return {q.name: f"{q.unit}/rad" for q in model.states}
+    every = {q.name: f"{q.unit}/rad" for q in model.states}
+    if {"beta", "r"} <= set(model.state_names):  # then its other states (a roll angle, tyre forces) as they are
+        return dict(OUTPUT_UNITS) | {k: v for k, v in every.items() if k not in OUTPUT_UNITS}
+    return every
 
 
 def system_matrices(model: Model, params: ParamsLike, speed_kmh: float):  # noqa: ANN201
@@ -129,21 +134,24 @@ def system_matrices(model: Model, params: ParamsLike, speed_kmh: float):  # noqa
 def _matrices(model: Model, sys: LinearSystem, speed_kmh: float):  # noqa: ANN202
     A, B, dA, dB = sys.A, sys.B, sys.dA, sys.dB
     nz, nb = model.n_z, model.n_b
-    if list(response_outputs(model)) != list(OUTPUTS):  # every state, as it is
+    names = list(response_outputs(model))
+    if names[: len(OUTPUTS)] != list(OUTPUTS):  # every state, as it is
         return (A, B, np.eye(nz), np.zeros((nz, 1)), dA, dB, np.zeros((nb, nz, nz)), np.zeros((nb, nz, 1)))
     V = kmh_to_ms(speed_kmh)
     ib, ir = model.state_names.index("beta"), model.state_names.index("r")
+    n_out = len(names)
+    C = np.zeros((n_out, nz))
+    for row, name in enumerate(names):
+        if name != "a_y":
+            C[row, model.state_names.index(name)] = 1.0
     # a_y = V (beta' + r) = V (A[beta] z + B[beta] u + r)
-    C = np.zeros((3, nz))
-    C[0, ib] = 1.0
-    C[1, ir] = 1.0
     C[2] = V * A[ib]
     C[2, ir] += V
-    D = np.zeros((3, 1))
+    D = np.zeros((n_out, 1))
     D[2, 0] = V * B[ib, 0]
-    dC = np.zeros((nb, 3, nz))
+    dC = np.zeros((nb, n_out, nz))
     dC[:, 2, :] = V * dA[:, ib, :]
-    dD = np.zeros((nb, 3, 1))
+    dD = np.zeros((nb, n_out, 1))
     dD[:, 2, 0] = V * dB[:, ib, 0]
     return A, B, C, D, dA, dB, dC, dD
 

@@ -60,6 +60,7 @@ from typing import Any
 
 import numpy as np
 
+from fwsens._resources import require_extra
 from fwsens.analysis import validity
 from fwsens.model.core import load_model, speed_range
 from fwsens.model.inputs import Maneuver, Tabulated
@@ -325,11 +326,8 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
 
 
 def _read_parquet(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
-    try:
-        import pyarrow.parquet as pq
-    except ImportError:  # pragma: no cover - pyarrow is a test dependency
-        raise DataError(f"{path}: reading Parquet needs pyarrow (pip install 'fwsens[parquet]'); accepted a CSV "
-                        "file without it") from None
+    require_extra("parquet", ("pyarrow",), f"{path}: reading Parquet", ["pyarrow>=14"])
+    import pyarrow.parquet as pq  # deferred: pyarrow is an optional extra, and large
     try:
         table = pq.read_table(path)
     except Exception as exc:  # pyarrow raises its own error types

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -110,3 +112,35 @@ def test_freq_cli_writes_tables_and_bode(tmp_path):
     assert len(lines) == 1 + 2 * 201 * 3 * 6
     assert cli.main(["freq", "--out", str(tmp_path / "g"), "--speeds", "0", "--quiet"]) == 2
     assert not (tmp_path / "g").exists()
+
+
+def test_a_model_with_more_states_than_beta_and_r_gives_them_too():
+    """A yaw-roll or tyre-lag model: beta, r, a_y, then its other states (issue 26: freq gave no roll angle),
+    each the row of (jwI - A)^-1 B of its linearisation."""
+    from fwsens.analysis.linear import from_model
+
+    model = fwsens.load_model("bicycle_transient")
+    w = np.array([0.0, 2.0, 20.0])
+    fr = frequency_response(model, None, 80, w)
+    assert fr.outputs == ("beta", "r", "a_y", "alpha_f", "alpha_r")
+    assert fr.units["alpha_f"] == "rad/rad"
+    sys = from_model(model, None, 80, linearise=True)
+    for k, wk in enumerate(w):
+        X = np.linalg.solve(1j * wk * np.eye(model.n_z) - sys.A, sys.B)[:, 0]
+        for name in ("alpha_f", "alpha_r", "beta"):
+            assert fr.G[k, fr.output(name)] == pytest.approx(X[model.state_names.index(name)], rel=1e-12)
+
+
+def test_magnitude_and_phase_derivatives_are_nan_where_the_response_is_zero():
+    """A roll rate's response at w = 0 is 0, where |G| and the phase have no derivative (0/0 warned before)."""
+    from fwsens.analysis.frequency import FrequencyResponse
+
+    G = np.array([[0.0 + 0j, 1.0 + 1j]])
+    dG = np.array([[[1.0 + 0j], [0.5 + 0.5j]]])
+    fr = FrequencyResponse(np.array([0.0]), ("p", "r"), ("k",), G, dG)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        dm, dp = fr.d_magnitude, fr.d_phase
+    assert np.isnan(dm[0, 0, 0]) and np.isnan(dp[0, 0, 0])
+    assert dm[0, 1, 0] == pytest.approx(np.real(np.conj(G[0, 1]) * dG[0, 1, 0]) / abs(G[0, 1]))
+    assert dp[0, 1, 0] == pytest.approx(np.imag(dG[0, 1, 0] / G[0, 1]))

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import fwsens
+from fwsens._resources import install_command
 from fwsens.analysis.validity import outputs
 from fwsens.model import build as modelbuild
 from fwsens.model.inputs import StepSteer
@@ -187,7 +188,8 @@ def test_without_sympy_and_jinja2_a_model_file_is_one_line_naming_a_working_comm
     proc = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, cwd=tmp_path,
                           env={**os.environ, "PYTHONPATH": str(Path(fwsens.__file__).parents[1])})
     assert proc.returncode == 2, proc.stderr
-    want = "pip install " + " ".join(f'"{r}"' for r in modelbuild.codegen_requirements())
+    want = install_command(modelbuild.codegen_requirements())  # this Python's pip: a bare pip may be another's
+    assert want.startswith(f"{sys.executable} -m pip install ")
     assert proc.stderr.count("\n") == 1 and "needs sympy and jinja2 (not installed)" in proc.stderr, proc.stderr
     assert want in proc.stderr and "Traceback" not in proc.stderr
 

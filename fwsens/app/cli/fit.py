@@ -398,7 +398,9 @@ def write_fit(outcome: FitOutcome, cfg: FitConfig, directory: Path) -> list[str]
             f"{cfg.method}, rtol {cfg.rtol:g}, atol {cfg.atol:g}",
             f"free: {', '.join(fit.free)}; fixed: "
             + ", ".join(f"{n}={v:g}" for n, v in fit.params.items() if n not in fit.free),
-            "units: SI (kg, kg m^2, N/rad, m, rad, rad/s, m/s^2, s)"]
+            "units: SI (" + ", ".join(u for u in dict.fromkeys(
+                [q.unit for q in fit.model.parameters + fit.model.states] + [o["unit"] for o in fit.model.outputs]
+                + ["s"]) if u not in ("", "-")) + ")"]
     written = []
 
     def table(name: str, frame: pd.DataFrame) -> None:

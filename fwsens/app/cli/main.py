@@ -5,7 +5,7 @@ Examples
     fwsens study --out study-out               # reproduce the study and replay its misprints (report, figures)
     fwsens run my-car.toml                     # your vehicle, manoeuvre and speeds (see fwsens run --help)
     fwsens examples ex && fwsens synth ex/synth.toml   # the shipped examples; synthetic test data from them
-    fwsens fit examples/synth-out/fit.toml     # identify design variables from measured runs, with intervals
+    fwsens fit ex/synth-out/fit.toml           # identify design variables from measured runs, with intervals
     fwsens optimize examples/optimize-4ws.toml # choose design variables: least side slip, within constraints
     fwsens presets                             # vehicle presets usable as [vehicle] preset = "..."
     fwsens freq --out freq-out --speeds 40 80  # Bode plots and frequency-domain sensitivities

@@ -1,7 +1,7 @@
 """Vehicle parameters from CommonRoad's vehicle models as fwsens design variables.
 
 CommonRoad's vehicle models (PyPI ``commonroad-vehicle-models``, imported as
-``vehiclemodels``; the optional extra ``pip install "fwsens[commonroad]"``)
+``vehiclemodels``; the optional extra ``commonroad``: a missing one is one line naming the pip command)
 publish parameter sets of three cars: vehicle 1 (Ford Escort), 2 (BMW 320i)
 and 3 (VW Vanagon), from ``vehiclemodels.parameters_vehicleN()``. Their
 single-track model ``vehiclemodels.vehicle_dynamics_st.vehicle_dynamics_st``
@@ -38,6 +38,8 @@ from typing import Any
 
 import tomli_w
 
+from fwsens._resources import require_extra
+
 #: Gravity [m/s^2] as CommonRoad's ``vehicle_dynamics_st`` sets it (``g = 9.81``).
 G = 9.81
 
@@ -52,7 +54,6 @@ VEHICLES: dict[int, tuple[str, str]] = {
 PUBLICATION = 'M. Althoff and G. Wuersching, "CommonRoad: Vehicle Models", TU Munich 2020, Tab. 6'
 
 PACKAGE = "commonroad-vehicle-models"
-_INSTALL = f'pip install "fwsens[commonroad]" (or pip install {PACKAGE})'
 
 
 def vehicle_id(vehicle: int | str) -> int:
@@ -81,10 +82,8 @@ def load_parameters(vehicle: int | str) -> Any:
     Raises ImportError naming the extra when ``commonroad-vehicle-models`` is not installed.
     """
     k = vehicle_id(vehicle)
-    try:
-        module = importlib.import_module(f"vehiclemodels.parameters_vehicle{k}")
-    except ImportError as exc:
-        raise ImportError(f"CommonRoad vehicle {k} needs CommonRoad's vehicle models: {_INSTALL}") from exc
+    require_extra("commonroad", ("vehiclemodels",), f"CommonRoad vehicle {k}", [f"{PACKAGE}>=3.0"])
+    module = importlib.import_module(f"vehiclemodels.parameters_vehicle{k}")
     return getattr(module, f"parameters_vehicle{k}")()
 
 
@@ -143,7 +142,7 @@ def from_commonroad(vehicle: int | str | Any) -> dict[str, float]:
     ------
     ImportError
         For an id or name when ``commonroad-vehicle-models`` is not installed
-        (install the extra: ``pip install "fwsens[commonroad]"``).
+        (a missing package is a MissingDependencyError naming the command that installs it).
     ValueError
         One line, for an unknown id or name, or an object without the attributes
         above or with a value that is not finite or gives a nonpositive variable.
@@ -183,10 +182,8 @@ def from_commonroad(vehicle: int | str | Any) -> dict[str, float]:
 
 def package_version() -> str:
     """The installed version of ``commonroad-vehicle-models`` (ImportError naming the extra if missing)."""
-    try:
-        return metadata.version(PACKAGE)
-    except metadata.PackageNotFoundError as exc:
-        raise ImportError(f"{PACKAGE} is not installed: {_INSTALL}") from exc
+    require_extra("commonroad", ("vehiclemodels",), "CommonRoad's vehicle parameters", [f"{PACKAGE}>=3.0"])
+    return metadata.version(PACKAGE)
 
 
 def preset_toml(vehicle: int | str) -> str:

@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fwsens import __version__
+from fwsens._resources import require_extra
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -628,10 +629,7 @@ def write_table(path: Path, frame: pd.DataFrame, comments: Sequence[str] = ()) -
 
 def write_parquet(path: Path, frame: pd.DataFrame, comments: Sequence[str] = ()) -> None:
     """A tidy table as Parquet, with ``comments`` as the ``provenance`` attribute; needs pyarrow."""
-    try:
-        import pyarrow  # noqa: F401
-    except ImportError:
-        raise ValueError("[output] formats: 'parquet' needs pyarrow (pip install 'fwsens[parquet]')") from None
+    require_extra("parquet", ("pyarrow",), "[output] formats: 'parquet'", ["pyarrow>=14"])
     df = frame.copy(deep=False)
     df.attrs = {"provenance": "\n".join(comments)}
     with naming(path):

@@ -1,7 +1,7 @@
 """CommonRoad's vehicles as presets, the importer, and the cross-check against CommonRoad's single-track model.
 
 The first tests need nothing but fwsens; those marked by ``cr`` (the ``vehiclemodels`` fixture) run only
-when ``commonroad-vehicle-models`` (the extra ``fwsens[commonroad]``) is installed.
+when ``commonroad-vehicle-models`` (the extra ``commonroad``) is installed.
 """
 
 from __future__ import annotations
@@ -127,7 +127,7 @@ def test_importer_without_the_package_names_the_extra(monkeypatch):
     # a None entry in sys.modules makes the import fail as if the package were not installed
     monkeypatch.setitem(sys.modules, "vehiclemodels", None)
     monkeypatch.setitem(sys.modules, "vehiclemodels.parameters_vehicle2", None)
-    with pytest.raises(ImportError, match=r'pip install "fwsens\[commonroad\]"'):
+    with pytest.raises(ImportError, match=r' -m pip install "commonroad-vehicle-models>=3\.0"`$'):
         from_commonroad("bmw-320i")
 
 
