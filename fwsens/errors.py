@@ -55,10 +55,24 @@ class BatchSolverError(SolverError):
     (True, [3, 7])
     """
 
-    def __init__(self, message: str, rows: Any = ()) -> None:
+    def __init__(self, message: str, rows: Any = (), detail: str = "") -> None:
         super().__init__(message)
         self.rows = rows
+        #: what the integrator reported for the first failed row
+        self.detail = detail
+
+    #: How many failed rows the message lists.
+    LISTED = 10
+
+    @classmethod
+    def of(cls, name: str, rows: Any, n: int, detail: str) -> BatchSolverError:
+        """The error of ``rows`` (ascending) failed of a batch of ``n``, ``detail`` the first one's failure."""
+        rows = list(map(int, rows))
+        listed = ", ".join(map(str, rows[: cls.LISTED])) + (", ..." if len(rows) > cls.LISTED else "")
+        others = "none solved" if len(rows) == n else "the others are solved"
+        return cls(f"{name}: row {rows[0]} of params failed ({len(rows)} of {n} rows of this batch failed: {listed}; "
+                   f"{others}): {detail}", rows=rows, detail=detail)
 
     def __reduce__(self) -> tuple[Any, ...]:
         # (a Dask worker sends it to the client pickled; the default would drop rows)
-        return (type(self), (str(self), self.rows))
+        return (type(self), (str(self), self.rows, self.detail))

@@ -112,7 +112,8 @@ def quantity_function(model: Model, quantity: str | Callable[[BatchResult], Any]
 
 def problem(model: Model, *, spread: float = 0.1, bounds: Mapping[str, tuple[float, float]] | None = None,
             names: Sequence[str] | None = None) -> dict[str, Any]:
-    """A SALib problem: uniform ranges ``nominal (1 +- spread)`` unless ``bounds`` gives them.
+    """A SALib problem: uniform ranges ``nominal +- spread |nominal|`` unless ``bounds`` gives them (a negative
+    nominal, a curvature factor E = -0.5, gives (-0.55, -0.45); a nominal of 0 needs its bounds).
 
     ``names`` selects the design variables that vary (the others stay nominal).
     """
@@ -125,7 +126,8 @@ def problem(model: Model, *, spread: float = 0.1, bounds: Mapping[str, tuple[flo
     spread = SPREAD.check(spread, "spread")
     out = []
     for n in names:
-        pair = (bounds or {}).get(n, (model.nominal[n] * (1 - spread), model.nominal[n] * (1 + spread)))
+        nominal = model.nominal[n]
+        pair = (bounds or {}).get(n, (nominal - spread * abs(nominal), nominal + spread * abs(nominal)))
         if not isinstance(pair, (tuple, list)) or len(pair) != 2:
             raise ValueError(f"bounds[{n!r}] = {show(pair)}: accepted a pair (lower, upper)")
         lo = Interval().check(pair[0], f"bounds[{n!r}][0]")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import time
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -14,7 +15,7 @@ import numpy as np
 
 from fwsens._resources import check_memory
 from fwsens._validation import Choice, Integer, Interval, real_array, show
-from fwsens.errors import ImplausibleValueWarning, SolverError, TimeSpanWarning, UnstableRunWarning
+from fwsens.errors import BatchSolverError, ImplausibleValueWarning, SolverError, TimeSpanWarning, UnstableRunWarning
 from fwsens.model.core import PLAUSIBLE, Model, ParamsLike, load_model, speed_range
 from fwsens.model.inputs import Maneuver, input_arrays
 from fwsens.simulation.results import BatchResult, Result
@@ -438,8 +439,7 @@ def _solve_rows(req: _Request, rows: slice, target: np.ndarray, n_threads: int, 
     """Rows ``rows`` of a validated batch solved into ``target``, checked finite (SolverError naming the row)."""
     p = req.problem
     if req.backend.batch is not None:  # checks finiteness itself, as it writes
-        y = req.backend.batch(p, req.params[rows], req.fixed[rows], out=target, n_threads=n_threads,
-                              first_row=first_row + rows.start)
+        y = _batch_in_slices(req, rows, target, n_threads, first_row)
     else:
         for k, i in enumerate(range(rows.start, rows.stop)):
             try:
@@ -448,6 +448,38 @@ def _solve_rows(req: _Request, rows: slice, target: np.ndarray, n_threads: int, 
                 raise SolverError(f"{exc} (row {first_row + i} of params)") from exc
         y = check_finite(target, req.backend.name, first_row=first_row + rows.start)
     return BatchResult(p.t, y, req.model, req.params[rows], req.speeds_kmh[rows])
+
+
+#: Seconds of work a backend's compiled batch loop runs before Python regains control: the loop runs without the
+#: GIL and checks no signals, so Ctrl-C is acted on (KeyboardInterrupt in the caller) between two such slices.
+SLICE_SECONDS = 0.2
+
+
+def _batch_in_slices(req: _Request, rows: slice, target: np.ndarray, n_threads: int, first_row: int) -> np.ndarray:
+    """Rows ``rows`` through the backend's batch path, one parallel region per slice of about
+    :data:`SLICE_SECONDS` (sized from the rows' measured cost), so that a signal is acted on between slices; the
+    failures of every slice are reported together, as one call reports them (:class:`BatchSolverError`)."""
+    p, batch = req.problem, req.backend.batch
+    assert batch is not None
+    n = rows.stop - rows.start
+    start, size = 0, min(n, 8 * max(1, n_threads))
+    failed: list[np.ndarray] = []
+    first: BatchSolverError | None = None
+    while start < n:
+        part = slice(start, min(start + size, n))
+        t0 = time.perf_counter()
+        try:
+            batch(p, req.params[rows][part], req.fixed[rows][part], out=target[part], n_threads=n_threads,
+                  first_row=first_row + rows.start + part.start)
+        except BatchSolverError as exc:
+            failed.append(np.asarray(exc.rows))
+            first = first or exc
+        per_row = (time.perf_counter() - t0) / (part.stop - part.start)
+        start = part.stop
+        size = int(min(max(SLICE_SECONDS / max(per_row, 1e-9), max(1, n_threads)), 1 << 20))
+    if first is not None:
+        raise BatchSolverError.of(req.backend.name, np.concatenate(failed), n, first.detail)
+    return target
 
 
 def _row_slices(n: int, chunk_size: int) -> Iterator[slice]:

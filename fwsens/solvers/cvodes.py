@@ -150,10 +150,6 @@ def solve_sens(problem: Problem) -> Solution:
     return _solve(problem, "sens", "cvodes-sens")
 
 
-#: Failed rows listed by number in a batch's error message (the exception's ``rows`` has them all).
-LISTED_ROWS = 10
-
-
 def run_batch(problem: Problem, b: np.ndarray, c: np.ndarray, *, mode: str = "coupled",
               out: np.ndarray | None = None, n_threads: int = 1,
               first_row: int = 0) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -180,11 +176,7 @@ def run_batch(problem: Problem, b: np.ndarray, c: np.ndarray, *, mode: str = "co
                                                                           n_threads=n_threads)
     bad = np.flatnonzero(status != 0)
     if len(bad):
-        rows = first_row + bad
-        listed = ", ".join(map(str, rows[:LISTED_ROWS])) + (", ..." if len(rows) > LISTED_ROWS else "")
-        others = "none solved" if len(rows) == len(status) else "the others are solved"
-        raise BatchSolverError(f"{name}: row {rows[0]} of params failed ({len(rows)} of {len(status)} rows of this "
-                               f"batch failed: {listed}; {others}): {message}", rows=rows)
+        raise BatchSolverError.of(name, first_row + bad, len(status), message)
     return y, dict(zip(_cvodes.BATCH_COUNTERS, counts.T))
 
 

@@ -242,3 +242,16 @@ def test_without_salib_one_line_names_the_command(monkeypatch):
             run(model, prob, speed_kmh=80, steer=StepSteer(), n_base=8) if run is gs.sobol else \
                 run(model, prob, speed_kmh=80, steer=StepSteer())
     assert issubclass(MissingDependencyError, ImportError)
+
+
+def test_the_default_ranges_of_a_negative_nominal_are_ordered():
+    """nominal (1 +- spread) turned a negative nominal's range around (E_f = -0.5 gave (-0.45, -0.55), refused):
+    every shipped model's default problem is valid."""
+    for name in fwsens.available_models():
+        model = fwsens.load_model(name)
+        prob = gs.problem(model, spread=0.1)
+        for n, (lo, hi) in zip(prob["names"], prob["bounds"]):
+            nominal = model.nominal[n]
+            assert lo < nominal < hi and hi - lo == pytest.approx(0.2 * abs(nominal)), (name, n)
+    prob = gs.problem(fwsens.load_model("bicycle_nonlinear"), spread=0.1)
+    assert prob["bounds"][prob["names"].index("E_f")] == pytest.approx([-0.55, -0.45])

@@ -1,0 +1,133 @@
+"""Ctrl-C stops a long computation (issue 27, item 2): a real SIGINT sent to a process that is inside a long
+``simulate_batch`` (every backend with a compiled batch loop, one and two threads), a global sensitivity run, or
+``fwsens fit``, raises KeyboardInterrupt in the caller within about a second, and nothing goes on afterwards.
+
+The compiled batch loops run without the GIL and check no signals; the batch is handed to them in slices of about
+``SLICE_SECONDS`` each, and Python acts on the signal between two slices. Each case runs in its own process: a
+signal that missed its target must not stop the test session."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from fwsens.solvers import METHODS
+
+#: a batch long enough that the signal, sent 1 s in, finds it working; the child says how long the reaction took
+CHILD = '''
+import os, signal, sys, threading, time
+import numpy as np
+import fwsens
+from fwsens.maneuvers import StepSteer
+{setup}
+sent = []
+
+def interrupt():
+    time.sleep(1.0)
+    sent.append(time.perf_counter())
+    os.kill(os.getpid(), signal.SIGINT)
+
+threading.Thread(target=interrupt, daemon=True).start()
+t0 = time.perf_counter()
+try:
+    {work}
+except KeyboardInterrupt:
+    late = time.perf_counter() - sent[0]
+    busy = [t.name for t in threading.enumerate() if t is not threading.main_thread() and t.is_alive()]
+    print(f"interrupted {{late:.3f}} {{len(busy)}}")
+    sys.exit(0)
+print(f"finished {{time.perf_counter() - t0:.1f}} {{bool(sent)}}")
+'''
+
+BATCH = ('model = fwsens.load_model("{model}")\n'
+         'P = np.tile(model.params_vector(), ({rows}, 1))\n'
+         'P[:, 0] *= np.linspace(0.9, 1.1, len(P))')
+
+
+def _run(setup: str, work: str) -> tuple[str, float, int]:
+    code = CHILD.format(setup=setup, work=work)
+    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    what, *rest = proc.stdout.split()
+    assert what == "interrupted", f"the computation ran to its end ({proc.stdout.strip()}): make it longer"
+    return what, float(rest[0]), int(rest[1])
+
+
+BATCH_PATHS = [name for name, b in METHODS.items() if b.batch is not None]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("method", BATCH_PATHS)
+def test_sigint_stops_simulate_batch(method, threads):
+    # one chunk of several seconds (memory bounded by reduce): the signal lands inside one compiled call
+    model, rows, chunk, n_out = (("bicycle_fws", 4_000_000, 500_000, 2) if method == "exact"
+                                 else ("bicycle_nonlinear", 200_000, 10_000, 31))
+    setup = BATCH.format(model=model, rows=rows)
+    work = (f"fwsens.simulate_batch(model, P, 80, StepSteer(), 3.0, method={method!r}, n_threads={threads}, "
+            f"n_out={n_out}, chunk_size={chunk}, reduce=lambda c: float(c.states[:, -1, 1].max()))")
+    _, late, busy = _run(setup, work)
+    assert late < 1.0, f"{method}, {threads} thread(s): KeyboardInterrupt {late:.2f} s after the signal"
+    assert busy == 0
+
+
+@pytest.mark.slow
+def test_sigint_stops_a_sobol_run():
+    pytest.importorskip("SALib")
+    setup = ('from fwsens.analysis import global_sensitivity as gs\n'
+             'model = fwsens.load_model("bicycle_nonlinear")\nprob = gs.problem(model)')
+    work = 'gs.sobol(model, prob, speed_kmh=80, steer=StepSteer(), n_base=8192, method="cvodes")'
+    _, late, _ = _run(setup, work)
+    assert late < 1.0, late
+
+
+def test_batch_slices_give_the_same_solution_and_failures_as_one_call(monkeypatch):
+    """Slicing is invisible: bit-identical solutions, and the failed rows of every slice in one BatchSolverError."""
+    import numpy as np
+
+    import fwsens
+    from fwsens.errors import BatchSolverError
+    from fwsens.maneuvers import StepSteer
+    from fwsens.simulation import core
+
+    model = fwsens.load_model("bicycle_nonlinear")
+    P = np.tile(model.params_vector(), (40, 1))
+    P[:, 0] *= np.linspace(0.9, 1.1, 40)
+    whole = fwsens.simulate_batch(model, P, 80, StepSteer(), 1.0, method="cvodes", n_out=11)
+    monkeypatch.setattr(core, "SLICE_SECONDS", 1e-9)  # a slice per thread's worth of rows
+    sliced = fwsens.simulate_batch(model, P, 80, StepSteer(), 1.0, method="cvodes", n_out=11, n_threads=2)
+    np.testing.assert_array_equal(sliced.coupled, whole.coupled)
+    with pytest.raises(BatchSolverError) as info:  # a budget of 5 steps: every row fails, in every slice
+        fwsens.simulate_batch(model, P, 80, StepSteer(), 1.0, method="cvodes", n_out=11, n_threads=2, max_steps=5)
+    assert list(info.value.rows) == list(range(40))
+    assert "row 0 of params failed (40 of 40 rows of this batch failed: 0, 1, 2" in str(info.value)
+
+
+@pytest.mark.slow
+def test_sigint_stops_fwsens_fit_with_exit_130_and_no_partial_output(tmp_path):
+    """``fwsens fit`` of the synth example (about 4 s), SIGINT 1.5 s in: exit 130 within a second, the output
+    directory neither written nor left partial."""
+    import os
+    import signal
+    import time
+
+    from tests.support import ROOT
+
+    (tmp_path / "synth.toml").write_text((ROOT / "examples" / "synth.toml").read_text())
+    fwsens_cli = [sys.executable, "-m", "fwsens"]
+    subprocess.run(fwsens_cli + ["synth", str(tmp_path / "synth.toml"), "--quiet"], check=True, timeout=300)
+    out = tmp_path / "fit-out"
+    proc = subprocess.Popen(fwsens_cli + ["fit", str(tmp_path / "synth-out" / "fit.toml"), "--out", str(out),
+                                          "--quiet"], stderr=subprocess.PIPE, text=True)
+    time.sleep(1.5)
+    assert proc.poll() is None, "the fit finished before the signal: make it longer"
+    sent = time.perf_counter()
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    late = time.perf_counter() - sent
+    assert proc.returncode == 130 and late < 1.0, (proc.returncode, late, err)
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".fit-out")]
