@@ -238,7 +238,8 @@ def test_without_salib_one_line_names_the_command(monkeypatch):
     prob = gs.problem(model)
     for run in (gs.sobol, gs.morris):
         with pytest.raises(MissingDependencyError, match=r'global sensitivity \(Sobol, Morris\) needs SALib \(not '
-                                                         r'installed\); install it with `\S+ -m pip install "SALib>=1\.4"`'):
+                                                         r'installed\); install it with '
+                                                         r'`\S+ -m pip install "SALib>=1\.4"`'):
             run(model, prob, speed_kmh=80, steer=StepSteer(), n_base=8) if run is gs.sobol else \
                 run(model, prob, speed_kmh=80, steer=StepSteer())
     assert issubclass(MissingDependencyError, ImportError)
