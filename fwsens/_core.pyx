@@ -111,6 +111,42 @@ def call_kernel(capsule, str name, double t, y, b, c, u):
     return out
 
 
+def call_kernel_many(capsule, str name, t, y, b, c, u):
+    """Kernel function ``name`` at every row: times ``t`` (n,), states ``y`` (n, at least what it reads), inputs
+    ``u`` (n, n_u), one vehicle ``b``, ``c``; a new array (n, size), row-major per row. The loop runs in C: the
+    outputs along a run of a million samples cost no Python per sample."""
+    cdef const fws_kernel *k = kernel_from_capsule(capsule)
+    if name not in KERNEL_FUNCTIONS:
+        raise ValueError(f"kernel function {name!r}: accepted {', '.join(KERNEL_FUNCTIONS)}")
+    cdef int which = KERNEL_FUNCTIONS.index(name)
+    if k.fn[which] == NULL:
+        raise ValueError(f"kernel function {name!r} of model {k.model.decode()} is generated for linear models only")
+    cdef long reads = fws_fn_reads(k, which)
+    cdef const double[::1] tv = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
+    cdef Py_ssize_t n = tv.shape[0]
+    cdef const double[:, ::1] yv = np.ascontiguousarray(y, dtype=np.float64).reshape(n, -1)
+    cdef const double[::1] bv = np.ascontiguousarray(b, dtype=np.float64).reshape(-1)
+    cdef const double[::1] cv = np.ascontiguousarray(c, dtype=np.float64).reshape(-1)
+    cdef const double[:, ::1] uv = np.ascontiguousarray(u, dtype=np.float64).reshape(n, k.n_u)
+    if yv.shape[1] < reads or bv.shape[0] != k.n_b or cv.shape[0] != k.n_c:
+        raise ValueError(f"{k.model.decode()}.{name}: expected rows of y of length {reads}, b {k.n_b}, c {k.n_c}; "
+                         f"got {yv.shape[1]}, {bv.shape[0]}, {cv.shape[0]}")
+    cdef long size = fws_fn_size(k, which)
+    out = np.empty((n, size), dtype=np.float64)
+    cdef double[:, ::1] ov = out
+    cdef double dummy[1]
+    cdef Py_ssize_t i
+    if n == 0 or size == 0:
+        return out
+    cdef const double *bp = &bv[0] if bv.shape[0] else dummy
+    cdef const double *cp = &cv[0] if cv.shape[0] else dummy
+    with nogil:
+        for i in range(n):
+            k.fn[which](tv[i], &yv[i, 0] if yv.shape[1] else dummy, bp, cp,
+                        &uv[i, 0] if uv.shape[1] else dummy, &ov[i, 0])
+    return out
+
+
 cdef class CompiledSystem:
     """Coupled RHS ``y' = F(t, y)`` of one vehicle with its input table, callable from Python.
 

@@ -227,3 +227,51 @@ def test_outcomes_are_counted():
     """Runs after the fuzz tests in this module (file order): every target saw cases."""
     for target, counts in OUTCOMES.items():
         assert sum(counts.values()) > 0, target
+
+
+# ---- measured runs: the readers' limits (issue 27, item 4) ------------------------------------------------------
+OUTCOMES["data"] = Counter()
+
+#: pieces a hostile or broken data-logger file is made of
+CELLS = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.sampled_from(
+    ["", " ", "1e308", "-1e308", "1e-320", "abc", "0,5", '"1"', '"', "nan", "#", "1" * 300]))
+HEADERS = st.sampled_from([["t [s]", "delta_f [deg]", "r [deg/s]"], ["t [s]", "delta_f [rad]", "a_y [g]"],
+                           ["t [s]", "steering_wheel [deg]", "r [rad/s]"], ["t [s]", "r [deg/s]"],
+                           ["t [s]", "delta_f [deg]", "r [m/s^2]"], ["time [s]", "delta_f [deg]", "yaw_rate [deg/s]"]])
+SIDECARS = st.one_of(
+    st.just('{"speed_kmh": 60}'), st.just('{"speed_kmh": 60, "noise": {"r": 0.1}}'),
+    st.integers(1, 3000).map(lambda d: '{"speed_kmh": 60, "noise": ' + "[" * d + "]" * d + "}"),
+    st.integers(1, 3000).map(lambda d: "[" * d + "]" * d), st.just('{"speed_kmh": 1e308}'),
+    st.just('{"speed_kmh": 60, "steering_ratio": 0}'), st.just("{"), st.just('"just a string"'),
+    st.text(max_size=40))
+
+
+@fuzz(300)
+@given(header=HEADERS, rows=st.integers(0, 12), cells=st.lists(CELLS, min_size=0, max_size=60),
+       comment=st.one_of(st.just(""), st.integers(0, 200_000).map(lambda n: '# "' + "x" * n)),
+       long_line=st.booleans(), sidecar=SIDECARS)
+def test_measured_run_fuzz(tmp_path_factory, header, rows, cells, comment, long_line, sidecar):
+    """A measured run is read or refused with one DataError line: never another exception (RecursionError, csv's
+    field limit), never a run with non-finite or overflowing values."""
+    from fwsens.inference import measurements as M
+
+    path = tmp_path_factory.mktemp("data") / "run.csv"
+    lines = [comment] if comment else []
+    lines.append(",".join(header))
+    pool = iter(cells)
+    for k in range(rows):
+        row = [f"{0.01 * k:g}"] + [next(pool, f"{0.1 * k:g}") for _ in header[1:]]
+        lines.append(",".join(row))
+    if long_line:
+        lines.append("0," * 40_000)
+    path.write_text("\n".join(lines) + "\n")
+    path.with_suffix(".json").write_text(sidecar)
+    try:
+        run = M.read_run(path, fwsens.load_model("bicycle_fws"))
+    except M.DataError as exc:
+        assert "\n" not in str(exc) and str(path.parent) in str(exc), str(exc)[:300]
+        OUTCOMES["data"]["DataError"] += 1
+        return
+    for values in run.channels.values():
+        assert np.all(np.abs(values) <= M.MAX_MAGNITUDE)
+    OUTCOMES["data"]["ok"] += 1

@@ -74,15 +74,14 @@ def outputs(result: Result) -> Outputs:
     times, values = result.steer.table()
     u = evaluate_table(times, values, result.t)  # right-continuous, as the solvers see the input
     cap = model.capsule()
-    g = np.empty((len(result.t), n_o))
-    dg = np.empty((len(result.t), n_o, n_b))
+    n_t = len(result.t)
+    z, u = result.states, np.asarray(u, dtype=float).reshape(n_t, -1)
+    g = _core.call_kernel_many(cap, "out", result.t, z, b, c, u)
+    gz = _core.call_kernel_many(cap, "out_z", result.t, z, b, c, u).reshape(n_t, n_o, n_z)
+    dg = _core.call_kernel_many(cap, "out_b", result.t, z, b, c, u).reshape(n_t, n_o, n_b)
     S = result.sensitivities
-    for k, tk in enumerate(result.t):
-        z = result.states[k]
-        g[k] = _core.call_kernel(cap, "out", float(tk), z, b, c, u[k])
-        gz = _core.call_kernel(cap, "out_z", float(tk), z, b, c, u[k]).reshape(n_o, n_z)
-        gb = _core.call_kernel(cap, "out_b", float(tk), z, b, c, u[k]).reshape(n_o, n_b)
-        dg[k] = gz @ S[k] + gb
+    for j in range(n_z):  # g_z S + g_b at every time: n_z whole-array products (einsum of tiny matrices: 10x slower)
+        dg += gz[:, :, j, None] * S[:, None, j, :]
     return Outputs(result.t, g, dg, model.output_names, tuple(o["unit"] for o in model.outputs),
                    model.parameter_names)
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
+import fwsens
 from tests.support import random_vehicle
 
 N_POINTS = 50
@@ -154,3 +155,25 @@ def test_rhs_u_vs_central_differences_in_the_input(model, nominal, variant):
         fd = (m.rhs(0.0, y, b, V_mps=V, delta=0.02 + h) - m.rhs(0.0, y, b, V_mps=V, delta=0.02 - h)) / (2 * h)
         np.testing.assert_allclose(m.kernel_function("rhs_u", 0.0, None, b, V_mps=V)[:, 0], fd, rtol=1e-8,
                                    atol=1e-10 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("name", ["bicycle_fws", "bicycle_transient"])
+def test_kernel_at_many_points_is_the_kernel_at_each(name):
+    """call_kernel_many (the outputs along a long run in one C loop) gives bit for bit what call_kernel gives row
+    by row, for every function that reads the states."""
+    from fwsens import _core
+
+    model = fwsens.load_model(name)
+    rng = np.random.default_rng(3)
+    n = 50
+    t = np.linspace(0, 2, n)
+    z = rng.normal(scale=0.05, size=(n, model.n_y))
+    u = rng.normal(scale=0.02, size=(n, len(model.inputs)))
+    b, c = model.params_vector(), np.array([20.0])
+    for fn in ("f", "A", "B", "f_b", "out", "out_z", "out_b"):
+        many = _core.call_kernel_many(model.capsule(), fn, t, z[:, : model.n_z], b, c, u)
+        each = np.array([_core.call_kernel(model.capsule(), fn, t[k], z[k, : model.n_z], b, c, u[k])
+                         for k in range(n)])
+        assert many.shape == each.shape and np.array_equal(many, each), fn
+    with pytest.raises(ValueError, match="expected rows of y of length"):
+        _core.call_kernel_many(model.capsule(), "out", t, z[:, :1], b, c, u)
