@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from fwsens._resources import check_memory
 from fwsens.errors import SolverError
 from fwsens.inference.measurements import Experiment, Run, channel_kinds, estimate_noise, out_of_range, predict
 from fwsens.model.core import Model, load_model
@@ -567,6 +568,22 @@ def _channel_stats(problem: _Problem, r: np.ndarray, estimated: Sequence[Mapping
     return out
 
 
+#: Doubles a fit holds per measured sample, calibrated on a 1e6-sample run (bicycle_fws, yaw rate and lateral
+#: acceleration, 5 free design variables: 2.1 GB peak): solutions, outputs and their sensitivities, residuals,
+#: the Jacobian and scipy's copies of it (per state and design variable, per output, per channel and free one).
+def _fit_doubles_per_sample(m: Model, channels: int, n_free: int) -> int:
+    return 3 * m.n_y + 4 * len(m.outputs) * (1 + m.n_b) + 8 * channels * (1 + n_free) + 40
+
+
+def _check_fit_memory(m: Model, runs: Sequence[Run], n_free: int) -> None:
+    """A fit whose runs do not fit in memory is refused before anything is solved, with how to resample."""
+    need = sum(8 * len(r.t) * _fit_doubles_per_sample(m, len(r.channels), n_free) for r in runs)
+    rows = sum(len(r.t) for r in runs)
+    check_memory(need, f"a fit of {rows} measured samples ({len(runs)} run(s))",
+                 "resample the runs to a lower rate (every k-th row of each file keeps its time and input; the "
+                 "docs' identification page says how far that changes the estimate), or fit fewer runs at once")
+
+
 def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[str],
              params: Mapping[str, float] | None = None, fixed: Sequence[str] = (),
              bounds: Mapping[str, Sequence[float]] | None = None, jacobian: str = "ddm",
@@ -612,6 +629,7 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
         if n not in names:
             raise ValueError(f"profile[{k}] = {n!r}: not a free design variable; accepted {', '.join(names)}")
     b = m.params_vector(params)
+    _check_fit_memory(m, runs, len(names))
     sigma: list[dict[str, float]] = []
     estimated: list[dict[str, bool]] = []
     for run in runs:

@@ -538,3 +538,21 @@ def test_a_repeated_run_is_flagged(model):
 def test_design_labels_keep_the_manoeuvre(model):
     ranked = ID.design(model, [planned(120)], free=["Kf", "Kr"])
     assert ranked[0].label.startswith("120 km/h, step steer")
+
+
+def test_a_fit_beyond_the_memory_is_refused_before_any_solve(model, monkeypatch):
+    """(issue 27) a run beyond what fits in memory is refused up front, with the estimate and how to resample"""
+    import dataclasses
+
+    from fwsens import _resources
+
+    (run,) = M.synthesize(model, TRUTH, TWO_SPEEDS[:1], seed=3)
+    t = np.linspace(0, run.t[-1], 200_000)
+    big = [dataclasses.replace(run, t=t, channels={c: np.zeros(len(t)) for c in run.channels})]
+    monkeypatch.setattr(_resources, "available_memory", lambda: 64 * 2 ** 20)  # 64 MiB left
+    solves = []
+    monkeypatch.setattr(ID, "predict", lambda *a, **k: solves.append(1))
+    with pytest.raises(ValueError, match=r"a fit of 200000 measured samples \(1 run\(s\)\) needs .* more than the "
+                                         r"67.1 MB of memory available; resample the runs to a lower rate"):
+        ID.identify(model, big, free=["Kf", "Kr"])
+    assert solves == []
