@@ -25,7 +25,7 @@ from fwsens.errors import SolverError
 from fwsens.model.inputs import RampSteer, SineSteer, SineWithDwell, StepSteer, Tabulated
 
 #: outcome counts per fuzz target, printed by the terminal summary hook in conftest.py
-OUTCOMES: dict[str, Counter[str]] = {"config": Counter(), "table": Counter(), "api": Counter()}
+OUTCOMES: dict[str, Counter[str]] = {"config": Counter(), "table": Counter(), "api": Counter(), "data": Counter()}
 
 def fuzz(n: int) -> settings:
     """Seeded (derandomized) and bounded: n cases, no example database, no per-case deadline."""
@@ -223,14 +223,7 @@ def test_api_fuzz(kw):
     assert res.coupled.shape == (len(res.t), 14) and math.isfinite(float(res.t[-1]))
 
 
-def test_outcomes_are_counted():
-    """Runs after the fuzz tests in this module (file order): every target saw cases."""
-    for target, counts in OUTCOMES.items():
-        assert sum(counts.values()) > 0, target
-
-
 # ---- measured runs: the readers' limits (issue 27, item 4) ------------------------------------------------------
-OUTCOMES["data"] = Counter()
 
 #: pieces a hostile or broken data-logger file is made of
 CELLS = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.sampled_from(
@@ -275,3 +268,9 @@ def test_measured_run_fuzz(tmp_path_factory, header, rows, cells, comment, long_
     for values in run.channels.values():
         assert np.all(np.abs(values) <= M.MAX_MAGNITUDE)
     OUTCOMES["data"]["ok"] += 1
+
+
+def test_outcomes_are_counted():
+    """Runs after the fuzz tests in this module (file order): every target saw cases."""
+    for target, counts in OUTCOMES.items():
+        assert sum(counts.values()) > 0, target
