@@ -629,7 +629,7 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
         if n not in names:
             raise ValueError(f"profile[{k}] = {n!r}: not a free design variable; accepted {', '.join(names)}")
     b = m.params_vector(params)
-    _check_fit_memory(m, runs, len(names))
+    _check_fit_memory(m, [r for r in runs if isinstance(r, Run)], len(names))  # (every one is: checked above)
     sigma: list[dict[str, float]] = []
     estimated: list[dict[str, bool]] = []
     for run in runs:
