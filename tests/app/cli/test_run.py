@@ -290,3 +290,36 @@ def test_copied_config_is_the_one_that_ran(tmp_path, monkeypatch):
     monkeypatch.setattr(run, "write_outputs", edited_meanwhile)
     assert cli.main(["run", str(cfg), "--quiet"]) == 0
     assert (tmp_path / "out" / "run.toml").read_text() == original
+
+
+def test_a_run_warns_once_each_about_an_implausible_value_and_an_unstable_speed(tmp_path, capsys):
+    """lf = 120 (centimetres typed as metres) ran with exit 0 and no word (issue 26); an unstable speed was warned
+    about twice, once in the API's words wrapped as '... run warned (UnstableRunWarning)' and once in the CLI's."""
+    cfg = write(tmp_path, textwrap.dedent("""\
+        model = "bicycle_fws"
+        [vehicle]
+        lf = 1.65
+        lr = 1.01
+        Kf = 30000
+        Kr = 40000
+        I = 2100
+        [maneuver]
+        kind = "step"
+        steering_wheel_deg = 10
+        ratio = 15
+        [run]
+        speeds_kmh = [60, 140]
+        t_end = 1.0
+        method = "exact"
+        """))
+    assert cli.main(["run", str(cfg), "--out", str(tmp_path / "a"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "UnstableRunWarning" not in err and err.count("is unstable at 140 km/h") == 1, err
+    implausible = cfg.read_text().replace("lf = 1.65", "lf = 120")
+    cfg.write_text(implausible)
+    assert cli.main(["run", str(cfg), "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    line = "[vehicle] lf = 120 m is far above a length of any road vehicle (plausible 0.001 .. 50 m); results " \
+           "computed anyway"
+    assert err.count(line) == 1 and "ImplausibleValueWarning" not in err, err
+    assert f"# WARNING: {line}" in (tmp_path / "b" / "states.csv").read_text()  # in every file's header
