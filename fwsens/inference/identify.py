@@ -41,7 +41,7 @@ True
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from statistics import NormalDist
@@ -81,6 +81,8 @@ class _Problem:
         self.sigma = [dict(s) for s in sigma]
         self.method, self.rtol, self.atol = method, rtol, atol
         self.solves = 0
+        self.stage = "fit"
+        self.progress: Callable[[int, str], None] | None = None
         self._cache: tuple[bytes, np.ndarray, np.ndarray, list[dict[str, np.ndarray]]] | None = None
 
     def params(self, b_free: np.ndarray) -> np.ndarray:
@@ -98,6 +100,8 @@ class _Problem:
         for run, sig in zip(self.runs, self.sigma):
             values, sens = predict(self.model, b, run, method=self.method, rtol=self.rtol, atol=self.atol)
             self.solves += 1
+            if self.progress is not None:
+                self.progress(self.solves, self.stage)
             pred.append(values)
             for c in run.channel_names:
                 meas = run.channels[c] if isinstance(run, Run) else values[c]
@@ -588,7 +592,8 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
              params: Mapping[str, float] | None = None, fixed: Sequence[str] = (),
              bounds: Mapping[str, Sequence[float]] | None = None, jacobian: str = "ddm",
              profile: Sequence[str] = (), confidence: float = 0.95, method: str = "auto", rtol: float = 1e-10,
-             atol: float = 1e-12, max_nfev: int = 200) -> Identification:
+             atol: float = 1e-12, max_nfev: int = 200,
+             progress: Callable[[int, str], None] | None = None) -> Identification:
     """Fit the ``free`` design variables of ``model`` to measured runs by weighted least squares.
 
     Parameters
@@ -607,6 +612,9 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
         Free variables whose profile likelihood to compute (a refit of the others on a grid).
     method, rtol, atol
         The simulation backend and its tolerances.
+    progress
+        Called after every model solve with the count so far and the stage (``"fit"``, ``"refit"``,
+        ``"profile <name>"``): ``fwsens fit`` shows it on stderr.
 
     Channels whose noise level the run does not give have it estimated: first from the data's second
     differences, then from the fit's residuals (and the fit repeated once with those weights); the intervals
@@ -638,6 +646,7 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
         estimated.append({c: s is None for c, s in run.noise.items()})
     noise_estimated = any(any(e.values()) for e in estimated)
     problem = _Problem(m, runs, names, b, sigma, method, rtol, atol)
+    problem.progress = progress
     start = b[problem.idx].copy()
     lo, hi = _bounds(m, names, bounds, start)
     before = _decompose(problem, start, problem.jacobian(start))
@@ -675,6 +684,7 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
                 dof_c = max(len(e) - p * len(e) / n_total, 1.0)
                 problem.sigma[i][c] = max(float(np.sqrt(np.sum(e ** 2) / dof_c)), 1e-12)
         problem._cache = None
+        problem.stage = "refit"
         sol, b_of = solve(sol.x)
         nfev, njev = nfev + sol.nfev, njev + int(sol.njev or 0)
     est = b_of(sol.x)
@@ -707,6 +717,7 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
     profiles: dict[str, Profile] = {}
     threshold = q * q  # chi2 of one degree of freedom (F(1, dof) with estimated noise, as the t interval)
     for n in profile:
+        problem.stage = f"profile {n}"
         profiles[n] = _profile(names, n, est, se, chi2, threshold, solve, scale, problem, lo, hi)
         if profiles[n].note:
             warnings.append(f"profile of {n}: {profiles[n].note}")

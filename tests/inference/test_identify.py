@@ -556,3 +556,14 @@ def test_a_fit_beyond_the_memory_is_refused_before_any_solve(model, monkeypatch)
                                          r"67.1 MB of memory available; resample the runs to a lower rate"):
         ID.identify(model, big, free=["Kf", "Kr"])
     assert solves == []
+
+
+def test_progress_is_reported_after_every_solve_with_its_stage(model):
+    """(issue 27) a long fit says how far it is: identify calls progress once per model solve; fwsens fit shows it
+    on stderr (a terminal only)."""
+    runs = M.synthesize(model, TRUTH, TWO_SPEEDS, seed=3)
+    seen: list[tuple[int, str]] = []
+    fit = ID.identify(model, runs, free=list(TRUTH), profile=["Kf"], progress=lambda n, stage: seen.append((n, stage)))
+    assert [n for n, _ in seen] == list(range(1, fit.solves + 1))
+    stages = list(dict.fromkeys(stage for _, stage in seen))
+    assert stages[0] == "fit" and stages[-1] == "profile Kf", stages

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import tomli_w
+from tqdm import tqdm
 
 import fwsens
 from fwsens._validation import Choice, Integer, Interval, Text
@@ -350,13 +351,13 @@ class FitOutcome:
     design: tuple[Any, ...] = ()  # fwsens.identify.DesignChoice, best first
 
 
-def execute_fit(cfg: FitConfig) -> FitOutcome:
+def execute_fit(cfg: FitConfig, progress: Callable[[int, str], None] | None = None) -> FitOutcome:
     """The identification of ``cfg`` and its [design] ranking; raises :class:`fwsens.identify.Unidentifiable`
-    with its explanation when the data cannot determine ``free``."""
+    with its explanation when the data cannot determine ``free``. ``progress`` as for ``identify``."""
 
     fit = identify.identify(cfg.model, list(cfg.runs), free=list(cfg.free), params=cfg.params, bounds=cfg.bounds,
                             profile=list(cfg.profile), confidence=cfg.confidence, method=cfg.method,
-                            rtol=cfg.rtol, atol=cfg.atol)
+                            rtol=cfg.rtol, atol=cfg.atol, progress=progress)
     if cfg.design is None:
         return FitOutcome(fit)
     first = cfg.runs[0]
@@ -612,9 +613,16 @@ def cmd_fit(args: argparse.Namespace) -> int:
     cfg = load_fit_config(args.config)
     out_dir = cfg.out_dir if args.out is None else out_path(args.out)
     t0 = time.perf_counter()
+    samples = sum(len(r.t) for r in cfg.runs)
     with reported_warnings(cfg.method), \
-            atomic_directory(out_dir, force=args.force, run=f"fwsens fit {Path(args.config).name}") as tmp:
-        outcome = execute_fit(cfg)
+            atomic_directory(out_dir, force=args.force, run=f"fwsens fit {Path(args.config).name}") as tmp, \
+            tqdm(desc=f"fwsens fit ({samples} samples)", unit=" solves", disable=args.quiet or None, leave=False,
+                 file=sys.stderr) as bar:
+        def progress(solves: int, stage: str) -> None:  # on stderr while the fit goes (a terminal only)
+            bar.set_postfix_str(stage, refresh=False)
+            bar.update(solves - bar.n)
+
+        outcome = execute_fit(cfg, progress)
         files = write_fit(outcome, cfg, tmp)
     fit = outcome.fit
     for w in fit.warnings:
