@@ -718,7 +718,7 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
     threshold = q * q  # chi2 of one degree of freedom (F(1, dof) with estimated noise, as the t interval)
     for n in profile:
         problem.stage = f"profile {n}"
-        profiles[n] = _profile(names, n, est, se, chi2, threshold, solve, scale, problem, lo, hi)
+        profiles[n] = _profile(names, n, est, se, chi2, threshold, solve, scale, problem, lo, hi, cov=cov)
         if profiles[n].note:
             warnings.append(f"profile of {n}: {profiles[n].note}")
     return Identification(
@@ -795,9 +795,12 @@ def _same_run(a: Experiment, b: Experiment) -> bool:
 
 def _profile(names: Sequence[str], name: str, est: np.ndarray, se: np.ndarray, chi2_min: float, threshold: float,
              solve: Any, scale: np.ndarray, problem: _Problem, lo: np.ndarray, hi: np.ndarray, n_points: int = 13,
-             width: float = 4.0) -> Profile:
+             width: float = 4.0, cov: np.ndarray | None = None) -> Profile:
     """chi2 minimised over the other free variables with ``name`` held on a grid of +-``width`` standard errors,
-    cut at its bounds; ``scale`` is the one ``solve`` works in (each refit starts from its neighbour)."""
+    cut at its bounds; ``scale`` is the one ``solve`` works in. Each refit starts from its neighbour's solution
+    moved along the estimate's covariance (with ``cov``: the others' conditional mean given ``name``, the exact
+    minimiser of a quadratic chi2, so a refit needs an iteration or two where the model is nearly linear in them);
+    the estimate itself is the centre point, not refitted."""
 
     j = list(names).index(name)
     keep = np.ones(len(names), bool)
@@ -808,14 +811,16 @@ def _profile(names: Sequence[str], name: str, est: np.ndarray, se: np.ndarray, c
     chi = np.full(len(grid), np.nan)
     centre = half
     notes = []
-    for side in (range(centre, len(grid)), range(centre, -1, -1)):  # outward from the estimate, warm starts
+    chi[centre] = chi2_min  # the fit's own minimum: grid[centre] is the estimate
+    slope = cov[:, j] / cov[j, j] if cov is not None and cov[j, j] > 0 else np.zeros(len(names))
+    for side in (range(centre + 1, len(grid)), range(centre - 1, -1, -1)):  # outward from the estimate
         x = est.copy()
         for k in side:
-            pinned = x.copy()
+            pinned = np.clip(x + (grid[k] - x[j]) * slope, lo, hi)  # the neighbour moved along the covariance
             pinned[j] = grid[k]
             try:
                 if keep.any():
-                    sol, b_of = solve(x[keep] / scale[keep], keep, pinned)
+                    sol, b_of = solve(pinned[keep] / scale[keep], keep, pinned)
                     x = b_of(sol.x)
                     chi[k] = 2 * float(sol.cost)
                 else:

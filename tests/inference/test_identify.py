@@ -567,3 +567,18 @@ def test_progress_is_reported_after_every_solve_with_its_stage(model):
     assert [n for n, _ in seen] == list(range(1, fit.solves + 1))
     stages = list(dict.fromkeys(stage for _, stage in seen))
     assert stages[0] == "fit" and stages[-1] == "profile Kf", stages
+
+
+def test_a_profile_refit_starts_where_the_covariance_points(model):
+    """Work budget (issue 27: the profile was 83 % of a long fit): each grid point's refit starts from its neighbour
+    moved along the estimate's covariance (the exact minimiser of a quadratic chi2) and the centre is the fit
+    itself. 5 free variables, the profile of Kf: 102 solves for its 12 refits (it took 214 from the neighbour's
+    solution alone, 16.5 a point)."""
+    runs = M.synthesize(model, TRUTH, TWO_SPEEDS, seed=3)
+    free = ["I", "Kf", "Kr", "lf", "lr"]
+    plain = ID.identify(model, runs, free=free)
+    profiled = ID.identify(model, runs, free=free, profile=["Kf"])
+    per_point = (profiled.solves - plain.solves) / (len(profiled.profiles["Kf"].values) - 1)
+    assert per_point <= 10, per_point
+    p = profiled.profiles["Kf"]
+    assert p.chi2[len(p.values) // 2] == profiled.chi2 and p.lower < profiled.estimates["Kf"] < p.upper
