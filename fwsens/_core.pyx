@@ -111,10 +111,11 @@ def call_kernel(capsule, str name, double t, y, b, c, u):
     return out
 
 
-def call_kernel_many(capsule, str name, t, y, b, c, u):
+def call_kernel_many(capsule, str name, t, y, b, c, u, int n_threads=1):
     """Kernel function ``name`` at every row: times ``t`` (n,), states ``y`` (n, at least what it reads), inputs
-    ``u`` (n, n_u), one vehicle ``b``, ``c``; a new array (n, size), row-major per row. The loop runs in C: the
-    outputs along a run of a million samples cost no Python per sample."""
+    ``u`` (n, n_u), one vehicle ``b``, ``c``; a new array (n, size), row-major per row. The loop runs in C, on
+    ``n_threads`` OpenMP threads for long arrays (the kernels are pure functions): the outputs along a run of a
+    million samples cost no Python per sample."""
     cdef const fws_kernel *k = kernel_from_capsule(capsule)
     if name not in KERNEL_FUNCTIONS:
         raise ValueError(f"kernel function {name!r}: accepted {', '.join(KERNEL_FUNCTIONS)}")
@@ -140,10 +141,17 @@ def call_kernel_many(capsule, str name, t, y, b, c, u):
         return out
     cdef const double *bp = &bv[0] if bv.shape[0] else dummy
     cdef const double *cp = &cv[0] if cv.shape[0] else dummy
-    with nogil:
-        for i in range(n):
-            k.fn[which](tv[i], &yv[i, 0] if yv.shape[1] else dummy, bp, cp,
-                        &uv[i, 0] if uv.shape[1] else dummy, &ov[i, 0])
+    cdef int threads = <int>max(1, min(n_threads, openmp.omp_get_num_procs(), n // 4096 + 1))
+    cdef fws_fn fn = k.fn[which]
+    cdef bint has_y = yv.shape[1] > 0
+    cdef bint has_u = uv.shape[1] > 0
+    if threads == 1:
+        with nogil:
+            for i in range(n):
+                fn(tv[i], &yv[i, 0] if has_y else dummy, bp, cp, &uv[i, 0] if has_u else dummy, &ov[i, 0])
+    else:
+        for i in prange(n, nogil=True, schedule="static", num_threads=threads):
+            fn(tv[i], &yv[i, 0] if has_y else dummy, bp, cp, &uv[i, 0] if has_u else dummy, &ov[i, 0])
     return out
 
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fwsens import _core
+from fwsens._resources import usable_cpus
 from fwsens.model.inputs import evaluate_table
 from fwsens.simulation.core import Result
 from fwsens.units import KMH
@@ -76,9 +77,10 @@ def outputs(result: Result) -> Outputs:
     cap = model.capsule()
     n_t = len(result.t)
     z, u = result.states, np.asarray(u, dtype=float).reshape(n_t, -1)
-    g = _core.call_kernel_many(cap, "out", result.t, z, b, c, u)
-    gz = _core.call_kernel_many(cap, "out_z", result.t, z, b, c, u).reshape(n_t, n_o, n_z)
-    dg = _core.call_kernel_many(cap, "out_b", result.t, z, b, c, u).reshape(n_t, n_o, n_b)
+    threads = usable_cpus()
+    g = _core.call_kernel_many(cap, "out", result.t, z, b, c, u, threads)
+    gz = _core.call_kernel_many(cap, "out_z", result.t, z, b, c, u, threads).reshape(n_t, n_o, n_z)
+    dg = _core.call_kernel_many(cap, "out_b", result.t, z, b, c, u, threads).reshape(n_t, n_o, n_b)
     S = result.sensitivities
     for j in range(n_z):  # g_z S + g_b at every time: n_z whole-array products (einsum of tiny matrices: 10x slower)
         dg += gz[:, :, j, None] * S[:, None, j, :]

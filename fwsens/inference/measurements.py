@@ -548,15 +548,15 @@ def predict(model: Any, params: Any, experiment: Experiment, *, method: str = "a
     out = None
     values: dict[str, np.ndarray] = {}
     sens: dict[str, np.ndarray] = {}
-    for c in experiment.channel_names:
+    for c in experiment.channel_names:  # copies of the channels' columns: the whole solution and outputs can go
         if c in states:
             k = states.index(c)
-            values[c], sens[c] = res.states[:, k], res.sensitivities[:, k, :]
+            values[c], sens[c] = res.states[:, k].copy(), res.sensitivities[:, k, :].copy()
         else:
             if out is None:
                 out = validity.outputs(res)
             k = out.names.index(c)
-            values[c], sens[c] = out.values[:, k], out.sensitivities[:, k, :]
+            values[c], sens[c] = out.values[:, k].copy(), out.sensitivities[:, k, :].copy()
     return values, sens
 
 

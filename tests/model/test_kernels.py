@@ -177,3 +177,18 @@ def test_kernel_at_many_points_is_the_kernel_at_each(name):
         assert many.shape == each.shape and np.array_equal(many, each), fn
     with pytest.raises(ValueError, match="expected rows of y of length"):
         _core.call_kernel_many(model.capsule(), "out", t, z[:, :1], b, c, u)
+
+
+def test_kernel_at_many_points_on_threads_is_the_same():
+    """The OpenMP loop (long arrays) gives bit for bit the one-thread result."""
+    from fwsens import _core
+
+    model = fwsens.load_model("bicycle_nonlinear")
+    rng = np.random.default_rng(4)
+    n = 20_000
+    t, z = np.linspace(0, 5, n), rng.normal(scale=0.05, size=(n, model.n_z))
+    u, b, c = rng.normal(scale=0.02, size=(n, 1)), model.params_vector(), np.array([25.0])
+    for fn in ("out", "out_z", "out_b", "f_b"):
+        one = _core.call_kernel_many(model.capsule(), fn, t, z, b, c, u, 1)
+        two = _core.call_kernel_many(model.capsule(), fn, t, z, b, c, u, 2)
+        assert np.array_equal(one, two), fn
