@@ -57,6 +57,10 @@ from fwsens.model.core import Model, load_model
 #: A singular value of the scaled, weighted Jacobian below this fraction of the largest is a direction the
 #: data cannot determine at all (structurally, to the precision of the sensitivities: exact ~1e-13,
 #: cvodes at rtol 1e-10 ~1e-9).
+# a profile refit's relative tolerance on chi2 and the step: the profile is read where it crosses its threshold
+# (chi2 + about 4), so a relative 1e-10 of chi2 (2e-4 for the 2e6 of a million samples) moves an interval's end by
+# 5e-5 of a standard error; tighter lies below the noise of the ODE solve (rtol 1e-10), where steps are rejected
+PROFILE_TOL = 1e-10
 STRUCTURAL = 1e-6
 #: A direction whose 95 % interval is wider than this (relative, +-) is reported as poorly determined.
 POOR = 0.5
@@ -655,8 +659,10 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
     scale = _scale(start)
     bounded = bool(np.isfinite(lo).any() or np.isfinite(hi).any())
 
-    def solve(x0: np.ndarray, keep: np.ndarray | None = None, pinned: np.ndarray | None = None) -> Any:
-        """least_squares in scaled variables; ``keep`` masks the variables fitted (others ``pinned``)."""
+    def solve(x0: np.ndarray, keep: np.ndarray | None = None, pinned: np.ndarray | None = None,
+              tol: float = 1e-12) -> Any:
+        """least_squares in scaled variables; ``keep`` masks the variables fitted (others ``pinned``); ``tol`` its
+        relative tolerance on the cost and the step."""
         mask = np.ones(len(names), bool) if keep is None else keep
         full = start.copy() if pinned is None else pinned.copy()
 
@@ -671,7 +677,7 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
         method_ls = "trf" if bounded or len(problem.residuals(b_of(x0))) < mask.sum() else "lm"
         return optimize.least_squares(fun, x0, jac=jac, bounds=(lo[mask] / scale[mask], hi[mask] / scale[mask])
                                       if method_ls == "trf" else (-np.inf, np.inf), method=method_ls,
-                                      x_scale=1.0, max_nfev=max_nfev, xtol=1e-12, ftol=1e-12, gtol=1e-10), b_of
+                                      x_scale=1.0, max_nfev=max_nfev, xtol=tol, ftol=tol, gtol=1e-10), b_of
 
     sol, b_of = solve(start / scale)
     nfev, njev = sol.nfev, int(sol.njev or 0)
@@ -820,7 +826,7 @@ def _profile(names: Sequence[str], name: str, est: np.ndarray, se: np.ndarray, c
             pinned[j] = grid[k]
             try:
                 if keep.any():
-                    sol, b_of = solve(pinned[keep] / scale[keep], keep, pinned)
+                    sol, b_of = solve(pinned[keep] / scale[keep], keep, pinned, tol=PROFILE_TOL)
                     x = b_of(sol.x)
                     chi[k] = 2 * float(sol.cost)
                 else:

@@ -572,8 +572,9 @@ def test_progress_is_reported_after_every_solve_with_its_stage(model):
 def test_a_profile_refit_starts_where_the_covariance_points(model):
     """Work budget (issue 27: the profile was 83 % of a long fit): each grid point's refit starts from its neighbour
     moved along the estimate's covariance (the exact minimiser of a quadratic chi2) and the centre is the fit
-    itself. 5 free variables, the profile of Kf: 102 solves for its 12 refits (it took 214 from the neighbour's
-    solution alone, 16.5 a point)."""
+    itself, and a refit stops at PROFILE_TOL (below it, steps are rejected in the solver's noise). 5 free
+    variables, the profile of Kf: 86 solves for its 12 refits (it took 214 from the neighbour's solution alone,
+    16.5 a point; 124 at the fit's own 1e-12)."""
     runs = M.synthesize(model, TRUTH, TWO_SPEEDS, seed=3)
     free = ["I", "Kf", "Kr", "lf", "lr"]
     plain = ID.identify(model, runs, free=free)
