@@ -25,14 +25,14 @@ beyond it from t = 0 s
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from fwsens import _core
 from fwsens._resources import usable_cpus
-from fwsens.model.inputs import evaluate_table
+from fwsens.model.inputs import evaluate_table, input_arrays
 from fwsens.simulation.core import Result
 from fwsens.units import KMH
 
@@ -64,28 +64,62 @@ class Outputs:
         return self.names.index(name)
 
 
-def outputs(result: Result) -> Outputs:
-    """The outputs of ``result``'s model along the run, and their sensitivities to the design variables."""
+#: Rows of a run whose outputs are evaluated at once: the kernels' whole-run arrays (n_t x outputs x design
+#: variables) are never held for a long run, only the selection asked for.
+OUTPUT_CHUNK = 1 << 16
+
+
+def outputs(result: Result, *, names: Sequence[str] | None = None, wrt: Sequence[str] | None = None) -> Outputs:
+    """The outputs of ``result``'s model along the run, and their sensitivities to the design variables.
+
+    ``names`` selects outputs and ``wrt`` design variables (both in the order given; default: all): a fit asks
+    only for its measured outputs and free variables.
+    """
     model = result.model
     if result.steer is None:
         raise ValueError("result: no manoeuvre recorded (steer); accepted a Result of fwsens.simulate")
-    n_o, n_z, n_b = len(model.outputs), model.n_z, model.n_b
+    sel = _indices("names", names, model.output_names)
+    idx = _indices("wrt", wrt, model.parameter_names)
+    n_o, n_z = len(model.outputs), model.n_z
     b = np.array([result.params[n] for n in model.parameter_names])
     c = np.array([result.speed_kmh * KMH])
-    times, values = result.steer.table()
-    u = evaluate_table(times, values, result.t)  # right-continuous, as the solvers see the input
+    memo = input_arrays(result.steer)  # a built-in manoeuvre's arrays (a measured run's: not copied again)
+    times, table = (memo.times, memo.values) if memo is not None else result.steer.table()
     cap = model.capsule()
     n_t = len(result.t)
-    z, u = result.states, np.asarray(u, dtype=float).reshape(n_t, -1)
+    z, S = result.states, result.sensitivities
     threads = usable_cpus()
-    g = _core.call_kernel_many(cap, "out", result.t, z, b, c, u, threads)
-    gz = _core.call_kernel_many(cap, "out_z", result.t, z, b, c, u, threads).reshape(n_t, n_o, n_z)
-    dg = _core.call_kernel_many(cap, "out_b", result.t, z, b, c, u, threads).reshape(n_t, n_o, n_b)
-    S = result.sensitivities
-    for j in range(n_z):  # g_z S + g_b at every time: n_z whole-array products (einsum of tiny matrices: 10x slower)
-        dg += gz[:, :, j, None] * S[:, None, j, :]
-    return Outputs(result.t, g, dg, model.output_names, tuple(o["unit"] for o in model.outputs),
-                   model.parameter_names)
+    values = np.empty((n_t, len(sel)))
+    sens = np.empty((n_t, len(sel), len(idx)))
+    for lo in range(0, n_t, OUTPUT_CHUNK):
+        hi = min(lo + OUTPUT_CHUNK, n_t)
+        t = result.t[lo:hi]
+        u = np.asarray(evaluate_table(times, table, t), dtype=float).reshape(hi - lo, -1)  # right-continuous,
+        zc = np.ascontiguousarray(z[lo:hi])  # as the solvers see the input
+        values[lo:hi] = _core.call_kernel_many(cap, "out", t, zc, b, c, u, threads)[:, sel]
+        if not idx:
+            continue
+        gz = _core.call_kernel_many(cap, "out_z", t, zc, b, c, u, threads).reshape(hi - lo, n_o, n_z)[:, sel]
+        dg = _core.call_kernel_many(cap, "out_b", t, zc, b, c, u, threads).reshape(hi - lo, n_o, -1)[:, sel][:, :, idx]
+        Sc = S[lo:hi][:, :, idx]
+        for j in range(n_z):  # g_z S + g_b: n_z whole-array products (einsum of tiny matrices: 10x slower)
+            dg += gz[:, :, j, None] * Sc[:, None, j, :]
+        sens[lo:hi] = dg
+    return Outputs(result.t, values, sens, tuple(model.output_names[k] for k in sel),
+                   tuple(model.outputs[k]["unit"] for k in sel), tuple(model.parameter_names[k] for k in idx))
+
+
+def _indices(field: str, wanted: Sequence[str] | None, known: Sequence[str]) -> list[int]:
+    if wanted is None:
+        return list(range(len(known)))
+    if isinstance(wanted, str):
+        raise ValueError(f"{field} = {wanted!r}: accepted a sequence of names of {', '.join(known)}")
+    out = []
+    for k, n in enumerate(wanted):
+        if n not in known:
+            raise ValueError(f"{field}[{k}] = {n!r}: unknown; accepted {', '.join(known)}")
+        out.append(list(known).index(n))
+    return out
 
 
 @dataclass(frozen=True)
@@ -133,12 +167,14 @@ def excursions(result: Result, limits: Mapping[str, float | None] | None = None,
             raise ValueError(f"limits[{name!r}] = {lim!r}: accepted a positive number (SI units) or None")
     if not any(v is not None for v in wanted.values()):
         return []
-    out = outputs(result) if computed is None else computed
+    limited = [n for n, lim in wanted.items() if lim is not None]
+    out = outputs(result, names=limited, wrt=()) if computed is None else computed  # values only
     found = []
-    for j, meta in enumerate(model.outputs):
+    for meta in model.outputs:
         lim = wanted[meta["name"]]
         if lim is None:
             continue
+        j = out.names.index(meta["name"])
         mag = np.abs(out.values[:, j])
         beyond = np.flatnonzero(mag > lim)
         if len(beyond):

@@ -41,7 +41,7 @@ True
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from statistics import NormalDist
@@ -51,7 +51,15 @@ import numpy as np
 
 from fwsens._resources import check_memory
 from fwsens.errors import SolverError
-from fwsens.inference.measurements import Experiment, Run, channel_kinds, estimate_noise, out_of_range, predict
+from fwsens.inference.measurements import (
+    Experiment,
+    Run,
+    channel_kinds,
+    estimate_noise,
+    out_of_range,
+    predict,
+    predicted_channels,
+)
 from fwsens.model.core import Model, load_model
 
 #: A singular value of the scaled, weighted Jacobian below this fraction of the largest is a direction the
@@ -61,6 +69,8 @@ from fwsens.model.core import Model, load_model
 # (chi2 + about 4), so a relative 1e-10 of chi2 (2e-4 for the 2e6 of a million samples) moves an interval's end by
 # 5e-5 of a standard error; tighter lies below the noise of the ODE solve (rtol 1e-10), where steps are rejected
 PROFILE_TOL = 1e-10
+#: Rows of the residuals factored at once by :meth:`_Problem.factor`.
+FACTOR_ROWS = 1 << 16
 STRUCTURAL = 1e-6
 #: A direction whose 95 % interval is wider than this (relative, +-) is reported as poorly determined.
 POOR = 0.5
@@ -88,32 +98,80 @@ class _Problem:
         self.stage = "fit"
         self.progress: Callable[[int, str], None] | None = None
         self._cache: tuple[bytes, np.ndarray, np.ndarray, list[dict[str, np.ndarray]]] | None = None
+        self._factored: tuple[bytes, np.ndarray, np.ndarray, list[dict[str, np.ndarray]]] | None = None
+
+    @property
+    def n_residuals(self) -> int:
+        return sum(len(run.t) * len(run.channel_names) for run in self.runs)
 
     def params(self, b_free: np.ndarray) -> np.ndarray:
         b = self.base.copy()
         b[self.idx] = b_free
         return b
 
+    def _solved(self, b_free: np.ndarray,
+                pred: list[dict[str, np.ndarray]]) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """Per run and channel (in residual order): the weighted residuals and their Jacobian, one channel at a
+        time; each run's predicted channels are appended to ``pred``."""
+        b = self.params(np.asarray(b_free, dtype=float))
+        for run, sig in zip(self.runs, self.sigma):
+            values: dict[str, np.ndarray] = {}
+            for c, v, J_c in predicted_channels(self.model, b, run, method=self.method, rtol=self.rtol,
+                                                atol=self.atol, wrt=self.free):
+                if not values:  # the solve is done when the first channel comes
+                    self.solves += 1
+                    if self.progress is not None:
+                        self.progress(self.solves, self.stage)
+                values[c] = v
+                J_c /= sig[c]
+                yield (v - (run.channels[c] if isinstance(run, Run) else v)) / sig[c], J_c
+                del J_c
+            pred.append(values)
+
     def evaluate(self, b_free: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[dict[str, np.ndarray]]]:
         """Residuals (N,), their Jacobian d r / d b_free (N, p) and the predicted channels by run."""
         key = np.asarray(b_free, dtype=float).tobytes()
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1], self._cache[2], self._cache[3]
-        b = self.params(np.asarray(b_free, dtype=float))
-        res, jac, pred = [], [], []
-        for run, sig in zip(self.runs, self.sigma):
-            values, sens = predict(self.model, b, run, method=self.method, rtol=self.rtol, atol=self.atol)
-            self.solves += 1
-            if self.progress is not None:
-                self.progress(self.solves, self.stage)
-            pred.append(values)
-            for c in run.channel_names:
-                meas = run.channels[c] if isinstance(run, Run) else values[c]
-                res.append((values[c] - meas) / sig[c])
-                jac.append(sens[c][:, self.idx] / sig[c])
+        res, jac, pred = [], [], []  # type: ignore[var-annotated]
+        for r_c, J_c in self._solved(b_free, pred):
+            res.append(r_c)
+            jac.append(J_c)
         r, J = np.concatenate(res), np.concatenate(jac)
         self._cache = (key, r, J, pred)
         return r, J, pred
+
+    def factor(self, b_free: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[dict[str, np.ndarray]]]:
+        """Residuals (N,), the triangle ``R`` ((p + 1) x (p + 1)) of ``[J | r] = Q R`` and the predicted channels.
+
+        ``R`` is built by rows in chunks (the Jacobian of a long run is never held whole) and carries all a
+        Gauss-Newton fit needs: ``R[:, :p]`` has ``J``'s Gram matrix ``J^T J``, its product with ``R[:, p]``
+        is ``J^T r`` and ``|R[:, p]| = |r|``; so is any choice of its columns for a subset of the variables.
+        """
+        key = np.asarray(b_free, dtype=float).tobytes()
+        if self._factored is not None:
+            if self._factored[0] == key:
+                return self._factored[1], self._factored[2], self._factored[3]
+            self._factored = None  # the last point's solution goes before the next is solved
+        p = len(self.idx)
+        R = np.zeros((0, p + 1))
+        res: list[np.ndarray] = []
+        pred: list[dict[str, np.ndarray]] = []
+        for r_c, J_c in self._solved(b_free, pred):
+            res.append(r_c)
+            for lo in range(0, len(r_c), FACTOR_ROWS):
+                hi = min(lo + FACTOR_ROWS, len(r_c))
+                R = np.linalg.qr(np.vstack([R, np.column_stack([J_c[lo:hi], r_c[lo:hi]])]),  # type: ignore[assignment]
+                                 mode="r")  # (mode "r": the triangle alone, an array)
+        if R.shape[0] < p + 1:  # fewer residuals than columns
+            R = np.vstack([R, np.zeros((p + 1 - R.shape[0], p + 1))])
+        r = np.concatenate(res)
+        self._factored = (key, r, R, pred)
+        return r, R, pred
+
+    def forget(self) -> None:
+        """Drop the cached solutions (after a change of the noise levels)."""
+        self._cache = self._factored = None
 
     def residuals(self, b_free: np.ndarray) -> np.ndarray:
         return self.evaluate(b_free)[0]
@@ -322,12 +380,13 @@ def _or(names: Sequence[str]) -> str:
 
 
 def _decompose(problem: _Problem, b_free: np.ndarray, J: np.ndarray, *, probe: bool = True) -> Identifiability:
-    """Identifiability from the Jacobian ``J`` (d r / d b_free) at ``b_free``."""
+    """Identifiability from the Jacobian ``J`` (d r / d b_free) at ``b_free``, or any matrix of its Gram matrix
+    (the factor of :meth:`_Problem.factor`): only singular values and right singular vectors are read."""
     scale = _scale(b_free)
     Jr = J * scale[None, :]
     _, s, Vt = np.linalg.svd(Jr, full_matrices=False)
     smax = s[0] if s.size and s[0] > 0 else 1.0
-    n_res = max(J.shape[0], 1)
+    n_res = max(problem.n_residuals, 1)
     #: below this the signals change by less than 1e-9 noise standard deviations for a 100 % change of anything
     unexcited = not s.size or s[0] * math.sqrt(1.0 / n_res) < 1e-9
     reference = 0.01 * float(s[0]) / math.sqrt(n_res) if s.size and not unexcited else None
@@ -402,9 +461,9 @@ def _readable_basis(null: np.ndarray) -> np.ndarray:
 def _signal_change(problem: _Problem, b_free: np.ndarray, step: np.ndarray) -> float:
     """rms change of the predicted channels (noise standard deviations) for a 1 % relative step ``step``,
     solving the model again (measured and planned runs alike)."""
-    before = problem.evaluate(b_free)[2]
+    before = problem.factor(b_free)[2]
     moved = (b_free * np.exp(0.01 * step / _scale(b_free)) if np.all(b_free != 0) else b_free + 0.01 * step)
-    after = problem.evaluate(moved)[2]
+    after = problem.factor(moved)[2]
     d = np.concatenate([(a[c] - b[c]) / sig[c] for a, b, sig, run in zip(after, before, problem.sigma, problem.runs)
                         for c in run.channel_names])
     return float(np.sqrt(np.mean(d ** 2)))
@@ -424,7 +483,7 @@ def identifiability(model: Model | str, data: Experiment | Sequence[Experiment],
     b = m.params_vector(params)
     problem = _Problem(m, runs, names, b, _planned_sigma(m, runs, b, method, rtol, atol), method, rtol, atol)
     b_free = b[problem.idx]
-    return _decompose(problem, b_free, problem.jacobian(b_free))
+    return _decompose(problem, b_free, problem.factor(b_free)[1][:, :-1])
 
 
 def _planned_sigma(model: Model, runs: Sequence[Experiment], b: np.ndarray, method: str, rtol: float,
@@ -577,10 +636,11 @@ def _channel_stats(problem: _Problem, r: np.ndarray, estimated: Sequence[Mapping
 
 
 #: Doubles a fit holds per measured sample, calibrated on a 1e6-sample run (bicycle_fws, yaw rate and lateral
-#: acceleration, 5 free design variables: 2.1 GB peak): solutions, outputs and their sensitivities, residuals,
-#: the Jacobian and scipy's copies of it (per state and design variable, per output, per channel and free one).
+#: acceleration, 5 free design variables and a profile: 0.49 GB peak, 0.08 GB of it the interpreter): the solution
+#: (twice, for the allocator's slack), the exact solution's plan and the input, the run, and per channel its
+#: Jacobian rows, residuals and prediction (the factor of [J | r] replaces the whole Jacobian and scipy's copies).
 def _fit_doubles_per_sample(m: Model, channels: int, n_free: int) -> int:
-    return 3 * m.n_y + 4 * len(m.outputs) * (1 + m.n_b) + 8 * channels * (1 + n_free) + 40
+    return 2 * m.n_y + 16 + channels * (n_free + 6)
 
 
 def _check_fit_memory(m: Model, runs: Sequence[Run], n_free: int) -> None:
@@ -653,7 +713,7 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
     problem.progress = progress
     start = b[problem.idx].copy()
     lo, hi = _bounds(m, names, bounds, start)
-    before = _decompose(problem, start, problem.jacobian(start))
+    before = _decompose(problem, start, problem.factor(start)[1][:, :-1])
     if before.unidentifiable:
         raise Unidentifiable(f"{before.describe()}")
     scale = _scale(start)
@@ -671,10 +731,15 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
             out[mask] = x * scale[mask]
             return out
 
-        fun = lambda x: problem.residuals(b_of(x))  # noqa: E731
-        jac: Any = ((lambda x: problem.jacobian(b_of(x))[:, mask] * scale[mask]) if jacobian == "ddm"
-                    else "2-point")
-        method_ls = "trf" if bounded or len(problem.residuals(b_of(x0))) < mask.sum() else "lm"
+        jac: Any
+        if jacobian == "ddm":
+            # least squares on the factor R of [J | r]: the same cost, gradient J^T r and Gram matrix J^T J as
+            # on the residuals, hence the same steps, with (p + 1) x p matrices in place of N x p
+            fun = lambda x: problem.factor(b_of(x))[1][:, -1]  # noqa: E731
+            jac = lambda x: problem.factor(b_of(x))[1][:, :-1][:, mask] * scale[mask]  # noqa: E731
+        else:
+            fun, jac = (lambda x: problem.residuals(b_of(x))), "2-point"  # noqa: E731
+        method_ls = "trf" if bounded or problem.n_residuals < mask.sum() else "lm"
         return optimize.least_squares(fun, x0, jac=jac, bounds=(lo[mask] / scale[mask], hi[mask] / scale[mask])
                                       if method_ls == "trf" else (-np.inf, np.inf), method=method_ls,
                                       x_scale=1.0, max_nfev=max_nfev, xtol=tol, ftol=tol, gtol=1e-10), b_of
@@ -682,19 +747,20 @@ def identify(model: Model | str, data: Run | Sequence[Run], *, free: Sequence[st
     sol, b_of = solve(start / scale)
     nfev, njev = sol.nfev, int(sol.njev or 0)
     if noise_estimated:  # re-estimate the unknown noise levels from the residuals, refit once with them
-        r = problem.residuals(b_of(sol.x))
+        r = problem.factor(b_of(sol.x))[0]
         n_total, p = len(r), len(names)
         for i, c, sl in problem.channel_slices():
             if estimated[i][c]:
                 e = r[sl] * problem.sigma[i][c]
                 dof_c = max(len(e) - p * len(e) / n_total, 1.0)
                 problem.sigma[i][c] = max(float(np.sqrt(np.sum(e ** 2) / dof_c)), 1e-12)
-        problem._cache = None
+        problem.forget()
         problem.stage = "refit"
         sol, b_of = solve(sol.x)
         nfev, njev = nfev + sol.nfev, njev + int(sol.njev or 0)
     est = b_of(sol.x)
-    r, J, pred = problem.evaluate(est)
+    r, R, pred = problem.factor(est)
+    J = R[:, :-1]  # (a matrix of the Jacobian's Gram matrix: all the statistics below need)
     after = _decompose(problem, est, J, probe=False)
     dof = len(r) - len(names)
     chi2 = float(r @ r)
@@ -831,7 +897,7 @@ def _profile(names: Sequence[str], name: str, est: np.ndarray, se: np.ndarray, c
                     chi[k] = 2 * float(sol.cost)
                 else:
                     x = pinned
-                    r = problem.residuals(x)
+                    r = problem.factor(x)[0]
                     chi[k] = float(r @ r)
             except (ValueError, SolverError) as exc:  # a refit the model cannot solve: the profile stops here
                 notes.append(f"stopped at {name} = {grid[k]:.6g} ({str(exc).splitlines()[0]})")

@@ -53,7 +53,7 @@ import io
 import json
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -276,8 +276,50 @@ def _check_size(path: Path) -> None:
         raise DataError(f"{path}: {st.st_size} bytes; accepted at most {MAX_RUN_BYTES} bytes")
 
 
-def _read_csv(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
+def _read_csv(path: Path) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Header, values (rows x columns) and the file line of each row."""
+    fast = _read_csv_fast(path)
+    return fast if fast is not None else _read_csv_checked(path)
+
+
+def _read_csv_fast(path: Path) -> tuple[list[str], np.ndarray, np.ndarray] | None:
+    """The common file at the speed of numpy's C reader: ASCII, comment and blank lines above the header only,
+    then one row of finite numbers per line, each line within the limit. ``None`` for anything else, which the
+    checked reader reads (or refuses, with the file, column and line)."""
+    raw = path.read_bytes()
+    start = 3 if raw.startswith(b"\xef\xbb\xbf") else 0
+    buf = np.frombuffer(raw, dtype=np.uint8)[start:]
+    if buf.size == 0 or int(buf.max()) >= 128 or 13 in raw:  # not ASCII, or carriage returns: the checked reader
+        return None
+    ends = np.flatnonzero(buf == 10)
+    bounds = np.concatenate(([-1], ends, [buf.size] if buf[-1] != 10 else [])).astype(np.int64)
+    if int(np.diff(bounds).max()) - 1 > MAX_LINE_CHARS:
+        return None
+    header_line = None
+    for k in range(min(len(bounds) - 1, 1000)):  # the header: the first line neither blank nor a comment
+        line = raw[start + bounds[k] + 1:start + bounds[k + 1]].decode("ascii")
+        if line.strip() and not line.lstrip().startswith("#"):
+            header_line = k
+            break
+    if header_line is None:
+        return None
+    header = [c.strip() for c in next(csv.reader([line]))]
+    n_rows = len(bounds) - 2 - header_line
+    if n_rows < 1 or len(header) < 2:
+        return None
+    body = raw[start + bounds[header_line + 1] + 1:]
+    try:
+        values = np.loadtxt(io.BytesIO(body), delimiter=",", comments=None, dtype=float, ndmin=2, encoding="ascii")
+    except ValueError:
+        return None
+    del body, raw
+    if values.shape != (n_rows, len(header)) or not np.isfinite(values).all():
+        return None  # a blank line in the body (its line numbers would shift), a missing cell, NaN or infinity
+    return header, values, np.arange(header_line + 2, header_line + 2 + n_rows)
+
+
+def _read_csv_checked(path: Path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The reader of every CSV file, cell by cell with the file, column and line of anything refused."""
     try:
         text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -322,10 +364,10 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
     if header is None:
         raise DataError(f"{path}: no header line; accepted a first line naming the columns, e.g. 't [s],delta_f "
                         "[deg],r [deg/s]'")
-    return header, np.array(rows, dtype=float).reshape(len(rows), len(header)), lines
+    return header, np.array(rows, dtype=float).reshape(len(rows), len(header)), np.array(lines, dtype=np.int64)
 
 
-def _read_parquet(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
+def _read_parquet(path: Path) -> tuple[list[str], np.ndarray, np.ndarray]:
     require_extra("parquet", ("pyarrow",), f"{path}: reading Parquet", ["pyarrow>=14"])
     import pyarrow.parquet as pq  # deferred: pyarrow is an optional extra, and large
     try:
@@ -347,7 +389,7 @@ def _read_parquet(path: Path) -> tuple[list[str], np.ndarray, list[int]]:
                             "(no missing values, NaN or infinity)")
         cols.append(values)
     values = np.column_stack(cols) if cols else np.empty((0, 0))
-    return header, values, list(range(len(values)))
+    return header, values, np.arange(len(values))
 
 
 def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
@@ -535,29 +577,42 @@ def write_run(run: Run, path: str | Path, *, comment: str = "") -> list[Path]:
 
 
 def predict(model: Any, params: Any, experiment: Experiment, *, method: str = "auto", rtol: float = 1e-10,
-            atol: float = 1e-12) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """The model's values of the experiment's channels at its times, and their sensitivities (n_t, n_b).
+            atol: float = 1e-12,
+            wrt: Sequence[str] | None = None) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The model's values of the experiment's channels at its times, and their sensitivities (n_t, n_b), or
+    (n_t, len(wrt)) to the design variables ``wrt`` only, in its order.
 
     States come straight from the DDM solution; outputs (``a_y``, ...) through their derived derivatives
-    (:func:`fwsens.validity.outputs`). SI units.
+    (:func:`fwsens.validity.outputs`), evaluated for the channels only. SI units.
     """
+    values: dict[str, np.ndarray] = {}
+    sens: dict[str, np.ndarray] = {}
+    for c, v, s in predicted_channels(model, params, experiment, method=method, rtol=rtol, atol=atol, wrt=wrt):
+        values[c], sens[c] = v, s
+    return values, sens
 
+
+def predicted_channels(model: Any, params: Any, experiment: Experiment, *, method: str = "auto",
+                       rtol: float = 1e-10, atol: float = 1e-12,
+                       wrt: Sequence[str] | None = None) -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    """:func:`predict` one channel at a time, (name, values, sensitivities), from one solve: a long run's
+    consumer holds one channel's sensitivities at once. Each array is the caller's own (no view of another)."""
+    model = load_model(model) if isinstance(model, (str, Path)) else model
+    names = model.parameter_names
+    if isinstance(wrt, str) or (wrt is not None and any(n not in names for n in wrt)):
+        raise ValueError(f"wrt = {wrt!r}: accepted a sequence of design variables of {', '.join(names)}")
+    idx = list(range(len(names))) if wrt is None else [names.index(n) for n in wrt]
     res = simulate(model, params, speed_kmh=experiment.speed_kmh, steer=experiment.steer, t=experiment.t,
                    method=method, rtol=rtol, atol=atol)
     states = res.model.state_names
-    out = None
-    values: dict[str, np.ndarray] = {}
-    sens: dict[str, np.ndarray] = {}
-    for c in experiment.channel_names:  # copies of the channels' columns: the whole solution and outputs can go
+    for c in experiment.channel_names:
         if c in states:
             k = states.index(c)
-            values[c], sens[c] = res.states[:, k].copy(), res.sensitivities[:, k, :].copy()
-        else:
-            if out is None:
-                out = validity.outputs(res)
-            k = out.names.index(c)
-            values[c], sens[c] = out.values[:, k].copy(), out.sensitivities[:, k, :].copy()
-    return values, sens
+            yield c, res.states[:, k].copy(), res.sensitivities[:, k, :][:, idx]
+        else:  # one output: its (n_t, 1) values and (n_t, 1, p) sensitivities are already the columns
+            out = validity.outputs(res, names=[c], wrt=[names[j] for j in idx])
+            yield c, out.values[:, 0], out.sensitivities[:, 0, :]
+            del out
 
 
 def out_of_range(model: Any, params: Any, experiment: Experiment, *, method: str = "auto", rtol: float = 1e-10,

@@ -678,13 +678,15 @@ def _is_number(cell: str) -> bool:
     return True
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False, repr=False)
 class Tabulated(Maneuver):
     """Piecewise-linear front wheel angle through (``times`` [s], ``front_wheel_rad`` [rad]).
 
     A repeated time is a jump (at most two equal times). Values are held before
     the first and after the last time. Every time is a hard breakpoint: nothing
-    is known about the input between the points.
+    is known about the input between the points. Both are kept as read-only float
+    arrays (a measured run's million samples: 16 MB, not 64 MB of Python floats);
+    two tables are equal when their arrays are.
 
     Examples
     --------
@@ -696,8 +698,8 @@ class Tabulated(Maneuver):
     [1.0, 2.0]
     """
 
-    times: tuple[float, ...]
-    front_wheel_rad: tuple[float, ...]
+    times: np.ndarray
+    front_wheel_rad: np.ndarray
 
     def __init__(self, times: Any, front_wheel_rad: Any) -> None:
         try:
@@ -723,8 +725,24 @@ class Tabulated(Maneuver):
             k = int(np.argmax(triple))
             raise ValueError(f"times[{k}] = {t[k]:g} appears three times; accepted at most twice "
                              "(once on each side of a jump)")
-        object.__setattr__(self, "times", tuple(t.tolist()))
-        object.__setattr__(self, "front_wheel_rad", tuple(v.tolist()))
+        t, v = t.copy(), v.copy()  # (the caller's arrays stay the caller's)
+        for a in (t, v):
+            a.setflags(write=False)
+        object.__setattr__(self, "times", t)
+        object.__setattr__(self, "front_wheel_rad", v)
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return bool(np.array_equal(self.times, other.times) and np.array_equal(self.front_wheel_rad,  # type: ignore
+                                                                                other.front_wheel_rad))  # type: ignore
+
+    def __hash__(self) -> int:
+        return hash((self.times.tobytes(), self.front_wheel_rad.tobytes()))
+
+    def __repr__(self) -> str:
+        with np.printoptions(threshold=8, edgeitems=3):
+            return f"Tabulated(times={self.times!r}, front_wheel_rad={self.front_wheel_rad!r})"
 
     @classmethod
     def from_csv(cls, path: str | Path, *, degrees: bool = False, ratio: float = 1.0) -> Tabulated:
@@ -776,13 +794,13 @@ class Tabulated(Maneuver):
             raise ValueError(f"{where}: {exc}") from None
 
     def table(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.array(self.times), np.array(self.front_wheel_rad)[:, None]
+        return self.times.copy(), self.front_wheel_rad[:, None].copy()
 
     def describe(self) -> str:
         return f"tabulated front wheel angle, {len(self.times)} points from {self.times[0]:g} to {self.times[-1]:g} s"
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": "table", "times": list(self.times), "front_wheel_rad": list(self.front_wheel_rad)}
+        return {"kind": "table", "times": self.times.tolist(), "front_wheel_rad": self.front_wheel_rad.tolist()}
 
 
 # ---- the arrays a run reads ---------------------------------------------------

@@ -15,6 +15,7 @@ propagator computed when it is taken - the same numbers, more time.
 
 from __future__ import annotations
 
+import hashlib
 import threading
 from dataclasses import dataclass, field
 
@@ -71,7 +72,7 @@ def _cluster_steps(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return reps, idx
 
 
-_PLANS: dict[tuple[bytes, bytes, bytes], Plan] = {}
+_PLANS: dict[tuple[bytes, bytes, bytes], Plan] = {}  # by the digests of the plan's arrays
 _PLAN_CACHE_SIZE = 32
 _PLANS_LOCK = threading.Lock()  # simulate may be called from several Python threads
 
@@ -79,8 +80,7 @@ _PLANS_LOCK = threading.Lock()  # simulate may be called from several Python thr
 def plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Plan:
     """The merged grid for output times ``t`` and an input table (cached: sweeps reuse it)."""
     t = np.ascontiguousarray(t, dtype=float)
-    key = (t.tobytes(), np.ascontiguousarray(input_times, dtype=float).tobytes(),
-           np.ascontiguousarray(input_values, dtype=float).tobytes())
+    key = (_digest(t), _digest(input_times), _digest(input_values))
     with _PLANS_LOCK:
         cached = _PLANS.get(key)
     if cached is None:
@@ -90,6 +90,13 @@ def plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Pl
                 _PLANS.pop(next(iter(_PLANS)))
             _PLANS[key] = cached
     return cached
+
+
+def _digest(a: np.ndarray) -> bytes:
+    """A key for an array's values: its shape and a BLAKE2 digest of its bytes (a measured run's arrays are
+    megabytes; the cache keeps 32 bytes of each, and reading them copies nothing)."""
+    a = np.ascontiguousarray(a, dtype=float)
+    return hashlib.blake2b(a.data.cast("B"), digest_size=32, person=str(a.shape).encode()[:16]).digest()
 
 
 def _make_plan(t: np.ndarray, input_times: np.ndarray, input_values: np.ndarray) -> Plan:

@@ -177,3 +177,21 @@ def test_run_writes_the_outputs_and_their_sensitivities(tmp_path, capsys):
     Kf = res.params["Kf"]
     np.testing.assert_allclose([float(r["normalized"]) for r in mine], 0.01 * Kf * out.sensitivity("a_y", "Kf"),
                                rtol=1e-14)
+
+
+def test_outputs_of_a_selection_in_chunks_are_the_columns_of_all_outputs(model, monkeypatch):
+    """(issue 27) outputs(names=, wrt=), evaluated in chunks of rows, are the selected columns of the whole"""
+    res = fwsens.simulate(model, None, speed_kmh=80, steer=SineWithDwell(amplitude_deg=60, ratio=15),
+                         t=np.linspace(0, 3, 301))
+    full = validity.outputs(res)
+    monkeypatch.setattr(validity, "OUTPUT_CHUNK", 7)  # chunks that end between the rows of the steer's table
+    some = validity.outputs(res, names=["a_y", "alpha_f"], wrt=["lr", "m"])
+    k = [full.names.index(n) for n in ("a_y", "alpha_f")]
+    j = [model.parameter_names.index(n) for n in ("lr", "m")]
+    assert some.names == ("a_y", "alpha_f") and some.parameter_names == ("lr", "m")
+    np.testing.assert_array_equal(some.values, full.values[:, k])
+    np.testing.assert_allclose(some.sensitivities, full.sensitivities[:, k][:, :, j], rtol=1e-14, atol=1e-300)
+    assert validity.outputs(res, names=["a_y"], wrt=()).sensitivities.shape == (len(res.t), 1, 0)
+    for field, bad in (("names", "a_y"), ("names", ["a_y", "nope"]), ("wrt", ["Kf", "x"])):
+        with pytest.raises(ValueError, match=field):
+            validity.outputs(res, **{field: bad})

@@ -551,7 +551,7 @@ def test_a_fit_beyond_the_memory_is_refused_before_any_solve(model, monkeypatch)
     big = [dataclasses.replace(run, t=t, channels={c: np.zeros(len(t)) for c in run.channels})]
     monkeypatch.setattr(_resources, "available_memory", lambda: 64 * 2 ** 20)  # 64 MiB left
     solves = []
-    monkeypatch.setattr(ID, "predict", lambda *a, **k: solves.append(1))
+    monkeypatch.setattr(ID, "predicted_channels", lambda *a, **k: solves.append(1))
     with pytest.raises(ValueError, match=r"a fit of 200000 measured samples \(1 run\(s\)\) needs .* more than the "
                                          r"67.1 MB of memory available; resample the runs to a lower rate"):
         ID.identify(model, big, free=["Kf", "Kr"])
@@ -583,3 +583,38 @@ def test_a_profile_refit_starts_where_the_covariance_points(model):
     assert per_point <= 10, per_point
     p = profiled.profiles["Kf"]
     assert p.chi2[len(p.values) // 2] == profiled.chi2 and p.lower < profiled.estimates["Kf"] < p.upper
+
+
+def test_the_factor_carries_the_gram_matrix_and_gradient_of_the_whole_jacobian(model, monkeypatch):
+    """(issue 27) the fit works on R of [J | r] = QR, built in chunks: against the whole residuals and Jacobian
+    (an independent product), R's columns give J^T J, J^T r and |r|, for all free variables and any subset"""
+    runs = M.synthesize(model, TRUTH, TWO_SPEEDS, seed=3)
+    monkeypatch.setattr(ID, "FACTOR_ROWS", 17)  # many chunks, one ending inside each channel
+    problem = ID._Problem(model, runs, list(TRUTH), model.params_vector(None),
+                          [dict(r.noise) for r in runs], "exact", 1e-10, 1e-12)
+    b = model.params_vector(None)[problem.idx] * 1.01
+    r, J, _ = problem.evaluate(b)
+    r2, R, _ = problem.factor(b)
+    p = len(TRUTH)
+    assert R.shape == (p + 1, p + 1) and np.array_equal(r, r2) and problem.n_residuals == len(r)
+    scale = np.sqrt(np.diag(J.T @ J))
+    for mask in (np.ones(p, bool), np.array([True, False, True, False, True])):
+        Jm, Rm = J[:, mask] / scale[mask], R[:, :-1][:, mask] / scale[mask]
+        np.testing.assert_allclose(Rm.T @ Rm, Jm.T @ Jm, rtol=0, atol=1e-12 * len(r))
+        np.testing.assert_allclose(Rm.T @ R[:, -1], Jm.T @ r, rtol=1e-10, atol=1e-10 * np.linalg.norm(r))
+    assert np.linalg.norm(R[:, -1]) == pytest.approx(np.linalg.norm(r), rel=1e-13)
+
+
+def test_the_fit_on_the_factor_is_the_fit_on_the_residuals(model):
+    """scipy's least squares on the whole residuals and Jacobian (residual_function) reaches the estimates the
+    fit reaches on the factor, to the optimiser's tolerance"""
+    from scipy import optimize
+
+    runs = M.synthesize(model, TRUTH, TWO_SPEEDS, seed=3)
+    fit = ID.identify(model, runs, free=list(TRUTH))
+    fun, jac, start = ID.residual_function(model, runs, free=list(TRUTH))
+    ref = optimize.least_squares(lambda x: fun(x * start), np.ones(len(start)),
+                                 jac=lambda x: jac(x * start) * start, xtol=1e-12, ftol=1e-12, gtol=1e-10)
+    for j, n in enumerate(TRUTH):
+        assert fit.estimates[n] == pytest.approx(ref.x[j] * start[j], abs=1e-4 * fit.std_errors[n])
+    assert fit.chi2 == pytest.approx(2 * ref.cost, rel=1e-12)

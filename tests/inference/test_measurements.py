@@ -529,3 +529,52 @@ def test_a_line_longer_than_the_limit_is_one_line(tmp_path, model, where):
         path = write_csv(tmp_path / "d.csv", HEADER, rows, sidecar=SIDECAR)
         _expect(path, model, str(path), f"line {FIRST_DATA_LINE + 2} has 200", f"accepted lines of at most "
                 f"{M.MAX_LINE_CHARS}")
+
+
+# ---- the fast reader ------------------------------------------------------------------------------------------
+
+_BODY = "t [s],delta_f [deg],r [deg/s]\n0,0,0\n0.01,0.1,0.05\n0.02,0.2,1e-3\n0.03, 0.3 ,-0.02\n"
+
+
+@pytest.mark.parametrize("text, fast", [
+    ("# a comment\n\n" + _BODY, True),                       # comments and blank lines above the header
+    (_BODY.rstrip("\n"), True),                              # no newline at the end
+    ("\ufeff" + _BODY, True),                                # a byte-order mark
+    (_BODY.replace("0.01,", "# 0.01,", 1), False),           # a comment among the rows: line numbers
+    (_BODY + "\n0.04,0.4,0\n", False),                       # a blank line among the rows
+    (_BODY.replace("\n", "\r\n"), False),                    # Windows line ends
+    (_BODY.replace("0.02,0.2", '"0.02",0.2', 1), False),     # a quoted cell
+    (_BODY.replace("1e-3", "nan", 1), False),                # not finite
+    (_BODY.replace("1e-3", "1_0", 1), False),                # Python's float() reads it, numpy's does not
+    (_BODY.replace("0.02,0.2", "0.02,0.2,7", 1), False),     # a cell too many
+    (_BODY.replace("r [deg/s]", "r [°/s]", 1), False),       # not ASCII
+])
+def test_the_fast_csv_reader_reads_what_the_checked_one_reads_or_leaves_it(tmp_path, text, fast):
+    """(issue 27) numpy's C reader takes the common file; what it would read differently it leaves to the
+    checked reader (None), so values, header and line numbers are always the checked reader's"""
+    path = tmp_path / "run.csv"
+    path.write_bytes(text.encode("utf-8"))
+    got = M._read_csv_fast(path)
+    assert (got is not None) == fast
+    try:
+        want = M._read_csv_checked(path)
+    except M.DataError:
+        assert got is None
+        return
+    if got is not None:
+        assert got[0] == want[0] and np.array_equal(got[1], want[1]) and np.array_equal(got[2], want[2])
+    both = M._read_csv(path)
+    assert both[0] == want[0] and np.array_equal(both[1], want[1]) and np.array_equal(both[2], want[2])
+
+
+def test_predict_for_some_design_variables_is_predict_for_all_of_them_cut(model):
+    """predict(wrt=) gives the columns of the full sensitivities, in the order asked, states and outputs alike"""
+    e = plan({"r": 0.1, "a_y": 0.05, "beta": 0.01})
+    values, sens = M.predict(model, None, e)
+    v2, s2 = M.predict(model, None, e, wrt=["lr", "Kf"])
+    j = [model.parameter_names.index(n) for n in ("lr", "Kf")]
+    for c in e.channel_names:
+        assert np.array_equal(values[c], v2[c]) and np.array_equal(sens[c][:, j], s2[c])
+    for bad in ("Kf", ["Kf", "nope"]):
+        with pytest.raises(ValueError, match="wrt"):
+            M.predict(model, None, e, wrt=bad)

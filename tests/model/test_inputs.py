@@ -384,7 +384,7 @@ def test_from_csv_reads_header_comments_and_extra_columns(tmp_path):
     p.write_text("# recorded 2024\n time [s] , steering wheel [deg], note\n\n0, 0, a\n0.5, 30 # ramp\n"
                  "1.0, 30, b\n1.0, 0, jump\n")
     m = Tabulated.from_csv(p, degrees=True, ratio=15)
-    assert m.times == (0.0, 0.5, 1.0, 1.0)
+    assert m.times.tolist() == [0.0, 0.5, 1.0, 1.0]
     assert m.front_wheel_rad == pytest.approx([0, np.deg2rad(2), np.deg2rad(2), 0], rel=1e-15)
     q = tmp_path / "rad.csv"
     q.write_text("0,0.01\n2,0.03\n")                   # no header, front wheel rad
@@ -522,3 +522,20 @@ def test_a_subclass_table_is_read_at_every_run():
     object.__setattr__(m, "level", 0.02)
     second = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=m, method="exact").states[-1]
     assert np.allclose(second, 2 * first, rtol=1e-12)
+
+
+def test_a_table_keeps_read_only_arrays_equal_and_hashed_by_value():
+    """(issue 27) a measured run's table is two float arrays, not a million Python floats: read-only (the
+    caller's arrays stay writable and unshared), equal and hashed by value, a short repr, plain lists in to_dict"""
+    t, v = np.linspace(0, 10, 100_001), np.zeros(100_001)
+    m = Tabulated(t, v)
+    t[0] = -1.0  # the caller's array is not the table's
+    assert m.times[0] == 0.0 and m.times.dtype == float and not m.times.flags.writeable
+    with pytest.raises(ValueError):
+        m.front_wheel_rad[0] = 1.0
+    same = Tabulated(np.linspace(0, 10, 100_001), np.zeros(100_001))
+    assert m == same and hash(m) == hash(same) and len({m, same}) == 1
+    assert m != Tabulated([0.0, 1.0], [0.0, 0.0]) and m != StepSteer()
+    assert len(repr(m)) < 300 and "..." in repr(m)
+    d = m.to_dict()
+    assert type(d["times"][1]) is float and from_dict(d) == m

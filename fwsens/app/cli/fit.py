@@ -20,7 +20,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -404,7 +404,7 @@ def write_fit(outcome: FitOutcome, cfg: FitConfig, directory: Path) -> list[str]
                 + ["s"]) if u not in ("", "-")) + ")"]
     written = []
 
-    def table(name: str, frame: pd.DataFrame) -> None:
+    def table(name: str, frame: pd.DataFrame | Iterator[pd.DataFrame]) -> None:
         write_table(directory / f"{name}.csv", frame, head)
         written.append(f"{name}.csv")
 
@@ -415,7 +415,7 @@ def write_fit(outcome: FitOutcome, cfg: FitConfig, directory: Path) -> list[str]
                                                                                                  *names]])
         table("correlation", pd.DataFrame(fit.correlation, columns=names).assign(parameter=names)[["parameter",
                                                                                                    *names]])
-        table("residuals", residuals_table(fit))
+        table("residuals", residual_frames(fit))
         table("channels", pd.DataFrame([vars(c) for c in fit.channels]))
         if fit.profiles:
             table("profiles", pd.DataFrame([{"parameter": p.name, "value": v, "chi2": c, "threshold": p.threshold}
@@ -469,16 +469,28 @@ def residuals_table(fit: Any) -> Any:
     """One row per sample of every channel of every run: measured, fitted, residual and residual / noise."""
     import pandas as pd
 
-    frames = []
+    return pd.concat(list(residual_frames(fit)), ignore_index=True)
+
+
+#: Rows of a run's channel in one frame of :func:`residual_frames`.
+RESIDUAL_ROWS = 1 << 17
+
+
+def residual_frames(fit: Any) -> Iterator[Any]:
+    """The rows of :func:`residuals_table` in frames of at most :data:`RESIDUAL_ROWS` (what ``residuals.csv``
+    is written from: a long run's table is never held whole)."""
+    import pandas as pd
+
     names = labels(fit.runs)
     for k, (run, pred) in enumerate(zip(fit.runs, fit.predicted)):
         stats = {c.channel: c for c in fit.channels if c.run == (run.source or f"run {k + 1}")}
         for c in run.channel_names:
-            e = pred[c] - run.channels[c]
-            frames.append(pd.DataFrame({"run": names[k], "speed_kmh": run.speed_kmh, "channel": c, "t": run.t,
-                                        "measured": run.channels[c], "fitted": pred[c], "residual": e,
-                                        "normalized": e / stats[c].sigma}))
-    return pd.concat(frames, ignore_index=True)
+            for lo in range(0, len(run.t), RESIDUAL_ROWS):
+                sl = slice(lo, lo + RESIDUAL_ROWS)
+                e = pred[c][sl] - run.channels[c][sl]
+                yield pd.DataFrame({"run": names[k], "speed_kmh": run.speed_kmh, "channel": c, "t": run.t[sl],
+                                    "measured": run.channels[c][sl], "fitted": pred[c][sl], "residual": e,
+                                    "normalized": e / stats[c].sigma})
 
 
 def summary_lines(fit: Any, head: Sequence[str]) -> list[str]:
@@ -529,6 +541,11 @@ def summary_lines(fit: Any, head: Sequence[str]) -> list[str]:
     return out
 
 
+#: Samples of a run drawn at most per signal in a fit's figure: a long run's million points show no more than
+#: these at a figure's resolution, and would take matplotlib half a minute (the legend's placement alone)
+PLOT_SAMPLES = 20_000
+
+
 def write_fit_figures(fit: Any, directory: Path, formats: Sequence[str]) -> list[str]:
     """Measured and fitted signals with the residuals (one figure per run), the correlation heat map and the
     profile likelihoods."""
@@ -549,21 +566,24 @@ def write_fit_figures(fit: Any, directory: Path, formats: Sequence[str]) -> list
     run_names = labels(fit.runs)
     for k, (run, pred) in enumerate(zip(fit.runs, fit.predicted)):
         chans = run.channel_names
+        step = max(1, math.ceil(len(run.t) / PLOT_SAMPLES))  # a long run: every step-th sample is drawn
+        sl = slice(None, None, step)
         fig, axes = plt.subplots(2, len(chans), figsize=(4.2 * len(chans), 5.2), squeeze=False, sharex=True,
                                  gridspec_kw={"height_ratios": [3, 1.3]})
         for j, c in enumerate(chans):
             unit = run.units.get(c) or measurements.si_unit(fit.model, c)
             f = measurements.unit_factor(unit)
             ax, axr = axes[0, j], axes[1, j]
-            ax.plot(run.t, run.channels[c] / f, ".", ms=2.5, color="0.55", label="measured")
-            ax.plot(run.t, pred[c] / f, "-", lw=1.4, color="C0", label="fitted")
+            ax.plot(run.t[sl], run.channels[c][sl] / f, ".", ms=2.5, color="0.55", label="measured")
+            ax.plot(run.t[sl], pred[c][sl] / f, "-", lw=1.4, color="C0", label="fitted")
             ax.set_ylabel(f"{c} [{unit}]")
             ax.legend(loc="best", fontsize=8)
-            axr.plot(run.t, (pred[c] - run.channels[c]) / f, ".", ms=2, color="C3")
+            axr.plot(run.t[sl], (pred[c][sl] - run.channels[c][sl]) / f, ".", ms=2, color="C3")
             axr.axhline(0, color="0.3", lw=0.8)
             axr.set_ylabel("fitted - measured")
             axr.set_xlabel("t [s]")
-        fig.suptitle(f"{run_names[k]}: {run.speed_kmh:g} km/h", fontsize=10)
+        fig.suptitle(f"{run_names[k]}: {run.speed_kmh:g} km/h"
+                     + (f" (1 sample in {step} of {len(run.t)} drawn)" if step > 1 else ""), fontsize=10)
         fig.tight_layout()
         save(fig, f"fit_{run_names[k]}")
     n = len(fit.free)

@@ -22,6 +22,7 @@ import csv
 import errno
 import fcntl
 import io
+import itertools
 import os
 import shutil
 import signal
@@ -569,7 +570,7 @@ def _rows(frame: pd.DataFrame) -> Iterator[tuple[object, ...]]:
 
 
 #: Rows formatted and written at a time by :func:`write_table` (bounds its memory).
-CSV_CHUNK_ROWS = 1 << 17
+CSV_CHUNK_ROWS = 1 << 15
 
 
 def _cell(value: object) -> str:
@@ -606,25 +607,40 @@ def _column_cells(column: pd.Series) -> Callable[[int, int], list[str]] | None:
     return None
 
 
-def write_table(path: Path, frame: pd.DataFrame, comments: Sequence[str] = ()) -> None:
+def write_table(path: Path, frame: pd.DataFrame | Iterable[pd.DataFrame], comments: Sequence[str] = ()) -> None:
     """A tidy table as CSV (:func:`write_csv`): columns in frame order, floats bit-exact.
 
     Byte for byte what :func:`write_csv` writes for the rows of ``frame``, formatted column by
     column in chunks of :data:`CSV_CHUNK_ROWS` rows (each distinct time or speed formatted once).
+    ``frame`` may be an iterable of frames with the same columns, written one after the other as
+    the rows of their concatenation (a long fit's residuals: one run and channel held at a time).
     """
-    cells = [_column_cells(frame[c]) for c in frame.columns]
-    if len(frame.columns) < 2 or any(c is None for c in cells):
-        write_csv(path, list(frame.columns), _rows(frame), comments)
-        return
+    import pandas as pd  # deferred, as in _column_cells: the commands that write no table do not load it
+
+    frames = iter([frame] if isinstance(frame, pd.DataFrame) else frame)
+    first = next(frames, None)
+    if first is None:
+        raise ValueError(f"write_table({path}): no frame to write")
+    columns = list(first.columns)
     with naming(path), open(path, "w", newline="") as fh:
         for line in comments:
             fh.write(f"# {line}\n")
-        csv.writer(fh).writerow(list(frame.columns))
-        for a in range(0, len(frame), CSV_CHUNK_ROWS):
-            b = min(a + CSV_CHUNK_ROWS, len(frame))
-            columns = [c(a, b) for c in cells if c is not None]
-            fh.write("\r\n".join(map(",".join, zip(*columns))))
-            fh.write("\r\n")
+        w = csv.writer(fh)
+        w.writerow(columns)
+        for part in itertools.chain([first], frames):
+            if list(part.columns) != columns:
+                raise ValueError(f"write_table: a frame with columns {list(part.columns)} after {columns}")
+            cells = [_column_cells(part[c]) for c in part.columns]
+            if len(columns) < 2 or any(c is None for c in cells):
+                for row in _rows(part):
+                    w.writerow([_fmt(x) for x in row])
+                continue
+            for a in range(0, len(part), CSV_CHUNK_ROWS):
+                b = min(a + CSV_CHUNK_ROWS, len(part))
+                chunk = [c(a, b) for c in cells if c is not None]
+                fh.write("\r\n".join(map(",".join, zip(*chunk))))
+                fh.write("\r\n")
+            del cells, part
 
 
 def write_parquet(path: Path, frame: pd.DataFrame, comments: Sequence[str] = ()) -> None:

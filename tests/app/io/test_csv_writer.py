@@ -44,3 +44,17 @@ def test_write_table_chunks_give_the_same_bytes(tmp_path, monkeypatch):
     monkeypatch.setattr(outputs, "CSV_CHUNK_ROWS", 7)
     outputs.write_table(chunked, frame)
     assert whole.read_bytes() == chunked.read_bytes()
+
+
+def test_write_table_of_frames_is_their_concatenation(tmp_path):
+    frame = _frame(1000)
+    parts = [frame.iloc[a:b] for a, b in ((0, 1), (1, 300), (300, 301), (301, 1000))]
+    whole, streamed = tmp_path / "a.csv", tmp_path / "b.csv"
+    outputs.write_table(whole, frame, ["c"])
+    outputs.write_table(streamed, iter(parts), ["c"])
+    assert whole.read_bytes() == streamed.read_bytes()
+    # a frame of other columns, or none at all, is refused
+    with pytest.raises(ValueError, match="columns"):
+        outputs.write_table(tmp_path / "c.csv", [frame, frame[["value"]]])
+    with pytest.raises(ValueError, match="no frame"):
+        outputs.write_table(tmp_path / "d.csv", [])
