@@ -763,7 +763,8 @@ class Tabulated(Maneuver):
         >>> from fwsens.maneuvers import Tabulated
         >>> with tempfile.NamedTemporaryFile("w", suffix=".csv", delete=False) as f:
         ...     _ = f.write("time_s, steering_wheel_deg\\n0, 0\\n0.5, 60  # ramp\\n")
-        >>> Tabulated.from_csv(f.name, degrees=True, ratio=15).front_wheel_rad[-1] == 60 / 15 * 3.141592653589793 / 180
+        >>> m = Tabulated.from_csv(f.name, degrees=True, ratio=15)
+        >>> float(m.front_wheel_rad[-1]) == 60 / 15 * 3.141592653589793 / 180
         True
         >>> os.unlink(f.name)
         """
