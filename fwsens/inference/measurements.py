@@ -399,6 +399,10 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
     ``speed_kmh``, ``noise`` (by column name, in the column's unit) and ``steering_ratio`` are taken from the
     sidecar unless given here; giving one in both places is refused when they differ. Every problem is a
     :class:`DataError` (a ValueError) of one line naming the file, the column and the line (CSV) or row (Parquet).
+
+    The steering column becomes a ``Tabulated(..., sampled=True)`` input: the samples of a smooth signal, which
+    the integrators pass through under their error control (a restart at each sample took 14 to 48 times the
+    steps on runs of 1 kHz); replace ``run.steer`` by ``Tabulated(t, delta)`` to have them restart at each.
     """
 
     model = load_model(model) if isinstance(model, (str, Path)) else model
@@ -533,7 +537,9 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
             raise DataError(f"{path}: column {cols[c][0]!r}, {place} {lines[k]}: {values[k, idx[cols[c][0]]]:g}; "
                             f"accepted values of magnitude at most {MAX_MAGNITUDE:g} in SI units (beyond, the fit's "
                             "sums of squares overflow; no vehicle measures that)")
-    return Run(float(speed), Tabulated(t, delta), t, sigma, {c: cols[c][1] for c in channels}, str(path), data)
+    # a logger's samples of the steering: the integrators stop at its jumps only, not at every sample
+    return Run(float(speed), Tabulated(t, delta, sampled=True), t, sigma, {c: cols[c][1] for c in channels},
+               str(path), data)
 
 
 def _no_sidecar(path: Path, side: dict[str, Any]) -> str:

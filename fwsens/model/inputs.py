@@ -683,10 +683,14 @@ class Tabulated(Maneuver):
     """Piecewise-linear front wheel angle through (``times`` [s], ``front_wheel_rad`` [rad]).
 
     A repeated time is a jump (at most two equal times). Values are held before
-    the first and after the last time. Every time is a hard breakpoint: nothing
-    is known about the input between the points. Both are kept as read-only float
-    arrays (a measured run's million samples: 16 MB, not 64 MB of Python floats);
-    two tables are equal when their arrays are.
+    the first and after the last time. Every time is a hard breakpoint, where the
+    integrators stop and restart: nothing is known about the input between the
+    points. With ``sampled=True`` the table is a data logger's samples of a smooth
+    signal: only its ends and jumps are hard breakpoints, and the integrators pass
+    through the points under their error control (a measured run of a million
+    samples is not a million restarts; the exact solution is the same either way).
+    Both arrays are kept read-only (a million samples: 16 MB, not 64 MB of Python
+    floats); two tables are equal when their arrays and ``sampled`` are.
 
     Examples
     --------
@@ -700,8 +704,9 @@ class Tabulated(Maneuver):
 
     times: np.ndarray
     front_wheel_rad: np.ndarray
+    sampled: bool = False
 
-    def __init__(self, times: Any, front_wheel_rad: Any) -> None:
+    def __init__(self, times: Any, front_wheel_rad: Any, *, sampled: bool = False) -> None:
         try:
             t = np.asarray(times, dtype=float).ravel()
         except (TypeError, ValueError):
@@ -730,22 +735,31 @@ class Tabulated(Maneuver):
             a.setflags(write=False)
         object.__setattr__(self, "times", t)
         object.__setattr__(self, "front_wheel_rad", v)
+        object.__setattr__(self, "sampled", check_bool(sampled, "sampled"))
 
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
             return NotImplemented
-        return bool(np.array_equal(self.times, other.times) and np.array_equal(self.front_wheel_rad,  # type: ignore
-                                                                                other.front_wheel_rad))  # type: ignore
+        return bool(self.sampled == other.sampled and np.array_equal(self.times, other.times)  # type: ignore
+                    and np.array_equal(self.front_wheel_rad, other.front_wheel_rad))  # type: ignore
 
     def __hash__(self) -> int:
-        return hash((self.times.tobytes(), self.front_wheel_rad.tobytes()))
+        return hash((self.times.tobytes(), self.front_wheel_rad.tobytes(), self.sampled))
 
     def __repr__(self) -> str:
         with np.printoptions(threshold=8, edgeitems=3):
-            return f"Tabulated(times={self.times!r}, front_wheel_rad={self.front_wheel_rad!r})"
+            return (f"Tabulated(times={self.times!r}, front_wheel_rad={self.front_wheel_rad!r}"
+                    + (", sampled=True)" if self.sampled else ")"))
+
+    def hard_breakpoints(self) -> np.ndarray:
+        if not self.sampled:
+            return super().hard_breakpoints()
+        t = self.times
+        return np.unique(np.concatenate(([t[0], t[-1]], t[1:][t[1:] == t[:-1]])))  # the ends and the jumps
 
     @classmethod
-    def from_csv(cls, path: str | Path, *, degrees: bool = False, ratio: float = 1.0) -> Tabulated:
+    def from_csv(cls, path: str | Path, *, degrees: bool = False, ratio: float = 1.0,
+                 sampled: bool = False) -> Tabulated:
         """Read a table from a CSV file: time [s] in the first column, angle in the second.
 
         A first line with no number in it is a header; ``#`` starts a comment;
@@ -754,8 +768,8 @@ class Tabulated(Maneuver):
         most :data:`MAX_TABLE_BYTES` bytes (FIFOs and devices are refused). The angle is the
         front wheel angle in rad, or with ``degrees=True`` an angle in degrees;
         either is divided by ``ratio`` (give the steering ratio for a
-        steering-wheel angle). Every problem is a one-line ValueError naming the
-        file (and the line).
+        steering-wheel angle); ``sampled`` as for :class:`Tabulated`. Every problem
+        is a one-line ValueError naming the file (and the line).
 
         Examples
         --------
@@ -790,7 +804,7 @@ class Tabulated(Maneuver):
                                  "accepted non-decreasing times (repeat a time for a jump)")
         angle = data[:, 1] / ratio
         try:
-            return cls(data[:, 0], deg_to_rad(angle) if degrees else angle)
+            return cls(data[:, 0], deg_to_rad(angle) if degrees else angle, sampled=sampled)
         except ValueError as exc:
             raise ValueError(f"{where}: {exc}") from None
 
@@ -801,7 +815,11 @@ class Tabulated(Maneuver):
         return f"tabulated front wheel angle, {len(self.times)} points from {self.times[0]:g} to {self.times[-1]:g} s"
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": "table", "times": self.times.tolist(), "front_wheel_rad": self.front_wheel_rad.tolist()}
+        d: dict[str, Any] = {"kind": "table", "times": self.times.tolist(),
+                             "front_wheel_rad": self.front_wheel_rad.tolist()}
+        if self.sampled:
+            d["sampled"] = True
+        return d
 
 
 # ---- the arrays a run reads ---------------------------------------------------
@@ -849,7 +867,7 @@ KINDS: dict[str, tuple[type[Maneuver], tuple[str, ...], tuple[str, ...]]] = {
     "ramp": (RampSteer, ("rate_deg_s", "ratio"), ("t0", "max_steering_wheel_deg", "t_end")),
     "sine": (SineSteer, ("amplitude_deg", "frequency_hz", "ratio"), ("t0", "cycles", "sample_dt")),
     "sine-with-dwell": (SineWithDwell, ("amplitude_deg", "ratio"), ("frequency_hz", "dwell_s", "t0", "sample_dt")),
-    "table": (Tabulated, (), ("times", "front_wheel_rad", "file", "degrees", "ratio")),
+    "table": (Tabulated, (), ("times", "front_wheel_rad", "sampled", "file", "degrees", "ratio")),
 }
 
 
@@ -857,7 +875,7 @@ def from_dict(d: Mapping[str, Any]) -> Maneuver:
     """Build a manoeuvre from a dictionary with a ``kind`` key (the inverse of ``to_dict()``).
 
     Kinds and keys are listed in :data:`KINDS`. A ``"table"`` takes either
-    ``times`` and ``front_wheel_rad``, or ``file`` (a CSV file for
+    ``times`` and ``front_wheel_rad`` (and ``sampled``), or ``file`` (a CSV file for
     :meth:`Tabulated.from_csv`) with optional ``degrees`` and ``ratio``.
     Unknown kinds and keys, missing keys and bad values raise a ValueError
     naming them and what is accepted.
@@ -887,7 +905,8 @@ def from_dict(d: Mapping[str, Any]) -> Maneuver:
                              "and front_wheel_rad, or file with optional degrees and ratio")
         if not isinstance(args["file"], (str, Path)):
             raise ValueError(f"file = {args['file']!r} is not a path; accepted a CSV file name")
-        return Tabulated.from_csv(args["file"], degrees=args.get("degrees", False), ratio=args.get("ratio", 1.0))
+        return Tabulated.from_csv(args["file"], degrees=args.get("degrees", False), ratio=args.get("ratio", 1.0),
+                                  sampled=args.get("sampled", False))
     stray = [k for k in ("degrees", "ratio") if k in args]
     if stray:
         raise ValueError(f"maneuver kind 'table': key {stray[0]!r} applies only with 'file'; accepted either times "
@@ -896,4 +915,4 @@ def from_dict(d: Mapping[str, Any]) -> Maneuver:
         if key not in args:
             raise ValueError(f"maneuver kind 'table': missing key {key!r}; required times and front_wheel_rad, "
                              "or file")
-    return Tabulated(args["times"], args["front_wheel_rad"])
+    return Tabulated(args["times"], args["front_wheel_rad"], sampled=args.get("sampled", False))

@@ -59,8 +59,11 @@ MAX_STEPS_LIMIT = 2 ** 31 - 1
 #: Default step budget of a run (``max_steps=None``): this many steps ...
 DEFAULT_MAX_STEPS = 100_000
 #: ... plus this many for each input breakpoint, where integrators restart at order 1 with a small
-#: step (measured: about 5 steps per restart for cvodes with a logged table of 1 ms rows).
+#: step (measured: about 5 steps per restart for cvodes with a logged table of 1 ms rows), ...
 STEPS_PER_RESTART = 20
+#: ... and this many for each point of the input's table the integrators pass through (a sampled table's kinks
+#: cost steps: measured 0.45 per point for cvodes with 1 ms rows of a 0.5 Hz sine, bicycle_fws at 80 km/h).
+STEPS_PER_TABLE_POINT = 2
 
 _O = TypeVar("_O", bound="Options")
 
@@ -178,11 +181,13 @@ class Problem:
     @property
     def step_budget(self) -> int:
         """Steps an integrator may take over the whole run: ``options.max_steps``, or the default for
-        this input (:data:`DEFAULT_MAX_STEPS` + :data:`STEPS_PER_RESTART` per breakpoint)."""
+        this input (:data:`DEFAULT_MAX_STEPS` + :data:`STEPS_PER_RESTART` per breakpoint +
+        :data:`STEPS_PER_TABLE_POINT` per point of the input's table)."""
         max_steps = self.options_as(IntegratorOptions).max_steps
         if max_steps is not None:
             return max_steps
-        return min(MAX_STEPS_LIMIT, DEFAULT_MAX_STEPS + STEPS_PER_RESTART * len(self.breakpoints))
+        return min(MAX_STEPS_LIMIT, DEFAULT_MAX_STEPS + STEPS_PER_RESTART * len(self.breakpoints)
+                   + STEPS_PER_TABLE_POINT * len(self.input_times))
 
 
 @dataclass(frozen=True)

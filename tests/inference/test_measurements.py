@@ -578,3 +578,9 @@ def test_predict_for_some_design_variables_is_predict_for_all_of_them_cut(model)
     for bad in ("Kf", ["Kf", "nope"]):
         with pytest.raises(ValueError, match="wrt"):
             M.predict(model, None, e, wrt=bad)
+
+
+def test_a_measured_steering_is_a_sampled_table(tmp_path, model):
+    """read_run's steer is Tabulated(sampled=True): the integrators stop only at its ends"""
+    run = M.read_run(write_csv(tmp_path / "run.csv", HEADER, good_rows(), sidecar=SIDECAR), model)
+    assert run.steer.sampled and run.steer.hard_breakpoints().tolist() == [run.t[0], run.t[-1]]

@@ -539,3 +539,35 @@ def test_a_table_keeps_read_only_arrays_equal_and_hashed_by_value():
     assert len(repr(m)) < 300 and "..." in repr(m)
     d = m.to_dict()
     assert type(d["times"][1]) is float and from_dict(d) == m
+
+
+def test_a_sampled_table_breaks_only_at_its_ends_and_jumps():
+    """(issue 27) sampled=True: a logger's samples of a smooth signal; its jumps (repeated times) stay hard"""
+    m = Tabulated([0.0, 0.5, 1.0, 1.0, 2.0, 3.0], [0.0, 0.01, 0.02, 0.0, 0.01, 0.0], sampled=True)
+    assert m.hard_breakpoints().tolist() == [0.0, 1.0, 3.0]
+    assert m.breakpoints(0.0, 3.0).tolist() == [1.0]
+    hard = Tabulated(m.times, m.front_wheel_rad)
+    assert hard.hard_breakpoints().tolist() == [0.0, 0.5, 1.0, 2.0, 3.0]
+    assert m != hard and hash(m) != hash(hard) and "sampled=True" in repr(m)
+    assert from_dict(m.to_dict()) == m and "sampled" not in hard.to_dict()
+    with pytest.raises(ValueError, match="sampled"):
+        Tabulated([0, 1], [0, 0], sampled="yes")
+
+
+@pytest.mark.parametrize("method", ["cvodes", "vode-adams"])
+def test_integrators_pass_through_a_sampled_table_as_accurately_in_a_fraction_of_the_steps(model, method):
+    """a 1 kHz table of a sine, against the exact solution: passing through its points under error control
+    takes a fifth of the steps of a restart at every point or fewer, at the accuracy the restarts give"""
+    sine = SineSteer(30, ratio=16, frequency_hz=0.5, cycles=1, sample_dt=1e-3)
+    times, values = sine.table()
+    t = np.linspace(0, 2, 2001)
+    exact = fwsens.simulate(model, None, speed_kmh=80, steer=sine, t=t, method="exact")
+    runs = {s: fwsens.simulate(model, None, speed_kmh=80, t=t, method=method,
+                               steer=Tabulated(times, values[:, 0], sampled=s)) for s in (True, False)}
+
+    def err(r):
+        return max(np.abs(r.states - exact.states).max() / np.abs(exact.states).max(),
+                   np.abs(r.sensitivities - exact.sensitivities).max() / np.abs(exact.sensitivities).max())
+
+    assert runs[True].stats["steps"] * 5 < runs[False].stats["steps"]
+    assert err(runs[True]) < 2 * err(runs[False])
