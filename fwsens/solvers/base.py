@@ -61,9 +61,10 @@ DEFAULT_MAX_STEPS = 100_000
 #: ... plus this many for each input breakpoint, where integrators restart at order 1 with a small
 #: step (measured: about 5 steps per restart for cvodes with a logged table of 1 ms rows), ...
 STEPS_PER_RESTART = 20
-#: ... and this many for each point of the input's table the integrators pass through (a sampled table's kinks
-#: cost steps: measured 0.45 per point for cvodes with 1 ms rows of a 0.5 Hz sine, bicycle_fws at 80 km/h).
-STEPS_PER_TABLE_POINT = 2
+#: ... and this many for each point of the input's table the integrators pass through: a sampled table's kinks
+#: cost steps, few at moderate tolerances and as many as a restart at tight ones (cvodes, bicycle_nonlinear,
+#: 1 ms rows of a 0.5 Hz sine: 0.2 steps per point at rtol 1e-8, 6.3 at 1e-10).
+STEPS_PER_TABLE_POINT = 20
 
 _O = TypeVar("_O", bound="Options")
 
