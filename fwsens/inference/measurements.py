@@ -401,8 +401,8 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
     :class:`DataError` (a ValueError) of one line naming the file, the column and the line (CSV) or row (Parquet).
 
     The steering column becomes a ``Tabulated(..., sampled=True)`` input: the samples of a smooth signal, which
-    the integrators pass through under their error control (a restart at each sample took 14 to 48 times the
-    steps on runs of 1 kHz); replace ``run.steer`` by ``Tabulated(t, delta)`` to have them restart at each.
+    the integrators pass through under their error control (at rtol 1e-8 a restart at each sample of a 1 kHz run
+    took 14 to 48 times the steps; at the fit's 1e-10 the points cost almost as many steps as restarts); replace ``run.steer`` by ``Tabulated(t, delta)`` to have them restart at each.
     """
 
     model = load_model(model) if isinstance(model, (str, Path)) else model
