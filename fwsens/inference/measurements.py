@@ -289,8 +289,8 @@ def _read_csv_fast(path: Path) -> tuple[list[str], np.ndarray, np.ndarray] | Non
     raw = path.read_bytes()
     start = 3 if raw.startswith(b"\xef\xbb\xbf") else 0
     buf = np.frombuffer(raw, dtype=np.uint8)[start:]
-    if buf.size == 0 or int(buf.max()) >= 128 or 13 in raw:  # not ASCII, or carriage returns: the checked reader
-        return None
+    if buf.size == 0 or int(buf.max()) >= 128 or raw.count(b"\r") != raw.count(b"\r\n"):
+        return None  # not ASCII, or a carriage return other than a Windows line end: the checked reader
     ends = np.flatnonzero(buf == 10)
     bounds = np.concatenate(([-1], ends, [buf.size] if buf[-1] != 10 else [])).astype(np.int64)
     if int(np.diff(bounds).max()) - 1 > MAX_LINE_CHARS:
@@ -402,7 +402,8 @@ def read_run(path: str | Path, model: Any, *, speed_kmh: float | None = None,
 
     The steering column becomes a ``Tabulated(..., sampled=True)`` input: the samples of a smooth signal, which
     the integrators pass through under their error control (at rtol 1e-8 a restart at each sample of a 1 kHz run
-    took 14 to 48 times the steps; at the fit's 1e-10 the points cost almost as many steps as restarts); replace ``run.steer`` by ``Tabulated(t, delta)`` to have them restart at each.
+    took 14 to 48 times the steps; at the fit's 1e-10 the points cost almost as many steps as restarts); replace
+    ``run.steer`` by ``Tabulated(t, delta)`` to have them restart at each.
     """
 
     model = load_model(model) if isinstance(model, (str, Path)) else model

@@ -542,7 +542,8 @@ _BODY = "t [s],delta_f [deg],r [deg/s]\n0,0,0\n0.01,0.1,0.05\n0.02,0.2,1e-3\n0.0
     ("\ufeff" + _BODY, True),                                # a byte-order mark
     (_BODY.replace("0.01,", "# 0.01,", 1), False),           # a comment among the rows: line numbers
     (_BODY + "\n0.04,0.4,0\n", False),                       # a blank line among the rows
-    (_BODY.replace("\n", "\r\n"), False),                    # Windows line ends
+    (_BODY.replace("\n", "\r\n"), True),                     # Windows line ends
+    (_BODY.replace("\n", "\r"), False),                       # old Mac line ends
     (_BODY.replace("0.02,0.2", '"0.02",0.2', 1), False),     # a quoted cell
     (_BODY.replace("1e-3", "nan", 1), False),                # not finite
     (_BODY.replace("1e-3", "1_0", 1), False),                # Python's float() reads it, numpy's does not
