@@ -86,8 +86,20 @@ def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 
     P, speeds = req.params, req.speeds_kmh
     chunks = [slice(s, min(s + chunk_size, P.shape[0])) for s in range(0, P.shape[0], chunk_size)]
     args = (req.model.name, req.model.variant)
-    bar = tqdm(total=len(chunks), desc="fwsens sweep", unit="chunk", disable=None if progress is None else not progress,
-               leave=False)
+    with tqdm(total=len(chunks), desc="fwsens sweep", unit="chunk", leave=False,
+              disable=None if progress is None else not progress) as bar:  # closed on Ctrl-C too
+        parts = _run_chunks(client, chunks, args, P, speeds, steer, t, reduce, method, batch_kwargs, bar)
+    flat = [r for part in parts for r in part]
+    if flat and all(isinstance(r, np.ndarray) for r in flat):
+        return np.concatenate(flat)
+    return flat
+
+
+def _run_chunks(client: Any, chunks: list[slice], args: tuple[str, str], P: np.ndarray, speeds: np.ndarray,
+                steer: Maneuver, t: Any, reduce: Callable[[BatchResult], Any], method: str,
+                batch_kwargs: dict[str, Any], bar: Any) -> list[Any]:
+    """The chunks' results in order: in this process, or on ``client``'s workers (a LocalCluster of this
+    machine's CPUs when None); on an exception or Ctrl-C the chunks not yet solved are cancelled."""
     if isinstance(client, str) and client == "inprocess":
         parts = []
         for c in chunks:
@@ -109,15 +121,15 @@ def sweep(model: Model, params: Any, speeds_kmh: Any, steer: Maneuver, t: Any = 
 
             futures = [client.submit(_solve_chunk, *args, P[c], speeds[c], steer, t, reduce, method, batch_kwargs,
                                      c.start, pure=False) for c in chunks]
-            for _ in as_completed(futures):
-                bar.update()
-            parts = client.gather(futures)
+            try:
+                for _ in as_completed(futures):
+                    bar.update()
+                parts = client.gather(futures)
+            except BaseException:  # Ctrl-C or a failed chunk: the others do not go on running on the workers
+                client.cancel(futures)
+                raise
         finally:
             if own is not None:
                 client.close()
                 own.close()
-    bar.close()
-    flat = [r for part in parts for r in part]
-    if flat and all(isinstance(r, np.ndarray) for r in flat):
-        return np.concatenate(flat)
-    return flat
+    return parts

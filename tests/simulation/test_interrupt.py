@@ -131,3 +131,71 @@ def test_sigint_stops_fwsens_fit_with_exit_130_and_no_partial_output(tmp_path):
     late = time.perf_counter() - sent
     assert proc.returncode == 130 and late < 1.0, (proc.returncode, late, err)
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".fit-out")]
+
+
+#: a sweep (in this process or on its own LocalCluster of worker processes); the signal comes once the first
+#: chunk is done, so that the cluster has started and is working
+SWEEP = '''
+import multiprocessing, os, signal, sys, threading, time
+import numpy as np
+import fwsens
+from fwsens.analysis.distributed import sweep
+from fwsens.maneuvers import StepSteer
+
+def main():
+    model = fwsens.load_model("bicycle_nonlinear")
+    P = np.tile(model.params_vector(), (200_000, 1))
+    P[:, 0] *= np.linspace(0.9, 1.1, len(P))
+    sent, done = [], []
+
+    def reduce(c):
+        done.append(1)
+        return c.states[:, -1, 1]
+
+    def interrupt():
+        while not done and time.perf_counter() - t0 < 60:
+            time.sleep(0.05)
+        time.sleep(0.5)
+        sent.append(time.perf_counter())
+        os.kill(os.getpid(), signal.SIGINT)
+
+    t0 = time.perf_counter()
+    threading.Thread(target=interrupt, daemon=True).start()
+    try:
+        sweep(model, P, 80, StepSteer(), 3.0, reduce=reduce, chunk_size=2000, method="cvodes", progress=False,
+              client={client})
+    except KeyboardInterrupt:
+        late = time.perf_counter() - sent[0]
+        # idle housekeeping threads of the libraries are no work: tqdm's monitor, distributed's offload pool
+        busy = [t.name for t in threading.enumerate() if t is not threading.main_thread() and t.is_alive()
+                and t.name != "tqdm_monitor" and not t.name.startswith("Dask-Offload")]
+        busy += [f"process {{p.pid}}" for p in multiprocessing.active_children()]  # the cluster's workers
+        print(f"interrupted {{late:.3f}} {{len(busy)}} {{' '.join(n.replace(' ', '_') for n in busy)}}")
+        return
+    print(f"finished {{time.perf_counter() - t0:.1f}} {{bool(sent)}}")
+
+if __name__ == "__main__":
+    main()
+'''
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("client", ['"inprocess"', "None"], ids=["inprocess", "cluster"])
+def test_sigint_stops_a_dask_sweep(tmp_path, client):
+    """in this process the chunk in the compiled loop stops within a slice; on the cluster, chunks run in the
+    workers (reduce is called there, so the signal comes at a time, the first chunk's end in this process being
+    unknown): the caller's wait stops, the chunks not done are cancelled and the cluster it made is closed"""
+    pytest.importorskip("distributed")
+    script = tmp_path / "sweep.py"  # a file: the cluster's spawned workers import the main module
+    code = SWEEP.format(client=client)
+    if client == "None":  # reduce runs in the workers: signal after 8 s, when the cluster works
+        code = code.replace("while not done and time.perf_counter() - t0 < 60", "while time.perf_counter() - t0 < 8")
+    script.write_text(textwrap.dedent(code))
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    what, *rest = proc.stdout.split()
+    assert what == "interrupted", f"the sweep ran to its end ({proc.stdout.strip()}): make it longer"
+    late, busy = float(rest[0]), int(rest[1])
+    limit = 1.0 if client == '"inprocess"' else 5.0  # (+ closing the cluster it started: its workers' exits)
+    assert late < limit, f"KeyboardInterrupt {late:.2f} s after the signal"
+    assert busy == 0, f"still running: {' '.join(rest[2:])}"
