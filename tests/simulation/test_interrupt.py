@@ -1,6 +1,7 @@
 """Ctrl-C stops a long computation (issue 27, item 2): a real SIGINT sent to a process that is inside a long
 ``simulate_batch`` (every backend with a compiled batch loop, one and two threads), a global sensitivity run, or
-``fwsens fit``, raises KeyboardInterrupt in the caller within about a second, and nothing goes on afterwards.
+``fwsens fit``, ``fwsens optimize`` or a Dask sweep, raises KeyboardInterrupt in the caller within about a second, and
+nothing goes on afterwards.
 
 The compiled batch loops run without the GIL and check no signals; the batch is handed to them in slices of about
 ``SLICE_SECONDS`` each, and Python acts on the signal between two slices. Each case runs in its own process: a
@@ -131,6 +132,34 @@ def test_sigint_stops_fwsens_fit_with_exit_130_and_no_partial_output(tmp_path):
     late = time.perf_counter() - sent
     assert proc.returncode == 130 and late < 1.0, (proc.returncode, late, err)
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".fit-out")]
+
+
+@pytest.mark.slow
+def test_sigint_stops_fwsens_optimize_with_exit_130_and_no_partial_output(tmp_path):
+    """``fwsens optimize`` of the 4WS example over 41 speeds and 10 s (about 9 s), SIGINT 3 s in: exit 130 within
+    a second, no output directory."""
+    import os
+    import signal
+    import time
+
+    from tests.support import ROOT
+
+    text = (ROOT / "examples" / "optimize-4ws.toml").read_text()
+    longer = (text.replace("speeds_kmh = [40, 80, 120]", f"speeds_kmh = {list(range(20, 141, 3))}")
+              .replace("t_end = 3.0", "t_end = 10.0").replace("n_out = 301", "n_out = 2001"))
+    assert longer.count("20, 23") == 1 and "t_end = 10.0" in longer  # the example still has those lines
+    (tmp_path / "opt.toml").write_text(longer)
+    out = tmp_path / "opt-out"
+    proc = subprocess.Popen([sys.executable, "-m", "fwsens", "optimize", str(tmp_path / "opt.toml"), "--out",
+                             str(out), "--quiet"], stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    assert proc.poll() is None, "the optimisation finished before the signal: make it longer"
+    sent = time.perf_counter()
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    late = time.perf_counter() - sent
+    assert proc.returncode == 130 and late < 1.0, (proc.returncode, late, err)
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".opt-out")]
 
 
 #: a sweep (in this process or on its own LocalCluster of worker processes); the signal comes once the first
