@@ -13,8 +13,9 @@ steering input at its first mass: n = 2 per mass, p = 4 per mass, up to the size
   its steps and the solution's bytes (n (1 + p) per output time);
 
 then the growth exponent of each (the slope of log cost over log n p, from the two largest sizes). Wall and CPU
-time; sizes beyond ``--max-seconds`` of build are not attempted. CasADi side by side and the adjoint of a
-nonlinear model are not part of this first step. Not a test.
+time; sizes beyond ``--max-seconds`` of build are not attempted. With CasADi installed, the same chains in CasADi
+(its SX Jacobians, its CVODES with forward sensitivities) side by side, with both errors against a tight reference.
+The adjoint of a nonlinear model is not part of this first step. Not a test.
 
     OPENBLAS_NUM_THREADS=1 python bench/bench_growth.py [--masses 1 2 4 8 16] [--max-seconds 300]
 """
@@ -30,6 +31,7 @@ import tempfile
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: BLAS threads inflate CPU time of tiny products
 
@@ -39,6 +41,8 @@ import fwsens  # noqa: E402
 from fwsens import _core  # noqa: E402
 from fwsens.model import build  # noqa: E402
 from fwsens.model.inputs import StepSteer  # noqa: E402
+
+RTOL, ATOL = 1e-8, 1e-10  # fwsens.simulate's defaults, given to both fwsens and CasADi
 
 CHAIN = '''
 """A chain of {k} masses with tanh springs and linear dampers, the steering input forcing the first."""
@@ -114,11 +118,57 @@ def measure(path: Path, workdir: Path) -> dict[str, float]:
         _core.call_kernel_many(cap, "rhs", np.zeros(rows), y, b, cvec, u)
         ts.append((time.perf_counter() - t0) / rows)
     res, t_solve, c_solve = timed(lambda: fwsens.simulate(model, None, speed_kmh=72, steer=StepSteer(),
-                                                          t=np.linspace(0.0, 3.0, 31), method="cvodes"))
-    return {"n": model.n_z, "p": model.n_b, "n_y": model.n_y, "derive": t_derive, "derive_cpu": c_derive,
+                                                          t=np.linspace(0.0, 3.0, 31), method="cvodes",
+                                                          rtol=RTOL, atol=ATOL))
+    out = {"n": model.n_z, "p": model.n_b, "n_y": model.n_y, "derive": t_derive, "derive_cpu": c_derive,
             "render": t_render, "render_cpu": c_render, "c_lines": lines, "compile": t_cc, "compile_cpu": c_cc,
             "rhs_us": 1e6 * statistics.median(ts), "solve": t_solve, "solve_cpu": c_solve,
             "steps": res.stats["steps"], "solution_mb": res.coupled.nbytes / 2 ** 20}
+    if path.stem.startswith("chain"):
+        out.update(versus_casadi(model, int(path.stem[5:]), res))
+    return out
+
+
+def versus_casadi(model: fwsens.Model, k: int, res: fwsens.Result) -> dict[str, float]:
+    """The same chain in CasADi (SX): its symbolic Jacobians, its CVODES with forward sensitivities (the
+    Jacobian of the outputs by the design variables) at the same tolerances; both solutions' largest
+    sensitivity error against fwsens at rtol 1e-12 (over each sensitivity's peak)."""
+    try:
+        import casadi as ca
+    except ImportError:
+        return {}
+    x, v = ca.SX.sym("x", k), ca.SX.sym("v", k)
+    m, kk, c, a = (ca.SX.sym(n, k) for n in "mkca")
+    delta, V = StepSteer().front_wheel_rad, 20.0
+
+    def spring(i: int, stretch: Any) -> Any:
+        return kk[i] * ca.tanh(a[i] * stretch) / a[i]
+
+    rv = []
+    for i in range(k):
+        left = spring(i, x[i] - (x[i - 1] if i else 0)) + c[i] * (v[i] - (v[i - 1] if i else 0))
+        right = spring(i + 1, x[i + 1] - x[i]) + c[i + 1] * (v[i + 1] - v[i]) if i + 1 < k else 0
+        rv.append((right - left + (1000 * V * delta if i == 0 else 0)) / m[i])
+    X, P = ca.vertcat(x, v), ca.vertcat(m, kk, c, a)
+    f = ca.vertcat(v, *rv)
+    _, t_jac, _ = timed(lambda: (ca.jacobian(f, X), ca.jacobian(f, P)))
+    t_out = res.t[1:]
+
+    def setup() -> Any:
+        F = ca.integrator("F", "cvodes", {"x": X, "p": P, "ode": f}, 0.0, t_out,
+                          {"reltol": RTOL, "abstol": ATOL})
+        return F.factory("J", ["x0", "p"], ["jac:xf:p"])
+
+    J, t_setup, _ = timed(setup)
+    b = model.params_vector()
+    jac, t_solve, c_solve = timed(lambda: np.array(J(np.zeros(2 * k), b)))
+    S_ca = jac.reshape(len(t_out), 2 * k, model.n_b)  # rows of vec(xf): state fastest, then time
+    ref = fwsens.simulate(model, None, speed_kmh=72, steer=StepSteer(), t=res.t, method="cvodes", rtol=1e-12,
+                          atol=1e-14).sensitivities[1:]
+    peak = np.abs(ref).max(axis=0) + 1e-300
+    return {"ca_jac": t_jac, "ca_setup": t_setup, "ca_solve": t_solve, "ca_solve_cpu": c_solve,
+            "err_fwsens": float((np.abs(res.sensitivities[1:] - ref) / peak).max()),
+            "err_casadi": float((np.abs(S_ca - ref) / peak).max())}
 
 
 def exponent(rows: list[dict[str, float]], key: str, size: str = "np") -> float:
@@ -160,6 +210,14 @@ def main() -> None:
             if r["derive"] + r["render"] + r["compile"] > args.max_seconds:
                 print(f"(stopping: that build took more than {args.max_seconds:g} s)")
                 break
+        if rows and "ca_solve" in rows[0]:
+            print("CasADi 3.8 on the same chains (same rtol/atol; errors: largest over each sensitivity's peak, "
+                  "against fwsens cvodes at rtol 1e-12):")
+            print(f"{'model':>18} {'SX jac s':>9} {'setup s':>8} {'solve s':>8} {'fwsens s':>9} {'err fwsens':>11} "
+                  f"{'err casadi':>11}")
+            for path, r in zip([p for p in paths if p.stem.startswith("chain")], rows):
+                print(f"{path.stem:>18} {r['ca_jac']:>9.3f} {r['ca_setup']:>8.3f} {r['ca_solve']:>8.3f} "
+                      f"{r['solve']:>9.3f} {r['err_fwsens']:>11.1e} {r['err_casadi']:>11.1e}")
         print("growth exponents in n p between the two largest chains (cost ~ (n p)^e):")
         for key in ("derive", "render", "c_lines", "compile", "rhs_us", "solve"):
             print(f"  {key:>8}: {exponent(rows, key):.2f}")
