@@ -191,18 +191,24 @@ def is_linear(exprs: sp.Matrix, variables: list[sp.Symbol], diff: SharedDiff | N
     diff = SharedDiff() if diff is None else diff
     zero = {v: 0 for v in variables}
     rng = random.Random(0)
+    wanted = set(variables)
+
+    def among(e: sp.Expr) -> list[sp.Symbol]:  # the variables e holds, in their order (d/dw of the others is 0)
+        held = e.free_symbols & wanted
+        return [v for v in variables if v in held]
+
     for e in exprs:
-        for v in variables:
+        for v in among(e):
             d = diff(e, v)
             # a second derivative that is 0 as built is zero: no evaluation (nor simplify below) needed
-            if any(_numerically_nonzero(dd, rng) for w in variables if (dd := diff(d, w)) != 0):
+            if any(_numerically_nonzero(dd, rng) for w in among(d) if (dd := diff(d, w)) != 0):
                 return False
     for e in exprs:
         if sp.simplify(e.subs(zero)) != 0:
             return False
-        for v in variables:
+        for v in among(e):
             d = diff(e, v)
-            if any(sp.simplify(dd) != 0 for w in variables if (dd := diff(d, w)) != 0):
+            if any(sp.simplify(dd) != 0 for w in among(d) if (dd := diff(d, w)) != 0):
                 return False
     return True
 
@@ -257,6 +263,7 @@ def derive(
     g = sp.Matrix([sp.sympify(o.expr) for o in spec.outputs]) if spec.outputs else sp.zeros(0, 1)
     g_z = diff.jacobian(g, z) if spec.outputs else sp.zeros(0, len(z))
     g_b = diff.jacobian(g, b) if spec.outputs else sp.zeros(0, len(b))
+    linear = is_linear(f, list(z) + list(u), diff)
     return Derivation(
         spec=spec,
         variant=variant,
@@ -275,8 +282,10 @@ def derive(
         y_names=y_names,
         coupled=coupled,
         coupled_jac=coupled_jac,
-        linear=is_linear(f, list(z) + list(u), diff),
-        coupled_linear=is_linear(coupled, list(y) + list(u), diff),
+        linear=linear,
+        # the coupled system holds f itself: not linear in (y, u) unless f is in (z, u); its own check (second
+        # derivatives of n (1 + p) entries) is what a large nonlinear model's derivation would spend most on
+        coupled_linear=linear and is_linear(coupled, list(y) + list(u), diff),
         replaces=tuple(name for name, override in (("f_z", f_z), ("f_b", f_b)) if override is not None),
         g=g,
         g_z=g_z,
