@@ -171,11 +171,12 @@ def versus_casadi(model: fwsens.Model, k: int, res: fwsens.Result) -> dict[str, 
             "err_casadi": float((np.abs(S_ca - ref) / peak).max())}
 
 
-def exponent(rows: list[dict[str, float]], key: str, size: str = "np") -> float:
+def exponent(rows: list[dict[str, float]], key: str) -> float:
+    """e of cost ~ (n p)^e between the two largest rows."""
     if len(rows) < 2:
         return math.nan
     a, b = rows[-2], rows[-1]
-    xa, xb = (a["n"] * a["p"], b["n"] * b["p"]) if size == "np" else (a[size], b[size])
+    xa, xb = a["n"] * a["p"], b["n"] * b["p"]
     return math.log(b[key] / a[key]) / math.log(xb / xa) if a[key] > 0 and b[key] > 0 and xb != xa else math.nan
 
 

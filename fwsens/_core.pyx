@@ -80,6 +80,16 @@ def kernel_info(capsule):
     }
 
 
+cdef int _function_index(const fws_kernel *k, str name) except -1:
+    """The slot of kernel function ``name`` in the function table, refused when unknown or not generated."""
+    if name not in KERNEL_FUNCTIONS:
+        raise ValueError(f"kernel function {name!r}: accepted {', '.join(KERNEL_FUNCTIONS)}")
+    cdef int which = KERNEL_FUNCTIONS.index(name)
+    if k.fn[which] == NULL:
+        raise ValueError(f"kernel function {name!r} of model {k.model.decode()} is generated for linear models only")
+    return which
+
+
 def call_kernel(capsule, str name, double t, y, b, c, u):
     """Evaluate kernel function ``name`` of the kernel in ``capsule``: a new flat array (row-major).
 
@@ -87,11 +97,7 @@ def call_kernel(capsule, str name, double t, y, b, c, u):
     function table (``fws_fn_size``/``fws_fn_reads``), never from per-model code.
     """
     cdef const fws_kernel *k = kernel_from_capsule(capsule)
-    if name not in KERNEL_FUNCTIONS:
-        raise ValueError(f"kernel function {name!r}: accepted {', '.join(KERNEL_FUNCTIONS)}")
-    cdef int which = KERNEL_FUNCTIONS.index(name)
-    if k.fn[which] == NULL:
-        raise ValueError(f"kernel function {name!r} of model {k.model.decode()} is generated for linear models only")
+    cdef int which = _function_index(k, name)
     cdef long reads = fws_fn_reads(k, which)
     cdef const double[::1] yv = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
     cdef const double[::1] bv = np.ascontiguousarray(b, dtype=np.float64).reshape(-1)
@@ -117,11 +123,7 @@ def call_kernel_many(capsule, str name, t, y, b, c, u, int n_threads=1):
     ``n_threads`` OpenMP threads for long arrays (the kernels are pure functions): the outputs along a run of a
     million samples cost no Python per sample."""
     cdef const fws_kernel *k = kernel_from_capsule(capsule)
-    if name not in KERNEL_FUNCTIONS:
-        raise ValueError(f"kernel function {name!r}: accepted {', '.join(KERNEL_FUNCTIONS)}")
-    cdef int which = KERNEL_FUNCTIONS.index(name)
-    if k.fn[which] == NULL:
-        raise ValueError(f"kernel function {name!r} of model {k.model.decode()} is generated for linear models only")
+    cdef int which = _function_index(k, name)
     cdef long reads = fws_fn_reads(k, which)
     cdef const double[::1] tv = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
     cdef Py_ssize_t n = tv.shape[0]

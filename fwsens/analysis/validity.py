@@ -87,15 +87,17 @@ def outputs(result: Result, *, names: Sequence[str] | None = None, wrt: Sequence
     times, table = (memo.times, memo.values) if memo is not None else result.steer.table()
     cap = model.capsule()
     n_t = len(result.t)
-    z, S = result.states, result.sensitivities
+    y, S = result.coupled, result.sensitivities
     threads = usable_cpus()
     values = np.empty((n_t, len(sel)))
     sens = np.empty((n_t, len(sel), len(idx)))
     for lo in range(0, n_t, OUTPUT_CHUNK):
         hi = min(lo + OUTPUT_CHUNK, n_t)
         t = result.t[lo:hi]
-        u = np.asarray(evaluate_table(times, table, t), dtype=float).reshape(hi - lo, -1)  # right-continuous,
-        zc = np.ascontiguousarray(z[lo:hi])  # as the solvers see the input
+        # the input right-continuous, as the solvers see it; whole rows of the solution, of which the kernels read
+        # the states (contiguous rows: no copy, where the states' columns would be copied for each kernel call)
+        u = np.asarray(evaluate_table(times, table, t), dtype=float).reshape(hi - lo, -1)
+        zc = y[lo:hi]
         values[lo:hi] = _core.call_kernel_many(cap, "out", t, zc, b, c, u, threads)[:, sel]
         if not idx:
             continue

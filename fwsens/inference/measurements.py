@@ -616,7 +616,8 @@ def predicted_channels(model: Any, params: Any, experiment: Experiment, *, metho
         if c in states:
             k = states.index(c)
             yield c, res.states[:, k].copy(), res.sensitivities[:, k, :][:, idx]
-        else:  # one output: its (n_t, 1) values and (n_t, 1, p) sensitivities are already the columns
+        else:  # one output at a time (its kernels run again for each, ~0.2 s per 1e6 rows; one channel's
+            # sensitivities held): its (n_t, 1) values and (n_t, 1, p) sensitivities are already the columns
             out = validity.outputs(res, names=[c], wrt=[names[j] for j in idx])
             yield c, out.values[:, 0], out.sensitivities[:, 0, :]
             del out

@@ -108,40 +108,39 @@ def test_batch_slices_give_the_same_solution_and_failures_as_one_call(monkeypatc
     assert "row 0 of params failed (40 of 40 rows of this batch failed: 0, 1, 2" in str(info.value)
 
 
-@pytest.mark.slow
-def test_sigint_stops_fwsens_fit_with_exit_130_and_no_partial_output(tmp_path):
-    """``fwsens fit`` of the synth example (about 4 s), SIGINT 1.5 s in: exit 130 within a second, the output
-    directory neither written nor left partial."""
+def _interrupt_cli(argv: list[str], after: float, out) -> None:
+    """``python -m fwsens`` with ``argv`` writing to ``out``, SIGINT ``after`` s in: exit 130 within a second, the
+    output directory neither written nor left partial."""
     import os
     import signal
     import time
 
-    from tests.support import ROOT
-
-    (tmp_path / "synth.toml").write_text((ROOT / "examples" / "synth.toml").read_text())
-    fwsens_cli = [sys.executable, "-m", "fwsens"]
-    subprocess.run(fwsens_cli + ["synth", str(tmp_path / "synth.toml"), "--quiet"], check=True, timeout=300)
-    out = tmp_path / "fit-out"
-    proc = subprocess.Popen(fwsens_cli + ["fit", str(tmp_path / "synth-out" / "fit.toml"), "--out", str(out),
-                                          "--quiet"], stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)
-    assert proc.poll() is None, "the fit finished before the signal: make it longer"
+    proc = subprocess.Popen([sys.executable, "-m", "fwsens", *argv, "--out", str(out), "--quiet"],
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(after)
+    assert proc.poll() is None, "the command finished before the signal: make it longer"
     sent = time.perf_counter()
     os.kill(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     late = time.perf_counter() - sent
     assert proc.returncode == 130 and late < 1.0, (proc.returncode, late, err)
-    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".fit-out")]
+    assert not out.exists() and not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}")]
+
+
+@pytest.mark.slow
+def test_sigint_stops_fwsens_fit_with_exit_130_and_no_partial_output(tmp_path):
+    """``fwsens fit`` of the synth example (about 4 s), SIGINT 1.5 s in."""
+    from tests.support import ROOT
+
+    (tmp_path / "synth.toml").write_text((ROOT / "examples" / "synth.toml").read_text())
+    subprocess.run([sys.executable, "-m", "fwsens", "synth", str(tmp_path / "synth.toml"), "--quiet"], check=True,
+                   timeout=300)
+    _interrupt_cli(["fit", str(tmp_path / "synth-out" / "fit.toml")], 1.5, tmp_path / "fit-out")
 
 
 @pytest.mark.slow
 def test_sigint_stops_fwsens_optimize_with_exit_130_and_no_partial_output(tmp_path):
-    """``fwsens optimize`` of the 4WS example over 41 speeds and 10 s (about 9 s), SIGINT 3 s in: exit 130 within
-    a second, no output directory."""
-    import os
-    import signal
-    import time
-
+    """``fwsens optimize`` of the 4WS example over 41 speeds and 10 s (about 9 s), SIGINT 3 s in."""
     from tests.support import ROOT
 
     text = (ROOT / "examples" / "optimize-4ws.toml").read_text()
@@ -149,17 +148,7 @@ def test_sigint_stops_fwsens_optimize_with_exit_130_and_no_partial_output(tmp_pa
               .replace("t_end = 3.0", "t_end = 10.0").replace("n_out = 301", "n_out = 2001"))
     assert longer.count("20, 23") == 1 and "t_end = 10.0" in longer  # the example still has those lines
     (tmp_path / "opt.toml").write_text(longer)
-    out = tmp_path / "opt-out"
-    proc = subprocess.Popen([sys.executable, "-m", "fwsens", "optimize", str(tmp_path / "opt.toml"), "--out",
-                             str(out), "--quiet"], stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
-    assert proc.poll() is None, "the optimisation finished before the signal: make it longer"
-    sent = time.perf_counter()
-    os.kill(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    late = time.perf_counter() - sent
-    assert proc.returncode == 130 and late < 1.0, (proc.returncode, late, err)
-    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".opt-out")]
+    _interrupt_cli(["optimize", str(tmp_path / "opt.toml")], 3.0, tmp_path / "opt-out")
 
 
 #: a sweep (in this process or on its own LocalCluster of worker processes); the signal comes once the first

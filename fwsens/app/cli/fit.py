@@ -465,20 +465,13 @@ def design_lines(outcome: FitOutcome, cfg: FitConfig) -> list[str]:
     return out + markdown_table(["rank", "candidate", *fit.free], rows).splitlines()
 
 
-def residuals_table(fit: Any) -> Any:
-    """One row per sample of every channel of every run: measured, fitted, residual and residual / noise."""
-    import pandas as pd
-
-    return pd.concat(list(residual_frames(fit)), ignore_index=True)
-
-
 #: Rows of a run's channel in one frame of :func:`residual_frames`.
 RESIDUAL_ROWS = 1 << 17
 
 
 def residual_frames(fit: Any) -> Iterator[Any]:
-    """The rows of :func:`residuals_table` in frames of at most :data:`RESIDUAL_ROWS` (what ``residuals.csv``
-    is written from: a long run's table is never held whole)."""
+    """One row per sample of every channel of every run (measured, fitted, residual and residual / noise), in
+    frames of at most :data:`RESIDUAL_ROWS`: what ``residuals.csv`` is written from, never held whole."""
     import pandas as pd
 
     names = labels(fit.runs)

@@ -33,7 +33,7 @@ import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -554,8 +554,12 @@ def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[object]
             fh.write(f"# {line}\n")
         w = csv.writer(fh)
         w.writerow(header)
-        for row in rows:
-            w.writerow([_fmt(x) for x in row])
+        _write_rows(w, rows)
+
+
+def _write_rows(w: Any, rows: Iterable[Sequence[object]]) -> None:
+    for row in rows:
+        w.writerow([_fmt(x) for x in row])
 
 
 def _fmt(x: object) -> object:
@@ -632,8 +636,7 @@ def write_table(path: Path, frame: pd.DataFrame | Iterable[pd.DataFrame], commen
                 raise ValueError(f"write_table: a frame with columns {list(part.columns)} after {columns}")
             cells = [_column_cells(part[c]) for c in part.columns]
             if len(columns) < 2 or any(c is None for c in cells):
-                for row in _rows(part):
-                    w.writerow([_fmt(x) for x in row])
+                _write_rows(w, _rows(part))  # as write_csv writes them
                 continue
             for a in range(0, len(part), CSV_CHUNK_ROWS):
                 b = min(a + CSV_CHUNK_ROWS, len(part))
