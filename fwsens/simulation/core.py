@@ -465,6 +465,7 @@ def _batch_in_slices(req: _Request, rows: slice, target: np.ndarray, n_threads: 
     start, size = 0, min(n, 8 * max(1, n_threads))
     failed: list[np.ndarray] = []
     first: BatchSolverError | None = None
+    nonfinite: SolverError | None = None
     while start < n:
         part = slice(start, min(start + size, n))
         t0 = time.perf_counter()
@@ -474,11 +475,15 @@ def _batch_in_slices(req: _Request, rows: slice, target: np.ndarray, n_threads: 
         except BatchSolverError as exc:
             failed.append(np.asarray(exc.rows))
             first = first or exc
+        except SolverError as exc:  # a non-finite row (exact): the other slices are solved, as one call solves them
+            nonfinite = nonfinite or exc
         per_row = (time.perf_counter() - t0) / (part.stop - part.start)
         start = part.stop
         size = int(min(max(SLICE_SECONDS / max(per_row, 1e-9), max(1, n_threads)), 1 << 20))
     if first is not None:
         raise BatchSolverError.of(req.backend.name, np.concatenate(failed), n, first.detail)
+    if nonfinite is not None:
+        raise nonfinite
     return target
 
 

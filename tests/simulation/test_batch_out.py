@@ -76,7 +76,7 @@ def test_non_finite_names_the_first_non_finite_output(model, nominal, n_threads)
     names must be the first non-finite one a full scan of the written array finds."""
     P = np.tile(nominal, (9, 1))
     P[6, 1] = 1e-250  # I: the yaw dynamics overflow part-way through the run, not at once
-    out = np.empty((9, 301, model.n_y))
+    out = np.full((9, 301, model.n_y), np.nan)  # a row not written stays NaN: every other row must be solved
     with pytest.raises(fwsens.SolverError) as err:
         fwsens.simulate_batch(model, P, 80, STUDY, out=out, n_threads=n_threads)
     first = np.argwhere(~np.isfinite(out[6]))[0]
