@@ -636,7 +636,7 @@ def _channel_stats(problem: _Problem, r: np.ndarray, estimated: Sequence[Mapping
 
 
 #: Doubles a fit holds per measured sample, calibrated on a 1e6-sample run (bicycle_fws, yaw rate and lateral
-#: acceleration, 5 free design variables and a profile: 0.49 GB peak, 0.08 GB of it the interpreter): the solution
+#: acceleration, 5 free design variables and a profile: 0.46 GB peak, 0.08 GB of it the interpreter): the solution
 #: (twice, for the allocator's slack), the exact solution's plan and the input, the run, and per channel its
 #: Jacobian rows, residuals and prediction (the factor of [J | r] replaces the whole Jacobian and scipy's copies).
 def _fit_doubles_per_sample(m: Model, channels: int, n_free: int) -> int:
