@@ -34,6 +34,14 @@ def _stack(mats: list[sp.Matrix]) -> list[sp.Expr]:
     return [e for M in mats for e in _rowmajor(M)]
 
 
+def _outputs_sens_by(d: Derivation, wrt: tuple[sp.Symbol, ...]) -> list[sp.Expr]:
+    """``d vec(g_z S + g_b) / d wrt``, the outputs' sensitivities differentiated: (n_o, n_b, len(wrt))."""
+    if not wrt or not len(d.g):
+        return []
+    G = d.g_z * d.S + d.g_b
+    return _rowmajor(sp.Matrix(_rowmajor(G)).jacobian(wrt))
+
+
 def _f_b_used_by(d: Derivation, wrt: tuple[sp.Symbol, ...]) -> list[sp.Expr]:
     """``d f_b_used[:, j] / d wrt`` stacked over design variables j: (n_b, n_z, len(wrt))."""
     if not wrt:
@@ -90,4 +98,13 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
                    lambda d: _rowmajor(d.g_z)),
     KernelFunction("out_b", ("n_o", "n_b"), "n_z", "dg/db, the explicit part of the outputs' sensitivities",
                    lambda d: _rowmajor(d.g_b)),
+    KernelFunction("out_u", ("n_o", "n_u"), "n_z", "dg/du, the outputs' direct feed-through of the inputs",
+                   lambda d: _rowmajor(d.g.jacobian(d.u)) if d.u and len(d.g) else []),
+    KernelFunction("out_sens_y", ("n_o", "n_b", "n_y"), "n_y",
+                   "d vec(g_z S + g_b)/dy: the outputs' sensitivities differentiated by the coupled state "
+                   "(the FMU's directional derivatives, fwsens.export)",
+                   lambda d: _outputs_sens_by(d, d.y)),
+    KernelFunction("out_sens_u", ("n_o", "n_b", "n_u"), "n_y",
+                   "d vec(g_z S + g_b)/du: the outputs' sensitivities differentiated by the inputs",
+                   lambda d: _outputs_sens_by(d, d.u)),
 )

@@ -34,7 +34,7 @@ from fwsens.model.build import build_model, import_package, model_file, package_
 from fwsens.units import kmh_to_ms, ms_to_kmh
 
 #: Version of the generated-code layout this runtime understands (codegen.GENERATOR_VERSION).
-GENERATOR_VERSION = "2.0"
+GENERATOR_VERSION = "2.1"
 
 ParamsLike = Mapping[str, float] | Sequence[float] | np.ndarray | None
 

@@ -192,3 +192,45 @@ def test_kernel_at_many_points_on_threads_is_the_same():
         one = _core.call_kernel_many(model.capsule(), fn, t, z, b, c, u, 1)
         two = _core.call_kernel_many(model.capsule(), fn, t, z, b, c, u, 2)
         assert np.array_equal(one, two), fn
+
+
+@pytest.mark.parametrize("name", ["bicycle_fws", "bicycle_nonlinear", "bicycle_4ws", "bicycle_transient"])
+def test_output_derivative_kernels_agree_with_central_differences(name):
+    """out_u = dg/du, and out_sens_y / out_sens_u = d vec(g_z S + g_b)/dy, /du (an FMU's directional derivatives of
+    its sensitivity outputs), against central differences of the out, out_z and out_b kernels."""
+    from fwsens import _core
+
+    model = fwsens.load_model(name)
+    cap, n_z, n_b, n_y = model.capsule(), model.n_z, model.n_b, model.n_y
+    rng = np.random.default_rng(11)
+    y = rng.normal(scale=0.05, size=n_y) * np.r_[np.ones(n_z), np.tile(1 / model.params_vector(), n_z)]
+    u, b, c = rng.normal(scale=0.02, size=len(model.inputs)), model.params_vector(), np.array([20.0])
+
+    def sens_outputs(y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        gz = _core.call_kernel(cap, "out_z", 0.0, y[:n_z], b, c, u).reshape(-1, n_z)
+        gb = _core.call_kernel(cap, "out_b", 0.0, y[:n_z], b, c, u).reshape(-1, n_b)
+        return (gz @ y[n_z:].reshape(n_z, n_b) + gb).ravel()
+
+    def central(f, x: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        cols = []
+        for j, h in enumerate(steps):
+            e = np.zeros_like(x)
+            e[j] = h
+            cols.append((f(x + e) - f(x - e)) / (2 * h))
+        return np.column_stack(cols)
+
+    n_o = len(model.outputs)
+    y_steps = 1e-6 * np.maximum(np.abs(y), np.r_[np.ones(n_z), np.tile(1 / b, n_z)] * 1e-2)
+    u_steps = np.full(len(u), 1e-6)
+    checks = {
+        "out_u": (_core.call_kernel(cap, "out_u", 0.0, y, b, c, u).reshape(n_o, -1),
+                  central(lambda v: _core.call_kernel(cap, "out", 0.0, y[:n_z], b, c, v), u, u_steps)),
+        "out_sens_y": (_core.call_kernel(cap, "out_sens_y", 0.0, y, b, c, u).reshape(n_o * n_b, n_y),
+                       central(lambda v: sens_outputs(v, u), y, y_steps)),
+        "out_sens_u": (_core.call_kernel(cap, "out_sens_u", 0.0, y, b, c, u).reshape(n_o * n_b, -1),
+                       central(lambda v: sens_outputs(y, v), u, u_steps)),
+    }
+    for fn, (kernel, fd) in checks.items():
+        scale = np.abs(fd).max(axis=1, keepdims=True)
+        assert fn != "out_sens_y" or scale.max() > 0  # not vacuous (a relaxation model's outputs do not feed u through)
+        assert np.all(np.abs(kernel - fd) <= 1e-6 * np.where(scale > 0, scale, 1.0) + 1e-300), fn
