@@ -29,7 +29,7 @@ libs = [n for n in names if n.startswith("fwsens.libs/libsundials_cvodes")]
 assert libs and "fwsens.libs/LICENSE-libsundials_cvodes.txt" in names, names
 print(f"smoke-install: {sys.argv[1].rsplit('/', 1)[-1]} carries {libs[0]} and its licence")
 PY
-"$VPY" -m pip install -q "$WHEEL[codegen]"   # codegen: to build your own model file below
+"$VPY" -m pip install -q "$WHEEL[codegen,fmu]"   # codegen: to build your own model file below; fmu: to export it
 # the layer contracts against the installed package, where fwsens.codegen and fwsens.generated exist
 "$VPY" -m pip install -q "import-linter>=2.1"
 "$VPY" - "$ROOT/pyproject.toml" "$ROOT/scripts/importlinter-installed.toml" "$WORK/importlinter.toml" <<'PY'
@@ -105,6 +105,10 @@ TOML
 "$WORK/venv/bin/fwsens" run relax.toml --out relax-out --quiet
 test -f relax-out/sensitivities.csv
 echo "smoke-install: fwsens build + fwsens run of a model file outside the checkout" >&2
+# ... and its FMU, from the installed templates, validated by FMPy
+"$WORK/venv/bin/fwsens" export-fmu bicycle_relax.py --fmi 3 --out relax.fmu --quiet
+"$VPY" -c 'from fmpy.validation import validate_fmu; p = validate_fmu("relax.fmu"); assert p == [], p'
+echo "smoke-install: fwsens export-fmu of the model file: fmpy validate finds no problem" >&2
 
 # without SUNDIALS: the same sdist built with the CVODES wrapper left out, in a second venv
 "$PY" -m venv "$WORK/venv-nocvodes"

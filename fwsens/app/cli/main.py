@@ -15,6 +15,7 @@ Examples
     fwsens latex                               # the model equations as LaTeX
     fwsens models                              # generated models
     fwsens info                                # versions, built backends (and why not), the model cache
+    fwsens export-fmu bicycle_fws --fmi 3      # the model and its sensitivities as an FMU for other tools
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ COMMANDS = {
     "build": "fwsens.app.cli.models:cmd_build",
     "info": "fwsens.app.cli.models:cmd_info",
     "examples": "fwsens.app.cli.models:cmd_examples",
+    "export-fmu": "fwsens.app.cli.export:cmd_export_fmu",
 }
 
 
@@ -170,6 +172,27 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--force", action="store_true",
                    help="build again even if an up-to-date build is cached (default: reuse it)")
     b.add_argument("--quiet", action="store_true", help="do not say what is being built (default: say it)")
+    fm = sub.add_parser("export-fmu", help="the model with its sensitivities as an FMU (FMI 2.0/3.0) for other tools",
+                        description="Write a Functional Mock-up Unit whose outputs are the model's states, their "
+                                    "trajectory sensitivities to every design variable (open loop) and the model's "
+                                    "outputs with theirs; compiled here against FMPy's FMI headers (the [fmu] "
+                                    "extra). See docs/guide/fmu.md.")
+    fm.add_argument("model", help="a shipped model (fwsens models), one of your model files in --models DIR, or the "
+                                  "path of a model file my_model.py")
+    fm.add_argument("--fmi", choices=("2", "3"), default="2", help="FMI version 2.0 or 3.0 (default: %(default)s)")
+    fm.add_argument("--kind", choices=("me", "cs"), default="me",
+                    help="me: Model Exchange (the importer integrates); cs: Co-Simulation (the FMU integrates over "
+                         "each communication step: exact for a linear model, CVODES Adams otherwise) "
+                         "(default: %(default)s)")
+    fm.add_argument("--out", metavar="FILE.fmu",
+                    help="the FMU to write (default: <model>-fmi<2|3>-<me|cs>.fmu here)")
+    fm.add_argument("--rtol", type=float, default=1e-8,
+                    help="Co-Simulation of a nonlinear model: the FMU's integrator rtol start value "
+                         "(default: %(default)g)")
+    fm.add_argument("--atol", type=float, default=1e-10,
+                    help="... and atol, per unit of each state's nominal value (default: %(default)g)")
+    fm.add_argument("--force", action="store_true", help="replace an existing FILE.fmu (default: refuse)")
+    fm.add_argument("--quiet", action="store_true", help="no summary line (default: print it)")
     ex = sub.add_parser("examples", help="copy the shipped example configurations into a folder",
                         description="The example configurations of run, synth, fit and optimize (examples/ of the "
                                     "repository, shipped in the wheel) copied into DIR, to run or edit.")
