@@ -48,6 +48,7 @@ bench:
 	$(PYTHON) bench/bench_cvodes_batch.py
 	$(PYTHON) bench/bench_identify.py
 	$(PYTHON) bench/bench_optimize.py
+	$(PYTHON) bench/bench_fmu.py
 	$(PYTHON) bench/bench_targets.py  # last: every figure of issue 13 next to its target, with the load
 
 latex:
