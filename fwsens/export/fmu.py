@@ -23,12 +23,14 @@ see ``docs/guide/fmu.md``.
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import importlib
 import importlib.metadata
 import importlib.resources
 import json
 import math
+import numbers
 import os
 import platform
 import re
@@ -47,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from fwsens._resources import require_extra
-from fwsens.errors import ModelBuildError
+from fwsens.errors import ModelBuildError, SolverError
 from fwsens.model import Model, load_model
 from fwsens.model.build import build_model
 from fwsens.model.inputs import StepSteer
@@ -130,13 +132,19 @@ def fmu(model: Model | str | os.PathLike[str], path: str | os.PathLike[str] | No
     if kind not in KINDS:
         raise ValueError(f"kind {kind!r}: accepted 'me' (Model Exchange) or 'cs' (Co-Simulation)")
     for name, value in (("rtol", rtol), ("atol", atol), ("stop_time", stop_time), ("step", step)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} = {value!r}: accepted a finite number > 0")
+    if rtol >= 1:
+        raise ValueError(f"rtol = {rtol!r}: accepted a number in (0, 1)")
     require_extra("fmu", ("jinja2", "fmpy"), "exporting an FMU", ["fmpy>=0.3.20", "jinja2>=3.1"])
     m = model if isinstance(model, Model) else load_model(model)
     if m.variant:
         raise ValueError(f"model {m.name} variant {m.variant!r}: an FMU is exported from the model as derived "
                          "(variant '')")
+    missing = [q.name for q in (*m.parameters, *m.fixed) if q.nominal is None]
+    if missing:
+        raise ValueError(f"model {m.name}: {', '.join(missing)} {'has' if len(missing) == 1 else 'have'} no nominal "
+                         "value, which an FMU's parameter starts at; give it one in the model file")
     stepper = "none" if kind == "me" else ("exact" if m.meta.get("coupled_linear") else "cvodes")
     identifier = _identifier(m.name)
     out = Path(path) if path is not None else Path(f"{m.name}-fmi{version[0]}-{kind}.fmu")
@@ -162,16 +170,25 @@ def fmu(model: Model | str | os.PathLike[str], path: str | os.PathLike[str] | No
         if not quiet:
             print(f"fwsens: compiling the FMI {version} {'Co-Simulation' if kind == 'cs' else 'Model Exchange'} "
                   f"FMU of {m.name}", file=sys.stderr, flush=True)
-        _compile(src, [src / wrapper, src / "kernel.c"], binary, cvodes=stepper == "cvodes")
+        linked = _compile(src, [src / wrapper, src / "kernel.c"], binary, cvodes=stepper == "cvodes")
+        if linked is not None:  # CVODES is in the binary: its licence goes with it (FMI 3.0: documentation/licenses)
+            docs = root / "documentation" / ("licenses" if version == "3.0" else "")
+            docs.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(linked, docs / "LICENSE-SUNDIALS.txt")
         out.parent.mkdir(parents=True, exist_ok=True)
-        partial = out.with_name(f".{out.name}.{os.getpid()}.part")
+        fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent)
+        partial = Path(name)
         try:
-            with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as archive:
-                for file in sorted(p for p in root.rglob("*") if p.is_file()):
-                    info = zipfile.ZipInfo(file.relative_to(root).as_posix(), _ZIP_TIME)
-                    info.compress_type = zipfile.ZIP_DEFLATED
-                    info.external_attr = 0o644 << 16
-                    archive.writestr(info, file.read_bytes())
+            with os.fdopen(fd, "wb") as fh:
+                with zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as archive:
+                    for file in sorted(p for p in root.rglob("*") if p.is_file()):
+                        info = zipfile.ZipInfo(file.relative_to(root).as_posix(), _ZIP_TIME)
+                        info.compress_type = zipfile.ZIP_DEFLATED
+                        info.external_attr = 0o644 << 16
+                        archive.writestr(info, file.read_bytes())
+                fh.flush()
+                os.fsync(fh.fileno())
+            partial.chmod(0o644)
             os.replace(partial, out)
         finally:
             partial.unlink(missing_ok=True)
@@ -194,6 +211,10 @@ def _kernel_sources(m: Model) -> Path:
     """The folder of the generated C the loaded kernel was compiled from (checked by the kernel.c digest)."""
     if m.source:
         package = build_model(m.source)
+        built = json.loads((package / "model.json").read_text(encoding="utf-8"))
+        if built.get("source_sha256") != m.meta["source_sha256"]:
+            raise ModelBuildError(f"model file {m.source} changed since it was loaded; load it again "
+                                  "(fwsens.load_model) and export the model it is now")
         expected = _package_constant(package / "__init__.py", "KERNEL_C_SHA256")
     else:
         package = Path(str(importlib.resources.files("fwsens.generated") / m.name))
@@ -248,15 +269,30 @@ def sundials_prefix() -> Path | None:
     return None
 
 
+def sundials_licence(prefix: Path) -> Path | None:
+    """SUNDIALS's licence (BSD 3-clause) of the installation at ``prefix``: ``$SUNDIALS_LICENSE``, the Debian
+    package's copyright file or the LICENSE of a source installation."""
+    candidates = [os.environ.get("SUNDIALS_LICENSE", ""),
+                  *sorted(str(p) for p in (prefix / "share" / "doc").glob("libsundials-cvodes*/copyright")),
+                  str(prefix / "share" / "doc" / "sundials" / "LICENSE"), str(prefix / "LICENSE")]
+    return next((Path(c) for c in candidates if c and Path(c).is_file()), None)
+
+
 def _cvodes_library(prefix: Path) -> list[str]:
     """How to link CVODES into the FMU: its static archive where it is position-independent, else the shared
     library (the FMU then needs SUNDIALS 6 where it runs)."""
-    for lib in (prefix / "lib", *sorted((prefix / "lib").glob("*-linux-gnu")), prefix / "lib64"):
+    folders = [prefix / "lib", *sorted((prefix / "lib").glob("*-linux-gnu")), prefix / "lib64"]
+    for lib in folders:
         if (lib / "libsundials_cvodes.a").is_file():
             # its symbols stay inside the FMU: an importer's own SUNDIALS (FMPy loads one) is another library
             hide = ["-Wl,--exclude-libs,ALL"] if sys.platform.startswith("linux") else []
             return [*hide, str(lib / "libsundials_cvodes.a")]
-    return [f"-L{prefix / 'lib'}", "-lsundials_cvodes"]
+    lib = next((f for f in folders if any(f.glob("libsundials_cvodes.*"))), prefix / "lib")
+    return _shared_cvodes(lib)
+
+
+def _shared_cvodes(lib: Path) -> list[str]:
+    return [f"-L{lib}", f"-Wl,-rpath,{lib}", "-lsundials_cvodes"]
 
 
 def c_compiler() -> list[str]:
@@ -264,29 +300,42 @@ def c_compiler() -> list[str]:
     return (os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc").split()
 
 
-def _compile(include: Path, sources: list[Path], binary: Path, *, cvodes: bool) -> None:
+def _compile(include: Path, sources: list[Path], binary: Path, *, cvodes: bool) -> Path | None:
+    """Compile the FMU's library; with ``cvodes``, link SUNDIALS CVODES and return its licence file."""
     flags = [*FMU_CFLAGS, f"-I{include}", f"-I{_headers()}"]
     libs = ["-lm"]
+    licence = None
     if cvodes:
         prefix = sundials_prefix()
         if prefix is None:
             raise ModelBuildError("the Co-Simulation FMU of a nonlinear model integrates with CVODES: SUNDIALS 6 "
                                   "was not found (Debian/Ubuntu: apt-get install libsundials-dev; elsewhere set "
                                   "SUNDIALS_DIR to its prefix)")
+        licence = sundials_licence(prefix)
+        if licence is None:
+            raise ModelBuildError(f"SUNDIALS at {prefix}: no licence file found to ship with CVODES in the FMU; set "
+                                  "SUNDIALS_LICENSE to its LICENSE file")
         flags.append(f"-I{prefix / 'include'}")
         libs = [*_cvodes_library(prefix), "-lm"]
     # run in the sources' folder with their bare names: the library records the names it was compiled from, and a
     # temporary folder's path would make every export's bytes differ
     command = [*c_compiler(), *flags, "-shared", "-o", str(binary), *(s.name for s in sources), *libs]
-    try:
-        done = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=include)
-    except FileNotFoundError:
-        raise ModelBuildError(f"no C compiler {command[0]!r} (set CC, or install gcc/clang)") from None
+    done = _run(command, include)
     if done.returncode != 0 and cvodes and libs[-2].endswith(".a"):  # an archive not built -fPIC: link the library
-        command = [*command[:-len(libs)], f"-L{Path(libs[-2]).parent}", "-lsundials_cvodes", "-lm"]
-        done = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=include)
+        command = [*command[:-len(libs)], *_shared_cvodes(Path(libs[-2]).parent), "-lm"]
+        done = _run(command, include)
     if done.returncode != 0:
         raise ModelBuildError(f"compiling the FMU failed ({' '.join(command)}):\n{done.stderr[-3000:]}")
+    return licence
+
+
+def _run(command: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    try:
+        return subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=cwd)
+    except FileNotFoundError:
+        raise ModelBuildError(f"no C compiler {command[0]!r} (set CC, or install gcc/clang)") from None
+    except subprocess.TimeoutExpired:
+        raise ModelBuildError(f"compiling the FMU took more than 600 s ({command[0]})") from None
 
 
 def _environment() -> Any:
@@ -336,8 +385,14 @@ def _context(m: Model, version: str, kind: str, stepper: str, identifier: str, r
     names = ["time"] + list(m.coupled_names) + [f"der({n})" for n in m.coupled_names]
     names += [o["name"] for o in outputs] + [f"d{o['name']}_d{p.name}" for o in outputs for p in params]
     names += [q.name for q in (*m.inputs, *params, *m.fixed)] + (["rtol", "atol"] if stepper == "cvodes" else [])
+    repeated = sorted(n for n, count in collections.Counter(names).items() if count > 1)
+    if repeated:
+        raise ValueError(f"model {m.name}: the FMU's variable names {', '.join(repeated)} occur twice (a state's "
+                         "sensitivity d<state>_d<variable> is named like another state or output's); rename one")
+    templates = sorted((Path(__file__).parent / "templates").glob("*.j2"))
     digest = hashlib.sha256(json.dumps([m.meta["source_sha256"], m.meta.get("kernel_abi"), version, kind,
-                                        stepper, rtol, atol, stop_time, step, _fwsens_version()]).encode())
+                                        stepper, rtol, atol, stop_time, step, _fwsens_version(), c_compiler(),
+                                        [hashlib.sha256(t.read_bytes()).hexdigest() for t in templates]]).encode())
     token = "{" + str(uuid.UUID(bytes=digest.digest()[:16])) + "}"
     variables = _variables(m, kind, stepper, y_nominal, rtol, atol, version)
     pars = [*params, *m.fixed]
@@ -353,7 +408,9 @@ def _context(m: Model, version: str, kind: str, stepper: str, identifier: str, r
         "y_nominal": [_num(v) for v in y_nominal],
         "names": names, "rtol": _num(rtol), "atol": _num(atol),
         "variables": variables, "units": sorted({v.unit for v in variables if v.unit}),
-        "compiled": [f"fmi{version[0]}.c", "kernel.c"], "stop_time": _num(stop_time), "step": _num(step),
+        # the sources an importer can compile with the FMI headers alone (not a CVODES one: it links SUNDIALS)
+        "compiled": [f"fmi{version[0]}.c", "kernel.c"] if stepper != "cvodes" else [],
+        "stop_time": _num(stop_time), "step": _num(step),
         "tolerance": _num(rtol),
     }
     index = {v.vr: i + 1 for i, v in enumerate(variables)}  # FMI 2.0 refers to variables by 1-based index
@@ -385,8 +442,11 @@ def _nominals(m: Model) -> list[float]:
     speed = {q.name: q.nominal for q in m.fixed}.get("V")
     if m.fixed_names != ("V",) or not speed or len(m.inputs) != 1:
         return [float(f"{g:.2g}") for g in guess]
-    run = simulate(m, V_mps=speed, steer=StepSteer(NOMINAL_STEP_DEG, 1.0), t=NOMINAL_RUN_S,
-                   method="exact" if m.meta.get("coupled_linear") else "auto")
+    try:
+        run = simulate(m, V_mps=speed, steer=StepSteer(NOMINAL_STEP_DEG, 1.0), t=NOMINAL_RUN_S,
+                       method="exact" if m.meta.get("coupled_linear") else "auto")
+    except (SolverError, ValueError):  # a model that does not survive the step: its nominals are the guesses
+        return [float(f"{g:.2g}") for g in guess]
     peak = np.abs(run.coupled).max(axis=0)
     return [float(f"{v:.2g}") for v in np.where(peak > 1e-6 * guess, peak, guess)]
 

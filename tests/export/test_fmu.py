@@ -23,7 +23,42 @@ from fwsens.errors import MissingDependencyError
 from fwsens.maneuvers import Tabulated
 
 DOCS_MODEL = Path(__file__).parents[2] / "docs" / "guide" / "models" / "yaw_roll.py"
+#: A model file with two inputs and saturating tyres (no shipped model has two inputs): the index arithmetic of
+#: the input columns in the FMU's partial derivatives, and CVODES inside a Co-Simulation FMU of a user's model.
+TWO_INPUTS = """
+import sympy as sp
+from fwsens.codegen.spec import ModelSpec, Output, Quantity, solve_derivatives
+
+def build():
+    m, I, Kf, Kr, lf, lr, mu = sp.symbols("m I K_f K_r l_f l_r mu", positive=True)
+    V = sp.Symbol("V", positive=True)
+    beta, r, df, dr, bd, rd = sp.symbols("beta r delta_f delta_r beta_dot r_dot", real=True)
+    af, ar = beta + lf * r / V - df, beta - lr * r / V - dr
+    Ff, Fr = -2 * mu * Kf * sp.tanh(af / mu), -2 * mu * Kr * sp.tanh(ar / mu)
+    beta_d, r_d = solve_derivatives([m * V * (bd + r) - Ff - Fr, I * rd - lf * Ff + lr * Fr], [bd, rd])
+    pos = {"lower": 0.0}
+    return ModelSpec(
+        name="two_inputs", title="Bicycle with front and rear steer, saturating tyres", description="test model",
+        states=(Quantity(beta, "beta", "rad", "side slip"), Quantity(r, "r", "rad/s", "yaw rate")),
+        design_variables=(Quantity(m, "m", "kg", "mass", 1300.0, **pos),
+                          Quantity(I, "I", "kg m^2", "inertia", 2100.0, **pos),
+                          Quantity(Kf, "Kf", "N/rad", "front stiffness", 40000.0, **pos),
+                          Quantity(Kr, "Kr", "N/rad", "rear stiffness", 30000.0, **pos),
+                          Quantity(lf, "lf", "m", "front distance", 1.01, **pos),
+                          Quantity(lr, "lr", "m", "rear distance", 1.65, **pos),
+                          Quantity(mu, "mu", "rad", "slip of saturation", 0.1, **pos)),
+        inputs=(Quantity(df, "delta_f", "rad", "front steer"), Quantity(dr, "delta_r", "rad", "rear steer")),
+        fixed=(Quantity(V, "V", "m/s", "speed", 20.0, lower=0.0, upper=150.0),),
+        rhs=(beta_d, r_d),
+        outputs=(Output(af, "alpha_f", "rad", "front slip", r"\\alpha_f"),
+                 Output(ar, "alpha_r", "rad", "rear slip", r"\\alpha_r")),
+        reference="tests/export",
+    )
+"""
 MODELS = {"bicycle_fws": "bicycle_fws", "bicycle_nonlinear": "bicycle_nonlinear", "yaw_roll": str(DOCS_MODEL)}
+#: ... and the two-input model file, written by the `exported` fixture (simulate steers one input: not compared)
+SOURCES = dict(MODELS)
+ALL = [*MODELS, "two_inputs"]
 VERSIONS = ("2.0", "3.0")
 KINDS = ("me", "cs")
 SPEED = 25.0  # m/s, not the FMU's start value of V (22.2): set as a parameter through FMPy
@@ -41,12 +76,14 @@ def cache(tmp_path_factory):
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory, cache):
     folder = tmp_path_factory.mktemp("fmus")
+    (folder / "two_inputs.py").write_text(TWO_INPUTS)
+    SOURCES["two_inputs"] = str(folder / "two_inputs.py")
     made: dict[tuple[str, str, str], Path] = {}
 
     def get(name: str, version: str, kind: str) -> Path:
         key = (name, version, kind)
         if key not in made:
-            made[key] = fwsens.export.fmu(MODELS[name], folder / f"{name}-{version}-{kind}.fmu",
+            made[key] = fwsens.export.fmu(SOURCES[name], folder / f"{name}-{version}-{kind}.fmu",
                                           fmi_version=version, kind=kind)
         return made[key]
 
@@ -96,20 +133,36 @@ def expected_columns(model: fwsens.Model, r: fwsens.Result, out) -> dict[str, np
 
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("version", VERSIONS)
-@pytest.mark.parametrize("name", MODELS)
+@pytest.mark.parametrize("name", ALL)
 def test_fmpy_validate_finds_no_problem(exported, name, version, kind):
     path = exported(name, version, kind)
     assert validate_fmu(str(path)) == []
     md = read_model_description(str(path))
     assert md.fmiVersion == version
     assert (md.modelExchange is not None) == (kind == "me") and (md.coSimulation is not None) == (kind == "cs")
+    names = zipfile.ZipFile(path).namelist()
+    linked = kind == "cs" and not fwsens.load_model(SOURCES[name]).meta["coupled_linear"]  # CVODES inside
+    licence = f"documentation/{'licenses/' if version == '3.0' else ''}LICENSE-SUNDIALS.txt"
+    assert (licence in names) == linked
+    if linked:
+        assert "BSD" in zipfile.ZipFile(path).read(licence).decode(errors="replace")
+
+
+@pytest.mark.parametrize(("version", "kind"), [("3.0", "me"), ("2.0", "cs")])
+@pytest.mark.parametrize("name", sorted(set(fwsens.available_models()) - set(MODELS)))
+def test_every_other_shipped_model_exports_a_valid_fmu(tmp_path, name, version, kind):
+    model = fwsens.load_model(name)
+    path = fwsens.export.fmu(model, tmp_path / "m.fmu", fmi_version=version, kind=kind)
+    assert validate_fmu(str(path)) == []
+    names = {v.name for v in read_model_description(str(path)).modelVariables}
+    assert {*model.coupled_names, *model.input_names, *model.parameter_names, *model.fixed_names} <= names
 
 
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("name", MODELS)
 def test_model_exchange_reproduces_simulate(exported, name, version):
     """States, every sensitivity, the outputs and theirs within 1e-7 of their peaks (FMPy's CVODE at 1e-10)."""
-    model = fwsens.load_model(MODELS[name])
+    model = fwsens.load_model(SOURCES[name])
     res = fmpy_run(exported(name, version, "me"), model, OUTPUT, relative_tolerance=1e-10)
     r, out = reference(model, res["time"])
     got, want = columns(res), expected_columns(model, r, out)
@@ -119,27 +172,63 @@ def test_model_exchange_reproduces_simulate(exported, name, version):
     assert max(errors.values()) < 1e-7, sorted(errors.items(), key=lambda kv: -kv[1])[:3]
 
 
+def kernel_outputs(model: fwsens.Model, res: np.ndarray, interval: float) -> dict[str, np.ndarray]:
+    """The outputs and their sensitivities at the FMU's own states, from the model's kernels in numpy (the FMU
+    assembles g_z S + g_b in its C). A Co-Simulation FMU's outputs after a step are those under the input it held
+    over the step (FMPy sets the next one after reading them): the steer half a step earlier."""
+    from fwsens import _core
+
+    cap, n_z, n_b = model.capsule(), model.n_z, model.n_b
+    b, c = model.params_vector(), np.array([SPEED])
+    steer = Tabulated(*held_steer(model))
+    cols: dict[str, list[float]] = {}
+    for row in res:
+        y = np.array([row[n] for n in model.coupled_names])
+        u = np.asarray(steer(np.array([max(row["time"] - interval / 2, 0.0)])), dtype=float).ravel()
+        g = _core.call_kernel(cap, "out", row["time"], y[:n_z], b, c, u)
+        gz = _core.call_kernel(cap, "out_z", row["time"], y[:n_z], b, c, u).reshape(-1, n_z)
+        gb = _core.call_kernel(cap, "out_b", row["time"], y[:n_z], b, c, u).reshape(-1, n_b)
+        dg = gz @ y[n_z:].reshape(n_z, n_b) + gb
+        for i, o in enumerate(model.output_names):
+            cols.setdefault(o, []).append(g[i])
+            for j, p in enumerate(model.parameter_names):
+                cols.setdefault(f"d{o}_d{p}", []).append(dg[i, j])
+    return {k: np.array(v) for k, v in cols.items()}
+
+
 @pytest.mark.parametrize("interval", [OUTPUT, 1 / 8])
 @pytest.mark.parametrize("version", VERSIONS)
-@pytest.mark.parametrize("name", MODELS)
-def test_co_simulation_reproduces_simulate(exported, name, version, interval):
-    """A linear model steps by its exact propagator (the held input is the manoeuvre: roundoff only); a
-    nonlinear one by CVODES, whose delivered error is within 5x the FMU's rtol / atol (per unit nominal)."""
-    model = fwsens.load_model(MODELS[name])
-    rtol = atol = 1e-8
-    res = fmpy_run(exported(name, version, "cs"), model, interval, start_values={"rtol": rtol, "atol": atol}
-                   if not model.meta["coupled_linear"] else {})
+@pytest.mark.parametrize("name", ["bicycle_fws", "yaw_roll"])
+def test_co_simulation_of_a_linear_model_is_exact_under_the_held_input(exported, name, version, interval):
+    """The exact propagator: the held input is the manoeuvre, so only rounding separates it from simulate."""
+    model = fwsens.load_model(SOURCES[name])
+    res = fmpy_run(exported(name, version, "cs"), model, interval)
     r, _ = reference(model, res["time"])
     got = np.column_stack([res[n] for n in model.coupled_names])
-    if model.meta["coupled_linear"]:
-        rel = np.abs(got - r.coupled).max(axis=0) / np.abs(r.coupled).max(axis=0)
-        assert rel.max() < 1e-10
-    else:
-        md = read_model_description(str(exported(name, version, "cs")))
-        nominal = np.array([float(v.nominal) for v in md.modelVariables if v.name in model.coupled_names])
-        assert len(nominal) == model.n_y
-        e = np.abs(got - r.coupled) / (atol * nominal + rtol * np.abs(r.coupled))
-        assert e.max() < 5
+    rel = np.abs(got - r.coupled).max(axis=0) / np.abs(r.coupled).max(axis=0)
+    assert rel.max() < 1e-10
+    for n, want in kernel_outputs(model, res, interval).items():
+        assert np.abs(res[n] - want).max() <= 1e-12 * max(np.abs(want).max(), 1e-300), n
+
+
+@pytest.mark.parametrize("rtol", [1e-6, 1e-8, 1e-10])
+@pytest.mark.parametrize("interval", [OUTPUT, 1 / 8])
+@pytest.mark.parametrize("version", VERSIONS)
+def test_co_simulation_by_cvodes_delivers_its_tolerances(exported, version, interval, rtol):
+    """bicycle_nonlinear: every state and sensitivity within 5 x (atol x nominal + rtol x |value|) of simulate at
+    1e-12 (the delivered error, as the cvodes backend's contract), and the outputs those of its states."""
+    model = fwsens.load_model("bicycle_nonlinear")
+    path = exported("bicycle_nonlinear", version, "cs")
+    res = fmpy_run(path, model, interval, start_values={"rtol": rtol, "atol": rtol})
+    r, _ = reference(model, res["time"])
+    got = np.column_stack([res[n] for n in model.coupled_names])
+    md = read_model_description(str(path))
+    nominal = np.array([float(v.nominal) for v in md.modelVariables if v.name in model.coupled_names])
+    assert len(nominal) == model.n_y
+    e = np.abs(got - r.coupled) / (rtol * nominal + rtol * np.abs(r.coupled))
+    assert e.max() < 5
+    for n, want in kernel_outputs(model, res, interval).items():
+        assert np.abs(res[n] - want).max() <= 1e-12 * max(np.abs(want).max(), 1e-300), n
 
 
 class Instance:
@@ -186,11 +275,11 @@ class Instance:
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-@pytest.mark.parametrize("name", MODELS)
+@pytest.mark.parametrize("name", ALL)
 def test_partial_derivatives_agree_with_central_differences(exported, name, version):
     """Directional (and FMI 3.0 adjoint) derivatives of every derivative and output by every state and input,
     against central differences of the FMU's own derivative and output functions, to 1e-8 of each row's size."""
-    model = fwsens.load_model(MODELS[name])
+    model = fwsens.load_model(SOURCES[name])
     fmu = Instance(exported(name, version, "me"))
     states = [fmu.vr[n] for n in model.coupled_names]
     inputs = [fmu.vr[n] for n in model.input_names]
@@ -199,14 +288,17 @@ def test_partial_derivatives_agree_with_central_differences(exported, name, vers
     unknowns, knowns = [fmu.vr[f"der({n})"] for n in model.coupled_names] + outs, states + inputs
     nominal = np.array([fmu.nominal[n] for n in model.coupled_names])
     x0 = np.random.default_rng(7).normal(size=len(states)) * nominal * 0.05  # away from the equilibrium
-    u0 = 0.03
+    u0 = np.array([0.03, -0.02][: len(inputs)])
+    n_y = len(states)
 
-    def values(x: np.ndarray, u: float) -> np.ndarray:
-        fmu.set_states(x)
-        fmu.set(inputs, [u])
-        return np.concatenate([fmu.derivatives(len(states)), fmu.get(outs)])
+    def values(x: np.ndarray) -> np.ndarray:  # x: the states, then the inputs
+        fmu.set_states(x[:n_y])
+        fmu.set(inputs, list(x[n_y:]))
+        return np.concatenate([fmu.derivatives(n_y), fmu.get(outs)])
 
-    values(x0, u0)
+    x0 = np.concatenate([x0, u0])
+
+    values(x0)
     eye = np.eye(len(knowns))
     J = np.column_stack([fmu.fmu.getDirectionalDerivative(unknowns, knowns, list(eye[j])) for j in range(len(knowns))])
     if fmu.fmi3:
@@ -214,11 +306,11 @@ def test_partial_derivatives_agree_with_central_differences(exported, name, vers
         adjoint = np.array([fmu.fmu.getAdjointDerivative(unknowns, knowns, list(rows[i]), nSensitivity=len(knowns))
                             for i in range(len(unknowns))])
         np.testing.assert_array_equal(adjoint, J)  # the same partials, summed the other way
-    steps = np.concatenate([nominal, [1.0]]) * 1e-6
+    steps = np.concatenate([nominal, np.ones(len(inputs))]) * 1e-6
     fd = np.empty_like(J)
     for j in range(len(knowns)):
         e = eye[j] * steps[j]
-        fd[:, j] = (values(x0 + e[:-1], u0 + e[-1]) - values(x0 - e[:-1], u0 - e[-1])) / (2 * steps[j])
+        fd[:, j] = (values(x0 + e) - values(x0 - e)) / (2 * steps[j])
     fmu.close()
     scaled = np.abs(J) * steps  # each column in units of its step: rows comparable across knowns
     size = scaled.max(axis=1, keepdims=True)
@@ -277,26 +369,93 @@ def test_a_driver_in_the_loop_sees_open_loop_sensitivities(exported):
     assert abs(closed_loop[-1]) < 0.01 * abs(sens[-1])  # closed loop: Kr no longer changes the settled yaw rate
 
 
-def test_parameters_are_checked_and_fixed_after_initialisation(exported):
-    path = exported("bicycle_fws", "2.0", "me")
-    md = read_model_description(str(path))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    messages: list[str] = []
-    fmu = instantiate_fmu(extract(str(path)), md, fmi_type="ModelExchange",
-                          logger=lambda env, name, status, category, message: messages.append(message.decode()))
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.setReal([vr["Kf"]], [0.0])
+class Lifecycle:
+    """An instance driven through FMPy by FMI version, collecting the FMU's log messages."""
+
+    def __init__(self, path: Path, kind: str) -> None:
+        self.md = read_model_description(str(path))
+        self.fmi3 = self.md.fmiVersion == "3.0"
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.messages: list[str] = []
+        if self.fmi3:
+            def log(env, status, category, message):  # noqa: ANN001 (FMPy's ctypes callback)
+                self.messages.append(message.decode())
+        else:
+            def log(env, name, status, category, message):  # noqa: ANN001
+                self.messages.append(message.decode())
+        self.fmu = instantiate_fmu(extract(str(path)), self.md, fmi_type="ModelExchange" if kind == "me"
+                                   else "CoSimulation", logger=log)
+
+    def enter(self, tolerance: float | None = None) -> None:
+        kw = {} if tolerance is None else {"tolerance": tolerance}
+        if self.fmi3:
+            self.fmu.enterInitializationMode(startTime=0.0, **kw)
+        else:
+            self.fmu.setupExperiment(startTime=0.0, **kw)
+            self.fmu.enterInitializationMode()
+
+    def set(self, names: list[str], values: list[float]) -> None:
+        (self.fmu.setFloat64 if self.fmi3 else self.fmu.setReal)([self.vr[n] for n in names], values)
+
+    def get(self, names: list[str]) -> list[float]:
+        return list((self.fmu.getFloat64 if self.fmi3 else self.fmu.getReal)([self.vr[n] for n in names]))
+
+    def step(self, t: float, h: float) -> None:
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_parameters_are_checked_and_fixed_after_initialisation(exported, version):
+    fmu = Lifecycle(exported("bicycle_fws", version, "me"), "me")
+    fmu.enter()
+    fmu.set(["Kf"], [0.0])
     with pytest.raises(fmpy.fmi1.FMICallException):
-        fmu.exitInitializationMode()
-    assert any("Kf = 0 is outside its accepted range (0, inf]" in m for m in messages), messages
-    fmu.setReal([vr["Kf"]], [42000.0])
-    fmu.exitInitializationMode()
+        fmu.fmu.exitInitializationMode()
+    assert any("parameter Kf = 0 is outside its accepted range (0, inf)" in m for m in fmu.messages), fmu.messages
+    fmu.set(["Kf"], [42000.0])
+    fmu.fmu.exitInitializationMode()
     with pytest.raises(fmpy.fmi1.FMICallException):
-        fmu.setReal([vr["m"]], [1500.0])
-    assert "fmi2SetReal: m (value reference" in messages[-1] and "fixed after initialisation" in messages[-1]
-    fmu.setReal([vr["delta_f"]], [0.01])  # an input is set at any time
-    fmu.freeInstance()
+        fmu.set(["m"], [1500.0])
+    assert "SetReal: m (value reference" in fmu.messages[-1].replace("SetFloat64", "SetReal")
+    assert "fixed after initialisation" in fmu.messages[-1]
+    fmu.set(["delta_f"], [0.01])  # an input is set at any time
+    fmu.fmu.freeInstance()
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_co_simulation_tolerances_reset_and_a_second_run(exported, version):
+    """The importer's experiment tolerance is CVODES's rtol unless rtol is set; bad tolerances are refused at
+    initialisation; after a reset the FMU runs again from its start values and gives the same numbers."""
+    path = exported("bicycle_nonlinear", version, "cs")
+    fmu = Lifecycle(path, "cs")
+
+    def run(**set_first: float) -> list[float]:
+        fmu.enter(tolerance=1e-6)
+        if set_first:
+            fmu.set(list(set_first), list(set_first.values()))
+        fmu.fmu.exitInitializationMode()
+        fmu.set(["delta_f"], [0.05])
+        for k in range(100):
+            fmu.step(k * 0.01, 0.01)
+        return fmu.get(["rtol", "r", "dr_dKr"])
+
+    with pytest.raises(fmpy.fmi1.FMICallException):  # before initialisation
+        fmu.step(0.0, 0.01)
+    first = run()
+    assert first[0] == 1e-6
+    fmu.fmu.reset()
+    assert run() == first
+    fmu.fmu.reset()
+    tighter = run(rtol=1e-9)
+    nominal_r = next(float(v.nominal) for v in fmu.md.modelVariables if v.name == "r")
+    assert tighter[0] == 1e-9 and abs(tighter[1] - first[1]) < 5 * 1e-6 * (abs(first[1]) + 1e-10 / 1e-6 * nominal_r)
+    fmu.fmu.reset()
+    fmu.enter()
+    fmu.set(["atol"], [0.0])
+    with pytest.raises(fmpy.fmi1.FMICallException):
+        fmu.fmu.exitInitializationMode()
+    assert "rtol = 1e-08 must be in (0, 1) and atol = 0 in (0, inf)" in fmu.messages[-1]
+    fmu.fmu.freeInstance()
 
 
 def test_export_is_byte_identical_and_carries_its_sources(exported, tmp_path):
@@ -315,8 +474,16 @@ def test_export_is_byte_identical_and_carries_its_sources(exported, tmp_path):
     ({"rtol": 0.0}, "rtol = 0.0: accepted a finite number > 0"),
 ])
 def test_bad_options_are_one_line(tmp_path, kw, match):
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ValueError, match=match) as info:
         fwsens.export.fmu("bicycle_fws", tmp_path / "x.fmu", **kw)
+    assert "\n" not in str(info.value)
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_failed_compile_leaves_nothing(tmp_path, monkeypatch):
+    monkeypatch.setenv("CC", "false")  # a "compiler" that fails
+    with pytest.raises(fwsens.ModelBuildError, match="compiling the FMU failed"):
+        fwsens.export.fmu("bicycle_fws", tmp_path / "x.fmu")
     assert not list(tmp_path.iterdir())
 
 
