@@ -35,11 +35,26 @@ def _stack(mats: list[sp.Matrix]) -> list[sp.Expr]:
 
 
 def _outputs_sens_by(d: Derivation, wrt: tuple[sp.Symbol, ...]) -> list[sp.Expr]:
-    """``d vec(g_z S + g_b) / d wrt``, the outputs' sensitivities differentiated: (n_o, n_b, len(wrt))."""
+    """``d vec(g_z S + g_b) / d wrt``, the outputs' sensitivities differentiated: (n_o, n_b, len(wrt)).
+
+    ``(g_z S + g_b)_ij`` is linear in the sensitivities: by ``S_qj`` its derivative is ``g_z[i, q]`` and by every
+    other column's 0, written down rather than differentiated (n_o n_b n_y derivatives of which all but
+    n_o n_b (n_z + n_u) are these)."""
     if not wrt or not len(d.g):
         return []
+    n_z, n_b = len(d.z), len(d.b)
     G = d.g_z * d.S + d.g_b
-    return _rowmajor(sp.Matrix(_rowmajor(G)).jacobian(wrt))
+    column = {d.S[q, j]: (q, j) for q in range(n_z) for j in range(n_b)}
+    out: list[sp.Expr] = []
+    for i in range(len(d.g)):
+        for j in range(n_b):
+            for x in wrt:
+                if x in column:
+                    q, jj = column[x]
+                    out.append(d.g_z[i, q] if jj == j else sp.S.Zero)
+                else:
+                    out.append(sp.diff(G[i, j], x))
+    return out
 
 
 def _f_b_used_by(d: Derivation, wrt: tuple[sp.Symbol, ...]) -> list[sp.Expr]:

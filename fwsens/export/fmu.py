@@ -295,6 +295,23 @@ def _shared_cvodes(lib: Path) -> list[str]:
     return [f"-L{lib}", f"-Wl,-rpath,{lib}", "-lsundials_cvodes"]
 
 
+def availability() -> str:
+    """One line on what an export can do here (``fwsens info``): FMPy's headers, and how CVODES would be linked
+    into a Co-Simulation FMU of a nonlinear model."""
+    try:
+        fmpy_version = importlib.metadata.version("fmpy")
+    except importlib.metadata.PackageNotFoundError:
+        return ("not available: FMPy (its FMI headers) is not installed; "
+                f"{sys.executable} -m pip install 'fwsens[fmu]'")
+    prefix = sundials_prefix()
+    if prefix is None:
+        cs = "nonlinear Co-Simulation needs SUNDIALS 6 (libsundials-dev or SUNDIALS_DIR)"
+    else:
+        how = "statically" if _cvodes_library(prefix)[-1].endswith(".a") else "as a shared library"
+        cs = f"nonlinear Co-Simulation links CVODES from {prefix} {how}"
+    return f"FMI 2.0 / 3.0, Model Exchange and Co-Simulation (FMPy {fmpy_version}'s headers); {cs}"
+
+
 def c_compiler() -> list[str]:
     """The C compiler: ``$CC``, else the one Python was built with, else ``cc``."""
     return (os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc").split()

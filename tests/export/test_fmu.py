@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import importlib.metadata
 import subprocess
 import sys
 import zipfile
@@ -506,3 +507,16 @@ def test_cli_exports_refuses_to_overwrite_and_reports(tmp_path, cache):
     bad = subprocess.run([sys.executable, "-m", "fwsens", "export-fmu", "nosuch"], capture_output=True, text=True,
                          cwd=tmp_path)
     assert bad.returncode == 2 and "model 'nosuch' is unknown" in bad.stderr
+
+
+def test_fwsens_info_says_what_an_export_can_do(monkeypatch):
+    from fwsens.app.cli.models import info_lines
+
+    line = next(x for x in info_lines() if x.startswith("FMU export"))
+    assert "FMI 2.0 / 3.0" in line and f"FMPy {fmpy.__version__}" in line and "links CVODES from" in line
+
+    def missing(name: str) -> str:
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", missing)
+    assert fwsens.export.availability().startswith("not available: FMPy (its FMI headers) is not installed")

@@ -54,7 +54,10 @@ def _run(setup: str, work: str) -> tuple[str, float, int]:
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
     what, *rest = proc.stdout.split()
-    assert what == "interrupted", f"the computation ran to its end ({proc.stdout.strip()}): make it longer"
+    # the child's stderr too: a KeyboardInterrupt raised where Python cannot propagate it (a __del__, a callback)
+    # is printed there as "Exception ignored in ..." and lost
+    assert what == "interrupted", (f"the computation ran to its end ({proc.stdout.strip()}): make it longer, or "
+                                   f"the signal was lost; its stderr: {proc.stderr.strip()[-2000:]!r}")
     return what, float(rest[0]), int(rest[1])
 
 

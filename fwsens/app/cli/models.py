@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import fwsens
+from fwsens import export
 from fwsens._validation import Choice
 from fwsens.app.cli.runner import out_path, version_text
 from fwsens.app.io.config import load_presets
@@ -105,7 +106,8 @@ def info_lines() -> list[str]:
     nonlinear = "cvodes" if cvodes.available() else f"{FALLBACK} (cvodes is not built)"
     lines += [f"  {'auto':<{width}}  exact for linear models, {nonlinear} for nonlinear ones",
               f"models: {', '.join(available_models())}",
-              f"model cache: {modelbuild.cache_root()} (your built models; $FWSENS_CACHE moves it)"]
+              f"model cache: {modelbuild.cache_root()} (your built models; $FWSENS_CACHE moves it)",
+              f"FMU export (fwsens export-fmu): {export.availability()}"]
     return lines
 
 
