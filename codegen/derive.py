@@ -65,6 +65,9 @@ class Derivation:
     g: sp.Matrix = field(default_factory=lambda: sp.zeros(0, 1))
     g_z: sp.Matrix = field(default_factory=lambda: sp.zeros(0, 0))
     g_b: sp.Matrix = field(default_factory=lambda: sp.zeros(0, 0))
+    # the derivation's memoised derivatives: the kernel table's further derivatives (d rhs/du, the outputs' second
+    # derivatives) reuse the first ones and share their subexpressions
+    diff: SharedDiff | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_y(self) -> int:
@@ -287,6 +290,7 @@ def derive(
         # derivatives of n (1 + p) entries) is what a large nonlinear model's derivation would spend most on
         coupled_linear=linear and is_linear(coupled, list(y) + list(u), diff),
         replaces=tuple(name for name, override in (("f_z", f_z), ("f_b", f_b)) if override is not None),
+        diff=diff,
         g=g,
         g_z=g_z,
         g_b=g_b,

@@ -21,9 +21,14 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from .derive import Derivation
+from .derive import Derivation, SharedDiff
 
 Exprs = Callable[[Derivation], list[sp.Expr]]
+
+
+def _diff(d: Derivation) -> SharedDiff:
+    """The derivation's memoised ``sp.diff`` (the same expressions, node for node; a new one if it has none)."""
+    return d.diff if d.diff is not None else SharedDiff()
 
 
 def _rowmajor(M: sp.Matrix) -> list[sp.Expr]:
@@ -42,7 +47,7 @@ def _outputs_sens_by(d: Derivation, wrt: tuple[sp.Symbol, ...]) -> list[sp.Expr]
     n_o n_b (n_z + n_u) are these)."""
     if not wrt or not len(d.g):
         return []
-    n_z, n_b = len(d.z), len(d.b)
+    n_z, n_b, diff = len(d.z), len(d.b), _diff(d)
     G = d.g_z * d.S + d.g_b
     column = {d.S[q, j]: (q, j) for q in range(n_z) for j in range(n_b)}
     out: list[sp.Expr] = []
@@ -53,7 +58,7 @@ def _outputs_sens_by(d: Derivation, wrt: tuple[sp.Symbol, ...]) -> list[sp.Expr]
                     q, jj = column[x]
                     out.append(d.g_z[i, q] if jj == j else sp.S.Zero)
                 else:
-                    out.append(sp.diff(G[i, j], x))
+                    out.append(diff(G[i, j], x))
     return out
 
 
@@ -61,7 +66,8 @@ def _f_b_used_by(d: Derivation, wrt: tuple[sp.Symbol, ...]) -> list[sp.Expr]:
     """``d f_b_used[:, j] / d wrt`` stacked over design variables j: (n_b, n_z, len(wrt))."""
     if not wrt:
         return []
-    return _stack([d.f_b_used[:, j].jacobian(wrt) for j in range(len(d.b))])
+    diff = _diff(d)
+    return _stack([diff.jacobian(d.f_b_used[:, j], wrt) for j in range(len(d.b))])
 
 
 @dataclass(frozen=True)
@@ -106,7 +112,7 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
     KernelFunction("rhs_u", ("n_y", "n_u"), "n_y",
                    "input matrix d rhs/du of the coupled system (at an equilibrium with its sensitivities: the "
                    "total dB/db of a nonlinear model's linearisation, fwsens.analysis.linear.linearised)",
-                   lambda d: _rowmajor(d.coupled.jacobian(d.u)) if d.u else []),
+                   lambda d: _rowmajor(_diff(d).jacobian(d.coupled, d.u)) if d.u else []),
     KernelFunction("out", ("n_o",), "n_z", "the model's outputs g(z, b, u; c) (slip angles, lateral acceleration)",
                    lambda d: list(d.g)),
     KernelFunction("out_z", ("n_o", "n_z"), "n_z", "dg/dz: with S, the outputs' sensitivities g_z S + g_b",
@@ -114,7 +120,7 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
     KernelFunction("out_b", ("n_o", "n_b"), "n_z", "dg/db, the explicit part of the outputs' sensitivities",
                    lambda d: _rowmajor(d.g_b)),
     KernelFunction("out_u", ("n_o", "n_u"), "n_z", "dg/du, the outputs' direct feed-through of the inputs",
-                   lambda d: _rowmajor(d.g.jacobian(d.u)) if d.u and len(d.g) else []),
+                   lambda d: _rowmajor(_diff(d).jacobian(d.g, d.u)) if d.u and len(d.g) else []),
     KernelFunction("out_sens_y", ("n_o", "n_b", "n_y"), "n_y",
                    "d vec(g_z S + g_b)/dy: the outputs' sensitivities differentiated by the coupled state "
                    "(the FMU's directional derivatives, fwsens.export)",

@@ -419,6 +419,10 @@ def output_times(t: Any, t_span: Any, t_eval: Any, n_out: Any) -> Any:
     return ev
 
 
+#: Real parts of eigenvalues of df/dz within this many n eps ||A||_1 of 0 are neutral (zero), not growth.
+MARGINAL_EIGENVALUE = 100
+
+
 def _warn_if_unstable(req: _Request) -> None:
     """An :class:`UnstableRunWarning` when the run starts from a state where the model is unstable (an eigenvalue
     of ``df/dz`` there with a positive real part; for a linear model: beyond its critical speed)."""
@@ -428,7 +432,9 @@ def _warn_if_unstable(req: _Request) -> None:
     except (TypeError, ValueError):  # a model whose speed is not its first fixed quantity: no check
         return
     grow = float(np.max(np.linalg.eigvals(A).real)) if A.size else -1.0
-    if grow > 0:
+    # a neutral mode (the speed of a coasting car, a heading) has an eigenvalue 0 that the eigensolver returns as
+    # +-(rounding of A's size): growth is a real part beyond that rounding
+    if grow > MARGINAL_EIGENVALUE * A.shape[0] * np.finfo(float).eps * max(float(np.linalg.norm(A, 1)), 1e-300):
         warnings.warn(f"{req.model.name} is unstable at {float(req.speeds_kmh[0]):g} km/h (an eigenvalue of df/dz "
                       f"with real part +{grow:.3g} 1/s): its states and sensitivities grow without bound, e^({grow:.3g}"
                       " t); beyond the critical speed the numbers describe no car that drives", UnstableRunWarning,

@@ -71,3 +71,26 @@ def test_a_batch_names_the_first_implausible_row_and_counts_them():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         fwsens.simulate_batch(model, P[:2], 60, StepSteer(), 0.5, method="exact")
+
+
+def test_a_neutral_mode_is_not_growth():
+    """A coasting car's speed (or a heading) is a neutral mode: df/dz has an eigenvalue 0, which the eigensolver
+    returns as + or - a rounding of A's size. That is no instability; a real part beyond the rounding is."""
+    from types import SimpleNamespace
+
+    from fwsens.simulation import core
+
+    theta = 0.3
+    R = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+
+    def request(eigenvalues):
+        A = R @ np.diag(eigenvalues) @ R.T * 37.0  # not diagonal: eigvals rounds
+        model = SimpleNamespace(name="m", n_z=2, A=lambda b, V_mps, z: A)
+        return SimpleNamespace(model=model, problem=SimpleNamespace(b=None, c=np.array([20.0]), y0=np.zeros(2)),
+                               speeds_kmh=np.array([72.0]))
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        core._warn_if_unstable(request([0.0, -2.0]))
+    with pytest.warns(UnstableRunWarning, match=r"real part \+3.7e-0?6"):
+        core._warn_if_unstable(request([1e-7, -2.0]))
