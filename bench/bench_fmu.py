@@ -30,8 +30,9 @@ from fmpy import extract, instantiate_fmu, read_model_description  # noqa: E402
 
 import fwsens  # noqa: E402
 import fwsens.export  # noqa: E402
-from fwsens.export.fmu import FMU_CFLAGS, c_compiler  # noqa: E402
+from fwsens.export.fmu import FMU_CFLAGS  # noqa: E402
 from fwsens.maneuvers import StepSteer  # noqa: E402
+from fwsens.model.build import c_compiler  # noqa: E402
 
 
 def cpu() -> float:

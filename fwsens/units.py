@@ -26,3 +26,22 @@ def deg_to_rad(x: F) -> F:
 
 def rad_to_deg(x: F) -> F:
     return x / DEG
+
+
+def parenthesised(unit: str) -> str:
+    """``unit`` in parentheses where it is compound (a space or a slash): ``(kg m^2)``, ``(N/rad)``, ``kg``."""
+    return f"({unit})" if " " in unit or "/" in unit else unit
+
+
+def cf_unit(unit: str) -> str:
+    """A model's unit as CF (udunits) writes it: the metadata's dimensionless ``-`` (or nothing) is ``1``."""
+    return "1" if unit in ("-", "") else unit
+
+
+def quotient_unit(num: str, den: str) -> str:
+    """The unit of ``num`` per ``den`` (a sensitivity's: the state's per the design variable's), e.g.
+    ``rad/kg``, ``(rad/s)/(N/rad)``; dimensionless as ``1``."""
+    num, den = cf_unit(num), cf_unit(den)
+    if den == "1":
+        return num
+    return f"({num})/({den})" if " " in den or "/" in den else f"{num}/{den}"

@@ -24,6 +24,7 @@ see ``docs/guide/fmu.md``.
 from __future__ import annotations
 
 import collections
+import functools
 import hashlib
 import importlib
 import importlib.metadata
@@ -37,12 +38,11 @@ import re
 import shutil
 import subprocess
 import sys
-import sysconfig
 import tempfile
 import uuid
 import zipfile
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,9 +51,10 @@ import numpy as np
 from fwsens._resources import require_extra
 from fwsens.errors import ModelBuildError, SolverError
 from fwsens.model import Model, load_model
-from fwsens.model.build import build_model
+from fwsens.model.build import build_model, c_compiler
 from fwsens.model.inputs import StepSteer
 from fwsens.simulation.core import simulate
+from fwsens.units import cf_unit, quotient_unit
 
 #: The FMI versions and interfaces :func:`fmu` writes.
 FMI_VERSIONS = ("2.0", "3.0")
@@ -312,11 +313,6 @@ def availability() -> str:
     return f"FMI 2.0 / 3.0, Model Exchange and Co-Simulation (FMPy {fmpy_version}'s headers); {cs}"
 
 
-def c_compiler() -> list[str]:
-    """The C compiler: ``$CC``, else the one Python was built with, else ``cc``."""
-    return (os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc").split()
-
-
 def _compile(include: Path, sources: list[Path], binary: Path, *, cvodes: bool) -> Path | None:
     """Compile the FMU's library; with ``cvodes``, link SUNDIALS CVODES and return its licence file."""
     flags = [*FMU_CFLAGS, f"-I{include}", f"-I{_headers()}"]
@@ -355,6 +351,7 @@ def _run(command: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
         raise ModelBuildError(f"compiling the FMU took more than 600 s ({command[0]})") from None
 
 
+@functools.lru_cache(maxsize=1)
 def _environment() -> Any:
     import jinja2  # the [fmu] extra, checked by require_extra; only an export needs it
 
@@ -377,18 +374,13 @@ def _c_num(x: float | None, missing: str) -> str:
 
 
 def _unit(unit: str) -> str:
-    return "" if unit in ("", "-", "1") else unit
-
-
-def _paren(unit: str) -> str:
-    return f"({unit})" if " " in unit or "/" in unit else unit
+    """A model's unit as the FMU declares it: none for dimensionless."""
+    unit = cf_unit(unit)
+    return "" if unit == "1" else unit
 
 
 def _per(num: str, den: str) -> str:
-    num, den = _unit(num), _unit(den)
-    if not den:
-        return num
-    return f"{_paren(num) if num else '1'}/{_paren(den)}"
+    return _unit(quotient_unit(num, den))
 
 
 def _context(m: Model, version: str, kind: str, stepper: str, identifier: str, rtol: float, atol: float,
@@ -399,9 +391,9 @@ def _context(m: Model, version: str, kind: str, stepper: str, identifier: str, r
     n_y = n_z * (1 + n_b)
     params = m.parameters
     y_nominal = _nominals(m)
-    names = ["time"] + list(m.coupled_names) + [f"der({n})" for n in m.coupled_names]
-    names += [o["name"] for o in outputs] + [f"d{o['name']}_d{p.name}" for o in outputs for p in params]
-    names += [q.name for q in (*m.inputs, *params, *m.fixed)] + (["rtol", "atol"] if stepper == "cvodes" else [])
+    every = _variables(m, stepper, y_nominal, rtol, atol)
+    names = [v.name for v in every]
+    assert [v.vr for v in every] == list(range(len(every)))  # fws_names is indexed by value reference
     repeated = sorted(n for n, count in collections.Counter(names).items() if count > 1)
     if repeated:
         raise ValueError(f"model {m.name}: the FMU's variable names {', '.join(repeated)} occur twice (a state's "
@@ -411,13 +403,13 @@ def _context(m: Model, version: str, kind: str, stepper: str, identifier: str, r
                                         stepper, rtol, atol, stop_time, step, _fwsens_version(), c_compiler(),
                                         [hashlib.sha256(t.read_bytes()).hexdigest() for t in templates]]).encode())
     token = "{" + str(uuid.UUID(bytes=digest.digest()[:16])) + "}"
-    variables = _variables(m, kind, stepper, y_nominal, rtol, atol, version)
+    variables = [v for v in every if (v.vr or version == "3.0") and (kind == "me" or v.derivative_of is None)]
     pars = [*params, *m.fixed]
     context: dict[str, Any] = {
         "version": _fwsens_version(), "model": m.name, "title": m.title, "sha256": m.meta["source_sha256"],
         "identifier": identifier, "token": token, "kind": kind, "stepper": stepper,
         "n_z": n_z, "n_b": n_b, "n_u": n_u, "n_c": n_c, "n_y": n_y, "n_o": n_o,
-        "b_start": [_num(p.nominal or 0.0) for p in params] or ["0.0"],
+        "b_start": [_num(p.nominal or 0.0) for p in params] or ["0.0"],  # (fmu() refused a missing nominal)
         "c_start": [_num(q.nominal or 0.0) for q in m.fixed] or ["0.0"],
         "par_lower": [_c_num(q.lower, "-HUGE_VAL") for q in pars] or ["0.0"],
         "par_lower_open": [str(int(q.lower is not None and q.lower_open is not False)) for q in pars] or ["0"],
@@ -430,14 +422,17 @@ def _context(m: Model, version: str, kind: str, stepper: str, identifier: str, r
         "stop_time": _num(stop_time), "step": _num(step),
         "tolerance": _num(rtol),
     }
-    index = {v.vr: i + 1 for i, v in enumerate(variables)}  # FMI 2.0 refers to variables by 1-based index
-    if version == "2.0":
-        variables[:] = [_Var(**{**v.__dict__, "derivative_of": index[v.derivative_of]})
-                        if v.derivative_of is not None else v for v in variables]
-    context["outputs"] = [index[v.vr] if version == "2.0" else v.vr for v in variables if v.causality == "output"]
-    context["derivatives"] = [index[v.vr] if version == "2.0" else v.vr for v in variables
-                              if v.derivative_of is not None]
-    context["initial_unknowns"] = [index[v.vr] if version == "2.0" else v.vr for v in variables
+    # FMI 2.0 refers to a variable by its 1-based index among the declared ones, FMI 3.0 by its value reference
+    index = {v.vr: i + 1 for i, v in enumerate(variables)}
+
+    def ref(vr: int) -> int:
+        return index[vr] if version == "2.0" else vr
+
+    context["variables"] = [replace(v, derivative_of=ref(v.derivative_of)) if v.derivative_of else v
+                            for v in variables]
+    context["outputs"] = [ref(v.vr) for v in variables if v.causality == "output"]
+    context["derivatives"] = [ref(v.vr) for v in variables if v.derivative_of]
+    context["initial_unknowns"] = [ref(v.vr) for v in variables
                                    if (v.causality == "output" and v.initial != "exact") or v.derivative_of]
     return context
 
@@ -468,25 +463,23 @@ def _nominals(m: Model) -> list[float]:
     return [float(f"{v:.2g}") for v in np.where(peak > 1e-6 * guess, peak, guess)]
 
 
-def _variables(m: Model, kind: str, stepper: str, y_nominal: list[float], rtol: float, atol: float,
-               version: str) -> list[_Var]:
+def _variables(m: Model, stepper: str, y_nominal: list[float], rtol: float, atol: float) -> list[_Var]:
+    """Every variable of the FMU's C, in value-reference order from 0 (fmu_model.h's layout); a description declares
+    those of its FMI version and interface (no time in FMI 2.0, no derivatives in Co-Simulation)."""
     n_z, n_b = m.n_z, m.n_b
     outputs = m.outputs
     n_y = n_z * (1 + n_b)
     states, params = m.states, m.parameters
-    vs: list[_Var] = []
-    if version == "3.0":
-        vs.append(_Var("time", 0, "simulation time", "independent", "continuous", unit="s"))
+    vs = [_Var("time", 0, "simulation time", "independent", "continuous", unit="s")]
     coupled: list[tuple[str, str, str]] = [(s.name, _unit(s.unit), s.description) for s in states]
     coupled += [(f"d{s.name}_d{p.name}", _per(s.unit, p.unit),
                  f"sensitivity of the {s.description} to the {p.description} (open loop)")
                 for s in states for p in params]
     for i, (name, unit, desc) in enumerate(coupled):
         vs.append(_Var(name, 1 + i, desc, "output", "continuous", "exact", unit, "0.0", _num(y_nominal[i])))
-    if kind == "me":
-        for i, (name, unit, _) in enumerate(coupled):
-            vs.append(_Var(f"der({name})", 1 + n_y + i, f"time derivative of {name}", "local", "continuous",
-                           None, _per(unit, "s"), derivative_of=1 + i))
+    for i, (name, unit, _) in enumerate(coupled):
+        vs.append(_Var(f"der({name})", 1 + n_y + i, f"time derivative of {name}", "local", "continuous",
+                       None, _per(unit, "s"), derivative_of=1 + i))
     vr = 1 + 2 * n_y
     for o in outputs:
         vs.append(_Var(o["name"], vr, o.get("description", ""), "output", "continuous", None, _unit(o["unit"])))

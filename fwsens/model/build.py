@@ -72,10 +72,15 @@ def _codegen(generate: bool = True) -> ModuleType:
     return codegen
 
 
+def c_compiler() -> list[str]:
+    """The C compiler: ``$CC``, else the one Python was built with, else ``cc`` (as setuptools picks it)."""
+    return (os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc").split()
+
+
 def _compiler_id() -> str:
-    cc = os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc"
+    cc = " ".join(c_compiler())
     try:
-        out = subprocess.run([*cc.split(), "--version"], capture_output=True, text=True, timeout=30).stdout
+        out = subprocess.run([*c_compiler(), "--version"], capture_output=True, text=True, timeout=30).stdout
     except (OSError, subprocess.TimeoutExpired):
         out = ""
     return f"{cc}\n{out.splitlines()[0] if out else '?'}"

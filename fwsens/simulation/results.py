@@ -23,6 +23,7 @@ from fwsens import _display
 from fwsens._validation import Choice, Interval
 from fwsens.model.core import Model
 from fwsens.model.inputs import Maneuver
+from fwsens.units import cf_unit, parenthesised, quotient_unit
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -201,7 +202,7 @@ class Result:
             "normalized": self.normalized(fraction).ravel(),
         })
         frame.attrs["units"] = {"time": "s", "value": "state unit / parameter unit", "normalized": "state unit"} | {
-            f"d{s.name}/d{p.name}": f"{s.unit} / {_paren(p.unit)}" for s in m.states for p in m.parameters}
+            f"d{s.name}/d{p.name}": f"{s.unit} / {parenthesised(p.unit)}" for s in m.states for p in m.parameters}
         frame.attrs |= {"model": m.name, "speed_kmh": self.speed_kmh, "method": self.method}
         return frame
 
@@ -293,7 +294,7 @@ class Result:
                         a.plot(self.t, norm[:, i, j], label=f"{p} ({qp[p].description})")
                     else:
                         a.plot(self.t, self.sensitivities[:, i, j],
-                               label=f"d{s}/d{p} [{q.unit} / {_paren(qp[p].unit)}]")
+                               label=f"d{s}/d{p} [{q.unit} / {parenthesised(qp[p].unit)}]")
                 if norm is not None:
                     title += (f"; normalized, the design variables' units differ ({', '.join(units)})" if mixed
                               else f"; change for +{pct} of each design variable")
@@ -314,7 +315,7 @@ def _ylabel(state: str, state_unit: str, kind: str, norm_shown: bool, unit: str)
         return f"{state} [{state_unit}]"
     if norm_shown:
         return f"change of {state} [{state_unit}]"
-    return f"d{state}/db [{state_unit} / {_paren(unit)}]"
+    return f"d{state}/db [{state_unit} / {parenthesised(unit)}]"
 
 
 @dataclass(frozen=True)
@@ -415,34 +416,19 @@ def _num(x: float) -> str:
     return f"{x:.4g}"
 
 
-def _paren(unit: str) -> str:
-    return f"({unit})" if " " in unit or "/" in unit else unit
-
-
 def _index(names: Sequence[str], name: str, what: str) -> int:
     return list(names).index(Choice(names).check(name, what))
 
 
 
 
-def _unit(unit: str) -> str:
-    # the metadata writes dimensionless as "-"; CF (udunits) writes it "1"
-    return "1" if unit in ("-", "") else unit
-
-
-def _per(num: str, den: str) -> str:
-    num, den = _unit(num), _unit(den)
-    if den == "1":
-        return num
-    return f"({num})/({den})" if " " in den or "/" in den else f"{num}/{den}"
-
-
 def _attrs(model: Model) -> dict[str, dict[str, str]]:
     """Attributes of the stacked variables (units only where uniform)."""
-    su = [_unit(q.unit) for q in model.states]
-    sens = [_per(s.unit, p.unit) for s in model.states for p in model.parameters]
-    by_state = "; ".join(f"{q.name}: {_unit(q.unit)}" for q in model.states)
-    by_elem = "; ".join(f"d{s.name}/d{p.name}: {_per(s.unit, p.unit)}" for s in model.states for p in model.parameters)
+    su = [cf_unit(q.unit) for q in model.states]
+    sens = [quotient_unit(s.unit, p.unit) for s in model.states for p in model.parameters]
+    by_state = "; ".join(f"{q.name}: {cf_unit(q.unit)}" for q in model.states)
+    by_elem = "; ".join(f"d{s.name}/d{p.name}: {quotient_unit(s.unit, p.unit)}"
+                        for s in model.states for p in model.parameters)
     out = {
         "states": {"long_name": "state histories"},
         "sensitivities": {"long_name": "derivative of each state with respect to each design variable"},
@@ -468,7 +454,7 @@ def _coords(model: Model, t: np.ndarray) -> dict[str, Any]:
 
 def _per_quantity(model: Model, dims: tuple[str, ...], states: np.ndarray, taken: set[str]) -> dict[str, Any]:
     """One data variable per state (its own CF units), skipping names that collide with a coordinate."""
-    return {q.name: (dims, states[..., i], {"units": _unit(q.unit), "long_name": q.description})
+    return {q.name: (dims, states[..., i], {"units": cf_unit(q.unit), "long_name": q.description})
             for i, q in enumerate(model.states) if q.name not in taken}
 
 
@@ -544,7 +530,7 @@ def to_dataset(results: Sequence[Result] | BatchResult, attrs: dict[str, Any] | 
         "speed_kmh": ("speed_kmh", speeds, {"units": "km/h", "long_name": "forward speed"}),
         "value": ("parameter", b, {"long_name": "design variable value (SI; units on the coordinate of each)"}),
     }
-    coords |= {q.name: ((), b[j], {"units": _unit(q.unit), "long_name": q.description})
+    coords |= {q.name: ((), b[j], {"units": cf_unit(q.unit), "long_name": q.description})
                for j, q in enumerate(model.parameters) if q.name not in coords}
     at = _attrs(model)
     dims = ("speed_kmh", "time", "state", "parameter")
@@ -573,7 +559,7 @@ def _batch_dataset(batch: BatchResult, attrs: dict[str, Any] | None) -> xr.Datas
         "speed_kmh": ("sample", np.broadcast_to(np.asarray(batch.speeds_kmh, dtype=float), (n,)).copy(),
                       {"units": "km/h", "long_name": "forward speed"}),
     }
-    coords |= {q.name: ("sample", P[:, j], {"units": _unit(q.unit), "long_name": q.description})
+    coords |= {q.name: ("sample", P[:, j], {"units": cf_unit(q.unit), "long_name": q.description})
                for j, q in enumerate(model.parameters) if q.name not in coords}
     at = _attrs(model)
     dims = ("sample", "time", "state", "parameter")

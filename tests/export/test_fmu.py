@@ -232,27 +232,44 @@ def test_co_simulation_by_cvodes_delivers_its_tolerances(exported, version, inte
         assert np.abs(res[n] - want).max() <= 1e-12 * max(np.abs(want).max(), 1e-300), n
 
 
-class Instance:
-    """An FMU instantiated in FMPy for Model Exchange, in continuous-time mode, with its derivative and output
-    functions and partial derivatives by value reference."""
+class Lifecycle:
+    """An FMU instantiated in FMPy and driven by FMI version: variables by name, the FMU's log messages kept."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, kind: str) -> None:
         self.md = read_model_description(str(path))
         self.fmi3 = self.md.fmiVersion == "3.0"
-        self.fmu = instantiate_fmu(extract(str(path)), self.md, fmi_type="ModelExchange")
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.nominal = {v.name: float(v.nominal) for v in self.md.modelVariables if v.nominal is not None}
-        f = self.fmu
+        self.messages: list[str] = []
         if self.fmi3:
-            f.enterInitializationMode(startTime=0.0)
-            f.exitInitializationMode()
-            f.updateDiscreteStates()
+            def log(env, status, category, message):  # noqa: ANN001 (FMPy's ctypes callback)
+                self.messages.append(message.decode())
         else:
-            f.setupExperiment(startTime=0.0)
-            f.enterInitializationMode()
-            f.exitInitializationMode()
-            f.newDiscreteStates()
-        f.enterContinuousTimeMode()
+            def log(env, name, status, category, message):  # noqa: ANN001
+                self.messages.append(message.decode())
+        self.fmu = instantiate_fmu(extract(str(path)), self.md, fmi_type="ModelExchange" if kind == "me"
+                                   else "CoSimulation", logger=log)
+
+    def enter(self, tolerance: float | None = None) -> None:
+        kw = {} if tolerance is None else {"tolerance": tolerance}
+        if self.fmi3:
+            self.fmu.enterInitializationMode(startTime=0.0, **kw)
+        else:
+            self.fmu.setupExperiment(startTime=0.0, **kw)
+            self.fmu.enterInitializationMode()
+
+    def continuous_time(self) -> None:
+        """Initialised (at the start values) and in Model Exchange's continuous-time mode."""
+        self.enter()
+        self.fmu.exitInitializationMode()
+        (self.fmu.updateDiscreteStates if self.fmi3 else self.fmu.newDiscreteStates)()
+        self.fmu.enterContinuousTimeMode()
+
+    def set(self, names: list[str], values: list[float]) -> None:
+        (self.fmu.setFloat64 if self.fmi3 else self.fmu.setReal)([self.vr[n] for n in names], list(values))
+
+    def get(self, names: list[str]) -> np.ndarray:
+        return np.array((self.fmu.getFloat64 if self.fmi3 else self.fmu.getReal)([self.vr[n] for n in names]))
 
     def set_states(self, x: np.ndarray) -> None:
         x = np.ascontiguousarray(x, dtype=float)
@@ -264,11 +281,8 @@ class Instance:
         fn(d.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), n)
         return d
 
-    def get(self, refs: list[int]) -> np.ndarray:
-        return np.array(self.fmu.getFloat64(refs) if self.fmi3 else self.fmu.getReal(refs))
-
-    def set(self, refs: list[int], values: list[float]) -> None:
-        (self.fmu.setFloat64 if self.fmi3 else self.fmu.setReal)(refs, values)
+    def step(self, t: float, h: float) -> None:
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
 
     def close(self) -> None:
         self.fmu.terminate()
@@ -281,20 +295,20 @@ def test_partial_derivatives_agree_with_central_differences(exported, name, vers
     """Directional (and FMI 3.0 adjoint) derivatives of every derivative and output by every state and input,
     against central differences of the FMU's own derivative and output functions, to 1e-8 of each row's size."""
     model = fwsens.load_model(SOURCES[name])
-    fmu = Instance(exported(name, version, "me"))
-    states = [fmu.vr[n] for n in model.coupled_names]
-    inputs = [fmu.vr[n] for n in model.input_names]
-    outs = [fmu.vr[o] for o in model.output_names]
-    outs += [fmu.vr[f"d{o}_d{b}"] for o in model.output_names for b in model.parameter_names]
-    unknowns, knowns = [fmu.vr[f"der({n})"] for n in model.coupled_names] + outs, states + inputs
-    nominal = np.array([fmu.nominal[n] for n in model.coupled_names])
+    fmu = Lifecycle(exported(name, version, "me"), "me")
+    fmu.continuous_time()
+    states, inputs = list(model.coupled_names), list(model.input_names)
+    outs = [*model.output_names, *(f"d{o}_d{b}" for o in model.output_names for b in model.parameter_names)]
+    unknowns = [fmu.vr[n] for n in (*(f"der({n})" for n in states), *outs)]
+    knowns = [fmu.vr[n] for n in (*states, *inputs)]
+    nominal = np.array([fmu.nominal[n] for n in states])
     x0 = np.random.default_rng(7).normal(size=len(states)) * nominal * 0.05  # away from the equilibrium
     u0 = np.array([0.03, -0.02][: len(inputs)])
     n_y = len(states)
 
     def values(x: np.ndarray) -> np.ndarray:  # x: the states, then the inputs
         fmu.set_states(x[:n_y])
-        fmu.set(inputs, list(x[n_y:]))
+        fmu.set(inputs, x[n_y:])
         return np.concatenate([fmu.derivatives(n_y), fmu.get(outs)])
 
     x0 = np.concatenate([x0, u0])
@@ -370,41 +384,6 @@ def test_a_driver_in_the_loop_sees_open_loop_sensitivities(exported):
     assert abs(closed_loop[-1]) < 0.01 * abs(sens[-1])  # closed loop: Kr no longer changes the settled yaw rate
 
 
-class Lifecycle:
-    """An instance driven through FMPy by FMI version, collecting the FMU's log messages."""
-
-    def __init__(self, path: Path, kind: str) -> None:
-        self.md = read_model_description(str(path))
-        self.fmi3 = self.md.fmiVersion == "3.0"
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.messages: list[str] = []
-        if self.fmi3:
-            def log(env, status, category, message):  # noqa: ANN001 (FMPy's ctypes callback)
-                self.messages.append(message.decode())
-        else:
-            def log(env, name, status, category, message):  # noqa: ANN001
-                self.messages.append(message.decode())
-        self.fmu = instantiate_fmu(extract(str(path)), self.md, fmi_type="ModelExchange" if kind == "me"
-                                   else "CoSimulation", logger=log)
-
-    def enter(self, tolerance: float | None = None) -> None:
-        kw = {} if tolerance is None else {"tolerance": tolerance}
-        if self.fmi3:
-            self.fmu.enterInitializationMode(startTime=0.0, **kw)
-        else:
-            self.fmu.setupExperiment(startTime=0.0, **kw)
-            self.fmu.enterInitializationMode()
-
-    def set(self, names: list[str], values: list[float]) -> None:
-        (self.fmu.setFloat64 if self.fmi3 else self.fmu.setReal)([self.vr[n] for n in names], values)
-
-    def get(self, names: list[str]) -> list[float]:
-        return list((self.fmu.getFloat64 if self.fmi3 else self.fmu.getReal)([self.vr[n] for n in names]))
-
-    def step(self, t: float, h: float) -> None:
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-
-
 @pytest.mark.parametrize("version", VERSIONS)
 def test_parameters_are_checked_and_fixed_after_initialisation(exported, version):
     fmu = Lifecycle(exported("bicycle_fws", version, "me"), "me")
@@ -438,7 +417,7 @@ def test_co_simulation_tolerances_reset_and_a_second_run(exported, version):
         fmu.set(["delta_f"], [0.05])
         for k in range(100):
             fmu.step(k * 0.01, 0.01)
-        return fmu.get(["rtol", "r", "dr_dKr"])
+        return list(fmu.get(["rtol", "r", "dr_dKr"]))
 
     with pytest.raises(fmpy.fmi1.FMICallException):  # before initialisation
         fmu.step(0.0, 0.01)
