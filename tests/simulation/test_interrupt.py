@@ -28,14 +28,17 @@ sent = []
 
 def interrupt():
     time.sleep(1.0)
-    sent.append(time.perf_counter())
+    at = time.perf_counter()
     os.kill(os.getpid(), signal.SIGINT)
+    sent.append(at)  # after the kill: "finished ... False" means the signal was not even sent during the work
 
 threading.Thread(target=interrupt, daemon=True).start()
 t0 = time.perf_counter()
 try:
     {work}
 except KeyboardInterrupt:
+    while not sent:  # the handler can run before this thread appends
+        time.sleep(0.001)
     late = time.perf_counter() - sent[0]
     busy = [t.name for t in threading.enumerate() if t is not threading.main_thread() and t.is_alive()]
     print(f"interrupted {{late:.3f}} {{len(busy)}}")
