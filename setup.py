@@ -97,6 +97,17 @@ extensions.append(
         extra_link_args=["-fopenmp"],
     )
 )
+extensions.append(
+    Extension(
+        "fwsens.solvers._rk",
+        ["fwsens/solvers/_rk.pyx"],
+        include_dirs=[INCLUDE],
+        depends=[*SEAM_HEADERS, "fwsens/kernel_api.pxd"],
+        # Solver.solve_batch: the vehicles of a batch on OpenMP threads
+        extra_compile_args=CFLAGS + ["-fopenmp"],
+        extra_link_args=["-fopenmp"],
+    )
+)
 # FWSENS_WITHOUT_CVODES=1 builds without the wrapper even where SUNDIALS is installed (how CI checks that
 # every documented command works with the backends that remain)
 prefix = None if os.environ.get("FWSENS_WITHOUT_CVODES") == "1" else sundials_prefix()

@@ -17,7 +17,7 @@ VPY="$WORK/venv/bin/python"
 WHEEL="$(ls "$WORK"/wheel/fwsens-*.whl)"
 "$VPY" - "$WHEEL" <<'PY'
 import sys, zipfile
-bad = [n for n in zipfile.ZipFile(sys.argv[1]).namelist() if n.endswith((".pyx", "/_core.c", "/_cvodes.c"))]
+bad = [n for n in zipfile.ZipFile(sys.argv[1]).namelist() if n.endswith((".pyx", "/_core.c", "/_cvodes.c", "/_rk.c"))]
 sys.exit(f"smoke-install: the wheel ships Cython sources {bad}" if bad else 0)
 PY
 # the wheel a user gets: auditwheel copies SUNDIALS' CVODES (and the OpenMP runtime) into it, with their licences

@@ -182,10 +182,10 @@ def test_check_bool_and_keys():
 # ---- backend records ----------------------------------------------------------------------------
 
 def test_methods_are_built_from_the_records():
-    assert list(METHODS) == ["cvodes", "cvodes-sens", "lsoda", "vode-adams", "exact", "fd"]
+    assert list(METHODS) == ["cvodes", "cvodes-sens", "lsoda", "vode-adams", "dop853", "exact", "fd"]
     assert all(isinstance(b, Backend) and b.name == name for name, b in METHODS.items())
-    assert INTEGRATORS == ("cvodes", "cvodes-sens", "lsoda", "vode-adams")
-    assert [name for name, b in METHODS.items() if b.batch is not None] == ["cvodes", "cvodes-sens", "exact"]
+    assert INTEGRATORS == ("cvodes", "cvodes-sens", "lsoda", "vode-adams", "dop853")
+    assert [name for name, b in METHODS.items() if b.batch is not None] == ["cvodes", "cvodes-sens", "dop853", "exact"]
     assert all(issubclass(METHODS[n].options, IntegratorOptions) for n in INTEGRATORS)
 
 

@@ -431,6 +431,8 @@ def _warn_if_unstable(req: _Request) -> None:
         A = req.model.A(p.b, V_mps=float(p.c[0]) if len(p.c) else None, z=p.y0[: req.model.n_z])
     except (TypeError, ValueError):  # a model whose speed is not its first fixed quantity: no check
         return
+    if not np.isfinite(A).all():  # (m = 1e-300: the integrator says where the right-hand side is not finite)
+        return
     grow = float(np.max(np.linalg.eigvals(A).real)) if A.size else -1.0
     # a neutral mode (the speed of a coasting car, a heading) has an eigenvalue 0 that the eigensolver returns as
     # +-(rounding of A's size): growth is a real part beyond that rounding

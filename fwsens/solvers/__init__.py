@@ -8,11 +8,12 @@ backend: :func:`resolve_method` turns it into one that is built.
 
 from __future__ import annotations
 
-from fwsens.solvers import cvodes, exact, fd, scipy_lsoda, scipy_vode
+from fwsens.solvers import cvodes, dop853, exact, fd, scipy_lsoda, scipy_vode
 from fwsens.solvers._registry import AUTO, METHODS, method_choices, register, resolve_method, status
 from fwsens.solvers.base import Backend, Options, Problem, Solution
 
-register(cvodes.CVODES, cvodes.CVODES_SENS, scipy_lsoda.LSODA, scipy_vode.VODE_ADAMS, exact.EXACT, fd.FD)
+register(cvodes.CVODES, cvodes.CVODES_SENS, scipy_lsoda.LSODA, scipy_vode.VODE_ADAMS, dop853.DOP853, exact.EXACT,
+         fd.FD)
 
 #: Backends that integrate (their error is controlled by rtol/atol).
 INTEGRATORS: tuple[str, ...] = tuple(name for name, b in METHODS.items() if b.integrates)

@@ -12,6 +12,7 @@ import pytest
 
 import fwsens
 from fwsens import _core, _resources
+from fwsens.errors import ImplausibleValueWarning
 from fwsens.model.inputs import SineSteer, SineWithDwell, StepSteer, Tabulated
 from fwsens.simulation import core as simulation
 from fwsens.solvers import INTEGRATORS, exact
@@ -172,7 +173,7 @@ def test_max_steps_is_the_budget_of_the_whole_run(model, method):
     """max_steps applied per output interval (total max_steps x n_out); now it is the run's budget, exactly."""
     full = fwsens.simulate(model, speed_kmh=80, steer=RAMP, method=method)
     steps = full.stats["steps"]
-    assert steps > 100
+    assert steps > 40  # a run of many steps (dop853, order 8: 47; the Adams methods: over 100)
     exact_budget = fwsens.simulate(model, speed_kmh=80, steer=RAMP, method=method, max_steps=steps)
     np.testing.assert_array_equal(exact_budget.coupled, full.coupled)
     with pytest.raises(fwsens.SolverError, match=rf"max_steps = {steps - 1} .*whole run"):
@@ -181,8 +182,18 @@ def test_max_steps_is_the_budget_of_the_whole_run(model, method):
 
 @pytest.mark.parametrize("method", INTEGRATORS)
 def test_small_budget_fails_fast_with_many_outputs(model, method):
-    with pytest.raises(fwsens.SolverError, match="max_steps = 50 "):
-        fwsens.simulate(model, speed_kmh=80, steer=STUDY, t=np.linspace(0, 3, 3001), method=method, max_steps=50)
+    with pytest.raises(fwsens.SolverError, match="max_steps = 10 "):
+        fwsens.simulate(model, speed_kmh=80, steer=STUDY, t=np.linspace(0, 3, 3001), method=method, max_steps=10)
+
+
+@pytest.mark.parametrize("method", INTEGRATORS)
+def test_a_vehicle_whose_model_overflows_gets_a_solver_error(method):
+    """m = 1e-300: df/dz is not finite at the start; the stability check once raised numpy's LinAlgError."""
+    model = fwsens.load_model("bicycle_nonlinear")
+    p = model.params_vector({"m": 1e-300})
+    with pytest.raises(fwsens.SolverError):  # (each backend says it its way; none raises LinAlgError)
+        with pytest.warns(ImplausibleValueWarning, match="m = 1e-300 kg is far below"):
+            fwsens.simulate(model, p, speed_kmh=80, steer=STUDY, method=method)
 
 
 @pytest.mark.parametrize("method", INTEGRATORS)
