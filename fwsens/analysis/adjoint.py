@@ -1,4 +1,5 @@
-"""Adjoint sensitivities of scalar objectives for linear models (our own, on the exact propagator).
+"""Adjoint sensitivities of scalar objectives: of any generated model (:func:`gradient`, nonlinear ones
+included, by DOP853 in C), and of linear systems on the exact propagator (:func:`adjoint_gradient`).
 
 Objective, for ``z' = A z + B u`` from rest with a piecewise-linear input and
 an optional piecewise-linear reference ``z_ref``:
@@ -29,11 +30,17 @@ import scipy.linalg
 
 from fwsens import _display
 from fwsens.analysis.linear import LinearSystem, from_model
+from fwsens.errors import SolverError
+from fwsens.model.core import Model
 from fwsens.model.inputs import Maneuver, evaluate_table
+from fwsens.simulation.core import validate_run
+from fwsens.solvers import _rk
+from fwsens.solvers.base import DEFAULT_MAX_STEPS
+from fwsens.solvers.dop853 import Dop853Options
 
 # from_model is part of this module's API: build the system of a generated model here
-__all__ = ["AdjointResult", "LinearSystem", "Objective", "adjoint_gradient", "check_breakpoints_on_grid",
-           "ddm_gradient", "from_model", "synthetic"]
+__all__ = ["AdjointResult", "LinearSystem", "ModelGradient", "Objective", "adjoint_gradient",
+           "check_breakpoints_on_grid", "ddm_gradient", "from_model", "gradient", "synthetic"]
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(4)
 _NODES = 0.5 * (_GAUSS_X + 1.0)  # in (0, 1)
@@ -251,3 +258,106 @@ def ddm_gradient(sys: LinearSystem, obj: Objective, steer: Maneuver, t_end: floa
         x = np.einsum("jab,jb->ja", E, w)
         z, S = x[0, :nz], x[:, nz:2 * nz]
     return grad + S @ obj.p
+
+
+@dataclass(frozen=True)
+class ModelGradient:
+    """J and dJ/db of one vehicle of a generated model (:func:`gradient`)."""
+
+    value: float
+    gradient: np.ndarray
+    names: tuple[str, ...]
+    #: "adjoint" or "forward" (direct differentiation)
+    method: str
+    #: the forward pass's counters (DOP853 on the states and the running cost, ``stored_steps`` the dense outputs
+    #: kept for the backward pass; "forward": on the coupled system) and the backward pass's (n_z + n_b
+    #: components; "forward": none)
+    forward: dict
+    backward: dict
+
+    def __repr__(self) -> str:
+        return (f"<fwsens ModelGradient: J = {_display.num(self.value)}, gradient over {len(self.gradient)} design "
+                f"variables ({_display.names(self.names, 4)}) by {self.method}; {self.forward['steps']} forward and "
+                f"{self.backward['steps']} backward steps>")
+
+
+#: ``gradient(method="auto")`` picks "adjoint" from this size n_z (1 + n_b) of the coupled system on: the forward
+#: pass costs about n_z^2 n_b a right-hand side, the adjoint's two about n_z^2 + n_z n_b. Measured
+#: (bench/bench_adjoint_nonlinear.py, CPU time forward / adjoint): 0.63 at n_y 26 (bicycle_nonlinear), 0.69 at 36
+#: (a chain of 2 masses), 1.09 at 136 (4 masses), 1.66 at 528 (8 masses)
+ADJOINT_FROM_N_Y = 100
+GRADIENT_METHODS = ("auto", "adjoint", "forward")
+
+
+def gradient(model: Model | str, objective: Objective, params: object = None, *, speed_kmh: float, steer: Maneuver,
+             t: float = 3.0, method: str = "auto", rtol: float = 1e-8, atol: float = 1e-10,
+             max_steps: int | None = None) -> ModelGradient:
+    """J = int_0^t (z - z_ref)^T W (z - z_ref) dt + p^T z(t) of one run and its gradient dJ/db, for any
+    generated model, nonlinear ones included, by the adjoint method or by direct differentiation.
+
+    ``method="adjoint"``: one forward pass integrates the states and the running cost by DOP853 and keeps every
+    step's dense output (memory: 8 (n_z + 1) doubles a step); one backward pass integrates the adjoint lambda (n_z)
+    and the gradient's quadrature (n_b) from lambda(t) = p, with df/dz and df/db of the kernel at the forward states
+    (fwsens/include/fwsens_adjoint.h). Its cost grows with n_b only through df/db's evaluation.
+    ``method="forward"``: the coupled system (n_z (1 + n_b) components) with J's quadratures, one DOP853 pass.
+    ``"auto"``: the adjoint once the coupled system has :data:`ADJOINT_FROM_N_Y` components or more, where it became
+    the cheaper of the two (``bench/bench_adjoint_nonlinear.py``). The two agree to their tolerances
+    (tests/analysis/test_adjoint_nonlinear.py). The run starts from rest, as :func:`fwsens.simulate` does; the
+    passes split at the input's breakpoints and the reference's times. ``rtol``/``atol`` are targets for the
+    delivered error (the local tests run 100 x tighter, as ``method="dop853"``'s); ``max_steps`` is each pass's
+    budget (None: as simulate's). The model is differentiated as derived: a kernel variant that replaces df/dz is
+    refused.
+
+    Raises
+    ------
+    ValueError
+        A bad argument (as simulate says it), an objective of the wrong size, or a replaying variant.
+    SolverError
+        A pass failed (its budget, a non-finite value): the message says which.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import fwsens
+    >>> from fwsens.analysis.adjoint import Objective, gradient
+    >>> from fwsens.maneuvers import StepSteer
+    >>> obj = Objective(W=np.diag([0.0, 1.0]), p=np.zeros(2))  # the integral of r^2
+    >>> g = gradient("bicycle_nonlinear", obj, speed_kmh=80, steer=StepSteer(), t=3.0, method="adjoint")
+    >>> g.gradient.shape, g.backward["segments"]
+    ((12,), 1)
+    >>> f = gradient("bicycle_nonlinear", obj, speed_kmh=80, steer=StepSteer(), t=3.0, method="forward")
+    >>> bool(np.allclose(f.gradient, g.gradient, rtol=1e-6, atol=1e-9 * np.abs(g.gradient).max()))
+    True
+    """
+    if method not in GRADIENT_METHODS:
+        raise ValueError(f"method = {method!r}: accepted {', '.join(map(repr, GRADIENT_METHODS))}")
+    problem = validate_run(model, params, speed_kmh, steer, t, rtol=rtol, atol=atol)
+    m = problem.model
+    if method == "auto":
+        method = "adjoint" if m.n_y >= ADJOINT_FROM_N_Y else "forward"
+    if m.replaces:
+        raise ValueError(f"gradient: kernel variant {m.variant!r} replaces {', '.join(m.replaces)} in the sensitivity "
+                         "equations; the adjoint differentiates the model as derived: use the model without it")
+    n_z = m.n_z
+    W = np.asarray(objective.W, dtype=float)
+    p = np.asarray(objective.p, dtype=float).ravel()
+    if W.shape != (n_z, n_z) or p.shape != (n_z,) or not (np.isfinite(W).all() and np.isfinite(p).all()):
+        raise ValueError(f"objective: W must be finite of shape ({n_z}, {n_z}) and p of shape ({n_z},) for "
+                         f"{m.name}'s states {', '.join(m.state_names)}; got {W.shape} and {p.shape}")
+    t0, t1 = float(problem.t[0]), float(problem.t[-1])
+    if objective.ref is None:
+        ref_t, ref_v = np.empty(0), np.empty((0, n_z))
+    else:
+        ref_t = np.asarray(objective.ref[0], dtype=float).ravel()
+        ref_v = np.asarray(objective.ref[1], dtype=float).reshape(len(ref_t), n_z)
+    inner = np.concatenate([problem.breakpoints, ref_t[(ref_t > t0) & (ref_t < t1)]])
+    ends = np.append(np.unique(inner), t1)
+    local = Dop853Options().local_safety
+    budget = DEFAULT_MAX_STEPS + 20 * len(ends) if max_steps is None else int(max_steps)
+    try:
+        J, grad, fwd, bwd = _rk.adjoint(m.capsule(), problem.b, problem.c, problem.y0[:n_z], problem.input_times,
+                                        problem.input_values, t0, ends, W, p, ref_t, ref_v, rtol=rtol * local,
+                                        atol=atol * local, max_steps=budget, mode=method)
+    except _rk.RKError as exc:
+        raise SolverError(f"{method} gradient: {exc}") from exc
+    return ModelGradient(float(J), grad, m.parameter_names, method, fwd, bwd)

@@ -136,21 +136,9 @@ static const double fws_d853_d[4][16] = {
      -0.14972683625798562581422125276e3},
 };
 
-/* ---- problem, solver, counters ---- */
+/* ---- the stepper: one dimension, any right-hand side ---- */
 
-typedef struct {
-    /* What every vehicle shares, read-only while solving (threads may share one). */
-    const fws_kernel *k;
-    double rtol, atol;   /* the local error test: sk = atol + rtol max(|y|, |y_new|) per component */
-    double h_max;        /* 0: unlimited */
-    double h0;           /* first step of every segment; 0: estimated (fws_rk_first_step) */
-    long max_steps;      /* step budget of the whole run (accepted and rejected steps) */
-    fws_input inp;
-    const double *t_out; /* n_out, strictly increasing */
-    long n_out;
-    const double *ends;  /* n_seg: the breakpoints, then t_out[n_out - 1] */
-    int n_seg;
-} fws_rk_problem;
+typedef void (*fws_rk_fn)(void *ctx, double t, const double *y, double *out);
 
 typedef struct {
     long steps;          /* attempted steps (accepted + rejected) */
@@ -164,139 +152,350 @@ typedef struct {
 } fws_rk_stats;
 
 typedef struct {
-    const fws_rk_problem *p;
+    int n;
+    double rtol, atol;   /* the local error test: sk = atol + rtol max(|y|, |y_new|) per component */
+    double h_max;        /* 0: unlimited */
+    double h0;           /* first step of a segment; 0: estimated (fws_rk_first_step) */
+    fws_rk_fn f;
+    void *ctx;
+    fws_rk_stats *st;    /* where the counters go */
+    int stiff_run, nonstiff_run;
     double *work;        /* owner of every array below */
-    double *K[16];       /* stage derivatives, n_y each */
-    double *y, *ynew, *ytmp, *y12, *rc[8], *u;
-    const double *b, *c;
-    double t_seg_end;
-    char err[FWS_RK_ERR_LEN];
-} fws_rk_solver;
+    double *K[16];       /* stage derivatives, n each */
+    double *y, *ynew, *ytmp, *y12;
+    double *rc;          /* 8 n: the dense output of the last dense step (fws_rk_interp) */
+} fws_rk_core;
 
-static inline int fws_rk_init(fws_rk_solver *s, const fws_rk_problem *p)
+static inline int fws_rk_core_init(fws_rk_core *w, int n, char *err)
 {
-    int n = p->k->n_y, nu = p->k->n_u, i;
-    size_t total = (size_t)n * (16 + 4 + 8) + (size_t)(nu > 0 ? nu : 1);
-    memset(s, 0, sizeof(*s));
-    s->p = p;
-    s->work = (double *)calloc(total, sizeof(double));
-    if (s->work == NULL) {
-        snprintf(s->err, FWS_RK_ERR_LEN, "dop853: cannot allocate %zu doubles of work space", total);
+    int i;
+    size_t total = (size_t)(n > 0 ? n : 1) * (16 + 4 + 8);
+    memset(w, 0, sizeof(*w));
+    w->n = n;
+    w->work = (double *)calloc(total, sizeof(double));
+    if (w->work == NULL) {
+        snprintf(err, FWS_RK_ERR_LEN, "dop853: cannot allocate %zu doubles of work space", total);
         return FWS_RK_NOMEM;
     }
-    for (i = 0; i < 16; i++) s->K[i] = s->work + (size_t)i * n;
-    s->y = s->work + (size_t)16 * n;
-    s->ynew = s->y + n;
-    s->ytmp = s->ynew + n;
-    s->y12 = s->ytmp + n;
-    for (i = 0; i < 8; i++) s->rc[i] = s->y12 + n + (size_t)i * n;
-    s->u = s->rc[7] + n;
+    for (i = 0; i < 16; i++) w->K[i] = w->work + (size_t)i * n;
+    w->y = w->work + (size_t)16 * n;
+    w->ynew = w->y + n;
+    w->ytmp = w->ynew + n;
+    w->y12 = w->ytmp + n;
+    w->rc = w->y12 + n;
     return FWS_RK_OK;
 }
 
-static inline void fws_rk_free(fws_rk_solver *s)
+static inline void fws_rk_core_free(fws_rk_core *w)
 {
-    free(s->work);
-    memset(s, 0, sizeof(*s));
+    free(w->work);
+    w->work = NULL;
 }
 
-/* f(t, y) into out with the input at t: the segment's left limit at its end. */
-static inline void fws_rk_rhs(fws_rk_solver *s, double t, const double *y, double *out, fws_rk_stats *st)
+static inline void fws_rk_eval(fws_rk_core *w, double t, const double *y, double *out)
 {
-    const fws_rk_problem *p = s->p;
-    if (p->k->n_u > 0) {
-        if (t >= s->t_seg_end)
-            fws_input_eval_left(&p->inp, t, s->u);
-        else
-            fws_input_eval(&p->inp, t, s->u);
-    }
-    p->k->fn[FWS_FN_RHS](t, y, s->b, s->c, s->u, out);
-    st->rhs_evals++;
+    w->f(w->ctx, t, y, out);
+    w->st->rhs_evals++;
 }
 
 /* Weighted RMS norm of x with the weights of y (section II.4). */
-static inline double fws_rk_norm(const fws_rk_problem *p, const double *x, const double *y, int n)
+static inline double fws_rk_norm(const fws_rk_core *w, const double *x, const double *y)
 {
     double sum = 0.0;
     int i;
-    for (i = 0; i < n; i++) {
-        double q = x[i] / (p->atol + p->rtol * fabs(y[i]));
+    for (i = 0; i < w->n; i++) {
+        double q = x[i] / (w->atol + w->rtol * fabs(y[i]));
         sum += q * q;
     }
-    return sqrt(sum / n);
+    return w->n > 0 ? sqrt(sum / w->n) : 0.0;
 }
 
-/* Initial step of a segment (Hairer, Norsett & Wanner, section II.4, "starting step size"); K[0] = f(t, y). */
-static inline double fws_rk_first_step(fws_rk_solver *s, double t, double span, fws_rk_stats *st)
+/* Initial step (Hairer, Norsett & Wanner, section II.4, "starting step size"); K[0] = f(t, y) on entry. */
+static inline double fws_rk_first_step(fws_rk_core *w, double t, double span)
 {
-    const fws_rk_problem *p = s->p;
-    int n = p->k->n_y, i;
-    double d0 = fws_rk_norm(p, s->y, s->y, n), d1 = fws_rk_norm(p, s->K[0], s->y, n), d2, h0, h1, dm;
+    int n = w->n, i;
+    double d0 = fws_rk_norm(w, w->y, w->y), d1 = fws_rk_norm(w, w->K[0], w->y), d2, h0, h1, dm;
     h0 = (d0 < 1e-5 || d1 < 1e-5) ? 1e-6 : 0.01 * d0 / d1;
     if (h0 > span) h0 = span;
-    if (p->h_max > 0.0 && h0 > p->h_max) h0 = p->h_max;
-    for (i = 0; i < n; i++) s->ytmp[i] = s->y[i] + h0 * s->K[0][i];
-    fws_rk_rhs(s, t + h0, s->ytmp, s->K[1], st);
-    for (i = 0; i < n; i++) s->ynew[i] = s->K[1][i] - s->K[0][i];
-    d2 = fws_rk_norm(p, s->ynew, s->y, n) / h0;
+    if (w->h_max > 0.0 && h0 > w->h_max) h0 = w->h_max;
+    for (i = 0; i < n; i++) w->ytmp[i] = w->y[i] + h0 * w->K[0][i];
+    fws_rk_eval(w, t + h0, w->ytmp, w->K[1]);
+    for (i = 0; i < n; i++) w->ynew[i] = w->K[1][i] - w->K[0][i];
+    d2 = fws_rk_norm(w, w->ynew, w->y) / h0;
     dm = d1 > d2 ? d1 : d2;
     h1 = dm <= 1e-15 ? (h0 * 1e-3 > 1e-6 ? h0 * 1e-3 : 1e-6) : pow(0.01 / dm, 1.0 / 8.0);
     h0 = 100.0 * h0 < h1 ? 100.0 * h0 : h1;
     if (!(h0 > 0.0) || !isfinite(h0)) h0 = 1e-6;
     if (h0 > span) h0 = span;
-    if (p->h_max > 0.0 && h0 > p->h_max) h0 = p->h_max;
+    if (w->h_max > 0.0 && h0 > w->h_max) h0 = w->h_max;
     return h0;
 }
 
-/* The dense output of the accepted step t -> t + h (y: old, ynew: new, K[12] = f(t + h, ynew)):
- * three more stages and the 8 coefficient vectors of Hairer's CONTD8. */
-static inline void fws_rk_dense(fws_rk_solver *s, double t, double h, fws_rk_stats *st)
+/* One step attempt t -> t_new = t + h from y with K[0] = f(t, y): ynew, K[12] = f(t_new, ynew) and the
+ * error norm of Hairer's DOP853 (orders 5 and 3 combined); y12 keeps stage 12's argument (stiffness test). */
+static inline double fws_rk_attempt(fws_rk_core *w, double t, double h, double t_new)
 {
-    int n = s->p->k->n_y, i, j, r;
-    double **K = s->K;
+    int n = w->n, i, j, r;
+    double **K = w->K, err5 = 0.0, err3 = 0.0, deno;
+    for (r = 1; r < 12; r++) {
+        double *dst = r == 11 ? w->y12 : w->ytmp;
+        for (i = 0; i < n; i++) {
+            double acc = 0.0;
+            for (j = 0; j < r; j++) acc += fws_d853_a[r][j] * K[j][i];
+            dst[i] = w->y[i] + h * acc;
+        }
+        fws_rk_eval(w, t + fws_d853_c[r] * h, dst, K[r]);
+    }
+    for (i = 0; i < n; i++) {
+        double acc = 0.0;
+        for (j = 0; j < 12; j++) acc += fws_d853_a[12][j] * K[j][i];
+        w->ynew[i] = w->y[i] + h * acc;
+    }
+    fws_rk_eval(w, t_new, w->ynew, K[12]);
+    for (i = 0; i < n; i++) {
+        double sk = w->atol + w->rtol * fmax(fabs(w->y[i]), fabs(w->ynew[i]));
+        double e3, e5 = 0.0, acc = 0.0;
+        for (j = 0; j < 12; j++) {
+            acc += fws_d853_a[12][j] * K[j][i];
+            e5 += fws_d853_e5[j] * K[j][i];
+        }
+        e3 = acc - fws_d853_bhh[0] * K[0][i] - fws_d853_bhh[1] * K[8][i] - fws_d853_bhh[2] * K[11][i];
+        err3 += (e3 / sk) * (e3 / sk);
+        err5 += (e5 / sk) * (e5 / sk);
+    }
+    deno = err5 + 0.01 * err3;
+    if (deno <= 0.0) deno = 1.0;
+    return n > 0 ? fabs(h) * err5 * sqrt(1.0 / (n * deno)) : 0.0;
+}
+
+/* The dense output of the accepted step t -> t + h (y: old, ynew: new, K[12] = f(t + h, ynew)):
+ * three more stages and the 8 coefficient vectors of Hairer's CONTD8, into rc. */
+static inline void fws_rk_dense(fws_rk_core *w, double t, double h)
+{
+    int n = w->n, i, j, r;
+    double **K = w->K, *rc = w->rc;
     for (r = 13; r < 16; r++) {
         for (i = 0; i < n; i++) {
             double acc = 0.0;
             for (j = 0; j < r; j++) acc += fws_d853_a[r][j] * K[j][i];
-            s->ytmp[i] = s->y[i] + h * acc;
+            w->ytmp[i] = w->y[i] + h * acc;
         }
-        fws_rk_rhs(s, t + fws_d853_c[r] * h, s->ytmp, K[r], st);
+        fws_rk_eval(w, t + fws_d853_c[r] * h, w->ytmp, K[r]);
     }
     for (i = 0; i < n; i++) {
-        double ydiff = s->ynew[i] - s->y[i], bspl = h * K[0][i] - ydiff;
-        s->rc[0][i] = s->y[i];
-        s->rc[1][i] = ydiff;
-        s->rc[2][i] = bspl;
-        s->rc[3][i] = ydiff - h * K[12][i] - bspl;
+        double ydiff = w->ynew[i] - w->y[i], bspl = h * K[0][i] - ydiff;
+        rc[i] = w->y[i];
+        rc[n + i] = ydiff;
+        rc[2 * n + i] = bspl;
+        rc[3 * n + i] = ydiff - h * K[12][i] - bspl;
         for (r = 0; r < 4; r++) {
             double acc = 0.0;
             for (j = 0; j < 16; j++) acc += fws_d853_d[r][j] * K[j][i];
-            s->rc[4 + r][i] = h * acc;
+            rc[(4 + r) * n + i] = h * acc;
         }
     }
-    st->dense_steps++;
+    w->st->dense_steps++;
 }
 
-/* The dense output at theta in (0, 1) of the last dense step, into out. */
-static inline void fws_rk_interp(const fws_rk_solver *s, double theta, double *out)
+/* A dense output rc (8 n, as fws_rk_dense writes it) at theta in [0, 1] of its step, into out. */
+static inline void fws_rk_interp(const double *rc, int n, double theta, double *out)
 {
-    int n = s->p->k->n_y, i;
+    int i;
     double t1 = 1.0 - theta;
     for (i = 0; i < n; i++) {
-        double conpar = s->rc[4][i] + theta * (s->rc[5][i] + t1 * (s->rc[6][i] + theta * s->rc[7][i]));
-        out[i] = s->rc[0][i] + theta * (s->rc[1][i] + t1 * (s->rc[2][i] + theta * (s->rc[3][i] + t1 * conpar)));
+        double conpar = rc[4 * n + i] + theta * (rc[5 * n + i] + t1 * (rc[6 * n + i] + theta * rc[7 * n + i]));
+        out[i] = rc[i] + theta * (rc[n + i] + t1 * (rc[2 * n + i] + theta * (rc[3 * n + i] + t1 * conpar)));
     }
 }
 
-static inline int fws_rk_check_row(fws_rk_solver *s, const double *row, double t)
+/* Called after each accepted step t -> t_new (w->y old, w->ynew new; fws_rk_dense may be called); nonzero
+ * stops the integration with that status. */
+typedef int (*fws_rk_on_step)(void *octx, fws_rk_core *w, double t, double h, double t_new);
+
+/* Integrate w->y from t to t_end, stepping exactly onto t_end. The step budget is max_steps for the
+ * whole run (w->st->steps counts every attempt). FWS_RK_OK, or FWS_RK_FAILED with the message in err. */
+static inline int fws_rk_segment(fws_rk_core *w, double t, double t_end, long max_steps, const char *t_final,
+                                 fws_rk_on_step on_step, void *octx, char *err)
 {
-    int n = s->p->k->n_y, i;
+    int n = w->n, i, last = 0, rejected_before = 0, rc;
+    double h, **K = w->K;
+    const double expo = 1.0 / 8.0, safe = 0.9, fac_min = 1.0 / 3.0, fac_max = 6.0;
+    fws_rk_stats *st = w->st;
+
+    fws_rk_eval(w, t, w->y, K[0]);
+    h = w->h0 > 0.0 ? w->h0 : fws_rk_first_step(w, t, t_end - t);
+    while (!last) {
+        double err_norm, fac, h_new, t_new;
+        if (st->steps >= max_steps) {
+            snprintf(err, FWS_RK_ERR_LEN, "dop853: max_steps = %ld (the step budget of the whole run) used up "
+                     "at t=%g of %s%s", max_steps, t, t_final,
+                     w->stiff_run >= 15 ? " (the problem looks stiff there: h |lambda| > 6.1 for 15 steps in a row; "
+                                          "use method 'cvodes' with nonlinear='newton', or 'lsoda')" : "");
+            return FWS_RK_FAILED;
+        }
+        if (w->h_max > 0.0 && h > w->h_max) h = w->h_max;
+        if (t + 1.01 * h >= t_end) {
+            h = t_end - t;
+            last = 1;
+        }
+        if (h <= 16.0 * 2.220446049250313e-16 * fabs(t) || h <= 0.0) {
+            snprintf(err, FWS_RK_ERR_LEN, "dop853: step size %g too small at t=%g (the error test fails for "
+                     "every step; a non-finite right-hand side or a singularity there)", h, t);
+            return FWS_RK_FAILED;
+        }
+        st->steps++;
+        t_new = last ? t_end : t + h;
+        err_norm = fws_rk_attempt(w, t, h, t_new);
+        if (!isfinite(err_norm)) {
+            /* an overflow on an over-long trial step: retry much shorter */
+            h *= 0.1;
+            last = 0;
+            st->rejected++;
+            rejected_before = 1;
+            continue;
+        }
+        fac = err_norm > 0.0 ? safe * pow(err_norm, -expo) : fac_max;
+        if (fac < fac_min) fac = fac_min;
+        if (fac > fac_max) fac = fac_max;
+        h_new = h * fac;
+        if (err_norm > 1.0) {
+            st->rejected++;
+            rejected_before = 1;
+            last = 0;
+            h = h_new;
+            continue;
+        }
+        st->accepted++;
+        {
+            /* Hairer's stiffness test: h |lambda| from the last two stages at t + h */
+            double num = 0.0, den = 0.0;
+            for (i = 0; i < n; i++) {
+                double dk = K[12][i] - K[11][i], dy = w->ynew[i] - w->y12[i];
+                num += dk * dk;
+                den += dy * dy;
+            }
+            if (den > 0.0 && h * sqrt(num / den) > 6.1) {
+                st->stiff_tests++;
+                w->nonstiff_run = 0;
+                w->stiff_run++;
+            } else if (++w->nonstiff_run >= 6) {
+                w->stiff_run = 0;
+            }
+        }
+        if (on_step != NULL && (rc = on_step(octx, w, t, h, t_new)) != FWS_RK_OK) return rc;
+        memcpy(w->y, w->ynew, (size_t)n * sizeof(double));
+        {
+            double *tmp = K[0];
+            K[0] = K[12]; /* first same as last */
+            K[12] = tmp;
+        }
+        t = t_new;
+        st->last_step = h;
+        if (rejected_before && h_new > h) h_new = h;
+        rejected_before = 0;
+        h = h_new;
+    }
+    return FWS_RK_OK;
+}
+
+/* ---- the coupled system of a generated kernel: one vehicle, outputs at given times ---- */
+
+typedef struct {
+    /* What every vehicle shares, read-only while solving (threads may share one). */
+    const fws_kernel *k;
+    double rtol, atol, h_max, h0;
+    long max_steps;      /* step budget of the whole run (accepted and rejected steps) */
+    fws_input inp;
+    const double *t_out; /* n_out, strictly increasing */
+    long n_out;
+    const double *ends;  /* n_seg: the breakpoints, then t_out[n_out - 1] */
+    int n_seg;
+} fws_rk_problem;
+
+typedef struct {
+    const fws_rk_problem *p;
+    fws_rk_core core;
+    double *u;           /* n_u */
+    const double *b, *c;
+    double t_seg_end;
+    double *Y;           /* the vehicle's output rows */
+    long m;              /* next output row */
+    char err[FWS_RK_ERR_LEN];
+} fws_rk_solver;
+
+static inline int fws_rk_init(fws_rk_solver *s, const fws_rk_problem *p)
+{
+    int rc;
+    memset(s, 0, sizeof(*s));
+    s->p = p;
+    rc = fws_rk_core_init(&s->core, p->k->n_y, s->err);
+    if (rc != FWS_RK_OK) return rc;
+    s->u = (double *)calloc((size_t)(p->k->n_u > 0 ? p->k->n_u : 1), sizeof(double));
+    if (s->u == NULL) {
+        fws_rk_core_free(&s->core);
+        snprintf(s->err, FWS_RK_ERR_LEN, "dop853: cannot allocate the input buffer");
+        return FWS_RK_NOMEM;
+    }
+    return FWS_RK_OK;
+}
+
+static inline void fws_rk_free(fws_rk_solver *s)
+{
+    fws_rk_core_free(&s->core);
+    free(s->u);
+    memset(s, 0, sizeof(*s));
+}
+
+/* The input at t of the segment ending at t_seg_end: its left limit at the end (as the CVODES wrapper). */
+static inline void fws_rk_input(const fws_input *inp, double t, double t_seg_end, double *u)
+{
+    if (inp->n_u == 0) return;
+    if (t >= t_seg_end)
+        fws_input_eval_left(inp, t, u);
+    else
+        fws_input_eval(inp, t, u);
+}
+
+static void fws_rk_kernel_rhs(void *ctx, double t, const double *y, double *out)
+{
+    fws_rk_solver *s = (fws_rk_solver *)ctx;
+    fws_rk_input(&s->p->inp, t, s->t_seg_end, s->u);
+    s->p->k->fn[FWS_FN_RHS](t, y, s->b, s->c, s->u, out);
+}
+
+static inline int fws_rk_check_row(char *err, const double *row, int n, double t)
+{
+    int i;
     for (i = 0; i < n; i++) {
         if (!isfinite(row[i])) {
-            snprintf(s->err, FWS_RK_ERR_LEN, "dop853: non-finite solution at t=%g (component %d); the model or its "
+            snprintf(err, FWS_RK_ERR_LEN, "dop853: non-finite solution at t=%g (component %d); the model or its "
                      "inputs are not well defined there", t, i);
             return FWS_RK_FAILED;
         }
+    }
+    return FWS_RK_OK;
+}
+
+/* After each accepted step: the output rows in (t, t_new) from the dense output, one at t_new exactly. */
+static int fws_rk_outputs(void *octx, fws_rk_core *w, double t, double h, double t_new)
+{
+    fws_rk_solver *s = (fws_rk_solver *)octx;
+    const fws_rk_problem *p = s->p;
+    int n = w->n;
+    if (s->m < p->n_out && p->t_out[s->m] < t_new) {
+        fws_rk_dense(w, t, h);
+        while (s->m < p->n_out && p->t_out[s->m] < t_new) {
+            double *row = s->Y + (size_t)s->m * n;
+            fws_rk_interp(w->rc, n, (p->t_out[s->m] - t) / h, row);
+            if (fws_rk_check_row(s->err, row, n, p->t_out[s->m]) != FWS_RK_OK) return FWS_RK_FAILED;
+            s->m++;
+        }
+    }
+    if (s->m < p->n_out && p->t_out[s->m] == t_new) {
+        double *row = s->Y + (size_t)s->m * n;
+        memcpy(row, w->ynew, (size_t)n * sizeof(double));
+        if (fws_rk_check_row(s->err, row, n, t_new) != FWS_RK_OK) return FWS_RK_FAILED;
+        s->m++;
     }
     return FWS_RK_OK;
 }
@@ -308,145 +507,37 @@ static inline int fws_rk_solve_one(fws_rk_solver *s, const double *b, const doub
                                    fws_rk_stats *st)
 {
     const fws_rk_problem *p = s->p;
-    int n = p->k->n_y, seg, i, j, r, last, rejected_before = 0, stiff_run = 0, nonstiff_run = 0;
-    long m = 1;
-    double t = p->t_out[0], h = 0.0, **K = s->K;
-    const double expo = 1.0 / 8.0, safe = 0.9, fac_min = 1.0 / 3.0, fac_max = 6.0;
+    fws_rk_core *w = &s->core;
+    int n = p->k->n_y, seg, i, rc;
+    double t = p->t_out[0];
+    char t_final[32];
 
     memset(st, 0, sizeof(*st));
     st->segments = p->n_seg;
     s->err[0] = 0;
     s->b = b;
     s->c = c;
-    for (i = 0; i < n; i++) Y[i] = s->y[i] = y0[i];
+    s->Y = Y;
+    s->m = 1;
+    w->rtol = p->rtol;
+    w->atol = p->atol;
+    w->h_max = p->h_max;
+    w->h0 = p->h0;
+    w->f = fws_rk_kernel_rhs;
+    w->ctx = s;
+    w->st = st;
+    w->stiff_run = w->nonstiff_run = 0;
+    for (i = 0; i < n; i++) Y[i] = w->y[i] = y0[i];
     if (p->n_out == 1) return FWS_RK_OK;
-
+    snprintf(t_final, sizeof(t_final), "%g", p->t_out[p->n_out - 1]);
     for (seg = 0; seg < p->n_seg; seg++) {
-        double t_end = p->ends[seg];
-        s->t_seg_end = t_end;
-        fws_rk_rhs(s, t, s->y, K[0], st);
-        h = p->h0 > 0.0 ? p->h0 : fws_rk_first_step(s, t, t_end - t, st);
-        rejected_before = 0;
-        last = 0;
-        while (!last) {
-            double err5 = 0.0, err3 = 0.0, deno, err, fac, h_new, t_new;
-            if (st->steps >= p->max_steps) {
-                snprintf(s->err, FWS_RK_ERR_LEN, "dop853: max_steps = %ld (the step budget of the whole run) used up "
-                         "at t=%g of %g%s", p->max_steps, t, p->t_out[p->n_out - 1],
-                         stiff_run >= 15 ? " (the problem looks stiff there: h |lambda| > 6.1 for 15 steps in a row; "
-                                           "use method 'cvodes' with nonlinear='newton', or 'lsoda')" : "");
-                return FWS_RK_FAILED;
-            }
-            if (p->h_max > 0.0 && h > p->h_max) h = p->h_max;
-            if (t + 1.01 * h >= t_end) {
-                h = t_end - t;
-                last = 1;
-            }
-            if (h <= 16.0 * 2.220446049250313e-16 * fabs(t) || h <= 0.0) {
-                snprintf(s->err, FWS_RK_ERR_LEN, "dop853: step size %g too small at t=%g (the error test fails for "
-                         "every step; a non-finite right-hand side or a singularity there)", h, t);
-                return FWS_RK_FAILED;
-            }
-            st->steps++;
-            for (r = 1; r < 12; r++) {
-                double *dst = r == 11 ? s->y12 : s->ytmp;
-                for (i = 0; i < n; i++) {
-                    double acc = 0.0;
-                    for (j = 0; j < r; j++) acc += fws_d853_a[r][j] * K[j][i];
-                    dst[i] = s->y[i] + h * acc;
-                }
-                fws_rk_rhs(s, t + fws_d853_c[r] * h, dst, K[r], st);
-            }
-            for (i = 0; i < n; i++) {
-                double acc = 0.0;
-                for (j = 0; j < 12; j++) acc += fws_d853_a[12][j] * K[j][i];
-                s->ynew[i] = s->y[i] + h * acc;
-            }
-            t_new = last ? t_end : t + h;
-            fws_rk_rhs(s, t_new, s->ynew, K[12], st);
-            for (i = 0; i < n; i++) {
-                double sk = p->atol + p->rtol * fmax(fabs(s->y[i]), fabs(s->ynew[i]));
-                double e3 = 0.0, e5 = 0.0, acc = 0.0;
-                for (j = 0; j < 12; j++) {
-                    acc += fws_d853_a[12][j] * K[j][i];
-                    e5 += fws_d853_e5[j] * K[j][i];
-                }
-                e3 = acc - fws_d853_bhh[0] * K[0][i] - fws_d853_bhh[1] * K[8][i] - fws_d853_bhh[2] * K[11][i];
-                err3 += (e3 / sk) * (e3 / sk);
-                err5 += (e5 / sk) * (e5 / sk);
-            }
-            deno = err5 + 0.01 * err3;
-            if (deno <= 0.0) deno = 1.0;
-            err = fabs(h) * err5 * sqrt(1.0 / (n * deno));
-            if (!isfinite(err)) {
-                /* an overflow on an over-long trial step: retry much shorter */
-                h *= 0.1;
-                last = 0;
-                st->rejected++;
-                rejected_before = 1;
-                continue;
-            }
-            fac = err > 0.0 ? safe * pow(err, -expo) : fac_max;
-            if (fac < fac_min) fac = fac_min;
-            if (fac > fac_max) fac = fac_max;
-            h_new = h * fac;
-            if (err > 1.0) {
-                st->rejected++;
-                rejected_before = 1;
-                last = 0;
-                h = h_new;
-                continue;
-            }
-            /* accepted */
-            st->accepted++;
-            {
-                /* Hairer's stiffness test: h |lambda| from the last two stages at t + h */
-                double num = 0.0, den = 0.0;
-                for (i = 0; i < n; i++) {
-                    double dk = K[12][i] - K[11][i], dy = s->ynew[i] - s->y12[i];
-                    num += dk * dk;
-                    den += dy * dy;
-                }
-                if (den > 0.0 && h * sqrt(num / den) > 6.1) {
-                    st->stiff_tests++;
-                    nonstiff_run = 0;
-                    stiff_run++;
-                } else if (++nonstiff_run >= 6) {
-                    stiff_run = 0;
-                }
-            }
-            if (m < p->n_out && p->t_out[m] < t_new) {
-                fws_rk_dense(s, t, h, st);
-                while (m < p->n_out && p->t_out[m] < t_new) {
-                    double *row = Y + (size_t)m * n;
-                    fws_rk_interp(s, (p->t_out[m] - t) / h, row);
-                    if (fws_rk_check_row(s, row, p->t_out[m]) != FWS_RK_OK) return FWS_RK_FAILED;
-                    m++;
-                }
-            }
-            if (m < p->n_out && p->t_out[m] == t_new) {
-                double *row = Y + (size_t)m * n;
-                memcpy(row, s->ynew, (size_t)n * sizeof(double));
-                if (fws_rk_check_row(s, row, t_new) != FWS_RK_OK) return FWS_RK_FAILED;
-                m++;
-            }
-            memcpy(s->y, s->ynew, (size_t)n * sizeof(double));
-            {
-                double *tmp = K[0];
-                K[0] = K[12];  /* first same as last */
-                K[12] = tmp;
-            }
-            t = t_new;
-            st->last_step = h;
-            if (rejected_before && h_new > h) h_new = h;
-            rejected_before = 0;
-            h = h_new;
-        }
-        /* the segment ends at t_end exactly */
-        t = t_end;
+        s->t_seg_end = p->ends[seg];
+        rc = fws_rk_segment(w, t, p->ends[seg], p->max_steps, t_final, fws_rk_outputs, s, s->err);
+        if (rc != FWS_RK_OK) return rc;
+        t = p->ends[seg];
     }
-    if (m != p->n_out) {
-        snprintf(s->err, FWS_RK_ERR_LEN, "dop853: internal error: %ld of %ld outputs written", m, p->n_out);
+    if (s->m != p->n_out) {
+        snprintf(s->err, FWS_RK_ERR_LEN, "dop853: internal error: %ld of %ld outputs written", s->m, p->n_out);
         return FWS_RK_FAILED;
     }
     return FWS_RK_OK;

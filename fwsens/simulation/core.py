@@ -553,6 +553,14 @@ def threads_used(n_threads: int) -> int:
     return max(1, min(n_threads, _exact.default_threads()))
 
 
+def validate_run(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: Any, *, rtol: Any, atol: Any,
+                 method: str = "dop853", options: Mapping[str, Any] | None = None) -> Problem:
+    """One run validated as :func:`simulate` validates it (the same messages), as a solver's problem: for
+    analyses that integrate it their own way (:func:`fwsens.analysis.adjoint.gradient`)."""
+    return _validate(model, params, speed_kmh, steer, t, n_out=2, z0=None, rtol=rtol, atol=atol, method=method,
+                     options=options or {}, variant="", batch=False).problem
+
+
 def validate_batch(model: Model | str, params: Any, speeds_kmh: Any, steer: Any, t: Any, method: Any,
                     chunk_size: Any, n_threads: Any, rtol: Any, atol: Any, n_out: Any, variant: str,
                     options: Mapping[str, Any], *, whole: bool = False) -> tuple[_Request, int, int]:

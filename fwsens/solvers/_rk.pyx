@@ -312,3 +312,119 @@ cdef class Solver:
             free(bt.first_bad)
             free(bt.msgs)
         return Y, status, message, counters
+
+
+cdef extern from "fwsens_adjoint.h" nogil:
+    ctypedef struct fws_adj_problem:
+        const fws_kernel *k
+        double rtol, atol
+        long max_steps
+        fws_input inp
+        fws_input ref
+        const double *W
+        const double *pT
+        double t0
+        const double *ends
+        int n_seg
+    ctypedef struct fws_adj_solver:
+        char err[1024]
+        long n_steps
+    int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, const double *b, const double *c,
+                      const double *z0, double *J, double *grad, fws_rk_stats *fst, fws_rk_stats *bst,
+                      int value_only)
+    int fws_fwd_solve(fws_adj_solver *s, const fws_adj_problem *p, const double *b, const double *c,
+                      const double *z0, double *J, double *grad, fws_rk_stats *st)
+    void fws_adj_free(fws_adj_solver *s)
+
+
+MODES = ("adjoint", "forward", "value")
+
+
+def adjoint(capsule, b, c, z0, input_times, input_values, double t0, ends, W, p, ref_times, ref_values, *,
+            double rtol, double atol, long max_steps=100000, str mode="adjoint"):
+    """J = int (z - z_ref)^T W (z - z_ref) dt + p^T z(T) of one vehicle and dJ/db
+    (fwsens/include/fwsens_adjoint.h): ``(J, grad (n_b,), forward stats, backward stats)``.
+
+    ``mode``: "adjoint" (the states forward, the adjoint backward), "forward" (direct differentiation: the
+    coupled system with J's quadratures, one pass; its stats are the forward ones, the backward ones empty) or
+    "value" (J from the states alone; the gradient is NaN).
+
+    ``ends``: the segment ends (input breakpoints and reference times strictly inside, then T, increasing);
+    ``ref_times`` (n_r,) / ``ref_values`` (n_r, n_z) a piecewise-linear reference (n_r = 0: none).
+    ``rtol``/``atol`` are both passes' local error test. Arguments are checked here; RKError when a pass
+    fails (the message says which and why).
+    """
+    cdef const fws_kernel *k = kernel_from_capsule(capsule)
+    cdef int n_z = k.n_z, n_b = k.n_b
+    if mode not in MODES:
+        raise ValueError(f"mode: {mode!r} is not one of {MODES}")
+    cdef int which = MODES.index(mode)
+    if not (rtol >= 0.0 and atol > 0.0):
+        raise ValueError(f"rtol, atol: must be >= 0 and > 0, got {rtol}, {atol}")
+    if max_steps < 1:
+        raise ValueError(f"max_steps: must be >= 1, got {max_steps}")
+    bv = _array(b, "b", (n_b,))
+    cv = _array(c, "c", (k.n_c,))
+    zv = _array(z0, "z0", (n_z,))
+    tin = np.ascontiguousarray(input_times, dtype=np.float64)
+    if tin.ndim != 1 or tin.shape[0] < 1 or not np.isfinite(tin).all() or (np.diff(tin) < 0).any():
+        raise ValueError("input_times: expected finite non-decreasing times, shape (n_k,) with n_k >= 1")
+    vin = _array(input_values, "input_values", (tin.shape[0], k.n_u)).reshape(-1)
+    ev = np.ascontiguousarray(ends, dtype=np.float64).reshape(-1)
+    if ev.shape[0] < 1 or not np.isfinite(ev).all() or (np.diff(ev) <= 0).any() or not ev.min() > t0:
+        raise ValueError(f"ends: expected finite strictly increasing times after t0 = {t0:g}")
+    Wv = _array(W, "W", (n_z, n_z))
+    pv = _array(p, "p", (n_z,))
+    rt = np.ascontiguousarray(ref_times, dtype=np.float64).reshape(-1)
+    rv = _array(ref_values, "ref_values", (rt.shape[0], n_z)).reshape(-1)
+    if not np.isfinite(rt).all() or (np.diff(rt) < 0).any():
+        raise ValueError("ref_times: expected finite non-decreasing times")
+    cdef const double[::1] b_v = bv, c_v = cv, z_v = zv, tin_v = tin, vin_v = vin, e_v = ev
+    cdef const double[:, ::1] W_v = Wv
+    cdef const double[::1] p_v = pv
+    cdef double dummy = 0.0
+    cdef double[::1] rt_v = np.append(rt, 0.0), rv_v = np.append(rv, 0.0)  # (a valid address when empty)
+    grad = np.zeros(n_b)
+    cdef double[::1] g_v = np.append(grad, 0.0)
+    cdef fws_adj_problem prob
+    cdef fws_adj_solver s
+    cdef fws_rk_stats fst, bst
+    cdef double J = 0.0
+    cdef int rc
+    memset(&prob, 0, sizeof(prob))
+    prob.k = k
+    prob.rtol = rtol
+    prob.atol = atol
+    prob.max_steps = max_steps
+    prob.inp.t = &tin_v[0]
+    prob.inp.v = &vin_v[0] if k.n_u > 0 else NULL
+    prob.inp.n = <int>tin.shape[0]
+    prob.inp.n_u = k.n_u
+    prob.ref.t = &rt_v[0]
+    prob.ref.v = &rv_v[0]
+    prob.ref.n = <int>rt.shape[0]
+    prob.ref.n_u = n_z
+    prob.W = &W_v[0, 0]
+    prob.pT = &p_v[0]
+    prob.t0 = t0
+    prob.ends = &e_v[0]
+    prob.n_seg = <int>ev.shape[0]
+    cdef const double *bp = &b_v[0] if n_b > 0 else &dummy
+    cdef const double *cp = &c_v[0] if k.n_c > 0 else NULL
+    memset(&bst, 0, sizeof(bst))
+    with nogil:
+        if which == 1:
+            rc = fws_fwd_solve(&s, &prob, bp, cp, &z_v[0], &J, &g_v[0], &fst)
+        else:
+            rc = fws_adj_solve(&s, &prob, bp, cp, &z_v[0], &J, &g_v[0], &fst, &bst, which == 2)
+    message = s.err.decode(errors="replace")
+    stored = s.n_steps
+    fws_adj_free(&s)
+    if rc == FWS_RK_NOMEM:
+        raise MemoryError(message)
+    if rc != FWS_RK_OK:
+        raise RKError(message)
+    fstats = _stats_dict(&fst)
+    fstats["stored_steps"] = stored
+    grad = np.full(n_b, np.nan) if which == 2 else np.asarray(g_v[:n_b]).copy()
+    return J, grad, fstats, _stats_dict(&bst)
