@@ -16,7 +16,7 @@ memory (its stored dense outputs) and the largest difference of the two gradient
 the ratio adjoint / value (target < 5 x) and forward / adjoint (> 1: the adjoint is cheaper), the crossover
 in p / n. Not a test: numbers vary with the load.
 
-    OPENBLAS_NUM_THREADS=1 python bench/bench_adjoint_nonlinear.py [--masses 1 2 4 8] [--repeat 7]
+    OPENBLAS_NUM_THREADS=1 python bench/bench_adjoint_nonlinear.py [--masses 1 2 3 4 8] [--repeat 7]
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def measure(model: fwsens.Model, repeat: int) -> dict[str, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--masses", type=int, nargs="*", default=[1, 2, 4, 8], help="chain sizes (masses)")
+    ap.add_argument("--masses", type=int, nargs="*", default=[1, 2, 3, 4, 8], help="chain sizes (masses)")
     ap.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args()
     print(f"fwsens {fwsens.__version__} from {Path(fwsens.__file__).parent}; {load_line()} (start)")

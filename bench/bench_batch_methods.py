@@ -15,7 +15,8 @@ diffrax``, not a dependency of fwsens) runs in a child process pinned to 1 CPU a
 times one process's work two get done at once (2.00 on an idle 2-core machine, the ceiling of any 2-thread
 ratio).
 
-Not a test: numbers vary with the load.
+Not a test: numbers vary with the load (on a shared machine a single round can be off by 20 %: the figures are
+indicative; compare within one run).
 
     OPENBLAS_NUM_THREADS=1 python bench/bench_batch_methods.py [--vehicles 2000] [--repeat 5]
 """
@@ -57,7 +58,8 @@ import fwsens  # noqa: E402
 from fwsens.solvers import cvodes  # noqa: E402
 
 TARGET_ERROR = 1.4e-8
-#: delivered-error targets handed to fwsens (rtol; atol = rtol / 100): its integrators test at 0.1 x them
+#: delivered-error targets handed to fwsens (rtol; atol = rtol / 100): its integrators test at local_safety x them
+#: (cvodes 0.1, dop853 0.01)
 FWSENS_RTOLS = {"dop853": (1e-7, 3e-8, 1e-8, 3e-9, 1e-9), "cvodes": (1e-7, 3e-8, 1e-8, 3e-9, 1e-9)}
 JAX_RTOLS = (1e-7, 3e-8, 1e-8, 3e-9, 1e-9, 3e-10)
 THROUGHPUT_TARGET = 1.5  # dop853 vs JAX + diffrax, same threads, matched error

@@ -15,7 +15,7 @@ steering input at its first mass: n = 2 per mass, p = 4 per mass, up to the size
 then the growth exponent of each (the slope of log cost over log n p, from the two largest sizes). Wall and CPU
 time; sizes beyond ``--max-seconds`` of build are not attempted. With CasADi installed, the same chains in CasADi
 (its SX Jacobians, its CVODES with forward sensitivities) side by side, with both errors against a tight reference.
-The adjoint of a nonlinear model is not part of this first step. Not a test.
+The adjoint gradient of these chains: bench_adjoint_nonlinear.py. Not a test.
 
     OPENBLAS_NUM_THREADS=1 python bench/bench_growth.py [--masses 1 2 4 8 16] [--max-seconds 300]
 """

@@ -23,19 +23,21 @@ sensitivity system per design variable (:func:`ddm_gradient`, the reference).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 
 from fwsens import _display
+from fwsens._validation import Integer, Interval, real_array
 from fwsens.analysis.linear import LinearSystem, from_model
 from fwsens.errors import SolverError
 from fwsens.model.core import Model
 from fwsens.model.inputs import Maneuver, evaluate_table
 from fwsens.simulation.core import validate_run
 from fwsens.solvers import _rk
-from fwsens.solvers.base import DEFAULT_MAX_STEPS
+from fwsens.solvers.base import MAX_STEPS_LIMIT
 from fwsens.solvers.dop853 import Dop853Options
 
 # from_model is part of this module's API: build the system of a generated model here
@@ -260,6 +262,34 @@ def ddm_gradient(sys: LinearSystem, obj: Objective, steer: Maneuver, t_end: floa
     return grad + S @ obj.p
 
 
+def _reference(objective: Objective, n_z: int, states: str) -> tuple[np.ndarray, np.ndarray]:
+    """The objective's reference table as (times (n_r,), values (n_r, n_z)); empty without one."""
+    if objective.ref is None:
+        return np.empty(0), np.empty((0, n_z))
+    accepted = f"(times, values): increasing finite times (a repeated time is a jump) and one row of {states} each"
+    try:
+        times, values = objective.ref
+    except (TypeError, ValueError):
+        raise ValueError(f"objective.ref: accepted {accepted}") from None
+    rt = real_array(times, "objective.ref times", accepted=accepted).ravel()
+    rv = real_array(values, "objective.ref values", accepted=accepted)
+    if (rt.size == 0 or rv.shape != (rt.size, n_z) or not (np.isfinite(rt).all() and np.isfinite(rv).all())
+            or (np.diff(rt) < 0).any()):
+        raise ValueError(f"objective.ref: {rt.size} times and values of shape {rv.shape}; accepted {accepted}")
+    return rt, rv
+
+
+def _segment_ends(breakpoints: np.ndarray, ref_times: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """Where both passes restart: the input's breakpoints and the reference's times inside (t0, t1), then t1; a
+    reference time within rounding (64 ulps of t1) of a breakpoint or of the ends is that one (no sliver)."""
+    tol = 64 * np.finfo(float).eps * max(1.0, abs(t1))
+    ends = list(breakpoints)
+    for r in np.unique(ref_times):
+        if t0 + tol < r < t1 - tol and all(abs(r - e) > tol for e in ends):
+            ends.append(float(r))
+    return np.append(np.sort(np.asarray(ends, dtype=float)), t1)
+
+
 @dataclass(frozen=True)
 class ModelGradient:
     """J and dJ/db of one vehicle of a generated model (:func:`gradient`)."""
@@ -329,9 +359,13 @@ def gradient(model: Model | str, objective: Objective, params: object = None, *,
     >>> bool(np.allclose(f.gradient, g.gradient, rtol=1e-6, atol=1e-9 * np.abs(g.gradient).max()))
     True
     """
-    if method not in GRADIENT_METHODS:
+    if not isinstance(method, str) or method not in GRADIENT_METHODS:
         raise ValueError(f"method = {method!r}: accepted {', '.join(map(repr, GRADIENT_METHODS))}")
-    problem = validate_run(model, params, speed_kmh, steer, t, rtol=rtol, atol=atol)
+    if not isinstance(objective, Objective):
+        raise ValueError(f"objective = {objective!r}: accepted an fwsens.adjoint.Objective(W, p, ref=None)")
+    t_end = Interval(0, math.inf, unit="s").check(t, "t")  # (the end time: the run starts at 0, from rest)
+    budget = None if max_steps is None else Integer(1, MAX_STEPS_LIMIT).check(max_steps, "max_steps")
+    problem = validate_run(model, params, speed_kmh, steer, t_end, rtol=rtol, atol=atol, stacklevel=2)
     m = problem.model
     if method == "auto":
         method = "adjoint" if m.n_y >= ADJOINT_FROM_N_Y else "forward"
@@ -339,25 +373,21 @@ def gradient(model: Model | str, objective: Objective, params: object = None, *,
         raise ValueError(f"gradient: kernel variant {m.variant!r} replaces {', '.join(m.replaces)} in the sensitivity "
                          "equations; the adjoint differentiates the model as derived: use the model without it")
     n_z = m.n_z
-    W = np.asarray(objective.W, dtype=float)
-    p = np.asarray(objective.p, dtype=float).ravel()
+    states = f"{m.name}'s states {', '.join(m.state_names)}"
+    W = real_array(objective.W, "objective.W", accepted=f"a finite ({n_z}, {n_z}) matrix for {states}")
+    p = real_array(objective.p, "objective.p", accepted=f"{n_z} finite values for {states}").ravel()
     if W.shape != (n_z, n_z) or p.shape != (n_z,) or not (np.isfinite(W).all() and np.isfinite(p).all()):
         raise ValueError(f"objective: W must be finite of shape ({n_z}, {n_z}) and p of shape ({n_z},) for "
-                         f"{m.name}'s states {', '.join(m.state_names)}; got {W.shape} and {p.shape}")
+                         f"{states}; got {W.shape} and {p.shape}")
     t0, t1 = float(problem.t[0]), float(problem.t[-1])
-    if objective.ref is None:
-        ref_t, ref_v = np.empty(0), np.empty((0, n_z))
-    else:
-        ref_t = np.asarray(objective.ref[0], dtype=float).ravel()
-        ref_v = np.asarray(objective.ref[1], dtype=float).reshape(len(ref_t), n_z)
-    inner = np.concatenate([problem.breakpoints, ref_t[(ref_t > t0) & (ref_t < t1)]])
-    ends = np.append(np.unique(inner), t1)
+    ref_t, ref_v = _reference(objective, n_z, states)
+    ends = _segment_ends(problem.breakpoints, ref_t, t0, t1)
     local = Dop853Options().local_safety
-    budget = DEFAULT_MAX_STEPS + 20 * len(ends) if max_steps is None else int(max_steps)
     try:
         J, grad, fwd, bwd = _rk.adjoint(m.capsule(), problem.b, problem.c, problem.y0[:n_z], problem.input_times,
-                                        problem.input_values, t0, ends, W, p, ref_t, ref_v, rtol=rtol * local,
-                                        atol=atol * local, max_steps=budget, mode=method)
+                                        problem.input_values, t0, ends, W, p, ref_t, ref_v, rtol=problem.rtol * local,
+                                        atol=problem.atol * local, mode=method,
+                                        max_steps=problem.step_budget if budget is None else budget)
     except _rk.RKError as exc:
-        raise SolverError(f"{method} gradient: {exc}") from exc
+        raise SolverError(str(exc)) from exc
     return ModelGradient(float(J), grad, m.parameter_names, method, fwd, bwd)

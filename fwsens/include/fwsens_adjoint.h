@@ -19,6 +19,9 @@
 
 #include "fwsens_dop853.h"
 
+#define FWS_ADJ_STIFF_HINT "an explicit method's step is bounded by stability there, and gradient() integrates with " \
+    "DOP853 only; for a stiff vehicle, direct differentiation by simulate(method='cvodes', nonlinear='newton')"
+
 typedef struct {
     const fws_kernel *k;
     double rtol, atol;   /* the local error test of both passes */
@@ -194,6 +197,8 @@ static inline int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, con
 
     /* forward */
     if ((rc = fws_rk_core_init(&w, n_z + 1, s->err)) != FWS_RK_OK) return rc;
+    w.who = "adjoint gradient, forward pass (DOP853)";
+    w.stiff_hint = FWS_ADJ_STIFF_HINT;
     w.rtol = p->rtol;
     w.atol = p->atol;
     w.f = fws_adj_forward_rhs;
@@ -219,13 +224,17 @@ static inline int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, con
     for (i = 0; i < n_z; i++) *J += p->pT[i] * w.y[i];
     fws_rk_core_free(&w);
     if (!isfinite(*J)) {
-        snprintf(s->err, FWS_RK_ERR_LEN, "adjoint: the objective is not finite (J = %g)", *J);
+        snprintf(s->err, FWS_RK_ERR_LEN, "adjoint gradient: the objective is not finite (J = %g)", *J);
         return FWS_RK_FAILED;
     }
     if (value_only) return FWS_RK_OK;
 
     /* backward */
     if ((rc = fws_rk_core_init(&w, n_z + n_b, s->err)) != FWS_RK_OK) return rc;
+    w.who = "adjoint gradient, backward pass (DOP853)";
+    w.stiff_hint = FWS_ADJ_STIFF_HINT;
+    w.reversed = 1;
+    w.T = s->T;
     w.rtol = p->rtol;
     w.atol = p->atol;
     w.f = fws_adj_backward_rhs;
@@ -249,7 +258,7 @@ static inline int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, con
     fws_rk_core_free(&w);
     for (i = 0; i < n_b; i++) {
         if (!isfinite(grad[i])) {
-            snprintf(s->err, FWS_RK_ERR_LEN, "adjoint: the gradient is not finite (component %d)", i);
+            snprintf(s->err, FWS_RK_ERR_LEN, "adjoint gradient: the gradient is not finite (component %d)", i);
             return FWS_RK_FAILED;
         }
     }
@@ -314,6 +323,8 @@ static inline int fws_fwd_solve(fws_adj_solver *s, const fws_adj_problem *p, con
     s->e = s->z + n_z;
     snprintf(t_final, sizeof(t_final), "%g", s->T);
     if ((rc = fws_rk_core_init(&w, n_y + 1 + n_b, s->err)) != FWS_RK_OK) return rc;
+    w.who = "forward gradient (DOP853)";
+    w.stiff_hint = FWS_ADJ_STIFF_HINT;
     w.rtol = p->rtol;
     w.atol = p->atol;
     w.f = fws_fwd_rhs;
@@ -341,6 +352,12 @@ static inline int fws_fwd_solve(fws_adj_solver *s, const fws_adj_problem *p, con
     if (!isfinite(*J)) {
         snprintf(s->err, FWS_RK_ERR_LEN, "forward gradient: the objective is not finite (J = %g)", *J);
         return FWS_RK_FAILED;
+    }
+    for (j = 0; j < n_b; j++) {
+        if (!isfinite(grad[j])) {
+            snprintf(s->err, FWS_RK_ERR_LEN, "forward gradient: the gradient is not finite (component %d)", j);
+            return FWS_RK_FAILED;
+        }
     }
     return FWS_RK_OK;
 }

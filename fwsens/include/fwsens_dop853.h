@@ -160,6 +160,11 @@ typedef struct {
     void *ctx;
     fws_rk_stats *st;    /* where the counters go */
     int stiff_run, nonstiff_run;
+    double stiff_at;     /* where Hairer's test first found the run stiff (15 such steps, < 6 others between); NAN */
+    const char *who;     /* the messages' first word: "dop853", "adjoint backward pass", ... */
+    const char *stiff_hint; /* what a message about a stiff run advises */
+    int reversed;        /* the integration variable is tau = T - t: messages give t */
+    double T;
     double *work;        /* owner of every array below */
     double *K[16];       /* stage derivatives, n each */
     double *y, *ynew, *ytmp, *y12;
@@ -183,6 +188,9 @@ static inline int fws_rk_core_init(fws_rk_core *w, int n, char *err)
     w->ytmp = w->ynew + n;
     w->y12 = w->ytmp + n;
     w->rc = w->y12 + n;
+    w->stiff_at = NAN;
+    w->who = "dop853";
+    w->stiff_hint = "use method 'cvodes' with nonlinear='newton', or 'lsoda'";
     return FWS_RK_OK;
 }
 
@@ -312,25 +320,44 @@ static inline void fws_rk_interp(const double *rc, int n, double theta, double *
  * stops the integration with that status. */
 typedef int (*fws_rk_on_step)(void *octx, fws_rk_core *w, double t, double h, double t_new);
 
-/* Integrate w->y from t to t_end, stepping exactly onto t_end. The step budget is max_steps for the
- * whole run (w->st->steps counts every attempt). FWS_RK_OK, or FWS_RK_FAILED with the message in err. */
+/* The time a message names: t, or T - tau in a reversed integration. */
+static inline double fws_rk_shown(const fws_rk_core *w, double t)
+{
+    return w->reversed ? w->T - t : t;
+}
+
+/* Integrate w->y from t to t_end, stepping exactly onto t_end (a step may exceed h_max by up to 1 % to land
+ * there, as in Hairer's code). The step budget is max_steps for the whole run (w->st->steps counts every
+ * attempt). A segment shorter than 16 ulps of its ends is empty. FWS_RK_OK, or FWS_RK_FAILED with the message
+ * in err. */
 static inline int fws_rk_segment(fws_rk_core *w, double t, double t_end, long max_steps, const char *t_final,
                                  fws_rk_on_step on_step, void *octx, char *err)
 {
     int n = w->n, i, last = 0, rejected_before = 0, rc;
     double h, **K = w->K;
     const double expo = 1.0 / 8.0, safe = 0.9, fac_min = 1.0 / 3.0, fac_max = 6.0;
+    const double h_floor = 16.0 * 2.220446049250313e-16 * fmax(fabs(t), fabs(t_end));
     fws_rk_stats *st = w->st;
 
+    if (t_end - t <= h_floor) return FWS_RK_OK;
     fws_rk_eval(w, t, w->y, K[0]);
     h = w->h0 > 0.0 ? w->h0 : fws_rk_first_step(w, t, t_end - t);
     while (!last) {
         double err_norm, fac, h_new, t_new;
         if (st->steps >= max_steps) {
-            snprintf(err, FWS_RK_ERR_LEN, "dop853: max_steps = %ld (the step budget of the whole run) used up "
-                     "at t=%g of %s%s", max_steps, t, t_final,
-                     w->stiff_run >= 15 ? " (the problem looks stiff there: h |lambda| > 6.1 for 15 steps in a row; "
-                                          "use method 'cvodes' with nonlinear='newton', or 'lsoda')" : "");
+            /* stiff: Hairer's run of 15 (fewer than 6 others between), or the test firing on 5 % of the steps (a
+             * step size that hovers at the stability limit fires it every few steps, never 15 in a row) */
+            int stiff = !isnan(w->stiff_at) || (st->accepted >= 100 && 20 * st->stiff_tests >= st->accepted);
+            char from[64] = "";
+            if (!isnan(w->stiff_at)) snprintf(from, sizeof(from), " from t=%g on", w->stiff_at);
+            if (!stiff)
+                snprintf(err, FWS_RK_ERR_LEN, "%s: max_steps = %ld (the step budget of the whole run) used up at t=%g "
+                         "of %s", w->who, max_steps, fws_rk_shown(w, t), t_final);
+            else
+                snprintf(err, FWS_RK_ERR_LEN, "%s: max_steps = %ld (the step budget of the whole run) used up at t=%g "
+                         "of %s; the problem looks stiff%s (Hairer's test: h |lambda| > 6.1 on %ld of %ld accepted "
+                         "steps): %s", w->who, max_steps, fws_rk_shown(w, t), t_final, from, st->stiff_tests,
+                         st->accepted, w->stiff_hint);
             return FWS_RK_FAILED;
         }
         if (w->h_max > 0.0 && h > w->h_max) h = w->h_max;
@@ -338,9 +365,9 @@ static inline int fws_rk_segment(fws_rk_core *w, double t, double t_end, long ma
             h = t_end - t;
             last = 1;
         }
-        if (h <= 16.0 * 2.220446049250313e-16 * fabs(t) || h <= 0.0) {
-            snprintf(err, FWS_RK_ERR_LEN, "dop853: step size %g too small at t=%g (the error test fails for "
-                     "every step; a non-finite right-hand side or a singularity there)", h, t);
+        if (h <= h_floor || h <= 0.0) {
+            snprintf(err, FWS_RK_ERR_LEN, "%s: step size %g too small at t=%g (the error test fails for every step; "
+                     "a non-finite right-hand side or a singularity there)", w->who, h, fws_rk_shown(w, t));
             return FWS_RK_FAILED;
         }
         st->steps++;
@@ -377,7 +404,7 @@ static inline int fws_rk_segment(fws_rk_core *w, double t, double t_end, long ma
             if (den > 0.0 && h * sqrt(num / den) > 6.1) {
                 st->stiff_tests++;
                 w->nonstiff_run = 0;
-                w->stiff_run++;
+                if (++w->stiff_run == 15 && isnan(w->stiff_at)) w->stiff_at = fws_rk_shown(w, t_new);
             } else if (++w->nonstiff_run >= 6) {
                 w->stiff_run = 0;
             }
@@ -527,6 +554,7 @@ static inline int fws_rk_solve_one(fws_rk_solver *s, const double *b, const doub
     w->ctx = s;
     w->st = st;
     w->stiff_run = w->nonstiff_run = 0;
+    w->stiff_at = NAN;
     for (i = 0; i < n; i++) Y[i] = w->y[i] = y0[i];
     if (p->n_out == 1) return FWS_RK_OK;
     snprintf(t_final, sizeof(t_final), "%g", p->t_out[p->n_out - 1]);

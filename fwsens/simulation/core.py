@@ -248,7 +248,7 @@ class _Request:
 
 def _validate(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: Any, *, n_out: Any, z0: Any,
               rtol: Any, atol: Any, method: Any, options: Mapping[str, Any], variant: str,
-              batch: bool) -> _Request:
+              batch: bool, stacklevel: int | None = None) -> _Request:
     """The one validation of simulate and simulate_batch (``batch``: params (N, n_b), N speeds or one)."""
     model = _resolve_model(model, variant)
     if batch:
@@ -274,7 +274,7 @@ def _validate(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: An
     bps = _breakpoints(steer, hard, tt)
     C = (speeds * KMH)[:, None]
     problem = Problem(model, P[0], C[0], times, values, bps, tt, y0, rtol, atol, opts)
-    _warn_if_implausible(model, P, stacklevel=5 if batch else 4)
+    _warn_if_implausible(model, P, stacklevel=stacklevel or (5 if batch else 4))
     return _Request(model, chosen, P, speeds, C, problem)
 
 
@@ -554,11 +554,12 @@ def threads_used(n_threads: int) -> int:
 
 
 def validate_run(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: Any, *, rtol: Any, atol: Any,
-                 method: str = "dop853", options: Mapping[str, Any] | None = None) -> Problem:
+                 method: str = "dop853", options: Mapping[str, Any] | None = None, stacklevel: int = 1) -> Problem:
     """One run validated as :func:`simulate` validates it (the same messages), as a solver's problem: for
-    analyses that integrate it their own way (:func:`fwsens.analysis.adjoint.gradient`)."""
+    analyses that integrate it their own way (:func:`fwsens.analysis.adjoint.gradient`). ``stacklevel``: whose
+    line a warning about the vehicle names, as :func:`warnings.warn`'s, counted from the caller of this one."""
     return _validate(model, params, speed_kmh, steer, t, n_out=2, z0=None, rtol=rtol, atol=atol, method=method,
-                     options=options or {}, variant="", batch=False).problem
+                     options=options or {}, variant="", batch=False, stacklevel=stacklevel + 3).problem
 
 
 def validate_batch(model: Model | str, params: Any, speeds_kmh: Any, steer: Any, t: Any, method: Any,

@@ -169,8 +169,8 @@ cdef class Solver:
     def __cinit__(self, capsule, input_times, input_values, t_out, *, double rtol, double atol,
                   long max_steps=100000, breakpoints=None, double h_max=0.0, double first_step=0.0):
         cdef const fws_kernel *k = kernel_from_capsule(capsule)
-        if not (rtol >= 0.0 and atol >= 0.0 and rtol + atol > 0.0):
-            raise ValueError(f"rtol, atol: must be >= 0 and not both 0, got {rtol}, {atol}")
+        if not (rtol >= 0.0 and atol > 0.0):
+            raise ValueError(f"rtol, atol: must be >= 0 and > 0 (the sensitivities start at 0), got {rtol}, {atol}")
         if max_steps < 1:
             raise ValueError(f"max_steps: must be >= 1, got {max_steps}")
         if not h_max >= 0.0:

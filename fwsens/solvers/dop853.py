@@ -7,13 +7,13 @@ step) written in C against the generated kernels (``fwsens/include/fwsens_dop853
 library, so it is built wherever fwsens is. Its batch path integrates the vehicles of a batch on
 OpenMP threads, the GIL released, a status per vehicle.
 
-Where it pays: a sweep of non-stiff vehicles at tight tolerances. On ``bicycle_nonlinear`` (0-3 s,
-all 24 sensitivities, 1.4e-8 delivered) it takes about 515 right-hand sides a vehicle where CVODES's
-Adams takes about 1,100 plus its corrector's work (``bench/bench_cvodes_batch.py``). An explicit
-method's step is bounded by stability, not accuracy, when the problem is stiff: Hairer's stiffness
-test runs on every accepted step and a run that uses up its budget while it fires says so (use
-``cvodes`` with ``nonlinear="newton"`` or ``lsoda`` there). ``method="auto"`` does not choose it:
-CVODES's Adams method is the study's.
+Where it pays: a sweep of non-stiff vehicles at tight tolerances. On ``bicycle_nonlinear`` (0-3 s, all 24
+sensitivities, at most 1.4e-8 delivered: rtol 3e-8) it takes about 580 right-hand sides a vehicle (410-870,
+28-60 steps) where CVODES's Adams takes about 1,100 plus its corrector's work (``bench/bench_batch_methods.py``).
+An explicit method's step is bounded by stability, not accuracy, when the problem is stiff: Hairer's stiffness
+test runs on every accepted step, and a run that uses up its budget where it fired says so (use ``cvodes``
+with ``nonlinear="newton"`` or ``lsoda`` there). ``method="auto"`` does not choose it: CVODES's Adams method
+is the study's.
 """
 
 from __future__ import annotations

@@ -109,5 +109,87 @@ def test_bad_arguments_are_refused_in_one_line(nonlinear, model):
         ad.gradient(nonlinear, obj, speed_kmh=-5, steer=STEER)
     with pytest.raises(ValueError, match=r"^gradient: kernel variant 'printed_8' replaces f_z"):
         ad.gradient(model.with_variant("printed_8"), obj, speed_kmh=80, steer=STEER)
-    with pytest.raises(fwsens.SolverError, match=r"^adjoint gradient: dop853: max_steps = 3 "):
+    with pytest.raises(fwsens.SolverError, match=r"^adjoint gradient, forward pass \(DOP853\): max_steps = 3 "):
         ad.gradient(nonlinear, obj, speed_kmh=80, steer=STEER, method="adjoint", max_steps=3)
+
+
+def test_a_reference_with_a_jump(nonlinear):
+    """The reference jumps at t = 1: both passes restart there; the quadrature reference is split there too."""
+    times = np.array([0.0, 1.0, 1.0, 3.0])
+    values = np.array([[0.0, 0.0], [0.01, 0.1], [-0.01, 0.2], [0.0, 0.2]])
+    obj = ad.Objective(W=W, p=P, ref=(times, values))
+    J, dJ = 0.0, 0.0
+    for lo, hi, rows in ((0.0, 1.0, [0, 1]), (1.0, 3.0, [2, 3])):
+        piece = ad.Objective(W=W, p=np.zeros(2), ref=(times[rows], values[rows]))
+        J_part, dJ_part = _quadrature_between(nonlinear, piece, lo, hi)
+        J, dJ = J + J_part, dJ + dJ_part
+    end = _quadrature_between(nonlinear, ad.Objective(W=np.zeros((2, 2)), p=P), 0.0, 3.0)
+    J, dJ = J + end[0], dJ + end[1]
+    for method in ("adjoint", "forward"):
+        g = ad.gradient(nonlinear, obj, speed_kmh=80, steer=STEER, method=method)
+        assert abs(g.value - J) <= 1e-8 * abs(J)
+        assert np.abs(g.gradient - dJ).max() <= 1e-7 * np.abs(dJ).max()
+
+
+def _quadrature_between(model, objective, lo, hi, n=6001):
+    """J and dJ/db of ``objective`` restricted to [lo, hi] (its p-term at hi = 3 only), by Simpson's rule."""
+    tt = np.linspace(0.0, 3.0, 3 * (n - 1) + 1)
+    method = "cvodes" if not fwsens.solvers.METHODS["cvodes"].unavailable() else "dop853"
+    r = fwsens.simulate(model, speed_kmh=80, steer=STEER, t_eval=tt, method=method, rtol=1e-12, atol=1e-14)
+    keep = (tt >= lo) & (tt <= hi)
+    t, z = tt[keep], r.states[keep]
+    S = r.coupled[keep, model.n_z:].reshape(len(t), model.n_z, model.n_b)
+    ref = np.column_stack([np.interp(t, objective.ref[0], objective.ref[1][:, i]) for i in range(model.n_z)]) \
+        if objective.ref is not None else np.zeros_like(z)
+    e = z - ref
+    J = simpson(np.einsum("ti,ij,tj->t", e, objective.W, e), x=t) + objective.p @ z[-1]
+    dJ = simpson(np.einsum("ti,ij,tjb->tb", e, objective.W + objective.W.T, S), x=t, axis=0) + objective.p @ S[-1]
+    return J, dJ
+
+
+def test_a_reference_time_an_ulp_from_a_breakpoint_is_that_breakpoint(nonlinear):
+    """The ramp ends at 0.65 s; a reference time one ulp later must not make a segment of one ulp."""
+    base = ad.gradient(nonlinear, OBJ, speed_kmh=80, steer=STEER, method="adjoint")
+    times = np.array([0.0, np.nextafter(0.65, 1.0), 3.0])
+    values = np.interp(times, REF[0], REF[1][:, 0])[:, None] * np.ones((1, 2))
+    for t_ref in (times, np.array([0.0, np.nextafter(3.0, 0.0), 3.0])):
+        obj = ad.Objective(W=W, p=P, ref=(t_ref, values))
+        g = ad.gradient(nonlinear, obj, speed_kmh=80, steer=STEER, method="adjoint")
+        assert np.isfinite(g.gradient).all() and g.forward["segments"] == base.forward["segments"] - 2
+
+
+def test_a_failing_backward_pass_says_so_and_where(nonlinear):
+    obj = ad.Objective(W=W, p=P)
+    g = ad.gradient(nonlinear, obj, speed_kmh=80, steer=STEER, method="adjoint")
+    forward_steps, backward_steps = g.forward["steps"], g.backward["steps"]
+    assert backward_steps > forward_steps  # (so that a budget of the forward pass's steps stops only the backward)
+    with pytest.raises(fwsens.SolverError, match=r"^adjoint gradient, backward pass \(DOP853\): max_steps = "
+                                                 rf"{forward_steps} .* used up at t=(?P<t>[0-9.e-]+) of 3") as info:
+        ad.gradient(nonlinear, obj, speed_kmh=80, steer=STEER, method="adjoint", max_steps=forward_steps)
+    # the time is the model's t (the backward pass runs from 3 to 0), not the integration's tau = 3 - t
+    t_stop = float(str(info.value).split("used up at t=")[1].split(" ")[0])
+    assert 0.0 <= t_stop < 3.0 * (1 - forward_steps / backward_steps) + 0.5
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"objective": None}, r"^objective = None: accepted an fwsens.adjoint.Objective"),
+    ({"objective": ad.Objective(W="a", p=np.zeros(2))}, r"^objective.W"),
+    ({"objective": ad.Objective(W=np.eye(2), p=np.zeros(2), ref=([0.0, 1.0, 2.0], np.zeros((2, 2))))},
+     r"^objective.ref: 3 times and values of shape \(2, 2\); accepted"),
+    ({"max_steps": 2.5}, r"^max_steps = 2.5"),
+    ({"t": [1.0, 3.0]}, r"^t = "),
+])
+def test_bad_objectives_and_options_are_refused_in_one_line(nonlinear, kwargs, match):
+    args = {"objective": ad.Objective(W=np.eye(2), p=np.zeros(2))} | kwargs
+    objective = args.pop("objective")
+    with pytest.raises(ValueError, match=match):
+        ad.gradient(nonlinear, objective, speed_kmh=80, steer=STEER, **args)
+
+
+def test_a_warning_about_the_vehicle_names_the_callers_line(nonlinear):
+    from fwsens.errors import ImplausibleValueWarning
+
+    b = nonlinear.params_vector({"m": 5.0})
+    with pytest.warns(ImplausibleValueWarning) as record:
+        ad.gradient(nonlinear, ad.Objective(W=np.eye(2), p=np.zeros(2)), b, speed_kmh=80, steer=STEER)
+    assert record[0].filename == __file__

@@ -173,7 +173,7 @@ def test_max_steps_is_the_budget_of_the_whole_run(model, method):
     """max_steps applied per output interval (total max_steps x n_out); now it is the run's budget, exactly."""
     full = fwsens.simulate(model, speed_kmh=80, steer=RAMP, method=method)
     steps = full.stats["steps"]
-    assert steps > 40  # a run of many steps (dop853, order 8: 47; the Adams methods: over 100)
+    assert steps > (40 if method == "dop853" else 100)  # a run of many steps (dop853, order 8: 47)
     exact_budget = fwsens.simulate(model, speed_kmh=80, steer=RAMP, method=method, max_steps=steps)
     np.testing.assert_array_equal(exact_budget.coupled, full.coupled)
     with pytest.raises(fwsens.SolverError, match=rf"max_steps = {steps - 1} .*whole run"):
@@ -182,8 +182,9 @@ def test_max_steps_is_the_budget_of_the_whole_run(model, method):
 
 @pytest.mark.parametrize("method", INTEGRATORS)
 def test_small_budget_fails_fast_with_many_outputs(model, method):
-    with pytest.raises(fwsens.SolverError, match="max_steps = 10 "):
-        fwsens.simulate(model, speed_kmh=80, steer=STUDY, t=np.linspace(0, 3, 3001), method=method, max_steps=10)
+    budget = 10 if method == "dop853" else 50  # (dop853 needs ~30 steps for the whole run)
+    with pytest.raises(fwsens.SolverError, match=f"max_steps = {budget} "):
+        fwsens.simulate(model, speed_kmh=80, steer=STUDY, t=np.linspace(0, 3, 3001), method=method, max_steps=budget)
 
 
 @pytest.mark.parametrize("method", INTEGRATORS)

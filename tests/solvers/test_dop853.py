@@ -145,8 +145,8 @@ def test_a_stiff_vehicle_uses_up_its_budget_and_is_told_why(model, nominal):
     stiff = nominal.copy()
     stiff[list(model.parameter_names).index("Kf")] *= 1000
     stiff[list(model.parameter_names).index("Kr")] *= 1000
-    with pytest.raises(fwsens.SolverError, match=r"max_steps = 2000 .*looks stiff.*method 'cvodes' with "
-                                                 r"nonlinear='newton'"):
+    with pytest.raises(fwsens.SolverError, match=r"^dop853: max_steps = 2000 .*looks stiff from t=.*method "
+                                                 r"'cvodes' with nonlinear='newton'"):
         fwsens.simulate(model, stiff, speed_kmh=20, steer=STUDY, method="dop853", max_steps=2000)
 
 
@@ -173,3 +173,42 @@ def test_it_needs_no_sundials():
     assert not METHODS["dop853"].unavailable()
     with open(_rk.__file__, "rb") as f:
         assert b"libsundials" not in f.read()
+
+
+def test_the_error_estimator_controls_the_delivered_error(nonlinear):
+    """Tolerance proportionality: 4 decades of rtol give about 4 decades of delivered error, each below its target
+    (a wrong error-estimator weight would break one or the other; the fixed-step order test does not see them)."""
+    ref = fwsens.simulate(nonlinear, speed_kmh=60, steer=STEP, method="cvodes" if not METHODS["cvodes"].unavailable()
+                          else "dop853", rtol=1e-13, atol=1e-15).coupled
+    scale = np.abs(ref).max(axis=0)
+    scale[scale == 0] = 1.0
+    errs = []
+    for rtol in (1e-6, 1e-10):
+        res = fwsens.simulate(nonlinear, speed_kmh=60, steer=STEP, method="dop853", rtol=rtol, atol=rtol * 1e-2)
+        errs.append((np.abs(res.coupled - ref) / scale).max())
+        assert errs[-1] < rtol, (rtol, errs[-1])
+    assert 1e3 < errs[0] / errs[1] < 1e5, errs
+
+
+def test_solve_batch_with_a_state_per_vehicle(nonlinear):
+    p = problem(nonlinear)
+    P, speeds = vehicles(nonlinear, 3)
+    c = speeds[:, None] / 3.6
+    y0 = np.zeros((3, nonlinear.n_y))
+    y0[:, :2] = [[0.01, 0.1], [0.0, -0.2], [-0.02, 0.0]]
+    s = dop853.solver(p)
+    Y, status, message, counters = s.solve_batch(P, c, y0, n_threads=2)
+    assert status.tolist() == [0, 0, 0] and message == ""
+    for i in range(3):
+        assert np.array_equal(Y[i], s.solve(P[i], c[i], y0[i])[0])
+        assert np.array_equal(Y[i, 0], y0[i])
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_a_stiff_nonlinear_vehicle_is_told_why(nonlinear):
+    """m = 1e-3 kg: the stiffness test fires on about one step in ten, never 15 close together (the step size
+    hovers at the stability limit); the message says so."""
+    b = nonlinear.params_vector({"m": 1e-3})
+    with pytest.raises(fwsens.SolverError, match=r"max_steps = 5000 .*the problem looks stiff \(Hairer's test: "
+                                                 r"h \|lambda\| > 6.1 on \d+ of \d+ accepted steps\)"):
+        fwsens.simulate(nonlinear, b, speed_kmh=80, steer=STUDY, method="dop853", max_steps=5000)

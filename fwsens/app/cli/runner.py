@@ -43,7 +43,7 @@ FIGURE_FORMATS = ("png", "svg", "pdf")
 
 
 #: ``--method`` of ``study`` (as :func:`fwsens.solvers.method_choices`, not imported for the same reason).
-METHOD_CHOICES = ("cvodes", "cvodes-sens", "lsoda", "vode-adams", "exact", "fd", "auto")
+METHOD_CHOICES = ("cvodes", "cvodes-sens", "lsoda", "vode-adams", "dop853", "exact", "fd", "auto")
 
 
 #: An interrupted run exits with 128 + the signal number (130 for SIGINT, 143 for SIGTERM, 129 for SIGHUP).

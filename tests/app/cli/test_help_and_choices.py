@@ -84,7 +84,7 @@ def test_help_shows_choices_and_defaults(capsys):
     with pytest.raises(SystemExit):
         cli.main(["study", "--help"])
     out = capsys.readouterr().out
-    assert "{cvodes,cvodes-sens,lsoda,vode-adams,exact,fd,auto}" in out
+    assert "{cvodes,cvodes-sens,lsoda,vode-adams,dop853,exact,fd,auto}" in out
     assert "(default: auto)" in out and "(default: study-out)" in out and "{png,svg,pdf}" in out
 
 
@@ -92,7 +92,7 @@ def test_a_bad_choice_is_one_line_listing_the_choices(capsys):
     assert cli.main(["study", "--method", "euler"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1
-    assert "--method 'euler': accepted cvodes, cvodes-sens, lsoda, vode-adams, exact, fd, auto" in err
+    assert "--method 'euler': accepted cvodes, cvodes-sens, lsoda, vode-adams, dop853, exact, fd, auto" in err
 
 
 def _run_config(tmp_path):
