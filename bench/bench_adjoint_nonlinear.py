@@ -14,7 +14,8 @@ bench_growth.py (nonlinear tanh springs; n = 2 per mass, p = 4 per mass), built 
 model: CPU time (median of --repeat, OPENBLAS_NUM_THREADS=1, 1 thread), right-hand sides, the adjoint's
 memory (its stored dense outputs) and the largest difference of the two gradients over the largest component;
 the ratio adjoint / value (target < 5 x) and forward / adjoint (> 1: the adjoint is cheaper), the crossover
-in p / n. Not a test: numbers vary with the load.
+in p / n. With CasADi installed, the chains' gradient by CasADi's reverse mode through its CVODES beside fwsens's
+adjoint (the step held from t = 0). Not a test: numbers vary with the load.
 
     OPENBLAS_NUM_THREADS=1 python bench/bench_adjoint_nonlinear.py [--masses 1 2 3 4 8] [--repeat 7]
 """
@@ -77,6 +78,58 @@ def measure(model: fwsens.Model, repeat: int) -> dict[str, float]:
     return out
 
 
+def versus_casadi(model: fwsens.Model, k: int, repeat: int) -> dict[str, float]:
+    """The chain of ``k`` masses in CasADi (SX), its CVODES with the objective as a quadrature and the gradient
+    by reverse mode (CasADi's adjoint through CVODES's adjoint module), against fwsens's adjoint at the same
+    tolerances (rtol 1e-8, atol 1e-10 as the local tests of both) on the step held from t = 0 (CasADi's
+    integrator takes a constant input); both gradients' errors against fwsens's forward gradient at 1e-12."""
+    try:
+        import casadi as ca
+    except ImportError:
+        return {}
+    x, v = ca.SX.sym("x", k), ca.SX.sym("v", k)
+    m, kk, c, a = (ca.SX.sym(n, k) for n in "mkca")
+    steer = StepSteer()
+    delta, V = steer.front_wheel_rad, 20.0
+
+    def spring(i: int, stretch: object) -> object:
+        return kk[i] * ca.tanh(a[i] * stretch) / a[i]
+
+    rv = []
+    for i in range(k):
+        left = spring(i, x[i] - (x[i - 1] if i else 0)) + c[i] * (v[i] - (v[i - 1] if i else 0))
+        right = spring(i + 1, x[i + 1] - x[i]) + c[i + 1] * (v[i + 1] - v[i]) if i + 1 < k else 0
+        rv.append((right - left + (1000 * V * delta if i == 0 else 0)) / m[i])
+    X, P = ca.vertcat(x, v), ca.vertcat(m, kk, c, a)
+    t0 = time.perf_counter()
+    F = ca.integrator("F", "cvodes", {"x": X, "p": P, "ode": ca.vertcat(v, *rv), "quad": ca.dot(X, X)}, 0.0, T_END,
+                      {"reltol": 1e-10, "abstol": 1e-12})
+    Ps = ca.MX.sym("P", P.shape[0])
+    sol = F(x0=ca.DM.zeros(2 * k), p=Ps)
+    J = sol["qf"] + ca.sum1(sol["xf"])
+    G = ca.Function("G", [Ps], [J, ca.gradient(J, Ps)])
+    setup = time.perf_counter() - t0
+    b = model.params_vector()
+    cpu = []
+    for _ in range(repeat + 1):
+        c0 = time.process_time()
+        J_ca, g_ca = G(b)
+        cpu.append(time.process_time() - c0)
+    from fwsens.analysis import adjoint as ad
+
+    obj = ad.Objective(W=np.eye(model.n_z), p=np.ones(model.n_z))
+    ours = []
+    for _ in range(repeat + 1):
+        c0 = time.process_time()
+        g = ad.gradient(model, obj, speed_kmh=SPEED, steer=steer, t=T_END, method="adjoint")
+        ours.append(time.process_time() - c0)
+    ref = ad.gradient(model, obj, speed_kmh=SPEED, steer=steer, t=T_END, method="forward", rtol=1e-12, atol=1e-14)
+    scale = np.abs(ref.gradient).max()
+    return {"ca_setup": setup, "ca_grad": statistics.median(cpu[1:]), "fw_grad": statistics.median(ours[1:]),
+            "ca_err": float(np.abs(np.array(g_ca).ravel() - ref.gradient).max() / scale),
+            "fw_err": float(np.abs(g.gradient - ref.gradient).max() / scale)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--masses", type=int, nargs="*", default=[1, 2, 3, 4, 8], help="chain sizes (masses)")
@@ -87,13 +140,16 @@ def main() -> None:
               ("bicycle_nonlinear", fwsens.load_model("bicycle_nonlinear"))]
     with tempfile.TemporaryDirectory() as tmp:
         os.environ["FWSENS_CACHE"] = str(Path(tmp) / "cache")
+        chains = {}
         for k in args.masses:
             path = Path(tmp) / f"chain{k}.py"
             path.write_text(CHAIN.format(k=k))
             t0 = time.perf_counter()
-            models.append((f"chain, {k} mass{'es' if k > 1 else ''}", fwsens.load_model(path)))
+            chains[k] = fwsens.load_model(path)
+            models.append((f"chain, {k} mass{'es' if k > 1 else ''}", chains[k]))
             print(f"built chain{k} in {time.perf_counter() - t0:.1f} s")
         rows = [(name, measure(m, args.repeat)) for name, m in models]
+        casadi = {k: versus_casadi(chain, k, args.repeat) for k, chain in chains.items()}
     print(f"\n{'model':22s} {'n':>3s} {'p':>3s} {'p/n':>5s} {'value ms':>9s} {'adjoint ms':>11s} {'forward ms':>11s} "
           f"{'adj/value':>9s} {'fwd/adj':>8s} {'RHS v/a/f':>16s} {'adj KB':>7s} {'|diff|':>8s}")
     for name, r in rows:
@@ -107,6 +163,18 @@ def main() -> None:
           f"forward cheaper for: {', '.join(n for _, n in dearer) or 'none'}")
     print(f"adjoint / one state-only solve: at most {max(r['adjoint'] / r['value'] for _, r in rows):.2f} x "
           "(target < 5 x)")
+    if any(casadi.values()):
+        import casadi as ca
+
+        print(f"\nCasADi {ca.__version__}: the chains' gradient by reverse mode through its CVODES (the step held from "
+              "t = 0; local tolerances 1e-10/1e-12 for both), CPU time, error against fwsens's forward gradient at "
+              "1e-12 over its largest component")
+        print(f"{'masses':>6s} {'CasADi setup s':>14s} {'CasADi ms':>10s} {'fwsens ms':>10s} {'CasADi/fwsens':>13s} "
+              f"{'CasADi err':>10s} {'fwsens err':>10s}")
+        for k, r in casadi.items():
+            if r:
+                print(f"{k:6d} {r['ca_setup']:14.3f} {1e3 * r['ca_grad']:10.3f} {1e3 * r['fw_grad']:10.3f} "
+                      f"{r['ca_grad'] / r['fw_grad']:13.2f} {r['ca_err']:10.1e} {r['fw_err']:10.1e}")
     print(f"{load_line()} (end)")
 
 

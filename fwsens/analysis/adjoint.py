@@ -313,8 +313,9 @@ class ModelGradient:
 
 #: ``gradient(method="auto")`` picks "adjoint" from this size n_z (1 + n_b) of the coupled system on: the forward
 #: pass costs about n_z^2 n_b a right-hand side, the adjoint's two about n_z^2 + n_z n_b. Measured
-#: (bench/bench_adjoint_nonlinear.py, CPU time forward / adjoint): 0.63 at n_y 26 (bicycle_nonlinear), 0.69 at 36
-#: (a chain of 2 masses), 1.09 at 136 (4 masses), 1.66 at 528 (8 masses)
+#: (bench/bench_adjoint_nonlinear.py, CPU time forward / adjoint, two runs): 0.63-0.73 at n_y 26 (bicycle_nonlinear),
+#: 0.69-0.73 at 36 (a chain of 2 masses), 0.99 at 78 (3 masses), 1.09-1.13 at 136 (4 masses), 1.66-1.72 at 528
+#: (8 masses)
 ADJOINT_FROM_N_Y = 100
 GRADIENT_METHODS = ("auto", "adjoint", "forward")
 

@@ -37,7 +37,7 @@ class Dop853Options(IntegratorOptions):
 
     ``local_safety`` defaults to 0.01, not 0.1: DOP853's delivered error runs further above its local test
     than Adams's does. On the study's vehicle at 20 km/h (targets rtol 1e-8, atol 1e-10; tests/solvers/
-    test_backends.py's metric, the error over atol + rtol |y| at every output) it is 19.8 x the target at
+    test_backends.py's metric, the error over ``atol + rtol |y|`` at every output) it is 19.8 x the target at
     0.1, 5.4 x at 0.03 and 0.48 x at 0.01, for 530, 590 and 650 right-hand sides.
     """
 
