@@ -39,7 +39,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
-from bench_growth import CHAIN  # noqa: E402
+from bench_growth import CHAIN, casadi_chain  # noqa: E402
 
 import fwsens  # noqa: E402
 from fwsens.model.inputs import StepSteer  # noqa: E402
@@ -87,22 +87,10 @@ def versus_casadi(model: fwsens.Model, k: int, repeat: int) -> dict[str, float]:
         import casadi as ca
     except ImportError:
         return {}
-    x, v = ca.SX.sym("x", k), ca.SX.sym("v", k)
-    m, kk, c, a = (ca.SX.sym(n, k) for n in "mkca")
+    X, P, f = casadi_chain(k)
     steer = StepSteer()
-    delta, V = steer.front_wheel_rad, 20.0
-
-    def spring(i: int, stretch: object) -> object:
-        return kk[i] * ca.tanh(a[i] * stretch) / a[i]
-
-    rv = []
-    for i in range(k):
-        left = spring(i, x[i] - (x[i - 1] if i else 0)) + c[i] * (v[i] - (v[i - 1] if i else 0))
-        right = spring(i + 1, x[i + 1] - x[i]) + c[i + 1] * (v[i + 1] - v[i]) if i + 1 < k else 0
-        rv.append((right - left + (1000 * V * delta if i == 0 else 0)) / m[i])
-    X, P = ca.vertcat(x, v), ca.vertcat(m, kk, c, a)
     t0 = time.perf_counter()
-    F = ca.integrator("F", "cvodes", {"x": X, "p": P, "ode": ca.vertcat(v, *rv), "quad": ca.dot(X, X)}, 0.0, T_END,
+    F = ca.integrator("F", "cvodes", {"x": X, "p": P, "ode": f, "quad": ca.dot(X, X)}, 0.0, T_END,
                       {"reltol": 1e-10, "abstol": 1e-12})
     Ps = ca.MX.sym("P", P.shape[0])
     sol = F(x0=ca.DM.zeros(2 * k), p=Ps)

@@ -129,14 +129,11 @@ def measure(path: Path, workdir: Path) -> dict[str, float]:
     return out
 
 
-def versus_casadi(model: fwsens.Model, k: int, res: fwsens.Result) -> dict[str, float]:
-    """The same chain in CasADi (SX): its symbolic Jacobians, its CVODES with forward sensitivities (the
-    Jacobian of the outputs by the design variables) at the same tolerances; both solutions' largest
-    sensitivity error against fwsens at rtol 1e-12 (over each sensitivity's peak)."""
-    try:
-        import casadi as ca
-    except ImportError:
-        return {}
+def casadi_chain(k: int) -> tuple[Any, Any, Any]:
+    """The chain of ``k`` masses in CasADi SX (as CHAIN writes it), the step held from t = 0 at 20 m/s:
+    (states, design variables, right-hand side). Needs casadi."""
+    import casadi as ca
+
     x, v = ca.SX.sym("x", k), ca.SX.sym("v", k)
     m, kk, c, a = (ca.SX.sym(n, k) for n in "mkca")
     delta, V = StepSteer().front_wheel_rad, 20.0
@@ -149,8 +146,18 @@ def versus_casadi(model: fwsens.Model, k: int, res: fwsens.Result) -> dict[str, 
         left = spring(i, x[i] - (x[i - 1] if i else 0)) + c[i] * (v[i] - (v[i - 1] if i else 0))
         right = spring(i + 1, x[i + 1] - x[i]) + c[i + 1] * (v[i + 1] - v[i]) if i + 1 < k else 0
         rv.append((right - left + (1000 * V * delta if i == 0 else 0)) / m[i])
-    X, P = ca.vertcat(x, v), ca.vertcat(m, kk, c, a)
-    f = ca.vertcat(v, *rv)
+    return ca.vertcat(x, v), ca.vertcat(m, kk, c, a), ca.vertcat(v, *rv)
+
+
+def versus_casadi(model: fwsens.Model, k: int, res: fwsens.Result) -> dict[str, float]:
+    """The same chain in CasADi (SX): its symbolic Jacobians, its CVODES with forward sensitivities (the
+    Jacobian of the outputs by the design variables) at the same tolerances; both solutions' largest
+    sensitivity error against fwsens at rtol 1e-12 (over each sensitivity's peak)."""
+    try:
+        import casadi as ca
+    except ImportError:
+        return {}
+    X, P, f = casadi_chain(k)
     _, t_jac, _ = timed(lambda: (ca.jacobian(f, X), ca.jacobian(f, P)))
     t_out = res.t[1:]
 

@@ -158,24 +158,13 @@ static inline void fws_adj_free(fws_adj_solver *s)
     memset(s, 0, sizeof(*s));
 }
 
-/* J and dJ/db (grad, n_b) for the vehicle (b, c) from z0; fst/bst get each pass's counters. value_only: the
- * forward pass alone (J; nothing kept, no backward pass: what a solve of the states alone costs).
- * FWS_RK_OK, or FWS_RK_FAILED / FWS_RK_NOMEM with the message in s->err. */
-static inline int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, const double *b, const double *c,
-                                const double *z0, double *J, double *grad, fws_rk_stats *fst, fws_rk_stats *bst,
-                                int value_only)
+/* The solver's state for one vehicle: its buffers (u, zr, z, zfull, e, A, fb) and the segments' first steps. */
+static inline int fws_adj_setup(fws_adj_solver *s, const fws_adj_problem *p, const double *b, const double *c)
 {
     const fws_kernel *k = p->k;
-    int n_z = k->n_z, n_b = k->n_b, n_u = k->n_u, seg, i, rc;
+    int n_z = k->n_z, n_b = k->n_b, n_u = k->n_u;
     size_t nbuf = (size_t)(n_u + 1) + 4 * (size_t)n_z + 1 + (size_t)n_z * n_z + (size_t)n_z * (n_b > 0 ? n_b : 1);
-    fws_rk_core w;
-    char t_final[32];
-    double t;
-
     memset(s, 0, sizeof(*s));
-    memset(fst, 0, sizeof(*fst));
-    memset(bst, 0, sizeof(*bst));
-    memset(&w, 0, sizeof(w));
     s->p = p;
     s->b = b;
     s->c = c;
@@ -183,7 +172,7 @@ static inline int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, con
     s->buf = (double *)calloc(nbuf, sizeof(double));
     s->seg_first = (long *)calloc((size_t)p->n_seg + 1, sizeof(long));
     if (s->buf == NULL || s->seg_first == NULL) {
-        snprintf(s->err, FWS_RK_ERR_LEN, "adjoint: cannot allocate %zu doubles of work space", nbuf);
+        snprintf(s->err, FWS_RK_ERR_LEN, "gradient: cannot allocate %zu doubles of work space", nbuf);
         return FWS_RK_NOMEM;
     }
     s->u = s->buf;
@@ -193,33 +182,69 @@ static inline int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, con
     s->e = s->zfull + n_z + 1;
     s->A = s->e + n_z;
     s->fb = s->A + (size_t)n_z * n_z;
-    snprintf(t_final, sizeof(t_final), "%g", s->T);
+    return FWS_RK_OK;
+}
 
-    /* forward */
-    if ((rc = fws_rk_core_init(&w, n_z + 1, s->err)) != FWS_RK_OK) return rc;
-    w.who = "adjoint gradient, forward pass (DOP853)";
-    w.stiff_hint = FWS_ADJ_STIFF_HINT;
-    w.rtol = p->rtol;
-    w.atol = p->atol;
-    w.f = fws_adj_forward_rhs;
-    w.ctx = s;
-    w.st = fst;
-    for (i = 0; i < n_z; i++) w.y[i] = z0[i];
-    w.y[n_z] = 0.0;
-    t = p->t0;
-    fst->segments = p->n_seg;
+/* A DOP853 core of n components for one of the passes, its counters in st. */
+static inline int fws_adj_core(fws_rk_core *w, fws_adj_solver *s, int n, const char *who, fws_rk_fn f,
+                               fws_rk_stats *st)
+{
+    int rc = fws_rk_core_init(w, n, s->err);
+    if (rc != FWS_RK_OK) return rc;
+    w->who = who;
+    w->stiff_hint = FWS_ADJ_STIFF_HINT;
+    w->rtol = s->p->rtol;
+    w->atol = s->p->atol;
+    w->f = f;
+    w->ctx = s;
+    w->st = st;
+    st->segments = s->p->n_seg;
+    return FWS_RK_OK;
+}
+
+/* Every segment forward from t0 (w->y holds the start); on_step after each accepted step (may be NULL). */
+static inline int fws_adj_forward(fws_rk_core *w, fws_adj_solver *s, fws_rk_on_step on_step, const char *t_final)
+{
+    const fws_adj_problem *p = s->p;
+    double t = p->t0;
+    int seg, rc;
     for (seg = 0; seg < p->n_seg; seg++) {
         s->seg_first[seg] = s->n_steps;
         s->t_seg_end = p->ends[seg];
-        rc = fws_rk_segment(&w, t, p->ends[seg], p->max_steps, t_final, value_only ? NULL : fws_adj_store, s,
-                            s->err);
-        if (rc != FWS_RK_OK) {
-            fws_rk_core_free(&w);
-            return rc;
-        }
+        rc = fws_rk_segment(w, t, p->ends[seg], p->max_steps, t_final, on_step, s, s->err);
+        if (rc != FWS_RK_OK) return rc;
         t = p->ends[seg];
     }
     s->seg_first[p->n_seg] = s->n_steps;
+    return FWS_RK_OK;
+}
+
+/* J and dJ/db (grad, n_b) for the vehicle (b, c) from z0; fst/bst get each pass's counters. value_only: the
+ * forward pass alone (J; nothing kept, no backward pass: what a solve of the states alone costs).
+ * FWS_RK_OK, or FWS_RK_FAILED / FWS_RK_NOMEM with the message in s->err. */
+static inline int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, const double *b, const double *c,
+                                const double *z0, double *J, double *grad, fws_rk_stats *fst, fws_rk_stats *bst,
+                                int value_only)
+{
+    int n_z = p->k->n_z, n_b = p->k->n_b, seg, i, rc;
+    fws_rk_core w;
+    char t_final[32];
+
+    memset(fst, 0, sizeof(*fst));
+    memset(bst, 0, sizeof(*bst));
+    if ((rc = fws_adj_setup(s, p, b, c)) != FWS_RK_OK) return rc;
+    snprintf(t_final, sizeof(t_final), "%g", s->T);
+
+    /* forward */
+    rc = fws_adj_core(&w, s, n_z + 1, "adjoint gradient, forward pass (DOP853)", fws_adj_forward_rhs, fst);
+    if (rc != FWS_RK_OK) return rc;
+    for (i = 0; i < n_z; i++) w.y[i] = z0[i];
+    w.y[n_z] = 0.0;
+    rc = fws_adj_forward(&w, s, value_only ? NULL : fws_adj_store, t_final);
+    if (rc != FWS_RK_OK) {
+        fws_rk_core_free(&w);
+        return rc;
+    }
     *J = w.y[n_z];
     for (i = 0; i < n_z; i++) *J += p->pT[i] * w.y[i];
     fws_rk_core_free(&w);
@@ -230,19 +255,11 @@ static inline int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, con
     if (value_only) return FWS_RK_OK;
 
     /* backward */
-    if ((rc = fws_rk_core_init(&w, n_z + n_b, s->err)) != FWS_RK_OK) return rc;
-    w.who = "adjoint gradient, backward pass (DOP853)";
-    w.stiff_hint = FWS_ADJ_STIFF_HINT;
+    rc = fws_adj_core(&w, s, n_z + n_b, "adjoint gradient, backward pass (DOP853)", fws_adj_backward_rhs, bst);
+    if (rc != FWS_RK_OK) return rc;
     w.reversed = 1;
     w.T = s->T;
-    w.rtol = p->rtol;
-    w.atol = p->atol;
-    w.f = fws_adj_backward_rhs;
-    w.ctx = s;
-    w.st = bst;
     for (i = 0; i < n_z; i++) w.y[i] = p->pT[i];
-    for (i = 0; i < n_b; i++) w.y[n_z + i] = 0.0;
-    bst->segments = p->n_seg;
     for (seg = p->n_seg - 1; seg >= 0; seg--) {
         double t_start = seg > 0 ? p->ends[seg - 1] : p->t0;
         s->seg = seg;
@@ -300,47 +317,20 @@ static inline int fws_fwd_solve(fws_adj_solver *s, const fws_adj_problem *p, con
                                 const double *z0, double *J, double *grad, fws_rk_stats *st)
 {
     const fws_kernel *k = p->k;
-    int n_z = k->n_z, n_b = k->n_b, n_u = k->n_u, n_y = k->n_y, seg, i, j, rc;
-    size_t nbuf = (size_t)(n_u + 1) + 4 * (size_t)n_z + 1;
+    int n_z = k->n_z, n_b = k->n_b, n_y = k->n_y, i, j, rc;
     fws_rk_core w;
     char t_final[32];
-    double t;
 
-    memset(s, 0, sizeof(*s));
     memset(st, 0, sizeof(*st));
-    s->p = p;
-    s->b = b;
-    s->c = c;
-    s->T = p->ends[p->n_seg - 1];
-    s->buf = (double *)calloc(nbuf, sizeof(double));
-    if (s->buf == NULL) {
-        snprintf(s->err, FWS_RK_ERR_LEN, "forward gradient: cannot allocate %zu doubles of work space", nbuf);
-        return FWS_RK_NOMEM;
-    }
-    s->u = s->buf;
-    s->zr = s->u + (n_u + 1);
-    s->z = s->zr + n_z;
-    s->e = s->z + n_z;
+    if ((rc = fws_adj_setup(s, p, b, c)) != FWS_RK_OK) return rc;
     snprintf(t_final, sizeof(t_final), "%g", s->T);
-    if ((rc = fws_rk_core_init(&w, n_y + 1 + n_b, s->err)) != FWS_RK_OK) return rc;
-    w.who = "forward gradient (DOP853)";
-    w.stiff_hint = FWS_ADJ_STIFF_HINT;
-    w.rtol = p->rtol;
-    w.atol = p->atol;
-    w.f = fws_fwd_rhs;
-    w.ctx = s;
-    w.st = st;
+    rc = fws_adj_core(&w, s, n_y + 1 + n_b, "forward gradient (DOP853)", fws_fwd_rhs, st);
+    if (rc != FWS_RK_OK) return rc;
     for (i = 0; i < n_z; i++) w.y[i] = z0[i];
-    t = p->t0;
-    st->segments = p->n_seg;
-    for (seg = 0; seg < p->n_seg; seg++) {
-        s->t_seg_end = p->ends[seg];
-        rc = fws_rk_segment(&w, t, p->ends[seg], p->max_steps, t_final, NULL, NULL, s->err);
-        if (rc != FWS_RK_OK) {
-            fws_rk_core_free(&w);
-            return rc;
-        }
-        t = p->ends[seg];
+    rc = fws_adj_forward(&w, s, NULL, t_final);
+    if (rc != FWS_RK_OK) {
+        fws_rk_core_free(&w);
+        return rc;
     }
     *J = w.y[n_y];
     for (i = 0; i < n_z; i++) *J += p->pT[i] * w.y[i];

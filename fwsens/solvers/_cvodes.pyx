@@ -42,6 +42,8 @@ cimport openmp
 
 import numpy as np
 
+from fwsens.solvers._batch import batch_arguments, out_array
+
 from fwsens.kernel_api cimport (
     FWS_FN_A,
     FWS_FN_F,
@@ -809,23 +811,6 @@ cdef int _check_increasing(const double *x, Py_ssize_t n, bint strict) noexcept 
     return 1
 
 
-cdef object _out_array(out, tuple shape):
-    """``out`` if it can receive ``shape`` in place (writeable C-contiguous float64), a new array if None;
-    else one ValueError saying what ``out`` is."""
-    if out is None:
-        return np.empty(shape)
-    if (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.flags.c_contiguous
-            and out.flags.writeable and out.shape == shape):
-        return out
-    if isinstance(out, np.ndarray):
-        got = (f"{out.dtype} array of shape {out.shape}"
-               + ("" if out.flags.c_contiguous else ", not C-contiguous")
-               + ("" if out.flags.writeable else ", read-only"))
-    else:
-        got = type(out).__name__
-    raise ValueError(f"out: expected a writeable C-contiguous float64 array of shape {shape}, got {got}")
-
-
 cdef object _vector(x, str name, Py_ssize_t n):
     a = np.ascontiguousarray(x, dtype=np.float64)
     if a.ndim != 1 or a.shape[0] != n:
@@ -994,7 +979,7 @@ cdef class Solver:
         bv = _vector(b, "b", k.n_b)
         cv = _vector(c, "c", k.n_c)
         yv = _vector(y0, "y0", k.n_y)
-        Y = _out_array(out, (self.n_out, k.n_y))
+        Y = out_array(out, (self.n_out, k.n_y))
         cdef const double[::1] b_v = bv, c_v = cv, y_v = yv
         cdef double[:, ::1] Y_v = Y
         cdef const double *bp = &b_v[0] if k.n_b > 0 else NULL
@@ -1054,24 +1039,9 @@ cdef class Solver:
         """
         cdef const fws_kernel *k = self.p.k
         cdef int n_y = k.n_y
-        if n_threads < 1:
-            raise ValueError(f"n_threads: must be >= 1, got {n_threads}")
-        bv = np.ascontiguousarray(b, dtype=np.float64)
-        if bv.ndim != 2 or bv.shape[1] != k.n_b:
-            raise ValueError(f"b: expected shape (N, {k.n_b}), got {bv.shape}")
+        bv, cv, yv, Y, status, counters = batch_arguments(b, c, y0, out, n_threads, n_b=k.n_b, n_c=k.n_c, n_y=n_y,
+                                                          n_out=self.n_out, n_counters=_N_COUNTERS)
         cdef Py_ssize_t N = bv.shape[0]
-        cv = np.ascontiguousarray(c, dtype=np.float64)
-        if cv.shape != (N, k.n_c):
-            raise ValueError(f"c: expected shape ({N}, {k.n_c}) (one row per row of b), got {cv.shape}")
-        yv = np.ascontiguousarray(y0, dtype=np.float64)
-        if yv.shape != (n_y,) and yv.shape != (N, n_y):
-            raise ValueError(f"y0: expected shape ({n_y},) or ({N}, {n_y}), got {yv.shape}")
-        for name, a in (("b", bv), ("c", cv), ("y0", yv)):
-            if not np.isfinite(a).all():
-                raise ValueError(f"{name}: must be finite")
-        Y = _out_array(out, (N, self.n_out, n_y))
-        status = np.zeros(N, dtype=np.intc)
-        counters = np.zeros((N, _N_COUNTERS), dtype=np.int64)
         if N == 0:
             return Y, status, "", counters
         cdef int nthreads = <int>min(n_threads, N, max(1, openmp.omp_get_num_procs()))

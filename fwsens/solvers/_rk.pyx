@@ -21,6 +21,8 @@ cimport openmp
 
 import numpy as np
 
+from fwsens.solvers._batch import batch_arguments, out_array
+
 from fwsens.kernel_api cimport FWS_FN_RHS, fws_input, fws_kernel, kernel_from_capsule
 
 
@@ -128,15 +130,6 @@ def _array(x, str name, shape):
     return a
 
 
-def _out_array(out, tuple shape):
-    if out is None:
-        return np.empty(shape)
-    if (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.flags.c_contiguous
-            and out.flags.writeable and out.shape == shape):
-        return out
-    raise ValueError(f"out: expected a writeable C-contiguous float64 array of shape {shape}")
-
-
 cdef class Solver:
     """One DOP853 problem (model, input table, output times, breakpoints, tolerances), any number of vehicles.
 
@@ -221,7 +214,7 @@ cdef class Solver:
         bv = _array(b, "b", (k.n_b,))
         cv = _array(c, "c", (k.n_c,))
         yv = _array(y0, "y0", (k.n_y,))
-        Y = _out_array(out, (self.n_out, k.n_y))
+        Y = out_array(out, (self.n_out, k.n_y))
         cdef const double[::1] b_v = bv, c_v = cv, y_v = yv
         cdef double[:, ::1] Y_v = Y
         cdef double dummy = 0.0
@@ -250,19 +243,9 @@ cdef class Solver:
         """
         cdef const fws_kernel *k = self.p.k
         cdef int n_y = k.n_y
-        if n_threads < 1:
-            raise ValueError(f"n_threads: must be >= 1, got {n_threads}")
-        bv = np.ascontiguousarray(b, dtype=np.float64)
-        if bv.ndim != 2 or bv.shape[1] != k.n_b:
-            raise ValueError(f"b: expected shape (N, {k.n_b}), got {bv.shape}")
+        bv, cv, yv, Y, status, counters = batch_arguments(b, c, y0, out, n_threads, n_b=k.n_b, n_c=k.n_c, n_y=n_y,
+                                                          n_out=self.n_out, n_counters=_N_COUNTERS)
         cdef Py_ssize_t N = bv.shape[0]
-        bv = _array(bv, "b", (N, k.n_b))
-        cv = _array(c, "c", (N, k.n_c))
-        yv = np.ascontiguousarray(y0, dtype=np.float64)
-        yv = _array(yv, "y0", (n_y,) if yv.ndim == 1 else (int(N), n_y))
-        Y = _out_array(out, (N, self.n_out, n_y))
-        status = np.zeros(N, dtype=np.intc)
-        counters = np.zeros((N, _N_COUNTERS), dtype=np.int64)
         if N == 0:
             return Y, status, "", counters
         cdef int nthreads = <int>min(n_threads, N, max(1, openmp.omp_get_num_procs()))
