@@ -62,7 +62,10 @@ res = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), method="ex
 ref = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), method="cvodes")
 err = abs(res.y - ref.y).max() / abs(res.y).max()
 assert err < 1e-6, err
-print(f"smoke-install: simulate from {fwsens.__file__}: exact vs cvodes {err:.1e}")
+rk = fwsens.simulate("bicycle_fws", speed_kmh=80, steer=StepSteer(), method="dop853")  # the wheel's own C integrator
+err_rk = abs(res.y - rk.y).max() / abs(res.y).max()
+assert err_rk < 1e-6, err_rk
+print(f"smoke-install: simulate from {fwsens.__file__}: exact vs cvodes {err:.1e}, vs dop853 {err_rk:.1e}")
 PY
 # cvodes runs with the bundled library: the one the process maps, also with the system's hidden (a private mount
 # namespace, where that can be had)
