@@ -23,7 +23,7 @@ from fwsens._resources import require_extra
 from fwsens._validation import Choice, Integer, Interval, check_keys, show
 from fwsens.model.core import Model, ParamsLike
 from fwsens.model.inputs import Maneuver, evaluate_table
-from fwsens.simulation.core import BatchResult, simulate, simulate_batch
+from fwsens.simulation.core import BatchResult, growth_rates, simulate, simulate_batch
 from fwsens.units import KMH
 
 SPREAD = Interval(0, 1)
@@ -146,14 +146,16 @@ UNSTABLE = ("fail", "exclude", "keep")
 
 
 def unstable_samples(model: Model, P: np.ndarray, speed_kmh: float) -> np.ndarray:
-    """Mask of the rows of ``P`` (vehicles, (N, n_b)) whose system matrix at rest has an eigenvalue with real
-    part >= 0 at ``speed_kmh`` (not asymptotically stable; for a nonlinear model: its linearisation at rest)."""
+    """Mask of the rows of ``P`` (vehicles, (N, n_b)) whose system matrix at rest has an eigenvalue with a positive
+    real part at ``speed_kmh`` (their states grow without bound: beyond the critical speed; for a nonlinear model:
+    its linearisation at rest). A neutral mode (an eigenvalue 0, returned as rounding: a coasting car's speed) is
+    not growth, by the rule of :class:`fwsens.UnstableRunWarning` (:func:`fwsens.simulation.core.growth_rates`)."""
 
     capsule, y, u = model.capsule(), np.zeros(model.n_y), np.zeros(len(model.inputs))
     c = np.array([speed_kmh * KMH])
     A = np.array([_core.call_kernel(capsule, "A", 0.0, y, b, c, u) for b in np.asarray(P, dtype=float)])
     A = A.reshape(len(P), model.n_z, model.n_z)
-    return np.linalg.eigvals(A).real.max(axis=1) >= 0
+    return growth_rates(A) > 0
 
 
 def _require_salib() -> None:

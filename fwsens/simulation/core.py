@@ -423,6 +423,26 @@ def output_times(t: Any, t_span: Any, t_eval: Any, n_out: Any) -> Any:
 MARGINAL_EIGENVALUE = 100
 
 
+def growth_rates(A: np.ndarray) -> np.ndarray:
+    """The largest real part of the eigenvalues of each system matrix of ``A`` (..., n, n) that is growth, 0 where
+    there is none: a neutral mode (the speed of a coasting car, a heading) has an eigenvalue 0, which the
+    eigensolver returns as + or - a rounding of A's size, within :data:`MARGINAL_EIGENVALUE` n eps ||A||_1.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fwsens.simulation.core import growth_rates
+    >>> growth_rates(np.array([[[0.0, 1.0], [0.0, -2.0]], [[0.5, 0.0], [0.0, -2.0]]])).tolist()
+    [0.0, 0.5]
+    """
+    A = np.asarray(A, dtype=float)
+    if A.shape[-1] == 0:
+        return np.zeros(A.shape[:-2])
+    grow = np.linalg.eigvals(A).real.max(axis=-1)
+    scale = np.maximum(np.abs(A).sum(axis=-2).max(axis=-1), 1e-300)  # ||A||_1
+    return np.where(grow > MARGINAL_EIGENVALUE * A.shape[-1] * np.finfo(float).eps * scale, grow, 0.0)
+
+
 def _warn_if_unstable(req: _Request) -> None:
     """An :class:`UnstableRunWarning` when the run starts from a state where the model is unstable (an eigenvalue
     of ``df/dz`` there with a positive real part; for a linear model: beyond its critical speed)."""
@@ -433,10 +453,8 @@ def _warn_if_unstable(req: _Request) -> None:
         return
     if not np.isfinite(A).all():  # (m = 1e-300: the integrator says where the right-hand side is not finite)
         return
-    grow = float(np.max(np.linalg.eigvals(A).real)) if A.size else -1.0
-    # a neutral mode (the speed of a coasting car, a heading) has an eigenvalue 0 that the eigensolver returns as
-    # +-(rounding of A's size): growth is a real part beyond that rounding
-    if grow > MARGINAL_EIGENVALUE * A.shape[0] * np.finfo(float).eps * max(float(np.linalg.norm(A, 1)), 1e-300):
+    grow = float(growth_rates(A))
+    if grow > 0:
         warnings.warn(f"{req.model.name} is unstable at {float(req.speeds_kmh[0]):g} km/h (an eigenvalue of df/dz "
                       f"with real part +{grow:.3g} 1/s): its states and sensitivities grow without bound, e^({grow:.3g}"
                       " t); beyond the critical speed the numbers describe no car that drives", UnstableRunWarning,

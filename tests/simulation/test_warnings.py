@@ -94,3 +94,23 @@ def test_a_neutral_mode_is_not_growth():
         core._warn_if_unstable(request([0.0, -2.0]))
     with pytest.warns(UnstableRunWarning, match=r"real part \+3.7e-0?6"):
         core._warn_if_unstable(request([1e-7, -2.0]))
+
+
+def test_one_growth_rule_for_the_warning_and_the_global_sensitivity_samples(model, nominal):
+    """growth_rates decides both: UnstableRunWarning and global_sensitivity.unstable_samples (which counted a
+    neutral mode, real part exactly 0 up to rounding, as unstable: a coasting car's every sample)."""
+    from fwsens.analysis.global_sensitivity import unstable_samples
+    from fwsens.simulation.core import growth_rates
+
+    theta = 0.3
+    R = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    stack = np.array([R @ np.diag(e) @ R.T * 37.0 for e in ([0.0, -2.0], [1e-7, -2.0], [-1.0, -2.0])])
+    rates = growth_rates(stack)
+    assert rates[0] == 0.0 and rates[2] == 0.0 and rates[1] == pytest.approx(3.7e-6, rel=1e-6)
+    # the study's car: stable at 60 and 120 km/h; an oversteering variant (Kr halved) is stable at 60, grows at 120
+    oversteer = nominal.copy()
+    oversteer[list(model.parameter_names).index("Kr")] *= 0.5
+    P = np.array([nominal, oversteer])
+    assert unstable_samples(model, P, 60.0).tolist() == [False, False]
+    A = np.array([model.A(b, speed_kmh=120.0) for b in P])
+    assert unstable_samples(model, P, 120.0).tolist() == (growth_rates(A) > 0).tolist() == [False, True]
