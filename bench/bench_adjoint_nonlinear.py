@@ -17,7 +17,7 @@ the ratio adjoint / value (target < 5 x) and forward / adjoint (> 1: the adjoint
 in p / n. With CasADi installed, the chains' gradient by CasADi's reverse mode through its CVODES beside fwsens's
 adjoint (the step held from t = 0). Not a test: numbers vary with the load.
 
-    OPENBLAS_NUM_THREADS=1 python bench/bench_adjoint_nonlinear.py [--masses 1 2 3 4 8] [--repeat 7]
+    OPENBLAS_NUM_THREADS=1 python bench/bench_adjoint_nonlinear.py [--masses 1 2 3 4 8] [--repeat 7] [--magic-formula]
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: BLAS threads inflate CPU time of tiny products
 
 import argparse  # noqa: E402
+import math  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -42,7 +43,7 @@ sys.path.insert(0, str(HERE))
 from bench_growth import CHAIN, casadi_chain  # noqa: E402
 
 import fwsens  # noqa: E402
-from fwsens.model.inputs import StepSteer  # noqa: E402
+from fwsens.model.inputs import RampSteer, StepSteer  # noqa: E402
 from fwsens.simulation.core import validate_run  # noqa: E402
 from fwsens.solvers import _rk  # noqa: E402
 
@@ -55,12 +56,13 @@ def load_line() -> str:
     return f"load average {one:.2f} {five:.2f} {fifteen:.2f} on {os.cpu_count()} CPUs"
 
 
-def measure(model: fwsens.Model, repeat: int) -> dict[str, float]:
-    pr = validate_run(model, None, SPEED, STEER, T_END, rtol=1e-8, atol=1e-10)
+def measure(model: fwsens.Model, repeat: int, steer: object = STEER, W: np.ndarray | None = None,
+            p: np.ndarray | None = None) -> dict[str, float]:
+    pr = validate_run(model, None, SPEED, steer, T_END, rtol=1e-8, atol=1e-10)
     ends = np.append(pr.breakpoints, T_END)
     n = model.n_z
-    args = (model.capsule(), pr.b, pr.c, pr.y0[:n], pr.input_times, pr.input_values, 0.0, ends, np.eye(n),
-            np.ones(n), [], np.empty((0, n)))
+    args = (model.capsule(), pr.b, pr.c, pr.y0[:n], pr.input_times, pr.input_values, 0.0, ends,
+            np.eye(n) if W is None else W, np.ones(n) if p is None else p, [], np.empty((0, n)))
     out: dict[str, float] = {"n": n, "p": model.n_b}
     grads = {}
     for mode in ("value", "adjoint", "forward"):
@@ -122,6 +124,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--masses", type=int, nargs="*", default=[1, 2, 3, 4, 8], help="chain sizes (masses)")
     ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--magic-formula", action="store_true",
+                    help="also the docs' single-track Magic Formula model (n 5, p 16; about 90 s to build): its 0.06 "
+                         "rad ramp at 0.1 rad/s, J the integral of r^2")
     args = ap.parse_args()
     print(f"fwsens {fwsens.__version__} from {Path(fwsens.__file__).parent}; {load_line()} (start)")
     models = [("bicycle_fws", fwsens.load_model("bicycle_fws")),
@@ -137,6 +142,13 @@ def main() -> None:
             models.append((f"chain, {k} mass{'es' if k > 1 else ''}", chains[k]))
             print(f"built chain{k} in {time.perf_counter() - t0:.1f} s")
         rows = [(name, measure(m, args.repeat)) for name, m in models]
+        if args.magic_formula:
+            t0 = time.perf_counter()
+            mf = fwsens.load_model(HERE.parent / "docs" / "guide" / "models" / "single_track_mf.py")
+            print(f"built the single-track Magic Formula model in {time.perf_counter() - t0:.1f} s")
+            ramp = RampSteer(rate_deg_s=math.degrees(0.1), ratio=1.0, max_steering_wheel_deg=math.degrees(0.06))
+            rows.append(("single-track MF", measure(mf, args.repeat, ramp, np.diag([0.0, 0.0, 1.0, 0.0, 0.0]),
+                                                    np.zeros(5))))
         casadi = {k: versus_casadi(chain, k, args.repeat) for k, chain in chains.items()}
     print(f"\n{'model':22s} {'n':>3s} {'p':>3s} {'p/n':>5s} {'value ms':>9s} {'adjoint ms':>11s} {'forward ms':>11s} "
           f"{'adj/value':>9s} {'fwd/adj':>8s} {'RHS v/a/f':>16s} {'adj KB':>7s} {'|diff|':>8s}")

@@ -312,11 +312,12 @@ class ModelGradient:
 
 
 #: ``gradient(method="auto")`` picks "adjoint" from this size n_z (1 + n_b) of the coupled system on: the forward
-#: pass costs about n_z^2 n_b a right-hand side, the adjoint's two about n_z^2 + n_z n_b. Measured
-#: (bench/bench_adjoint_nonlinear.py, CPU time forward / adjoint, two runs): 0.63-0.73 at n_y 26 (bicycle_nonlinear),
-#: 0.69-0.73 at 36 (a chain of 2 masses), 0.99 at 78 (3 masses), 1.09-1.13 at 136 (4 masses), 1.66-1.72 at 528
-#: (8 masses)
-ADJOINT_FROM_N_Y = 100
+#: pass costs about n_z^2 n_b a right-hand side, the adjoint's two about n_z^2 + n_z n_b, and expensive
+#: expressions favour the adjoint earlier. Measured (bench/bench_adjoint_nonlinear.py, CPU time forward / adjoint,
+#: two runs): 0.63-0.74 at n_y 26 (bicycle_nonlinear), 0.69-0.74 at 36 (a chain of 2 masses), 0.93-0.99 at 78
+#: (3 masses), 1.39-1.43 at 85 (the docs' single-track Magic Formula model, n 5, p 16), 1.09-1.13 at 136 (4 masses),
+#: 1.66-1.72 at 528 (8 masses)
+ADJOINT_FROM_N_Y = 80
 GRADIENT_METHODS = ("auto", "adjoint", "forward")
 
 
