@@ -38,7 +38,6 @@ from fwsens.model.inputs import Maneuver, evaluate_table
 from fwsens.simulation.core import validate_run
 from fwsens.solvers import _rk
 from fwsens.solvers.base import MAX_STEPS_LIMIT
-from fwsens.solvers.dop853 import Dop853Options
 
 # from_model is part of this module's API: build the system of a generated model here
 __all__ = ["AdjointResult", "LinearSystem", "ModelGradient", "Objective", "adjoint_gradient",
@@ -384,11 +383,10 @@ def gradient(model: Model | str, objective: Objective, params: object = None, *,
     t0, t1 = float(problem.t[0]), float(problem.t[-1])
     ref_t, ref_v = _reference(objective, n_z, states)
     ends = _segment_ends(problem.breakpoints, ref_t, t0, t1)
-    local = Dop853Options().local_safety
     try:
         J, grad, fwd, bwd = _rk.adjoint(m.capsule(), problem.b, problem.c, problem.y0[:n_z], problem.input_times,
-                                        problem.input_values, t0, ends, W, p, ref_t, ref_v, rtol=problem.rtol * local,
-                                        atol=problem.atol * local, mode=method,
+                                        problem.input_values, t0, ends, W, p, ref_t, ref_v, rtol=problem.local_rtol,
+                                        atol=problem.local_atol, mode=method,
                                         max_steps=problem.step_budget if budget is None else budget)
     except _rk.RKError as exc:
         raise SolverError(str(exc)) from exc

@@ -436,11 +436,16 @@ def growth_rates(A: np.ndarray) -> np.ndarray:
     [0.0, 0.5]
     """
     A = np.asarray(A, dtype=float)
-    if A.shape[-1] == 0:
-        return np.zeros(A.shape[:-2])
-    grow = np.linalg.eigvals(A).real.max(axis=-1)
-    scale = np.maximum(np.abs(A).sum(axis=-2).max(axis=-1), 1e-300)  # ||A||_1
-    return np.where(grow > MARGINAL_EIGENVALUE * A.shape[-1] * np.finfo(float).eps * scale, grow, 0.0)
+    out = np.zeros(A.shape[:-2])
+    # a matrix that is not finite (m = 1e-300) has no rate here: the integrator says where the model is not finite
+    finite = np.isfinite(A).all(axis=(-2, -1))
+    if A.shape[-1] == 0 or not finite.any():
+        return out
+    M = A[finite]
+    grow = np.linalg.eigvals(M).real.max(axis=-1)
+    scale = np.maximum(np.abs(M).sum(axis=-2).max(axis=-1), 1e-300)  # ||A||_1
+    out[finite] = np.where(grow > MARGINAL_EIGENVALUE * M.shape[-1] * np.finfo(float).eps * scale, grow, 0.0)
+    return out
 
 
 def _warn_if_unstable(req: _Request) -> None:
@@ -450,8 +455,6 @@ def _warn_if_unstable(req: _Request) -> None:
     try:
         A = req.model.A(p.b, V_mps=float(p.c[0]) if len(p.c) else None, z=p.y0[: req.model.n_z])
     except (TypeError, ValueError):  # a model whose speed is not its first fixed quantity: no check
-        return
-    if not np.isfinite(A).all():  # (m = 1e-300: the integrator says where the right-hand side is not finite)
         return
     grow = float(growth_rates(A))
     if grow > 0:
@@ -572,12 +575,12 @@ def threads_used(n_threads: int) -> int:
 
 
 def validate_run(model: Model | str, params: Any, speed_kmh: Any, steer: Any, t: Any, *, rtol: Any, atol: Any,
-                 method: str = "dop853", options: Mapping[str, Any] | None = None, stacklevel: int = 1) -> Problem:
+                 method: str = "dop853", stacklevel: int = 1) -> Problem:
     """One run validated as :func:`simulate` validates it (the same messages), as a solver's problem: for
     analyses that integrate it their own way (:func:`fwsens.analysis.adjoint.gradient`). ``stacklevel``: whose
     line a warning about the vehicle names, as :func:`warnings.warn`'s, counted from the caller of this one."""
     return _validate(model, params, speed_kmh, steer, t, n_out=2, z0=None, rtol=rtol, atol=atol, method=method,
-                     options=options or {}, variant="", batch=False, stacklevel=stacklevel + 3).problem
+                     options={}, variant="", batch=False, stacklevel=stacklevel + 3).problem
 
 
 def validate_batch(model: Model | str, params: Any, speeds_kmh: Any, steer: Any, t: Any, method: Any,

@@ -1,4 +1,4 @@
-"""The argument checks of the compiled solvers' batch paths (``_cvodes.Solver.solve_batch``,
+"""The argument checks and results of the compiled solvers' batch paths (``_cvodes.Solver.solve_batch``,
 ``_rk.Solver.solve_batch``): one set of rules and messages for both."""
 
 from __future__ import annotations
@@ -6,6 +6,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from fwsens.errors import BatchSolverError
 
 
 def out_array(out: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -46,3 +48,12 @@ def batch_arguments(b: Any, c: Any, y0: Any, out: Any, n_threads: int, *, n_b: i
             raise ValueError(f"{name}: must be finite")
     Y = out_array(out, (N, n_out, n_y))
     return bv, cv, yv, Y, np.zeros(N, dtype=np.intc), np.zeros((N, n_counters), dtype=np.int64)
+
+
+def batch_result(name: str, y: np.ndarray, status: np.ndarray, message: str, counts: np.ndarray,
+                 counter_names: tuple[str, ...], first_row: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``(y, counters by name)`` of a solved batch, or the BatchSolverError of its failed rows (``first_row + i``)."""
+    bad = np.flatnonzero(status != 0)
+    if len(bad):
+        raise BatchSolverError.of(name, first_row + bad, len(status), message)
+    return y, dict(zip(counter_names, counts.T))

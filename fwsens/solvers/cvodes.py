@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fwsens._validation import Choice, Integer, Interval
-from fwsens.errors import BatchSolverError, SolverError
+from fwsens.errors import SolverError
+from fwsens.solvers._batch import batch_result
 from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, option
 
 if TYPE_CHECKING:
@@ -174,10 +175,7 @@ def run_batch(problem: Problem, b: np.ndarray, c: np.ndarray, *, mode: str = "co
     opts = _options(problem, mode)
     y, status, message, counts = _solver(problem, mode, opts).solve_batch(b, c, problem.y0, out=out,
                                                                           n_threads=n_threads)
-    bad = np.flatnonzero(status != 0)
-    if len(bad):
-        raise BatchSolverError.of(name, first_row + bad, len(status), message)
-    return y, dict(zip(_cvodes.BATCH_COUNTERS, counts.T))
+    return batch_result(name, y, status, message, counts, _cvodes.BATCH_COUNTERS, first_row)
 
 
 def batch(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray | None = None,

@@ -24,8 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from fwsens._validation import Interval
-from fwsens.errors import BatchSolverError, SolverError
+from fwsens.errors import SolverError
 from fwsens.solvers import _rk
+from fwsens.solvers._batch import batch_result
 from fwsens.solvers.base import Backend, IntegratorOptions, Problem, Solution, option
 
 NAME = "dop853"
@@ -80,10 +81,7 @@ def run_batch(problem: Problem, b: np.ndarray, c: np.ndarray, *, out: np.ndarray
     other row's solution, the failed rows NaN.
     """
     y, status, message, counts = solver(problem).solve_batch(b, c, problem.y0, out=out, n_threads=n_threads)
-    bad = np.flatnonzero(status != 0)
-    if len(bad):
-        raise BatchSolverError.of(NAME, first_row + bad, len(status), message)
-    return y, dict(zip(_rk.BATCH_COUNTERS, counts.T))
+    return batch_result(NAME, y, status, message, counts, _rk.BATCH_COUNTERS, first_row)
 
 
 def batch(problem: Problem, b: np.ndarray, c: np.ndarray, out: np.ndarray | None = None,

@@ -107,6 +107,8 @@ def test_one_growth_rule_for_the_warning_and_the_global_sensitivity_samples(mode
     stack = np.array([R @ np.diag(e) @ R.T * 37.0 for e in ([0.0, -2.0], [1e-7, -2.0], [-1.0, -2.0])])
     rates = growth_rates(stack)
     assert rates[0] == 0.0 and rates[2] == 0.0 and rates[1] == pytest.approx(3.7e-6, rel=1e-6)
+    # a matrix that is not finite has no rate (its run fails in the integrator, which says where), beside others
+    assert growth_rates(np.array([stack[1], np.full((2, 2), np.nan)])).tolist() == [rates[1], 0.0]
     # the study's car: stable at 60 and 120 km/h; an oversteering variant (Kr halved) is stable at 60, grows at 120
     oversteer = nominal.copy()
     oversteer[list(model.parameter_names).index("Kr")] *= 0.5
