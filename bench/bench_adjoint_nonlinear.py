@@ -40,7 +40,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
-from bench_growth import CHAIN, casadi_chain  # noqa: E402
+from bench_growth import casadi_chain  # noqa: E402
+from chain_model import CHAIN  # noqa: E402
 
 import fwsens  # noqa: E402
 from fwsens.model.inputs import RampSteer, StepSteer  # noqa: E402

@@ -1,23 +1,29 @@
-"""What the pipeline costs as a model grows: states n, design variables p (issue 28, item 2, a first part).
+"""What the pipeline costs as a model grows: states n, design variables p (issue 28, items 2 and 4).
 
 A family of model files written as a user would (the public ``fwsens.codegen.spec`` API): the docs' bicycle with
 tyre relaxation (n = 4, p = 8) and yaw-roll model, then a synthetic chain of masses with nonlinear (tanh) springs
-and dampers, 4 design variables per mass (mass, stiffness, damping, the spring's saturation), driven by the
-steering input at its first mass: n = 2 per mass, p = 4 per mass, up to the size asked. For each, in this process:
+and dampers (``chain_model.py``), 4 design variables per mass (mass, stiffness, damping, the spring's saturation),
+driven by the steering input at its first mass: n = 2 per mass, p = 4 per mass, up to the size asked (50 masses:
+n = 100, p = 200, a coupled system of 20,100 components). For each, in this process:
 
-- derive: ``codegen.derive.derive`` (df/dz, df/db, the coupled system and its Jacobian, symbolically);
+- derive: ``codegen.derive.derive`` (df/dz, df/db and the blocks the kernels are made of, symbolically);
 - render: the kernels' C with common-subexpression elimination (``codegen.render.render_model``), and its lines;
 - compile: the C compiler on the generated kernel (what ``fwsens build`` runs);
 - rhs: the coupled right-hand side (state + all n p sensitivities) at one point, in C (1000 points per call);
 - solve: one cvodes solve with forward sensitivities for every design variable (step steer, 0-3 s, 31 outputs),
-  its steps and the solution's bytes (n (1 + p) per output time);
+  its steps, and ``dop853``'s solve of the same;
+- adjoint: the gradient of one scalar objective (J = int z^T z dt + sum z(3)) by ``fwsens.adjoint.gradient``'s
+  adjoint method;
+- memory: the peak resident memory one cvodes solve adds, measured in a child process of its own (the solution
+  of n (1 + p) doubles per output time included), against n (1 + p);
 
 then the growth exponent of each (the slope of log cost over log n p, from the two largest sizes). Wall and CPU
 time; sizes beyond ``--max-seconds`` of build are not attempted. With CasADi installed, the same chains in CasADi
 (its SX Jacobians, its CVODES with forward sensitivities) side by side, with both errors against a tight reference.
-The adjoint gradient of these chains: bench_adjoint_nonlinear.py. Not a test.
+``--figure memory.png`` draws the memory against n (1 + p) (matplotlib). The adjoint's cost against the forward
+gradient: bench_adjoint_nonlinear.py. Not a test.
 
-    OPENBLAS_NUM_THREADS=1 python bench/bench_growth.py [--masses 1 2 4 8 16] [--max-seconds 300]
+    OPENBLAS_NUM_THREADS=1 python bench/bench_growth.py [--masses 1 2 4 8 16 32 50] [--max-seconds 300]
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ import importlib
 import math
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import textwrap
 import time
@@ -36,56 +44,16 @@ from typing import Any
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: BLAS threads inflate CPU time of tiny products
 
 import numpy as np  # noqa: E402
+from chain_model import CHAIN  # noqa: E402
 
 import fwsens  # noqa: E402
 from fwsens import _core  # noqa: E402
+from fwsens.analysis import adjoint  # noqa: E402
 from fwsens.model import build  # noqa: E402
 from fwsens.model.inputs import StepSteer  # noqa: E402
 
 RTOL, ATOL = 1e-8, 1e-10  # fwsens.simulate's defaults, given to both fwsens and CasADi
 
-CHAIN = '''
-"""A chain of {k} masses with tanh springs and linear dampers, the steering input forcing the first."""
-
-import sympy as sp
-from fwsens.codegen.spec import ModelSpec, Quantity
-
-K = {k}
-
-
-def build() -> ModelSpec:
-    V, delta = sp.symbols("V delta_f", real=True)
-    x = sp.symbols(f"x0:{{K}}", real=True)
-    v = sp.symbols(f"v0:{{K}}", real=True)
-    m = sp.symbols(f"m0:{{K}}", positive=True)
-    k = sp.symbols(f"k0:{{K}}", positive=True)
-    c = sp.symbols(f"c0:{{K}}", positive=True)
-    a = sp.symbols(f"a0:{{K}}", positive=True)
-
-    def spring(i, stretch):  # force of link i: k tanh(a s) / a, linear (k s) for small stretches
-        return k[i] * sp.tanh(a[i] * stretch) / a[i]
-
-    rhs_x, rhs_v = [], []
-    for i in range(K):
-        left = spring(i, x[i] - (x[i - 1] if i else 0)) + c[i] * (v[i] - (v[i - 1] if i else 0))
-        right = spring(i + 1, x[i + 1] - x[i]) + c[i + 1] * (v[i + 1] - v[i]) if i + 1 < K else 0
-        drive = 1000 * V * delta if i == 0 else 0
-        rhs_x.append(v[i])
-        rhs_v.append((right - left + drive) / m[i])
-    pos = {{"lower": 0.0}}
-    return ModelSpec(
-        name="chain{k}", title="A chain of {k} masses", description="Synthetic: pipeline growth.",
-        states=tuple(Quantity(s, str(s), "m", "position") for s in x)
-        + tuple(Quantity(s, str(s), "m/s", "velocity") for s in v),
-        design_variables=tuple(Quantity(s, str(s), "kg", "mass", 100.0 + i, **pos) for i, s in enumerate(m))
-        + tuple(Quantity(s, str(s), "N/m", "stiffness", 1.0e4 * (1 + 0.1 * i), **pos) for i, s in enumerate(k))
-        + tuple(Quantity(s, str(s), "N s/m", "damping", 300.0, **pos) for s in c)
-        + tuple(Quantity(s, str(s), "1/m", "saturation", 5.0, **pos) for s in a),
-        inputs=(Quantity(delta, "delta_f", "rad", "steering input"),),
-        fixed=(Quantity(V, "V", "m/s", "forward speed", 20.0, lower=0.0, upper=150.0),),
-        rhs=tuple(rhs_x) + tuple(rhs_v),
-    )
-'''
 
 
 def timed(fn):
@@ -120,13 +88,44 @@ def measure(path: Path, workdir: Path) -> dict[str, float]:
     res, t_solve, c_solve = timed(lambda: fwsens.simulate(model, None, speed_kmh=72, steer=StepSteer(),
                                                           t=np.linspace(0.0, 3.0, 31), method="cvodes",
                                                           rtol=RTOL, atol=ATOL))
+    rk, t_rk, c_rk = timed(lambda: fwsens.simulate(model, None, speed_kmh=72, steer=StepSteer(),
+                                                   t=np.linspace(0.0, 3.0, 31), method="dop853", rtol=RTOL, atol=ATOL))
+    objective = adjoint.Objective(W=np.eye(model.n_z), p=np.ones(model.n_z))
+    _, t_adj, c_adj = timed(lambda: adjoint.gradient(model, objective, speed_kmh=72, steer=StepSteer(), t=3.0,
+                                                     method="adjoint", rtol=RTOL, atol=ATOL))
     out = {"n": model.n_z, "p": model.n_b, "n_y": model.n_y, "derive": t_derive, "derive_cpu": c_derive,
-            "render": t_render, "render_cpu": c_render, "c_lines": lines, "compile": t_cc, "compile_cpu": c_cc,
-            "rhs_us": 1e6 * statistics.median(ts), "solve": t_solve, "solve_cpu": c_solve,
-            "steps": res.stats["steps"], "solution_mb": res.coupled.nbytes / 2 ** 20}
+           "render": t_render, "render_cpu": c_render, "c_lines": lines, "compile": t_cc, "compile_cpu": c_cc,
+           "rhs_us": 1e6 * statistics.median(ts), "solve": t_solve, "solve_cpu": c_solve,
+           "steps": res.stats["steps"], "dop853": t_rk, "dop853_cpu": c_rk, "dop853_steps": rk.stats["steps"],
+           "adjoint": t_adj, "adjoint_cpu": c_adj, "solution_mb": res.coupled.nbytes / 2 ** 20,
+           "solve_mb": solve_memory(path)}
     if path.stem.startswith("chain"):
         out.update(versus_casadi(model, int(path.stem[5:]), res))
     return out
+
+
+MEMORY_CHILD = """
+import resource, sys
+import numpy as np
+import fwsens
+from fwsens.model.inputs import StepSteer
+model = fwsens.load_model(sys.argv[1])  # the cache's build (FWSENS_CACHE is inherited)
+kw = dict(speed_kmh=72, steer=StepSteer(), t=np.linspace(0.0, 3.0, 31), method="cvodes", rtol=1e-8, atol=1e-10)
+fwsens.simulate(model, None, **{**kw, "t": np.linspace(0.0, 0.01, 2)})  # everything imported and allocated once
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+fwsens.simulate(model, None, **kw)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before)
+"""
+
+
+def solve_memory(path: Path) -> float:
+    """MiB of peak resident memory one cvodes solve adds (its work and the solution), in a child process.
+
+    The child's peak before the solve is taken after a short solve of the same model, so imports, the model's
+    load and what a first call allocates are not counted; ru_maxrss counts KiB on Linux."""
+    out = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(path)], capture_output=True, text=True,
+                         check=True, env=os.environ | {"OPENBLAS_NUM_THREADS": "1"})
+    return int(out.stdout.split()[-1]) / 1024
 
 
 def casadi_chain(k: int) -> tuple[Any, Any, Any]:
@@ -189,7 +188,8 @@ def exponent(rows: list[dict[str, float]], key: str) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--masses", type=int, nargs="+", default=[1, 2, 4, 8, 16])
+    ap.add_argument("--masses", type=int, nargs="+", default=[1, 2, 4, 8, 16, 32, 50])
+    ap.add_argument("--figure", type=Path, help="draw the solve's memory against n (1 + p) into this image")
     ap.add_argument("--max-seconds", type=float, default=300.0, help="stop growing after a build this long")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
@@ -204,7 +204,8 @@ def main() -> None:
             paths.append(p)
         rows = []
         header = (f"{'model':>18} {'n':>4} {'p':>4} {'derive s':>9} {'render s':>9} {'C lines':>9} {'cc s':>7} "
-                  f"{'rhs us':>8} {'solve s':>8} {'steps':>6} {'sol MB':>7}")
+                  f"{'rhs us':>8} {'solve s':>8} {'steps':>6} {'dop853 s':>9} {'adjoint s':>10} {'sol MiB':>8} "
+                  f"{'solve MiB':>10}")
         print(header)
         for path in paths:
             if not path.exists():
@@ -214,7 +215,8 @@ def main() -> None:
                 rows.append(r)
             print(f"{path.stem:>18} {r['n']:>4} {r['p']:>4} {r['derive']:>9.2f} {r['render']:>9.2f} "
                   f"{r['c_lines']:>9} {r['compile']:>7.2f} {r['rhs_us']:>8.2f} {r['solve']:>8.3f} "
-                  f"{r['steps']:>6} {r['solution_mb']:>7.3f}", flush=True)
+                  f"{r['steps']:>6} {r['dop853']:>9.3f} {r['adjoint']:>10.4f} {r['solution_mb']:>8.3f} "
+                  f"{r['solve_mb']:>10.2f}", flush=True)
             if r["derive"] + r["render"] + r["compile"] > args.max_seconds:
                 print(f"(stopping: that build took more than {args.max_seconds:g} s)")
                 break
@@ -227,8 +229,38 @@ def main() -> None:
                 print(f"{path.stem:>18} {r['ca_jac']:>9.3f} {r['ca_setup']:>8.3f} {r['ca_solve']:>8.3f} "
                       f"{r['solve']:>9.3f} {r['err_fwsens']:>11.1e} {r['err_casadi']:>11.1e}")
         print("growth exponents in n p between the two largest chains (cost ~ (n p)^e):")
-        for key in ("derive", "render", "c_lines", "compile", "rhs_us", "solve"):
+        for key in ("derive", "render", "c_lines", "compile", "rhs_us", "solve", "dop853", "adjoint", "solve_mb"):
             print(f"  {key:>8}: {exponent(rows, key):.2f}")
+        if rows:
+            per = [r["solve_mb"] * 2 ** 20 / (r["n_y"] * 8) for r in rows]
+            print("solve memory per coupled component, in doubles: "
+                  + ", ".join(f"{r['n_y']}: {x:.0f}" for r, x in zip(rows, per)))
+        if args.figure and rows:
+            figure(rows, args.figure)
+            print(f"figure: {args.figure}")
+
+
+def figure(rows: list[dict[str, float]], path: Path) -> None:
+    """The solve's peak memory against n (1 + p), log-log, with the line of O(n p) through the largest."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.array([r["n_y"] for r in rows], float)
+    y = np.array([r["solve_mb"] for r in rows], float)
+    sol = np.array([r["solution_mb"] for r in rows], float)
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    ax.loglog(x, y, "o-", label="one cvodes solve: peak memory added")
+    ax.loglog(x, sol, "s--", label="its solution (31 outputs x n (1 + p) doubles)")
+    ax.loglog(x, y[-1] * x / x[-1], ":", color="grey", label="O(n (1 + p))")
+    ax.set_xlabel("coupled components n (1 + p)")
+    ax.set_ylabel("MiB")
+    ax.set_title("Memory of a forward-sensitivity solve, chains of masses")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

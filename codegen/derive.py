@@ -21,6 +21,7 @@ import random
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import sympy as sp
 from sympy.core.basic import Basic
@@ -56,8 +57,6 @@ class Derivation:
     f_b_used: sp.Matrix
     y: tuple[sp.Symbol, ...]
     y_names: tuple[str, ...]
-    coupled: sp.Matrix
-    coupled_jac: sp.Matrix
     linear: bool
     coupled_linear: bool
     replaces: tuple[str, ...] = ()  # which of "f_z", "f_b" the variant overrides in the sensitivity equations
@@ -72,6 +71,20 @@ class Derivation:
     @property
     def n_y(self) -> int:
         return len(self.y)
+
+    @cached_property
+    def coupled(self) -> sp.Matrix:
+        """The coupled right-hand side ``[f; vec(f_z S + f_b)]``, expanded (n_y entries).
+
+        Built on first use: the kernels are rendered from blocks (``codegen.kernel_table``), so a large model's
+        build never expands it; tests, the linearity check of a linear model and ``d rhs/du`` read it."""
+        return coupled_rhs(self.f, self.f_z_used, self.f_b_used, self.S)
+
+    @cached_property
+    def coupled_jac(self) -> sp.Matrix:
+        """The Jacobian of :attr:`coupled` by y, expanded (n_y^2 entries; built on first use, for tests)."""
+        return _coupled_jacobian(self.A, self.f_z_used, self.f_b_used, self.S, self.z,
+                                 self.diff if self.diff is not None else SharedDiff())
 
 
 class SharedDiff:
@@ -161,6 +174,12 @@ def _numerically_nonzero(e: sp.Expr, rng: random.Random) -> bool:
         if abs(v) > 1e-12:
             return True
     return False
+
+
+def coupled_rhs(f: sp.Matrix, fz: sp.Matrix, fb: sp.Matrix, S: sp.Matrix) -> sp.Matrix:
+    """``[f; vec(fz S + fb)]``, row-major over (state, design variable)."""
+    dS = fz * S + fb
+    return sp.Matrix(list(f) + [dS[i, j] for i in range(S.rows) for j in range(S.cols)])
 
 
 def _coupled_jacobian(A: sp.Matrix, fz: sp.Matrix, fb: sp.Matrix, S: sp.Matrix, z: tuple[sp.Symbol, ...],
@@ -256,13 +275,10 @@ def derive(
         len(b),
         lambda i, j: sp.Symbol(sensitivity_name(names_z[i], names_b[j]), real=True),
     )
-    dS = fz_used * S + fb_used
     y = z + tuple(S[i, j] for i in range(len(z)) for j in range(len(b)))
     y_names = tuple(names_z) + tuple(
         sensitivity_name(names_z[i], names_b[j]) for i in range(len(z)) for j in range(len(b))
     )
-    coupled = sp.Matrix(list(f) + [dS[i, j] for i in range(len(z)) for j in range(len(b))])
-    coupled_jac = _coupled_jacobian(A, fz_used, fb_used, S, z, diff)
     g = sp.Matrix([sp.sympify(o.expr) for o in spec.outputs]) if spec.outputs else sp.zeros(0, 1)
     g_z = diff.jacobian(g, z) if spec.outputs else sp.zeros(0, len(z))
     g_b = diff.jacobian(g, b) if spec.outputs else sp.zeros(0, len(b))
@@ -283,12 +299,10 @@ def derive(
         f_b_used=fb_used,
         y=y,
         y_names=y_names,
-        coupled=coupled,
-        coupled_jac=coupled_jac,
         linear=linear,
         # the coupled system holds f itself: not linear in (y, u) unless f is in (z, u); its own check (second
         # derivatives of n (1 + p) entries) is what a large nonlinear model's derivation would spend most on
-        coupled_linear=linear and is_linear(coupled, list(y) + list(u), diff),
+        coupled_linear=linear and is_linear(coupled_rhs(f, fz_used, fb_used, S), list(y) + list(u), diff),
         replaces=tuple(name for name, override in (("f_z", f_z), ("f_b", f_b)) if override is not None),
         diff=diff,
         g=g,

@@ -16,6 +16,7 @@ row-major.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -71,17 +72,161 @@ def _f_b_used_by(d: Derivation, wrt: tuple[sp.Symbol, ...]) -> list[sp.Expr]:
 
 
 @dataclass(frozen=True)
+class Blocks:
+    """A kernel function as its small symbolic blocks and C loops over the design variables (issue 28, item 4).
+
+    A sensitivity function's expanded entries hold a product with S for every (row, design variable): their
+    derivation, CSE and C grow as (non-zeros of df/dz) x n_b, and the coupled Jacobian's as n_y^2 entries.
+    As blocks, only the distinct coefficients are symbolic (df/dz, its derivatives, df/db, ...: what the
+    expanded entries are made of) and the products with S are a loop over the design variables in C:
+
+    * ``values``: C locals ``(name, expression)``, structural zeros dropped;
+    * ``direct``: ``out[k] = expression`` (the entries that are no product with S);
+    * ``body``: C statements after them, reading the values, ``y`` and ``out`` (``out`` zero-filled first).
+
+    The same numbers as the expanded entries (``exprs``), summed in another order: tests/model compare the
+    compiled kernels with the lambdified expanded entries.
+    """
+
+    values: tuple[tuple[str, sp.Expr], ...]
+    direct: tuple[tuple[int, sp.Expr], ...]
+    body: tuple[str, ...]
+
+
+#: one line of a loop over the design variables j: ``out[base + j stride] += sum_m coef_m S[m, j]`` (products) or
+#: ``out[base + j stride] = value`` (copies)
+_Line = tuple[int, int, list[tuple[int, sp.Expr]]]
+_Copy = tuple[int, int, sp.Expr]
+
+
+def _times_j(stride: int) -> str:
+    return "j" if stride == 1 else f"j * {stride}"
+
+
+def _loop_blocks(d: Derivation, direct: list[tuple[int, sp.Expr]], products: list[_Line],
+                 copies: list[_Copy] | None = None) -> Blocks:
+    """Blocks of a function whose entries are ``direct`` plus, per design variable, products with S and copies."""
+    nz, nb = len(d.z), len(d.b)
+    values: list[tuple[str, sp.Expr]] = []
+    lines: list[str] = []
+    for base, stride, coefs in products:
+        terms = []
+        for m, e in coefs:
+            name = f"p{len(values)}"
+            values.append((name, e))
+            terms.append(f"{name} * S[{m * nb}]")
+        lines.append(f"out[{base} + {_times_j(stride)}] += {' + '.join(terms)};")
+    for base, stride, e in copies or []:
+        name = f"a{len(values)}"
+        values.append((name, e))
+        lines.append(f"out[{base} + {_times_j(stride)}] = {name};")
+    body: tuple[str, ...] = ()
+    if nb and lines:
+        body = (f"for (size_t j = 0; j < {nb}; ++j) {{",
+                *([f"    const double *S = y + {nz} + j; /* S[m * {nb}] = d z_m / d b_j */"] if products else []),
+                *("    " + line for line in lines), "}")
+    return Blocks(tuple(values), tuple((k, e) for k, e in direct if e != 0), body)
+
+
+def _by(d: Derivation, e: sp.Expr, wrt: tuple[sp.Symbol, ...]) -> list[tuple[int, sp.Expr]]:
+    """The nonzero ``(w, d e / d wrt[w])``, differentiating only by the variables ``e`` holds."""
+    diff = _diff(d)
+    held = diff.free_symbols(e)
+    out = []
+    for w, x in enumerate(wrt):
+        if x in held and (de := diff(e, x)) != 0:
+            out.append((w, de))
+    return out
+
+
+def _derivative_lines(d: Derivation, M: sp.Matrix, wrt: tuple[sp.Symbol, ...], base: Callable[[int, int], int],
+                      stride: int) -> list[_Line]:
+    """The lines ``out[base(r, w) + j stride] += sum_m (d M[r, m] / d wrt[w]) S[m, j]``, over the nonzero terms."""
+    lines = []
+    for r in range(M.rows):
+        terms: dict[int, list[tuple[int, sp.Expr]]] = {}
+        for m in range(M.cols):
+            if M[r, m] != 0:
+                for w, de in _by(d, M[r, m], wrt):
+                    terms.setdefault(w, []).append((m, de))
+        lines += [(base(r, w), stride, terms[w]) for w in sorted(terms)]
+    return lines
+
+
+def _f_b_derivatives(d: Derivation, wrt: tuple[sp.Symbol, ...], row: int) -> list[tuple[int, sp.Expr]]:
+    """``(k, d f_b[i, j] / d wrt[w])`` at the sensitivity equations' row (i, j), column w, of a row-major matrix
+    with rows of ``row`` entries: the entries of ``d rhs / d wrt`` that are no product with S."""
+    nz, nb, fb = len(d.z), len(d.b), d.f_b_used
+    return [((nz + i * nb + j) * row + w, de)
+            for i in range(nz) for j in range(nb) if fb[i, j] != 0 for w, de in _by(d, fb[i, j], wrt)]
+
+
+def _rhs_blocks(d: Derivation) -> Blocks:
+    """``[f; vec(f_z S + f_b)]``: f and f_b direct, f_z S as the loop."""
+    nz, nb, fz = len(d.z), len(d.b), d.f_z_used
+    direct = [(i, d.f[i]) for i in range(nz)]
+    direct += [(nz + i * nb + j, d.f_b_used[i, j]) for i in range(nz) for j in range(nb)]
+    products = [(nz + i * nb, 1, coefs) for i in range(nz)
+                if (coefs := [(m, fz[i, m]) for m in range(nz) if fz[i, m] != 0])]
+    return _loop_blocks(d, direct, products)
+
+
+def _jac_blocks(d: Derivation) -> Blocks:
+    """The coupled Jacobian (``codegen.derive._coupled_jacobian``'s structure): A and d f_b/dz direct; per j, the z
+    columns of the sensitivity rows ``sum_m (d f_z[i, m]/dz_k) S[m, j]`` and their S columns ``f_z[i, k]``."""
+    nz, nb, ny, fz = len(d.z), len(d.b), d.n_y, d.f_z_used
+    direct = [(i * ny + k, d.A[i, k]) for i in range(nz) for k in range(nz)]
+    direct += _f_b_derivatives(d, d.z, ny)
+    products = _derivative_lines(d, fz, d.z, lambda i, k: (nz + i * nb) * ny + k, ny)
+    copies = [((nz + i * nb) * ny + nz + k * nb, ny + 1, fz[i, k])
+              for i in range(nz) for k in range(nz) if fz[i, k] != 0]
+    return _loop_blocks(d, direct, products, copies)
+
+
+def _rhs_u_blocks(d: Derivation) -> Blocks:
+    """``d rhs/du``: B and d f_b/du direct, ``sum_m (d f_z[i, m]/du_w) S[m, j]`` per j."""
+    nz, nb, nu = len(d.z), len(d.b), len(d.u)
+    direct = [(i * nu + w, d.B[i, w]) for i in range(nz) for w in range(nu)]
+    direct += _f_b_derivatives(d, d.u, nu)
+    return _loop_blocks(d, direct, _derivative_lines(d, d.f_z_used, d.u, lambda i, w: (nz + i * nb) * nu + w, nu))
+
+
+def _out_sens_blocks(d: Derivation, wrt: tuple[sp.Symbol, ...], s_columns: bool) -> Blocks:
+    """``d vec(g_z S + g_b)/d wrt`` (n_o, n_b, len(wrt)), wrt the states z (then the S columns: g_z) or inputs."""
+    nz, nb, no = len(d.z), len(d.b), len(d.g)
+    n_x = d.n_y if s_columns else len(wrt)  # the last axis: y (z then S) or u
+    direct = [(i * nb * n_x + j * n_x + w, de)
+              for i in range(no) for j in range(nb) if d.g_b[i, j] != 0 for w, de in _by(d, d.g_b[i, j], wrt)]
+    products = _derivative_lines(d, d.g_z, wrt, lambda i, w: i * nb * n_x + w, n_x)
+    copies = ([(i * nb * n_x + nz + q * nb, n_x + 1, d.g_z[i, q]) for i in range(no) for q in range(nz)
+               if d.g_z[i, q] != 0] if s_columns else [])
+    return _loop_blocks(d, direct, products, copies)
+
+
+@dataclass(frozen=True)
 class KernelFunction:
     name: str
     shape: tuple[str, ...]
     reads: str  # "n_y" or "n_z": the part of y the function reads
     doc: str
-    exprs: Exprs
+    exprs: Exprs  # the entries, expanded (what the blocks compute; tests compare the compiled kernel with them)
     linear_only: bool = False  # generated for linear coupled systems only (NULL otherwise)
+    blocks: Callable[[Derivation], Blocks] | None = None  # how it is rendered, if not entry by entry
 
     @property
     def enum(self) -> str:
         return "FWS_FN_" + self.name.upper()
+
+    def rendered(self, d: Derivation) -> Blocks:
+        """What the C function computes for ``d``: its blocks, or its nonzero entries as direct outputs."""
+        if self.blocks is not None:
+            return self.blocks(d)
+        return Blocks((), tuple((k, e) for k, e in enumerate(self.exprs(d)) if e != 0), ())
+
+    def size(self, d: Derivation) -> int:
+        """The number of entries for derivation ``d``."""
+        dims = {"n_y": d.n_y, "n_z": len(d.z), "n_b": len(d.b), "n_u": len(d.u), "n_c": len(d.c), "n_o": len(d.g)}
+        return math.prod(dims[s] for s in self.shape)
 
     def c_size(self) -> str:
         return " * ".join(f"k->{s}" for s in self.shape)
@@ -93,9 +238,9 @@ class KernelFunction:
 
 KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
     KernelFunction("rhs", ("n_y",), "n_y", "coupled right-hand side [z'; vec(S')], S = dz/db",
-                   lambda d: list(d.coupled)),
+                   lambda d: list(d.coupled), blocks=_rhs_blocks),
     KernelFunction("jac", ("n_y", "n_y"), "n_y", "Jacobian of rhs with respect to y",
-                   lambda d: _rowmajor(d.coupled_jac)),
+                   lambda d: _rowmajor(d.coupled_jac), blocks=_jac_blocks),
     KernelFunction("f", ("n_z",), "n_z", "state right-hand side f(z, b, u; c)", lambda d: list(d.f)),
     KernelFunction("A", ("n_z", "n_z"), "n_z", "system matrix df/dz", lambda d: _rowmajor(d.A)),
     KernelFunction("B", ("n_z", "n_u"), "n_z", "input matrix df/du", lambda d: _rowmajor(d.B)),
@@ -112,7 +257,8 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
     KernelFunction("rhs_u", ("n_y", "n_u"), "n_y",
                    "input matrix d rhs/du of the coupled system (at an equilibrium with its sensitivities: the "
                    "total dB/db of a nonlinear model's linearisation, fwsens.analysis.linear.linearised)",
-                   lambda d: _rowmajor(_diff(d).jacobian(d.coupled, d.u)) if d.u else []),
+                   lambda d: _rowmajor(_diff(d).jacobian(d.coupled, d.u)) if d.u else [],
+                   blocks=lambda d: _rhs_u_blocks(d) if d.u else Blocks((), (), ())),
     KernelFunction("out", ("n_o",), "n_z", "the model's outputs g(z, b, u; c) (slip angles, lateral acceleration)",
                    lambda d: list(d.g)),
     KernelFunction("out_z", ("n_o", "n_z"), "n_z", "dg/dz: with S, the outputs' sensitivities g_z S + g_b",
@@ -124,8 +270,10 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
     KernelFunction("out_sens_y", ("n_o", "n_b", "n_y"), "n_y",
                    "d vec(g_z S + g_b)/dy: the outputs' sensitivities differentiated by the coupled state "
                    "(the FMU's directional derivatives, fwsens.export)",
-                   lambda d: _outputs_sens_by(d, d.y)),
+                   lambda d: _outputs_sens_by(d, d.y),
+                   blocks=lambda d: _out_sens_blocks(d, d.z, True) if len(d.g) else Blocks((), (), ())),
     KernelFunction("out_sens_u", ("n_o", "n_b", "n_u"), "n_y",
                    "d vec(g_z S + g_b)/du: the outputs' sensitivities differentiated by the inputs",
-                   lambda d: _outputs_sens_by(d, d.u)),
+                   lambda d: _outputs_sens_by(d, d.u),
+                   blocks=lambda d: _out_sens_blocks(d, d.u, False) if d.u and len(d.g) else Blocks((), (), ())),
 )

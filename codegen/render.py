@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import jinja2
@@ -24,7 +23,7 @@ from sympy.printing.latex import LatexPrinter
 from . import GENERATOR_VERSION, KERNEL_ABI
 from .derive import Derivation, cse
 from .hashing import CODEGEN, TEMPLATES, generator_sha256, source_sha256
-from .kernel_table import KERNEL_FUNCTIONS
+from .kernel_table import KERNEL_FUNCTIONS, Blocks
 from .spec import ModelSpec, Output
 
 #: The shared seam, rendered from the kernel table: (template, path relative to the repository root).
@@ -77,11 +76,17 @@ class _SharedLatexPrinter(LatexPrinter):
         return got
 
 
-@dataclass(frozen=True)
 class _Arrays:
     """Where each symbol lives in the C signature (y, b, c, u) and its local name."""
 
-    d: Derivation
+    def __init__(self, d: Derivation) -> None:
+        self.d = d
+        by_symbol = {q.symbol: q.name for q in d.spec.all_quantities()}
+        prefix = {x: p for p, xs in (("z_", d.z), ("b_", d.b), ("u_", d.u), ("c_", d.c)) for x in xs}
+        # sensitivity states are named like dbeta_dm already
+        self._names = {s: prefix[s] + by_symbol[s] if s in by_symbol else "y_" + str(s)
+                       for s in (*d.y, *d.b, *d.u, *d.c)}
+        self._substitution = {s: sp.Symbol(name, real=True) for s, name in self._names.items()}
 
     def locals_for(self, used: set[sp.Symbol]) -> list[tuple[str, str]]:
         d = self.d
@@ -93,17 +98,10 @@ class _Arrays:
         return out
 
     def c_name(self, s: sp.Symbol) -> str:
-        d = self.d
-        by_symbol = {q.symbol: q.name for q in d.spec.all_quantities()}
-        prefix = {x: p for p, xs in (("z_", d.z), ("b_", d.b), ("u_", d.u), ("c_", d.c)) for x in xs}
-        if s in by_symbol:
-            return prefix[s] + by_symbol[s]
-        return "y_" + str(s)  # sensitivity states are named like dbeta_dm already
+        return self._names[s]
 
     def substitution(self) -> dict[sp.Symbol, sp.Symbol]:
-        d = self.d
-        syms = set(d.y) | set(d.b) | set(d.u) | set(d.c)
-        return {s: sp.Symbol(self.c_name(s), real=True) for s in syms}
+        return self._substitution
 
 
 def shared_xreplace(e: sp.Basic, rule: dict[sp.Basic, sp.Basic], memo: dict[sp.Basic, sp.Basic]) -> sp.Basic:
@@ -127,13 +125,15 @@ def shared_xreplace(e: sp.Basic, rule: dict[sp.Basic, sp.Basic], memo: dict[sp.B
     return done
 
 
-def _function(name: str, exprs: list[sp.Expr], arrays: _Arrays, zero_fill: bool) -> dict[str, object]:
+def _function(name: str, size: int, blocks: Blocks, arrays: _Arrays) -> dict[str, object]:
+    """One C function's strings: its values, its direct outputs ``out[k] = ...`` and its loops."""
     sub = arrays.substitution()
     back = {v: k for k, v in sub.items()}
     memo: dict[sp.Basic, sp.Basic] = {}
-    exprs = [shared_xreplace(sp.sympify(e), sub, memo) for e in exprs]
-    nonzero = [(k, e) for k, e in enumerate(exprs) if e != 0]
-    reps, reduced = cse([e for _, e in nonzero])
+    values, nonzero = list(blocks.values), [(k, e) for k, e in blocks.direct if e != 0]
+    # one CSE over the values and the direct entries: a value is usually a subexpression of a direct entry
+    todo = [shared_xreplace(sp.sympify(e), sub, memo) for _, e in values + nonzero]
+    reps, reduced = cse(todo)
     used: set[sp.Symbol] = set()
     for _, e in reps:
         used |= e.free_symbols
@@ -142,12 +142,13 @@ def _function(name: str, exprs: list[sp.Expr], arrays: _Arrays, zero_fill: bool)
     used_model = {back[s] for s in used if s in back}
     return {
         "name": name,
-        "size": len(exprs),
-        "zero_fill": zero_fill and len(nonzero) < len(exprs),
+        "size": size,
+        "zero_fill": len(nonzero) < size,
         "locals": arrays.locals_for(used_model),
         "temps": [(str(t), ccode(e)) for t, e in reps],
-        "outputs": [(k, ccode(e)) for (k, _), e in zip(nonzero, reduced)],
-        "zero_outputs": [] if zero_fill else [k for k, e in enumerate(exprs) if e == 0],
+        "named": [(v, ccode(e)) for (v, _), e in zip(values, reduced)],
+        "outputs": [(k, ccode(e)) for (k, _), e in zip(nonzero, reduced[len(values):])],
+        "body": list(blocks.body),
     }
 
 
@@ -159,7 +160,7 @@ def kernel_context(d: Derivation) -> dict[str, object]:
         if fn.linear_only and not d.coupled_linear:
             functions.append(None)
         else:
-            functions.append(_function(fn.name, fn.exprs(d), arrays, zero_fill=True))
+            functions.append(_function(fn.name, fn.size(d), fn.rendered(d), arrays))
     return {
         "variant": d.variant,
         "suffix": d.spec.name + ("__" + d.variant if d.variant else ""),

@@ -219,7 +219,7 @@ ctypedef struct _udata:
     double *u            # n_u
     double *ybuf         # n_y: packed [z; vec(S)] for the sensitivity RHS
     double *obuf         # n_y
-    double *jbuf         # n_y * n_y, row-major kernel Jacobian
+    double *jbuf         # n_state * n_state (Newton only), row-major kernel Jacobian (or A)
     int nonfinite        # an RHS produced a non-finite value (last seen at t_nonfinite)
     double t_nonfinite
     char msg[_MSG_LEN]   # CVODES's message of the last failure
@@ -395,7 +395,10 @@ cdef int cv_solver_init(cv_solver *s, const cv_problem *p) noexcept nogil:
     cdef int n_state = k.n_z if p.sens else n_y
     s.p = p
     s.err[0] = 0
-    s.work = <double *>calloc(n_u1 + 2 * n_y + n_y * n_y + k.n_b, sizeof(double))
+    # the kernel's Jacobian buffer only for Newton: n_y^2 doubles for the coupled system (3.2 GB at n_y 20,100),
+    # n_z^2 for the sensitivity module's
+    cdef size_t n_jac = <size_t>n_state * n_state if p.newton else 0
+    s.work = <double *>calloc(n_u1 + 2 * n_y + n_jac + k.n_b, sizeof(double))
     if s.work == NULL:
         return _nomem(s, "calloc")
     s.ud.k = k
@@ -404,7 +407,7 @@ cdef int cv_solver_init(cv_solver *s, const cv_problem *p) noexcept nogil:
     s.ud.ybuf = s.ud.u + n_u1
     s.ud.obuf = s.ud.ybuf + n_y
     s.ud.jbuf = s.ud.obuf + n_y
-    s.satol = s.ud.jbuf + n_y * n_y
+    s.satol = s.ud.jbuf + n_jac
     for j in range(k.n_b):
         s.satol[j] = p.atol
     s.ud.msg[0] = 0

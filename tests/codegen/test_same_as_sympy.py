@@ -26,7 +26,11 @@ def derivation(name: str) -> Derivation:
 def kernel_exprs(d: Derivation, only: str = "") -> dict[str, list[sp.Expr]]:
     """The nonzero expressions of each kernel function as render hands them to cse."""
     sub, memo = render._Arrays(d).substitution(), {}
-    return {fn.name: [e for e in (render.shared_xreplace(sp.sympify(x), sub, memo) for x in fn.exprs(d)) if e != 0]
+    def handed(fn):  # noqa: ANN001, ANN202
+        blocks = fn.rendered(d)
+        return [e for _, e in blocks.values + blocks.direct]
+
+    return {fn.name: [e for e in (render.shared_xreplace(sp.sympify(x), sub, memo) for x in handed(fn)) if e != 0]
             for fn in KERNEL_FUNCTIONS if (not fn.linear_only or d.coupled_linear) and fn.name.startswith(only)}
 
 

@@ -57,13 +57,16 @@ def test_ddm_vs_complex_step_and_fd(name, seed, state_rhs):
     speed = float(rng.uniform(30, 110))
     steer = StepSteer(steering_wheel_deg=float(rng.uniform(20, 60)), ratio=15)
     ddm = fwsens.simulate(model, b, speed_kmh=speed, steer=steer, t=T, method="cvodes")
-    fd = fwsens.simulate(model, b, speed_kmh=speed, steer=steer, t=T, method="fd")
+    # the differences at rtol 1e-13 (fd's 1e-3 x 1e-10): their noise is the states' error over the step, and a small
+    # sensitivity (bicycle_nonlinear's E_f, seed 1) sees it relative to its own peak: at fd's default rtol 1e-11
+    # that was 1.6e-5 of it
+    fd = fwsens.simulate(model, b, speed_kmh=speed, steer=steer, t=T, method="fd", rtol=1e-10, atol=1e-12)
     for j in range(model.n_b):
         cs = complex_step(state_rhs[name], b, j, speed / 3.6, steer.front_wheel_rad)
         # the integrator against the (essentially exact) complex-step derivative: within its tolerance
         e = normalized_error(ddm.sensitivities[:, :, j], cs)
         assert e.max() < 5, (model.parameter_names[j], e.max())
-        # central differences of tight integrations: truncation ~ (1e-4)^2, integration noise ~ 1e-10/1e-4
+        # central differences of tight integrations: truncation ~ (1e-4)^2, integration noise ~ 1e-13/1e-4
         scale = np.abs(cs).max(axis=0) + 1e-300
         assert (np.abs(fd.sensitivities[:, :, j] - cs) / scale).max() < 1e-5, model.parameter_names[j]
 
