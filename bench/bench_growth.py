@@ -105,24 +105,34 @@ def measure(path: Path, workdir: Path) -> dict[str, float]:
 
 
 MEMORY_CHILD = """
-import resource, sys
+import sys
 import numpy as np
 import fwsens
 from fwsens.model.inputs import StepSteer
+
+
+def kib(field):
+    with open("/proc/self/status") as fh:
+        return next(int(line.split()[1]) for line in fh if line.startswith(field))
+
+
 model = fwsens.load_model(sys.argv[1])  # the cache's build (FWSENS_CACHE is inherited)
 kw = dict(speed_kmh=72, steer=StepSteer(), t=np.linspace(0.0, 3.0, 31), method="cvodes", rtol=1e-8, atol=1e-10)
 fwsens.simulate(model, None, **{**kw, "t": np.linspace(0.0, 0.01, 2)})  # everything imported and allocated once
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+with open("/proc/self/clear_refs", "w") as fh:
+    fh.write("5")  # Linux: the peak resident size (VmHWM) starts again from the current one
+before = kib("VmRSS:")
 fwsens.simulate(model, None, **kw)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before)
+print(kib("VmHWM:") - before)
 """
 
 
 def solve_memory(path: Path) -> float:
     """MiB of peak resident memory one cvodes solve adds (its work and the solution), in a child process.
 
-    The child's peak before the solve is taken after a short solve of the same model, so imports, the model's
-    load and what a first call allocates are not counted; ru_maxrss counts KiB on Linux."""
+    After a short solve of the same model (imports, the model's load and what a first call allocates are not
+    counted), the child resets its peak resident size (Linux's ``/proc/self/clear_refs``) and reads how far the
+    solve raises it above the resident size before it."""
     out = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(path)], capture_output=True, text=True,
                          check=True, env=os.environ | {"OPENBLAS_NUM_THREADS": "1"})
     return int(out.stdout.split()[-1]) / 1024
@@ -171,10 +181,12 @@ def versus_casadi(model: fwsens.Model, k: int, res: fwsens.Result) -> dict[str, 
     S_ca = jac.reshape(len(t_out), 2 * k, model.n_b)  # rows of vec(xf): state fastest, then time
     ref = fwsens.simulate(model, None, speed_kmh=72, steer=StepSteer(), t=res.t, method="cvodes", rtol=1e-12,
                           atol=1e-14).sensitivities[1:]
-    peak = np.abs(ref).max(axis=0) + 1e-300
+    # in units of the tolerance both were given, |e| / (atol + rtol |S_ref|) (a sensitivity far down the chain is
+    # below atol: over its own peak its error would read as noise of order 1)
+    scale = ATOL + RTOL * np.abs(ref)
     return {"ca_jac": t_jac, "ca_setup": t_setup, "ca_solve": t_solve, "ca_solve_cpu": c_solve,
-            "err_fwsens": float((np.abs(res.sensitivities[1:] - ref) / peak).max()),
-            "err_casadi": float((np.abs(S_ca - ref) / peak).max())}
+            "err_fwsens": float((np.abs(res.sensitivities[1:] - ref) / scale).max()),
+            "err_casadi": float((np.abs(S_ca - ref) / scale).max())}
 
 
 def exponent(rows: list[dict[str, float]], key: str) -> float:
@@ -221,13 +233,13 @@ def main() -> None:
                 print(f"(stopping: that build took more than {args.max_seconds:g} s)")
                 break
         if rows and "ca_solve" in rows[0]:
-            print("CasADi 3.8 on the same chains (same rtol/atol; errors: largest over each sensitivity's peak, "
-                  "against fwsens cvodes at rtol 1e-12):")
+            print("CasADi 3.8 on the same chains (same rtol/atol; errors against fwsens cvodes at rtol 1e-12, "
+                  "the largest |e| / (atol + rtol |S|): 1 is the tolerance):")
             print(f"{'model':>18} {'SX jac s':>9} {'setup s':>8} {'solve s':>8} {'fwsens s':>9} {'err fwsens':>11} "
                   f"{'err casadi':>11}")
             for path, r in zip([p for p in paths if p.stem.startswith("chain")], rows):
                 print(f"{path.stem:>18} {r['ca_jac']:>9.3f} {r['ca_setup']:>8.3f} {r['ca_solve']:>8.3f} "
-                      f"{r['solve']:>9.3f} {r['err_fwsens']:>11.1e} {r['err_casadi']:>11.1e}")
+                      f"{r['solve']:>9.3f} {r['err_fwsens']:>11.1f} {r['err_casadi']:>11.1f}")
         print("growth exponents in n p between the two largest chains (cost ~ (n p)^e):")
         for key in ("derive", "render", "c_lines", "compile", "rhs_us", "solve", "dop853", "adjoint", "solve_mb"):
             print(f"  {key:>8}: {exponent(rows, key):.2f}")
@@ -250,8 +262,9 @@ def figure(rows: list[dict[str, float]], path: Path) -> None:
     x = np.array([r["n_y"] for r in rows], float)
     y = np.array([r["solve_mb"] for r in rows], float)
     sol = np.array([r["solution_mb"] for r in rows], float)
+    seen = y > 0  # a small solve fits in memory the process already had: its peak does not move
     fig, ax = plt.subplots(figsize=(5.5, 4))
-    ax.loglog(x, y, "o-", label="one cvodes solve: peak memory added")
+    ax.loglog(x[seen], y[seen], "o-", label="one cvodes solve: peak memory added")
     ax.loglog(x, sol, "s--", label="its solution (31 outputs x n (1 + p) doubles)")
     ax.loglog(x, y[-1] * x / x[-1], ":", color="grey", label="O(n (1 + p))")
     ax.set_xlabel("coupled components n (1 + p)")

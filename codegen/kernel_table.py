@@ -212,6 +212,11 @@ class KernelFunction:
     exprs: Exprs  # the entries, expanded (what the blocks compute; tests compare the compiled kernel with them)
     linear_only: bool = False  # generated for linear coupled systems only (NULL otherwise)
     blocks: Callable[[Derivation], Blocks] | None = None  # how it is rendered, if not entry by entry
+    second_order: bool = False  # holds second derivatives of f or g: not generated for ModelSpec(second_order=False)
+
+    def generated_for(self, d: Derivation) -> bool:
+        """Whether the model of ``d`` has this function (NULL in its kernel otherwise)."""
+        return (not self.linear_only or d.coupled_linear) and (not self.second_order or d.spec.second_order)
 
     @property
     def enum(self) -> str:
@@ -233,14 +238,14 @@ class KernelFunction:
 
     def as_json(self) -> dict[str, object]:
         return {"name": self.name, "shape": list(self.shape), "reads": self.reads, "doc": self.doc,
-                "linear_only": self.linear_only}
+                "linear_only": self.linear_only, "second_order": self.second_order}
 
 
 KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
     KernelFunction("rhs", ("n_y",), "n_y", "coupled right-hand side [z'; vec(S')], S = dz/db",
                    lambda d: list(d.coupled), blocks=_rhs_blocks),
     KernelFunction("jac", ("n_y", "n_y"), "n_y", "Jacobian of rhs with respect to y",
-                   lambda d: _rowmajor(d.coupled_jac), blocks=_jac_blocks),
+                   lambda d: _rowmajor(d.coupled_jac), blocks=_jac_blocks, second_order=True),
     KernelFunction("f", ("n_z",), "n_z", "state right-hand side f(z, b, u; c)", lambda d: list(d.f)),
     KernelFunction("A", ("n_z", "n_z"), "n_z", "system matrix df/dz", lambda d: _rowmajor(d.A)),
     KernelFunction("B", ("n_z", "n_u"), "n_z", "input matrix df/du", lambda d: _rowmajor(d.B)),
@@ -258,7 +263,7 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
                    "input matrix d rhs/du of the coupled system (at an equilibrium with its sensitivities: the "
                    "total dB/db of a nonlinear model's linearisation, fwsens.analysis.linear.linearised)",
                    lambda d: _rowmajor(_diff(d).jacobian(d.coupled, d.u)) if d.u else [],
-                   blocks=lambda d: _rhs_u_blocks(d) if d.u else Blocks((), (), ())),
+                   blocks=lambda d: _rhs_u_blocks(d) if d.u else Blocks((), (), ()), second_order=True),
     KernelFunction("out", ("n_o",), "n_z", "the model's outputs g(z, b, u; c) (slip angles, lateral acceleration)",
                    lambda d: list(d.g)),
     KernelFunction("out_z", ("n_o", "n_z"), "n_z", "dg/dz: with S, the outputs' sensitivities g_z S + g_b",
@@ -271,9 +276,11 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
                    "d vec(g_z S + g_b)/dy: the outputs' sensitivities differentiated by the coupled state "
                    "(the FMU's directional derivatives, fwsens.export)",
                    lambda d: _outputs_sens_by(d, d.y),
-                   blocks=lambda d: _out_sens_blocks(d, d.z, True) if len(d.g) else Blocks((), (), ())),
+                   blocks=lambda d: _out_sens_blocks(d, d.z, True) if len(d.g) else Blocks((), (), ()),
+                   second_order=True),
     KernelFunction("out_sens_u", ("n_o", "n_b", "n_u"), "n_y",
                    "d vec(g_z S + g_b)/du: the outputs' sensitivities differentiated by the inputs",
                    lambda d: _outputs_sens_by(d, d.u),
-                   blocks=lambda d: _out_sens_blocks(d, d.u, False) if d.u and len(d.g) else Blocks((), (), ())),
+                   blocks=lambda d: _out_sens_blocks(d, d.u, False) if d.u and len(d.g) else Blocks((), (), ()),
+                   second_order=True),
 )

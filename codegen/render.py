@@ -157,7 +157,7 @@ def kernel_context(d: Derivation) -> dict[str, object]:
     arrays = _Arrays(d)
     functions: list[dict[str, object] | None] = []
     for fn in KERNEL_FUNCTIONS:
-        if fn.linear_only and not d.coupled_linear:
+        if not fn.generated_for(d):
             functions.append(None)
         else:
             functions.append(_function(fn.name, fn.size(d), fn.rendered(d), arrays))
@@ -251,8 +251,8 @@ def model_json(d: Derivation, source: Path, variants: list[Derivation], variant_
         "fixed": [q(x) for x in spec.fixed],
         "coupled_state_names": list(d.y_names),
         "outputs": [_output_json(o) for o in spec.outputs],
-        "kernel_functions": [fn.as_json() | {"generated": not fn.linear_only or d.coupled_linear}
-                             for fn in KERNEL_FUNCTIONS],
+        "second_order": spec.second_order,
+        "kernel_functions": [fn.as_json() | {"generated": fn.generated_for(d)} for fn in KERNEL_FUNCTIONS],
         "variants": [{"name": v.variant, "replaces": list(v.replaces), "note": variant_notes[v.variant]}
                      for v in variants],
     }

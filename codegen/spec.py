@@ -74,6 +74,11 @@ class ModelSpec:
     reference: str = ""
     extra: dict[str, str] = field(default_factory=dict)
     outputs: tuple[Output, ...] = ()
+    #: generate the kernels of second derivatives too: the coupled Jacobian (cvodes's Newton on the coupled
+    #: system, lsoda's stiff steps, linearisations' total dA/db), d rhs/du and the outputs' sensitivities
+    #: differentiated (an FMU's directional derivatives). False builds a large model in a fraction of the time
+    #: (the Magic Formula's second derivatives are most of its C); what needs them then says so.
+    second_order: bool = True
 
     def __post_init__(self) -> None:
         if len(self.rhs) != len(self.states):

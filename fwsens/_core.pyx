@@ -86,7 +86,8 @@ cdef int _function_index(const fws_kernel *k, str name) except -1:
         raise ValueError(f"kernel function {name!r}: accepted {', '.join(KERNEL_FUNCTIONS)}")
     cdef int which = KERNEL_FUNCTIONS.index(name)
     if k.fn[which] == NULL:
-        raise ValueError(f"kernel function {name!r} of model {k.model.decode()} is generated for linear models only")
+        raise ValueError(f"kernel function {name!r} is not generated for model {k.model.decode()} (its model.json "
+                         "says why: linear models only, or a model file with second_order=False)")
     return which
 
 
@@ -212,6 +213,8 @@ cdef class CompiledSystem:
         return out
 
     def jac(self, double t, y):
+        if self.k.fn[FWS_FN_JAC] == NULL:
+            raise ValueError(f"model {self.k.model.decode()} has no coupled Jacobian (built with second_order=False)")
         cdef const double[::1] yv = self._y(y)
         out = np.empty((self.k.n_y, self.k.n_y))
         cdef double[:, ::1] ov = out

@@ -62,9 +62,7 @@ def linearised(model: Model, b: np.ndarray, V: float, purpose: str = "this analy
     ValueError
         No equilibrium near rest, or a model built before the kernel ``rhs_u`` was generated for nonlinear models.
     """
-    if "rhs_u" not in model.kernel_functions:
-        raise ValueError(f"model {model.name} was built without the kernel rhs_u that {purpose} of a nonlinear model "
-                         "needs; build it again (fwsens build FILE --force)")
+    model.require_kernels(("jac", "rhs_u"), f"{purpose} of a nonlinear model")
     nz, nb = model.n_z, model.n_b
     z = np.zeros(nz)
     for _ in range(50):  # Newton on f(z, b, 0) = 0; straight running is z = 0 for a symmetric vehicle

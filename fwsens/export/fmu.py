@@ -142,6 +142,7 @@ def fmu(model: Model | str | os.PathLike[str], path: str | os.PathLike[str] | No
     if m.variant:
         raise ValueError(f"model {m.name} variant {m.variant!r}: an FMU is exported from the model as derived "
                          "(variant '')")
+    m.require_kernels(("jac", "rhs_u", "out_sens_y", "out_sens_u"), "an FMU (its directional derivatives)")
     missing = [q.name for q in (*m.parameters, *m.fixed) if q.nominal is None]
     if missing:
         raise ValueError(f"model {m.name}: {', '.join(missing)} {'has' if len(missing) == 1 else 'have'} no nominal "

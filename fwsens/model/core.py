@@ -180,6 +180,24 @@ class Model:
         """Names of the generated kernel functions this model has (see :meth:`kernel_function`)."""
         return tuple(f["name"] for f in self.meta["kernel_functions"] if f["generated"])
 
+    def require_kernels(self, names: tuple[str, ...], purpose: str) -> None:
+        """Raise ValueError naming what ``purpose`` needs if this model lacks any of the kernel functions ``names``,
+        and why it lacks it (a linear-only function, a model file with ``second_order=False``, an older build)."""
+        missing = [n for n in names if n not in self.kernel_functions]
+        if not missing:
+            return
+        table = {f["name"]: f for f in self.meta["kernel_functions"]}
+        first = table.get(missing[0], {})
+        if first.get("second_order") and self.meta.get("second_order") is False:
+            why = (f"its model file leaves out (ModelSpec(second_order=False): no second derivatives); build it with "
+                   f"second_order=True ({self.meta.get('source', 'the model file')})")
+        elif first.get("linear_only"):
+            why = "is generated for linear models only"
+        else:
+            why = "its build predates; build it again (fwsens build FILE --force)"
+        raise ValueError(f"model {self.name}: {purpose} needs the kernel function{'s' if len(missing) > 1 else ''} "
+                         f"{', '.join(missing)}, which {why}")
+
     @cached_property
     def n_z(self) -> int:
         return len(self.states)
@@ -383,6 +401,7 @@ class Model:
         spec = next((f for f in self.meta["kernel_functions"] if f["name"] == name), None)
         if spec is None:
             raise ValueError(f"kernel function {name!r}: accepted {', '.join(self.kernel_functions)}")
+        self.require_kernels((name,), f"kernel_function({name!r})")
         if isinstance(p, (int, float, np.number)) and not isinstance(p, bool) and self.n_b != 1:
             raise ValueError(f"{name}(..., {p!r}): the speed is keyword-only, {name}(speed_kmh={p!r}) or "
                              f"{name}(V_mps=...); the positional argument is the design variables (a mapping by name, "

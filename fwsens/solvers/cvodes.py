@@ -104,6 +104,10 @@ def _solve(problem: Problem, mode: str, name: str) -> Solution:
 
 def _options(problem: Problem, mode: str) -> CvodesOptions:
     opts = problem.options_as(CvodesOptions)
+    if mode != "sens" and opts.nonlinear == "newton":
+        problem.model.require_kernels(("jac",), "method 'cvodes' with "
+                                      "nonlinear='newton' (its dense coupled Jacobian; cvodes-sens's Newton needs only "
+                                      "df/dz)")
     if mode == "sens" and opts.nonlinear == "newton" and _replaces_f_z(problem):
         raise ValueError(
             f"method 'cvodes-sens' with nonlinear='newton' takes df/dz as the sensitivity Jacobian, but kernel "

@@ -51,6 +51,9 @@ def solve(problem: Problem) -> Solution:
 
     sys = _core.CompiledSystem(problem.model.capsule(), problem.b, problem.c,
                                problem.input_times, problem.input_values)
+    # its stiff (BDF) steps use the coupled Jacobian; a model built without it (second_order=False) lets LSODA
+    # difference the right-hand side instead
+    jac = sys.jac if "jac" in problem.model.kernel_functions else None
     t = problem.t
     budget = problem.step_budget
     y = np.empty((len(t), problem.model.n_y))
@@ -64,7 +67,7 @@ def solve(problem: Problem) -> Solution:
             # always evaluate at the segment end: the next segment starts from the state there
             t_eval = t_out if len(t_out) and t_out[-1] == b else np.append(t_out, b)
             sys.set_segment(a, b)
-            solver = _LSODA(sys.rhs, a, state, b, rtol=problem.local_rtol, atol=problem.local_atol, jac=sys.jac)
+            solver = _LSODA(sys.rhs, a, state, b, rtol=problem.local_rtol, atol=problem.local_atol, jac=jac)
             done, values, stalled = 0, [], 0
             while solver.status == "running":
                 if steps >= budget:

@@ -31,7 +31,7 @@ def kernel_exprs(d: Derivation, only: str = "") -> dict[str, list[sp.Expr]]:
         return [e for _, e in blocks.values + blocks.direct]
 
     return {fn.name: [e for e in (render.shared_xreplace(sp.sympify(x), sub, memo) for x in handed(fn)) if e != 0]
-            for fn in KERNEL_FUNCTIONS if (not fn.linear_only or d.coupled_linear) and fn.name.startswith(only)}
+            for fn in KERNEL_FUNCTIONS if fn.generated_for(d) and fn.name.startswith(only)}
 
 
 @pytest.mark.parametrize("name", model_names())

@@ -44,10 +44,15 @@ def magic(B: sp.Expr, C: sp.Expr, E: sp.Expr, x: sp.Expr) -> sp.Expr:
     return C * sp.atan(B * x - E * (B * x - sp.atan(B * x)))
 
 
-def build(design: tuple[str, ...] | None = None, name: str = "single_track_mf") -> ModelSpec:
+def build(design: tuple[str, ...] | None = None, name: str = "single_track_mf",
+          constants: dict[str, float] | None = None) -> ModelSpec:
     """The model; ``design`` keeps only those design variables (the others fixed at their nominal values), and
     ``name`` names it: a model file of your own can be ``from _single_track_mf import build as full`` and
-    ``def build(): return full(("m", "p_ky1"), "my_file_name")`` (a copy of this file as a helper beside it)."""
+    ``def build(): return full(("m", "p_ky1"), "my_file_name")`` (a copy of this file as a helper beside it);
+    ``constants`` replaces some of :data:`FIXED`."""
+    unknown_c = sorted(set(constants or ()) - set(FIXED))
+    if unknown_c:
+        raise ValueError(f"constants: {', '.join(unknown_c)} are not among the fixed coefficients {sorted(FIXED)}")
     m, Iz, lf, lr, Rw, Iw = sp.symbols("m I_z l_f l_r R_w I_w", positive=True)
     p_cx1, p_dx1, p_kx1, p_cy1, p_dy1, r_bx1, r_by1 = sp.symbols(
         "p_cx1 p_dx1 p_kx1 p_cy1 p_dy1 r_bx1 r_by1", positive=True)
@@ -55,7 +60,7 @@ def build(design: tuple[str, ...] | None = None, name: str = "single_track_mf") 
     V = sp.Symbol("V", positive=True)
     dv, beta, r, dwf, dwr = sp.symbols("dv beta r dw_f dw_r", real=True)
     delta = sp.Symbol("delta_f", real=True)
-    c = {k: sp.Float(v) for k, v in FIXED.items()}
+    c = {k: sp.Float(v) for k, v in {**FIXED, **(constants or {})}.items()}
 
     v = V + dv
     w_f, w_r = V / Rw + dwf, V / Rw + dwr
