@@ -47,14 +47,21 @@ RTOLS = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 TARGETS = (1e-4, 1e-5, 1e-6, 1e-7)
 
 
-def timed(fn: Any, repeat: int) -> tuple[Any, float]:
-    """fn()'s result and the median CPU time of ``repeat`` calls after a first one."""
-    out, cpu = fn(), []
+def timed(fn: Any, repeat: int, budget: float = 5.0) -> tuple[Any, float]:
+    """fn()'s result and the median CPU time of up to ``repeat`` calls after a first one (fewer once they have
+    taken ``budget`` seconds; the first call's time if it alone took that long)."""
+    c0 = time.process_time()
+    out = fn()
+    cpu = [time.process_time() - c0]
+    spent = 0.0
     for _ in range(repeat):
+        if spent > budget or cpu[0] > budget:
+            break
         c0 = time.process_time()
         fn()
         cpu.append(time.process_time() - c0)
-    return out, statistics.median(cpu)
+        spent += cpu[-1]
+    return out, statistics.median(cpu[1:] or cpu)
 
 
 def normalised_error(S: np.ndarray, ref: np.ndarray, b: np.ndarray) -> float:
@@ -152,7 +159,7 @@ def main() -> None:
             w0 = time.perf_counter()
             build.build_model(full, force=True)
             lines2 = sum(p.read_text().count("\n") for p in build.entry_dir(full).glob("*/*.c"))
-            print(f"  with second_order=True: {time.perf_counter() - w0:.1f} s wall, {lines2:,} lines of C")
+            print(f"  with second_order=True: {time.perf_counter() - w0:.1f} s wall, {lines2:,} lines of C", flush=True)
         b = model.params_vector()
         ref = fwsens.simulate(model, V_mps=V, steer=STEER, t_eval=T, method="cvodes", rtol=1e-12,
                               atol=1e-14).sensitivities

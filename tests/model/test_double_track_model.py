@@ -186,13 +186,19 @@ def test_sensitivities_agree_with_central_differences(dt, small):
         assert rel.max() < 1e-6, (name, rel.max(axis=0))
 
 
-def test_second_order_kernels_are_left_out_and_their_users_say_so(small):
+def test_second_order_kernels_are_left_out_and_their_users_say_so(small, tmp_path):
     assert "jac" not in small.kernel_functions and "A" in small.kernel_functions
     with pytest.raises(ValueError, match=r"nonlinear='newton'.*needs the kernel function jac, which its model "
                                          r"file leaves out \(ModelSpec\(second_order=False\)"):
         fwsens.simulate(small, V_mps=V, steer=steer(), t=1.0, method="cvodes", nonlinear="newton")
     with pytest.raises(ValueError, match="kernel_function\\('jac'\\) needs the kernel function jac"):
         small.jac(0.0, np.zeros(small.n_y), V_mps=V)
+    pytest.importorskip("fmpy")
+    from fwsens.export import fmu
+
+    with pytest.raises(ValueError, match="an FMU .* needs the kernel functions jac, rhs_u, out_sens_y, out_sens_u"):
+        fmu(small, tmp_path / "dt.fmu")
+    assert not (tmp_path / "dt.fmu").exists()
     newton = fwsens.simulate(small, V_mps=V, steer=steer(), t=1.0, method="cvodes-sens", nonlinear="newton")
     lsoda = fwsens.simulate(small, V_mps=V, steer=steer(), t=1.0, method="lsoda")  # its stiff steps difference
     np.testing.assert_allclose(lsoda.coupled[-1], newton.coupled[-1], rtol=1e-5,
