@@ -313,9 +313,10 @@ class ModelGradient:
 #: ``gradient(method="auto")`` picks "adjoint" from this size n_z (1 + n_b) of the coupled system on: the forward
 #: pass costs about n_z^2 n_b a right-hand side, the adjoint's two about n_z^2 + n_z n_b, and expensive
 #: expressions favour the adjoint earlier. Measured (bench/bench_adjoint_nonlinear.py, CPU time forward / adjoint,
-#: two runs): 0.63-0.74 at n_y 26 (bicycle_nonlinear), 0.69-0.74 at 36 (a chain of 2 masses), 0.93-0.99 at 78
-#: (3 masses), 1.39-1.43 at 85 (the docs' single-track Magic Formula model, n 5, p 16), 1.09-1.13 at 136 (4 masses),
-#: 1.66-1.72 at 528 (8 masses)
+#: two runs, the gradient's integral a quadrature beside the backward solve): 0.76-0.77 at n_y 26
+#: (bicycle_nonlinear), 0.62-0.63 at 36 (a chain of 2 masses), 0.90-0.96 at 78 (3 masses), 1.58 at 85 (the docs'
+#: single-track Magic Formula model, n 5, p 16), 1.02 at 136 (4 masses), 1.55-1.60 at 528 (8 masses), 2.5-2.8 at
+#: 484 (the docs' double-track model, n 11, p 43): the chains cross at about 130, the Magic Formula models before 85
 ADJOINT_FROM_N_Y = 80
 GRADIENT_METHODS = ("auto", "adjoint", "forward")
 
@@ -328,8 +329,9 @@ def gradient(model: Model | str, objective: Objective, params: object = None, *,
 
     ``method="adjoint"``: one forward pass integrates the states and the running cost by DOP853 and keeps every
     step's dense output (memory: 8 (n_z + 1) doubles a step); one backward pass integrates the adjoint lambda (n_z)
-    and the gradient's quadrature (n_b) from lambda(t) = p, with df/dz and df/db of the kernel at the forward states
-    (fwsens/include/fwsens_adjoint.h). Its cost grows with n_b only through df/db's evaluation.
+    from lambda(t) = p with df/dz of the kernel at the forward states, and the gradient int f_b^T lambda dt is a
+    Gauss-Legendre quadrature of 5 nodes on each backward step (fwsens/include/fwsens_adjoint.h). Its cost grows
+    with n_b only through df/db's evaluation, 5 times a backward step.
     ``method="forward"``: the coupled system (n_z (1 + n_b) components) with J's quadratures, one DOP853 pass.
     ``"auto"``: the adjoint once the coupled system has :data:`ADJOINT_FROM_N_Y` components or more, where it became
     the cheaper of the two (``bench/bench_adjoint_nonlinear.py``). The two agree to their tolerances

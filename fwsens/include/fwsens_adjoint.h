@@ -6,11 +6,15 @@
  * every step kept (8 (n_z + 1) doubles a step: the memory does not grow with the design variables).
  * Backward, in tau = T - t, from lambda(T) = p:
  *
- *     d lambda/d tau = A(z)^T lambda + (W + W^T)(z - z_ref),    d q/d tau = f_b(z)^T lambda,   q(T) = 0,
+ *     d lambda/d tau = A(z)^T lambda + (W + W^T)(z - z_ref),    dJ/db = int f_b(z)^T lambda dtau,
  *
- * with A = df/dz and f_b = df/db of the kernel at z(t) from the forward dense output (order 7), so that
- * dJ/db = q(t0): one backward solve of n_z + n_b components whatever n_b, where direct differentiation
- * integrates n_z (1 + n_b). Both passes are split at the same segment ends (input breakpoints, the
+ * with A = df/dz and f_b = df/db of the kernel at z(t) from the forward dense output (order 7). The backward
+ * solve integrates lambda alone (n_z components whatever n_b, where direct differentiation integrates
+ * n_z (1 + n_b)); the gradient's integral is a Gauss-Legendre quadrature of 5 nodes (exact to degree 9) on each
+ * accepted backward step, lambda from that step's dense output: f_b is evaluated 5 times a step instead of at
+ * all 12 stages, and the gradient's n_b components are not in the step size control (on the docs'
+ * double-track model, f_b's 473 Magic Formula derivatives were most of the backward pass). Both passes are
+ * split at the same segment ends (input breakpoints, the
  * reference's times) and step exactly onto them; in each segment the input is that segment's piece (its
  * left limit at its end), as in the forward solve of the coupled system.
  */
@@ -38,8 +42,8 @@ typedef struct {
 typedef struct {
     const fws_adj_problem *p;
     const double *b, *c;
-    double *buf;         /* owner of u, zr, z, zfull, e, A, fb */
-    double *u, *zr, *z, *zfull, *e, *A, *fb;
+    double *buf;         /* owner of u, zr, z, zfull, e, A, fb, lam, q */
+    double *u, *zr, *z, *zfull, *e, *A, *fb, *lam, *q;
     double t_seg_start, t_seg_end;
     int seg;             /* the segment being integrated */
     double T;
@@ -120,20 +124,26 @@ static inline void fws_adj_state(const fws_adj_solver *s, double t, double *z)
     memcpy(z, s->zfull, (size_t)(n - 1) * sizeof(double));
 }
 
-/* backward, in tau = T - t: [lambda; q]' = [A^T lambda + (W + W^T) e; f_b^T lambda] */
+/* the physical time of backward time tau, within the segment being integrated
+ * (T - (T - t) may miss t by an ulp: a jump at the segment's start must not leak in) */
+static inline double fws_adj_time(const fws_adj_solver *s, double tau)
+{
+    double t = s->T - tau;
+    if (t < s->t_seg_start) t = s->t_seg_start;
+    if (t > s->t_seg_end) t = s->t_seg_end;
+    return t;
+}
+
+/* backward, in tau = T - t: lambda' = A^T lambda + (W + W^T) e */
 static void fws_adj_backward_rhs(void *ctx, double tau, const double *y, double *out)
 {
     fws_adj_solver *s = (fws_adj_solver *)ctx;
     const fws_adj_problem *p = s->p;
-    int n_z = p->k->n_z, n_b = p->k->n_b, i, j;
-    double t = s->T - tau;
-    /* (T - (T - t) may miss t by an ulp: a jump at the segment's start must not leak in) */
-    if (t < s->t_seg_start) t = s->t_seg_start;
-    if (t > s->t_seg_end) t = s->t_seg_end;
+    int n_z = p->k->n_z, i, j;
+    double t = fws_adj_time(s, tau);
     fws_adj_state(s, t, s->z);
     fws_rk_input(&p->inp, t, s->t_seg_end, s->u);
     p->k->fn[FWS_FN_A](t, s->z, s->b, s->c, s->u, s->A);
-    p->k->fn[FWS_FN_F_B](t, s->z, s->b, s->c, s->u, s->fb);
     fws_adj_ref(s, t, s->zr);
     for (i = 0; i < n_z; i++) s->e[i] = s->z[i] - s->zr[i];
     for (j = 0; j < n_z; j++) {
@@ -141,11 +151,35 @@ static void fws_adj_backward_rhs(void *ctx, double tau, const double *y, double 
         for (i = 0; i < n_z; i++) acc += s->A[i * n_z + j] * y[i] + (p->W[j * n_z + i] + p->W[i * n_z + j]) * s->e[i];
         out[j] = acc;
     }
-    for (j = 0; j < n_b; j++) {
-        double acc = 0.0;
-        for (i = 0; i < n_z; i++) acc += s->fb[i * n_b + j] * y[i];
-        out[n_z + j] = acc;
+}
+
+/* Gauss-Legendre on [0, 1], 5 nodes: exact for polynomials of degree 9 */
+static const double FWS_GL5_THETA[5] = {0.04691007703066800, 0.23076534494715845, 0.5, 0.76923465505284155,
+                                        0.95308992296933200};
+static const double FWS_GL5_WEIGHT[5] = {0.11846344252809454, 0.23931433524968324, 0.28444444444444444,
+                                         0.23931433524968324, 0.11846344252809454};
+
+/* After each accepted backward step tau -> tau + h: q += int over the step of f_b(z)^T lambda dtau. */
+static int fws_adj_quadrature(void *octx, fws_rk_core *w, double tau, double h, double tau_new)
+{
+    fws_adj_solver *s = (fws_adj_solver *)octx;
+    const fws_adj_problem *p = s->p;
+    int n_z = p->k->n_z, n_b = p->k->n_b, i, j, node;
+    (void)tau_new;
+    fws_rk_dense(w, tau, h);
+    for (node = 0; node < 5; node++) {
+        double t = fws_adj_time(s, tau + FWS_GL5_THETA[node] * h), wh = FWS_GL5_WEIGHT[node] * h;
+        fws_rk_interp(w->rc, n_z, FWS_GL5_THETA[node], s->lam);
+        fws_adj_state(s, t, s->z);
+        fws_rk_input(&p->inp, t, s->t_seg_end, s->u);
+        p->k->fn[FWS_FN_F_B](t, s->z, s->b, s->c, s->u, s->fb);
+        for (j = 0; j < n_b; j++) {
+            double acc = 0.0;
+            for (i = 0; i < n_z; i++) acc += s->fb[i * n_b + j] * s->lam[i];
+            s->q[j] += wh * acc;
+        }
     }
+    return FWS_RK_OK;
 }
 
 static inline void fws_adj_free(fws_adj_solver *s)
@@ -158,12 +192,14 @@ static inline void fws_adj_free(fws_adj_solver *s)
     memset(s, 0, sizeof(*s));
 }
 
-/* The solver's state for one vehicle: its buffers (u, zr, z, zfull, e, A, fb) and the segments' first steps. */
+/* The solver's state for one vehicle: its buffers (u, zr, z, zfull, e, A, fb, lam, q) and the segments' first
+ * steps. */
 static inline int fws_adj_setup(fws_adj_solver *s, const fws_adj_problem *p, const double *b, const double *c)
 {
     const fws_kernel *k = p->k;
     int n_z = k->n_z, n_b = k->n_b, n_u = k->n_u;
-    size_t nbuf = (size_t)(n_u + 1) + 4 * (size_t)n_z + 1 + (size_t)n_z * n_z + (size_t)n_z * (n_b > 0 ? n_b : 1);
+    size_t nbuf = (size_t)(n_u + 1) + 5 * (size_t)n_z + 1 + (size_t)n_z * n_z + (size_t)n_z * (n_b > 0 ? n_b : 1)
+                  + (size_t)n_b;
     memset(s, 0, sizeof(*s));
     s->p = p;
     s->b = b;
@@ -182,6 +218,8 @@ static inline int fws_adj_setup(fws_adj_solver *s, const fws_adj_problem *p, con
     s->e = s->zfull + n_z + 1;
     s->A = s->e + n_z;
     s->fb = s->A + (size_t)n_z * n_z;
+    s->lam = s->fb + (size_t)n_z * (n_b > 0 ? n_b : 1);
+    s->q = s->lam + n_z;
     return FWS_RK_OK;
 }
 
@@ -255,7 +293,7 @@ static inline int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, con
     if (value_only) return FWS_RK_OK;
 
     /* backward */
-    rc = fws_adj_core(&w, s, n_z + n_b, "adjoint gradient, backward pass (DOP853)", fws_adj_backward_rhs, bst);
+    rc = fws_adj_core(&w, s, n_z, "adjoint gradient, backward pass (DOP853)", fws_adj_backward_rhs, bst);
     if (rc != FWS_RK_OK) return rc;
     w.reversed = 1;
     w.T = s->T;
@@ -265,13 +303,14 @@ static inline int fws_adj_solve(fws_adj_solver *s, const fws_adj_problem *p, con
         s->seg = seg;
         s->t_seg_start = t_start;
         s->t_seg_end = p->ends[seg];
-        rc = fws_rk_segment(&w, s->T - p->ends[seg], s->T - t_start, p->max_steps, t_final, NULL, NULL, s->err);
+        rc = fws_rk_segment(&w, s->T - p->ends[seg], s->T - t_start, p->max_steps, t_final, fws_adj_quadrature, s,
+                            s->err);
         if (rc != FWS_RK_OK) {
             fws_rk_core_free(&w);
             return rc;
         }
     }
-    for (i = 0; i < n_b; i++) grad[i] = w.y[n_z + i];
+    for (i = 0; i < n_b; i++) grad[i] = s->q[i];
     fws_rk_core_free(&w);
     for (i = 0; i < n_b; i++) {
         if (!isfinite(grad[i])) {
