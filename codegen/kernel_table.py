@@ -81,7 +81,7 @@ class Blocks:
     expanded entries are made of) and the products with S are a loop over the design variables in C:
 
     * ``values``: C locals ``(name, expression)``, structural zeros dropped;
-    * ``direct``: ``out[k] = expression`` (the entries that are no product with S);
+    * ``direct``: ``out[k] = expression`` (the entries that are no product with S; the renderer drops zeros);
     * ``body``: C statements after them, reading the values, ``y`` and ``out`` (``out`` zero-filled first).
 
     The same numbers as the expanded entries (``exprs``), summed in another order: tests/model compare the
@@ -125,7 +125,7 @@ def _loop_blocks(d: Derivation, direct: list[tuple[int, sp.Expr]], products: lis
         body = (f"for (size_t j = 0; j < {nb}; ++j) {{",
                 *([f"    const double *S = y + {nz} + j; /* S[m * {nb}] = d z_m / d b_j */"] if products else []),
                 *("    " + line for line in lines), "}")
-    return Blocks(tuple(values), tuple((k, e) for k, e in direct if e != 0), body)
+    return Blocks(tuple(values), tuple(direct), body)
 
 
 def _by(d: Derivation, e: sp.Expr, wrt: tuple[sp.Symbol, ...]) -> list[tuple[int, sp.Expr]]:
@@ -153,12 +153,13 @@ def _derivative_lines(d: Derivation, M: sp.Matrix, wrt: tuple[sp.Symbol, ...], b
     return lines
 
 
-def _f_b_derivatives(d: Derivation, wrt: tuple[sp.Symbol, ...], row: int) -> list[tuple[int, sp.Expr]]:
-    """``(k, d f_b[i, j] / d wrt[w])`` at the sensitivity equations' row (i, j), column w, of a row-major matrix
-    with rows of ``row`` entries: the entries of ``d rhs / d wrt`` that are no product with S."""
-    nz, nb, fb = len(d.z), len(d.b), d.f_b_used
-    return [((nz + i * nb + j) * row + w, de)
-            for i in range(nz) for j in range(nb) if fb[i, j] != 0 for w, de in _by(d, fb[i, j], wrt)]
+def _constant_derivatives(d: Derivation, M: sp.Matrix, wrt: tuple[sp.Symbol, ...], first: int, row: int
+                          ) -> list[tuple[int, sp.Expr]]:
+    """``(k, d M[i, j] / d wrt[w])`` at row ``first + i n_b + j``, column w of a row-major matrix with rows of ``row``
+    entries: the entries of the derivative of ``(. ) S + M`` that are no product with S (M is f_b or g_b)."""
+    nb = len(d.b)
+    return [((first + i * nb + j) * row + w, de)
+            for i in range(M.rows) for j in range(nb) if M[i, j] != 0 for w, de in _by(d, M[i, j], wrt)]
 
 
 def _rhs_blocks(d: Derivation) -> Blocks:
@@ -176,7 +177,7 @@ def _jac_blocks(d: Derivation) -> Blocks:
     columns of the sensitivity rows ``sum_m (d f_z[i, m]/dz_k) S[m, j]`` and their S columns ``f_z[i, k]``."""
     nz, nb, ny, fz = len(d.z), len(d.b), d.n_y, d.f_z_used
     direct = [(i * ny + k, d.A[i, k]) for i in range(nz) for k in range(nz)]
-    direct += _f_b_derivatives(d, d.z, ny)
+    direct += _constant_derivatives(d, d.f_b_used, d.z, nz, ny)
     products = _derivative_lines(d, fz, d.z, lambda i, k: (nz + i * nb) * ny + k, ny)
     copies = [((nz + i * nb) * ny + nz + k * nb, ny + 1, fz[i, k])
               for i in range(nz) for k in range(nz) if fz[i, k] != 0]
@@ -187,7 +188,7 @@ def _rhs_u_blocks(d: Derivation) -> Blocks:
     """``d rhs/du``: B and d f_b/du direct, ``sum_m (d f_z[i, m]/du_w) S[m, j]`` per j."""
     nz, nb, nu = len(d.z), len(d.b), len(d.u)
     direct = [(i * nu + w, d.B[i, w]) for i in range(nz) for w in range(nu)]
-    direct += _f_b_derivatives(d, d.u, nu)
+    direct += _constant_derivatives(d, d.f_b_used, d.u, nz, nu)
     return _loop_blocks(d, direct, _derivative_lines(d, d.f_z_used, d.u, lambda i, w: (nz + i * nb) * nu + w, nu))
 
 
@@ -195,8 +196,7 @@ def _out_sens_blocks(d: Derivation, wrt: tuple[sp.Symbol, ...], s_columns: bool)
     """``d vec(g_z S + g_b)/d wrt`` (n_o, n_b, len(wrt)), wrt the states z (then the S columns: g_z) or inputs."""
     nz, nb, no = len(d.z), len(d.b), len(d.g)
     n_x = d.n_y if s_columns else len(wrt)  # the last axis: y (z then S) or u
-    direct = [(i * nb * n_x + j * n_x + w, de)
-              for i in range(no) for j in range(nb) if d.g_b[i, j] != 0 for w, de in _by(d, d.g_b[i, j], wrt)]
+    direct = _constant_derivatives(d, d.g_b, wrt, 0, n_x)
     products = _derivative_lines(d, d.g_z, wrt, lambda i, w: i * nb * n_x + w, n_x)
     copies = ([(i * nb * n_x + nz + q * nb, n_x + 1, d.g_z[i, q]) for i in range(no) for q in range(nz)
                if d.g_z[i, q] != 0] if s_columns else [])
@@ -226,7 +226,7 @@ class KernelFunction:
         """What the C function computes for ``d``: its blocks, or its nonzero entries as direct outputs."""
         if self.blocks is not None:
             return self.blocks(d)
-        return Blocks((), tuple((k, e) for k, e in enumerate(self.exprs(d)) if e != 0), ())
+        return Blocks((), tuple(enumerate(self.exprs(d))), ())
 
     def size(self, d: Derivation) -> int:
         """The number of entries for derivation ``d``."""
@@ -263,7 +263,7 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
                    "input matrix d rhs/du of the coupled system (at an equilibrium with its sensitivities: the "
                    "total dB/db of a nonlinear model's linearisation, fwsens.analysis.linear.linearised)",
                    lambda d: _rowmajor(_diff(d).jacobian(d.coupled, d.u)) if d.u else [],
-                   blocks=lambda d: _rhs_u_blocks(d) if d.u else Blocks((), (), ()), second_order=True),
+                   blocks=_rhs_u_blocks, second_order=True),
     KernelFunction("out", ("n_o",), "n_z", "the model's outputs g(z, b, u; c) (slip angles, lateral acceleration)",
                    lambda d: list(d.g)),
     KernelFunction("out_z", ("n_o", "n_z"), "n_z", "dg/dz: with S, the outputs' sensitivities g_z S + g_b",
@@ -276,11 +276,11 @@ KERNEL_FUNCTIONS: tuple[KernelFunction, ...] = (
                    "d vec(g_z S + g_b)/dy: the outputs' sensitivities differentiated by the coupled state "
                    "(the FMU's directional derivatives, fwsens.export)",
                    lambda d: _outputs_sens_by(d, d.y),
-                   blocks=lambda d: _out_sens_blocks(d, d.z, True) if len(d.g) else Blocks((), (), ()),
+                   blocks=lambda d: _out_sens_blocks(d, d.z, True),
                    second_order=True),
     KernelFunction("out_sens_u", ("n_o", "n_b", "n_u"), "n_y",
                    "d vec(g_z S + g_b)/du: the outputs' sensitivities differentiated by the inputs",
                    lambda d: _outputs_sens_by(d, d.u),
-                   blocks=lambda d: _out_sens_blocks(d, d.u, False) if d.u and len(d.g) else Blocks((), (), ()),
+                   blocks=lambda d: _out_sens_blocks(d, d.u, False),
                    second_order=True),
 )
